@@ -1,0 +1,87 @@
+"""Abstract manipulator model: ``M(q) q̈ + C(q, q̇) q̇ = τ`` (no gravity).
+
+Every model gives the mass matrix ``M(q)`` and its partial derivatives ``∂M/∂q_k``; from those
+the base class derives ``Ṁ(q, v)``, the Christoffel-form Coriolis matrix ``C(q, v)`` (with
+``Ṁ − 2C`` skew-symmetric) and the bias ``C(q, v) v``. See MATH.md section 1.
+"""
+
+from __future__ import annotations
+
+import abc
+
+import numpy as np
+
+__all__ = ["ManipulatorModel", "coriolis_from_partials", "mass_matrix_rate_from_partials"]
+
+
+def mass_matrix_rate_from_partials(dM: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """``Ṁ = Σ_k dM[k] v_k`` for ``dM`` of shape (n, n, n) with ``dM[k] = ∂M/∂q_k``."""
+    n = dM.shape[0]
+    # Σ_k v_k dM[k] as one (n,) @ (n, n*n) product; works for float and object arrays.
+    return (v @ dM.reshape(n, n * n)).reshape(n, n)
+
+
+def coriolis_from_partials(dM: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Christoffel-form Coriolis matrix from the mass-matrix partials.
+
+    ``C_ij = Σ_k ½ (∂M_ij/∂q_k + ∂M_ik/∂q_j − ∂M_jk/∂q_i) v_k``.
+
+    With ``P[a, b] = Σ_k dM[a, b, k] v_k`` this is ``C = ½ (Ṁ + Pᵀ − P)``.
+    """
+    n = dM.shape[0]
+    Mdot = (v @ dM.reshape(n, n * n)).reshape(n, n)
+    P = (dM.reshape(n * n, n) @ v).reshape(n, n)
+    return 0.5 * (Mdot + P.T - P)
+
+
+class ManipulatorModel(abc.ABC):
+    """A fully actuated manipulator ``M(q) q̈ + C(q, q̇) q̇ = τ`` with ``n`` joints.
+
+    Subclasses implement :meth:`mass_matrix`, :meth:`mass_matrix_partials` and :meth:`scaled`;
+    the rest has default implementations from the partials.
+    """
+
+    n: int
+
+    @abc.abstractmethod
+    def mass_matrix(self, q: np.ndarray) -> np.ndarray:
+        """Symmetric positive definite ``M(q)``, shape (n, n)."""
+
+    @abc.abstractmethod
+    def mass_matrix_partials(self, q: np.ndarray) -> np.ndarray:
+        """``dM`` of shape (n, n, n) with ``dM[k] = ∂M/∂q_k``."""
+
+    @abc.abstractmethod
+    def scaled(self, factor: float) -> ManipulatorModel:
+        """Same kinematics, every mass and inertia multiplied by ``factor`` (> 0)."""
+
+    def mass_matrix_rate(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """``Ṁ(q, v) = Σ_k ∂M/∂q_k v_k``, shape (n, n)."""
+        return mass_matrix_rate_from_partials(self.mass_matrix_partials(q), np.asarray(v))
+
+    def coriolis_matrix(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """Christoffel-form ``C(q, v)``, shape (n, n); ``Ṁ − 2C`` is skew-symmetric."""
+        return coriolis_from_partials(self.mass_matrix_partials(q), np.asarray(v))
+
+    def bias(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """Velocity product terms ``C(q, v) v``, shape (n,)."""
+        v = np.asarray(v)
+        return self.coriolis_matrix(q, v) @ v
+
+    def dynamics_terms(
+        self, q: np.ndarray, v: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(M, Ṁ, C)`` at ``(q, v)``, sharing one evaluation of the partials."""
+        v = np.asarray(v)
+        dM = self.mass_matrix_partials(q)
+        n = dM.shape[0]
+        Mdot = (v @ dM.reshape(n, n * n)).reshape(n, n)
+        P = (dM.reshape(n * n, n) @ v).reshape(n, n)
+        return self.mass_matrix(q), Mdot, 0.5 * (Mdot + P.T - P)
+
+    @staticmethod
+    def _check_factor(factor: float) -> float:
+        f = float(factor)
+        if not np.isfinite(f) or f <= 0.0:
+            raise ValueError(f"factor={factor!r} must be finite and > 0")
+        return f

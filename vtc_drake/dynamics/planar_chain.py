@@ -1,0 +1,278 @@
+"""Closed-form planar n-link revolute serial chain in a horizontal plane (no gravity).
+
+Absolute angles ``θ_i = Σ_{j≤i} q_j``; link ``i``'s centre of mass is at
+``p_i = Σ_{j<i} l_j e(θ_j) + r_i e(θ_i)`` with ``e(θ) = (cos θ, sin θ)``, and
+
+    M(q) = Σ_i m_i J_iᵀ J_i + I_i j_iᵀ j_i.
+
+Writing ``A[i, j] = l_j`` (j < i), ``r_i`` (j = i), 0 (j > i), ``W = Aᵀ diag(m) A`` and
+``T[j, k] = 1`` for ``j ≥ k`` (else 0), the mass matrix is
+
+    M(q) = Tᵀ (W ∘ cos(θ_j − θ_j')) T + M_I,      M_I[k, l] = Σ_{i ≥ max(k, l)} I_i,
+
+and since ``∂θ_j/∂q_k = T[j, k]``,
+
+    ∂M/∂q_k = −Tᵀ (W ∘ sin(θ_j − θ_j') ∘ (T[j, k] − T[j', k])) T.
+
+All methods accept float arrays and numpy object arrays of ``AutoDiffXd``; for float input
+with ``n == 2`` a scalar closed form (the paper's ``Y1, Y2, Y3, X``) is used.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+
+from .base import ManipulatorModel
+
+__all__ = ["ClosedFormPlanarChain", "validate_chain_parameters"]
+
+
+def _as_float_list(name: str, values: Sequence[float]) -> np.ndarray:
+    try:
+        arr = np.asarray(values, dtype=float)
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"{name}={values!r} must be a sequence of real numbers") from err
+    if arr.ndim != 1:
+        raise ValueError(f"{name}={values!r} must be a 1-D sequence, got shape {arr.shape}")
+    for i, x in enumerate(arr):
+        if not math.isfinite(x):
+            raise ValueError(f"{name}[{i}]={float(x)!r} must be finite")
+    return arr
+
+
+def validate_chain_parameters(
+    masses: Sequence[float],
+    inertias: Sequence[float],
+    lengths: Sequence[float],
+    coms: Sequence[float] | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Check and convert planar-chain parameters; returns float arrays (m, I, l, r).
+
+    Raises
+    ------
+    ValueError
+        Naming the field and value: a non-positive mass, a negative inertia, a non-positive
+        length, a centre of mass outside ``[0, length]``, NaN/inf, mismatched list lengths, or
+        a last link with zero inertia about its joint (``M`` would be singular).
+    """
+    m = _as_float_list("masses", masses)
+    inertia = _as_float_list("inertias", inertias)
+    length = _as_float_list("lengths", lengths)
+    n = m.size
+    if n < 1:
+        raise ValueError(f"masses={masses!r} must have at least one link")
+    for name, arr in (("inertias", inertia), ("lengths", length)):
+        if arr.size != n:
+            raise ValueError(
+                f"{name} has {arr.size} entries but masses has {n}: the lists must match"
+            )
+    if coms is None:
+        r = 0.5 * length
+    else:
+        r = _as_float_list("coms", coms)
+        if r.size != n:
+            raise ValueError(f"coms has {r.size} entries but masses has {n}: the lists must match")
+    for i in range(n):
+        if m[i] <= 0.0:
+            raise ValueError(f"masses[{i}]={float(m[i])!r} must be > 0")
+        if inertia[i] < 0.0:
+            raise ValueError(f"inertias[{i}]={float(inertia[i])!r} must be >= 0")
+        if length[i] <= 0.0:
+            raise ValueError(f"lengths[{i}]={float(length[i])!r} must be > 0")
+        if not 0.0 <= r[i] <= length[i]:
+            raise ValueError(
+                f"coms[{i}]={float(r[i])!r} must be in [0, lengths[{i}]={float(length[i])!r}]"
+            )
+    if inertia[-1] + m[-1] * r[-1] ** 2 <= 0.0:
+        raise ValueError(
+            f"inertias[{n - 1}]={float(inertia[-1])!r} with coms[{n - 1}]={float(r[-1])!r}: "
+            "the last link has zero inertia about its joint, so M(q) would be singular"
+        )
+    return m, inertia, length, r
+
+
+def _is_float_array(x: np.ndarray) -> bool:
+    return x.dtype.kind in "fiub"
+
+
+class ClosedFormPlanarChain(ManipulatorModel):
+    """Planar revolute serial chain with closed-form ``M(q)`` and ``∂M/∂q``.
+
+    Parameters
+    ----------
+    masses : sequence of float
+        Link masses [kg], each > 0.
+    inertias : sequence of float
+        Link inertias about each link's centre of mass (z axis) [kg m²], each ≥ 0.
+    lengths : sequence of float
+        Link lengths (joint to next joint) [m], each > 0.
+    coms : sequence of float, optional
+        Distance of each link's centre of mass from its proximal joint [m], in
+        ``[0, length]``. Default: ``length / 2``.
+    """
+
+    def __init__(
+        self,
+        masses: Sequence[float],
+        inertias: Sequence[float],
+        lengths: Sequence[float],
+        coms: Sequence[float] | None = None,
+    ) -> None:
+        m, inertia, length, r = validate_chain_parameters(masses, inertias, lengths, coms)
+        n = m.size
+        self.n = n
+        self.masses = m
+        self.inertias = inertia
+        self.lengths = length
+        self.coms = r
+        for arr in (m, inertia, length, r):
+            arr.setflags(write=False)
+
+        A = np.tril(np.broadcast_to(length, (n, n)), k=-1) + np.diag(r)
+        W = A.T @ (m[:, None] * A)
+        T = np.tril(np.ones((n, n)))
+        # M_I[k, l] = Σ_{i ≥ max(k, l)} I_i
+        tail = np.cumsum(inertia[::-1])[::-1]
+        M_I = tail[np.maximum.outer(np.arange(n), np.arange(n))]
+        # D[k, j, j'] = T[j, k] − T[j', k]
+        D = T.T[:, :, None] - T.T[:, None, :]
+        self._W = W
+        self._T = T
+        self._Tt = np.ascontiguousarray(T.T)
+        self._M_I = M_I
+        self._WD = -W[None, :, :] * D  # ∂G/∂q_k = _WD[k] ∘ sin(θ_j − θ_j')
+        if n == 2:
+            X = W[0, 1]
+            Y3 = W[1, 1] + M_I[1, 1]
+            Y2 = Y3
+            Y1 = W[0, 0] + W[1, 1] + M_I[0, 0]
+            self._Y = (float(Y1), float(Y2), float(Y3), float(X))
+        else:
+            self._Y = None
+
+    def __repr__(self) -> str:
+        return (
+            f"ClosedFormPlanarChain(masses={self.masses.tolist()}, "
+            f"inertias={self.inertias.tolist()}, lengths={self.lengths.tolist()}, "
+            f"coms={self.coms.tolist()})"
+        )
+
+    # ------------------------------------------------------------------ helpers
+    def _check_shape(self, name: str, x: np.ndarray) -> None:
+        if x.shape != (self.n,):
+            raise ValueError(f"{name} has shape {x.shape}, expected ({self.n},)")
+
+    def _trig(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        theta = np.cumsum(q)
+        return np.cos(theta), np.sin(theta)
+
+    # ------------------------------------------------------------------ API
+    def two_link_constants(self) -> tuple[float, float, float, float]:
+        """``(Y1, Y2, Y3, X)`` with ``M = [[Y1 + 2X cos q2, Y2 + X cos q2], [Y2 + X cos q2, Y3]]``.
+
+        Only for ``n == 2``. For this chain ``Y2 == Y3``.
+        """
+        if self._Y is None:
+            raise ValueError(f"two_link_constants needs n == 2, this chain has n={self.n}")
+        return self._Y
+
+    def mass_matrix(self, q: np.ndarray) -> np.ndarray:
+        q = np.asarray(q)
+        self._check_shape("q", q)
+        if self._Y is not None and _is_float_array(q):
+            Y1, Y2, Y3, X = self._Y
+            c2 = math.cos(q[1])
+            m12 = Y2 + X * c2
+            return np.array([[Y1 + 2.0 * X * c2, m12], [m12, Y3]])
+        c, s = self._trig(q)
+        G = self._W * (np.multiply.outer(c, c) + np.multiply.outer(s, s))
+        return self._Tt @ G @ self._T + self._M_I
+
+    def mass_matrix_partials(self, q: np.ndarray) -> np.ndarray:
+        q = np.asarray(q)
+        self._check_shape("q", q)
+        n = self.n
+        if self._Y is not None and _is_float_array(q):
+            X = self._Y[3]
+            s2 = math.sin(q[1])
+            a = -X * s2
+            return np.array([[[0.0, 0.0], [0.0, 0.0]], [[2.0 * a, a], [a, 0.0]]])
+        c, s = self._trig(q)
+        S = np.multiply.outer(s, c) - np.multiply.outer(c, s)  # sin(θ_j − θ_j')
+        dG = self._WD * S[None, :, :]
+        if n == 1:
+            return dG  # zeros of the right dtype
+        return self._Tt @ dG @ self._T
+
+    def mass_matrix_rate(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        q = np.asarray(q)
+        v = np.asarray(v)
+        self._check_shape("v", v)
+        if self._Y is not None and _is_float_array(q) and _is_float_array(v):
+            self._check_shape("q", q)
+            a = -self._Y[3] * math.sin(q[1]) * v[1]
+            return np.array([[2.0 * a, a], [a, 0.0]])
+        return super().mass_matrix_rate(q, v)
+
+    def coriolis_matrix(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        q = np.asarray(q)
+        v = np.asarray(v)
+        self._check_shape("v", v)
+        if self._Y is not None and _is_float_array(q) and _is_float_array(v):
+            self._check_shape("q", q)
+            h = -self._Y[3] * math.sin(q[1])
+            v1 = v[0]
+            v2 = v[1]
+            return np.array([[h * v2, h * (v1 + v2)], [-h * v1, 0.0]])
+        return super().coriolis_matrix(q, v)
+
+    def bias(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        q = np.asarray(q)
+        v = np.asarray(v)
+        self._check_shape("v", v)
+        if self._Y is not None and _is_float_array(q) and _is_float_array(v):
+            self._check_shape("q", q)
+            h = -self._Y[3] * math.sin(q[1])
+            v1 = v[0]
+            v2 = v[1]
+            return np.array([h * v2 * (2.0 * v1 + v2), -h * v1 * v1])
+        return super().bias(q, v)
+
+    def dynamics_terms(
+        self, q: np.ndarray, v: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        q = np.asarray(q)
+        v = np.asarray(v)
+        self._check_shape("v", v)
+        if self._Y is not None and _is_float_array(q) and _is_float_array(v):
+            self._check_shape("q", q)
+            Y1, Y2, Y3, X = self._Y
+            c2 = math.cos(q[1])
+            h = -X * math.sin(q[1])
+            v1 = v[0]
+            v2 = v[1]
+            m12 = Y2 + X * c2
+            a = h * v2
+            return (
+                np.array([[Y1 + 2.0 * X * c2, m12], [m12, Y3]]),
+                np.array([[2.0 * a, a], [a, 0.0]]),
+                np.array([[a, h * (v1 + v2)], [-h * v1, 0.0]]),
+            )
+        return super().dynamics_terms(q, v)
+
+    def forward_kinematics(self, q: np.ndarray) -> np.ndarray:
+        """Joint positions, shape (n + 1, 2): the base (origin), then each link's distal end."""
+        q = np.asarray(q, dtype=float)
+        self._check_shape("q", q)
+        c, s = self._trig(q)
+        pts = np.zeros((self.n + 1, 2))
+        pts[1:, 0] = np.cumsum(self.lengths * c)
+        pts[1:, 1] = np.cumsum(self.lengths * s)
+        return pts
+
+    def scaled(self, factor: float) -> ClosedFormPlanarChain:
+        f = self._check_factor(factor)
+        return ClosedFormPlanarChain(self.masses * f, self.inertias * f, self.lengths, self.coms)

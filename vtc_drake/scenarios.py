@@ -1,0 +1,115 @@
+"""Built-in scenarios. Each starts and ends at rest and uses the paper's parameters."""
+
+from __future__ import annotations
+
+import copy
+import math
+from pathlib import Path
+
+from vtc_drake.params import (
+    ConfigError,
+    CouplingConfig,
+    DeviceConfig,
+    HumanConfig,
+    Scenario,
+    SineConfig,
+    WallConfig,
+    load_scenario,
+)
+
+__all__ = ["BUILTIN", "builtin_scenario", "get_scenario", "contact_task", "inertia_scaling",
+           "saturation"]
+
+#: the hand's intended joint-0 trajectory of the contact task: approach, three holds at
+#: different depths (contact torques about 0.1-0.2 N m), release, rest. Wall at 0.75 rad.
+CONTACT_WAYPOINTS = [
+    [0.0, 0.0, 0.0],
+    [0.3, 0.0, 0.0],
+    [1.2, 1.75, 0.0],
+    [2.7, 1.75, 0.0],
+    [3.2, 2.75, 0.0],
+    [4.7, 2.75, 0.0],
+    [5.1, 2.25, 0.0],
+    [6.3, 2.25, 0.0],
+    [6.9, 0.0, 0.0],
+]
+
+
+def contact_task(coupling: str = "vc") -> Scenario:
+    """Approach the paper's wall (proxy joint 0 > 0.75 rad), press and hold at three force
+    levels long enough for quasi-static contact, release, come to rest (paper figs 3-4)."""
+    return Scenario(
+        name="contact-task",
+        duration=8.0,
+        coupling=CouplingConfig(kind=coupling),
+        walls=[WallConfig()],
+        human=HumanConfig(waypoints=copy.deepcopy(CONTACT_WAYPOINTS)),
+    )
+
+
+def inertia_scaling(eta: float = 0.65) -> Scenario:
+    """Free-space "shaking" of joint 0 (no contact), pd coupling with inertia scaling eta
+    (paper fig 5)."""
+    return Scenario(
+        name="inertia-scaling",
+        duration=8.0,
+        coupling=CouplingConfig(kind="pd", eta=eta),
+        walls=[],
+        human=HumanConfig(
+            waypoints=[[0.0, 0.0, 0.0]],
+            sine=SineConfig(amplitude=[0.5, 0.0], frequency=1.5, start=0.5, stop=7.0, ramp=0.5),
+        ),
+    )
+
+
+def saturation(antiwindup: bool = True) -> Scenario:
+    """A press into the wall whose torque exceeds the device's limit (0.12 N m per joint),
+    held, then released; pd coupling (paper figs 6-7)."""
+    s = Scenario(
+        name="saturation",
+        duration=8.0,
+        device=DeviceConfig(torque_limit=[0.12, 0.12]),
+        coupling=CouplingConfig(kind="pd"),
+        walls=[WallConfig()],
+        human=HumanConfig(
+            waypoints=[
+                [0.0, 0.0, 0.0],
+                [0.3, 0.0, 0.0],
+                [1.3, 2.75, 0.0],
+                [4.5, 2.75, 0.0],
+                [5.3, 0.0, 0.0],
+            ]
+        ),
+    )
+    s.observer.antiwindup = antiwindup
+    return s
+
+
+BUILTIN = {
+    "contact-task": contact_task,
+    "inertia-scaling": inertia_scaling,
+    "saturation": saturation,
+}
+
+
+def builtin_scenario(name: str) -> Scenario:
+    try:
+        return BUILTIN[name]()
+    except KeyError:
+        raise ConfigError(
+            f"scenario={name!r} is not a built-in scenario ({', '.join(BUILTIN)}) "
+            "nor a YAML file"
+        ) from None
+
+
+def get_scenario(name_or_path: str) -> Scenario:
+    """A built-in scenario by name, or a scenario loaded from a YAML file."""
+    if name_or_path in BUILTIN:
+        return builtin_scenario(name_or_path)
+    p = Path(name_or_path)
+    if p.suffix.lower() in (".yaml", ".yml") or p.exists():
+        return load_scenario(p)
+    return builtin_scenario(name_or_path)
+
+
+del math

@@ -1,0 +1,173 @@
+"""Simulate a scenario and return the log as plain numpy arrays (one row per tick)."""
+
+from __future__ import annotations
+
+import dataclasses as dc
+import time
+from pathlib import Path
+
+import numpy as np
+from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator
+
+from vtc_drake._io import atomic_write_text
+from vtc_drake.diagram import LOGGED_PORTS, build_diagram
+from vtc_drake.params import ConfigError, Scenario
+from vtc_drake.systems.virtual_proxy import ProxyStateLayout
+
+__all__ = ["SimulationResult", "simulate", "make_simulator", "CSV_COLUMNS"]
+
+#: per-joint columns of the CSV log, in order (then proxy_energy, contact)
+CSV_COLUMNS = (
+    "q_device",
+    "qd_device",
+    "q_proxy",
+    "v_proxy",
+    "tau_device",
+    "tau_device_cmd",
+    "tau_proxy",
+    "f_env",
+    "f_human",
+    "f_human_est",
+)
+
+
+@dc.dataclass
+class SimulationResult:
+    """One row per tick k = 0..N (t = kT). Arrays are (N+1, n) unless noted.
+
+    ``q_proxy`` is q2,k; ``v_proxy`` the representative velocity (q2,k+1 − q2,k)/T;
+    ``tau_device`` the applied motor torque over [t_k, t_k+1) (after saturation, without the
+    physical damping); ``tau_device_cmd`` the commanded one; ``tau_proxy`` the coupling torque
+    T2,k; ``f_env`` every environment force on the proxy over step k→k+1 (onset impulse as its
+    equivalent force); ``proxy_energy`` (N+1,) the kinetic energy κ_k; ``contact`` (N+1,) 1
+    while any wall is touched over step k→k+1. ``energy`` holds the device's energy integrals
+    (``human_work``, ``motor_work``, ``dissipated``) at t_k when tracked.
+    """
+
+    scenario: Scenario
+    t: np.ndarray
+    q_device: np.ndarray
+    qd_device: np.ndarray
+    q_proxy: np.ndarray
+    v_proxy: np.ndarray
+    tau_device: np.ndarray
+    tau_device_cmd: np.ndarray
+    tau_proxy: np.ndarray
+    f_env: np.ndarray
+    f_human: np.ndarray
+    f_human_est: np.ndarray
+    proxy_energy: np.ndarray
+    contact: np.ndarray
+    wall_force: np.ndarray
+    energy: dict
+    wall_time: float = 0.0
+
+    @property
+    def n(self) -> int:
+        return self.q_device.shape[1]
+
+    @property
+    def error(self) -> np.ndarray:
+        """Coordination error q_device − q_proxy."""
+        return self.q_device - self.q_proxy
+
+    def columns(self) -> list[str]:
+        cols = ["t"]
+        for name in CSV_COLUMNS:
+            cols += [f"{name}_{i}" for i in range(self.n)]
+        return cols + ["proxy_energy", "contact"]
+
+    def table(self) -> np.ndarray:
+        parts = [self.t[:, None]] + [getattr(self, c) for c in CSV_COLUMNS]
+        parts += [self.proxy_energy[:, None], self.contact[:, None]]
+        return np.hstack(parts)
+
+    def to_csv(self, path) -> Path:
+        """Write the log (header + one row per tick), atomically."""
+        rows = self.table()
+        lines = [",".join(self.columns())]
+        fmt = ",".join(["%.17g"] * (rows.shape[1] - 1) + ["%d"])
+        lines += [fmt % tuple(r) for r in rows]
+        return atomic_write_text(Path(path), "\n".join(lines) + "\n")
+
+
+def make_simulator(diagram, scenario: Scenario) -> Simulator:
+    """A Simulator with the scenario's integrator settings."""
+    sim = Simulator(diagram)
+    ic = scenario.integrator
+    max_step = ic.max_step if ic.max_step > 0 else scenario.period
+    try:
+        integ = ResetIntegratorFromFlags(sim, ic.scheme, max_step)
+    except Exception as e:  # noqa: BLE001 - Drake raises RuntimeError/ValueError here
+        raise ConfigError(f"integrator.scheme={ic.scheme!r}: {e}") from None
+    if hasattr(integ, "set_target_accuracy"):
+        integ.set_target_accuracy(ic.accuracy)
+    if hasattr(integ, "set_fixed_step_mode"):
+        try:
+            integ.set_fixed_step_mode(bool(ic.fixed_step))
+        except RuntimeError:  # schemes without error estimation are always fixed-step
+            pass
+    return sim
+
+
+def simulate(scenario: Scenario, *, duration: float | None = None, meshcat=None,
+             realtime_rate: float = 0.0, scene=None) -> SimulationResult:
+    """Simulate ``scenario`` for ``duration`` (default ``scenario.duration``) seconds."""
+    if duration is not None:
+        if not duration > 0:
+            raise ConfigError(f"duration={duration!r} must be > 0")
+        scenario = dc.replace(scenario, duration=float(duration))
+    diagram = build_diagram(scenario, meshcat=meshcat, scene=scene)
+    sim = make_simulator(diagram, scenario)
+    if realtime_rate > 0:
+        sim.set_target_realtime_rate(realtime_rate)
+    T = scenario.period
+    N = scenario.num_ticks
+    t0 = time.perf_counter()
+    sim.Initialize()
+    sim.AdvanceTo((N + 1) * T)
+    wall = time.perf_counter() - t0
+    return _collect(diagram, sim.get_context(), scenario, N, wall)
+
+
+def _collect(diagram, context, scenario, N, wall) -> SimulationResult:
+    n = scenario.num_joints
+    logs = {}
+    for name in LOGGED_PORTS:
+        sink = diagram.GetSubsystemByName(name)
+        log = sink.FindLog(context)
+        logs[name] = log.data().T.copy()
+    for name, d in logs.items():
+        if d.shape[0] < N + 2:
+            raise RuntimeError(f"{name} logged {d.shape[0]} samples, expected {N + 2}")
+        logs[name] = d[: N + 2]
+    dev, prx = logs["log_device"], logs["log_proxy"]
+    lay = ProxyStateLayout(n, len(scenario.walls))
+    nu = prx[: N + 1, lay.nu]
+    lam = prx[1 : N + 2, lay.lam]
+    energy = {}
+    if dev.shape[1] > 2 * n:
+        from vtc_drake.systems.haptic_device import ENERGY_STATES
+
+        for i, name in enumerate(ENERGY_STATES):
+            energy[name] = dev[: N + 1, 2 * n + i]
+    T = scenario.period
+    return SimulationResult(
+        scenario=scenario,
+        t=np.arange(N + 1) * T,
+        q_device=dev[: N + 1, :n],
+        qd_device=dev[: N + 1, n : 2 * n],
+        q_proxy=prx[: N + 1, lay.q],
+        v_proxy=prx[1 : N + 2, lay.v_rep],
+        tau_device=logs["log_applied"][1 : N + 2],
+        tau_device_cmd=logs["log_command"][1 : N + 2],
+        tau_proxy=prx[1 : N + 2, lay.tau],
+        f_env=prx[1 : N + 2, lay.f_env],
+        f_human=logs["log_human"][: N + 1],
+        f_human_est=logs["log_observer"][: N + 1],
+        proxy_energy=0.5 * np.einsum("ki,ki->k", nu, nu),
+        contact=(lam > 0).any(axis=1).astype(int) if lam.shape[1] else np.zeros(N + 1, int),
+        wall_force=prx[1 : N + 2, lay.f_wall],
+        energy=energy,
+        wall_time=wall,
+    )

@@ -1,0 +1,240 @@
+"""Device-proxy couplings: the standard virtual coupling (paper eq 1) and the transparent
+passive-decomposition coupling (paper eqs 18-19) with inertia scaling η (MATH.md sections 3-4)."""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import BasicVector_, LeafSystem_, ValueProducer
+from pydrake.systems.scalar_conversion import TemplateSystem
+
+from vtc_drake._linalg import solve
+from vtc_drake.params import ConfigError
+from vtc_drake.systems._common import as_square, check_n
+from vtc_drake.systems.virtual_proxy import ProxyStateLayout, impedance_size
+
+__all__ = ["Coupling", "Coupling_", "VirtualCoupling", "TransparentCoupling"]
+
+
+@TemplateSystem.define("Coupling_")
+def Coupling_(T):
+    class Impl(LeafSystem_[T]):
+        """Hybrid-time coupling between the continuous device and the discrete proxy.
+
+        ``kind="vc"`` (paper eq 1), with ``ẏ_k = (q1,k − q1,k−1)/T``::
+
+            τ1(t) = −B_vc (ẏ_k − v2,k−1) − K_vc (q1,k − q̄2,k)                 t ∈ [t_k, t_k+1)
+            T2,k  = −b_v v2,k − B_vc (v2,k − ẏ_k) − K_vc (q̄2,k − q1,k)
+
+        (the device's −b_d q̇1 is physics, in :class:`HapticDevice`). ``kind="pd"`` adds the
+        feedforward of the passive decomposition (eqs 16-19), with φ_k = (M̂1 + M2)⁻¹ M2 from
+        the *estimated* device model, F1,k the human torque (estimated or true) and F2,k the
+        proxy's last wall force::
+
+            τ1 += ((1−η)/η I − φᵀ/η)(F1 + F2) + F2
+            T2 += (1/η) φᵀ (F1 + F2) − F2
+
+        and, with ``coupling_terms``, the C_LE/C_EL terms expanded from (16)-(17):
+        τ1 += [(I−φᵀ)C_LE + C_EL(I−φ)] ẏ_k + [−(I−φᵀ)C_LE + C_EL φ] v2,k−1,
+        T2 += [φᵀC_LE − C_EL(I−φ)] ẏ_k − [φᵀC_LE + C_EL φ] v2,k.
+
+        The proxy force is handed to the proxy as an impedance ``f0 − D v2,k − K q̄2,k``
+        (``proxy_impedance``), which the NPMI takes implicitly; the device torque
+        (``device_torque``, the commanded torque, plus the wall's onset pulse) is held over the
+        tick from the coupling's state and the proxy's new state.
+
+        .. pydrake_system::
+
+            name: Coupling
+            input_ports:
+            - device_state
+            - proxy_state
+            - human_force
+            - device_pulse
+            output_ports:
+            - proxy_impedance
+            - device_torque
+
+        Discrete state: ``[q1,k, q1,k−1, a_k]`` with ``a_k`` the part of τ1 fixed at t_k.
+        """
+
+        def _construct(
+            self,
+            kind,
+            device_model,
+            proxy_model,
+            period,
+            B_vc,
+            K_vc,
+            b_v,
+            *,
+            eta=1.0,
+            coupling_terms=False,
+            q1_0=None,
+            num_walls=0,
+            device_state_size=None,
+            converter=None,
+        ):
+            LeafSystem_[T].__init__(self, converter)
+            if kind not in ("vc", "pd"):
+                raise ConfigError(f"coupling kind={kind!r} must be 'vc' or 'pd'")
+            n = device_model.n
+            check_n("proxy model", proxy_model, n)
+            if not period > 0:
+                raise ConfigError(f"period={period!r} must be > 0")
+            if not eta > 0:
+                raise ConfigError(f"eta={eta!r} must be > 0")
+            self.kind = kind
+            self.n = n
+            self.period = float(period)
+            self._dev = device_model
+            self._prx = proxy_model
+            self.B_vc = as_square("B_vc", B_vc, n)
+            self.K_vc = as_square("K_vc", K_vc, n)
+            self.b_v = as_square("b_v", b_v, n)
+            self.eta = float(eta)
+            self.coupling_terms = bool(coupling_terms)
+            self._q1_0 = np.zeros(n) if q1_0 is None else np.asarray(q1_0, float)
+            self.num_walls = int(num_walls)
+            self._lay = ProxyStateLayout(n, self.num_walls)
+            self._dss = 2 * n if device_state_size is None else int(device_state_size)
+            self._xd = self.DeclareDiscreteState(
+                BasicVector_[T](np.concatenate([self._q1_0, self._q1_0, np.zeros(n)]))
+            )
+            self.device_state_input = self.DeclareVectorInputPort("device_state", self._dss)
+            self.proxy_state_input = self.DeclareVectorInputPort("proxy_state", self._lay.size)
+            self.human_force_input = self.DeclareVectorInputPort("human_force", n)
+            self.device_pulse_input = self.DeclareVectorInputPort("device_pulse", n)
+            tickets = {
+                self.xd_ticket(),
+                self.device_state_input.ticket(),
+                self.proxy_state_input.ticket(),
+            }
+            if kind == "pd":
+                tickets.add(self.human_force_input.ticket())
+            self._work = self.DeclareCacheEntry(
+                description="coupling work at t_k",
+                value_producer=ValueProducer(
+                    allocate=lambda: AbstractValue.Make(np.zeros(impedance_size(n) + n)),
+                    calc=self._calc_work,
+                ),
+                prerequisites_of_calc=tickets,
+            )
+            self.proxy_impedance_output = self.DeclareVectorOutputPort(
+                "proxy_impedance",
+                impedance_size(n),
+                self._calc_impedance,
+                prerequisites_of_calc={self._work.ticket()},
+            )
+            self.device_torque_output = self.DeclareVectorOutputPort(
+                "device_torque",
+                n,
+                self._calc_device_torque,
+                prerequisites_of_calc={
+                    self.xd_ticket(),
+                    self.proxy_state_input.ticket(),
+                    self.device_pulse_input.ticket(),
+                },
+            )
+            self.DeclarePeriodicDiscreteUpdateEvent(
+                period_sec=self.period, offset_sec=0.0, update=self._update
+            )
+
+        def _construct_copy(self, other, converter=None):
+            Impl._construct(
+                self,
+                other.kind,
+                other._dev,
+                other._prx,
+                other.period,
+                other.B_vc,
+                other.K_vc,
+                other.b_v,
+                eta=other.eta,
+                coupling_terms=other.coupling_terms,
+                q1_0=other._q1_0,
+                num_walls=other.num_walls,
+                device_state_size=other._dss,
+                converter=converter,
+            )
+
+        @property
+        def device_model(self):
+            """The device model the coupling believes in (an estimate)."""
+            return self._dev
+
+        # ---- the work done once per tick, from the pre-tick context
+        def _calc_work(self, context, value):
+            n, Tp, lay = self.n, self.period, self._lay
+            xd = context.get_discrete_state(self._xd).get_value()
+            q1 = self.device_state_input.Eval(context)[:n]
+            y_dot = (q1 - xd[:n]) / Tp
+            xp = self.proxy_state_input.Eval(context)
+            q2 = xp[lay.q]
+            v2_prev = xp[lay.v_rep]
+            B, K, bv = self.B_vc, self.K_vc, self.b_v
+            # VC: proxy force f0 − D w − K q̄ ; device a + K q̄
+            f0 = B @ y_dot + K @ q1
+            D = bv + B
+            a = -B @ (y_dot - v2_prev) - K @ q1
+            if self.kind == "pd":
+                F1 = self.human_force_input.Eval(context)
+                F2 = xp[lay.f_wall]
+                M1 = self._dev.mass_matrix(q1)
+                M2 = self._prx.mass_matrix(q2)
+                ML = M1 + M2
+                phi = solve(ML, M2)
+                FL = F1 + F2
+                eta = self.eta
+                phiT_FL = phi.T @ FL
+                a = a + ((1.0 - eta) / eta) * FL - phiT_FL / eta + F2
+                f0 = f0 + phiT_FL / eta - F2
+                if self.coupling_terms:
+                    I = np.eye(n)
+                    C1 = self._dev.coriolis_matrix(q1, y_dot)
+                    C2 = self._prx.coriolis_matrix(q2, v2_prev)
+                    M1d = self._dev.mass_matrix_rate(q1, y_dot)
+                    M2d = self._prx.mass_matrix_rate(q2, v2_prev)
+                    phid = solve(ML, M2d - (M1d + M2d) @ phi)
+                    C_LE = C1 @ phi - C2 @ (I - phi) + ML @ phid
+                    C_EL = phi.T @ C1 - (I - phi.T) @ C2
+                    a = a + ((I - phi.T) @ C_LE + C_EL @ (I - phi)) @ y_dot
+                    a = a + (-(I - phi.T) @ C_LE + C_EL @ phi) @ v2_prev
+                    f0 = f0 + (phi.T @ C_LE - C_EL @ (I - phi)) @ y_dot
+                    D = D + phi.T @ C_LE + C_EL @ phi
+            value.set_value(np.concatenate([f0, D.reshape(-1), K.reshape(-1), a]))
+
+        def _calc_impedance(self, context, output):
+            output.SetFromVector(self._work.Eval(context)[: impedance_size(self.n)])
+
+        def _update(self, context, discrete_state):
+            n = self.n
+            xd = context.get_discrete_state(self._xd).get_value()
+            q1 = self.device_state_input.Eval(context)[:n]
+            a = self._work.Eval(context)[impedance_size(n) :]
+            discrete_state.get_mutable_vector(self._xd).SetFromVector(
+                np.concatenate([q1, xd[:n], a])
+            )
+
+        def _calc_device_torque(self, context, output):
+            n, lay = self.n, self._lay
+            xd = context.get_discrete_state(self._xd).get_value()
+            xp = self.proxy_state_input.Eval(context)
+            q_bar = 0.5 * (xp[lay.q] + xp[lay.q_prev])
+            tau = xd[2 * n :] + self.K_vc @ q_bar + self.device_pulse_input.Eval(context)
+            output.SetFromVector(tau)
+
+    return Impl
+
+
+Coupling = Coupling_[None]
+
+
+def VirtualCoupling(device_model, proxy_model, period, B_vc, K_vc, b_v, **kw):
+    """The standard virtual coupling (paper eq 1)."""
+    return Coupling("vc", device_model, proxy_model, period, B_vc, K_vc, b_v, **kw)
+
+
+def TransparentCoupling(device_model, proxy_model, period, B_vc, K_vc, b_v, *, eta=1.0, **kw):
+    """The passive-decomposition coupling (paper eqs 18-19) with inertia scaling ``eta``."""
+    return Coupling("pd", device_model, proxy_model, period, B_vc, K_vc, b_v, eta=eta, **kw)

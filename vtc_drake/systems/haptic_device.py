@@ -1,0 +1,128 @@
+"""The continuous-time haptic device (MATH.md section 1)."""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.systems.framework import BasicVector_, LeafSystem_
+from pydrake.systems.scalar_conversion import TemplateSystem
+
+from vtc_drake._linalg import solve
+from vtc_drake.params import ConfigError
+from vtc_drake.systems._common import as_vector, clip
+
+__all__ = ["HapticDevice", "HapticDevice_", "ENERGY_STATES"]
+
+#: names of the optional energy-accounting states appended to (q, v)
+ENERGY_STATES = ("human_work", "motor_work", "dissipated")
+
+
+@TemplateSystem.define("HapticDevice_")
+def HapticDevice_(T):
+    class Impl(LeafSystem_[T]):
+        """An n-DOF nonlinear haptic device:
+        ``M(q) q̈ + C(q, q̇) q̇ = sat(τ_cmd) − b_d q̇ + F_human``.
+
+        .. pydrake_system::
+
+            name: HapticDevice
+            input_ports:
+            - torque
+            - human_torque
+            output_ports:
+            - state
+            - applied_torque
+
+        ``torque`` is the commanded motor torque (held by the coupling between ticks);
+        ``applied_torque`` is ``sat(torque)`` (per-joint limit ``torque_limit``), without the
+        physical damping ``b_d``, which is physics, never commanded. ``state`` is the
+        continuous state ``[q, q̇]`` followed, when ``track_energy``, by three integrals:
+        ``∫ F_humanᵀ q̇ dt``, ``∫ sat(τ)ᵀ q̇ dt`` and ``∫ q̇ᵀ b_d q̇ dt`` (energy accounting).
+        """
+
+        def _construct(
+            self,
+            model,
+            damping,
+            torque_limit=None,
+            q0=None,
+            v0=None,
+            *,
+            track_energy=True,
+            converter=None,
+        ):
+            LeafSystem_[T].__init__(self, converter)
+            n = model.n
+            self.n = n
+            self._model = model
+            self._b = as_vector("damping", damping, n)
+            if (self._b < 0).any():
+                raise ConfigError(f"damping={self._b.tolist()!r} must be >= 0")
+            lim = np.full(n, np.inf) if torque_limit is None else np.asarray(torque_limit, float)
+            self._lim = as_vector("torque_limit", lim, n)
+            if (self._lim <= 0).any():
+                raise ConfigError(f"torque_limit={self._lim.tolist()!r} must be > 0")
+            self._q0 = np.zeros(n) if q0 is None else as_vector("q0", q0, n)
+            self._v0 = np.zeros(n) if v0 is None else as_vector("v0", v0, n)
+            self._track_energy = bool(track_energy)
+            nz = len(ENERGY_STATES) if track_energy else 0
+            x0 = np.concatenate([self._q0, self._v0, np.zeros(nz)])
+            self._x0 = x0
+            self._xc = self.DeclareContinuousState(BasicVector_[T](x0), n, n, nz)
+            self.torque_input = self.DeclareVectorInputPort("torque", n)
+            self.human_input = self.DeclareVectorInputPort("human_torque", n)
+            self.state_output = self.DeclareStateOutputPort("state", self._xc)
+            self.applied_torque_output = self.DeclareVectorOutputPort(
+                "applied_torque",
+                n,
+                self._calc_applied_torque,
+                prerequisites_of_calc={self.torque_input.ticket()},
+            )
+
+        def _construct_copy(self, other, converter=None):
+            Impl._construct(
+                self,
+                other._model,
+                other._b,
+                other._lim,
+                other._q0,
+                other._v0,
+                track_energy=other._track_energy,
+                converter=converter,
+            )
+
+        @property
+        def model(self):
+            return self._model
+
+        @property
+        def damping(self) -> np.ndarray:
+            return self._b.copy()
+
+        @property
+        def torque_limit(self) -> np.ndarray:
+            return self._lim.copy()
+
+        def _calc_applied_torque(self, context, output):
+            tau = self.torque_input.Eval(context)
+            output.SetFromVector(clip(tau, self._lim))
+
+        def DoCalcTimeDerivatives(self, context, derivatives):
+            n = self.n
+            x = context.get_continuous_state_vector().CopyToVector()
+            q, v = x[:n], x[n : 2 * n]
+            tau = self.applied_torque_output.Eval(context)
+            f_h = self.human_input.Eval(context)
+            model = self._model
+            rhs = tau - self._b * v + f_h - model.bias(q, v)
+            vdot = solve(model.mass_matrix(q), rhs)
+            if self._track_energy:
+                extra = np.array([f_h @ v, tau @ v, v @ (self._b * v)])
+                xdot = np.concatenate([v, vdot, extra])
+            else:
+                xdot = np.concatenate([v, vdot])
+            derivatives.get_mutable_vector().SetFromVector(xdot)
+
+    return Impl
+
+
+HapticDevice = HapticDevice_[None]

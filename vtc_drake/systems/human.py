@@ -1,0 +1,178 @@
+"""Human operator models (MATH.md section 7): an impedance tracking an intended hand trajectory,
+and a pure force profile."""
+
+from __future__ import annotations
+
+import bisect
+import math
+
+import numpy as np
+from pydrake.systems.framework import LeafSystem_
+from pydrake.systems.scalar_conversion import TemplateSystem
+
+from vtc_drake.params import ConfigError
+from vtc_drake.systems._common import as_vector
+
+__all__ = [
+    "HandTrajectory",
+    "ImpedanceHuman",
+    "ImpedanceHuman_",
+    "ForceProfileHuman",
+    "ForceProfileHuman_",
+]
+
+
+class HandTrajectory:
+    """A smooth profile through waypoints ``[[t, x_0, ..., x_{n-1}], ...]``.
+
+    Consecutive waypoints are joined by minimum-jerk segments
+    ``x_a + (x_b − x_a)(10s³ − 15s⁴ + 6s⁵)``, so velocity and acceleration are continuous and
+    zero at every waypoint; the profile holds the first value before the first waypoint and the
+    last value after the last. An optional sinusoid ``amplitude · sin(2π f (t − start))``
+    with smooth fade-in/out over ``ramp`` seconds is added between ``start`` and ``stop``.
+    """
+
+    def __init__(self, waypoints, sine=None):
+        w = np.asarray(waypoints, dtype=float)
+        if w.ndim != 2 or w.shape[0] < 1 or w.shape[1] < 2:
+            raise ConfigError(f"waypoints has shape {w.shape}, expected (k >= 1, 1 + n)")
+        if not np.isfinite(w).all():
+            raise ConfigError("waypoints must be finite")
+        if (np.diff(w[:, 0]) < 0).any():
+            raise ConfigError(f"waypoint times {w[:, 0].tolist()} must be non-decreasing")
+        self.times = w[:, 0].tolist()
+        self.values = w[:, 1:]
+        self.n = w.shape[1] - 1
+        self.sine = sine
+        if sine is not None:
+            self._amp = as_vector("sine.amplitude", sine.amplitude, self.n)
+
+    def __call__(self, t: float) -> np.ndarray:
+        times, vals = self.times, self.values
+        i = bisect.bisect_right(times, t)
+        if i == 0:
+            x = vals[0].copy()
+        elif i >= len(times):
+            x = vals[-1].copy()
+        else:
+            t0, t1 = times[i - 1], times[i]
+            s = (t - t0) / (t1 - t0) if t1 > t0 else 1.0
+            h = s * s * s * (10.0 + s * (-15.0 + 6.0 * s))
+            x = vals[i - 1] + (vals[i] - vals[i - 1]) * h
+        sn = self.sine
+        if sn is not None and sn.start < t < sn.stop:
+            env = 1.0
+            if sn.ramp > 0.0:
+                a = min((t - sn.start) / sn.ramp, (sn.stop - t) / sn.ramp, 1.0)
+                env = a * a * a * (10.0 + a * (-15.0 + 6.0 * a))
+            x = x + self._amp * (env * math.sin(2.0 * math.pi * sn.frequency * (t - sn.start)))
+        return x
+
+
+def _time_value(context) -> float:
+    t = context.get_time()
+    v = getattr(t, "value", None)
+    return float(v()) if callable(v) else float(t)
+
+
+@TemplateSystem.define("ImpedanceHuman_")
+def ImpedanceHuman_(T):
+    class Impl(LeafSystem_[T]):
+        """A human hand as an impedance: ``F = K_h (q_h(t) − q) − B_h q̇`` on the device.
+
+        .. pydrake_system::
+
+            name: ImpedanceHuman
+            input_ports:
+            - device_state
+            output_ports:
+            - human_torque
+        """
+
+        def _construct(self, stiffness, damping, trajectory, *, state_size=None, converter=None):
+            LeafSystem_[T].__init__(self, converter)
+            n = trajectory.n
+            self.n = n
+            self._K = as_vector("human.stiffness", stiffness, n)
+            self._B = as_vector("human.damping", damping, n)
+            if (self._K < 0).any() or (self._B < 0).any():
+                raise ConfigError(
+                    f"human stiffness {self._K.tolist()} and damping {self._B.tolist()} "
+                    "must be >= 0"
+                )
+            self.trajectory = trajectory
+            self._state_size = 2 * n if state_size is None else int(state_size)
+            self.device_state_input = self.DeclareVectorInputPort("device_state", self._state_size)
+            self.human_torque_output = self.DeclareVectorOutputPort(
+                "human_torque",
+                n,
+                self._calc,
+                prerequisites_of_calc={self.time_ticket(), self.device_state_input.ticket()},
+            )
+
+        def _construct_copy(self, other, converter=None):
+            Impl._construct(
+                self,
+                other._K,
+                other._B,
+                other.trajectory,
+                state_size=other._state_size,
+                converter=converter,
+            )
+
+        @property
+        def stiffness(self) -> np.ndarray:
+            return self._K.copy()
+
+        @property
+        def damping(self) -> np.ndarray:
+            return self._B.copy()
+
+        def _calc(self, context, output):
+            n = self.n
+            x = self.device_state_input.Eval(context)
+            qh = self.trajectory(_time_value(context))
+            output.SetFromVector(self._K * (qh - x[:n]) - self._B * x[n : 2 * n])
+
+    return Impl
+
+
+@TemplateSystem.define("ForceProfileHuman_")
+def ForceProfileHuman_(T):
+    class Impl(LeafSystem_[T]):
+        """A human that applies a prescribed torque profile ``F(t)`` whatever the motion.
+
+        .. pydrake_system::
+
+            name: ForceProfileHuman
+            input_ports:
+            - device_state
+            output_ports:
+            - human_torque
+
+        (``device_state`` is accepted, and ignored, so both human models wire the same way.)
+        """
+
+        def _construct(self, profile, *, state_size=None, converter=None):
+            LeafSystem_[T].__init__(self, converter)
+            self.n = profile.n
+            self.trajectory = profile
+            self._state_size = 2 * profile.n if state_size is None else int(state_size)
+            self.device_state_input = self.DeclareVectorInputPort("device_state", self._state_size)
+            self.human_torque_output = self.DeclareVectorOutputPort(
+                "human_torque", self.n, self._calc, prerequisites_of_calc={self.time_ticket()}
+            )
+
+        def _construct_copy(self, other, converter=None):
+            Impl._construct(
+                self, other.trajectory, state_size=other._state_size, converter=converter
+            )
+
+        def _calc(self, context, output):
+            output.SetFromVector(self.trajectory(_time_value(context)))
+
+    return Impl
+
+
+ImpedanceHuman = ImpedanceHuman_[None]
+ForceProfileHuman = ForceProfileHuman_[None]

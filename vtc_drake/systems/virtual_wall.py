@@ -1,0 +1,172 @@
+"""Unilateral joint-space virtual walls with impulsive contact onset (MATH.md section 6)."""
+
+from __future__ import annotations
+
+import dataclasses as dc
+
+import numpy as np
+from pydrake.systems.framework import BasicVector_, LeafSystem_
+from pydrake.systems.scalar_conversion import TemplateSystem
+
+from vtc_drake.params import ConfigError
+from vtc_drake.systems.virtual_proxy import ProxyStateLayout, contact_row_size
+
+__all__ = ["Wall", "VirtualWalls", "VirtualWalls_"]
+
+
+@dc.dataclass(frozen=True)
+class Wall:
+    """Inside when ``side · (q[joint] − position) > 0``; penalty
+    ``λ = stiffness · depth + damping · depth_rate``, applied only while ``λ > 0``."""
+
+    joint: int
+    position: float
+    side: int = 1
+    stiffness: float = 20.0
+    damping: float = 0.03
+    onset: bool = True
+    pulse_gain: float = 0.0
+    pulse_ticks: int = 0
+
+    @classmethod
+    def from_config(cls, cfg, period: float) -> "Wall":
+        o = cfg.onset
+        return cls(
+            joint=cfg.joint,
+            position=cfg.position,
+            side=cfg.side,
+            stiffness=cfg.stiffness,
+            damping=cfg.damping,
+            onset=o.enabled,
+            pulse_gain=o.pulse_gain if o.enabled else 0.0,
+            pulse_ticks=int(round(o.pulse_duration / period)) if o.enabled else 0,
+        )
+
+
+@TemplateSystem.define("VirtualWalls_")
+def VirtualWalls_(T):
+    class Impl(LeafSystem_[T]):
+        """A set of joint-space walls acting on the proxy, with contact-onset handling.
+
+        At tick k, wall j is *engaged* for the step k→k+1 when the proxy touches it
+        (``depth(q_k) ≥ 0``) or would cross it on its current velocity
+        (``depth(q_k + T v_{k−1}) > 0``). The proxy takes engaged walls implicitly and drops
+        any whose force would pull. At the first engaged tick (*onset*), the proxy removes its
+        approach velocity by an inelastic impulse, and the device gets the torque pulse
+        ``−side · pulse_gain · v_approach`` on the wall's joint for ``pulse_ticks`` ticks.
+
+        .. pydrake_system::
+
+            name: VirtualWalls
+            input_ports:
+            - proxy_state
+            output_ports:
+            - contacts
+            - device_pulse
+
+        ``contacts`` has, per wall, ``[J (n), g0, K, B, engaged, onset]``: the gap
+        ``g(q) = J q − g0`` (> 0 inside). Discrete state: per-wall engaged flags of the last
+        tick, the pulse torque (n) and the pulse ticks left.
+        """
+
+        def _construct(self, walls, n, period, converter=None):
+            LeafSystem_[T].__init__(self, converter)
+            walls = tuple(walls)
+            for i, w in enumerate(walls):
+                if not 0 <= w.joint < n:
+                    raise ConfigError(f"walls[{i}].joint={w.joint!r} must be in [0, {n})")
+                if w.side not in (1, -1):
+                    raise ConfigError(f"walls[{i}].side={w.side!r} must be +1 or -1")
+                if w.stiffness < 0 or w.damping < 0:
+                    raise ConfigError(f"walls[{i}] stiffness and damping must be >= 0")
+            if not period > 0:
+                raise ConfigError(f"period={period!r} must be > 0")
+            self.walls = walls
+            self.n = n
+            self.period = float(period)
+            m = len(walls)
+            self._layout = ProxyStateLayout(n, m)
+            self._xd = self.DeclareDiscreteState(BasicVector_[T](np.zeros(m + n + 1)))
+            self.proxy_state_input = self.DeclareVectorInputPort(
+                "proxy_state", self._layout.size
+            )
+            self.contacts_output = self.DeclareVectorOutputPort(
+                "contacts",
+                m * contact_row_size(n),
+                self._calc_contacts,
+                prerequisites_of_calc={self.xd_ticket(), self.proxy_state_input.ticket()},
+            )
+            self.device_pulse_output = self.DeclareVectorOutputPort(
+                "device_pulse",
+                n,
+                self._calc_pulse,
+                prerequisites_of_calc={self.xd_ticket()},
+            )
+            self.DeclarePeriodicDiscreteUpdateEvent(
+                period_sec=self.period, offset_sec=0.0, update=self._update
+            )
+            J = np.zeros((m, n))
+            for j, w in enumerate(walls):
+                J[j, w.joint] = w.side
+            self._J = J
+            self._g0 = np.array([w.side * w.position for w in walls])
+
+        def _construct_copy(self, other, converter=None):
+            Impl._construct(self, other.walls, other.n, other.period, converter=converter)
+
+        def _engagement(self, context):
+            """(engaged, onset, approach velocity) per wall at this tick."""
+            lay = self._layout
+            x = self.proxy_state_input.Eval(context)
+            q = x[lay.q]
+            v = x[lay.v_rep]
+            prev = context.get_discrete_state(self._xd).get_value()[: len(self.walls)]
+            g = self._J @ q - self._g0
+            g_pred = g + self.period * (self._J @ v)
+            out = []
+            for j, w in enumerate(self.walls):
+                engaged = bool(g[j] >= 0.0 or g_pred[j] > 0.0)
+                onset = engaged and w.onset and not prev[j] > 0.5
+                out.append((engaged, onset, self._J[j] @ v))
+            return out
+
+        def _calc_contacts(self, context, output):
+            rows = []
+            for j, (w, (engaged, onset, _)) in enumerate(zip(self.walls, self._engagement(context))):
+                rows.append(self._J[j])
+                rows.append([self._g0[j], w.stiffness, w.damping, float(engaged), float(onset)])
+            if rows:
+                output.SetFromVector(np.concatenate(rows))
+
+        def _calc_pulse(self, context, output):
+            x = context.get_discrete_state(self._xd).get_value()
+            m, n = len(self.walls), self.n
+            if x[m + n] > 0.5:
+                output.SetFromVector(x[m : m + n])
+            else:
+                output.SetFromVector(np.zeros(n))
+
+        def _update(self, context, discrete_state):
+            m, n = len(self.walls), self.n
+            x = context.get_discrete_state(self._xd).get_value()
+            eng = self._engagement(context)
+            flags = np.array([1.0 if e else 0.0 for e, _, _ in eng])
+            pulse = x[m : m + n] * 0.0
+            fired = False
+            for j, (w, (engaged, onset, vin)) in enumerate(zip(self.walls, eng)):
+                if onset and w.pulse_ticks > 0 and vin > 0.0:
+                    pulse[w.joint] += -w.side * w.pulse_gain * vin
+                    fired = True
+            if fired:
+                ticks = max(w.pulse_ticks for w, (_, o, _v) in zip(self.walls, eng) if o)
+            else:
+                pulse = x[m : m + n]
+                ticks = x[m + n] - 1.0 if x[m + n] > 0.5 else x[m + n] * 0.0
+            discrete_state.get_mutable_vector(self._xd).SetFromVector(
+                np.concatenate([flags, pulse, [ticks]])
+            )
+
+    return Impl
+
+
+VirtualWalls = VirtualWalls_[None]
