@@ -1,0 +1,502 @@
+"""Generic stability tools for discrete-time linear systems.
+
+Spectral radius, Lyapunov certificates (single and common), loop margins with a delay margin,
+H-infinity norm by the bounded-real lemma and by a frequency sweep, and the balanced disk
+margin. All LMIs are solved with :func:`analysis.lmi.solve` (status always read) and their
+certificates re-verified numerically.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import control as ct
+import cvxpy as cp
+import numpy as np
+from scipy.optimize import minimize_scalar
+
+from analysis.lmi import (
+    LmiResult,
+    check_discrete,
+    min_eig,
+    solve,
+    ss_data,
+    ss_freqresp,
+)
+
+__all__ = [
+    "DiskMargin",
+    "LoopMargins",
+    "common_lyapunov",
+    "disk_margin",
+    "hinf_norm_lmi",
+    "hinf_norm_sweep",
+    "loop_margins",
+    "lyapunov_certificate",
+    "spectral_radius",
+]
+
+
+def _as_A(sys_or_A: Any, name: str) -> np.ndarray:
+    if isinstance(sys_or_A, ct.StateSpace):
+        check_discrete(sys_or_A, name, need_dt=False)
+        return np.array(sys_or_A.A, dtype=float)
+    if isinstance(sys_or_A, ct.TransferFunction):
+        check_discrete(sys_or_A, name, need_dt=False)
+        return ss_data(sys_or_A, name)[0]
+    A = np.atleast_2d(np.asarray(sys_or_A, dtype=float))
+    if A.ndim != 2 or A.shape[0] != A.shape[1]:
+        raise ValueError(f"{name} has shape {A.shape!r}: a square matrix is required")
+    return A
+
+
+def spectral_radius(sys: Any) -> float:
+    """Largest pole magnitude of a discrete system (or of a square matrix ``A``).
+
+    Parameters
+    ----------
+    sys : control.StateSpace, control.TransferFunction or array_like (n, n)
+
+    Returns
+    -------
+    float
+        ``max |lambda_i(A)|`` (0.0 for a static system).
+    """
+    if isinstance(sys, ct.TransferFunction):
+        check_discrete(sys, "sys", need_dt=False)
+        p = np.atleast_1d(sys.poles())
+        return float(np.max(np.abs(p))) if p.size else 0.0
+    A = _as_A(sys, "sys")
+    return float(np.max(np.abs(np.linalg.eigvals(A)))) if A.size else 0.0
+
+
+def _lyap_lmi(A_list: Sequence[np.ndarray], decay: float | None, solvers) -> LmiResult:
+    n = A_list[0].shape[0]
+    rho = 1.0 if decay is None else float(decay)
+    if not (np.isfinite(rho) and rho > 0):
+        raise ValueError(f"decay={decay!r} must be > 0")
+    if n == 0:
+        return LmiResult(status="optimal", value=0.0, margin=float("inf"), verified=True)
+    P = cp.Variable((n, n), symmetric=True, name="P")
+    I = np.eye(n)
+    # Homogeneous in P: strict feasibility (P ≻ 0, rho^2 P - A^T P A ≻ 0) <=> this is feasible.
+    cons = [P >> I]
+    for A in A_list:
+        M = rho**2 * P - A.T @ P @ A
+        cons.append(0.5 * (M + M.T) >> I)
+    prob = cp.Problem(cp.Minimize(cp.trace(P)), cons)
+    out = solve(prob, solvers)
+    res = LmiResult(
+        status=out.status,
+        value=float("nan"),
+        solver=out.solver,
+        raw_status=out.raw_status,
+        solve_time=out.solve_time,
+        info={"attempts": out.attempts, "decay": rho},
+    )
+    if out.status in ("optimal", "optimal_inaccurate") and P.value is not None:
+        Pv = np.array(P.value)
+        Pv = 0.5 * (Pv + Pv.T)
+        nP = float(np.linalg.norm(Pv, 2))
+        dec = [min_eig(rho**2 * Pv - A.T @ Pv @ A) for A in A_list]
+        res.certificate = {"P": Pv}
+        res.margin = min(min_eig(Pv), *dec) / nP
+        res.value = float(np.trace(Pv))
+        res.verified = bool(res.margin > 1e-12)
+        res.info["vertex_margins"] = [d / nP for d in dec]
+        if not res.verified:
+            res.info["note"] = "solver returned a point that fails the strict inequalities"
+    elif out.status == "infeasible":
+        res.value = float("inf")
+    return res
+
+
+def lyapunov_certificate(
+    sys_or_A: Any,
+    decay: float | None = None,
+    *,
+    solvers: tuple[str, ...] = ("CLARABEL", "SCS"),
+) -> LmiResult:
+    """Discrete Lyapunov certificate ``P ≻ 0``, ``A^T P A - rho^2 P ≺ 0`` by an LMI.
+
+    Solved in the homogeneous form ``P ⪰ I``, ``rho^2 P - A^T P A ⪰ I``, minimise ``trace P``.
+
+    Parameters
+    ----------
+    sys_or_A : control.StateSpace, control.TransferFunction or array_like (n, n)
+        Discrete system or its state matrix.
+    decay : float, optional
+        Decay rate ``rho`` (the certificate proves ``spectral_radius < rho``); default 1.
+
+    Returns
+    -------
+    LmiResult
+        ``status`` ``"infeasible"`` when no certificate exists (e.g. spectral radius >= rho);
+        ``certificate["P"]``; ``margin = min(lambda_min(P), lambda_min(rho^2 P - A^T P A)) /
+        ||P||`` at the returned ``P`` (scale-free); ``verified`` iff ``margin > 1e-12``.
+    """
+    A = _as_A(sys_or_A, "sys_or_A")
+    return _lyap_lmi([A], decay, solvers)
+
+
+def common_lyapunov(
+    A_list: Sequence[Any],
+    decay: float | None = None,
+    *,
+    solvers: tuple[str, ...] = ("CLARABEL", "SCS"),
+) -> LmiResult:
+    """One Lyapunov matrix for a list of discrete vertex matrices.
+
+    Feasible iff there is ``P ≻ 0`` with ``A_i^T P A_i - rho^2 P ≺ 0`` for every ``i`` (which
+    proves stability of the polytope / arbitrary switching among the vertices).
+
+    Returns
+    -------
+    LmiResult
+        As :func:`lyapunov_certificate`; ``info["vertex_margins"]`` per vertex. An infeasible
+        LMI is reported ``status="infeasible"``, ``verified=False``.
+    """
+    if len(A_list) == 0:
+        raise ValueError(f"A_list={A_list!r} must hold at least one matrix")
+    As = [_as_A(A, f"A_list[{i}]") for i, A in enumerate(A_list)]
+    shapes = {A.shape for A in As}
+    if len(shapes) != 1:
+        raise ValueError(f"A_list has matrices of shapes {sorted(shapes)!r}: all must agree")
+    return _lyap_lmi(As, decay, solvers)
+
+
+# ---------------------------------------------------------------------------------------------
+# H-infinity norm
+# ---------------------------------------------------------------------------------------------
+
+
+def _stable_ss(sys: Any, name: str) -> tuple[np.ndarray, ...]:
+    check_discrete(sys, name, need_dt=False)
+    return ss_data(sys, name)
+
+
+def _theta_grid(n: int) -> np.ndarray:
+    n_log = n // 2
+    g = np.concatenate(
+        [
+            [0.0],
+            np.logspace(np.log10(np.pi) - 6.0, np.log10(np.pi), n_log),
+            np.linspace(0.0, np.pi, n - n_log),
+        ]
+    )
+    return np.unique(g)
+
+
+def _sigma_max(A, B, C, D, theta: np.ndarray) -> np.ndarray:
+    G = ss_freqresp(A, B, C, D, np.exp(1j * np.atleast_1d(theta)))
+    if G.shape[1] == 1 and G.shape[2] == 1:
+        return np.abs(G[:, 0, 0])
+    return np.linalg.svd(G, compute_uv=False)[:, 0]
+
+
+def hinf_norm_sweep(sys: Any, n: int = 4000, *, n_refine: int = 3) -> tuple[float, float]:
+    """H-infinity norm of a stable discrete system by a frequency sweep.
+
+    Largest singular value on a grid of ``n`` points (log-spaced and linear on
+    ``[0, pi]`` in ``theta = omega T``), then the ``n_refine`` largest local maxima refined by a
+    bounded scalar search.
+
+    Returns
+    -------
+    (gamma, omega_peak) : (float, float)
+        ``omega_peak`` in rad/s when ``dt`` is a number, else in rad/sample.
+        ``gamma = inf`` when the system is not stable (spectral radius >= 1).
+    """
+    A, B, C, D = _stable_ss(sys, "sys")
+    dt = sys.dt if not isinstance(sys.dt, bool) else 1.0
+    if A.size and spectral_radius(A) >= 1.0:
+        return float("inf"), float("nan")
+    theta = _theta_grid(n)
+    s = _sigma_max(A, B, C, D, theta)
+    best, best_t = float(s.max()), float(theta[int(np.argmax(s))])
+    ext = np.concatenate([[-np.inf], s, [-np.inf]])
+    idx = np.flatnonzero((ext[1:-1] >= ext[:-2]) & (ext[1:-1] >= ext[2:]))
+    idx = idx[np.argsort(s[idx])[::-1][:n_refine]]
+    for i in idx:
+        lo = theta[max(i - 1, 0)]
+        hi = theta[min(i + 1, theta.size - 1)]
+        if hi <= lo:
+            continue
+        r = minimize_scalar(
+            lambda t: -float(_sigma_max(A, B, C, D, np.array([t]))[0]),
+            bounds=(lo, hi),
+            method="bounded",
+            options={"xatol": 1e-12 * np.pi},
+        )
+        if -r.fun > best:
+            best, best_t = float(-r.fun), float(r.x)
+    return best, best_t / dt
+
+
+def hinf_norm_lmi(sys: Any, *, solvers: tuple[str, ...] = ("CLARABEL", "SCS")) -> LmiResult:
+    """H-infinity norm of a stable discrete system by the bounded-real lemma.
+
+    Minimise ``gamma`` subject to ``P ⪰ 0`` and
+
+        [[A^T P A - P, A^T P B, C^T], [B^T P A, B^T P B - gamma I, D^T], [C, D, -gamma I]] ⪯ 0,
+
+    which holds iff ``||G||_inf <= gamma`` (A Schur stable). ``C`` and ``D`` are scaled by a
+    coarse 64-point estimate of the norm for conditioning.
+
+    Returns
+    -------
+    LmiResult
+        ``value = gamma`` (``inf`` and status ``"infeasible"`` if ``A`` is not Schur stable);
+        ``certificate["P"]`` (scaled problem); ``margin = lambda_min(-F)`` in the scaled
+        problem; ``verified`` iff ``margin >= -1e-7 max(1, ||P||)`` and ``P ⪰ 0`` to the same
+        tolerance.
+    """
+    A, B, C, D = _stable_ss(sys, "sys")
+    n, m, p = A.shape[0], B.shape[1], C.shape[0]
+    if n and spectral_radius(A) >= 1.0:
+        return LmiResult(
+            status="infeasible",
+            value=float("inf"),
+            info={"reason": f"A is not Schur stable (spectral radius {spectral_radius(A)!r})"},
+        )
+    if n == 0:
+        g = float(np.linalg.norm(D, 2))
+        return LmiResult(
+            status="optimal", value=g, margin=0.0, verified=True, info={"static": True}
+        )
+    est = float(_sigma_max(A, B, C, D, np.linspace(0, np.pi, 64)).max())
+    s = est if est > 0 else 1.0
+    Cs, Ds = C / s, D / s
+    P = cp.Variable((n, n), symmetric=True, name="P")
+    g = cp.Variable(name="gamma")
+    F = cp.bmat(
+        [
+            [A.T @ P @ A - P, A.T @ P @ B, Cs.T],
+            [B.T @ P @ A, B.T @ P @ B - g * np.eye(m), Ds.T],
+            [Cs, Ds, -g * np.eye(p)],
+        ]
+    )
+    prob = cp.Problem(cp.Minimize(g), [0.5 * (F + F.T) << 0, P >> 0])
+    out = solve(prob, solvers)
+    res = LmiResult(
+        status=out.status,
+        value=float("nan"),
+        solver=out.solver,
+        raw_status=out.raw_status,
+        solve_time=out.solve_time,
+        info={"attempts": out.attempts, "scale": s},
+    )
+    if out.status in ("optimal", "optimal_inaccurate") and g.value is not None:
+        Pv = np.array(P.value)
+        gv = float(g.value)
+        Fv = np.block(
+            [
+                [A.T @ Pv @ A - Pv, A.T @ Pv @ B, Cs.T],
+                [B.T @ Pv @ A, B.T @ Pv @ B - gv * np.eye(m), Ds.T],
+                [Cs, Ds, -gv * np.eye(p)],
+            ]
+        )
+        tol = 1e-7 * max(1.0, float(np.linalg.norm(Pv, 2)))
+        res.value = gv * s
+        res.certificate = {"P": Pv}
+        res.margin = min_eig(-Fv)
+        res.verified = bool(res.margin >= -tol and min_eig(Pv) >= -tol)
+    elif out.status == "infeasible":
+        res.value = float("inf")
+    return res
+
+
+# ---------------------------------------------------------------------------------------------
+# Loop margins
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass
+class LoopMargins:
+    """Classical margins of a discrete SISO loop ``L`` (negative feedback).
+
+    Attributes
+    ----------
+    gain_margin : float
+        Factor by which the loop gain can grow (``inf`` if no phase crossover).
+    gain_margin_db : float
+    phase_margin_deg : float
+    omega_pc, omega_gc : float
+        Phase- and gain-crossover frequencies (rad/s).
+    delay_margin_s : float
+        Smallest extra loop delay (s) that makes the loop marginally stable:
+        ``min_i PM_i / omega_gc,i`` over all gain crossovers (``PM_i`` wrapped to ``[0, 2 pi)``).
+    delay_margin_samples : float
+        ``delay_margin_s / T`` (fractional samples).
+    closed_loop_stable : bool
+        Spectral radius of the nominal closed loop < 1 (the margins mean something only then).
+    """
+
+    gain_margin: float
+    gain_margin_db: float
+    phase_margin_deg: float
+    omega_pc: float
+    omega_gc: float
+    delay_margin_s: float
+    delay_margin_samples: float
+    closed_loop_stable: bool
+
+
+def _siso_closed_loop_A(L: Any) -> np.ndarray:
+    A, B, C, D = ss_data(L, "L")
+    if abs(1.0 + D[0, 0]) < 1e-14:
+        raise ValueError("L has D = -1: the feedback loop is not well posed")
+    return A - B @ C / (1.0 + D[0, 0])
+
+
+def loop_margins(L: Any) -> LoopMargins:
+    """Gain, phase and delay margins of a discrete SISO loop transfer ``L``.
+
+    Gain and phase margins come from :func:`control.stability_margins`; the delay margin is
+    computed here as ``PM / omega_c`` (minimum over every gain crossover).
+
+    Parameters
+    ----------
+    L : control.TransferFunction or control.StateSpace
+        Discrete (``dt = T > 0``), SISO.
+
+    Returns
+    -------
+    LoopMargins
+    """
+    T = check_discrete(L, "L")
+    if L.ninputs != 1 or L.noutputs != 1:
+        raise ValueError(f"L is {L.noutputs}x{L.ninputs}: loop_margins needs a SISO loop")
+    with np.errstate(divide="ignore", invalid="ignore"):  # integrators: L(1) = inf
+        gm, pm, _, wpc, wgc, _ = ct.stability_margins(L)
+        _, pms, _, _, wgcs, _ = ct.stability_margins(L, returnall=True)
+    pms, wgcs = np.atleast_1d(pms), np.atleast_1d(wgcs)
+    dms = [
+        np.mod(np.deg2rad(p), 2 * np.pi) / w for p, w in zip(pms, wgcs) if np.isfinite(w) and w > 0
+    ]
+    dm = float(min(dms)) if dms else float("inf")
+    Acl = _siso_closed_loop_A(L)
+    stable = bool(Acl.size == 0 or spectral_radius(Acl) < 1.0)
+    gm = float(gm)
+    return LoopMargins(
+        gain_margin=gm,
+        gain_margin_db=float(20 * np.log10(gm)) if np.isfinite(gm) and gm > 0 else float(gm),
+        phase_margin_deg=float(pm),
+        omega_pc=float(wpc),
+        omega_gc=float(wgc),
+        delay_margin_s=dm,
+        delay_margin_samples=dm / T,  # type: ignore[operator]
+        closed_loop_stable=stable,
+    )
+
+
+# ---------------------------------------------------------------------------------------------
+# Disk margin
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass
+class DiskMargin:
+    """Balanced (sigma = 0) disk margin of a SISO loop.
+
+    Attributes
+    ----------
+    alpha : float
+        ``alpha_max = 1 / ||S - 1/2||_inf = 2 / ||S - T||_inf`` (0 if the loop is unstable).
+    alpha_lmi, alpha_sweep : float or None
+        Per-method values.
+    gain_range : (float, float)
+        ``((1 - alpha/2)/(1 + alpha/2), (1 + alpha/2)/(1 - alpha/2))`` (upper ``inf`` for
+        ``alpha >= 2``): simultaneous-free gain variations tolerated.
+    phase_margin_deg : float
+        ``2 atan(alpha/2)`` in degrees.
+    omega_worst : float or None
+        Frequency (rad/s) of the peak of ``|S - 1/2|`` (sweep).
+    status : str
+        LMI status, ``"optimal"`` for a sweep-only run, ``"unstable"`` if the nominal loop is
+        unstable.
+    agreement : float or None
+        ``|alpha_lmi - alpha_sweep| / alpha_sweep`` when both ran.
+    lmi : LmiResult or None
+    """
+
+    alpha: float
+    alpha_lmi: float | None
+    alpha_sweep: float | None
+    gain_range: tuple[float, float]
+    phase_margin_deg: float
+    omega_worst: float | None
+    status: str
+    agreement: float | None
+    lmi: LmiResult | None = None
+
+
+def _disk_quantities(alpha: float) -> tuple[tuple[float, float], float]:
+    h = alpha / 2.0
+    lo = (1.0 - h) / (1.0 + h)
+    hi = (1.0 + h) / (1.0 - h) if h < 1.0 else float("inf")
+    return (lo, hi), float(np.rad2deg(2.0 * np.arctan(h)))
+
+
+def disk_margin(
+    L: Any,
+    *,
+    method: Literal["lmi", "sweep", "both"] = "both",
+    n: int = 4000,
+    solvers: tuple[str, ...] = ("CLARABEL", "SCS"),
+) -> DiskMargin:
+    """Balanced disk margin of a discrete SISO loop ``L`` (negative feedback).
+
+    With ``S = (1 + L)^{-1}`` and ``T = L (1 + L)^{-1}``, Seiler, Packard and Gahinet define
+    the disk margin for skew ``sigma`` as ``alpha_max = 1 / ||S + (sigma - 1)/2||_inf``; for the
+    balanced case ``sigma = 0`` this is ``1 / ||S - 1/2||_inf = 2 / ||S - T||_inf`` (since
+    ``S - T = 2 S - 1``). The loop then tolerates any multiplicative perturbation ``f`` in the
+    disk ``D(alpha, 0)``, i.e. gains in ``[(2 - alpha)/(2 + alpha), (2 + alpha)/(2 - alpha)]``
+    or phases within ``±2 atan(alpha/2)``.
+
+    ``||S - 1/2||_inf`` is computed by :func:`hinf_norm_lmi` and/or :func:`hinf_norm_sweep` on
+    the realisation ``A_S = A - B C/(1 + D)``, ``B_S = B/(1 + D)``, ``C_S = -C/(1 + D)``,
+    ``D_S = 1/(1 + D) - 1/2``.
+
+    Returns
+    -------
+    DiskMargin
+
+    References
+    ----------
+    P. Seiler, A. Packard, P. Gahinet, "An introduction to disk margins", IEEE Control Systems
+    Magazine 40(5), 2020.
+    """
+    if method not in ("lmi", "sweep", "both"):
+        raise ValueError(f"method={method!r} must be 'lmi', 'sweep' or 'both'")
+    check_discrete(L, "L", need_dt=False)
+    if L.ninputs != 1 or L.noutputs != 1:
+        raise ValueError(f"L is {L.noutputs}x{L.ninputs}: disk_margin needs a SISO loop")
+    A, B, C, D = ss_data(L, "L")
+    e = 1.0 + D[0, 0]
+    if abs(e) < 1e-14:
+        raise ValueError("L has D = -1: the feedback loop is not well posed")
+    As, Bs, Cs, Ds = A - B @ C / e, B / e, -C / e, np.array([[1.0 / e - 0.5]])
+    if As.size and spectral_radius(As) >= 1.0:
+        rng, ph = _disk_quantities(0.0)
+        return DiskMargin(0.0, None, None, rng, ph, None, "unstable", None)
+    Ssys = ct.ss(As, Bs, Cs, Ds, L.dt)
+    a_l = a_s = om = None
+    lmi = None
+    if method in ("sweep", "both"):
+        nrm, om = hinf_norm_sweep(Ssys, n)
+        a_s = 1.0 / nrm
+    if method in ("lmi", "both"):
+        lmi = hinf_norm_lmi(Ssys, solvers=solvers)
+        a_l = 1.0 / lmi.value if lmi.value and np.isfinite(lmi.value) else float("nan")
+    if lmi is not None and lmi.status in ("optimal", "optimal_inaccurate"):
+        alpha, status = float(a_l), lmi.status  # type: ignore[arg-type]
+    elif a_s is not None:
+        alpha, status = float(a_s), ("optimal" if lmi is None else lmi.status)
+    else:
+        alpha, status = float("nan"), lmi.status if lmi else "failed"
+    agreement = abs(a_l - a_s) / a_s if (a_l is not None and a_s is not None) else None
+    rng, ph = _disk_quantities(alpha)
+    return DiskMargin(alpha, a_l, a_s, rng, ph, om, status, agreement, lmi)
