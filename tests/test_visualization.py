@@ -1,0 +1,267 @@
+"""Tests of vtc_drake.visualization: the meshcat scene, its recording and the static HTML."""
+
+from __future__ import annotations
+
+import math
+import re
+import shutil
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from vtc_drake.visualization import (
+    ArmScene,
+    animate_live,
+    planar_forward_kinematics,
+    record_html,
+    start_meshcat,
+)
+
+DEVICE_LENGTHS = (0.1356, 0.0877)  # paper, m
+PROXY_LENGTHS = (1.356, 0.877)  # paper, m
+WALLS = [(0, 0.8, +1), (1, 1.0, +1)]
+CHROMIUM = "/usr/bin/chromium"
+
+
+@pytest.fixture(scope="module")
+def meshcat():
+    return start_meshcat()
+
+
+@pytest.fixture
+def scene(meshcat):
+    return ArmScene(
+        meshcat, device_lengths=DEVICE_LENGTHS, proxy_lengths=PROXY_LENGTHS, walls=WALLS
+    )
+
+
+def _synthetic_motion(duration: float = 2.0, rate: float = 1000.0):
+    """Device sweeping into two joint-space walls; the proxy stops at them (2 joints)."""
+    t = np.arange(0.0, duration, 1.0 / rate)
+    q_device = np.stack(
+        [0.5 + 0.5 * np.sin(2 * np.pi * 0.5 * t), 0.8 + 0.4 * np.sin(2 * np.pi * 0.7 * t)], axis=1
+    )
+    walls = np.array([0.8, 1.0])
+    penetration = np.maximum(q_device - walls, 0.0)
+    contact = -5.0 * penetration
+    q_proxy = np.minimum(q_device, walls) + 0.1 * penetration
+    return t, q_device, q_proxy, contact
+
+
+@pytest.fixture(scope="module")
+def recorded_html(tmp_path_factory):
+    meshcat = start_meshcat()
+    scene = ArmScene(
+        meshcat, device_lengths=DEVICE_LENGTHS, proxy_lengths=PROXY_LENGTHS, walls=WALLS
+    )
+    path = tmp_path_factory.mktemp("html") / "sub" / "motion.html"
+    return record_html(scene, *_synthetic_motion(), path, fps=30)
+
+
+# ------------------------------------------------------------------ kinematics
+
+
+@pytest.mark.parametrize(
+    ("q", "tip"),
+    [
+        ((0.0, 0.0), (2.0 + 1.0, 0.0)),
+        ((math.pi / 2, 0.0), (0.0, 3.0)),
+        ((0.0, math.pi / 2), (2.0, 1.0)),
+        ((math.pi / 2, -math.pi / 2), (1.0, 2.0)),
+        ((math.pi, math.pi), (-2.0 + 1.0, 0.0)),
+    ],
+)
+def test_planar_forward_kinematics_matches_reference_tips(q, tip):
+    points, theta = planar_forward_kinematics((2.0, 1.0), q)
+    np.testing.assert_allclose(points[0], (0.0, 0.0))
+    np.testing.assert_allclose(points[-1], tip, atol=1e-12)
+    np.testing.assert_allclose(theta, np.cumsum(q))
+
+
+# ------------------------------------------------------------------ scene
+
+
+def test_start_meshcat_serves_on_localhost_only(meshcat):
+    assert meshcat.web_url().startswith("http://localhost:")
+
+
+def test_scene_tree_contains_device_proxy_walls_and_arrows(scene, meshcat):
+    for arm in ("device", "proxy"):
+        for i in range(2):
+            assert meshcat.HasPath(f"/vtc/{arm}/link{i}")
+            assert meshcat.HasPath(f"/vtc/{arm}/link{i}/body")
+    assert meshcat.HasPath("/vtc/walls/wall0")
+    assert meshcat.HasPath("/vtc/walls/wall1")
+    assert meshcat.HasPath("/vtc/proxy/force0/shaft")
+    assert not meshcat.HasPath("/vtc/device/link2")
+
+
+def test_device_is_drawn_scaled_to_the_proxy_by_default(scene):
+    assert scene.device_scale == pytest.approx(sum(PROXY_LENGTHS) / sum(DEVICE_LENGTHS))
+    assert scene.device_scale == pytest.approx(10.0)
+
+
+def test_prefix_separates_two_scenes_in_one_viewer(meshcat):
+    ArmScene(meshcat, device_lengths=(0.1,), proxy_lengths=(1.0,), prefix="other")
+    assert meshcat.HasPath("/other/device/link0")
+    assert meshcat.HasPath("/other/proxy/link0")
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"q_device": [0.0], "q_proxy": [0.0, 0.0]}, "q_device"),
+        ({"q_device": [0.0, 0.0], "q_proxy": [0.0, np.nan]}, "q_proxy"),
+        ({"q_device": [0.0, 0.0], "q_proxy": [0.0, 0.0], "contact_force": [1.0]}, "contact_force"),
+    ],
+)
+def test_set_pose_rejects_bad_input_naming_the_argument(scene, kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        scene.set_pose(**kwargs)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"device_lengths": (0.1, 0.1), "proxy_lengths": (1.0,)}, "proxy_lengths"),
+        ({"device_lengths": (0.1, -0.1), "proxy_lengths": (1.0, 1.0)}, "device_lengths"),
+        ({"device_lengths": (0.1,), "proxy_lengths": (1.0,), "walls": [(1, 0.0, 1)]}, "walls"),
+        ({"device_lengths": (0.1,), "proxy_lengths": (1.0,), "walls": [(0, 0.0, 0)]}, "side"),
+        ({"device_lengths": (0.1,), "proxy_lengths": (1.0,), "device_scale": 0.0}, "device_scale"),
+    ],
+)
+def test_scene_rejects_bad_configuration_naming_the_argument(meshcat, kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        ArmScene(meshcat, **kwargs)
+
+
+def test_record_rejects_log_of_mismatched_shape(scene, tmp_path):
+    t, qd, qp, f = _synthetic_motion(0.1)
+    with pytest.raises(ValueError, match="q_proxy"):
+        record_html(scene, t, qd, qp[:-1], f, tmp_path / "x.html")
+    with pytest.raises(ValueError, match="t must be strictly increasing"):
+        record_html(scene, t[::-1], qd, qp, f, tmp_path / "x.html")
+    assert list(tmp_path.iterdir()) == []
+
+
+# ------------------------------------------------------------------ recording
+
+
+def test_recording_a_short_motion_writes_self_contained_html(recorded_html):
+    path = Path(recorded_html)
+    assert path.name == "motion.html"
+    html = path.read_text(encoding="utf-8")
+    assert html.lstrip().lower().startswith("<!doctype html") or "<html" in html[:500].lower()
+    assert "MeshCat.Viewer" in html
+    assert re.search(r"<script[^>]*\bsrc=", html) is None  # self-contained: no external scripts
+    assert re.search(r"<link[^>]*\bhref=", html) is None
+    assert 500_000 < path.stat().st_size < 10_000_000
+    assert [p.name for p in path.parent.iterdir()] == ["motion.html"]  # no temp file left
+
+
+def test_recording_without_contact_forces_is_allowed(scene, tmp_path):
+    t, qd, qp, _f = _synthetic_motion(0.5)
+    path = record_html(scene, t, qd, qp, None, tmp_path / "free.html", fps=10)
+    assert path.stat().st_size > 500_000
+
+
+# ------------------------------------------------------------------ browser
+
+
+_FIND_NODE_JS = """
+(path) => {
+  // viewer.scene_tree.find() creates missing nodes, so walk the children maps instead.
+  let node = viewer.scene_tree;
+  for (const name of path) {
+    if (!node.children || !(name in node.children)) return null;
+    node = node.children[name];
+  }
+  return node;
+}
+"""
+
+
+@pytest.mark.slow
+def test_static_html_shows_device_and_proxy_in_headless_chromium(recorded_html):
+    sync_api = pytest.importorskip("playwright.sync_api", reason="playwright is not installed")
+    executable = CHROMIUM if Path(CHROMIUM).exists() else shutil.which("chromium")
+    if executable is None:
+        pytest.skip(f"Chromium not found at {CHROMIUM} (apt-get install -y chromium)")
+    with sync_api.sync_playwright() as pw:
+        browser = pw.chromium.launch(
+            executable_path=executable,
+            headless=True,
+            args=[
+                "--no-sandbox",
+                "--disable-gpu",
+                "--disable-background-networking",
+                "--disable-component-update",
+            ],
+        )
+        try:
+            page = browser.new_page(viewport={"width": 1000, "height": 700})
+            errors: list[str] = []
+            page.on("pageerror", lambda exc: errors.append(str(exc)))
+            page.goto(Path(recorded_html).resolve().as_uri())
+            # The page's `var viewer = new MeshCat.Viewer(...)` is a global; the scene commands
+            # are decoded asynchronously (fetch of a data: URL), so wait for the recording.
+            page.wait_for_function(
+                "() => window.viewer && viewer.animator && viewer.animator.actions.length > 0",
+                timeout=30_000,
+            )
+            result = page.evaluate(
+                """(findSrc) => {
+                  const find = eval(findSrc);
+                  const meshes = (node) => {
+                    let n = 0;
+                    if (node) node.object.traverse((o) => { if (o.isMesh) n += 1; });
+                    return n;
+                  };
+                  const worldX = (path) => {
+                    const node = find(path);
+                    node.object.updateMatrixWorld(true);
+                    return node.object.matrixWorld.elements.slice(12, 15);
+                  };
+                  viewer.animator.pause();
+                  viewer.animator.seek(0.0);
+                  const tip0 = worldX(["vtc", "device", "link1"]);
+                  const arrowAt0 = find(["vtc", "proxy", "force0"]).object.visible;
+                  viewer.animator.seek(0.5);  // deepest contact with the joint-0 wall
+                  const tip1 = worldX(["vtc", "device", "link1"]);
+                  const arrowAt05 = find(["vtc", "proxy", "force0"]).object.visible;
+                  return {
+                    top: Object.keys(find(["vtc"]).children),
+                    deviceMeshes: meshes(find(["vtc", "device"])),
+                    proxyMeshes: meshes(find(["vtc", "proxy"])),
+                    proxyByName: viewer.scene.getObjectByName("proxy") !== undefined,
+                    deviceByName: viewer.scene.getObjectByName("device") !== undefined,
+                    duration: viewer.animator.duration,
+                    moved: Math.hypot(tip1[0] - tip0[0], tip1[1] - tip0[1], tip1[2] - tip0[2]),
+                    arrowAt0, arrowAt05,
+                  };
+                }""",
+                _FIND_NODE_JS,
+            )
+            page.wait_for_timeout(300)
+            page.screenshot(path="/tmp/meshcat_shot.png")
+        finally:
+            browser.close()
+    assert errors == []
+    assert {"device", "proxy", "walls", "base"} <= set(result["top"])
+    assert result["deviceByName"] and result["proxyByName"]
+    # two links x (box + joint cylinder) for the device; the proxy adds two arrows (shaft + head)
+    assert result["deviceMeshes"] == 4
+    assert result["proxyMeshes"] == 8
+    assert result["duration"] == pytest.approx(2.0, abs=0.1)
+    assert result["moved"] > 0.05  # the recorded animation moves the arms
+    assert result["arrowAt0"] is False and result["arrowAt05"] is True
+
+
+def test_live_animation_follows_the_requested_realtime_rate(scene):
+    t, qd, qp, f = _synthetic_motion(0.5)
+    start = time.perf_counter()
+    animate_live(scene, t, qd, qp, f, realtime_rate=2.0)
+    elapsed = time.perf_counter() - start
+    assert 0.2 < elapsed < 2.0  # 0.5 s of log at twice real time

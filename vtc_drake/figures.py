@@ -1,0 +1,745 @@
+"""Publication figures (SVG and PNG) through Vega-Altair and vl-convert, without a browser.
+
+The figures of the paper (Kim & Lee, WHC 2013, figs. 3-7) are time series of joint angles,
+coordination errors and torques, scatter plots such as "coordination error vs. contact torque"
+(slope 1/K_vc for virtual coupling) and maps such as the Z-width of a coupling. This module builds
+them as `altair.Chart` objects and writes them with `save_figure`, which renders offline with
+``vl_convert`` and writes every file atomically.
+
+Long series are decimated before plotting with a min/max-preserving rule
+(`decimate_minmax`), so an 8 s log sampled at 1 kHz renders quickly and gives a small SVG without
+hiding peaks.
+
+Rendering needs no browser and no plotting library beyond Altair and vl-convert.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import tempfile
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import altair as alt
+import numpy as np
+import vl_convert
+
+__all__ = [
+    "DEFAULT_MAX_POINTS",
+    "FIGURE_WIDTH",
+    "PALETTE",
+    "Panel",
+    "RefLine",
+    "Series",
+    "decimate_minmax",
+    "heatmap_figure",
+    "save_figure",
+    "scatter_figure",
+    "time_series_figure",
+]
+
+#: Series longer than this are decimated (min/max preserving) before plotting.
+DEFAULT_MAX_POINTS = 4000
+
+#: Width in px of one plot area; with the legend the whole figure is about 640 px wide.
+FIGURE_WIDTH = 470
+
+#: Colour-blind friendly categorical palette (Okabe-Ito), assigned to series names in order
+#: of first appearance so that a name keeps its colour across the panels of one figure.
+PALETTE = (
+    "#0072B2",  # blue
+    "#D55E00",  # vermillion
+    "#009E73",  # bluish green
+    "#CC79A7",  # reddish purple
+    "#E69F00",  # orange
+    "#56B4E9",  # sky blue
+    "#000000",  # black
+    "#F0E442",  # yellow
+)
+
+_DASH = [6, 3]
+_SOLID = [1, 0]
+_FONT = "Liberation Sans, Arial, Helvetica, sans-serif"
+_SUPPORTED_FORMATS = ("svg", "png")
+
+
+# --------------------------------------------------------------------------------------------
+# Data containers
+# --------------------------------------------------------------------------------------------
+
+
+def _as_finite_1d(value, name: str) -> np.ndarray:
+    arr = np.asarray(value, dtype=float)
+    if arr.ndim != 1:
+        raise ValueError(f"{name} must be 1-D, got shape {arr.shape}")
+    if arr.size == 0:
+        raise ValueError(f"{name} must not be empty")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} must be finite (found NaN or inf)")
+    return arr
+
+
+@dataclass(frozen=True)
+class Series:
+    """One named curve.
+
+    Parameters
+    ----------
+    name : str
+        Legend entry. Series with the same name get the same colour in every panel of a figure.
+    t : numpy.ndarray
+        Abscissa, 1-D and finite: time for `time_series_figure`, x for `scatter_figure`.
+    y : numpy.ndarray
+        Ordinate, same shape as `t`, finite.
+    dash : bool, optional
+        Draw the line dashed (e.g. a reference or a desired trajectory). Default False.
+    """
+
+    name: str
+    t: np.ndarray
+    y: np.ndarray
+    dash: bool = False
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.name, str) or not self.name:
+            raise ValueError(f"Series name={self.name!r} must be a non-empty string")
+        t = _as_finite_1d(self.t, f"Series {self.name!r}: t")
+        y = _as_finite_1d(self.y, f"Series {self.name!r}: y")
+        if t.shape != y.shape:
+            raise ValueError(
+                f"Series {self.name!r}: t and y must have the same shape, got {t.shape} and {y.shape}"
+            )
+        object.__setattr__(self, "t", t)
+        object.__setattr__(self, "y", y)
+        object.__setattr__(self, "dash", bool(self.dash))
+
+
+@dataclass(frozen=True)
+class Panel:
+    """One panel of a stacked time-series figure.
+
+    Parameters
+    ----------
+    y_title : str
+        Axis title with unit, e.g. ``"angle, joint 1 [rad]"``.
+    series : list of Series
+        Curves drawn in this panel (at least one, names unique within the panel).
+    """
+
+    y_title: str
+    series: list[Series] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.y_title, str) or not self.y_title:
+            raise ValueError(f"Panel y_title={self.y_title!r} must be a non-empty string")
+        series = list(self.series)
+        if not series:
+            raise ValueError(f"Panel {self.y_title!r}: series must not be empty")
+        for s in series:
+            if not isinstance(s, Series):
+                raise TypeError(f"Panel {self.y_title!r}: series items must be Series, got {s!r}")
+        names = [s.name for s in series]
+        if len(set(names)) != len(names):
+            raise ValueError(f"Panel {self.y_title!r}: series names must be unique, got {names}")
+        object.__setattr__(self, "series", series)
+
+
+@dataclass(frozen=True)
+class RefLine:
+    """A straight reference line ``y = slope * x + intercept`` across a scatter plot's x range.
+
+    Parameters
+    ----------
+    name : str
+        Legend entry, e.g. ``"1/K_vc"``.
+    slope : float
+        Slope in y units per x unit.
+    intercept : float, optional
+        Value at x = 0. Default 0.
+    dash : bool, optional
+        Dashed line (the default, as for a prediction).
+    """
+
+    name: str
+    slope: float
+    intercept: float = 0.0
+    dash: bool = True
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.name, str) or not self.name:
+            raise ValueError(f"RefLine name={self.name!r} must be a non-empty string")
+        for attr in ("slope", "intercept"):
+            v = float(getattr(self, attr))
+            if not math.isfinite(v):
+                raise ValueError(f"RefLine {self.name!r}: {attr}={v!r} must be finite")
+            object.__setattr__(self, attr, v)
+
+
+# --------------------------------------------------------------------------------------------
+# Decimation
+# --------------------------------------------------------------------------------------------
+
+
+def decimate_minmax(
+    t: np.ndarray, y: np.ndarray, max_points: int = DEFAULT_MAX_POINTS
+) -> tuple[np.ndarray, np.ndarray]:
+    """Reduce a long series to at most about `max_points` samples, keeping its extremes.
+
+    The samples are split into ``max_points // 4`` consecutive buckets; from each bucket the
+    first, minimum, maximum and last samples are kept in their original order (the "M4" rule of
+    Jugel et al., VLDB 2014). The line drawn through them is visually the same as the full
+    line at plotting resolution, and the global minimum and maximum are always kept.
+
+    Parameters
+    ----------
+    t, y : numpy.ndarray
+        1-D arrays of the same shape.
+    max_points : int, optional
+        Target number of samples (at least 8). Series with at most this many samples are
+        returned unchanged.
+
+    Returns
+    -------
+    t_out, y_out : numpy.ndarray
+        Decimated copies (or the inputs themselves if no decimation was needed).
+    """
+    t = np.asarray(t, dtype=float)
+    y = np.asarray(y, dtype=float)
+    if t.ndim != 1 or t.shape != y.shape:
+        raise ValueError(f"t and y must be 1-D of the same shape, got {t.shape} and {y.shape}")
+    if int(max_points) < 8:
+        raise ValueError(f"max_points={max_points!r} must be at least 8")
+    n = t.size
+    if n <= max_points:
+        return t, y
+    n_buckets = int(max_points) // 4
+    edges = np.linspace(0, n, n_buckets + 1).astype(int)
+    starts, stops = edges[:-1], edges[1:]
+    keep = np.zeros(n, dtype=bool)
+    keep[starts] = True
+    keep[stops - 1] = True
+    # argmin/argmax per bucket via reduceat on values, then locate them.
+    mins = np.minimum.reduceat(y, starts)
+    maxs = np.maximum.reduceat(y, starts)
+    bucket_of = np.repeat(np.arange(n_buckets), stops - starts)
+    is_min = y == mins[bucket_of]
+    is_max = y == maxs[bucket_of]
+    # first occurrence of min and max in each bucket
+    for mask in (is_min, is_max):
+        idx = np.flatnonzero(mask)
+        first = idx[np.unique(bucket_of[idx], return_index=True)[1]]
+        keep[first] = True
+    return t[keep], y[keep]
+
+
+# --------------------------------------------------------------------------------------------
+# Chart building helpers
+# --------------------------------------------------------------------------------------------
+
+
+def _colour_map(names: Sequence[str]) -> dict[str, str]:
+    out: dict[str, str] = {}
+    for name in names:
+        if name not in out:
+            out[name] = PALETTE[len(out) % len(PALETTE)]
+    return out
+
+
+def _inline_csv(columns: dict[str, np.ndarray], labels: np.ndarray | None = None) -> alt.InlineData:
+    """Inline data as one CSV string.
+
+    Altair validates list-of-dict data row by row with jsonschema (about 1 s for 24 000 rows);
+    a single CSV string validates instantly and is parsed by Vega inside vl-convert.
+    """
+    names = list(columns)
+    cols = [np.char.mod("%.9g", np.asarray(columns[n], dtype=float)) for n in names]
+    if labels is not None:
+        names.append("series")
+        cols.append(np.asarray(labels, dtype=str))
+    body = "\n".join(",".join(row) for row in zip(*cols))
+    parse = {n: "number" for n in names if n != "series"}
+    return alt.InlineData(
+        values=",".join(names) + "\n" + body + "\n", format=alt.DataFormat(type="csv", parse=parse)
+    )
+
+
+def _check_csv_name(name: str) -> None:
+    if any(c in name for c in ',"\n\r'):
+        raise ValueError(f"Series name={name!r} must not contain commas, quotes or newlines")
+
+
+def _records(series: Sequence[Series], max_points: int, decimate: bool = True) -> alt.InlineData:
+    xs, ys, labels = [], [], []
+    for s in series:
+        _check_csv_name(s.name)
+        t, y = decimate_minmax(s.t, s.y, max_points) if decimate else (s.t, s.y)
+        xs.append(t)
+        ys.append(y)
+        labels.append(np.full(t.size, s.name, dtype=object))
+    return _inline_csv({"x": np.concatenate(xs), "y": np.concatenate(ys)}, np.concatenate(labels))
+
+
+def _series_encodings(series: Sequence[Series], colours: dict[str, str], legend_title: str):
+    names = [s.name for s in series]
+    color = alt.Color(
+        "series:N",
+        scale=alt.Scale(domain=names, range=[colours[n] for n in names]),
+        legend=alt.Legend(title=legend_title or None, symbolType="stroke", symbolStrokeWidth=2.5),
+        sort=names,
+    )
+    dash = alt.StrokeDash(
+        "series:N",
+        scale=alt.Scale(domain=names, range=[_DASH if s.dash else _SOLID for s in series]),
+        legend=alt.Legend(title=legend_title or None),
+        sort=names,
+    )
+    return color, dash
+
+
+def _finish(chart, title: str):
+    return (
+        chart.properties(title=alt.TitleParams(text=title, fontSize=15, anchor="start"))
+        .configure(background="white", font=_FONT, padding=8)
+        .configure_axis(
+            labelFontSize=12,
+            titleFontSize=13,
+            titleFontWeight="normal",
+            grid=True,
+            gridColor="#e6e6e6",
+            domainColor="#444444",
+            tickColor="#444444",
+        )
+        .configure_legend(labelFontSize=12, titleFontSize=12, labelLimit=200, orient="right")
+        .configure_view(stroke="#888888")
+    )
+
+
+def _extent(values: Sequence[np.ndarray]) -> tuple[float, float]:
+    lo = min(float(np.min(v)) for v in values)
+    hi = max(float(np.max(v)) for v in values)
+    if hi == lo:
+        hi, lo = hi + 0.5, lo - 0.5
+    return lo, hi
+
+
+def _check_title(value, name: str) -> str:
+    if not isinstance(value, str) or not value:
+        raise ValueError(f"{name}={value!r} must be a non-empty string")
+    return value
+
+
+# --------------------------------------------------------------------------------------------
+# Figures
+# --------------------------------------------------------------------------------------------
+
+
+def time_series_figure(
+    panels: Sequence[Panel],
+    *,
+    title: str,
+    time_unit: str = "s",
+    panel_height: int = 150,
+    max_points: int = DEFAULT_MAX_POINTS,
+) -> alt.VConcatChart:
+    """Panels of time series stacked vertically over a shared time axis.
+
+    Parameters
+    ----------
+    panels : sequence of Panel
+        Top to bottom. Each panel has its own y axis and its own legend listing its series; a
+        series name has the same colour in every panel.
+    title : str
+        Figure title.
+    time_unit : str, optional
+        Unit shown in the x axis title ``"time [<unit>]"``. Default ``"s"``.
+    panel_height : int, optional
+        Height in px of each panel's plot area. Default 150.
+    max_points : int, optional
+        Decimation threshold per series (see `decimate_minmax`).
+
+    Returns
+    -------
+    altair.VConcatChart
+        Render it with `save_figure`.
+    """
+    panels = list(panels)
+    if not panels:
+        raise ValueError("panels must not be empty")
+    for p in panels:
+        if not isinstance(p, Panel):
+            raise TypeError(f"panels items must be Panel, got {p!r}")
+    _check_title(title, "title")
+    _check_title(time_unit, "time_unit")
+    all_series = [s for p in panels for s in p.series]
+    colours = _colour_map([s.name for s in all_series])
+    t_lo, t_hi = _extent([s.t for s in all_series])
+
+    charts = []
+    for k, panel in enumerate(panels):
+        last = k == len(panels) - 1
+        color, dash = _series_encodings(panel.series, colours, "")
+        chart = (
+            alt.Chart(_records(panel.series, max_points))
+            .mark_line(strokeWidth=1.5, clip=True)
+            .encode(
+                x=alt.X(
+                    "x:Q",
+                    title=f"time [{time_unit}]" if last else None,
+                    scale=alt.Scale(domain=[t_lo, t_hi], nice=True, zero=False),
+                    axis=alt.Axis(labelFlush=False),
+                ),
+                y=alt.Y("y:Q", title=panel.y_title, scale=alt.Scale(zero=False)),
+                color=color,
+                strokeDash=dash,
+                order=alt.Order("x:Q"),
+            )
+            .properties(width=FIGURE_WIDTH, height=int(panel_height))
+        )
+        charts.append(chart)
+    combined = alt.vconcat(*charts, spacing=12).resolve_scale(
+        color="independent", strokeDash="independent", y="independent"
+    )
+    return _finish(combined, title)
+
+
+def scatter_figure(
+    series: Sequence[Series],
+    *,
+    x_title: str,
+    y_title: str,
+    title: str,
+    lines: Sequence[Series | RefLine] | None = None,
+    mark: str = "point",
+    height: int = 360,
+    max_points: int = DEFAULT_MAX_POINTS,
+) -> alt.LayerChart:
+    """Scatter plot of y against x (x in ``Series.t``), with optional reference lines.
+
+    Parameters
+    ----------
+    series : sequence of Series
+        Data sets; x is taken from ``Series.t`` and y from ``Series.y``.
+    x_title, y_title : str
+        Axis titles with units, e.g. ``"contact torque [N m]"``, ``"coordination error [rad]"``.
+    title : str
+        Figure title.
+    lines : sequence of Series or RefLine, optional
+        Reference curves drawn as thin lines over the data: a `RefLine` spans the data's x range
+        (e.g. ``RefLine("VC prediction 1/K_vc", slope=1 / K_vc)``), a `Series` is drawn as given.
+        Dashed when their ``dash`` is true.
+    mark : {"point", "line"}, optional
+        Small filled markers (default) or thin lines through the data in order of x.
+    height : int, optional
+        Plot area height in px.
+    max_points : int, optional
+        Decimation threshold for ``mark="line"`` series (markers are never decimated).
+
+    Returns
+    -------
+    altair.LayerChart
+    """
+    series = list(series)
+    if not series:
+        raise ValueError("series must not be empty")
+    for s in series:
+        if not isinstance(s, Series):
+            raise TypeError(f"series items must be Series, got {s!r}")
+    if mark not in ("point", "line"):
+        raise ValueError(f"mark={mark!r} must be 'point' or 'line'")
+    _check_title(x_title, "x_title")
+    _check_title(y_title, "y_title")
+    _check_title(title, "title")
+    lines = list(lines or [])
+    for ln in lines:
+        if not isinstance(ln, (Series, RefLine)):
+            raise TypeError(f"lines items must be Series or RefLine, got {ln!r}")
+    x_lo, x_hi = _extent([s.t for s in series])
+    line_series = [
+        Series(
+            ln.name,
+            np.array([x_lo, x_hi]),
+            ln.slope * np.array([x_lo, x_hi]) + ln.intercept,
+            dash=ln.dash,
+        )
+        if isinstance(ln, RefLine)
+        else ln
+        for ln in lines
+    ]
+    everything = series + line_series
+    names = [s.name for s in everything]
+    if len(set(names)) != len(names):
+        raise ValueError(f"series and lines names must be unique, got {names}")
+    colours = _colour_map(names)
+    color, dash = _series_encodings(everything, colours, "")
+    x = alt.X("x:Q", title=x_title, scale=alt.Scale(zero=False))
+    y = alt.Y("y:Q", title=y_title, scale=alt.Scale(zero=False))
+
+    if mark == "point":
+        base = (
+            alt.Chart(_records(series, max_points, decimate=False))
+            .mark_circle(size=18, opacity=0.75)
+            .encode(x=x, y=y, color=color)
+        )
+    else:
+        base = (
+            alt.Chart(_records(series, max_points))
+            .mark_line(strokeWidth=1.2)
+            .encode(x=x, y=y, color=color, strokeDash=dash, order=alt.Order("x:Q"))
+        )
+    layers = [base]
+    if line_series:
+        layers.append(
+            alt.Chart(_records(line_series, max_points))
+            .mark_line(strokeWidth=1.5, clip=True)
+            .encode(x=x, y=y, color=color, strokeDash=dash, order=alt.Order("x:Q"))
+        )
+    chart = alt.layer(*layers).properties(width=FIGURE_WIDTH, height=int(height))
+    return _finish(chart, title)
+
+
+def _cell_edges(centres: np.ndarray, log: bool) -> np.ndarray:
+    c = np.log(centres) if log else centres
+    if c.size == 1:
+        edges = np.array([c[0] - 0.5, c[0] + 0.5])
+    else:
+        mid = 0.5 * (c[1:] + c[:-1])
+        edges = np.concatenate([[c[0] - (mid[0] - c[0])], mid, [c[-1] + (c[-1] - mid[-1])]])
+    return np.exp(edges) if log else edges
+
+
+def heatmap_figure(
+    x: np.ndarray,
+    y: np.ndarray,
+    z: np.ndarray,
+    *,
+    x_title: str,
+    y_title: str,
+    title: str,
+    overlay_lines: Sequence[Series] | None = None,
+    z_title: str = "",
+    bool_labels: tuple[str, str] = ("no", "yes"),
+    x_scale: str = "linear",
+    y_scale: str = "linear",
+    height: int = 360,
+) -> alt.LayerChart:
+    """A map of z over a rectangular (x, y) grid, with optional curves drawn over it.
+
+    Made for Z-width maps (e.g. passive / not passive over damping B and stiffness K) with the
+    closed-form boundary (e.g. ``B = K T / 2 + b``) overlaid.
+
+    Parameters
+    ----------
+    x : numpy.ndarray
+        Grid coordinates along the horizontal axis, shape ``(nx,)``, strictly increasing.
+    y : numpy.ndarray
+        Grid coordinates along the vertical axis, shape ``(ny,)``, strictly increasing.
+    z : numpy.ndarray
+        Values, shape ``(ny, nx)``: ``z[i, j]`` is the value at ``(x[j], y[i])``. A boolean array
+        is drawn with two colours (legend labels from `bool_labels`), a float array with a
+        sequential colour scale.
+    x_title, y_title : str
+        Axis titles with units.
+    title : str
+        Figure title.
+    overlay_lines : sequence of Series, optional
+        Curves (x in ``Series.t``) drawn over the map, e.g. the analytical boundary.
+    z_title : str, optional
+        Legend title for z.
+    bool_labels : tuple of str, optional
+        Legend labels for False and True of a boolean `z`.
+    x_scale, y_scale : {"linear", "log"}, optional
+        Axis scale types. Log axes need positive coordinates.
+    height : int, optional
+        Plot area height in px.
+
+    Returns
+    -------
+    altair.LayerChart
+    """
+    x = _as_finite_1d(x, "x")
+    y = _as_finite_1d(y, "y")
+    z_arr = np.asarray(z)
+    if z_arr.shape != (y.size, x.size):
+        raise ValueError(
+            f"z must have shape (len(y), len(x)) = {(y.size, x.size)}, got {z_arr.shape}"
+        )
+    is_bool = z_arr.dtype == bool
+    if not is_bool:
+        z_arr = np.asarray(z_arr, dtype=float)
+        if not np.all(np.isfinite(z_arr)):
+            raise ValueError("z must be finite (found NaN or inf)")
+    for name, arr in (("x", x), ("y", y)):
+        if arr.size > 1 and not np.all(np.diff(arr) > 0):
+            raise ValueError(f"{name} must be strictly increasing")
+    for name, kind, arr in (("x_scale", x_scale, x), ("y_scale", y_scale, y)):
+        if kind not in ("linear", "log"):
+            raise ValueError(f"{name}={kind!r} must be 'linear' or 'log'")
+        if kind == "log" and np.any(arr <= 0):
+            raise ValueError(f"{name}='log' needs positive {name[0]} coordinates")
+    _check_title(x_title, "x_title")
+    _check_title(y_title, "y_title")
+    _check_title(title, "title")
+    if len(bool_labels) != 2:
+        raise ValueError(f"bool_labels={bool_labels!r} must have two entries")
+    overlay = list(overlay_lines or [])
+    for s in overlay:
+        if not isinstance(s, Series):
+            raise TypeError(f"overlay_lines items must be Series, got {s!r}")
+
+    xe = _cell_edges(x, x_scale == "log")
+    ye = _cell_edges(y, y_scale == "log")
+    jj, ii = np.meshgrid(np.arange(x.size), np.arange(y.size))
+    jj, ii = jj.ravel(), ii.ravel()
+    columns = {"x0": xe[jj], "x1": xe[jj + 1], "y0": ye[ii], "y1": ye[ii + 1]}
+    if is_bool:
+        for lab in bool_labels:
+            _check_csv_name(str(lab))
+        cells_data = _inline_csv(
+            columns, np.where(z_arr.ravel(), str(bool_labels[1]), str(bool_labels[0]))
+        )
+    else:
+        cells_data = _inline_csv({**columns, "z": z_arr.ravel()})
+    xs = alt.Scale(type=x_scale, domain=[float(xe[0]), float(xe[-1])], nice=False, zero=False)
+    ys = alt.Scale(type=y_scale, domain=[float(ye[0]), float(ye[-1])], nice=False, zero=False)
+    if is_bool:
+        z_field = "series:N"  # the boolean labels (column "series" of the inline CSV)
+        z_scale = alt.Scale(domain=list(bool_labels), range=["#f4c7b8", "#b9dcc9"])
+        zc = alt.Color(
+            z_field, title=z_title or None, scale=z_scale, legend=alt.Legend(symbolType="square")
+        )
+    else:
+        z_field = "z:Q"
+        z_scale = alt.Scale(scheme="viridis")
+        zc = alt.Color(z_field, title=z_title or None, scale=z_scale)
+    # The cells are stroked in their own fill colour: without it, anti-aliasing leaves white
+    # seams between neighbouring rectangles.
+    zs = alt.Stroke(z_field, scale=z_scale, legend=None)
+    cells = (
+        alt.Chart(cells_data)
+        .mark_rect(strokeWidth=0.6)
+        .encode(
+            stroke=zs,
+            x=alt.X("x0:Q", title=x_title, scale=xs),
+            x2="x1:Q",
+            y=alt.Y("y0:Q", title=y_title, scale=ys),
+            y2="y1:Q",
+            color=zc,
+        )
+    )
+    layers = [cells]
+    if overlay:
+        colours = {
+            s.name: ["#000000", "#0072B2", "#D55E00", "#CC79A7"][k % 4]
+            for k, s in enumerate(overlay)
+        }
+        names = [s.name for s in overlay]
+        stroke = alt.Stroke(
+            "series:N",
+            title=None,
+            scale=alt.Scale(domain=names, range=[colours[n] for n in names]),
+            legend=alt.Legend(symbolType="stroke"),
+        )
+        dash = alt.StrokeDash(
+            "series:N",
+            title=None,
+            scale=alt.Scale(domain=names, range=[_DASH if s.dash else _SOLID for s in overlay]),
+        )
+        layers.append(
+            alt.Chart(_records(overlay, DEFAULT_MAX_POINTS))
+            .mark_line(strokeWidth=2, clip=True)
+            .encode(
+                x=alt.X("x:Q", scale=xs),
+                y=alt.Y("y:Q", scale=ys),
+                stroke=stroke,
+                strokeDash=dash,
+                order=alt.Order("x:Q"),
+            )
+        )
+    chart = (
+        alt.layer(*layers)
+        .resolve_scale(color="independent", stroke="independent", strokeDash="independent")
+        .properties(width=FIGURE_WIDTH, height=int(height))
+    )
+    return _finish(chart, title)
+
+
+# --------------------------------------------------------------------------------------------
+# Saving
+# --------------------------------------------------------------------------------------------
+
+
+def _render(spec: dict, fmt: str, scale: float) -> bytes:
+    if fmt == "svg":
+        return vl_convert.vegalite_to_svg(spec).encode("utf-8")
+    return bytes(vl_convert.vegalite_to_png(spec, scale=scale))
+
+
+def _write_atomic(path: Path, data: bytes) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
+
+
+def save_figure(
+    chart: alt.TopLevelMixin,
+    path_without_suffix: str | os.PathLike,
+    *,
+    formats: Sequence[str] = ("svg", "png"),
+    scale: float = 2,
+) -> list[Path]:
+    """Render a chart offline with vl-convert and write it in each format, atomically.
+
+    All formats are rendered in memory first; only when every conversion succeeded is each file
+    written to a temporary file in the target directory and renamed over the target
+    (``os.replace``). A failing conversion therefore leaves neither a temporary nor a partial
+    file, and leaves existing files untouched.
+
+    Parameters
+    ----------
+    chart : altair chart
+        E.g. from `time_series_figure`.
+    path_without_suffix : str or os.PathLike
+        Target path without extension; ``.svg`` / ``.png`` are appended (a trailing ``.svg`` or
+        ``.png`` is stripped first). Parent directories are created.
+    formats : sequence of {"svg", "png"}, optional
+        Formats to write. Default both.
+    scale : float, optional
+        Pixel scale of the PNG (2 gives a ~1300 px wide image for a 640 px figure).
+
+    Returns
+    -------
+    list of pathlib.Path
+        The written files, in the order of `formats`.
+    """
+    formats = [str(f).lower().lstrip(".") for f in formats]
+    if not formats:
+        raise ValueError("formats must not be empty")
+    for f in formats:
+        if f not in _SUPPORTED_FORMATS:
+            raise ValueError(f"formats entry {f!r} must be one of {_SUPPORTED_FORMATS}")
+    scale = float(scale)
+    if not (math.isfinite(scale) and scale > 0):
+        raise ValueError(f"scale={scale!r} must be a positive number")
+    base = Path(path_without_suffix)
+    if base.suffix.lower() in (".svg", ".png"):
+        base = base.with_suffix("")
+    if not base.name:
+        raise ValueError(f"path_without_suffix={str(path_without_suffix)!r} must name a file")
+    spec = chart.to_dict()
+    rendered = [(base.with_name(f"{base.name}.{f}"), _render(spec, f, scale)) for f in formats]
+    base.parent.mkdir(parents=True, exist_ok=True)
+    for path, data in rendered:
+        _write_atomic(path, data)
+    return [p for p, _ in rendered]

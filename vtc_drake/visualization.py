@@ -1,0 +1,578 @@
+"""Meshcat scene of the haptic device and the virtual proxy as two planar serial arms.
+
+The scene is drawn with `pydrake.geometry.Meshcat` directly (no MultibodyPlant): both arms lie
+in the horizontal plane (Drake's world x-y plane, z up) with their bases at the origin. The
+forward kinematics is the planar serial chain
+
+    θ_i = Σ_{j≤i} q_j,        p_{i+1} = p_i + l_i (cos θ_i, sin θ_i),    p_0 = 0,
+
+computed here from the link lengths (`planar_forward_kinematics`).
+
+The virtual proxy is usually much larger than the device (the paper's device has links
+(0.1356, 0.0877) m, its proxy (1.356, 0.877) m). The device is therefore drawn **scaled up** by
+``device_scale`` (by default the ratio of the total link lengths, 10 for the paper), so that the
+two arms overlap when the joint angles agree and the coordination error q_device - q_proxy shows
+as the visible gap between them. Only the drawing is scaled: joint angles are shown as they are.
+
+Colours: device blue and opaque, proxy orange and semi-transparent, joint-space walls grey with a
+light red wedge on their "inside" (penetrated) side, contact torques as red arrows on the proxy.
+
+Scene paths (``prefix`` defaults to ``"vtc"``)::
+
+    /vtc                       root, lifted slightly above the grid
+    /vtc/base                  the common base
+    /vtc/device/link{i}        device link i frame (at joint i, x along the link), with
+    /vtc/device/link{i}/body   its box and
+    /vtc/device/link{i}/joint  its joint cylinder
+    /vtc/proxy/link{i}...      the same for the proxy, plus
+    /vtc/proxy/force{i}        arrow of the contact torque on proxy joint i (hidden when zero)
+    /vtc/walls/wall{k}         wall k of the ``walls`` argument
+
+Typical use::
+
+    meshcat = start_meshcat()
+    scene = ArmScene(meshcat, device_lengths=(0.1356, 0.0877), proxy_lengths=(1.356, 0.877),
+                     walls=[(0, 0.3, +1)])
+    record_html(scene, t, q_device, q_proxy, tau_contact, "out/contact.html")
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import tempfile
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+from pydrake.geometry import Box, Cylinder, Meshcat, MeshcatCone, MeshcatParams, Rgba
+from pydrake.math import RigidTransform, RotationMatrix
+
+__all__ = [
+    "DEVICE_RGBA",
+    "FORCE_RGBA",
+    "PROXY_RGBA",
+    "ArmScene",
+    "animate_live",
+    "planar_forward_kinematics",
+    "record_html",
+    "start_meshcat",
+]
+
+#: Device arm colour (opaque blue).
+DEVICE_RGBA = Rgba(0.10, 0.38, 0.80, 1.0)
+#: Proxy arm colour (semi-transparent orange).
+PROXY_RGBA = Rgba(1.00, 0.55, 0.10, 0.45)
+#: Contact-torque arrow colour (red).
+FORCE_RGBA = Rgba(0.85, 0.10, 0.10, 1.0)
+_WALL_RGBA = Rgba(0.25, 0.25, 0.25, 1.0)
+_WALL_INSIDE_RGBA = Rgba(0.90, 0.20, 0.20, 0.22)
+_JOINT_RGBA = Rgba(0.15, 0.15, 0.15, 1.0)
+
+_FORCE_EPS = 1e-9  # |torque| at or below this hides the arrow
+
+
+def start_meshcat(port: int | None = None) -> Meshcat:
+    """Start a Meshcat server that listens on localhost only.
+
+    The server binds to ``localhost`` (not to all interfaces, which is Drake's default
+    ``host="*"``), so the viewer is reachable only from this machine, and the URL it prints and
+    returns from ``web_url()`` is ``http://localhost:<port>``. To view it from another machine,
+    forward the port (e.g. ``ssh -L 7000:localhost:7000 host``).
+
+    Parameters
+    ----------
+    port : int, optional
+        TCP port. Default None lets Drake pick the first free port from 7000 upwards.
+
+    Returns
+    -------
+    pydrake.geometry.Meshcat
+    """
+    if port is not None and (
+        isinstance(port, bool) or not isinstance(port, int) or not 1 <= port <= 65535
+    ):
+        raise ValueError(f"port={port!r} must be None or an integer in 1..65535")
+    params = MeshcatParams(host="localhost", port=port, web_url_pattern="http://localhost:{port}")
+    return Meshcat(params)
+
+
+def planar_forward_kinematics(
+    lengths: Sequence[float] | np.ndarray, q: Sequence[float] | np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Joint positions and absolute link angles of a planar serial chain based at the origin.
+
+    Parameters
+    ----------
+    lengths : array_like, shape (n,)
+        Link lengths [m].
+    q : array_like, shape (n,)
+        Relative joint angles [rad].
+
+    Returns
+    -------
+    points : numpy.ndarray, shape (n + 1, 2)
+        ``points[i]`` is joint i (``points[0]`` the base at the origin), ``points[n]`` the tip.
+    theta : numpy.ndarray, shape (n,)
+        Absolute link angles ``theta[i] = q[0] + ... + q[i]``.
+    """
+    lengths = np.asarray(lengths, dtype=float)
+    q = np.asarray(q, dtype=float)
+    if lengths.ndim != 1 or q.shape != lengths.shape:
+        raise ValueError(f"q must have shape {lengths.shape}, got {q.shape}")
+    theta = np.cumsum(q)
+    steps = lengths[:, None] * np.stack([np.cos(theta), np.sin(theta)], axis=1)
+    points = np.vstack([np.zeros((1, 2)), np.cumsum(steps, axis=0)])
+    return points, theta
+
+
+def _lengths(value, name: str) -> np.ndarray:
+    arr = np.asarray(value, dtype=float)
+    if arr.ndim != 1 or arr.size == 0:
+        raise ValueError(f"{name} must be a non-empty 1-D sequence, got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)) or np.any(arr <= 0):
+        raise ValueError(f"{name}={arr.tolist()} must be finite and positive")
+    return arr
+
+
+def _vector(value, name: str, n: int) -> np.ndarray:
+    arr = np.asarray(value, dtype=float)
+    if arr.shape != (n,):
+        raise ValueError(f"{name} must have shape ({n},), got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} must be finite (found NaN or inf)")
+    return arr
+
+
+def _pose(x: float, y: float, z: float, yaw: float) -> RigidTransform:
+    return RigidTransform(RotationMatrix.MakeZRotation(yaw), [x, y, z])
+
+
+def _wedge(radius: float, a0: float, a1: float, segments: int = 16):
+    """Vertices (3, m) and faces (3, k) of a flat circular sector from angle a0 to a1."""
+    angles = np.linspace(a0, a1, segments + 1)
+    verts = np.zeros((3, segments + 2))
+    verts[0, 1:] = radius * np.cos(angles)
+    verts[1, 1:] = radius * np.sin(angles)
+    faces = np.array([[0, k, k + 1] for k in range(1, segments + 1)], dtype=np.int32).T
+    return np.asfortranarray(verts), np.asfortranarray(faces)
+
+
+class ArmScene:
+    """Device and proxy planar arms, joint-space walls and contact-torque arrows in Meshcat.
+
+    Parameters
+    ----------
+    meshcat : pydrake.geometry.Meshcat
+        Viewer to draw into (e.g. from `start_meshcat`).
+    device_lengths : array_like, shape (n,)
+        Device link lengths [m].
+    proxy_lengths : array_like, shape (n,)
+        Proxy link lengths [m].
+    device_scale : float, optional
+        Factor applied to the device's drawing so that it overlaps the proxy. Default
+        ``sum(proxy_lengths) / sum(device_lengths)``. Use 1.0 to draw the device at true size.
+    walls : sequence of (int, float, int), optional
+        Joint-space walls ``(joint, position [rad], side)``; ``side = +1`` means joint angles
+        above ``position`` are inside the wall, ``-1`` below. A wall on joint 0 is drawn as a
+        ray from the base at angle ``position`` (fixed in the world); a wall on joint j > 0 as a
+        short ray at the proxy's joint j, at ``position`` relative to link j - 1 (it moves with
+        the proxy). A light red wedge marks the inside.
+    prefix : str, optional
+        Root path of the scene in the Meshcat tree (no slashes). Default ``"vtc"``.
+    force_scale : float, optional
+        Arrow length per unit contact torque [m / (N m)]. Default 1.0. Arrows are clipped to the
+        proxy's total length.
+    set_camera : bool, optional
+        Point the viewer's camera obliquely down at the arms' workspace (default True).
+
+    Notes
+    -----
+    Contact torques are joint-space: the arrow for ``contact_force[i]`` sits at the middle of
+    proxy link i, perpendicular to it, pointing in the direction the torque turns the link
+    (counter-clockwise for positive values), with length ``force_scale * |contact_force[i]|``.
+    """
+
+    def __init__(
+        self,
+        meshcat: Meshcat,
+        *,
+        device_lengths: Sequence[float] | np.ndarray,
+        proxy_lengths: Sequence[float] | np.ndarray,
+        device_scale: float | None = None,
+        walls: Sequence[tuple[int, float, int]] = (),
+        prefix: str = "vtc",
+        force_scale: float = 1.0,
+        set_camera: bool = True,
+    ) -> None:
+        if not isinstance(meshcat, Meshcat):
+            raise TypeError(f"meshcat must be a pydrake.geometry.Meshcat, got {type(meshcat)}")
+        self._meshcat = meshcat
+        self._device_lengths = _lengths(device_lengths, "device_lengths")
+        self._proxy_lengths = _lengths(proxy_lengths, "proxy_lengths")
+        n = self._device_lengths.size
+        if self._proxy_lengths.size != n:
+            raise ValueError(
+                f"proxy_lengths has {self._proxy_lengths.size} links but device_lengths has {n}"
+            )
+        self._n = n
+        total = float(self._proxy_lengths.sum())
+        if device_scale is None:
+            device_scale = total / float(self._device_lengths.sum())
+        device_scale = float(device_scale)
+        if not (math.isfinite(device_scale) and device_scale > 0):
+            raise ValueError(f"device_scale={device_scale!r} must be finite and positive")
+        self._device_scale = device_scale
+        force_scale = float(force_scale)
+        if not (math.isfinite(force_scale) and force_scale > 0):
+            raise ValueError(f"force_scale={force_scale!r} must be finite and positive")
+        self._force_scale = force_scale
+        if not isinstance(prefix, str) or not prefix or "/" in prefix:
+            raise ValueError(f"prefix={prefix!r} must be a non-empty name without '/'")
+        self._prefix = prefix
+        self._walls = self._check_walls(walls)
+        self._total = total
+        self._width = 0.04 * total  # proxy link width
+        self._height = 0.025 * total  # proxy link thickness
+        self._max_arrow = total
+        self._draw()
+        if set_camera:
+            self._meshcat.SetCameraPose(
+                camera_in_world=[0.3 * total, -0.3 * total, 1.0 * total],
+                target_in_world=[0.3 * total, 0.35 * total, 0.0],
+            )
+
+    # ---------------------------------------------------------------- properties
+
+    @property
+    def meshcat(self) -> Meshcat:
+        """The Meshcat instance drawn into."""
+        return self._meshcat
+
+    @property
+    def num_joints(self) -> int:
+        """Number of joints n of each arm."""
+        return self._n
+
+    @property
+    def device_scale(self) -> float:
+        """Scale applied to the device's drawing."""
+        return self._device_scale
+
+    @property
+    def walls(self) -> tuple[tuple[int, float, int], ...]:
+        """The validated walls ``(joint, position, side)``."""
+        return self._walls
+
+    def path(self, *parts: str) -> str:
+        """Meshcat path below the scene root, e.g. ``scene.path("device", "link0")``."""
+        return "/".join([f"/{self._prefix}", *parts])
+
+    # ---------------------------------------------------------------- construction
+
+    def _check_walls(self, walls) -> tuple[tuple[int, float, int], ...]:
+        out = []
+        for k, wall in enumerate(walls):
+            try:
+                joint, position, side = wall
+            except (TypeError, ValueError):
+                raise ValueError(
+                    f"walls[{k}]={wall!r} must be a (joint, position, side) triple"
+                ) from None
+            if isinstance(joint, bool) or int(joint) != joint or not 0 <= int(joint) < self._n:
+                raise ValueError(
+                    f"walls[{k}] joint={joint!r} must be an integer in 0..{self._n - 1}"
+                )
+            position = float(position)
+            if not math.isfinite(position):
+                raise ValueError(f"walls[{k}] position={position!r} must be finite")
+            if side not in (1, -1):
+                raise ValueError(f"walls[{k}] side={side!r} must be +1 or -1")
+            out.append((int(joint), position, int(side)))
+        return tuple(out)
+
+    def _draw(self) -> None:
+        mc = self._meshcat
+        w, h = self._width, self._height
+        mc.Delete(self.path())
+        # Lift the whole scene so the links sit on top of the ground grid.
+        mc.SetTransform(self.path(), RigidTransform([0.0, 0.0, 0.75 * h]))
+        mc.SetObject(self.path("base"), Cylinder(0.9 * w, 0.6 * h), _JOINT_RGBA)
+        mc.SetTransform(self.path("base"), RigidTransform([0.0, 0.0, -0.6 * h]))
+        arms = (
+            ("device", self._device_lengths * self._device_scale, DEVICE_RGBA, 0.45, 0.7),
+            ("proxy", self._proxy_lengths, PROXY_RGBA, 1.0, 1.0),
+        )
+        for name, lengths, rgba, wf, hf in arms:
+            for i, length in enumerate(lengths):
+                link = self.path(name, f"link{i}")
+                mc.SetObject(f"{link}/body", Box(float(length), wf * w, hf * h), rgba)
+                mc.SetTransform(f"{link}/body", RigidTransform([0.5 * float(length), 0.0, 0.0]))
+                joint_rgba = _JOINT_RGBA if name == "device" else rgba
+                mc.SetObject(f"{link}/joint", Cylinder(0.6 * wf * w, 1.3 * hf * h), joint_rgba)
+        # Contact-torque arrows: force{i} is placed and oriented per frame (local +z along the
+        # arrow); force{i}/shaft is scaled along z (its child is a unit-length cylinder from 0 to
+        # 1) and force{i}/head is moved to the shaft's end.
+        head = 0.5 * w
+        for i in range(self._n):
+            arrow = self.path("proxy", f"force{i}")
+            mc.SetObject(f"{arrow}/shaft/cylinder", Cylinder(0.12 * w, 1.0), FORCE_RGBA)
+            mc.SetTransform(f"{arrow}/shaft/cylinder", RigidTransform([0.0, 0.0, 0.5]))
+            mc.SetObject(f"{arrow}/head/cone", MeshcatCone(head, 0.3 * w, 0.3 * w), FORCE_RGBA)
+            # MeshcatCone has its tip at the origin and its base at z = height: flip it so the
+            # tip points along +z and sits at z = height (head frame at the shaft's end).
+            mc.SetTransform(
+                f"{arrow}/head/cone",
+                RigidTransform(RotationMatrix.MakeXRotation(math.pi), [0.0, 0.0, head]),
+            )
+            mc.SetProperty(arrow, "visible", False)
+        # Walls.
+        ray_world = 1.15 * self._total
+        for k, (joint, position, side) in enumerate(self._walls):
+            wall = self.path("walls", f"wall{k}")
+            ray = ray_world if joint == 0 else 0.45 * float(self._proxy_lengths[joint])
+            mc.SetObject(f"{wall}/plane", Box(ray, 0.15 * w, 1.6 * h), _WALL_RGBA)
+            mc.SetTransform(
+                f"{wall}/plane",
+                _pose(
+                    0.5 * ray * math.cos(position), 0.5 * ray * math.sin(position), 0.0, position
+                ),
+            )
+            verts, faces = _wedge(ray, position, position + side * 0.35)
+            mc.SetTriangleMesh(f"{wall}/inside", verts, faces, _WALL_INSIDE_RGBA)
+            mc.SetTransform(f"{wall}/inside", RigidTransform([0.0, 0.0, -0.5 * h]))
+
+    # ---------------------------------------------------------------- per frame
+
+    def set_pose(
+        self,
+        q_device: Sequence[float] | np.ndarray,
+        q_proxy: Sequence[float] | np.ndarray,
+        contact_force: Sequence[float] | np.ndarray | None = None,
+        *,
+        time_in_recording: float | None = None,
+    ) -> None:
+        """Move both arms (and moving walls and arrows) to the given joint angles.
+
+        Parameters
+        ----------
+        q_device, q_proxy : array_like, shape (n,)
+            Joint angles [rad] of the device and of the proxy.
+        contact_force : array_like, shape (n,), optional
+            Contact (wall) torque on each proxy joint [N m]; None or zeros hide the arrows.
+        time_in_recording : float, optional
+            Passed to ``Meshcat.SetTransform`` / ``SetProperty``: when Meshcat is recording,
+            the frame is stored at this time [s].
+        """
+        n = self._n
+        qd = _vector(q_device, "q_device", n)
+        qp = _vector(q_proxy, "q_proxy", n)
+        f = np.zeros(n) if contact_force is None else _vector(contact_force, "contact_force", n)
+        if time_in_recording is not None:
+            time_in_recording = float(time_in_recording)
+            if not (math.isfinite(time_in_recording) and time_in_recording >= 0):
+                raise ValueError(
+                    f"time_in_recording={time_in_recording!r} must be finite and non-negative"
+                )
+        mc = self._meshcat
+        tr = time_in_recording
+        for name, lengths, q in (
+            ("device", self._device_lengths * self._device_scale, qd),
+            ("proxy", self._proxy_lengths, qp),
+        ):
+            points, theta = planar_forward_kinematics(lengths, q)
+            for i in range(n):
+                X = _pose(points[i, 0], points[i, 1], 0.0, theta[i])
+                mc.SetTransform(self.path(name, f"link{i}"), X, tr)
+            if name == "proxy":
+                proxy_points, proxy_theta = points, theta
+        for i in range(n):
+            arrow = self.path("proxy", f"force{i}")
+            visible = bool(abs(f[i]) > _FORCE_EPS)
+            mc.SetProperty(arrow, "visible", visible, tr)
+            if not visible:
+                continue
+            length = min(self._force_scale * abs(f[i]), self._max_arrow)
+            mid = 0.5 * (proxy_points[i] + proxy_points[i + 1])
+            # Counter-clockwise normal of the link for a positive torque.
+            direction = proxy_theta[i] + (0.5 * math.pi if f[i] > 0 else -0.5 * math.pi)
+            # Frame with local +z along `direction` in the horizontal plane.
+            R = RotationMatrix.MakeZRotation(direction) @ RotationMatrix.MakeYRotation(
+                0.5 * math.pi
+            )
+            mc.SetTransform(arrow, RigidTransform(R, [mid[0], mid[1], 0.6 * self._height]), tr)
+            mc.SetProperty(f"{arrow}/shaft", "scale", [1.0, 1.0, float(length)], tr)
+            mc.SetTransform(f"{arrow}/head", RigidTransform([0.0, 0.0, float(length)]), tr)
+        for k, (joint, _position, _side) in enumerate(self._walls):
+            if joint == 0:
+                continue
+            p = proxy_points[joint]
+            X = _pose(p[0], p[1], 0.0, proxy_theta[joint - 1])
+            mc.SetTransform(self.path("walls", f"wall{k}"), X, tr)
+
+
+# -------------------------------------------------------------------- logs
+
+
+def _check_log(scene: ArmScene, t, q_device, q_proxy, contact_force):
+    if not isinstance(scene, ArmScene):
+        raise TypeError(f"scene must be an ArmScene, got {type(scene)}")
+    t = np.asarray(t, dtype=float)
+    if t.ndim != 1 or t.size == 0:
+        raise ValueError(f"t must be a non-empty 1-D array, got shape {t.shape}")
+    if not np.all(np.isfinite(t)):
+        raise ValueError("t must be finite (found NaN or inf)")
+    if t.size > 1 and not np.all(np.diff(t) > 0):
+        raise ValueError("t must be strictly increasing")
+    shape = (t.size, scene.num_joints)
+    arrays = []
+    for name, value in (
+        ("q_device", q_device),
+        ("q_proxy", q_proxy),
+        ("contact_force", contact_force),
+    ):
+        if value is None and name == "contact_force":
+            arrays.append(None)
+            continue
+        arr = np.asarray(value, dtype=float)
+        if arr.ndim == 1 and scene.num_joints == 1:
+            arr = arr[:, None]
+        if arr.shape != shape:
+            raise ValueError(f"{name} must have shape (len(t), n) = {shape}, got {arr.shape}")
+        if not np.all(np.isfinite(arr)):
+            raise ValueError(f"{name} must be finite (found NaN or inf)")
+        arrays.append(arr)
+    return t, *arrays
+
+
+def _check_fps(fps) -> float:
+    fps = float(fps)
+    if not (math.isfinite(fps) and fps > 0):
+        raise ValueError(f"fps={fps!r} must be finite and positive")
+    return fps
+
+
+def _frame_indices(t: np.ndarray, fps: float) -> tuple[np.ndarray, np.ndarray]:
+    """Frame times (relative to t[0]) at `fps` and the index of the latest sample at each."""
+    duration = float(t[-1] - t[0])
+    n_frames = math.floor(duration * fps + 1e-9) + 1
+    frame_t = np.arange(n_frames) / fps
+    idx = np.searchsorted(t - t[0], frame_t + 1e-12, side="right") - 1
+    return frame_t, np.clip(idx, 0, t.size - 1)
+
+
+def record_html(
+    scene: ArmScene,
+    t: np.ndarray,
+    q_device: np.ndarray,
+    q_proxy: np.ndarray,
+    contact_force: np.ndarray | None,
+    path: str | os.PathLike,
+    *,
+    fps: float = 30,
+) -> Path:
+    """Record a logged motion as a Meshcat animation and save it as a self-contained HTML file.
+
+    The log (e.g. 1 kHz) is sampled at the recording's frame rate (sample-and-hold: each frame
+    shows the latest sample at or before its time). The recording starts at ``t[0]``, which is
+    time 0 of the animation. The saved page (``Meshcat.StaticHtml()``, about 2 MB, mostly the
+    viewer's JavaScript) replays offline in a browser, with play/pause under
+    "Animations" in the controls.
+
+    Parameters
+    ----------
+    scene : ArmScene
+        The scene to animate; its Meshcat's previous recording is discarded.
+    t : numpy.ndarray, shape (N,)
+        Sample times [s], strictly increasing.
+    q_device, q_proxy : numpy.ndarray, shape (N, n)
+        Joint angles [rad].
+    contact_force : numpy.ndarray, shape (N, n), or None
+        Contact torques on the proxy joints [N m].
+    path : str or os.PathLike
+        Output HTML file; written atomically, parent directories created.
+    fps : float, optional
+        Frames per second of the recording. Default 30.
+
+    Returns
+    -------
+    pathlib.Path
+        `path`.
+    """
+    t, qd, qp, f = _check_log(scene, t, q_device, q_proxy, contact_force)
+    fps = _check_fps(fps)
+    path = Path(path)
+    if not path.name:
+        raise ValueError(f"path={str(path)!r} must name a file")
+    mc = scene.meshcat
+    frame_t, idx = _frame_indices(t, fps)
+
+    def force(k: int):
+        return None if f is None else f[k]
+
+    # The live (and hence static) scene shows the first sample when the animation is not playing.
+    scene.set_pose(qd[0], qp[0], force(0))
+    mc.DeleteRecording()
+    mc.StartRecording(frames_per_second=fps, set_visualizations_while_recording=False)
+    try:
+        for time_k, k in zip(frame_t, idx):
+            scene.set_pose(qd[k], qp[k], force(k), time_in_recording=float(time_k))
+    finally:
+        mc.StopRecording()
+    mc.PublishRecording()
+    html = mc.StaticHtml()
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as out:
+            out.write(html)
+            out.flush()
+            os.fsync(out.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
+    return path
+
+
+def animate_live(
+    scene: ArmScene,
+    t: np.ndarray,
+    q_device: np.ndarray,
+    q_proxy: np.ndarray,
+    contact_force: np.ndarray | None,
+    *,
+    realtime_rate: float = 1.0,
+    fps: float = 30,
+) -> None:
+    """Play a logged motion in the live viewer, sleeping between frames.
+
+    Parameters
+    ----------
+    scene : ArmScene
+        The scene to animate.
+    t, q_device, q_proxy, contact_force
+        As for `record_html`.
+    realtime_rate : float, optional
+        Playback speed relative to real time (0.5 = half speed). Default 1.0.
+    fps : float, optional
+        Frames sent per second of log time. Default 30.
+    """
+    t, qd, qp, f = _check_log(scene, t, q_device, q_proxy, contact_force)
+    fps = _check_fps(fps)
+    realtime_rate = float(realtime_rate)
+    if not (math.isfinite(realtime_rate) and realtime_rate > 0):
+        raise ValueError(f"realtime_rate={realtime_rate!r} must be finite and positive")
+    frame_t, idx = _frame_indices(t, fps)
+    start = time.perf_counter()
+    for time_k, k in zip(frame_t, idx):
+        delay = start + time_k / realtime_rate - time.perf_counter()
+        if delay > 0:
+            time.sleep(delay)
+        scene.set_pose(qd[k], qp[k], None if f is None else f[k])
+        scene.meshcat.SetSimulationTime(float(t[k]))
