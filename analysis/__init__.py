@@ -1,0 +1,44 @@
+"""Formal analysis of the sampled-data haptic loop (passivity, stability, equilibria)."""
+
+from analysis.equilibrium import Equilibrium, LoopStateMap, constant_human_scenario, find_equilibrium
+from analysis.linearize import (
+    LoopJacobians,
+    lifted_port_model,
+    linearize_loop,
+    nonlinear_response,
+    period_map_jacobian,
+    reduce_inert,
+)
+from analysis.loop_passivity import (
+    colgate_index,
+    environment_tf,
+    human_stiffness_boundary,
+    loop_stability,
+    minimal_realization,
+    port_passivity_index,
+    robust_stability,
+)
+from analysis.observer_design import chen_condition, design_observer, simulate_error_dynamics
+
+__all__ = [
+    "Equilibrium",
+    "LoopJacobians",
+    "LoopStateMap",
+    "chen_condition",
+    "colgate_index",
+    "constant_human_scenario",
+    "design_observer",
+    "environment_tf",
+    "find_equilibrium",
+    "human_stiffness_boundary",
+    "lifted_port_model",
+    "linearize_loop",
+    "loop_stability",
+    "minimal_realization",
+    "nonlinear_response",
+    "period_map_jacobian",
+    "port_passivity_index",
+    "reduce_inert",
+    "robust_stability",
+    "simulate_error_dynamics",
+]

@@ -138,6 +138,8 @@ def build_diagram(scenario: Scenario, *, meshcat=None, track_energy: bool = True
     else:
         zero = builder.AddNamedSystem("no_pulse", ConstantVectorSource(np.zeros(n)))
         connect(zero.get_output_port(), coupling.GetInputPort("device_pulse"))
+        none = builder.AddNamedSystem("no_contacts", ConstantVectorSource(np.zeros(0)))
+        connect(none.get_output_port(), proxy.GetInputPort("contacts"))
     if log:
         systems = {"device": device, "proxy": proxy, "observer": observer, "human": human,
                    "coupling": coupling}

@@ -10,8 +10,6 @@ entry per joint. The paper's values are in :func:`paper_device_arm`, :func:`pape
 the defaults of :class:`CouplingConfig` / :class:`WallConfig` / :class:`ObserverConfig`.
 """
 
-from __future__ import annotations
-
 import dataclasses as dc
 import math
 import os
@@ -252,9 +250,9 @@ class CouplingConfig:
     """
 
     kind: str = "vc"
-    B_vc: list = dc.field(default_factory=lambda: [0.001, 0.0008])
-    K_vc: list = dc.field(default_factory=lambda: [0.14, 0.12])
-    b_v: list = dc.field(default_factory=lambda: [0.0015, 0.0013])
+    B_vc: list[float] = dc.field(default_factory=lambda: [0.001, 0.0008])
+    K_vc: list[float] = dc.field(default_factory=lambda: [0.14, 0.12])
+    b_v: list[float] = dc.field(default_factory=lambda: [0.0015, 0.0013])
     eta: float = 1.0
     coupling_terms: bool = False
     human_force: str = "estimated"
@@ -288,7 +286,7 @@ class ObserverConfig:
     """
 
     c: float = 0.035
-    gain: list = dc.field(default_factory=list)
+    gain: list[list[float]] = dc.field(default_factory=list)
     antiwindup: bool = True
 
     def validate(self, path: str, n: int) -> None:
@@ -385,7 +383,7 @@ class HumanConfig:
 
     kind: str = "impedance"
     stiffness: list[float] = dc.field(default_factory=lambda: [0.1, 0.1])
-    damping: list[float] = dc.field(default_factory=lambda: [0.01, 0.01])
+    damping: list[float] = dc.field(default_factory=lambda: [0.02, 0.02])
     waypoints: list[list[float]] = dc.field(default_factory=lambda: [[0.0, 0.0, 0.0]])
     sine: Optional[SineConfig] = None
 
@@ -416,11 +414,15 @@ class IntegratorConfig:
     ``scheme``: a name accepted by ``pydrake.systems.analysis.ResetIntegratorFromFlags``
     (``runge_kutta3``, ``runge_kutta5``, ``radau3``, ``runge_kutta2`` ...). ``max_step``: 0 means
     one sampling period. ``accuracy`` is the target accuracy of error-controlled schemes.
+    The default (error-controlled RK3, 1e-5) keeps the device within 1e-6 rad of a
+    tight-tolerance (RK5, 1e-12) run of the contact task (``benchmarks/run.py`` measures it);
+    fixed-step RK3 at one period is about 2x faster but 3e-3 rad off, because the observer
+    on the light distal joint is fast (|λ| T ≈ 0.4).
     """
 
     scheme: str = "runge_kutta3"
     max_step: float = 0.0
-    accuracy: float = 1e-6
+    accuracy: float = 1e-5
     fixed_step: bool = False
 
     def validate(self, path: str) -> None:

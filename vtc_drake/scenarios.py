@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import copy
-import math
 from pathlib import Path
 
 from vtc_drake.params import (
@@ -18,7 +17,7 @@ from vtc_drake.params import (
 )
 
 __all__ = ["BUILTIN", "builtin_scenario", "get_scenario", "contact_task", "inertia_scaling",
-           "saturation"]
+           "saturation", "n_joint_contact_task"]
 
 #: the hand's intended joint-0 trajectory of the contact task: approach, three holds at
 #: different depths (contact torques about 0.1-0.2 N m), release, rest. Wall at 0.75 rad.
@@ -31,7 +30,7 @@ CONTACT_WAYPOINTS = [
     [4.7, 2.75, 0.0],
     [5.1, 2.25, 0.0],
     [6.3, 2.25, 0.0],
-    [6.9, 0.0, 0.0],
+    [7.5, 0.0, 0.0],
 ]
 
 
@@ -40,7 +39,7 @@ def contact_task(coupling: str = "vc") -> Scenario:
     levels long enough for quasi-static contact, release, come to rest (paper figs 3-4)."""
     return Scenario(
         name="contact-task",
-        duration=8.0,
+        duration=10.0,
         coupling=CouplingConfig(kind=coupling),
         walls=[WallConfig()],
         human=HumanConfig(waypoints=copy.deepcopy(CONTACT_WAYPOINTS)),
@@ -67,7 +66,7 @@ def saturation(antiwindup: bool = True) -> Scenario:
     held, then released; pd coupling (paper figs 6-7)."""
     s = Scenario(
         name="saturation",
-        duration=8.0,
+        duration=9.0,
         device=DeviceConfig(torque_limit=[0.12, 0.12]),
         coupling=CouplingConfig(kind="pd"),
         walls=[WallConfig()],
@@ -77,7 +76,7 @@ def saturation(antiwindup: bool = True) -> Scenario:
                 [0.3, 0.0, 0.0],
                 [1.3, 2.75, 0.0],
                 [4.5, 2.75, 0.0],
-                [5.3, 0.0, 0.0],
+                [6.0, 0.0, 0.0],
             ]
         ),
     )
@@ -112,4 +111,45 @@ def get_scenario(name_or_path: str) -> Scenario:
     return builtin_scenario(name_or_path)
 
 
-del math
+
+
+def n_joint_contact_task(n: int = 7, *, model_file: str = "", coupling: str = "vc",
+                         duration: float = 8.0) -> Scenario:
+    """A contact task for an n-joint arm (benchmarks, and a template for bigger devices).
+
+    Device: the first n links of :data:`~vtc_drake.dynamics.PLANAR7_PARAMETERS` (or the arm in
+    ``model_file``); proxy: the same kinematics with half the inertia. Gains are chosen for
+    these heavier links and meet the paper's eq (2) at 1 kHz: K_vc = 2, B_vc = 0.05,
+    b_v = 0.05, b_d = 0.15 N m s per joint. The hand moves joint 0 into a wall at 0.75 rad and
+    back; the other joints are held at 0.
+    """
+    from vtc_drake.dynamics import PLANAR7_PARAMETERS
+    from vtc_drake.params import ArmConfig, ProxyConfig
+
+    if not 1 <= n <= 7 and not model_file:
+        raise ConfigError(f"n={n!r} must be in [1, 7] for the built-in chain")
+    if model_file:
+        dev_arm = ArmConfig(model_file=model_file)
+        n = dev_arm.num_joints
+        prox_arm = ArmConfig(model_file=model_file)
+    else:
+        p = PLANAR7_PARAMETERS
+        dev_arm = ArmConfig(masses=p["masses"][:n], inertias=p["inertias"][:n],
+                            lengths=p["lengths"][:n])
+        prox_arm = ArmConfig(masses=[0.5 * m for m in p["masses"][:n]],
+                             inertias=[0.5 * i for i in p["inertias"][:n]],
+                             lengths=p["lengths"][:n])
+    zeros = [0.0] * n
+    wp = [[t, q] + [0.0] * (n - 1) for t, q in
+          [(0.0, 0.0), (0.3, 0.0), (1.5, 1.2), (4.0, 1.2), (5.5, 0.0)]]
+    return Scenario(
+        name=f"contact-task-{n}dof" + ("-urdf" if model_file else ""),
+        duration=duration,
+        device=DeviceConfig(arm=dev_arm, damping=[0.15] * n, torque_limit=[float("inf")] * n,
+                            q0=list(zeros), v0=list(zeros)),
+        proxy=ProxyConfig(arm=prox_arm, q0=list(zeros), v0=list(zeros)),
+        coupling=CouplingConfig(kind=coupling, B_vc=[0.05] * n, K_vc=[2.0] * n,
+                                b_v=[0.05] * n),
+        walls=[WallConfig(stiffness=50.0, damping=0.5)],
+        human=HumanConfig(stiffness=[1.0] * n, damping=[0.3] * n, waypoints=wp),
+    )

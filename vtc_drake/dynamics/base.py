@@ -63,6 +63,12 @@ class ManipulatorModel(abc.ABC):
         """Christoffel-form ``C(q, v)``, shape (n, n); ``Ṁ − 2C`` is skew-symmetric."""
         return coriolis_from_partials(self.mass_matrix_partials(q), np.asarray(v))
 
+    def solve_mass(self, q: np.ndarray, w: np.ndarray) -> np.ndarray:
+        """``M(q)^{-1} w`` (float or AutoDiff); forward dynamics is ``solve_mass(q, τ − C q̇)``."""
+        from vtc_drake._linalg import solve
+
+        return solve(self.mass_matrix(q), w)
+
     def bias(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         """Velocity product terms ``C(q, v) v``, shape (n,)."""
         v = np.asarray(v)

@@ -420,8 +420,10 @@ class MultibodyManipulator(ManipulatorModel):
         return super().coriolis_matrix(q, v)
 
     def bias(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
-        v = _as_float_vector("v", v, self.n)
-        return super().bias(q, v)
+        """``C(q, v) v`` from Drake's ``CalcBiasTerm`` (equal to the Christoffel ``C v`` to
+        rounding, which the tests check; about 40x cheaper than through the AutoDiff partials,
+        and it is what the device's forward dynamics needs every derivative evaluation)."""
+        return self.calc_bias_term(q, v)
 
     def dynamics_terms(
         self, q: np.ndarray, v: np.ndarray

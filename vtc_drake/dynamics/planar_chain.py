@@ -229,6 +229,18 @@ class ClosedFormPlanarChain(ManipulatorModel):
             return np.array([[h * v2, h * (v1 + v2)], [-h * v1, 0.0]])
         return super().coriolis_matrix(q, v)
 
+    def solve_mass(self, q: np.ndarray, w: np.ndarray) -> np.ndarray:
+        if self._Y is not None and _is_float_array(q) and _is_float_array(w):
+            Y1, Y2, Y3, X = self._Y
+            c2 = math.cos(q[1])
+            m11 = Y1 + 2.0 * X * c2
+            m12 = Y2 + X * c2
+            det = m11 * Y3 - m12 * m12
+            w0 = w[0]
+            w1 = w[1]
+            return np.array([(Y3 * w0 - m12 * w1) / det, (m11 * w1 - m12 * w0) / det])
+        return super().solve_mass(q, w)
+
     def bias(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         q = np.asarray(q)
         v = np.asarray(v)

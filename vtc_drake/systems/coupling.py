@@ -166,7 +166,7 @@ def Coupling_(T):
         # ---- the work done once per tick, from the pre-tick context
         def _calc_work(self, context, value):
             n, Tp, lay = self.n, self.period, self._lay
-            xd = context.get_discrete_state(self._xd).get_value()
+            xd = context.get_discrete_state(self._xd).CopyToVector()
             q1 = self.device_state_input.Eval(context)[:n]
             y_dot = (q1 - xd[:n]) / Tp
             xp = self.proxy_state_input.Eval(context)
@@ -209,7 +209,7 @@ def Coupling_(T):
 
         def _update(self, context, discrete_state):
             n = self.n
-            xd = context.get_discrete_state(self._xd).get_value()
+            xd = context.get_discrete_state(self._xd).CopyToVector()
             q1 = self.device_state_input.Eval(context)[:n]
             a = self._work.Eval(context)[impedance_size(n) :]
             discrete_state.get_mutable_vector(self._xd).SetFromVector(
@@ -218,7 +218,7 @@ def Coupling_(T):
 
         def _calc_device_torque(self, context, output):
             n, lay = self.n, self._lay
-            xd = context.get_discrete_state(self._xd).get_value()
+            xd = context.get_discrete_state(self._xd).CopyToVector()
             xp = self.proxy_state_input.Eval(context)
             q_bar = 0.5 * (xp[lay.q] + xp[lay.q_prev])
             tau = xd[2 * n :] + self.K_vc @ q_bar + self.device_pulse_input.Eval(context)

@@ -6,7 +6,6 @@ import numpy as np
 from pydrake.systems.framework import BasicVector_, LeafSystem_
 from pydrake.systems.scalar_conversion import TemplateSystem
 
-from vtc_drake._linalg import solve
 from vtc_drake.systems._common import as_square, as_vector
 
 __all__ = ["ForceObserver", "ForceObserver_", "chen_two_link_gain"]
@@ -92,11 +91,10 @@ def ForceObserver_(T):
             x = self.device_state_input.Eval(context)
             q, v = x[:n], x[n : 2 * n]
             tau = self.torque_input.Eval(context) - self._b * v
-            M = self._model.mass_matrix(q)
             Y = self._Y
-            # L w = Y M^{-1} w
+            # ż = L (Ĉ q̇ − τ − p − z) with L w = Y M̂^{-1} w
             w = self._model.bias(q, v) - tau - Y @ v - z
-            zdot = Y @ solve(M, w)
+            zdot = Y @ self._model.solve_mass(q, w)
             derivatives.get_mutable_vector().SetFromVector(zdot)
 
     return Impl

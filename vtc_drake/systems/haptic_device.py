@@ -6,7 +6,6 @@ import numpy as np
 from pydrake.systems.framework import BasicVector_, LeafSystem_
 from pydrake.systems.scalar_conversion import TemplateSystem
 
-from vtc_drake._linalg import solve
 from vtc_drake.params import ConfigError
 from vtc_drake.systems._common import as_vector, clip
 
@@ -113,8 +112,7 @@ def HapticDevice_(T):
             tau = self.applied_torque_output.Eval(context)
             f_h = self.human_input.Eval(context)
             model = self._model
-            rhs = tau - self._b * v + f_h - model.bias(q, v)
-            vdot = solve(model.mass_matrix(q), rhs)
+            vdot = model.solve_mass(q, tau - self._b * v + f_h - model.bias(q, v))
             if self._track_energy:
                 extra = np.array([f_h @ v, tau @ v, v @ (self._b * v)])
                 xdot = np.concatenate([v, vdot, extra])

@@ -213,7 +213,7 @@ def VirtualProxy_(T):
 
         def _update(self, context, discrete_state):
             n, lay = self.n, self.layout
-            x = context.get_discrete_state(self._xd).get_value()
+            x = context.get_discrete_state(self._xd).CopyToVector()
             imp = self.impedance_input.Eval(context)
             f0 = imp[:n]
             D = imp[n : n + n * n].reshape(n, n)

@@ -65,8 +65,10 @@ def VirtualWalls_(T):
             - device_pulse
 
         ``contacts`` has, per wall, ``[J (n), g0, K, B, engaged, onset]``: the gap
-        ``g(q) = J q − g0`` (> 0 inside). Discrete state: per-wall engaged flags of the last
-        tick, the pulse torque (n) and the pulse ticks left.
+        ``g(q) = J q − g0`` (> 0 inside). A new onset needs the wall to have been free for
+        ``max(1, pulse_ticks)`` ticks (no pulse train from a chattering contact), and the pulse
+        stops early when every wall is free again. Discrete state: ticks since each wall was
+        last engaged, the pulse torque (n) and the pulse ticks left.
         """
 
         def _construct(self, walls, n, period, converter=None):
@@ -86,7 +88,10 @@ def VirtualWalls_(T):
             self.period = float(period)
             m = len(walls)
             self._layout = ProxyStateLayout(n, m)
-            self._xd = self.DeclareDiscreteState(BasicVector_[T](np.zeros(m + n + 1)))
+            self._refractory = [max(1, w.pulse_ticks) for w in walls]
+            # [ticks since each wall was last engaged, pulse torque (n), pulse ticks left]
+            x0 = np.concatenate([np.array(self._refractory, float), np.zeros(n + 1)])
+            self._xd = self.DeclareDiscreteState(BasicVector_[T](x0))
             self.proxy_state_input = self.DeclareVectorInputPort(
                 "proxy_state", self._layout.size
             )
@@ -120,13 +125,15 @@ def VirtualWalls_(T):
             x = self.proxy_state_input.Eval(context)
             q = x[lay.q]
             v = x[lay.v_rep]
-            prev = context.get_discrete_state(self._xd).get_value()[: len(self.walls)]
+            since = context.get_discrete_state(self._xd).CopyToVector()[: len(self.walls)]
             g = self._J @ q - self._g0
             g_pred = g + self.period * (self._J @ v)
             out = []
             for j, w in enumerate(self.walls):
                 engaged = bool(g[j] >= 0.0 or g_pred[j] > 0.0)
-                onset = engaged and w.onset and not prev[j] > 0.5
+                # a new contact only after the proxy was free for the refractory time, so a
+                # chattering contact does not fire pulse after pulse
+                onset = engaged and w.onset and since[j] >= self._refractory[j]
                 out.append((engaged, onset, self._J[j] @ v))
             return out
 
@@ -139,31 +146,35 @@ def VirtualWalls_(T):
                 output.SetFromVector(np.concatenate(rows))
 
         def _calc_pulse(self, context, output):
-            x = context.get_discrete_state(self._xd).get_value()
+            x = context.get_discrete_state(self._xd).CopyToVector()
             m, n = len(self.walls), self.n
-            if x[m + n] > 0.5:
-                output.SetFromVector(x[m : m + n])
-            else:
-                output.SetFromVector(np.zeros(n))
+            output.SetFromVector(x[m : m + n])
 
         def _update(self, context, discrete_state):
             m, n = len(self.walls), self.n
-            x = context.get_discrete_state(self._xd).get_value()
+            x = context.get_discrete_state(self._xd).CopyToVector()
             eng = self._engagement(context)
-            flags = np.array([1.0 if e else 0.0 for e, _, _ in eng])
-            pulse = x[m : m + n] * 0.0
-            fired = False
-            for j, (w, (engaged, onset, vin)) in enumerate(zip(self.walls, eng)):
-                if onset and w.pulse_ticks > 0 and vin > 0.0:
-                    pulse[w.joint] += -w.side * w.pulse_gain * vin
-                    fired = True
+            since = x[:m].copy()
+            for j, (engaged, _, _) in enumerate(eng):
+                since[j] = since[j] * 0.0 if engaged else since[j] + 1.0
+            pulse = x[m : m + n]
+            ticks = x[m + n]
+            fired = [j for j, (w, (_, onset, vin)) in enumerate(zip(self.walls, eng))
+                     if onset and w.pulse_ticks > 0 and w.pulse_gain > 0 and vin > 0.0]
             if fired:
-                ticks = max(w.pulse_ticks for w, (_, o, _v) in zip(self.walls, eng) if o)
+                pulse = pulse * 0.0
+                for j in fired:
+                    w = self.walls[j]
+                    pulse[w.joint] = pulse[w.joint] - w.side * w.pulse_gain * eng[j][2]
+                ticks = ticks * 0.0 + max(self.walls[j].pulse_ticks for j in fired)
             else:
-                pulse = x[m : m + n]
-                ticks = x[m + n] - 1.0 if x[m + n] > 0.5 else x[m + n] * 0.0
+                ticks = ticks - 1.0 if ticks > 0.5 else ticks * 0.0
+            # the pulse lasts its ticks, and ends early when the contact that fired it ends
+            if not ticks > 0.5 or not any(e for e, _, _ in eng):
+                pulse = pulse * 0.0
+                ticks = ticks * 0.0
             discrete_state.get_mutable_vector(self._xd).SetFromVector(
-                np.concatenate([flags, pulse, [ticks]])
+                np.concatenate([since, pulse, [ticks]])
             )
 
     return Impl

@@ -1,0 +1,184 @@
+"""Benchmarks: speed and memory of the haptic loop and of the analysis, on this machine.
+
+Run: ``python benchmarks/run.py [--repeat 3] [--quick] [--out benchmarks/results.json]``.
+Prints a table and writes JSON (median of ``--repeat`` runs for each timing). Nothing here is
+asserted; targets are compared in the printout.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import resource
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from vtc_drake._io import atomic_write_text  # noqa: E402
+from vtc_drake.params import IntegratorConfig  # noqa: E402
+from vtc_drake.scenarios import contact_task, n_joint_contact_task  # noqa: E402
+from vtc_drake.simulate import simulate  # noqa: E402
+
+
+def median_time(fn, repeat):
+    times = []
+    out = None
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        out = fn()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times), out
+
+
+def bench_contact(kind, repeat, duration):
+    s = contact_task(kind)
+    s.duration = duration
+    walls = []
+    res = None
+    for _ in range(repeat):
+        res = simulate(s)
+        walls.append(res.wall_time)
+    tight = contact_task(kind)
+    tight.duration = duration
+    tight.integrator = IntegratorConfig(scheme="runge_kutta5", accuracy=1e-12)
+    ref = simulate(tight)
+    err = float(np.abs(res.q_device - ref.q_device).max())
+    w = statistics.median(walls)
+    return {"duration_s": duration, "wall_s": w, "realtime_factor": duration / w,
+            "device_integration_error_rad": err, "reference": "runge_kutta5, accuracy 1e-12"}
+
+
+def bench_tick(n, repeat):
+    """Cost of one tick's discrete work: coupling (pd) + proxy NPMI step + observer sample."""
+    from vtc_drake.diagram import build_diagram
+
+    s = contact_task("pd") if n == 2 else n_joint_contact_task(n, coupling="pd")
+    d = build_diagram(s, log=False)
+    ctx = d.CreateDefaultContext()
+    names = ["coupling", "proxy", "observer"] + (["walls"] if s.walls else [])
+    syss = {k: d.GetSubsystemByName(k) for k in names}
+    ctxs = {k: syss[k].GetMyMutableContextFromRoot(ctx) for k in names}
+    rng = np.random.default_rng(0)
+    dev = d.GetSubsystemByName("device")
+    dctx = dev.GetMyMutableContextFromRoot(ctx)
+    x0 = dctx.get_continuous_state_vector().CopyToVector()
+    obs_port = syss["observer"].GetOutputPort("human_torque_estimate")
+
+    def one_tick():
+        # perturb the device so every cache recomputes, as at a real tick
+        x = x0.copy()
+        x[: 2 * n] += 1e-3 * rng.standard_normal(2 * n)
+        dctx.SetContinuousState(x)
+        obs_port.Eval(ctxs["observer"])
+        syss["coupling"].EvalUniquePeriodicDiscreteUpdate(ctxs["coupling"])
+        syss["proxy"].EvalUniquePeriodicDiscreteUpdate(ctxs["proxy"])
+        if "walls" in syss:
+            syss["walls"].EvalUniquePeriodicDiscreteUpdate(ctxs["walls"])
+
+    one_tick()
+    N = 2000
+    samples = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        for _ in range(N):
+            one_tick()
+        samples.append((time.perf_counter() - t0) / N * 1e6)
+    # the perturbation itself (SetContinuousState) is part of the figure; it is ~1 us
+    return {"n": n, "us_per_tick": statistics.median(samples)}
+
+
+def bench_seven(repeat, duration):
+    out = {}
+    for label, kw in (("planar_chain_7", dict(n=7)), ("urdf_arm7", dict(model_file="arm7.urdf"))):
+        s = n_joint_contact_task(duration=duration, **kw)
+        w, r = median_time(lambda: simulate(s), repeat)
+        out[label] = {"duration_s": duration, "wall_s": w,
+                      "realtime_factor": duration / r.wall_time}
+    return out
+
+
+def bench_analysis(repeat):
+    from analysis.passivity import min_device_damping
+    from analysis.zwidth import zwidth_map, wall
+
+    out = {}
+    H = wall(20.0, 0.03, 1e-3)
+    t0 = time.perf_counter()
+    min_device_damping(H, method="lmi")
+    out["min_device_damping_first_s"] = time.perf_counter() - t0
+    resolve = []
+    for k in range(max(repeat, 5)):
+        Hk = wall(10.0 + k, 0.01 + 0.001 * k, 1e-3)
+        t0 = time.perf_counter()
+        min_device_damping(Hk, method="lmi")
+        resolve.append(time.perf_counter() - t0)
+    out["min_device_damping_resolve_s"] = statistics.median(resolve)
+    w, _ = median_time(lambda: zwidth_map(0.0025, 1e-3, (0.0, 10.0), (0.0, 0.003), n_K=50,
+                                          n_B=50, method="sweep"), repeat)
+    out["zwidth_map_50x50_sweep_s"] = w
+    return out
+
+
+def run_cli(args, repeat):
+    """Wall time and peak resident memory of a `vtc` command in a fresh process."""
+    walls, peaks = [], []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+        subprocess.run([sys.executable, "-m", "vtc_drake.cli", *args], check=True,
+                       cwd=ROOT, stdout=subprocess.DEVNULL)
+        walls.append(time.perf_counter() - t0)
+        peaks.append(max(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss, before))
+    return {"wall_s": statistics.median(walls), "peak_rss_mb": max(peaks) / 1024.0}
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--quick", action="store_true", help="short runs, one repeat")
+    ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results.json"))
+    ap.add_argument("--skip", default="", help="comma list: contact,tick,seven,analysis,cli")
+    a = ap.parse_args(argv)
+    rep = 1 if a.quick else a.repeat
+    skip = set(filter(None, a.skip.split(",")))
+    res = {"machine": {"python": platform.python_version(), "cpus": __import__("os").cpu_count(),
+                       "platform": platform.platform()}, "repeat": rep}
+    dur = 2.0 if a.quick else 8.0
+    if "contact" not in skip:
+        res["contact_task"] = {k: bench_contact(k, rep, dur) for k in ("vc", "pd")}
+        print("contact task:", json.dumps(res["contact_task"], indent=1), flush=True)
+    if "tick" not in skip:
+        res["tick"] = [bench_tick(n, rep) for n in (2, 3, 7)]
+        print("tick:", res["tick"], flush=True)
+    if "seven" not in skip:
+        res["seven_joints"] = bench_seven(rep, 0.5 if a.quick else 2.0)
+        print("7 joints:", res["seven_joints"], flush=True)
+    if "analysis" not in skip:
+        res["analysis"] = bench_analysis(rep)
+        print("analysis:", res["analysis"], flush=True)
+    if "cli" not in skip:
+        with tempfile.TemporaryDirectory() as tmp:
+            res["vtc_simulate_contact_task"] = run_cli(
+                ["simulate", "contact-task", "--out", f"{tmp}/sim"], 1)
+            print("vtc simulate:", res["vtc_simulate_contact_task"], flush=True)
+            res["vtc_analyze_contact_task"] = run_cli(
+                ["analyze", "contact-task", "--out", f"{tmp}/an"], 1)
+            print("vtc analyze:", res["vtc_analyze_contact_task"], flush=True)
+            rargs = ["reproduce", "--out", f"{tmp}/rep"] + (["--quick"] if a.quick else [])
+            res["vtc_reproduce"] = run_cli(rargs, 1)
+            print("vtc reproduce:", res["vtc_reproduce"], flush=True)
+    atomic_write_text(Path(a.out), json.dumps(res, indent=2) + "\n")
+    print(f"wrote {a.out}")
+
+
+if __name__ == "__main__":
+    main()

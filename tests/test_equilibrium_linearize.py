@@ -1,0 +1,127 @@
+"""Contact equilibria (closed forms) and the exact sampled-data linearisation (two routes, and
+against the nonlinear Drake simulation)."""
+
+import numpy as np
+import pytest
+
+from analysis.equilibrium import find_equilibrium
+from analysis.linearize import (
+    LoopJacobians,
+    linearize_loop,
+    nonlinear_response,
+    period_map_jacobian,
+    reduce_inert,
+)
+from vtc_drake.scenarios import contact_task
+
+PUSH = [0.15, 0.0]
+
+
+@pytest.fixture(scope="module")
+def eqs():
+    out = {}
+    for kind in ("vc", "pd"):
+        for scale in (0.7, 1.0, 1.3):
+            s = contact_task(kind)
+            s.device.inertia_estimate_scale = scale
+            out[(kind, scale)] = find_equilibrium(s, push=PUSH)
+    return out
+
+
+@pytest.mark.parametrize("kind", ["vc", "pd"])
+@pytest.mark.parametrize("scale", [0.7, 1.0, 1.3])
+def test_equilibrium_is_a_fixed_point_of_the_diagram(eqs, kind, scale):
+    e = eqs[(kind, scale)]
+    assert e.converged
+    assert e.residual_continuous < 1e-10
+    assert e.residual_discrete < 1e-10
+    assert np.allclose(e.v_device, 0.0, atol=1e-12)
+
+
+@pytest.mark.parametrize("scale", [0.7, 1.0, 1.3])
+def test_vc_steady_error_is_minus_command_over_K_vc(eqs, scale):
+    e = eqs[("vc", scale)]
+    tau = e.device_torque()
+    K = np.array([0.14, 0.12])
+    np.testing.assert_allclose(e.error, -tau / K, rtol=1e-9, atol=1e-12)
+    # the device holds the human's push: commanded torque = -push
+    np.testing.assert_allclose(tau, -np.array(PUSH), atol=1e-10)
+    np.testing.assert_allclose(e.error[0], PUSH[0] / 0.14, rtol=1e-9)
+
+
+@pytest.mark.parametrize("scale", [0.7, 1.0, 1.3])
+def test_pd_steady_error_vanishes_even_with_a_wrong_inertia_estimate(eqs, scale):
+    e = eqs[("pd", scale)]
+    np.testing.assert_allclose(e.error, 0.0, atol=1e-10)
+    # and the wall takes the whole push
+    np.testing.assert_allclose(e.wall_force, -np.array(PUSH), atol=1e-10)
+
+
+def test_impedance_human_contact_equilibrium_balances_wall_and_hand():
+    e = find_equilibrium(contact_task("vc"), hand_setpoint=[1.75, 0.0])
+    assert e.converged
+    h = e.human_torque()
+    np.testing.assert_allclose(h, -e.wall_force, atol=1e-10)
+
+
+@pytest.mark.parametrize("kind", ["vc", "pd"])
+def test_per_system_zoh_model_matches_autodiff_of_the_one_period_map(kind):
+    e = find_equilibrium(contact_task(kind), hand_setpoint=[1.75, 0.0])
+    sys = linearize_loop(e.scenario, e)
+    A2 = period_map_jacobian(e, substeps=40)
+    assert sys.dt == pytest.approx(e.scenario.period)
+    err = np.max(np.abs(np.asarray(sys.A) - A2))
+    assert err < 1e-6 * np.max(np.abs(A2))
+
+
+@pytest.mark.parametrize("kind", ["vc", "pd"])
+def test_linear_model_predicts_nonlinear_response_to_a_human_torque_step(kind):
+    e = find_equilibrium(contact_task(kind), push=PUSH)
+    sys = linearize_loop(e.scenario, e)
+    du = np.array([1e-4, 0.0])
+    X = nonlinear_response(e, dpush=du, ticks=250)
+    A, B = np.asarray(sys.A), np.asarray(sys.B)
+    x = np.zeros(A.shape[0])
+    L = [x]
+    for _ in range(250):
+        x = A @ x + B @ du
+        L.append(x)
+    L = np.array(L)
+    for name in ("device.q0", "device.v0", "device.v1", "proxy.q0"):
+        i = e.names.index(name)
+        rel = np.max(np.abs(X[:, i] - L[:, i])) / np.max(np.abs(L[:, i]))
+        assert rel < 0.02, (name, rel)
+
+
+def test_linear_model_predicts_nonlinear_free_response_from_a_perturbed_state():
+    e = find_equilibrium(contact_task("pd"), hand_setpoint=[1.75, 0.0])
+    J = LoopJacobians(e)
+    sys = linearize_loop(e.scenario, e, jacobians=J)
+    dx = np.zeros(len(e.x))
+    dx[e.names.index("device.v0")] = 1e-3
+    dx[e.names.index("device.v1")] = -5e-4
+    X = nonlinear_response(e, dx=dx, ticks=250)
+    A = np.asarray(sys.A)
+    x, L = dx.copy(), [dx.copy()]
+    for _ in range(250):
+        x = A @ x
+        L.append(x)
+    L = np.array(L)
+    for name in ("device.q0", "device.v0", "device.q1"):
+        i = e.names.index(name)
+        rel = np.max(np.abs(X[:, i] - L[:, i])) / np.max(np.abs(L[:, i]))
+        assert rel < 0.02, (name, rel)
+
+
+def test_inert_states_are_dead_ends_and_reduction_keeps_the_io_map():
+    e = find_equilibrium(contact_task("vc"), hand_setpoint=[1.75, 0.0])
+    sys = linearize_loop(e.scenario, e)
+    red, info = reduce_inert(sys)
+    assert "walls_pulse0" in info["removed"]
+    assert red.nstates < sys.nstates
+    import control as ct
+
+    w = np.array([1.0, 10.0, 300.0]) * e.scenario.period
+    np.testing.assert_allclose(ct.frequency_response(sys, w / sys.dt).complex,
+                               ct.frequency_response(red, w / sys.dt).complex, rtol=1e-8,
+                               atol=1e-12)

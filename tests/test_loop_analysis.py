@@ -1,0 +1,157 @@
+"""Passivity and stability of the linearised loop: Colgate vs lifted KYP, the paper's gains,
+and the human-stiffness boundary checked against nonlinear simulations."""
+
+import copy
+
+import numpy as np
+import pytest
+
+from analysis.equilibrium import find_equilibrium
+from analysis.linearize import LoopJacobians, linearize_loop, nonlinear_response
+from analysis.loop_passivity import (
+    colgate_index,
+    critical_mode,
+    environment_tf,
+    human_stiffness_boundary,
+    loop_stability,
+    port_passivity_index,
+    robust_stability,
+)
+from analysis.passivity import min_device_damping
+from vtc_drake.scenarios import contact_task, inertia_scaling
+
+
+@pytest.fixture(scope="module")
+def vc():
+    e = find_equilibrium(contact_task("vc"), hand_setpoint=[1.75, 0.0])
+    return e, LoopJacobians(e)
+
+
+@pytest.fixture(scope="module")
+def pd():
+    e = find_equilibrium(contact_task("pd"), hand_setpoint=[1.75, 0.0])
+    return e, LoopJacobians(e)
+
+
+def test_vc_environment_b_min_lmi_and_sweep_agree_and_b_d_suffices(vc):
+    e, J = vc
+    H = environment_tf(e, jacobians=J)
+    r = min_device_damping(H, method="both")
+    assert r.status == "optimal" and r.verified
+    # worst case at Nyquist: the spring-damper bound K T/2 + B of joint 0
+    assert r.b_min == pytest.approx(0.14 * 1e-3 / 2 + 0.001, rel=1e-3)
+    assert r.b_min < min(e.scenario.device.damping)
+
+
+def test_lifted_index_converges_to_colgate_on_vc(vc):
+    e, J = vc
+    H = environment_tf(e, jacobians=J)
+    ci = colgate_index(H, e.scenario.device.damping, method="both")
+    assert ci.verified
+    idx = [port_passivity_index(e, N, jacobians=J).index for N in (4, 8, 16)]
+    err = [abs(i - ci.b_min) for i in idx]
+    assert err[0] > err[1] > err[2]  # converges monotonically
+    assert err[2] < 0.06 * abs(ci.b_min)
+    assert all(i < 0 for i in idx)  # passive with excess damping
+
+
+def test_lifted_kyp_lmi_matches_its_frequency_sweep(vc):
+    e, J = vc
+    p = port_passivity_index(e, 2, jacobians=J, method="both")
+    assert p.status == "optimal" and p.verified and p.passive
+    assert p.index == pytest.approx(p.index_sweep, rel=1e-3)
+
+
+def test_pd_human_port_is_not_passive(pd):
+    e, J = pd
+    p = port_passivity_index(e, 8, jacobians=J)
+    assert not p.passive
+    assert p.index > 1.0  # orders of magnitude above b_d: far from passive
+    # the LMI must not report a pass
+    q = port_passivity_index(e, 2, jacobians=J, method="both", solvers=("CLARABEL",))
+    assert not q.passive
+
+
+@pytest.mark.parametrize("fix", ["vc", "pd"])
+def test_paper_gains_loop_is_stable_with_a_verified_lyapunov_certificate(fix, vc, pd):
+    e, J = vc if fix == "vc" else pd
+    st = loop_stability(e, jacobians=J, solvers=("CLARABEL",))
+    assert st.stable and st.spectral_radius < 1
+    assert st.lyapunov.ok
+    for m in st.margins:
+        assert m["loop"]["closed_loop_stable"]
+        assert m["disk"]["alpha_sweep"] > 0
+
+
+def test_vc_disk_margin_lmi_agrees_with_sweep(vc):
+    e, J = vc
+    st = loop_stability(e, jacobians=J)
+    for m in st.margins:
+        assert m["disk"]["agreement"] < 1e-3
+
+
+def test_sampled_robust_grid_is_stable_for_vc():
+    r = robust_stability(contact_task("vc"), hand_setpoint=[1.75, 0.0],
+                         inertia_scales=(0.7, 1.3), human_stiffness=(0.05, 0.2),
+                         human_damping=(0.01,), solvers=("CLARABEL",))
+    assert r.all_stable and r.worst_spectral_radius < 1
+    assert r.common_lyapunov is not None and "sampled" in r.common_lyapunov_note
+    if r.common_lyapunov.status == "optimal":
+        assert r.common_lyapunov.verified
+
+
+def _free_pd(K):
+    s = inertia_scaling(1.0)
+    s.human.sine = None
+    s.human.stiffness = [K, K]
+    return s.validate()
+
+
+@pytest.fixture(scope="module")
+def boundary():
+    return human_stiffness_boundary(_free_pd(0.1), hand_setpoint=[0.0, 0.0], K_hi=2.0)
+
+
+def test_pd_human_stiffness_boundary_in_the_documented_range(boundary):
+    assert 0.15 < boundary.K_critical < 0.4
+    assert 5.0 < boundary.frequency_rad_s < 12.0
+    # VC stays stable far beyond it
+    s = _free_pd(1.0)
+    s.coupling.kind = "vc"
+    e = find_equilibrium(s, hand_setpoint=[0.0, 0.0])
+    assert loop_stability(e, disk_method="sweep").stable
+
+
+def _dominant_mode_from_data(y, T, skip, dec):
+    """AR(2) fit of decimated samples: (rate 1/s, frequency rad/s) of the dominant mode."""
+    z = y[skip::dec]
+    Y = np.column_stack([z[1:-1], z[:-2]])
+    a = np.linalg.lstsq(Y, z[2:], rcond=None)[0]
+    r = np.roots([1.0, -a[0], -a[1]])
+    r = r[np.argmax(np.abs(r))]
+    return np.log(abs(r)) / (dec * T), abs(np.angle(r)) / (dec * T)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("factor", [1.6, 0.6])
+def test_nonlinear_simulation_oscillates_at_the_predicted_frequency_and_rate(boundary, factor):
+    K = factor * boundary.K_critical
+    e = find_equilibrium(_free_pd(K), hand_setpoint=[0.0, 0.0])
+    sys = linearize_loop(e.scenario, e, include_human=True)
+    A = np.asarray(sys.A)
+    T = e.scenario.period
+    pred = critical_mode(A, T)
+    lam, V = np.linalg.eig(A)
+    i = int(np.argmin(np.abs(lam - complex(*pred["eigenvalue"]))))
+    v = np.real(V[:, i])
+    iq = e.names.index("device.q0")
+    dx = 1e-3 * v / np.max(np.abs(v[[iq, iq + 1]]))
+    X = nonlinear_response(e, dx=dx, ticks=2000, accuracy=1e-7)
+    y = X[:, iq]
+    rate, freq = _dominant_mode_from_data(y, T, skip=200, dec=25)
+    assert freq == pytest.approx(pred["frequency_rad_s"], rel=0.10)
+    assert rate == pytest.approx(pred["rate_per_s"], rel=0.10)
+    if factor > 1:
+        assert pred["rate_per_s"] > 0 and np.max(np.abs(y[-300:])) > np.max(np.abs(y[:300]))
+    else:
+        assert pred["rate_per_s"] < 0 and np.max(np.abs(y[-300:])) < np.max(np.abs(y[:300]))
