@@ -79,6 +79,8 @@ def cmd_simulate(args) -> int:
 
         html = record_result_html(r, args.html, meshcat=meshcat, scene=scene)
         print(f"wrote {html}")
+    if args.meshcat and sys.stdin.isatty():
+        input("meshcat is still serving the last frame; press Enter to quit ")
     return 0
 
 

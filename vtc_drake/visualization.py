@@ -48,6 +48,7 @@ from pathlib import Path
 import numpy as np
 from pydrake.geometry import Box, Cylinder, Meshcat, MeshcatCone, MeshcatParams, Rgba
 from pydrake.math import RigidTransform, RotationMatrix
+from pydrake.systems.framework import LeafSystem
 
 __all__ = [
     "DEVICE_RGBA",
@@ -58,6 +59,8 @@ __all__ = [
     "planar_forward_kinematics",
     "record_html",
     "start_meshcat",
+    "LiveVisualizer",
+    "record_result_html",
 ]
 
 #: Device arm colour (opaque blue).
@@ -576,3 +579,53 @@ def animate_live(
             time.sleep(delay)
         scene.set_pose(qd[k], qp[k], None if f is None else f[k])
         scene.meshcat.SetSimulationTime(float(t[k]))
+
+
+class LiveVisualizer(LeafSystem):
+    """Draws the device and proxy in a live :class:`ArmScene` while a diagram simulates.
+
+    A publish-only system (no state): every ``period`` seconds it reads the device state and
+    the proxy state and calls :meth:`ArmScene.set_pose` with the proxy's last wall force.
+
+    .. pydrake_system::
+
+        name: LiveVisualizer
+        input_ports:
+        - device_state
+        - proxy_state
+    """
+
+    def __init__(self, scene: ArmScene, n: int, device_state_size: int, proxy_layout,
+                 *, period: float = 1.0 / 30.0):
+        super().__init__()
+        if not period > 0:
+            raise ValueError(f"period={period!r} must be > 0")
+        self._scene = scene
+        self._n = int(n)
+        self._lay = proxy_layout
+        self.device_state_input = self.DeclareVectorInputPort("device_state", device_state_size)
+        self.proxy_state_input = self.DeclareVectorInputPort("proxy_state", proxy_layout.size)
+        self.DeclarePeriodicPublishEvent(period_sec=period, offset_sec=0.0, publish=self._draw)
+        self.DeclareForcedPublishEvent(self._draw)
+
+    def _draw(self, context):
+        xd = self.device_state_input.Eval(context)
+        xp = self.proxy_state_input.Eval(context)
+        f = xp[self._lay.f_wall]
+        self._scene.set_pose(xd[: self._n], xp[self._lay.q], f if np.any(f) else None)
+
+
+def record_result_html(result, path, *, meshcat: Meshcat | None = None,
+                       scene: ArmScene | None = None, fps: float = 30) -> Path:
+    """Save a :class:`~vtc_drake.simulate.SimulationResult` as a self-contained meshcat page."""
+    s = result.scenario
+    if scene is None:
+        meshcat = meshcat if meshcat is not None else start_meshcat()
+        scene = ArmScene(
+            meshcat,
+            device_lengths=s.device.arm.draw_lengths(),
+            proxy_lengths=s.proxy.arm.draw_lengths(),
+            walls=[(w.joint, w.position, w.side) for w in s.walls],
+        )
+    return record_html(scene, result.t, result.q_device, result.q_proxy, result.wall_force,
+                       path, fps=fps)
