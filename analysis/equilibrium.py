@@ -27,7 +27,6 @@ from scipy.optimize import root
 
 from vtc_drake.diagram import build_diagram
 from vtc_drake.params import ConfigError, HumanConfig, Scenario
-from vtc_drake.systems.virtual_proxy import ProxyStateLayout
 
 __all__ = [
     "Equilibrium",

@@ -37,7 +37,6 @@ from scipy.linalg import matrix_balance
 from analysis.equilibrium import (
     Equilibrium,
     LoopStateMap,
-    constant_human_scenario,
     equilibrium_residual,
     find_equilibrium,
 )
@@ -52,7 +51,7 @@ from analysis.stability import (
     spectral_radius,
 )
 from vtc_drake.diagram import build_diagram
-from vtc_drake.params import HumanConfig, Scenario
+from vtc_drake.params import Scenario
 
 __all__ = [
     "minimal_realization",
@@ -362,7 +361,6 @@ def loop_stability(
 
 def _broken_loop(J: LoopJacobians, j: int) -> ct.StateSpace:
     """SISO ``L_j(z)`` at joint ``j``'s device torque input (negative-feedback convention)."""
-    n = J.n
     sl = J.u_off[("device", "torque")]
     E = np.zeros((J.nU, 1))
     E[sl.start + j, 0] = 1.0

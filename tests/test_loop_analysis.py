@@ -1,7 +1,6 @@
 """Passivity and stability of the linearised loop: Colgate vs lifted KYP, the paper's gains,
 and the human-stiffness boundary checked against nonlinear simulations."""
 
-import copy
 
 import numpy as np
 import pytest

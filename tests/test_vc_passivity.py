@@ -4,7 +4,6 @@ the nonlinear sampled-data loop with a random passive human and two walls."""
 from __future__ import annotations
 
 import numpy as np
-import pytest
 
 from vtc_drake.diagram import device_models
 from vtc_drake.params import CouplingConfig, DeviceConfig, HumanConfig, Scenario, WallConfig
