@@ -56,7 +56,9 @@ def inertia_scaling(eta: float = 0.65) -> Scenario:
         walls=[],
         human=HumanConfig(
             waypoints=[[0.0, 0.0, 0.0]],
-            sine=SineConfig(amplitude=[0.5, 0.0], frequency=1.5, start=0.5, stop=7.0, ramp=0.5),
+            # 0.5 Hz, 1 rad: well below the lightly damped pd + observer mode near 9-10 rad/s
+            # (MATH.md sec. 7), so the human torque is inertial and the apparent inertia clean
+            sine=SineConfig(amplitude=[1.0, 0.0], frequency=0.5, start=0.5, stop=7.0, ramp=0.5),
         ),
     )
 

@@ -1,0 +1,59 @@
+"""Beyond the paper: the passive-decomposition coupling with a device inertia estimate off by
+-30 % and +30 % (MATH.md sec. 4, last paragraph). phi and the observer use the wrong model, yet
+at a static contact F_L = 0, so the steady coordination error stays near zero whatever the
+estimate; only the transients change.
+
+Run: ``python diagrams/beyond_paper.py [--out DIR] [--quick]``.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+try:
+    import vtc_drake  # noqa: F401
+except ModuleNotFoundError:  # run from a checkout without installing
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import numpy as np
+
+from vtc_drake import experiments as ex
+from vtc_drake.figures import Panel, Series, time_series_figure
+
+NAME = "beyond_paper"
+SCALES = (0.7, 1.0, 1.3)
+
+
+def run(out_dir, quick: bool = False) -> dict:
+    out = Path(out_dir)
+    runs = {f"estimate × {s:g}": ex.run_scenario(ex.contact_scenario("pd", quick=quick,
+                                                                     estimate_scale=s))
+            for s in SCALES}
+    vc = ex.run_scenario(ex.contact_scenario("vc", quick=quick))
+    panels = [
+        Panel("error q1,device − q1,proxy [rad]",
+              [Series(k, r.t, r.error[:, 0]) for k, r in runs.items()]),
+        Panel("contact torque 1 [N m]",
+              [Series(k, r.t, ex.contact_torque(r)) for k, r in runs.items()]),
+        Panel("human torque estimate 1 [N m]",
+              [Series(k, r.t, r.f_human_est[:, 0]) for k, r in runs.items()]),
+    ]
+    figures = ex.save_figures(time_series_figure(
+        panels, title="PD coupling with a wrong device inertia estimate (±30 %)"), out,
+        "beyond_inertia_estimate")
+    fits = {s: ex.steady_error_fit(r) for s, r in zip(SCALES, runs.values())}
+    measured = {
+        "scales": list(SCALES),
+        "pd_slope": {f"{s:g}": fits[s]["slope"] for s in SCALES},
+        "pd_hold_errors": {f"{s:g}": [h["error"] for h in fits[s]["holds"]] for s in SCALES},
+        "pd_max_abs_error": {f"{s:g}": float(np.abs(r.error[:, 0]).max())
+                             for s, r in zip(SCALES, runs.values())},
+        "vc_slope": ex.steady_error_fit(vc)["slope"],
+    }
+    path = ex.write_json(out / f"{NAME}.json", measured)
+    return {"name": NAME, "figures": figures, "json": path, "measured": measured, "runs": runs}
+
+
+if __name__ == "__main__":
+    ex.script_main(run, NAME, __doc__)

@@ -1,0 +1,69 @@
+"""Paper fig 5: free "shaking" with the passive-decomposition coupling and inertia scaling
+eta = 0.65, 1 and 1.5. With an impedance human the motion itself changes with eta, so the
+apparent inertia is measured (least squares of the human torque against the device's
+acceleration over the steady shaking) and compared with eta * M_L (MATH.md sec. 9).
+
+Run: ``python diagrams/inertia_scaling.py [--out DIR] [--quick]``.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+try:
+    import vtc_drake  # noqa: F401
+except ModuleNotFoundError:  # run from a checkout without installing
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import numpy as np
+
+from vtc_drake import experiments as ex
+from vtc_drake.figures import Panel, RefLine, Series, scatter_figure, time_series_figure
+
+NAME = "inertia_scaling"
+ETAS = (0.65, 1.0, 1.5)
+
+
+def run(out_dir, quick: bool = False) -> dict:
+    out = Path(out_dir)
+    runs = {f"η = {eta:g}": ex.run_scenario(ex.inertia_scenario(eta, quick=quick)) for eta in ETAS}
+    first = next(iter(runs.values()))
+    start, stop = ex.shaking_window(first.scenario)
+    M_L = float(ex.locked_inertia(first.scenario)[0, 0])
+    fits = {eta: ex.apparent_inertia(r, start, stop) for eta, r in zip(ETAS, runs.values())}
+    panels = [
+        Panel("angle q1, device [rad]", [Series(k, r.t, r.q_device[:, 0]) for k, r in runs.items()]),
+        Panel("human torque 1 [N m]", [Series(k, r.t, r.f_human[:, 0]) for k, r in runs.items()]),
+        Panel("error q1,device − q1,proxy [rad]",
+              [Series(k, r.t, r.error[:, 0]) for k, r in runs.items()]),
+    ]
+    figures = ex.save_figures(time_series_figure(
+        panels, title="Inertia scaling: free shaking with η = 0.65, 1, 1.5"), out,
+        "fig5_inertia_scaling")
+    eta = np.array(ETAS)
+    chart = scatter_figure(
+        [Series("measured (least squares)", eta, np.array([fits[e]["inertia"] for e in ETAS]))],
+        lines=[RefLine("η · M_L", M_L)], x_title="inertia scaling η [-]",
+        y_title="apparent inertia, joint 1 [kg m²]", title="Apparent inertia felt by the human")
+    figures += ex.save_figures(chart, out, "fig5b_apparent_inertia")
+    measured = {
+        "M_L": M_L,
+        "window": [start, stop],
+        "fits": {f"{e:g}": fits[e] for e in ETAS},
+        "apparent_inertia": {f"{e:g}": fits[e]["inertia"] for e in ETAS},
+        "expected_inertia": {f"{e:g}": e * M_L for e in ETAS},
+        "ratio_to_expected": {f"{e:g}": fits[e]["inertia"] / (e * M_L) for e in ETAS},
+        "inertia_ratio_065_to_1": fits[0.65]["inertia"] / fits[1.0]["inertia"],
+        "human_torque_rms_ratio_065_to_1":
+            fits[0.65]["rms_human_torque"] / fits[1.0]["rms_human_torque"],
+        "force_per_acceleration_ratio_065_to_1":
+            (fits[0.65]["rms_human_torque"] / fits[0.65]["rms_acceleration"])
+            / (fits[1.0]["rms_human_torque"] / fits[1.0]["rms_acceleration"]),
+    }
+    path = ex.write_json(out / f"{NAME}.json", measured)
+    return {"name": NAME, "figures": figures, "json": path, "measured": measured, "runs": runs}
+
+
+if __name__ == "__main__":
+    ex.script_main(run, NAME, __doc__)

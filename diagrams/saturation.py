@@ -1,0 +1,61 @@
+"""Paper figs 6-7: a press into the wall beyond the motor's torque limit (0.12 N m), without
+(fig 6: the observer is fed the commanded torque and winds up, the proxy sinks into the wall and
+the error jumps on release) and with (fig 7) the anti-wind-up (the observer is fed the applied,
+saturated torque). Panels: angles, error, applied and commanded device torque, true and
+estimated human torque.
+
+Run: ``python diagrams/saturation.py [--out DIR] [--quick]``.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+try:
+    import vtc_drake  # noqa: F401
+except ModuleNotFoundError:  # run from a checkout without installing
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import numpy as np
+
+from vtc_drake import experiments as ex
+from vtc_drake.figures import time_series_figure
+
+NAME = "saturation"
+
+
+def _measure(r) -> dict:
+    limit = r.scenario.device.torque_limit[0]
+    saturated = np.abs(r.tau_device_cmd[:, 0]) > limit * (1 - 1e-9)
+    end = int(np.flatnonzero(saturated)[-1]) + 1 if saturated.any() else 0  # leaves saturation
+    return {
+        "peak_estimate": float(np.abs(r.f_human_est[:, 0]).max()),
+        "peak_true_human_torque": float(np.abs(r.f_human[:, 0]).max()),
+        "max_penetration": float(ex.penetration(r).max()),
+        "max_abs_error": float(np.abs(r.error[:, 0]).max()),
+        "saturation_end": float(r.t[min(end, r.t.size - 1)]),
+        "max_abs_error_after_saturation": float(np.abs(r.error[end:, 0]).max()),
+        "saturated_fraction": float(saturated.mean()),
+    }
+
+
+def run(out_dir, quick: bool = False) -> dict:
+    out = Path(out_dir)
+    runs = {"without anti-wind-up": ex.run_scenario(ex.saturation_scenario(False, quick=quick)),
+            "with anti-wind-up": ex.run_scenario(ex.saturation_scenario(True, quick=quick))}
+    figures = []
+    for (label, r), fig in zip(runs.items(), ("fig6_saturation_windup",
+                                              "fig7_saturation_antiwindup")):
+        chart = time_series_figure(ex.time_panels({label: r}, command=True, estimate=True),
+                                   title=f"Torque saturation, {label}")
+        figures += ex.save_figures(chart, out, fig)
+    m = {k: _measure(r) for k, r in runs.items()}
+    measured = {"without": m["without anti-wind-up"], "with": m["with anti-wind-up"],
+                "torque_limit": runs["with anti-wind-up"].scenario.device.torque_limit[0]}
+    path = ex.write_json(out / f"{NAME}.json", measured)
+    return {"name": NAME, "figures": figures, "json": path, "measured": measured, "runs": runs}
+
+
+if __name__ == "__main__":
+    ex.script_main(run, NAME, __doc__)

@@ -1,0 +1,337 @@
+"""Shared logic of the paper's experiments (Kim & Lee, WHC 2013, sec. 4, figs 3-7).
+
+The scripts in ``diagrams/`` stay short by calling these helpers: scenario variants (full length
+or ``quick``), a per-process simulation cache (a scenario is simulated once however many
+figures use it; the simulation is deterministic, so this changes nothing), the measurements
+each experiment reports (steady coordination error per unit contact torque, apparent inertia by
+least squares, peak observer estimate, wall penetration) and figure/JSON output.
+
+Measurements follow ``docs/MATH.md`` sec. 9. Joint 0 is the joint in contact with the paper's wall.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses as dc
+import json
+import math
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from vtc_drake._io import atomic_write_text
+from vtc_drake.figures import Panel, Series, save_figure
+from vtc_drake.params import Scenario
+from vtc_drake.scenarios import contact_task, inertia_scaling, saturation
+from vtc_drake.simulate import SimulationResult, simulate
+
+__all__ = [
+    "QUICK_CONTACT_WAYPOINTS",
+    "QUICK_SATURATION_WAYPOINTS",
+    "Hold",
+    "apparent_inertia",
+    "clear_cache",
+    "contact_scenario",
+    "contact_torque",
+    "hold_windows",
+    "inertia_scenario",
+    "locked_inertia",
+    "penetration",
+    "record_recording",
+    "run_scenario",
+    "saturation_scenario",
+    "save_figures",
+    "scenario_key",
+    "script_main",
+    "shaking_window",
+    "steady_error_fit",
+    "time_panels",
+    "write_json",
+]
+
+#: the contact task compressed for ``quick`` runs: approach, two holds, release (3.8 s). The
+#: holds are long enough for the proxy's bounce on the wall to die out (about 0.6 s).
+QUICK_CONTACT_WAYPOINTS = [
+    [0.0, 0.0, 0.0],
+    [0.2, 0.0, 0.0],
+    [0.8, 1.75, 0.0],
+    [1.9, 1.75, 0.0],
+    [2.2, 2.75, 0.0],
+    [3.3, 2.75, 0.0],
+    [3.8, 0.0, 0.0],
+]
+
+#: the saturation press compressed for ``quick`` runs (3.6 s)
+QUICK_SATURATION_WAYPOINTS = [
+    [0.0, 0.0, 0.0],
+    [0.2, 0.0, 0.0],
+    [0.9, 2.75, 0.0],
+    [2.2, 2.75, 0.0],
+    [3.0, 0.0, 0.0],
+]
+
+
+# ------------------------------------------------------------------------------ scenarios
+
+
+def contact_scenario(coupling: str = "vc", *, quick: bool = False,
+                     human_force: str = "estimated", estimate_scale: float = 1.0) -> Scenario:
+    """The contact task (figs 3-4) with ``coupling`` ("vc"/"pd"), shortened when ``quick``."""
+    s = contact_task(coupling)
+    if quick:
+        s.human.waypoints = copy.deepcopy(QUICK_CONTACT_WAYPOINTS)
+        s = s.replace(duration=4.5)
+    s.coupling.human_force = human_force
+    s.device.inertia_estimate_scale = float(estimate_scale)
+    return s.validate()
+
+
+def inertia_scenario(eta: float, *, quick: bool = False) -> Scenario:
+    """Free shaking of joint 0 with pd coupling and inertia scaling ``eta`` (fig 5): the
+    built-in ``inertia-scaling`` (0.5 Hz, 1 rad), shortened when ``quick``."""
+    s = inertia_scaling(eta)
+    if quick:
+        s.human.sine = dc.replace(s.human.sine, start=0.2, stop=3.4, ramp=0.4)
+        s = s.replace(duration=3.5)
+    return s.validate()
+
+
+def shaking_window(scenario: Scenario) -> tuple[float, float]:
+    """The steady part of the shaking (between the fade-in and the fade-out) [s]."""
+    sine = scenario.human.sine
+    return sine.start + sine.ramp, sine.stop - sine.ramp
+
+
+def saturation_scenario(antiwindup: bool, *, quick: bool = False) -> Scenario:
+    """A press past the motor's torque limit, without/with the observer anti-wind-up (figs 6-7)."""
+    s = saturation(antiwindup)
+    if quick:
+        s.human.waypoints = copy.deepcopy(QUICK_SATURATION_WAYPOINTS)
+        s = s.replace(duration=4.0)
+    return s.validate()
+
+
+# ------------------------------------------------------------------------------ simulation
+
+_CACHE: dict[str, SimulationResult] = {}
+
+
+def scenario_key(scenario: Scenario) -> str:
+    """A canonical text of every parameter of ``scenario`` (its YAML dump)."""
+    from pydrake.common.yaml import yaml_dump_typed
+
+    return yaml_dump_typed(scenario)
+
+
+def run_scenario(scenario: Scenario, *, cache: bool = True) -> SimulationResult:
+    """``simulate(scenario)``, once per distinct scenario in this process (when ``cache``)."""
+    key = scenario_key(scenario)
+    if cache and key in _CACHE:
+        return _CACHE[key]
+    r = simulate(scenario)
+    if cache:
+        _CACHE[key] = r
+    return r
+
+
+def clear_cache() -> None:
+    """Forget every cached simulation."""
+    _CACHE.clear()
+
+
+# ------------------------------------------------------------------------------ measurements
+
+
+@dc.dataclass(frozen=True)
+class Hold:
+    """A time window in which the hand's intended trajectory is held inside a wall."""
+
+    start: float
+    stop: float
+    target: float
+
+
+def hold_windows(scenario: Scenario, *, wall: int = 0, settle: float = 0.6) -> list[Hold]:
+    """The quasi-static windows of a contact scenario: each hold of the hand's waypoints inside
+    ``walls[wall]``, without its first ``settle`` fraction (transient after the push)."""
+    w = scenario.walls[wall]
+    wps = scenario.human.waypoints
+    out = []
+    for a, b in zip(wps, wps[1:]):
+        qa, qb = a[1 + w.joint], b[1 + w.joint]
+        if qa == qb and w.side * (qa - w.position) > 0 and b[0] > a[0]:
+            out.append(Hold(a[0] + settle * (b[0] - a[0]), b[0], qa))
+    return out
+
+
+def contact_torque(r: SimulationResult, *, wall: int = 0) -> np.ndarray:
+    """The wall's penalty torque on its joint, positive when the wall pushes back [N m].
+
+    The penalty part of the environment force (what a torque sensor on the proxy would read),
+    without the onset impulse's equivalent force (a one-tick spike of several N m).
+    """
+    w = r.scenario.walls[wall]
+    return -w.side * r.wall_force[:, w.joint]
+
+
+def penetration(r: SimulationResult, *, wall: int = 0) -> np.ndarray:
+    """How deep the proxy is inside ``walls[wall]`` (0 outside) [rad]."""
+    w = r.scenario.walls[wall]
+    return np.maximum(w.side * (r.q_proxy[:, w.joint] - w.position), 0.0)
+
+
+def _window(r: SimulationResult, start: float, stop: float) -> slice:
+    T = r.scenario.period
+    return slice(int(round(start / T)), int(round(stop / T)) + 1)
+
+
+def steady_error_fit(r: SimulationResult, *, wall: int = 0) -> dict[str, Any]:
+    """Mean coordination error and contact torque over each hold, and the least-squares slope
+    ``error = slope * torque`` through the origin [rad/(N m)] (1/K_vc for virtual coupling)."""
+    j = r.scenario.walls[wall].joint
+    tau = contact_torque(r, wall=wall)
+    holds = []
+    for h in hold_windows(r.scenario, wall=wall):
+        s = _window(r, h.start, h.stop)
+        holds.append({"start": h.start, "stop": h.stop, "torque": float(tau[s].mean()),
+                      "error": float(r.error[s, j].mean()),
+                      "error_std": float(r.error[s, j].std())})
+    x = np.array([h["torque"] for h in holds])
+    y = np.array([h["error"] for h in holds])
+    slope = float(x @ y / (x @ x)) if len(holds) else math.nan
+    return {"joint": j, "holds": holds, "slope": slope}
+
+
+def locked_inertia(scenario: Scenario, q: Sequence[float] | None = None) -> np.ndarray:
+    """M_L = M1 + M2 of the true device and the proxy at ``q`` (default the start) [kg m^2]."""
+    from vtc_drake.diagram import device_models
+
+    true_model, _est, proxy_model = device_models(scenario)
+    q = np.asarray(scenario.device.q0 if q is None else q, dtype=float)
+    return true_model.mass_matrix(q) + proxy_model.mass_matrix(q)
+
+
+def apparent_inertia(r: SimulationResult, start: float, stop: float, *,
+                     joint: int = 0) -> dict[str, float]:
+    """The inertia the human feels: least squares of the human torque on ``joint`` against the
+    device's acceleration, with velocity (damping) and a constant as nuisance regressors.
+
+    Returns ``inertia`` [kg m^2], ``damping`` [N m s], the fit's ``r2`` and the RMS human torque
+    and device acceleration over the window.
+    """
+    T = r.scenario.period
+    s = _window(r, start, stop)
+    qdd = np.gradient(r.qd_device[:, joint], T)[s]
+    qd = r.qd_device[s, joint]
+    f = r.f_human[s, joint]
+    A = np.column_stack([qdd, qd, np.ones_like(qd)])
+    x, *_ = np.linalg.lstsq(A, f, rcond=None)
+    resid = f - A @ x
+    r2 = 1.0 - float(resid @ resid) / float(((f - f.mean()) ** 2).sum())
+    return {"inertia": float(x[0]), "damping": float(x[1]), "r2": r2,
+            "rms_human_torque": float(np.sqrt(np.mean(f**2))),
+            "rms_acceleration": float(np.sqrt(np.mean(qdd**2)))}
+
+
+# ------------------------------------------------------------------------------ output
+
+
+def time_panels(runs: dict[str, SimulationResult], *, joint: int = 0, contact: bool = False,
+                command: bool = False, estimate: bool = False) -> list[Panel]:
+    """The paper's panels for ``joint`` (numbered from 1 on the axes, as in the paper): device
+    and proxy angles, coordination error, applied device torque (with ``command`` also the
+    commanded one, dashed), with ``contact`` the wall's contact torque, with ``estimate`` the
+    true and the observer's estimated human torque."""
+    angles, errors, torques, walls, human = [], [], [], [], []
+    j = joint
+    one = len(runs) == 1
+    for label, r in runs.items():
+        # the run's label names its main curve in every panel, so it keeps one colour
+        dev, prx = ("device", "proxy") if one else (label, f"{label} proxy")
+        angles += [Series(dev, r.t, r.q_device[:, j]), Series(prx, r.t, r.q_proxy[:, j], dash=True)]
+        errors.append(Series(label, r.t, r.error[:, j]))
+        app, cmd = ("applied", "commanded") if one else (label, f"{label} commanded")
+        torques.append(Series(app, r.t, r.tau_device[:, j]))
+        if command:
+            torques.append(Series(cmd, r.t, r.tau_device_cmd[:, j], dash=True))
+        if contact:
+            walls.append(Series(label, r.t, contact_torque(r)))
+        if estimate:
+            tru, est = ("true", "estimated") if one else (label, f"{label} estimated")
+            human += [Series(tru, r.t, r.f_human[:, j]),
+                      Series(est, r.t, r.f_human_est[:, j], dash=True)]
+    n = j + 1
+    panels = [
+        Panel(f"angle q{n} [rad]", angles),
+        Panel(f"error q{n},device − q{n},proxy [rad]", errors),
+        Panel(f"device torque {n} [N m]", torques),
+    ]
+    if contact:
+        panels.append(Panel(f"contact torque {n} [N m]", walls))
+    if estimate:
+        panels.append(Panel(f"human torque {n} [N m]", human))
+    return panels
+
+
+def save_figures(chart, out_dir: Path, name: str) -> list[str]:
+    """Write ``out_dir/name.svg`` and ``.png``; the file names written."""
+    return [p.name for p in save_figure(chart, Path(out_dir) / name)]
+
+
+def _jsonable(x: Any) -> Any:
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return _jsonable(x.tolist())
+    if isinstance(x, (float, np.floating)):
+        v = float(x)
+        return v if math.isfinite(v) else None
+    if isinstance(x, np.integer):
+        return int(x)
+    if isinstance(x, np.bool_):
+        return bool(x)
+    if isinstance(x, Path):
+        return str(x)
+    return x
+
+
+def write_json(path: Path, data: dict) -> Path:
+    """Write ``data`` as indented JSON (non-finite numbers as null), atomically."""
+    return atomic_write_text(Path(path), json.dumps(_jsonable(data), indent=2) + "\n")
+
+
+def script_main(run, name: str, doc: str | None, argv=None) -> dict:
+    """The command line of a ``diagrams/`` script: ``--out DIR`` (default ``out/<name>``) and
+    ``--quick``; runs ``run(out, quick=...)`` and prints what it wrote and measured."""
+    import argparse
+
+    p = argparse.ArgumentParser(description=(doc or "").strip().splitlines()[0] if doc else None)
+    p.add_argument("--out", default=f"out/{name}", metavar="DIR")
+    p.add_argument("--quick", action="store_true", help="shortened runs (tests, first look)")
+    args = p.parse_args(argv)
+    res = run(Path(args.out), quick=args.quick)
+    for f in res["figures"]:
+        print(f"wrote {Path(args.out) / f}")
+    print(f"wrote {res['json']}")
+    print(json.dumps(_jsonable(res["measured"]), indent=2))
+    return res
+
+
+def record_recording(r: SimulationResult, path: Path, meshcat, *, fps: float = 30) -> Path:
+    """Save ``r`` as a self-contained meshcat replay (device, proxy, walls, contact arrows).
+
+    ``meshcat`` is reused: the scene is redrawn (``ArmScene`` deletes its previous tree) and the
+    previous recording discarded.
+    """
+    from vtc_drake.visualization import ArmScene, record_html
+
+    s = r.scenario
+    meshcat.Delete()
+    scene = ArmScene(meshcat, device_lengths=s.device.arm.draw_lengths(),
+                     proxy_lengths=s.proxy.arm.draw_lengths(),
+                     walls=[(w.joint, w.position, w.side) for w in s.walls])
+    return record_html(scene, r.t, r.q_device, r.q_proxy, r.f_env, path, fps=fps)

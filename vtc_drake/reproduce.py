@@ -1,0 +1,317 @@
+"""Reproduce the paper's experiments in one call: ``reproduce(out_dir)`` (``vtc reproduce``).
+
+Runs every script of ``diagrams/`` (figs 3-7 of Kim & Lee, WHC 2013, and one experiment beyond
+the paper), saves a self-contained meshcat replay of each simulated run, a picture of each
+experiment's Drake diagram, the formal analysis report of the contact task with both couplings,
+and writes ``index.html`` (figures, replays, diagrams, reports and a table of the paper's claims
+with the numbers measured in this run) and ``claims.json`` (the same numbers, the wall time).
+"""
+
+from __future__ import annotations
+
+import html
+import importlib.util
+import shutil
+import subprocess
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from vtc_drake import experiments as ex
+from vtc_drake._io import atomic_write_bytes, atomic_write_text
+
+__all__ = [
+    "DIAGRAMS_DIR",
+    "EXPERIMENTS",
+    "claims_table",
+    "diagram_svg",
+    "load_experiment",
+    "reproduce",
+]
+
+#: the folder of the experiment scripts
+DIAGRAMS_DIR = Path(__file__).resolve().parents[1] / "diagrams"
+
+#: script name -> title shown in the index, in order
+EXPERIMENTS = {
+    "contact_task": "Fig. 3 — contact task, VC vs. PD",
+    "error_vs_torque": "Fig. 4 — coordination error vs. contact torque",
+    "inertia_scaling": "Fig. 5 — inertia scaling in free shaking",
+    "saturation": "Figs. 6-7 — torque saturation without/with anti-wind-up",
+    "beyond_paper": "Beyond the paper — PD with a ±30 % device inertia estimate",
+}
+
+
+def load_experiment(name: str):
+    """Import ``diagrams/<name>.py`` as a module (it exposes ``run(out_dir, quick=False)``)."""
+    path = DIAGRAMS_DIR / f"{name}.py"
+    if not path.is_file():
+        raise FileNotFoundError(f"experiment script {str(path)!r} not found")
+    spec = importlib.util.spec_from_file_location(f"vtc_diagrams_{name}", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+# ------------------------------------------------------------------------------ diagram pictures
+
+
+def diagram_svg(scenario) -> str:
+    """An SVG picture of the scenario's Drake diagram (``GetGraphvizString(max_depth=1)``).
+
+    Rendered by graphviz ``dot`` if installed, else laid out here (subsystems in a row, one
+    arrow per connection).
+    """
+    from vtc_drake.diagram import build_diagram
+
+    diagram = build_diagram(scenario)
+    dot = shutil.which("dot")
+    if dot:
+        res = subprocess.run([dot, "-Tsvg"], input=diagram.GetGraphvizString(max_depth=1),
+                             capture_output=True, text=True, timeout=60, check=False)
+        if res.returncode == 0 and "<svg" in res.stdout:
+            return res.stdout
+    return _fallback_svg(diagram)
+
+
+def _fallback_svg(diagram) -> str:
+    systems = [s for s in diagram.GetSystems()]
+    names = [s.get_name() for s in systems]
+    w, h, gap = 150, 40, 40
+    x = {n: 20 + i * (w + gap) for i, n in enumerate(names)}
+    width = 40 + len(names) * (w + gap)
+    parts = [f'<svg xmlns="http://www.w3.org/2000/svg" width="{width}" height="360" '
+             'font-family="sans-serif" font-size="12">',
+             '<defs><marker id="a" markerWidth="8" markerHeight="8" refX="8" refY="4" '
+             'orient="auto"><path d="M0,0 L8,4 L0,8 z"/></marker></defs>']
+    for n in names:
+        parts.append(f'<rect x="{x[n]}" y="160" width="{w}" height="{h}" fill="#eef" '
+                     f'stroke="#333"/><text x="{x[n] + w / 2}" y="185" text-anchor="middle">'
+                     f"{html.escape(n)}</text>")
+    for k, ((dst, _i), (src, _o)) in enumerate(diagram.connection_map().items()):
+        x0, x1 = x[src.get_name()] + w / 2, x[dst.get_name()] + w / 2
+        y = 160 - 10 - 12 * (k % 12) if k % 2 else 200 + 10 + 12 * (k % 12)
+        y0 = 160 if k % 2 else 200
+        parts.append(f'<path d="M{x0},{y0} C{x0},{y} {x1},{y} {x1},{y0}" fill="none" '
+                     'stroke="#555" marker-end="url(#a)"/>')
+    parts.append("</svg>")
+    return "\n".join(parts)
+
+
+# ------------------------------------------------------------------------------ claims
+
+
+def _row(claim: str, expected: str, measured: str, ok: bool | None) -> dict:
+    return {"claim": claim, "expected": expected, "measured": measured, "holds": ok}
+
+
+def claims_table(m: dict[str, dict]) -> tuple[list[dict], dict]:
+    """The paper's claims with this run's numbers: (rows for the index, numbers for JSON)."""
+    c, i, s, b = (m["contact_task"], m["inertia_scaling"], m["saturation"], m["beyond_paper"])
+    tau = max(h["torque"] for h in c["holds"]["VC"])
+    numbers = {
+        "vc_error_per_torque": c["vc_slope"],
+        "vc_error_per_torque_expected": c["vc_slope_expected"],
+        "vc_error_per_torque_rel_error": c["vc_slope"] * c["K_vc"] - 1.0,
+        "pd_error_per_torque": c["pd_slope"],
+        "reference_torque": tau,
+        "vc_steady_error_at_reference_torque": c["vc_slope"] * tau,
+        "pd_steady_error_at_reference_torque": c["pd_slope"] * tau,
+        "pd_transient_error_estimated_force": c["pd_max_abs_error_estimated_force"],
+        "pd_transient_error_true_force": c["pd_max_abs_error_true_force"],
+        "apparent_inertia": i["apparent_inertia"],
+        "expected_inertia": i["expected_inertia"],
+        "inertia_ratio_065_to_1": i["inertia_ratio_065_to_1"],
+        "human_torque_rms_ratio_065_to_1": i["human_torque_rms_ratio_065_to_1"],
+        "peak_estimate_without_antiwindup": s["without"]["peak_estimate"],
+        "peak_estimate_with_antiwindup": s["with"]["peak_estimate"],
+        "peak_true_human_torque": s["with"]["peak_true_human_torque"],
+        "max_penetration_without_antiwindup": s["without"]["max_penetration"],
+        "max_penetration_with_antiwindup": s["with"]["max_penetration"],
+        "error_after_release_without_antiwindup": s["without"]["max_abs_error_after_saturation"],
+        "error_after_release_with_antiwindup": s["with"]["max_abs_error_after_saturation"],
+        "pd_error_per_torque_wrong_estimate": b["pd_slope"],
+    }
+    n = numbers
+    rows = [
+        _row("VC: steady error per unit contact torque (joint 1)",
+             f"1/K_vc = {n['vc_error_per_torque_expected']:.3f} rad/(N m)",
+             f"{n['vc_error_per_torque']:.3f} rad/(N m) "
+             f"({100 * n['vc_error_per_torque_rel_error']:+.2f} %)",
+             abs(n["vc_error_per_torque_rel_error"]) < 0.05),
+        _row("PD: steady error per unit contact torque", "≈ 0 (≪ VC)",
+             f"{n['pd_error_per_torque']:.4f} rad/(N m)",
+             abs(n["pd_error_per_torque"]) < 0.1 * abs(n["vc_error_per_torque"])),
+        _row(f"Steady error at the same contact torque ({tau:.3f} N m)", "VC ≫ PD ≈ 0",
+             f"VC {n['vc_steady_error_at_reference_torque']:.4f} rad, "
+             f"PD {n['pd_steady_error_at_reference_torque']:.4f} rad",
+             abs(n["pd_steady_error_at_reference_torque"])
+             < 0.1 * abs(n["vc_steady_error_at_reference_torque"])),
+        _row("PD: transient error, estimated vs. true human torque",
+             "deviation from observer lag; smaller with the true torque",
+             f"max |e|: estimated {n['pd_transient_error_estimated_force']:.4f} rad, "
+             f"true {n['pd_transient_error_true_force']:.4f} rad",
+             n["pd_transient_error_true_force"] < n["pd_transient_error_estimated_force"]),
+        _row("Inertia scaling: apparent inertia η = 0.65 / η = 1 (same shaking)", "0.65",
+             f"{n['inertia_ratio_065_to_1']:.3f} (human torque RMS ratio "
+             f"{n['human_torque_rms_ratio_065_to_1']:.3f})",
+             abs(n["inertia_ratio_065_to_1"] - 0.65) < 0.1),
+        _row("Inertia scaling: apparent inertia vs. η M_L [kg m²]", "η M_L",
+             ", ".join(f"η={k}: {v:.2e} (η M_L {n['expected_inertia'][k]:.2e})"
+                       for k, v in n["apparent_inertia"].items()),
+             all(abs(v / n["expected_inertia"][k] - 1) < 0.1
+                 for k, v in n["apparent_inertia"].items())),
+        _row("Saturation: peak observer estimate, without vs. with anti-wind-up",
+             f"winds up without; ≈ true peak {n['peak_true_human_torque']:.3f} N m with",
+             f"{n['peak_estimate_without_antiwindup']:.3f} vs. "
+             f"{n['peak_estimate_with_antiwindup']:.3f} N m",
+             n["peak_estimate_without_antiwindup"] > 5 * n["peak_estimate_with_antiwindup"]),
+        _row("Saturation: deepest wall penetration of the proxy, without vs. with",
+             "proxy sinks in without; shallow with",
+             f"{n['max_penetration_without_antiwindup']:.4f} vs. "
+             f"{n['max_penetration_with_antiwindup']:.4f} rad",
+             n["max_penetration_without_antiwindup"] > 3 * n["max_penetration_with_antiwindup"]),
+        _row("Saturation: largest error once the motor leaves saturation, without vs. with",
+             "jumps without (proxy thrown out of the wall)",
+             f"{n['error_after_release_without_antiwindup']:.3f} vs. "
+             f"{n['error_after_release_with_antiwindup']:.3f} rad",
+             n["error_after_release_without_antiwindup"]
+             > n["error_after_release_with_antiwindup"]),
+        _row("Beyond: PD steady error per torque with device inertia estimate × 0.7 / 1 / 1.3",
+             "≈ 0 whatever the estimate (F_L = 0 at static contact)",
+             ", ".join(f"×{k}: {v:.4f}" for k, v in n["pd_error_per_torque_wrong_estimate"].items())
+             + " rad/(N m)",
+             all(abs(v) < 0.1 * abs(n["vc_error_per_torque"])
+                 for v in n["pd_error_per_torque_wrong_estimate"].values())),
+    ]
+    return rows, numbers
+
+
+# ------------------------------------------------------------------------------ index page
+
+_CSS = """
+body { font-family: Liberation Sans, Arial, sans-serif; max-width: 1100px; margin: 2em auto;
+       padding: 0 1em; color: #222; }
+table { border-collapse: collapse; margin: 1em 0; }
+th, td { border: 1px solid #ccc; padding: 4px 8px; text-align: left; vertical-align: top; }
+th { background: #f3f3f3; }
+td.ok { color: #08660f; font-weight: bold; } td.bad { color: #b00; font-weight: bold; }
+figure { margin: 1em 0; } img.fig { max-width: 100%; border: 1px solid #eee; }
+img.diagram { max-width: 100%; border: 1px solid #eee; }
+"""
+
+
+def _index_html(title: str, rows, sections, diagrams, reports, wall: float, quick: bool) -> str:
+    e = html.escape
+    out = [f"<!doctype html><html><head><meta charset='utf-8'><title>{e(title)}</title>"
+           f"<style>{_CSS}</style></head><body><h1>{e(title)}</h1>",
+           f"<p>{'Quick (shortened) run' if quick else 'Full run'}; wall time {wall:.1f} s. "
+           "Numbers: <a href='claims.json'>claims.json</a>.</p>",
+           "<h2 id='claims'>The paper's claims, measured in this run</h2>",
+           "<table id='claims-table'><thead><tr><th>claim</th><th>expected</th>"
+           "<th>measured</th><th>holds</th></tr></thead><tbody>"]
+    for r in rows:
+        ok = r["holds"]
+        cls, txt = ("ok", "yes") if ok else ("bad", "no")
+        out.append(f"<tr><td>{e(r['claim'])}</td><td>{e(r['expected'])}</td>"
+                   f"<td>{e(r['measured'])}</td><td class='{cls}'>{txt}</td></tr>")
+    out.append("</tbody></table>")
+    for sec in sections:
+        out.append(f"<h2 id='{e(sec['name'])}'>{e(sec['title'])}</h2>")
+        out.append(f"<p>Measured numbers: <a href='{e(sec['json'])}'>{e(sec['json'])}</a></p>")
+        for fig in sec["figures"]:
+            out.append(f"<figure><img class='fig' src='{e(fig)}' alt='{e(fig)}'>"
+                       f"<figcaption><a href='{e(fig)}'>{e(fig)}</a> "
+                       f"(<a href='{e(fig[:-4])}.png'>PNG</a>)</figcaption></figure>")
+        if sec["recordings"]:
+            out.append("<p>Meshcat replays (open, then Animations → play): "
+                       + ", ".join(f"<a class='recording' href='{e(p)}'>{e(k)}</a>"
+                                   for k, p in sec["recordings"].items()) + "</p>")
+    out.append("<h2 id='diagrams'>Drake diagrams</h2>")
+    for label, p in diagrams.items():
+        out.append(f"<figure><img class='diagram' src='{e(p)}' alt='{e(label)}'>"
+                   f"<figcaption>{e(label)}</figcaption></figure>")
+    out.append("<h2 id='analysis'>Formal analysis of the contact task</h2><ul>")
+    for label, p in reports.items():
+        out.append(f"<li><a class='report' href='{e(p)}'>{e(label)}</a></li>")
+    out.append("</ul></body></html>\n")
+    return "\n".join(out)
+
+
+# ------------------------------------------------------------------------------ the run
+
+
+def reproduce(out_dir, *, quick: bool = False,
+              progress: Callable[[str], Any] | None = print) -> Path:
+    """Run every experiment and write ``out_dir/index.html`` (returned) and ``claims.json``.
+
+    ``quick`` shortens every simulation (tests, first look). ``progress`` receives one line per
+    step with the elapsed wall time (None: silent).
+    """
+    from analysis.report import analyze
+    from vtc_drake.visualization import start_meshcat
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+
+    def say(msg: str) -> None:
+        if progress is not None:
+            progress(f"[{time.perf_counter() - t0:7.1f} s] {msg}")
+
+    results, sections = {}, []
+    for name in EXPERIMENTS:
+        say(f"{name}: simulating and plotting")
+        res = load_experiment(name).run(out / name, quick=quick)
+        results[name] = res
+        say(f"{name}: wrote {len(res['figures'])} figure files, {Path(res['json']).name}")
+
+    meshcat = start_meshcat()
+    recorded: dict[str, str] = {}  # scenario key -> relative path (runs shared by experiments)
+    diagrams: dict[str, str] = {}
+    for name, res in results.items():
+        recs = {}
+        for k, (label, r) in enumerate(res["runs"].items()):
+            key = ex.scenario_key(r.scenario)
+            if key not in recorded:
+                rel = f"recordings/{name}_{k}.html"
+                ex.record_recording(r, out / rel, meshcat)
+                recorded[key] = rel
+                say(f"{name}: recorded '{label}' -> {rel}")
+            recs[label] = recorded[key]
+        first = next(iter(res["runs"].values())).scenario
+        if name != "error_vs_torque":
+            rel = f"diagrams/{name}.svg"
+            atomic_write_text(out / rel, diagram_svg(first))
+            diagrams[f"{EXPERIMENTS[name]}: {first.name} ({first.coupling.kind})"] = rel
+            say(f"{name}: diagram -> {rel}")
+        sections.append({
+            "name": name, "title": EXPERIMENTS[name], "recordings": recs,
+            "json": str(Path(res["json"]).relative_to(out)),
+            "figures": [f"{name}/{f}" for f in res["figures"] if f.endswith(".svg")],
+        })
+    meshcat.Delete()
+    meshcat.DeleteRecording()
+
+    reports = {}
+    contact = results["contact_task"]["runs"]
+    for kind, r in (("vc", contact["VC"]), ("pd", contact["PD"])):
+        say(f"analysis: contact task, {kind}")
+        analyze(r.scenario, out / "analysis" / kind, coupling=kind,
+                robust=not quick, boundary=not quick)
+        reports[f"contact task, {kind.upper()} coupling"] = f"analysis/{kind}/report.html"
+
+    rows, numbers = claims_table({k: v["measured"] for k, v in results.items()})
+    wall = time.perf_counter() - t0
+    claims = {"quick": quick, "wall_time_s": wall, "claims": rows, "numbers": numbers,
+              "experiments": {k: v["measured"] for k, v in results.items()}}
+    ex.write_json(out / "claims.json", claims)
+    index = out / "index.html"
+    atomic_write_bytes(index, _index_html(
+        "Kim & Lee (WHC 2013), reproduced with Drake", rows, sections, diagrams, reports, wall,
+        quick).encode("utf-8"))
+    say(f"wrote {index} ({sum(bool(r['holds']) for r in rows)}/{len(rows)} claims hold)")
+    return index
+
+
