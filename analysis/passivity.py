@@ -32,6 +32,7 @@ from typing import Any, Literal
 import control as ct
 import cvxpy as cp
 import numpy as np
+import scipy.linalg
 from scipy.optimize import minimize_scalar
 
 from analysis.lmi import (
@@ -458,6 +459,29 @@ def _kyp_data(
     return Ar, Br, C0r, C1r, D0, D1, H1
 
 
+def _input_normal(A, B, C0, C1):
+    """Similarity transform to input-normal coordinates (controllability Gramian = I).
+
+    The KYP LMI is invariant under a change of state coordinates, but its conditioning is not:
+    a lightly damped mode near the unit circle (the pd + observer loop) left Clarabel failing
+    and SCS inaccurate in the raw coordinates. Returns the data unchanged when A is not stable
+    or the Gramian is numerically singular.
+    """
+    if A.shape[0] == 0 or np.abs(np.linalg.eigvals(A)).max() >= 1.0:
+        return A, B, C0, C1
+    try:
+        Wc = scipy.linalg.solve_discrete_lyapunov(A, B @ B.T)
+        Wc = 0.5 * (Wc + Wc.T)
+        lam = np.linalg.eigvalsh(Wc)
+        if lam[0] <= 1e-12 * lam[-1]:
+            Wc = Wc + 1e-12 * lam[-1] * np.eye(len(A))
+        L = np.linalg.cholesky(Wc)
+    except (np.linalg.LinAlgError, ValueError):
+        return A, B, C0, C1
+    Li = np.linalg.inv(L)
+    return Li @ A @ L, Li @ B, C0 @ L, C1 @ L
+
+
 def min_device_damping_lmi(
     H: Any,
     *,
@@ -503,6 +527,7 @@ def min_device_damping_lmi(
                 value=float("inf"),
                 info={"reason": "H(1) is not symmetric: circulatory static stiffness"},
             )
+    Aq, Bq, C0, C1 = _input_normal(Aq, Bq, C0, C1)
     est = np.abs(freqresp(H, np.linspace(0, np.pi, 16))).max()
     s = max(0.5 * T * float(est), 1e-300)
     prob, fresh = _kyp_problem(Aq.shape[0], m)

@@ -154,3 +154,21 @@ def test_nonlinear_simulation_oscillates_at_the_predicted_frequency_and_rate(bou
         assert pred["rate_per_s"] > 0 and np.max(np.abs(y[-300:])) > np.max(np.abs(y[:300]))
     else:
         assert pred["rate_per_s"] < 0 and np.max(np.abs(y[-300:])) < np.max(np.abs(y[:300]))
+
+
+def test_pd_environment_lmi_and_sweep_agree_on_min_device_damping():
+    """The pd environment has a lightly damped mode near the unit circle (|z| ≈ 0.9965); the
+    KYP LMI must still agree with the sweep (it did not before input-normal balancing)."""
+    from analysis.equilibrium import find_equilibrium
+    from analysis.loop_passivity import environment_tf
+    from analysis.passivity import min_device_damping
+    from analysis.report import contact_setpoint
+    from vtc_drake.scenarios import contact_task
+
+    s = contact_task("pd")
+    eq = find_equilibrium(s, hand_setpoint=contact_setpoint(s))
+    r = min_device_damping(environment_tf(eq), method="both")
+    assert r.lmi.status == "optimal" and r.verified
+    assert abs(r.b_lmi - r.b_sweep) <= 0.01 * r.b_sweep
+    # and the paper's b_d does not satisfy it: PD's feedforward is not passive
+    assert r.b_min > 0.0025
