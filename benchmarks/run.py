@@ -100,7 +100,7 @@ def bench_seven(repeat, duration):
     out = {}
     for label, kw in (("planar_chain_7", dict(n=7)), ("urdf_arm7", dict(model_file="arm7.urdf"))):
         s = n_joint_contact_task(duration=duration, **kw)
-        w, r = median_time(lambda: simulate(s), repeat)
+        w, r = median_time(lambda s=s: simulate(s), repeat)
         out[label] = {"duration_s": duration, "wall_s": w,
                       "realtime_factor": duration / r.wall_time}
     return out
