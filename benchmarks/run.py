@@ -39,21 +39,22 @@ def median_time(fn, repeat):
     return statistics.median(times), out
 
 
-def bench_contact(kind, repeat, duration):
+def bench_contact(kind, repeat, duration, backend="auto"):
     s = contact_task(kind)
     s.duration = duration
     walls = []
     res = None
     for _ in range(repeat):
-        res = simulate(s)
+        res = simulate(s, backend=backend)
         walls.append(res.wall_time)
     tight = contact_task(kind)
     tight.duration = duration
     tight.integrator = IntegratorConfig(scheme="runge_kutta5", accuracy=1e-12)
-    ref = simulate(tight)
+    ref = simulate(tight, backend="python")
     err = float(np.abs(res.q_device - ref.q_device).max())
     w = statistics.median(walls)
-    return {"duration_s": duration, "wall_s": w, "realtime_factor": duration / w,
+    return {"backend": backend, "duration_s": duration, "wall_s": w,
+            "realtime_factor": duration / w,
             "device_integration_error_rad": err, "reference": "runge_kutta5, accuracy 1e-12"}
 
 
@@ -156,6 +157,10 @@ def main(argv=None):
     if "contact" not in skip:
         res["contact_task"] = {k: bench_contact(k, rep, dur) for k in ("vc", "pd")}
         print("contact task:", json.dumps(res["contact_task"], indent=1), flush=True)
+        res["contact_task_python_backend"] = {
+            k: bench_contact(k, rep, dur, backend="python") for k in ("vc", "pd")}
+        print("contact task, python backend:",
+              json.dumps(res["contact_task_python_backend"], indent=1), flush=True)
     if "tick" not in skip:
         res["tick"] = [bench_tick(n, rep) for n in (2, 3, 7)]
         print("tick:", res["tick"], flush=True)

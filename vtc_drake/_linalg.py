@@ -38,7 +38,10 @@ def _solve_object(A, b):
     B = b.reshape(n, -1).copy()
     A = A.copy()
     for col in range(n):
-        piv = max(range(col, n), key=lambda r: abs(_value(A[r, col])))
+        try:
+            piv = max(range(col, n), key=lambda r: abs(_value(A[r, col])))
+        except (TypeError, RuntimeError, ValueError):
+            piv = col  # symbolic entries: no numeric pivoting (our matrices are SPD)
         if piv != col:
             A[[col, piv]] = A[[piv, col]]
             B[[col, piv]] = B[[piv, col]]

@@ -6,7 +6,7 @@ import numpy as np
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
 
-from vtc_drake.params import Scenario
+from vtc_drake.params import ConfigError, Scenario
 from vtc_drake.systems.coupling import Coupling
 from vtc_drake.systems.force_observer import ForceObserver
 from vtc_drake.systems.haptic_device import ENERGY_STATES, HapticDevice
@@ -14,7 +14,7 @@ from vtc_drake.systems.human import ForceProfileHuman, HandTrajectory, Impedance
 from vtc_drake.systems.virtual_proxy import VirtualProxy
 from vtc_drake.systems.virtual_wall import VirtualWalls, Wall
 
-__all__ = ["build_diagram", "LOGGED_PORTS", "device_models"]
+__all__ = ["build_diagram", "LOGGED_PORTS", "device_models", "initialize_context"]
 
 #: logger system name -> (system name, output port name)
 LOGGED_PORTS = {
@@ -39,7 +39,7 @@ def device_models(scenario: Scenario):
 
 
 def build_diagram(scenario: Scenario, *, meshcat=None, track_energy: bool = True,
-                  log: bool = True, scene=None):
+                  log: bool = True, scene=None, backend: str = "python"):
     """Build the sampled-data haptic loop of ``scenario`` as a Drake ``Diagram``.
 
     Subsystems (named): ``device`` (:class:`HapticDevice`, continuous), ``observer``
@@ -48,6 +48,12 @@ def build_diagram(scenario: Scenario, *, meshcat=None, track_energy: bool = True
     discrete; absent without walls) and ``human``; with ``log``, one ``VectorLogSink`` per
     entry of :data:`LOGGED_PORTS`, sampling every period. With ``meshcat`` (a
     ``pydrake.geometry.Meshcat``), a ``visualizer`` draws device, proxy and walls live.
+
+    ``backend="python"`` (default) uses the reference Python LeafSystems throughout;
+    ``backend="symbolic"`` replaces the continuous half (device, observer, human) by compiled
+    Drake systems built from the same equations (:mod:`vtc_drake.systems.symbolic_backend`),
+    for speed; the discrete systems are the same. With the symbolic backend, call
+    :func:`initialize_context` on a new context (``simulate`` does).
     """
     scenario.validate()
     n = scenario.num_joints
@@ -55,78 +61,105 @@ def build_diagram(scenario: Scenario, *, meshcat=None, track_energy: bool = True
     dev_cfg = scenario.device
     true_model, est_model, proxy_model = device_models(scenario)
     builder = DiagramBuilder()
-    device = builder.AddNamedSystem(
-        "device",
-        HapticDevice(
-            true_model,
-            dev_cfg.damping,
-            dev_cfg.torque_limit,
-            dev_cfg.q0,
-            dev_cfg.v0,
-            track_energy=track_energy,
-        ),
-    )
+    connect = builder.Connect
     state_size = 2 * n + (len(ENERGY_STATES) if track_energy else 0)
-    # the observer believes the estimated model; its damping is the device's nominal b_d
-    observer = builder.AddNamedSystem(
-        "observer",
-        ForceObserver(
-            est_model,
-            scenario.observer.gain_matrix(n),
-            dev_cfg.damping,
-            state_size=state_size,
-            v0=dev_cfg.v0,
-        ),
-    )
+    h = scenario.human
+    traj = HandTrajectory(h.waypoints, h.sine)
+    if backend not in ("python", "symbolic"):
+        raise ConfigError(f"backend={backend!r} must be 'python' or 'symbolic'")
+    if backend == "symbolic":
+        from vtc_drake.systems import symbolic_backend as sb
+
+        if not (sb.supports(true_model) and sb.supports(est_model)):
+            raise ConfigError(
+                "backend='symbolic' needs closed-form planar chains with n <= 3; "
+                "use backend='python' for this arm"
+            )
+    # ---- continuous half: device, observer, human (Python reference systems or compiled)
+    ports = {}
+    if backend == "python":
+        device = builder.AddNamedSystem(
+            "device",
+            HapticDevice(true_model, dev_cfg.damping, dev_cfg.torque_limit, dev_cfg.q0,
+                         dev_cfg.v0, track_energy=track_energy),
+        )
+        # the observer believes the estimated model; its damping is the device's nominal b_d
+        observer = builder.AddNamedSystem(
+            "observer",
+            ForceObserver(est_model, scenario.observer.gain_matrix(n), dev_cfg.damping,
+                          state_size=state_size, v0=dev_cfg.v0),
+        )
+        if h.kind == "impedance":
+            human = ImpedanceHuman(h.stiffness, h.damping, traj, state_size=state_size)
+        else:
+            human = ForceProfileHuman(traj, state_size=state_size)
+        human = builder.AddNamedSystem("human", human)
+        ports["device_state"] = device.GetOutputPort("state")
+        ports["applied_torque"] = device.GetOutputPort("applied_torque")
+        ports["estimate"] = observer.GetOutputPort("human_torque_estimate")
+        ports["human_torque"] = human.GetOutputPort("human_torque")
+        torque_in = device.GetInputPort("torque")
+        connect(ports["human_torque"], device.GetInputPort("human_torque"))
+        connect(ports["device_state"], human.GetInputPort("device_state"))
+        connect(ports["device_state"], observer.GetInputPort("device_state"))
+        observer_torque_in = observer.GetInputPort("torque")
+    else:
+        sat = builder.AddNamedSystem("saturation", sb.saturation_system(dev_cfg.torque_limit))
+        dev_in = builder.AddNamedSystem("device_input", sb.multiplexer([n, n]))
+        device = builder.AddNamedSystem(
+            "device", sb.device_system(true_model, dev_cfg.damping, track_energy=track_energy))
+        obs_in = builder.AddNamedSystem("observer_input", sb.multiplexer([state_size, n]))
+        observer = builder.AddNamedSystem(
+            "observer",
+            sb.observer_system(est_model, scenario.observer.gain_matrix(n), dev_cfg.damping,
+                               state_size))
+        src = sb.hand_trajectory_source(traj, scenario.duration + T, T)
+        if h.kind == "impedance":
+            hand = builder.AddNamedSystem("hand_trajectory", src)
+            h_in = builder.AddNamedSystem("human_input", sb.multiplexer([n, state_size]))
+            human = builder.AddNamedSystem(
+                "human", sb.impedance_human_system(h.stiffness, h.damping, n, state_size))
+            connect(hand.get_output_port(), h_in.get_input_port(0))
+            connect(device.get_output_port(), h_in.get_input_port(1))
+            connect(h_in.get_output_port(), human.get_input_port())
+        else:
+            human = builder.AddNamedSystem("human", src)
+        ports["device_state"] = device.get_output_port()
+        ports["applied_torque"] = sat.get_output_port()
+        ports["estimate"] = observer.get_output_port()
+        ports["human_torque"] = human.get_output_port()
+        torque_in = sat.get_input_port()
+        connect(sat.get_output_port(), dev_in.get_input_port(0))
+        connect(ports["human_torque"], dev_in.get_input_port(1))
+        connect(dev_in.get_output_port(), device.get_input_port())
+        connect(ports["device_state"], obs_in.get_input_port(0))
+        connect(obs_in.get_output_port(), observer.get_input_port())
+        observer_torque_in = obs_in.get_input_port(1)
+    # ---- discrete half (always the reference systems)
     cc = scenario.coupling
     B_vc, K_vc, b_v = cc.matrices(n)
     walls_cfg = scenario.walls
     coupling = builder.AddNamedSystem(
         "coupling",
-        Coupling(
-            cc.kind,
-            est_model,
-            proxy_model,
-            T,
-            B_vc,
-            K_vc,
-            b_v,
-            eta=cc.eta,
-            coupling_terms=cc.coupling_terms,
-            q1_0=dev_cfg.q0,
-            num_walls=len(walls_cfg),
-            device_state_size=state_size,
-        ),
+        Coupling(cc.kind, est_model, proxy_model, T, B_vc, K_vc, b_v, eta=cc.eta,
+                 coupling_terms=cc.coupling_terms, q1_0=dev_cfg.q0, num_walls=len(walls_cfg),
+                 device_state_size=state_size),
     )
     proxy = builder.AddNamedSystem(
         "proxy",
         VirtualProxy(proxy_model, T, scenario.proxy.q0, scenario.proxy.v0, len(walls_cfg)),
     )
-    h = scenario.human
-    traj = HandTrajectory(h.waypoints, h.sine)
-    if h.kind == "impedance":
-        human = ImpedanceHuman(h.stiffness, h.damping, traj, state_size=state_size)
-    else:
-        human = ForceProfileHuman(traj, state_size=state_size)
-    human = builder.AddNamedSystem("human", human)
-
-    connect = builder.Connect
-    connect(coupling.GetOutputPort("device_torque"), device.GetInputPort("torque"))
-    connect(human.GetOutputPort("human_torque"), device.GetInputPort("human_torque"))
-    connect(device.GetOutputPort("state"), human.GetInputPort("device_state"))
-    connect(device.GetOutputPort("state"), observer.GetInputPort("device_state"))
+    connect(coupling.GetOutputPort("device_torque"), torque_in)
     if scenario.observer.antiwindup:
-        connect(device.GetOutputPort("applied_torque"), observer.GetInputPort("torque"))
+        connect(ports["applied_torque"], observer_torque_in)
     else:
-        connect(coupling.GetOutputPort("device_torque"), observer.GetInputPort("torque"))
-    connect(device.GetOutputPort("state"), coupling.GetInputPort("device_state"))
+        connect(coupling.GetOutputPort("device_torque"), observer_torque_in)
+    connect(ports["device_state"], coupling.GetInputPort("device_state"))
     connect(proxy.GetOutputPort("state"), coupling.GetInputPort("proxy_state"))
     if cc.human_force == "true":
-        connect(human.GetOutputPort("human_torque"), coupling.GetInputPort("human_force"))
+        connect(ports["human_torque"], coupling.GetInputPort("human_force"))
     else:
-        connect(
-            observer.GetOutputPort("human_torque_estimate"), coupling.GetInputPort("human_force")
-        )
+        connect(ports["estimate"], coupling.GetInputPort("human_force"))
     connect(coupling.GetOutputPort("proxy_impedance"), proxy.GetInputPort("coupling_impedance"))
     if walls_cfg:
         walls = builder.AddNamedSystem(
@@ -141,11 +174,16 @@ def build_diagram(scenario: Scenario, *, meshcat=None, track_energy: bool = True
         none = builder.AddNamedSystem("no_contacts", ConstantVectorSource(np.zeros(0)))
         connect(none.get_output_port(), proxy.GetInputPort("contacts"))
     if log:
-        systems = {"device": device, "proxy": proxy, "observer": observer, "human": human,
-                   "coupling": coupling}
-        for name, (sys_name, port) in LOGGED_PORTS.items():
-            sink = LogVectorOutput(systems[sys_name].GetOutputPort(port), builder, T)
-            sink.set_name(name)
+        logged = {
+            "log_device": ports["device_state"],
+            "log_proxy": proxy.GetOutputPort("state"),
+            "log_observer": ports["estimate"],
+            "log_human": ports["human_torque"],
+            "log_command": coupling.GetOutputPort("device_torque"),
+            "log_applied": ports["applied_torque"],
+        }
+        for name, port in logged.items():
+            LogVectorOutput(port, builder, T).set_name(name)
     if meshcat is not None or scene is not None:
         from vtc_drake.visualization import ArmScene, LiveVisualizer
 
@@ -159,8 +197,27 @@ def build_diagram(scenario: Scenario, *, meshcat=None, track_energy: bool = True
         vis = builder.AddNamedSystem(
             "visualizer", LiveVisualizer(scene, n, state_size, proxy.layout)
         )
-        connect(device.GetOutputPort("state"), vis.GetInputPort("device_state"))
+        connect(ports["device_state"], vis.GetInputPort("device_state"))
         connect(proxy.GetOutputPort("state"), vis.GetInputPort("proxy_state"))
     diagram = builder.Build()
     diagram.set_name(f"haptic_loop[{scenario.name}]")
     return diagram
+
+
+def initialize_context(diagram, context, scenario: Scenario) -> None:
+    """Set the initial continuous states that compiled (symbolic-backend) subsystems cannot
+    declare themselves: the device's ``[q0, v0, 0...]`` and the observer's ``z0 = −Y v0``.
+    A no-op for the Python backend, whose systems declare their own initial state."""
+    device = diagram.GetSubsystemByName("device")
+    if isinstance(device, HapticDevice):
+        return
+    n = scenario.num_joints
+    dev = scenario.device
+    dctx = device.GetMyMutableContextFromRoot(context)
+    x0 = np.zeros(dctx.num_continuous_states())
+    x0[:n] = dev.q0
+    x0[n : 2 * n] = dev.v0
+    dctx.SetContinuousState(x0)
+    obs = diagram.GetSubsystemByName("observer")
+    obs.GetMyMutableContextFromRoot(context).SetContinuousState(
+        -scenario.observer.gain_matrix(n) @ np.asarray(dev.v0, float))

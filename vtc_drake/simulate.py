@@ -10,7 +10,7 @@ import numpy as np
 from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator
 
 from vtc_drake._io import atomic_write_text
-from vtc_drake.diagram import LOGGED_PORTS, build_diagram
+from vtc_drake.diagram import LOGGED_PORTS, build_diagram, initialize_context
 from vtc_drake.params import ConfigError, Scenario
 from vtc_drake.systems.virtual_proxy import ProxyStateLayout
 
@@ -111,14 +111,28 @@ def make_simulator(diagram, scenario: Scenario) -> Simulator:
 
 
 def simulate(scenario: Scenario, *, duration: float | None = None, meshcat=None,
-             realtime_rate: float = 0.0, scene=None) -> SimulationResult:
-    """Simulate ``scenario`` for ``duration`` (default ``scenario.duration``) seconds."""
+             realtime_rate: float = 0.0, scene=None, backend: str = "auto") -> SimulationResult:
+    """Simulate ``scenario`` for ``duration`` (default ``scenario.duration``) seconds.
+
+    ``backend``: ``"python"`` (the reference LeafSystems), ``"symbolic"`` (the continuous half
+    compiled from the same equations: about 2x faster; closed-form chains with n <= 3; agrees
+    with the reference to ~1e-12 rad, ``tests/test_symbolic_backend.py``), or ``"auto"``
+    (symbolic when the arms allow it, else python). See
+    :func:`~vtc_drake.diagram.build_diagram`.
+    """
     if duration is not None:
         if not duration > 0:
             raise ConfigError(f"duration={duration!r} must be > 0")
         scenario = dc.replace(scenario, duration=float(duration))
-    diagram = build_diagram(scenario, meshcat=meshcat, scene=scene)
+    if backend == "auto":
+        from vtc_drake.diagram import device_models
+        from vtc_drake.systems.symbolic_backend import supports
+
+        true_model, est_model, _ = device_models(scenario)
+        backend = "symbolic" if supports(true_model) and supports(est_model) else "python"
+    diagram = build_diagram(scenario, meshcat=meshcat, scene=scene, backend=backend)
     sim = make_simulator(diagram, scenario)
+    initialize_context(diagram, sim.get_mutable_context(), scenario)
     if realtime_rate > 0:
         sim.set_target_realtime_rate(realtime_rate)
     T = scenario.period
