@@ -147,3 +147,25 @@ def test_npmi_transformed_coriolis_is_skew_so_free_motion_conserves_energy():
         r = npmi_step(model, 0.05, q, nu, np.zeros(3), Z, Z)
         q, nu = r["q_next"], r["nu_next"]
     assert abs(0.5 * nu @ nu - k0) < 1e-11 * k0
+
+
+def test_closed_form_2x2_square_root_and_sylvester_match_the_general_solution():
+    import scipy.linalg
+
+    from vtc_drake._linalg import SpdSqrt, solve
+
+    rng = np.random.default_rng(5)
+    for _ in range(200):
+        P = rng.normal(size=(2, 2))
+        M = P @ P.T + 1e-3 * np.eye(2)
+        S = rng.normal(size=(2, 2))
+        Mdot = S + S.T
+        f = SpdSqrt(M)
+        assert np.allclose(f.R, scipy.linalg.sqrtm(M).real, rtol=1e-9, atol=1e-12)
+        assert np.allclose(f.R @ f.R_inv, np.eye(2), atol=1e-9)
+        X = f.rate(Mdot)
+        assert np.allclose(X, scipy.linalg.solve_sylvester(f.R, f.R, Mdot), rtol=1e-8,
+                           atol=1e-10 * np.abs(Mdot).max())
+        A = rng.normal(size=(2, 2))
+        b = rng.normal(size=(2, 3))
+        assert np.allclose(solve(A, b), np.linalg.solve(A, b), rtol=1e-10, atol=1e-12)

@@ -6,6 +6,8 @@ propagate (used when a system is scalar-converted for linearisation).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 __all__ = ["is_float", "solve", "inv", "SpdSqrt", "sqrtm_and_rate"]
@@ -19,6 +21,12 @@ def is_float(*arrays) -> bool:
 def solve(A, b):
     """Solve ``A x = b`` (``b`` a vector or a matrix)."""
     if is_float(A, b):
+        if A.shape == (2, 2):  # closed form: LAPACK's call overhead dominates at this size
+            a11, a12, a21, a22 = A[0, 0], A[0, 1], A[1, 0], A[1, 1]
+            det = a11 * a22 - a12 * a21
+            if det != 0.0 and abs(det) > 1e-14 * (abs(a11 * a22) + abs(a12 * a21)):
+                inv = np.array([[a22, -a12], [-a21, a11]]) / det
+                return inv @ b
         return np.linalg.solve(A, b)
     return _solve_object(np.asarray(A, dtype=object), np.asarray(b, dtype=object))
 
@@ -74,7 +82,20 @@ class SpdSqrt:
     __slots__ = ("R", "R_inv", "_U", "_s")
 
     def __init__(self, M):
-        if is_float(M):
+        if is_float(M) and M.shape == (2, 2):
+            # closed form: R = (M + sI)/t, s = sqrt(det M), t = sqrt(tr M + 2s)
+            a, b, d = float(M[0, 0]), 0.5 * float(M[0, 1] + M[1, 0]), float(M[1, 1])
+            det = a * d - b * b
+            if not (a > 0.0 and det > 0.0):
+                raise ValueError(f"mass matrix is not positive definite: {M.tolist()}")
+            s = math.sqrt(det)
+            t = math.sqrt(a + d + 2.0 * s)
+            r11, r12, r22 = (a + s) / t, b / t, (d + s) / t
+            self._U = None
+            self._s = (r11, r12, r22)
+            self.R = np.array([[r11, r12], [r12, r22]])
+            self.R_inv = np.array([[r22, -r12], [-r12, r11]]) / s  # det R = sqrt(det M)
+        elif is_float(M):
             lam, U = np.linalg.eigh(M)
             if not lam[0] > 0.0:
                 raise ValueError(f"mass matrix is not positive definite (eigenvalues {lam})")
@@ -96,6 +117,16 @@ class SpdSqrt:
 
     def rate(self, Mdot):
         """Solve ``R X + X R = Mdot`` for ``X``."""
+        if self._U is None and isinstance(self._s, tuple) and is_float(Mdot):
+            # 2x2, symmetric Mdot: X = [[x, y], [y, w]] from three linear equations
+            r11, r12, r22 = self._s
+            m11, m12, m22 = Mdot[0, 0], 0.5 * (Mdot[0, 1] + Mdot[1, 0]), Mdot[1, 1]
+            tr = r11 + r22
+            # 2 r11 x + 2 r12 y = m11;  r12 x + tr y + r12 w = m12;  2 r12 y + 2 r22 w = m22
+            y = (m12 - 0.5 * r12 * (m11 / r11 + m22 / r22)) / (tr - r12 * r12 * (1.0 / r11 + 1.0 / r22))
+            x = (0.5 * m11 - r12 * y) / r11
+            w = (0.5 * m22 - r12 * y) / r22
+            return np.array([[x, y], [y, w]])
         if self._U is not None and is_float(Mdot):
             U, s = self._U, self._s
             return U @ ((U.T @ Mdot @ U) / (s[:, None] + s[None, :])) @ U.T
