@@ -9,7 +9,6 @@ import copy
 import dataclasses as dc
 import html
 import json
-import math
 import time
 from pathlib import Path
 from typing import Any
@@ -30,7 +29,7 @@ from analysis.loop_passivity import (
 )
 from analysis.passivity import colgate_function, min_device_damping
 from analysis.zwidth import zwidth_map
-from vtc_drake._io import atomic_write_text
+from vtc_drake._io import atomic_write_text, to_jsonable
 from vtc_drake.params import Scenario
 
 __all__ = ["analyze", "contact_setpoint"]
@@ -52,24 +51,7 @@ def contact_setpoint(scenario: Scenario) -> list[float]:
 
 
 def _jsonable(x: Any) -> Any:
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return _jsonable(x.tolist())
-    if isinstance(x, (complex, np.complexfloating)):
-        return [_jsonable(float(np.real(x))), _jsonable(float(np.imag(x)))]
-    if isinstance(x, (np.floating, float)):
-        v = float(x)
-        return v if math.isfinite(v) else str(v)
-    if isinstance(x, (np.integer,)):
-        return int(x)
-    if isinstance(x, (np.bool_,)):
-        return bool(x)
-    if dc.is_dataclass(x) and not isinstance(x, type):
-        return _jsonable({f.name: getattr(x, f.name) for f in dc.fields(x)})
-    return x
+    return to_jsonable(x, nonfinite="string")
 
 
 def _svg(chart) -> str:

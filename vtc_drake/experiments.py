@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from vtc_drake._io import atomic_write_text
+from vtc_drake._io import atomic_write_text, to_jsonable
 from vtc_drake.figures import Panel, Series, save_figure
 from vtc_drake.params import Scenario
 from vtc_drake.scenarios import contact_task, inertia_scaling, saturation
@@ -281,22 +281,7 @@ def save_figures(chart, out_dir: Path, name: str) -> list[str]:
 
 
 def _jsonable(x: Any) -> Any:
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return _jsonable(x.tolist())
-    if isinstance(x, (float, np.floating)):
-        v = float(x)
-        return v if math.isfinite(v) else None
-    if isinstance(x, np.integer):
-        return int(x)
-    if isinstance(x, np.bool_):
-        return bool(x)
-    if isinstance(x, Path):
-        return str(x)
-    return x
+    return to_jsonable(x, nonfinite="null")
 
 
 def write_json(path: Path, data: dict) -> Path:
