@@ -146,6 +146,14 @@ class LmiResult:
     solve_time: float = float("nan")
     info: dict[str, Any] = field(default_factory=dict)
 
+    @classmethod
+    def from_outcome(cls, out, **info) -> "LmiResult":
+        """An unverified result for a :func:`solve` outcome (value and certificate still to
+        be filled in by the caller); ``info`` is stored beside the solver attempts."""
+        return cls(status=out.status, value=float("nan"), solver=out.solver,
+                   raw_status=out.raw_status, solve_time=out.solve_time,
+                   info={"attempts": out.attempts, **info})
+
     @property
     def optimal(self) -> bool:
         """True only for status ``"optimal"``."""

@@ -193,9 +193,7 @@ def _dissipativity_lmi(A, B, C, D, solvers=("CLARABEL", "SCS")) -> LmiResult:
     sc = max(float(np.max(np.abs(S))), 1e-300)
     prob = cp.Problem(cp.Minimize(nu), [P >> 0, F / sc >> 0])
     out = solve(prob, solvers)
-    res = LmiResult(status=out.status, value=float("nan"), solver=out.solver,
-                    raw_status=out.raw_status, solve_time=out.solve_time,
-                    info={"attempts": out.attempts, "order": n})
+    res = LmiResult.from_outcome(out, order=n)
     if out.status in ("optimal", "optimal_inaccurate") and P.value is not None:
         Pv = 0.5 * (P.value + P.value.T)
         nv = float(nu.value)

@@ -141,10 +141,7 @@ def design_observer(
             cons.append(0.5 * (F + F.T) >> 0)
     prob = cp.Problem(cp.Minimize(t), cons)
     out = solve(prob, solvers)
-    res = LmiResult(status=out.status, value=float("nan"), solver=out.solver,
-                    raw_status=out.raw_status, solve_time=out.solve_time,
-                    info={"attempts": out.attempts, "grid_points": len(grid),
-                          "velocity_vertices": len(verts)})
+    res = LmiResult.from_outcome(out, grid_points=len(grid), velocity_vertices=len(verts))
     if out.status not in ("optimal", "optimal_inaccurate") or Yv.value is None:
         return ObserverDesign(np.full((n, n), np.nan), res, float("nan"), float("nan"), False,
                               note=f"LMI {out.status}")

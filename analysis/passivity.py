@@ -383,14 +383,7 @@ class KypProblem:
         self.D0s.value, self.D1s.value = D0 + D0.T, D1 + D1.T
         out = solve(self.problem, solvers)
         self.n_solves += 1
-        res = LmiResult(
-            status=out.status,
-            value=float("nan"),
-            solver=out.solver,
-            raw_status=out.raw_status,
-            solve_time=out.solve_time,
-            info={"attempts": out.attempts},
-        )
+        res = LmiResult.from_outcome(out)
         if out.status in ("optimal", "optimal_inaccurate") and self.beta.value is not None:
             beta = float(self.beta.value)
             P = np.array(self.P.value)

@@ -88,14 +88,7 @@ def _lyap_lmi(A_list: Sequence[np.ndarray], decay: float | None, solvers) -> Lmi
         cons.append(0.5 * (M + M.T) >> I)
     prob = cp.Problem(cp.Minimize(cp.trace(P)), cons)
     out = solve(prob, solvers)
-    res = LmiResult(
-        status=out.status,
-        value=float("nan"),
-        solver=out.solver,
-        raw_status=out.raw_status,
-        solve_time=out.solve_time,
-        info={"attempts": out.attempts, "decay": rho},
-    )
+    res = LmiResult.from_outcome(out, decay=rho)
     if out.status in ("optimal", "optimal_inaccurate") and P.value is not None:
         Pv = np.array(P.value)
         Pv = 0.5 * (Pv + Pv.T)
@@ -280,14 +273,7 @@ def hinf_norm_lmi(sys: Any, *, solvers: tuple[str, ...] = ("CLARABEL", "SCS")) -
     )
     prob = cp.Problem(cp.Minimize(g), [0.5 * (F + F.T) << 0, P >> 0])
     out = solve(prob, solvers)
-    res = LmiResult(
-        status=out.status,
-        value=float("nan"),
-        solver=out.solver,
-        raw_status=out.raw_status,
-        solve_time=out.solve_time,
-        info={"attempts": out.attempts, "scale": s},
-    )
+    res = LmiResult.from_outcome(out, scale=s)
     if out.status in ("optimal", "optimal_inaccurate") and g.value is not None:
         Pv = np.array(P.value)
         gv = float(g.value)
