@@ -40,6 +40,19 @@ def _f(x: float) -> str:
     return repr(float(x))
 
 
+def _joint_xml(i: int, origin_xyz: str, axis_xyz: str) -> list[str]:
+    """URDF lines of the continuous joint between link i (or the base) and link i + 1."""
+    parent = "base" if i == 0 else f"link{i}"
+    return [
+        f'  <joint name="joint{i + 1}" type="continuous">',
+        f'    <parent link="{parent}"/>',
+        f'    <child link="link{i + 1}"/>',
+        f'    <origin xyz="{origin_xyz}" rpy="0 0 0"/>',
+        f'    <axis xyz="{axis_xyz}"/>',
+        "  </joint>",
+    ]
+
+
 def planar_chain_urdf(
     masses: Sequence[float],
     inertias: Sequence[float],
@@ -103,16 +116,8 @@ def planar_chain_urdf(
             "    </visual>",
             "  </link>",
         ]
-        parent = "base" if i == 0 else f"link{i}"
         x = 0.0 if i == 0 else length[i - 1]
-        out += [
-            f'  <joint name="joint{i + 1}" type="continuous">',
-            f'    <parent link="{parent}"/>',
-            f'    <child link="link{i + 1}"/>',
-            f'    <origin xyz="{_f(x)} 0 0" rpy="0 0 0"/>',
-            '    <axis xyz="0 0 1"/>',
-            "  </joint>",
-        ]
+        out += _joint_xml(i, f"{_f(x)} 0 0", "0 0 1")
     out.append("</robot>")
     return "\n".join(out) + "\n"
 
@@ -191,16 +196,8 @@ def arm7_urdf() -> str:
             "    </visual>",
             "  </link>",
         ]
-        parent = "base" if i == 0 else f"link{i}"
         z = 0.0 if i == 0 else lengths[i - 1]
-        out += [
-            f'  <joint name="joint{i + 1}" type="continuous">',
-            f'    <parent link="{parent}"/>',
-            f'    <child link="link{i + 1}"/>',
-            f'    <origin xyz="0 0 {_f(z)}" rpy="0 0 0"/>',
-            f'    <axis xyz="{axes[i]}"/>',
-            "  </joint>",
-        ]
+        out += _joint_xml(i, f"0 0 {_f(z)}", axes[i])
     out.append("</robot>")
     return "\n".join(out) + "\n"
 
