@@ -31,3 +31,36 @@ def vc_contact():
 @pytest.fixture(scope="session")
 def pd_contact():
     return contact_run("pd")
+
+
+# ---------------------------------------------------------------- browser tests
+
+CHROMIUM = "/usr/bin/chromium"
+
+#: JavaScript: walk meshcat's scene tree by path without creating nodes
+#: (``viewer.scene_tree.find()`` creates missing ones); null if a name is missing.
+FIND_NODE_JS = """
+(path) => {
+  let node = viewer.scene_tree;
+  for (const name of path) {
+    if (!node.children || !(name in node.children)) return null;
+    node = node.children[name];
+  }
+  return node;
+}
+"""
+
+
+def launch_chromium(pw):
+    """Headless Debian Chromium through Playwright (never a downloaded browser); skips the
+    test when Chromium is not installed (``apt-get install -y chromium``)."""
+    import shutil
+    from pathlib import Path
+
+    executable = CHROMIUM if Path(CHROMIUM).exists() else shutil.which("chromium")
+    if executable is None:
+        pytest.skip(f"Chromium not found at {CHROMIUM} (apt-get install -y chromium)")
+    return pw.chromium.launch(
+        executable_path=executable, headless=True,
+        args=["--no-sandbox", "--disable-gpu", "--disable-background-networking",
+              "--disable-component-update"])

@@ -8,16 +8,15 @@ index) simulate it once.
 from __future__ import annotations
 
 import json
-import shutil
 from pathlib import Path
 
 import pytest
+from conftest import FIND_NODE_JS, launch_chromium
 
 from vtc_drake import experiments as ex
 from vtc_drake.reproduce import EXPERIMENTS, load_experiment, reproduce
 from vtc_drake.simulate import simulate
 
-CHROMIUM = "/usr/bin/chromium"
 K_VC = 0.14  # paper, joint 1 (our joint 0)
 
 
@@ -185,34 +184,12 @@ def test_claims_json_holds_the_measured_numbers_and_wall_time(reproduced):
 # ------------------------------------------------------------------ browser
 
 
-def _launch(pw):
-    executable = CHROMIUM if Path(CHROMIUM).exists() else shutil.which("chromium")
-    if executable is None:
-        pytest.skip(f"Chromium not found at {CHROMIUM}")
-    return pw.chromium.launch(
-        executable_path=executable, headless=True,
-        args=["--no-sandbox", "--disable-gpu", "--disable-background-networking",
-              "--disable-component-update"])
-
-
-_FIND_NODE_JS = """
-(path) => {
-  let node = viewer.scene_tree;
-  for (const name of path) {
-    if (!node.children || !(name in node.children)) return null;
-    node = node.children[name];
-  }
-  return node;
-}
-"""
-
-
 @pytest.mark.slow
 def test_index_page_shows_loaded_figures_and_the_claims_table_in_chromium(reproduced):
     sync_api = pytest.importorskip("playwright.sync_api", reason="playwright is not installed")
     out, index, _ = reproduced
     with sync_api.sync_playwright() as pw:
-        browser = _launch(pw)
+        browser = launch_chromium(pw)
         try:
             page = browser.new_page(viewport={"width": 1200, "height": 900})
             errors: list[str] = []
@@ -244,7 +221,7 @@ def test_saved_recording_holds_device_and_proxy_arms_in_chromium(reproduced):
     out, _index, _ = reproduced
     rec = sorted((out / "recordings").glob("contact_task_*.html"))[0]
     with sync_api.sync_playwright() as pw:
-        browser = _launch(pw)
+        browser = launch_chromium(pw)
         try:
             page = browser.new_page(viewport={"width": 1000, "height": 700})
             errors: list[str] = []
@@ -278,7 +255,7 @@ def test_saved_recording_holds_device_and_proxy_arms_in_chromium(reproduced):
                     duration: viewer.animator.duration,
                     moved: Math.hypot(b[0] - a[0], b[1] - a[1], b[2] - a[2]),
                   };
-                }""", _FIND_NODE_JS)
+                }""", FIND_NODE_JS)
         finally:
             browser.close()
     assert errors == []

@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import math
 import re
-import shutil
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import FIND_NODE_JS, launch_chromium
 
 from vtc_drake.visualization import (
     ArmScene,
@@ -22,7 +22,6 @@ from vtc_drake.visualization import (
 DEVICE_LENGTHS = (0.1356, 0.0877)  # paper, m
 PROXY_LENGTHS = (1.356, 0.877)  # paper, m
 WALLS = [(0, 0.8, +1), (1, 1.0, +1)]
-CHROMIUM = "/usr/bin/chromium"
 
 
 @pytest.fixture(scope="module")
@@ -170,36 +169,11 @@ def test_recording_without_contact_forces_is_allowed(scene, tmp_path):
 # ------------------------------------------------------------------ browser
 
 
-_FIND_NODE_JS = """
-(path) => {
-  // viewer.scene_tree.find() creates missing nodes, so walk the children maps instead.
-  let node = viewer.scene_tree;
-  for (const name of path) {
-    if (!node.children || !(name in node.children)) return null;
-    node = node.children[name];
-  }
-  return node;
-}
-"""
-
-
 @pytest.mark.slow
 def test_static_html_shows_device_and_proxy_in_headless_chromium(recorded_html):
     sync_api = pytest.importorskip("playwright.sync_api", reason="playwright is not installed")
-    executable = CHROMIUM if Path(CHROMIUM).exists() else shutil.which("chromium")
-    if executable is None:
-        pytest.skip(f"Chromium not found at {CHROMIUM} (apt-get install -y chromium)")
     with sync_api.sync_playwright() as pw:
-        browser = pw.chromium.launch(
-            executable_path=executable,
-            headless=True,
-            args=[
-                "--no-sandbox",
-                "--disable-gpu",
-                "--disable-background-networking",
-                "--disable-component-update",
-            ],
-        )
+        browser = launch_chromium(pw)
         try:
             page = browser.new_page(viewport={"width": 1000, "height": 700})
             errors: list[str] = []
@@ -242,7 +216,7 @@ def test_static_html_shows_device_and_proxy_in_headless_chromium(recorded_html):
                     arrowAt0, arrowAt05,
                   };
                 }""",
-                _FIND_NODE_JS,
+                FIND_NODE_JS,
             )
             page.wait_for_timeout(300)
             page.screenshot(path="/tmp/meshcat_shot.png")
