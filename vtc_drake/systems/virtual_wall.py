@@ -153,7 +153,11 @@ def VirtualWalls_(T):
         def _update(self, context, discrete_state):
             m, n = len(self.walls), self.n
             x = context.get_discrete_state(self._xd).CopyToVector()
-            eng = self._engagement(context)
+            # the engagement was already computed for the proxy's input this tick: reuse the
+            # (cached) contacts output instead of recomputing it
+            rows = self.contacts_output.Eval(context).reshape(m, n + 5)
+            v = self.proxy_state_input.Eval(context)[self._layout.v_rep]
+            eng = [(r[n + 3] > 0.5, r[n + 4] > 0.5, self._J[j] @ v) for j, r in enumerate(rows)]
             since = x[:m].copy()
             for j, (engaged, _, _) in enumerate(eng):
                 since[j] = since[j] * 0.0 if engaged else since[j] + 1.0
