@@ -10,7 +10,7 @@ import math
 
 import numpy as np
 
-__all__ = ["is_float", "solve", "inv", "SpdSqrt", "sqrtm_and_rate"]
+__all__ = ["is_float", "solve", "inv", "SpdSqrt", "sqrtm_and_rate", "expm"]
 
 
 def is_float(*arrays) -> bool:
@@ -143,3 +143,25 @@ def sqrtm_and_rate(M, Mdot):
     ``R X + X R = Mdot``."""
     f = SpdSqrt(M)
     return f.R, f.R_inv, f.rate(Mdot)
+
+
+def expm(A):
+    """``exp(A)`` of a small square matrix by scaling and squaring of a degree-12 Taylor
+    series (``‖A/2^s‖₁ ≤ 1/2``, truncation below 3e-14 relative). Float and object
+    (AutoDiff) arrays; :func:`vtc_drake.kernels.expm` is the compiled twin of this code."""
+    A = np.asarray(A)
+    n = A.shape[0]
+    nrm = max((sum(abs(_value(A[i, j])) for i in range(n)) for j in range(n)), default=0.0)
+    s = 0
+    while nrm > 0.5:
+        nrm *= 0.5
+        s += 1
+    As = A * (0.5**s)
+    E = np.eye(n) + As
+    term = As
+    for k in range(2, 13):
+        term = (term @ As) * (1.0 / k)
+        E = E + term
+    for _ in range(s):
+        E = E @ E
+    return E

@@ -4,17 +4,22 @@ from __future__ import annotations
 
 import numpy as np
 from pydrake.systems.framework import DiagramBuilder
-from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
+from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput, Multiplexer
 
 from vtc_drake.params import ConfigError, Scenario
 from vtc_drake.systems.coupling import Coupling
-from vtc_drake.systems.force_observer import ForceObserver
+from vtc_drake.systems.force_observer import DiscreteForceObserver, ForceObserver
 from vtc_drake.systems.haptic_device import ENERGY_STATES, HapticDevice
 from vtc_drake.systems.human import ForceProfileHuman, HandTrajectory, ImpedanceHuman
+from vtc_drake.systems.haptic_servo import HapticServo
 from vtc_drake.systems.virtual_proxy import VirtualProxy
 from vtc_drake.systems.virtual_wall import VirtualWalls, Wall
 
-__all__ = ["build_diagram", "LOGGED_PORTS", "device_models", "initialize_context"]
+__all__ = ["build_diagram", "BACKENDS", "LOGGED_PORTS", "device_models", "initialize_context",
+           "symbolic_supported"]
+
+#: ``build_diagram`` backends
+BACKENDS = ("python", "symbolic", "fast")
 
 #: logger system name -> (system name, output port name)
 LOGGED_PORTS = {
@@ -36,6 +41,16 @@ def device_models(scenario: Scenario):
     else:
         est = dev.arm.build(scale=dev.inertia_estimate_scale)
     return true_model, est, scenario.proxy.arm.build()
+
+
+def symbolic_supported(scenario: Scenario) -> bool:
+    """Whether the continuous half of ``scenario`` can be compiled (closed-form planar chains
+    with n <= 3; the estimated model only matters for a continuous observer)."""
+    from vtc_drake.systems.symbolic_backend import supports
+
+    true_model, est_model, _ = device_models(scenario)
+    return supports(true_model) and (
+        scenario.observer.sampling == "discrete" or supports(est_model))
 
 
 def build_diagram(scenario: Scenario, *, meshcat=None, track_energy: bool = True,
@@ -65,15 +80,20 @@ def build_diagram(scenario: Scenario, *, meshcat=None, track_energy: bool = True
     state_size = 2 * n + (len(ENERGY_STATES) if track_energy else 0)
     h = scenario.human
     traj = HandTrajectory(h.waypoints, h.sine)
-    if backend not in ("python", "symbolic"):
-        raise ConfigError(f"backend={backend!r} must be 'python' or 'symbolic'")
+    if backend not in BACKENDS:
+        raise ConfigError(f"backend={backend!r} must be one of {BACKENDS}")
+    discrete_observer = scenario.observer.sampling == "discrete"
+    fused = backend == "fast"
+    if backend == "fast":
+        # the continuous half compiled when the arms allow it, the discrete half fused
+        backend = "symbolic" if symbolic_supported(scenario) else "python"
     if backend == "symbolic":
         from vtc_drake.systems import symbolic_backend as sb
 
-        if not (sb.supports(true_model) and sb.supports(est_model)):
+        if not symbolic_supported(scenario):
             raise ConfigError(
                 "backend='symbolic' needs closed-form planar chains with n <= 3; "
-                "use backend='python' for this arm"
+                "use backend='python' or 'fast' for this arm"
             )
     # ---- continuous half: device, observer, human (Python reference systems or compiled)
     ports = {}
@@ -84,11 +104,15 @@ def build_diagram(scenario: Scenario, *, meshcat=None, track_energy: bool = True
                          dev_cfg.v0, track_energy=track_energy),
         )
         # the observer believes the estimated model; its damping is the device's nominal b_d
-        observer = builder.AddNamedSystem(
-            "observer",
-            ForceObserver(est_model, scenario.observer.gain_matrix(n), dev_cfg.damping,
-                          state_size=state_size, v0=dev_cfg.v0),
-        )
+        observer = None
+        if discrete_observer and not fused:
+            observer = DiscreteForceObserver(est_model, scenario.observer.gain_matrix(n),
+                                             dev_cfg.damping, T, state_size=state_size)
+        elif not discrete_observer:
+            observer = ForceObserver(est_model, scenario.observer.gain_matrix(n),
+                                     dev_cfg.damping, state_size=state_size, v0=dev_cfg.v0)
+        if observer is not None:
+            observer = builder.AddNamedSystem("observer", observer)
         if h.kind == "impedance":
             human = ImpedanceHuman(h.stiffness, h.damping, traj, state_size=state_size)
         else:
@@ -96,23 +120,39 @@ def build_diagram(scenario: Scenario, *, meshcat=None, track_energy: bool = True
         human = builder.AddNamedSystem("human", human)
         ports["device_state"] = device.GetOutputPort("state")
         ports["applied_torque"] = device.GetOutputPort("applied_torque")
-        ports["estimate"] = observer.GetOutputPort("human_torque_estimate")
         ports["human_torque"] = human.GetOutputPort("human_torque")
         torque_in = device.GetInputPort("torque")
         connect(ports["human_torque"], device.GetInputPort("human_torque"))
         connect(ports["device_state"], human.GetInputPort("device_state"))
-        connect(ports["device_state"], observer.GetInputPort("device_state"))
-        observer_torque_in = observer.GetInputPort("torque")
+        observer_torque_in = None
+        if observer is not None:
+            ports["estimate"] = observer.GetOutputPort("human_torque_estimate")
+            connect(ports["device_state"], observer.GetInputPort("device_state"))
+            observer_torque_in = observer.GetInputPort("torque")
     else:
         sat = builder.AddNamedSystem("saturation", sb.saturation_system(dev_cfg.torque_limit))
         dev_in = builder.AddNamedSystem("device_input", sb.multiplexer([n, n]))
         device = builder.AddNamedSystem(
             "device", sb.device_system(true_model, dev_cfg.damping, track_energy=track_energy))
-        obs_in = builder.AddNamedSystem("observer_input", sb.multiplexer([state_size, n]))
-        observer = builder.AddNamedSystem(
-            "observer",
-            sb.observer_system(est_model, scenario.observer.gain_matrix(n), dev_cfg.damping,
-                               state_size))
+        observer = observer_torque_in = None
+        if discrete_observer and not fused:
+            observer = builder.AddNamedSystem(
+                "observer",
+                DiscreteForceObserver(est_model, scenario.observer.gain_matrix(n),
+                                      dev_cfg.damping, T, state_size=state_size))
+            connect(device.get_output_port(), observer.GetInputPort("device_state"))
+            ports["estimate"] = observer.GetOutputPort("human_torque_estimate")
+            observer_torque_in = observer.GetInputPort("torque")
+        elif not discrete_observer:
+            obs_in = builder.AddNamedSystem("observer_input", sb.multiplexer([state_size, n]))
+            observer = builder.AddNamedSystem(
+                "observer",
+                sb.observer_system(est_model, scenario.observer.gain_matrix(n),
+                                   dev_cfg.damping, state_size))
+            connect(device.get_output_port(), obs_in.get_input_port(0))
+            connect(obs_in.get_output_port(), observer.get_input_port())
+            ports["estimate"] = observer.get_output_port()
+            observer_torque_in = obs_in.get_input_port(1)
         src = sb.hand_trajectory_source(traj, scenario.duration + T, T)
         if h.kind == "impedance":
             hand = builder.AddNamedSystem("hand_trajectory", src)
@@ -126,19 +166,53 @@ def build_diagram(scenario: Scenario, *, meshcat=None, track_energy: bool = True
             human = builder.AddNamedSystem("human", src)
         ports["device_state"] = device.get_output_port()
         ports["applied_torque"] = sat.get_output_port()
-        ports["estimate"] = observer.get_output_port()
         ports["human_torque"] = human.get_output_port()
         torque_in = sat.get_input_port()
         connect(sat.get_output_port(), dev_in.get_input_port(0))
         connect(ports["human_torque"], dev_in.get_input_port(1))
         connect(dev_in.get_output_port(), device.get_input_port())
-        connect(ports["device_state"], obs_in.get_input_port(0))
-        connect(obs_in.get_output_port(), observer.get_input_port())
-        observer_torque_in = obs_in.get_input_port(1)
-    # ---- discrete half (always the reference systems)
+    # ---- discrete half: the reference systems, or all of them fused into one servo
     cc = scenario.coupling
     B_vc, K_vc, b_v = cc.matrices(n)
     walls_cfg = scenario.walls
+    if fused:
+        servo = builder.AddNamedSystem(
+            "servo",
+            HapticServo(
+                cc.kind, est_model, proxy_model, T, B_vc, K_vc, b_v,
+                [Wall.from_config(w, T) for w in walls_cfg], eta=cc.eta,
+                coupling_terms=cc.coupling_terms, q1_0=dev_cfg.q0, proxy_q0=scenario.proxy.q0,
+                proxy_v0=scenario.proxy.v0,
+                observer=((scenario.observer.gain_matrix(n), dev_cfg.damping)
+                          if discrete_observer else None),
+                antiwindup=scenario.observer.antiwindup,
+                use_input_force=cc.human_force == "true" or not discrete_observer,
+                device_state_size=state_size,
+            ),
+        )
+        connect(servo.GetOutputPort("device_torque"), torque_in)
+        connect(ports["device_state"], servo.GetInputPort("device_state"))
+        connect(ports["applied_torque"], servo.GetInputPort("applied_torque"))
+        if cc.human_force == "true":
+            connect(ports["human_torque"], servo.GetInputPort("human_force"))
+        elif not discrete_observer:
+            connect(ports["estimate"], servo.GetInputPort("human_force"))
+        if observer_torque_in is not None:
+            connect(ports["applied_torque"] if scenario.observer.antiwindup
+                    else servo.GetOutputPort("device_torque"), observer_torque_in)
+        servo_state = servo.GetOutputPort("state")
+        if log:
+            # one logger for the whole tick (a logger per signal costs ~2 µs a tick each)
+            signals = [ports["device_state"], servo_state, ports["human_torque"],
+                       servo.GetOutputPort("device_torque"), ports["applied_torque"]]
+            if not discrete_observer:
+                signals.append(ports["estimate"])
+            mux = builder.AddNamedSystem("log_mux", Multiplexer([p.size() for p in signals]))
+            for i, port in enumerate(signals):
+                connect(port, mux.get_input_port(i))
+            LogVectorOutput(mux.get_output_port(), builder, T).set_name("log")
+        return _finish(builder, scenario, {}, servo_state, servo.layout.proxy,
+                       ports["device_state"], state_size, False, meshcat, scene)
     coupling = builder.AddNamedSystem(
         "coupling",
         Coupling(cc.kind, est_model, proxy_model, T, B_vc, K_vc, b_v, eta=cc.eta,
@@ -173,17 +247,28 @@ def build_diagram(scenario: Scenario, *, meshcat=None, track_energy: bool = True
         connect(zero.get_output_port(), coupling.GetInputPort("device_pulse"))
         none = builder.AddNamedSystem("no_contacts", ConstantVectorSource(np.zeros(0)))
         connect(none.get_output_port(), proxy.GetInputPort("contacts"))
+    logged = {
+        "log_device": ports["device_state"],
+        "log_proxy": proxy.GetOutputPort("state"),
+        "log_observer": ports["estimate"],
+        "log_human": ports["human_torque"],
+        "log_command": coupling.GetOutputPort("device_torque"),
+        "log_applied": ports["applied_torque"],
+    }
+    return _finish(builder, scenario, logged, proxy.GetOutputPort("state"), proxy.layout,
+                   ports["device_state"], state_size, log, meshcat, scene)
+
+
+def _finish(builder, scenario, logged, proxy_state, proxy_layout, device_state, state_size,
+            log, meshcat, scene):
+    """Loggers (one per entry of ``logged``, sampling every period) and the visualizer."""
+    connect = builder.Connect
+    n = scenario.num_joints
+    dev_cfg = scenario.device
+    walls_cfg = scenario.walls
     if log:
-        logged = {
-            "log_device": ports["device_state"],
-            "log_proxy": proxy.GetOutputPort("state"),
-            "log_observer": ports["estimate"],
-            "log_human": ports["human_torque"],
-            "log_command": coupling.GetOutputPort("device_torque"),
-            "log_applied": ports["applied_torque"],
-        }
         for name, port in logged.items():
-            LogVectorOutput(port, builder, T).set_name(name)
+            LogVectorOutput(port, builder, scenario.period).set_name(name)
     if meshcat is not None or scene is not None:
         from vtc_drake.visualization import ArmScene, LiveVisualizer
 
@@ -195,10 +280,11 @@ def build_diagram(scenario: Scenario, *, meshcat=None, track_energy: bool = True
                 walls=[(w.joint, w.position, w.side) for w in walls_cfg],
             )
         vis = builder.AddNamedSystem(
-            "visualizer", LiveVisualizer(scene, n, state_size, proxy.layout)
+            "visualizer",
+            LiveVisualizer(scene, n, state_size, proxy_layout),
         )
-        connect(ports["device_state"], vis.GetInputPort("device_state"))
-        connect(proxy.GetOutputPort("state"), vis.GetInputPort("proxy_state"))
+        connect(device_state, vis.GetInputPort("device_state"))
+        connect(proxy_state, vis.GetInputPort("proxy_state"))
     diagram = builder.Build()
     diagram.set_name(f"haptic_loop[{scenario.name}]")
     return diagram
@@ -218,6 +304,7 @@ def initialize_context(diagram, context, scenario: Scenario) -> None:
     x0[:n] = dev.q0
     x0[n : 2 * n] = dev.v0
     dctx.SetContinuousState(x0)
-    obs = diagram.GetSubsystemByName("observer")
-    obs.GetMyMutableContextFromRoot(context).SetContinuousState(
-        -scenario.observer.gain_matrix(n) @ np.asarray(dev.v0, float))
+    if diagram.HasSubsystemNamed("observer"):
+        octx = diagram.GetSubsystemByName("observer").GetMyMutableContextFromRoot(context)
+        if octx.num_continuous_states():
+            octx.SetContinuousState(-scenario.observer.gain_matrix(n) @ np.asarray(dev.v0, float))

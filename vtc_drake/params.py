@@ -283,14 +283,21 @@ class ObserverConfig:
     ``Y = c [[1, 0], [1, 1]]`` for n = 2 and ``Y = c I`` otherwise; or an explicit n x n ``Y``
     (e.g. from :func:`analysis.observer_design.design_observer`). ``antiwindup``: feed the
     observer the applied (saturated) torque (True, the paper's fix) or the commanded one.
+    ``sampling``: ``"continuous"`` (the paper's continuous-time observer, integrated with the
+    device) or ``"discrete"`` (run at the servo period from the device samples, as a haptic
+    servo runs it: :class:`~vtc_drake.systems.force_observer.DiscreteForceObserver`).
     """
 
     c: float = 0.035
     gain: list[list[float]] = dc.field(default_factory=list)
     antiwindup: bool = True
+    sampling: str = "continuous"
 
     def validate(self, path: str, n: int) -> None:
         _positive(f"{path}.c", self.c)
+        if self.sampling not in ("continuous", "discrete"):
+            raise ConfigError(
+                f"{path}.sampling={self.sampling!r} must be 'continuous' or 'discrete'")
         if self.gain:
             _matrix_or_diag(f"{path}.gain", self.gain, n, psd=False)
 

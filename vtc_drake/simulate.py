@@ -100,8 +100,10 @@ def make_simulator(diagram, scenario: Scenario) -> Simulator:
         integ = ResetIntegratorFromFlags(sim, ic.scheme, max_step)
     except Exception as e:  # noqa: BLE001 - Drake raises RuntimeError/ValueError here
         raise ConfigError(f"integrator.scheme={ic.scheme!r}: {e}") from None
-    if hasattr(integ, "set_target_accuracy"):
+    try:
         integ.set_target_accuracy(ic.accuracy)
+    except RuntimeError:  # fixed-step schemes (runge_kutta2, semi_explicit_euler) have none
+        pass
     if hasattr(integ, "set_fixed_step_mode"):
         try:
             integ.set_fixed_step_mode(bool(ic.fixed_step))
@@ -114,10 +116,12 @@ def simulate(scenario: Scenario, *, duration: float | None = None, meshcat=None,
              realtime_rate: float = 0.0, scene=None, backend: str = "auto") -> SimulationResult:
     """Simulate ``scenario`` for ``duration`` (default ``scenario.duration``) seconds.
 
-    ``backend``: ``"python"`` (the reference LeafSystems), ``"symbolic"`` (the continuous half
-    compiled from the same equations: about 2x faster; closed-form chains with n <= 3; agrees
-    with the reference to ~1e-12 rad, ``tests/test_symbolic_backend.py``), or ``"auto"``
-    (symbolic when the arms allow it, else python). See
+    ``backend``: ``"fast"`` (the continuous half compiled when the arms allow it, and the
+    discrete half fused into one :class:`~vtc_drake.systems.haptic_servo.HapticServo` running
+    compiled kernels), ``"python"`` (the reference LeafSystems throughout), ``"symbolic"``
+    (the reference discrete systems with the compiled continuous half), or ``"auto"`` (=
+    ``"fast"``). All agree to rounding and integration tolerance
+    (``tests/test_kernels.py``, ``tests/test_symbolic_backend.py``). See
     :func:`~vtc_drake.diagram.build_diagram`.
     """
     if duration is not None:
@@ -125,11 +129,7 @@ def simulate(scenario: Scenario, *, duration: float | None = None, meshcat=None,
             raise ConfigError(f"duration={duration!r} must be > 0")
         scenario = dc.replace(scenario, duration=float(duration))
     if backend == "auto":
-        from vtc_drake.diagram import device_models
-        from vtc_drake.systems.symbolic_backend import supports
-
-        true_model, est_model, _ = device_models(scenario)
-        backend = "symbolic" if supports(true_model) and supports(est_model) else "python"
+        backend = "fast"
     diagram = build_diagram(scenario, meshcat=meshcat, scene=scene, backend=backend)
     sim = make_simulator(diagram, scenario)
     initialize_context(diagram, sim.get_mutable_context(), scenario)
@@ -147,16 +147,35 @@ def simulate(scenario: Scenario, *, duration: float | None = None, meshcat=None,
 def _collect(diagram, context, scenario, N, wall) -> SimulationResult:
     n = scenario.num_joints
     logs = {}
-    for name in LOGGED_PORTS:
-        sink = diagram.GetSubsystemByName(name)
-        log = sink.FindLog(context)
-        logs[name] = log.data().T.copy()
+    if diagram.HasSubsystemNamed("servo"):
+        # the fused servo: one log [device state, servo state, human, command, applied(, d̂)]
+        servo = diagram.GetSubsystemByName("servo")
+        data = diagram.GetSubsystemByName("log").FindLog(context).data().T
+        ss = diagram.GetSubsystemByName("device").get_output_port(0).size()
+        S = servo.layout.size
+        o = ss + S
+        logs["log_device"] = data[:, :ss]
+        logs["log_proxy"] = data[:, ss:o]
+        logs["log_human"] = data[:, o : o + n]
+        logs["log_command"] = data[:, o + n : o + 2 * n]
+        logs["log_applied"] = data[:, o + 2 * n : o + 3 * n]
+        if data.shape[1] > o + 3 * n:
+            logs["log_observer"] = data[:, o + 3 * n :]
+        else:
+            # the servo's own observer: d̂_k is in the state after tick k, logged at t_{k+1}
+            d_hat = servo.layout.observer.start
+            logs["log_observer"] = data[1:, ss + d_hat : ss + d_hat + n]
+        lay = servo.layout.proxy
+    else:
+        for name in LOGGED_PORTS:
+            logs[name] = diagram.GetSubsystemByName(name).FindLog(context).data().T.copy()
+        lay = ProxyStateLayout(n, len(scenario.walls))
     for name, d in logs.items():
-        if d.shape[0] < N + 2:
-            raise RuntimeError(f"{name} logged {d.shape[0]} samples, expected {N + 2}")
-        logs[name] = d[: N + 2]
+        need = N + 1 if name == "log_observer" else N + 2
+        if d.shape[0] < need:
+            raise RuntimeError(f"{name} logged {d.shape[0]} samples, expected {need}")
+        logs[name] = np.array(d[: N + 2])
     dev, prx = logs["log_device"], logs["log_proxy"]
-    lay = ProxyStateLayout(n, len(scenario.walls))
     nu = prx[: N + 1, lay.nu]
     lam = prx[1 : N + 2, lay.lam]
     energy = {}

@@ -592,7 +592,8 @@ class LiveVisualizer(LeafSystem):
         self._n = int(n)
         self._lay = proxy_layout
         self.device_state_input = self.DeclareVectorInputPort("device_state", device_state_size)
-        self.proxy_state_input = self.DeclareVectorInputPort("proxy_state", proxy_layout.size)
+        self.proxy_state_input = self.DeclareVectorInputPort("proxy_state",
+                                                             proxy_layout.vector_size)
         self.DeclarePeriodicPublishEvent(period_sec=period, offset_sec=0.0, publish=self._draw)
         self.DeclareForcedPublishEvent(self._draw)
 

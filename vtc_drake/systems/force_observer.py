@@ -3,12 +3,23 @@
 from __future__ import annotations
 
 import numpy as np
-from pydrake.systems.framework import BasicVector_, LeafSystem_
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import BasicVector_, LeafSystem_, ValueProducer
 from pydrake.systems.scalar_conversion import TemplateSystem
 
+from vtc_drake._linalg import expm, solve
+from vtc_drake.params import ConfigError
 from vtc_drake.systems._common import as_square, as_vector
 
-__all__ = ["ForceObserver", "ForceObserver_", "chen_two_link_gain"]
+__all__ = [
+    "ForceObserver",
+    "ForceObserver_",
+    "DiscreteForceObserver",
+    "DiscreteForceObserver_",
+    "SampledObserverLayout",
+    "sampled_observer_estimate",
+    "chen_two_link_gain",
+]
 
 
 def chen_two_link_gain(c: float) -> np.ndarray:
@@ -101,3 +112,143 @@ def ForceObserver_(T):
 
 
 ForceObserver = ForceObserver_[None]
+
+
+class SampledObserverLayout:
+    """Slices of :class:`DiscreteForceObserver`'s state ``[d̂, q, p, c, primed]``: the last
+    estimate, and the last sample's position, momentum ``p = M̂ q̇`` and ``c = Ĉᵀ q̇``."""
+
+    def __init__(self, n: int):
+        self.n = n
+        self.d_hat = slice(0, n)
+        self.q = slice(n, 2 * n)
+        self.p = slice(2 * n, 3 * n)
+        self.c = slice(3 * n, 4 * n)
+        self.primed = 4 * n
+        self.size = 4 * n + 1
+
+
+def sampled_observer_estimate(model, Y, damping, period, x, q, v, tau):
+    """One sample of the discrete-time observer: ``(d̂_k, p_k, c_k)`` from the state ``x``
+    (:class:`SampledObserverLayout`), the sample ``q, v`` at t_k and the applied torque
+    ``tau`` held over ``[t_{k−1}, t_k)``.
+
+    The human torque ``d = M̂q̈ + Ĉq̇ + b̂q̇ − τ`` averaged over the last period is known
+    from the samples (``∫(M̂q̈ + Ĉq̇) = Δ(M̂q̇) − ∫Ĉᵀq̇``, since ``dM̂/dt = Ĉ + Ĉᵀ``; only
+    the last integral is approximated, by the trapezoid rule)::
+
+        d̄_k = (p_k − p_{k−1})/T − (c_k + c_{k−1})/2 + b̂ (q_k − q_{k−1})/T − τ
+
+    and the estimate is the exact zero-order-hold discretisation of the continuous observer's
+    error dynamics ``ḋ̂ = L (d − d̂)``, ``L = Y M̂(q_k)^{-1}`` frozen over the period::
+
+        d̂_k = E d̂_{k−1} + (I − E) d̄_k,    E = exp(−L T).
+
+    For one link and a constant human torque F this gives ``d̂_k = F (1 − e^{−ckT/M})``, the
+    continuous observer's response at the samples. Before the first sample (``primed = 0``)
+    the estimate stays at its initial value.
+    """
+    lay = SampledObserverLayout(len(q))
+    M = model.mass_matrix(q)
+    p = M @ v
+    c = model.coriolis_matrix(q, v).T @ v
+    d_prev = x[lay.d_hat]
+    if not x[lay.primed] > 0.5:
+        return d_prev, p, c
+    Tp = period
+    d_bar = ((p - x[lay.p]) + damping * (q - x[lay.q])) * (1.0 / Tp) - 0.5 * (c + x[lay.c]) - tau
+    L = Y @ solve(M, np.eye(len(q)))
+    E = expm(-Tp * L)
+    return E @ d_prev + d_bar - E @ d_bar, p, c
+
+
+@TemplateSystem.define("DiscreteForceObserver_")
+def DiscreteForceObserver_(T):
+    class Impl(LeafSystem_[T]):
+        """The human-force observer sampled at the servo period, as a haptic servo runs it.
+
+        Same design as :class:`ForceObserver` (``L = Y M̂^{-1}``, the estimated model, the
+        applied or commanded torque), discretised by :func:`sampled_observer_estimate`: it
+        reads the device at the ticks only. ``human_torque_estimate`` at t_k is d̂_k, computed
+        from the state and the sample at t_k (the coupling uses it at the same tick).
+
+        .. pydrake_system::
+
+            name: DiscreteForceObserver
+            input_ports:
+            - device_state
+            - torque
+            output_ports:
+            - human_torque_estimate
+
+        Discrete state: :class:`SampledObserverLayout`.
+        """
+
+        def _construct(self, model, gain, damping, period, *, state_size=None, converter=None):
+            LeafSystem_[T].__init__(self, converter)
+            if not period > 0:
+                raise ConfigError(f"period={period!r} must be > 0")
+            n = model.n
+            self.n = n
+            self.period = float(period)
+            self._model = model
+            self._Y = as_square("observer gain", gain, n)
+            self._b = as_vector("observer damping", damping, n)
+            self._state_size = 2 * n if state_size is None else int(state_size)
+            self.layout = SampledObserverLayout(n)
+            self._xd = self.DeclareDiscreteState(self.layout.size)
+            self.device_state_input = self.DeclareVectorInputPort("device_state", self._state_size)
+            self.torque_input = self.DeclareVectorInputPort("torque", n)
+            self._sample = self.DeclareCacheEntry(
+                description="observer sample at t_k",
+                value_producer=ValueProducer(
+                    allocate=lambda: AbstractValue.Make(np.zeros(3 * n)),
+                    calc=self._calc_sample,
+                ),
+                prerequisites_of_calc={
+                    self.xd_ticket(),
+                    self.device_state_input.ticket(),
+                    self.torque_input.ticket(),
+                },
+            )
+            self.estimate_output = self.DeclareVectorOutputPort(
+                "human_torque_estimate",
+                n,
+                self._calc_estimate,
+                prerequisites_of_calc={self._sample.ticket()},
+            )
+            self.DeclarePeriodicDiscreteUpdateEvent(
+                period_sec=self.period, offset_sec=0.0, update=self._update
+            )
+
+        def _construct_copy(self, other, converter=None):
+            Impl._construct(self, other._model, other._Y, other._b, other.period,
+                            state_size=other._state_size, converter=converter)
+
+        @property
+        def gain(self) -> np.ndarray:
+            return self._Y.copy()
+
+        def _calc_sample(self, context, value):
+            n = self.n
+            x = context.get_discrete_state(self._xd).CopyToVector()
+            xs = self.device_state_input.Eval(context)
+            d_hat, p, c = sampled_observer_estimate(
+                self._model, self._Y, self._b, self.period, x, xs[:n], xs[n : 2 * n],
+                self.torque_input.Eval(context))
+            value.set_value(np.concatenate([d_hat, p, c]))
+
+        def _calc_estimate(self, context, output):
+            output.SetFromVector(self._sample.Eval(context)[: self.n])
+
+        def _update(self, context, discrete_state):
+            n = self.n
+            s = self._sample.Eval(context)
+            q = self.device_state_input.Eval(context)[:n]
+            discrete_state.get_mutable_vector(self._xd).SetFromVector(
+                np.concatenate([s[:n], q, s[n:], [s[0] * 0.0 + 1.0]]))
+
+    return Impl
+
+
+DiscreteForceObserver = DiscreteForceObserver_[None]

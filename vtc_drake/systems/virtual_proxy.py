@@ -41,15 +41,20 @@ class ProxyStateLayout:
     ``f_env`` = every environment force over the step (onset impulse as its equivalent force);
     ``f_wall`` = the penalty part of ``f_env`` (what a force sensor on the proxy would read, fed
     forward as F_{2,k+1}); ``lam`` = the normal force of each wall over the step.
+
+    With ``offset``, the slices address the proxy part of a longer vector of ``vector_size``
+    entries (a :class:`~vtc_drake.systems.haptic_servo.HapticServo` state).
     """
 
-    def __init__(self, n: int, m: int):
+    def __init__(self, n: int, m: int, offset: int = 0, vector_size: int | None = None):
         self.n, self.m = n, m
+        o = self.offset = int(offset)
         names = ["q", "nu", "q_prev", "v_rep", "tau", "f_env", "f_wall"]
         for i, name in enumerate(names):
-            setattr(self, name, slice(i * n, (i + 1) * n))
-        self.lam = slice(7 * n, 7 * n + m)
+            setattr(self, name, slice(o + i * n, o + (i + 1) * n))
+        self.lam = slice(o + 7 * n, o + 7 * n + m)
         self.size = 7 * n + m
+        self.vector_size = o + self.size if vector_size is None else int(vector_size)
 
 
 def npmi_step(model, T, q, nu, f0, D, K, walls=()):

@@ -1,0 +1,193 @@
+"""The whole discrete half of the haptic loop as one system: the servo tick a device runs."""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.systems.framework import BasicVector, LeafSystem
+
+from vtc_drake import kernels
+from vtc_drake.dynamics import ClosedFormPlanarChain
+from vtc_drake.params import ConfigError
+from vtc_drake.systems._common import as_square, as_vector, check_n
+from vtc_drake.systems.force_observer import SampledObserverLayout
+from vtc_drake.systems.virtual_proxy import ProxyStateLayout
+
+__all__ = ["HapticServo", "ServoStateLayout", "model_terms", "chain_tables"]
+
+
+def chain_tables(model) -> np.ndarray | None:
+    """The packed constant tables of a :class:`ClosedFormPlanarChain` for the compiled
+    kernels (:func:`vtc_drake.kernels.chain_tables_terms`), or None for other models."""
+    if not isinstance(model, ClosedFormPlanarChain):
+        return None
+    n = model.n
+    out = np.empty((4 + n, n, n))
+    out[0], out[1], out[2], out[3] = model._W, model._T, model._Tt, model._M_I
+    out[4:] = model._WD
+    return out
+
+
+def model_terms(model):
+    """A float function ``q -> (M(q), ∂M/∂q)`` for ``model``: the compiled closed form for a
+    :class:`ClosedFormPlanarChain`, else the model's own methods."""
+    tables = chain_tables(model)
+    if tables is not None:
+        return lambda q: kernels.chain_tables_terms(tables, np.asarray(q, float))
+    return lambda q: (np.asarray(model.mass_matrix(q), float),
+                      np.asarray(model.mass_matrix_partials(q), float))
+
+
+class ServoStateLayout:
+    """Slices of :class:`HapticServo`'s state: ``coupling`` ``[q1,k, q1,k−1, a_k]``,
+    ``proxy`` (a :class:`ProxyStateLayout` with offset), ``walls`` ``[ticks since engaged (m),
+    pulse (n), pulse ticks left]`` and ``observer`` (:class:`SampledObserverLayout`)."""
+
+    def __init__(self, n: int, m: int):
+        self.coupling = slice(0, 3 * n)
+        op = 3 * n
+        ow = op + 7 * n + m
+        oo = ow + m + n + 1
+        self.size = oo + 4 * n + 1
+        self.proxy = ProxyStateLayout(n, m, offset=op, vector_size=self.size)
+        self.proxy_slice = slice(op, ow)
+        self.walls = slice(ow, oo)
+        self.observer = slice(oo, self.size)
+        self.observer_fields = SampledObserverLayout(n)
+
+
+class HapticServo(LeafSystem):
+    """Coupling, virtual proxy (NPMI), virtual walls and (optionally) the sampled human-force
+    observer fused into one discrete update at the servo period: one Python callback per tick
+    instead of a dozen, and the arithmetic in compiled kernels (:mod:`vtc_drake.kernels`).
+
+    It is the fast stand-in for the modular :class:`~vtc_drake.systems.coupling.Coupling`,
+    :class:`~vtc_drake.systems.virtual_proxy.VirtualProxy`,
+    :class:`~vtc_drake.systems.virtual_wall.VirtualWalls` and
+    :class:`~vtc_drake.systems.force_observer.DiscreteForceObserver` (same equations, same
+    timing, their state vectors side by side), and equals them to rounding
+    (``tests/test_kernels.py``). It is also what a hardware servo loop calls: :meth:`tick`
+    is the pure function of one period. Double only (not scalar-convertible): the analysis
+    package linearises the modular systems.
+
+    .. pydrake_system::
+
+        name: HapticServo
+        input_ports:
+        - device_state
+        - applied_torque
+        - human_force
+        output_ports:
+        - device_torque
+        - state
+
+    ``observer = (Y, b̂_d)`` gives the servo its own sampled observer (estimated device model).
+    ``applied_torque`` feeds it (anti-wind-up; otherwise it reads the commanded torque, its own
+    last output). ``human_force`` is the force the coupling uses with ``use_input_force``
+    (default: when there is no own observer): the true human torque or a continuous
+    observer's estimate. ``state`` is the servo state (:class:`ServoStateLayout`): the
+    modular systems' states side by side.
+    """
+
+    def __init__(self, kind, device_model, proxy_model, period, B_vc, K_vc, b_v, walls=(), *,
+                 eta=1.0, coupling_terms=False, q1_0=None, proxy_q0=None, proxy_v0=None,
+                 observer=None, antiwindup=True, use_input_force=None,
+                 device_state_size=None):
+        super().__init__()
+        if kind not in ("vc", "pd"):
+            raise ConfigError(f"coupling kind={kind!r} must be 'vc' or 'pd'")
+        if not period > 0:
+            raise ConfigError(f"period={period!r} must be > 0")
+        if not eta > 0:
+            raise ConfigError(f"eta={eta!r} must be > 0")
+        n = device_model.n
+        check_n("proxy model", proxy_model, n)
+        self.n, self.kind, self.period = n, kind, float(period)
+        T = self.period
+        walls = tuple(walls)
+        m = len(walls)
+        self.walls = walls
+        self._dss = 2 * n if device_state_size is None else int(device_state_size)
+        self._antiwindup = bool(antiwindup)
+        self._own_observer = observer is not None
+        self._use_input_force = (not self._own_observer) if use_input_force is None \
+            else bool(use_input_force)
+        if not (self._own_observer or self._use_input_force):
+            raise ConfigError("HapticServo needs an observer or use_input_force=True")
+        if observer is not None:
+            Y, b_obs = observer
+            Y = as_square("observer gain", Y, n)
+            b_obs = as_vector("observer damping", b_obs, n)
+        else:
+            Y, b_obs = np.zeros((n, n)), np.zeros(n)
+        for j, w in enumerate(walls):
+            if not 0 <= w.joint < n:
+                raise ConfigError(f"walls[{j}].joint={w.joint!r} must be in [0, {n})")
+            if w.side not in (1, -1):
+                raise ConfigError(f"walls[{j}].side={w.side!r} must be +1 or -1")
+        self._flags = np.array([kind == "pd", bool(coupling_terms), T, float(eta),
+                                self._own_observer, self._use_input_force], dtype=float)
+        self._mats = np.ascontiguousarray(np.stack([
+            as_square("B_vc", B_vc, n), as_square("K_vc", K_vc, n), as_square("b_v", b_v, n),
+            Y]))
+        self._b_obs = np.ascontiguousarray(b_obs, dtype=float)
+        self._walls = np.array(
+            [[w.joint, w.side, w.side * w.position, w.stiffness, w.damping, float(w.onset),
+              w.pulse_gain, w.pulse_ticks, max(1, w.pulse_ticks)] for w in walls],
+            dtype=float).reshape(m, len(kernels.WALL_COLUMNS))
+        self._zero = np.zeros(n)
+        self._chain1 = chain_tables(device_model)
+        self._chain2 = chain_tables(proxy_model)
+        self._terms1 = model_terms(device_model)
+        self._terms2 = model_terms(proxy_model)
+        q1_0 = np.zeros(n) if q1_0 is None else as_vector("device.q0", q1_0, n)
+        pq0 = np.zeros(n) if proxy_q0 is None else as_vector("proxy.q0", proxy_q0, n)
+        pv0 = np.zeros(n) if proxy_v0 is None else as_vector("proxy.v0", proxy_v0, n)
+        lay = self.layout = ServoStateLayout(n, m)
+        self.proxy_layout = lay.proxy
+        x0 = np.zeros(lay.size)
+        x0[lay.coupling] = np.concatenate([q1_0, q1_0, np.zeros(n)])
+        px = lay.proxy
+        x0[px.q] = pq0
+        x0[px.q_prev] = pq0
+        R = kernels.sqrtm(self._terms2(pq0)[0])[0]
+        x0[px.nu] = R @ pv0
+        x0[px.v_rep] = pv0
+        x0[lay.walls] = np.concatenate([self._walls[:, 8], np.zeros(n + 1)])
+        # the torque before the first tick: what the modular coupling outputs (a = 0, q̄ = q0)
+        tau0 = as_square("K_vc", K_vc, n) @ pq0
+        self._xs = self.DeclareDiscreteState(BasicVector(x0))
+        self._xt = self.DeclareDiscreteState(BasicVector(tau0))
+        self.device_state_input = self.DeclareVectorInputPort("device_state", self._dss)
+        self.applied_torque_input = self.DeclareVectorInputPort("applied_torque", n)
+        self.human_force_input = self.DeclareVectorInputPort("human_force", n)
+        self.device_torque_output = self.DeclareStateOutputPort("device_torque", self._xt)
+        self.state_output = self.DeclareStateOutputPort("state", self._xs)
+        self.DeclarePeriodicDiscreteUpdateEvent(period_sec=T, offset_sec=0.0,
+                                                update=self._update)
+
+    def tick(self, x, tau_prev, q1, v1, human_force, applied_torque):
+        """One servo period as a pure function: from the pre-tick state ``x``
+        (:class:`ServoStateLayout`), the torque held over the last period and the samples at
+        t_k, the new state and the torque to hold until the next tick."""
+        tau_obs = applied_torque if self._antiwindup else tau_prev
+        if self._chain1 is not None and self._chain2 is not None:
+            return kernels.servo_tick_chains(self._flags, self._mats, self._b_obs, self._walls,
+                                             self._chain1, self._chain2, x, q1, v1,
+                                             human_force, tau_obs)
+        M1, dM1 = self._terms1(q1)
+        M2, dM2 = self._terms2(x[self.layout.proxy.q])
+        return kernels.servo_tick(self._flags, self._mats, self._b_obs, self._walls, x, q1,
+                                  v1, human_force, tau_obs, M1, dM1, M2, dM2)
+
+    def _update(self, context, discrete_state):
+        n = self.n
+        xd = context.get_discrete_state()
+        x = self.device_state_input.Eval(context)
+        F = self.human_force_input.Eval(context) if self._use_input_force else self._zero
+        if self._own_observer and self._antiwindup:
+            applied = self.applied_torque_input.Eval(context)
+        else:
+            applied = self._zero
+        xs, tau = self.tick(xd.value(0), xd.value(1), x[:n], x[n : 2 * n], F, applied)
+        discrete_state.set_value(0, xs)
+        discrete_state.set_value(1, tau)
