@@ -116,8 +116,10 @@ class LoopStateMap:
 def _names(sys: str, kind: str, k: int, n: int, m: int) -> list[str]:
     if sys == "device":
         base = [f"q{i}" for i in range(n)] + [f"v{i}" for i in range(n)]
-    elif sys == "observer":
+    elif sys == "observer" and kind == "c":
         base = [f"z{i}" for i in range(n)]
+    elif sys == "observer":  # the sampled observer: [d̂, q, p, c, primed]
+        base = [f"{f}{i}" for f in ("d_hat", "q", "p", "c") for i in range(n)] + ["primed"]
     elif sys == "coupling":
         base = [f"q1_k{i}" for i in range(n)] + [f"q1_km1_{i}" for i in range(n)]
         base += [f"a{i}" for i in range(n)]
@@ -287,6 +289,7 @@ class Equilibrium:
 
     @property
     def observer_z(self) -> np.ndarray:
+        """The continuous observer's state z (empty for the sampled observer)."""
         return self._get("observer.z")
 
     def device_torque(self) -> np.ndarray:

@@ -113,11 +113,20 @@ def test_linear_model_predicts_nonlinear_free_response_from_a_perturbed_state():
         assert rel < 0.02, (name, rel)
 
 
-def test_inert_states_are_dead_ends_and_reduction_keeps_the_io_map():
-    e = find_equilibrium(contact_task("vc"), hand_setpoint=[1.75, 0.0])
+@pytest.mark.parametrize("sampling", ["continuous", "discrete"])
+def test_inert_states_are_dead_ends_and_reduction_keeps_the_io_map(sampling):
+    s = contact_task("vc")
+    s.observer.sampling = sampling
+    e = find_equilibrium(s, hand_setpoint=[1.75, 0.0])
     sys = linearize_loop(e.scenario, e)
     red, info = reduce_inert(sys)
-    assert "walls_pulse0" in info["removed"]
+    assert "proxy_tau0" in info["removed"]
+    if sampling == "continuous":
+        # the latched pulse value reaches nothing; the sampled observer reads the torque
+        # held over the last period, pulse included, so there it is not a dead end
+        assert "walls_pulse0" in info["removed"]
+    else:
+        assert "walls_pulse0" not in info["removed"]
     assert red.nstates < sys.nstates
     import control as ct
 

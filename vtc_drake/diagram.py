@@ -113,17 +113,21 @@ def build_diagram(scenario: Scenario, *, meshcat=None, track_energy: bool = True
                                      dev_cfg.damping, state_size=state_size, v0=dev_cfg.v0)
         if observer is not None:
             observer = builder.AddNamedSystem("observer", observer)
-        if h.kind == "impedance":
-            human = ImpedanceHuman(h.stiffness, h.damping, traj, state_size=state_size)
-        else:
-            human = ForceProfileHuman(traj, state_size=state_size)
-        human = builder.AddNamedSystem("human", human)
         ports["device_state"] = device.GetOutputPort("state")
+        if fused:  # the human compiled as well (it is evaluated every derivative)
+            ports["human_torque"] = _compiled_human(builder, scenario, traj, state_size,
+                                                    ports["device_state"])
+        else:
+            if h.kind == "impedance":
+                human = ImpedanceHuman(h.stiffness, h.damping, traj, state_size=state_size)
+            else:
+                human = ForceProfileHuman(traj, state_size=state_size)
+            human = builder.AddNamedSystem("human", human)
+            ports["human_torque"] = human.GetOutputPort("human_torque")
+            connect(ports["device_state"], human.GetInputPort("device_state"))
         ports["applied_torque"] = device.GetOutputPort("applied_torque")
-        ports["human_torque"] = human.GetOutputPort("human_torque")
         torque_in = device.GetInputPort("torque")
         connect(ports["human_torque"], device.GetInputPort("human_torque"))
-        connect(ports["device_state"], human.GetInputPort("device_state"))
         observer_torque_in = None
         if observer is not None:
             ports["estimate"] = observer.GetOutputPort("human_torque_estimate")
@@ -131,9 +135,16 @@ def build_diagram(scenario: Scenario, *, meshcat=None, track_energy: bool = True
             observer_torque_in = observer.GetInputPort("torque")
     else:
         sat = builder.AddNamedSystem("saturation", sb.saturation_system(dev_cfg.torque_limit))
-        dev_in = builder.AddNamedSystem("device_input", sb.multiplexer([n, n]))
-        device = builder.AddNamedSystem(
-            "device", sb.device_system(true_model, dev_cfg.damping, track_energy=track_energy))
+        # the device: an Integrator holding [q, v, energies] fed by its (stateless, compiled)
+        # dynamics ẋ = f(x, τ, F_h)
+        device = builder.AddNamedSystem("device", sb.integrator(state_size))
+        dev_in = builder.AddNamedSystem("device_input", sb.multiplexer([state_size, n, n]))
+        dynamics = builder.AddNamedSystem(
+            "device_dynamics",
+            sb.device_dynamics_system(true_model, dev_cfg.damping, track_energy=track_energy))
+        connect(device.get_output_port(), dev_in.get_input_port(0))
+        connect(dev_in.get_output_port(), dynamics.get_input_port())
+        connect(dynamics.get_output_port(), device.get_input_port())
         observer = observer_torque_in = None
         if discrete_observer and not fused:
             observer = builder.AddNamedSystem(
@@ -153,24 +164,13 @@ def build_diagram(scenario: Scenario, *, meshcat=None, track_energy: bool = True
             connect(obs_in.get_output_port(), observer.get_input_port())
             ports["estimate"] = observer.get_output_port()
             observer_torque_in = obs_in.get_input_port(1)
-        src = sb.hand_trajectory_source(traj, scenario.duration + T, T)
-        if h.kind == "impedance":
-            hand = builder.AddNamedSystem("hand_trajectory", src)
-            h_in = builder.AddNamedSystem("human_input", sb.multiplexer([n, state_size]))
-            human = builder.AddNamedSystem(
-                "human", sb.impedance_human_system(h.stiffness, h.damping, n, state_size))
-            connect(hand.get_output_port(), h_in.get_input_port(0))
-            connect(device.get_output_port(), h_in.get_input_port(1))
-            connect(h_in.get_output_port(), human.get_input_port())
-        else:
-            human = builder.AddNamedSystem("human", src)
         ports["device_state"] = device.get_output_port()
         ports["applied_torque"] = sat.get_output_port()
-        ports["human_torque"] = human.get_output_port()
+        ports["human_torque"] = _compiled_human(builder, scenario, traj, state_size,
+                                                ports["device_state"])
         torque_in = sat.get_input_port()
-        connect(sat.get_output_port(), dev_in.get_input_port(0))
-        connect(ports["human_torque"], dev_in.get_input_port(1))
-        connect(dev_in.get_output_port(), device.get_input_port())
+        connect(sat.get_output_port(), dev_in.get_input_port(1))
+        connect(ports["human_torque"], dev_in.get_input_port(2))
     # ---- discrete half: the reference systems, or all of them fused into one servo
     cc = scenario.coupling
     B_vc, K_vc, b_v = cc.matrices(n)
@@ -257,6 +257,25 @@ def build_diagram(scenario: Scenario, *, meshcat=None, track_energy: bool = True
     }
     return _finish(builder, scenario, logged, proxy.GetOutputPort("state"), proxy.layout,
                    ports["device_state"], state_size, log, meshcat, scene)
+
+
+def _compiled_human(builder, scenario, traj, state_size, device_state):
+    """The human as Drake primitives (``TrajectorySource`` + ``MatrixGain``); returns its
+    torque port."""
+    from vtc_drake.systems import symbolic_backend as sb
+
+    h, n = scenario.human, scenario.num_joints
+    src = sb.hand_trajectory_source(traj, scenario.duration + scenario.period, scenario.period)
+    if h.kind != "impedance":
+        return builder.AddNamedSystem("human", src).get_output_port()
+    hand = builder.AddNamedSystem("hand_trajectory", src)
+    h_in = builder.AddNamedSystem("human_input", sb.multiplexer([n, state_size]))
+    human = builder.AddNamedSystem(
+        "human", sb.impedance_human_system(h.stiffness, h.damping, n, state_size))
+    builder.Connect(hand.get_output_port(), h_in.get_input_port(0))
+    builder.Connect(device_state, h_in.get_input_port(1))
+    builder.Connect(h_in.get_output_port(), human.get_input_port())
+    return human.get_output_port()
 
 
 def _finish(builder, scenario, logged, proxy_state, proxy_layout, device_state, state_size,

@@ -35,6 +35,7 @@ __all__ = [
     "servo_tick",
     "servo_tick_chains",
     "chain_tables_terms",
+    "chain_forward_dynamics",
     "WALL_COLUMNS",
     "FLAGS",
 ]
@@ -225,8 +226,31 @@ def sqrt_rate(R, U, sq, Mdot):
 
 @_jit
 def expm(A):
-    """Twin of :func:`vtc_drake._linalg.expm` (same scaling, degree and squarings)."""
+    """``exp(A)``: for 2×2 the closed form ``e^μ (ch(δ) I + sh(δ)/δ (A − μI))`` (μ = tr/2,
+    δ² = μ² − det; ch/sh become cos/sin for δ² < 0), else the twin of
+    :func:`vtc_drake._linalg.expm` (same scaling, degree and squarings)."""
     n = A.shape[0]
+    if n == 2:
+        mu = 0.5 * (A[0, 0] + A[1, 1])
+        d2 = mu * mu - (A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0])
+        if d2 > 1e-12:
+            dl = np.sqrt(d2)
+            ch = np.cosh(dl)
+            sh = np.sinh(dl) / dl
+        elif d2 < -1e-12:
+            dl = np.sqrt(-d2)
+            ch = np.cos(dl)
+            sh = np.sin(dl) / dl
+        else:  # δ → 0: series to O(δ⁴), below rounding here
+            ch = 1.0 + 0.5 * d2
+            sh = 1.0 + d2 / 6.0
+        e = np.exp(mu)
+        out = np.empty((2, 2))
+        out[0, 0] = e * (ch + sh * (A[0, 0] - mu))
+        out[0, 1] = e * sh * A[0, 1]
+        out[1, 0] = e * sh * A[1, 0]
+        out[1, 1] = e * (ch + sh * (A[1, 1] - mu))
+        return out
     nrm = 0.0
     for j in range(n):
         col = 0.0
@@ -517,6 +541,14 @@ def servo_tick(fp, mats, b_obs, walls, x, q1, v1, F_in, tau_applied, M1, dM1, M2
 def chain_tables_terms(tables, q):
     """:func:`chain_terms` from the packed tables ``[W, T, Tᵀ, M_I, WD[0..n−1]]``."""
     return chain_terms(tables[0], tables[1], tables[2], tables[3], tables[4:], q)
+
+
+@_jit
+def chain_forward_dynamics(tables, q, v, tau):
+    """``M(q)^{-1} (τ − C(q, v) v)`` of a planar chain (the device's forward dynamics)."""
+    M, dM = chain_tables_terms(tables, q)
+    _, C = rate_and_coriolis(dM, v)
+    return solve_vec(M, tau - mv(C, v))
 
 
 @_jit

@@ -283,15 +283,17 @@ class ObserverConfig:
     ``Y = c [[1, 0], [1, 1]]`` for n = 2 and ``Y = c I`` otherwise; or an explicit n x n ``Y``
     (e.g. from :func:`analysis.observer_design.design_observer`). ``antiwindup``: feed the
     observer the applied (saturated) torque (True, the paper's fix) or the commanded one.
-    ``sampling``: ``"continuous"`` (the paper's continuous-time observer, integrated with the
-    device) or ``"discrete"`` (run at the servo period from the device samples, as a haptic
-    servo runs it: :class:`~vtc_drake.systems.force_observer.DiscreteForceObserver`).
+    ``sampling``: ``"discrete"`` (default: run at the servo period from the device samples,
+    as a haptic servo runs it; the exact zero-order-hold discretisation of the error dynamics,
+    :class:`~vtc_drake.systems.force_observer.DiscreteForceObserver`) or ``"continuous"`` (the
+    paper's continuous-time observer, integrated with the device; its fast pole on the light
+    distal joint makes the integrator take about twice the steps).
     """
 
     c: float = 0.035
     gain: list[list[float]] = dc.field(default_factory=list)
     antiwindup: bool = True
-    sampling: str = "continuous"
+    sampling: str = "discrete"
 
     def validate(self, path: str, n: int) -> None:
         _positive(f"{path}.c", self.c)
@@ -421,15 +423,16 @@ class IntegratorConfig:
     ``scheme``: a name accepted by ``pydrake.systems.analysis.ResetIntegratorFromFlags``
     (``runge_kutta3``, ``runge_kutta5``, ``radau3``, ``runge_kutta2`` ...). ``max_step``: 0 means
     one sampling period. ``accuracy`` is the target accuracy of error-controlled schemes.
-    The default (error-controlled RK3, 1e-5) keeps the device within 1e-6 rad of a
-    tight-tolerance (RK5, 1e-12) run of the contact task (``benchmarks/run.py`` measures it);
-    fixed-step RK3 at one period is about 2x faster but 3e-3 rad off, because the observer
-    on the light distal joint is fast (|λ| T ≈ 0.4).
+    The default (error-controlled RK3, 1e-4) keeps the device within 1e-6 rad of a
+    tight-tolerance (RK5, 1e-12) run of the contact task (``benchmarks/run.py`` measures it)
+    with about 1.5 steps per period: the human's damping on the light distal joint is a fast
+    pole (≈ 260 rad/s). Fixed-step RK3 at one period is 1e-5 rad (VC) to 3e-3 rad (PD) off.
+    With a continuous observer (``observer.sampling``), use 1e-5.
     """
 
     scheme: str = "runge_kutta3"
     max_step: float = 0.0
-    accuracy: float = 1e-5
+    accuracy: float = 1e-4
     fixed_step: bool = False
 
     def validate(self, path: str) -> None:

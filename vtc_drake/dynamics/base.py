@@ -69,6 +69,10 @@ class ManipulatorModel(abc.ABC):
 
         return solve(self.mass_matrix(q), w)
 
+    def forward_dynamics(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray) -> np.ndarray:
+        """``q̈ = M(q)^{-1} (τ − C(q, v) v)``."""
+        return self.solve_mass(q, np.asarray(tau) - self.bias(q, v))
+
     def bias(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         """Velocity product terms ``C(q, v) v``, shape (n,)."""
         v = np.asarray(v)

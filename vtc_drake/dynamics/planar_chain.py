@@ -241,6 +241,32 @@ class ClosedFormPlanarChain(ManipulatorModel):
             return np.array([(Y3 * w0 - m12 * w1) / det, (m11 * w1 - m12 * w0) / det])
         return super().solve_mass(q, w)
 
+    def forward_dynamics(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray) -> np.ndarray:
+        q = np.asarray(q)
+        v = np.asarray(v)
+        tau = np.asarray(tau)
+        if self.n > 2 and _is_float_array(q) and _is_float_array(v) and _is_float_array(tau):
+            self._check_shape("q", q)
+            self._check_shape("v", v)
+            from vtc_drake import kernels
+
+            return kernels.chain_forward_dynamics(self.kernel_tables(), q.astype(float),
+                                                  v.astype(float), tau.astype(float))
+        return super().forward_dynamics(q, v, tau)
+
+    def kernel_tables(self) -> np.ndarray:
+        """The constant tables ``[W, T, Tᵀ, M_I, ∂G/∂q_0..n−1]`` packed for the compiled
+        kernels (:func:`vtc_drake.kernels.chain_tables_terms`)."""
+        tables = getattr(self, "_kernel_tables", None)
+        if tables is None:
+            n = self.n
+            tables = np.empty((4 + n, n, n))
+            tables[0], tables[1], tables[2], tables[3] = self._W, self._T, self._Tt, self._M_I
+            tables[4:] = self._WD
+            tables.setflags(write=False)
+            self._kernel_tables = tables
+        return tables
+
     def bias(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         q = np.asarray(q)
         v = np.asarray(v)

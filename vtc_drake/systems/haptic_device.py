@@ -112,7 +112,7 @@ def HapticDevice_(T):
             tau = self.applied_torque_output.Eval(context)
             f_h = self.human_input.Eval(context)
             model = self._model
-            vdot = model.solve_mass(q, tau - self._b * v + f_h - model.bias(q, v))
+            vdot = model.forward_dynamics(q, v, tau - self._b * v + f_h)
             if self._track_energy:
                 extra = np.array([f_h @ v, tau @ v, v @ (self._b * v)])
                 xdot = np.concatenate([v, vdot, extra])

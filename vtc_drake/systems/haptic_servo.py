@@ -17,14 +17,8 @@ __all__ = ["HapticServo", "ServoStateLayout", "model_terms", "chain_tables"]
 
 def chain_tables(model) -> np.ndarray | None:
     """The packed constant tables of a :class:`ClosedFormPlanarChain` for the compiled
-    kernels (:func:`vtc_drake.kernels.chain_tables_terms`), or None for other models."""
-    if not isinstance(model, ClosedFormPlanarChain):
-        return None
-    n = model.n
-    out = np.empty((4 + n, n, n))
-    out[0], out[1], out[2], out[3] = model._W, model._T, model._Tt, model._M_I
-    out[4:] = model._WD
-    return out
+    kernels, or None for other models."""
+    return model.kernel_tables() if isinstance(model, ClosedFormPlanarChain) else None
 
 
 def model_terms(model):

@@ -17,6 +17,7 @@ from __future__ import annotations
 import numpy as np
 from pydrake.symbolic import Expression, MakeVectorVariable, cos, sin
 from pydrake.systems.primitives import (
+    Integrator,
     MatrixGain,
     Multiplexer,
     Saturation,
@@ -27,7 +28,7 @@ from pydrake.trajectories import PiecewisePolynomial
 
 from vtc_drake._linalg import solve
 
-__all__ = ["supports", "device_system", "observer_system", "impedance_human_system",
+__all__ = ["supports", "device_system", "device_dynamics_system", "integrator", "observer_system", "impedance_human_system",
            "hand_trajectory_source"]
 
 
@@ -94,6 +95,32 @@ def device_system(model, damping, *, track_energy=True) -> SymbolicVectorSystem:
 
 
 @_quiet
+def device_dynamics_system(model, damping, *, track_energy=True) -> SymbolicVectorSystem:
+    """Stateless: input ``[x, τ_applied (n), F_human (n)]`` with ``x`` the device state
+    ``[q, v, (energies)]``; output ``ẋ`` (the equations of :class:`HapticDevice`). Feeding it
+    back into an ``Integrator`` (the ``device``, whose output is its state) costs one symbolic
+    evaluation per derivative instead of two: a ``SymbolicVectorSystem``'s state output is
+    itself a symbolic evaluation."""
+    n = model.n
+    nz = 3 if track_energy else 0
+    u = MakeVectorVariable(2 * n + nz + 2 * n, "u")
+    x = u[: 2 * n + nz]
+    q, v = _expr(x[:n]), _expr(x[n : 2 * n])
+    tau, f_h = _expr(u[2 * n + nz : 3 * n + nz]), _expr(u[3 * n + nz :])
+    b = np.asarray(damping, float)
+    minv, bias = _forward(model, q, v, None)
+    vdot = minv(tau - b * v + f_h - bias)
+    f = list(v) + list(vdot)
+    if track_energy:
+        f += [f_h @ v, tau @ v, v @ (b * v)]
+    # Drake asks every leaf for time derivatives and SymbolicVectorSystem refuses without
+    # dynamics: one inert state (ẋ = 0, unused) makes it a valid continuous system
+    inert = MakeVectorVariable(1, "inert")
+    return SymbolicVectorSystem(state=inert, input=u, dynamics=np.array([Expression(0.0)]),
+                                output=np.array(f, dtype=object))
+
+
+@_quiet
 def observer_system(model, gain, damping, device_state_size) -> SymbolicVectorSystem:
     """State z; input ``[device state, τ]``; output ``d̂ = z + Y q̇`` (as :class:`ForceObserver`)."""
     n = model.n
@@ -131,6 +158,10 @@ def hand_trajectory_source(trajectory, t_end, dt) -> TrajectorySource:
 def saturation_system(torque_limit) -> Saturation:
     lim = np.asarray(torque_limit, float)
     return Saturation(-lim, lim)
+
+
+def integrator(size: int) -> Integrator:
+    return Integrator(int(size))
 
 
 def multiplexer(sizes) -> Multiplexer:
