@@ -42,6 +42,7 @@ def median_time(fn, repeat):
 def bench_contact(kind, repeat, duration, backend="auto"):
     s = contact_task(kind)
     s.duration = duration
+    simulate(s, duration=0.05, backend=backend)  # warm the compiled kernels
     walls = []
     res = None
     for _ in range(repeat):
@@ -50,60 +51,89 @@ def bench_contact(kind, repeat, duration, backend="auto"):
     tight = contact_task(kind)
     tight.duration = duration
     tight.integrator = IntegratorConfig(scheme="runge_kutta5", accuracy=1e-12)
-    ref = simulate(tight, backend="python")
+    ref = simulate(tight, backend=backend)  # the same diagram
     err = float(np.abs(res.q_device - ref.q_device).max())
     w = statistics.median(walls)
     return {"backend": backend, "duration_s": duration, "wall_s": w,
-            "realtime_factor": duration / w,
+            "realtime_factor": duration / w, "wall_s_all": walls,
+            "integrator": f"{s.integrator.scheme}, accuracy {s.integrator.accuracy:g}",
             "device_integration_error_rad": err, "reference": "runge_kutta5, accuracy 1e-12"}
 
 
-def bench_tick(n, repeat):
-    """Cost of one tick's discrete work: coupling (pd) + proxy NPMI step + observer sample."""
+def _tick_scenario(n):
+    return contact_task("pd") if n == 2 else n_joint_contact_task(n, coupling="pd")
+
+
+def bench_tick(n, repeat, N=5000):
+    """Cost of one tick's discrete work (PD coupling + proxy NPMI step + observer sample, with
+    the contact task's walls), three ways: ``servo_tick_us`` the pure function a hardware loop
+    would call (:meth:`HapticServo.tick`), ``servo_update_us`` the same through Drake's discrete
+    update of the fused system, and ``modular_update_us`` the reference modular systems'
+    updates (coupling, proxy, walls, sampled observer)."""
     from vtc_drake.diagram import build_diagram
 
-    s = contact_task("pd") if n == 2 else n_joint_contact_task(n, coupling="pd")
-    d = build_diagram(s, log=False)
-    ctx = d.CreateDefaultContext()
-    names = ["coupling", "proxy", "observer"] + (["walls"] if s.walls else [])
-    syss = {k: d.GetSubsystemByName(k) for k in names}
-    ctxs = {k: syss[k].GetMyMutableContextFromRoot(ctx) for k in names}
+    s = _tick_scenario(n)
     rng = np.random.default_rng(0)
-    dev = d.GetSubsystemByName("device")
-    dctx = dev.GetMyMutableContextFromRoot(ctx)
-    x0 = dctx.get_continuous_state_vector().CopyToVector()
-    obs_port = syss["observer"].GetOutputPort("human_torque_estimate")
+    out = {"n": n}
+    # the pure function
+    d = build_diagram(s, backend="fast", log=False)
+    servo = d.GetSubsystemByName("servo")
+    sctx = servo.CreateDefaultContext()
+    x = sctx.get_discrete_state(0).CopyToVector()
+    tau = sctx.get_discrete_state(1).CopyToVector()
+    qs = 0.3 + 1e-3 * rng.standard_normal((N, 2 * n))
+    zero = np.zeros(n)
 
-    def one_tick():
-        # perturb the device so every cache recomputes, as at a real tick
-        x = x0.copy()
-        x[: 2 * n] += 1e-3 * rng.standard_normal(2 * n)
-        dctx.SetContinuousState(x)
-        obs_port.Eval(ctxs["observer"])
-        syss["coupling"].EvalUniquePeriodicDiscreteUpdate(ctxs["coupling"])
-        syss["proxy"].EvalUniquePeriodicDiscreteUpdate(ctxs["proxy"])
-        if "walls" in syss:
-            syss["walls"].EvalUniquePeriodicDiscreteUpdate(ctxs["walls"])
+    def run_pure():
+        xx, tt = x, tau
+        for k in range(N):
+            xx, tt = servo.tick(xx, tt, qs[k, :n], qs[k, n:], zero, tt)
+        return tt
 
-    one_tick()
-    N = 2000
-    samples = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        for _ in range(N):
-            one_tick()
-        samples.append((time.perf_counter() - t0) / N * 1e6)
-    # the perturbation itself (SetContinuousState) is part of the figure; it is ~1 us
-    return {"n": n, "us_per_tick": statistics.median(samples)}
+    run_pure()
+    out["servo_tick_us"] = median_time(run_pure, repeat)[0] / N * 1e6
+
+    def per_update(diagram, names):
+        ctx = diagram.CreateDefaultContext()
+        syss = [diagram.GetSubsystemByName(k) for k in names]
+        ctxs = [sy.GetMyMutableContextFromRoot(ctx) for sy in syss]
+        dev = diagram.GetSubsystemByName("device")
+        dctx = dev.GetMyMutableContextFromRoot(ctx)
+        x0 = dctx.get_continuous_state_vector().CopyToVector()
+
+        def one():
+            # perturb the device so every cache recomputes, as at a real tick (~1 µs)
+            xx = x0.copy()
+            xx[: 2 * n] += 1e-3 * rng.standard_normal(2 * n)
+            dctx.SetContinuousState(xx)
+            for sy, c in zip(syss, ctxs):
+                sy.EvalUniquePeriodicDiscreteUpdate(c)
+
+        one()
+
+        def loop():
+            for _ in range(N // 5):
+                one()
+
+        return median_time(loop, repeat)[0] / (N // 5) * 1e6
+
+    out["servo_update_us"] = per_update(d, ["servo"])
+    dm = build_diagram(s, backend="python", log=False)
+    names = ["coupling", "proxy", "observer"] + (["walls"] if s.walls else [])
+    out["modular_update_us"] = per_update(dm, names)
+    return out
 
 
 def bench_seven(repeat, duration):
+    """7-joint device and proxy at each scenario's default integrator (URDF arm: radau3)."""
     out = {}
     for label, kw in (("planar_chain_7", dict(n=7)), ("urdf_arm7", dict(model_file="arm7.urdf"))):
         s = n_joint_contact_task(duration=duration, **kw)
-        w, r = median_time(lambda s=s: simulate(s), repeat)
-        out[label] = {"duration_s": duration, "wall_s": w,
-                      "realtime_factor": duration / r.wall_time}
+        simulate(s, duration=0.05)  # warm the compiled kernels
+        walls = [simulate(s).wall_time for _ in range(repeat)]
+        w = statistics.median(walls)
+        out[label] = {"duration_s": duration, "wall_s": w, "realtime_factor": duration / w,
+                      "integrator": s.integrator.scheme}
     return out
 
 
@@ -163,6 +193,9 @@ def main(argv=None):
               json.dumps(res["contact_task_python_backend"], indent=1), flush=True)
     if "tick" not in skip:
         res["tick"] = [bench_tick(n, rep) for n in (2, 3, 7)]
+        res["tick_note"] = ("servo_tick_us: HapticServo.tick, the pure function; "
+                            "servo_update_us: through Drake's discrete update; "
+                            "modular_update_us: coupling + proxy + walls + sampled observer")
         print("tick:", res["tick"], flush=True)
     if "seven" not in skip:
         res["seven_joints"] = bench_seven(rep, 0.5 if a.quick else 2.0)

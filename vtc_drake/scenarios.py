@@ -10,6 +10,7 @@ from vtc_drake.params import (
     CouplingConfig,
     DeviceConfig,
     HumanConfig,
+    IntegratorConfig,
     Scenario,
     SineConfig,
     WallConfig,
@@ -154,4 +155,7 @@ def n_joint_contact_task(n: int = 7, *, model_file: str = "", coupling: str = "v
                                 b_v=[0.05] * n),
         walls=[WallConfig(stiffness=50.0, damping=0.5)],
         human=HumanConfig(stiffness=[1.0] * n, damping=[0.3] * n, waypoints=wp),
+        # the URDF arm's wrist (M's smallest eigenvalue ~1e-5 kg m²) with this damping is a
+        # ~15 000 rad/s pole: explicit RK3 needs ~16 steps a period, implicit Radau3 about one
+        integrator=IntegratorConfig(scheme="radau3") if model_file else IntegratorConfig(),
     )

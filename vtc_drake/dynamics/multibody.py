@@ -428,6 +428,41 @@ class MultibodyManipulator(ManipulatorModel):
         v = _as_float_vector("v", v, self.n)
         return super().dynamics_terms(q, v)
 
+    def forward_dynamics(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray) -> np.ndarray:
+        """``M⁻¹ (τ − C v)`` from ``CalcMassMatrix`` and ``CalcBiasTerm`` on one context
+        update (float); AutoDiff input goes through the generic path."""
+        q, v, tau = np.asarray(q), np.asarray(v), np.asarray(tau)
+        if q.dtype == object or v.dtype == object or tau.dtype == object:
+            return super().forward_dynamics(q, v, tau)
+        q = _as_float_vector("q", q, self.n)
+        v = _as_float_vector("v", v, self.n)
+        self.plant.SetPositions(self.context, q)
+        self.plant.SetVelocities(self.context, v)
+        M = self.plant.CalcMassMatrix(self.context)
+        return np.linalg.solve(M, tau - self.plant.CalcBiasTerm(self.context))
+
+    def mass_matrix_and_partials_fd(self, q: np.ndarray, h: float = 1e-6):
+        """``(M(q), ∂M/∂q)`` with the partials by central differences of ``CalcMassMatrix``
+        (2n + 1 evaluations, ~1e-9 relative; ~20x cheaper than the AutoDiff partials). The
+        Christoffel ``C`` built from any partials keeps ``Ṁ − 2C`` skew exactly, so the NPMI's
+        energy balance does not depend on this accuracy."""
+        q = _as_float_vector("q", q, self.n)
+        plant, ctx = self.plant, self.context
+        plant.SetPositions(ctx, q)
+        M = plant.CalcMassMatrix(ctx)
+        dM = np.empty((self.n, self.n, self.n))
+        x = q.copy()
+        for k in range(self.n):
+            x[k] = q[k] + h
+            plant.SetPositions(ctx, x)
+            Mp = plant.CalcMassMatrix(ctx)
+            x[k] = q[k] - h
+            plant.SetPositions(ctx, x)
+            dM[k] = (Mp - plant.CalcMassMatrix(ctx)) * (0.5 / h)
+            x[k] = q[k]
+        dM = 0.5 * (dM + np.transpose(dM, (0, 2, 1)))
+        return M, dM
+
     def calc_bias_term(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         """Drake's ``CalcBiasTerm`` (gravity is off, so ``= C(q, v) v``), for cross-checks."""
         q = _as_float_vector("q", q, self.n)

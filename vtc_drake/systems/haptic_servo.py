@@ -23,10 +23,13 @@ def chain_tables(model) -> np.ndarray | None:
 
 def model_terms(model):
     """A float function ``q -> (M(q), ∂M/∂q)`` for ``model``: the compiled closed form for a
-    :class:`ClosedFormPlanarChain`, else the model's own methods."""
+    :class:`ClosedFormPlanarChain`, central differences of the mass matrix for a
+    ``MultibodyManipulator``, else the model's own methods."""
     tables = chain_tables(model)
     if tables is not None:
         return lambda q: kernels.chain_tables_terms(tables, np.asarray(q, float))
+    if hasattr(model, "mass_matrix_and_partials_fd"):  # a MultibodyPlant arm
+        return model.mass_matrix_and_partials_fd
     return lambda q: (np.asarray(model.mass_matrix(q), float),
                       np.asarray(model.mass_matrix_partials(q), float))
 
