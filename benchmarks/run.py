@@ -159,17 +159,31 @@ def bench_analysis(repeat):
     return out
 
 
+_PEAK = """
+import resource, runpy, sys
+sys.argv = ["vtc"] + sys.argv[1:]
+try:
+    runpy.run_module("vtc_drake.cli", run_name="__main__")
+finally:
+    # this process's own high-water mark (reset by exec, so none of the parent's pages)
+    print("PEAK_RSS_KB", resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, file=sys.stderr)
+"""
+
+
 def run_cli(args, repeat):
-    """Wall time and peak resident memory of a `vtc` command in a fresh process."""
+    """Wall time and peak resident memory of a `vtc` command in a fresh process (the peak is
+    read inside the child: a parent's RUSAGE_CHILDREN would count the pages of this large
+    benchmark process that the fork shares)."""
     walls, peaks = [], []
     for _ in range(repeat):
         t0 = time.perf_counter()
-        before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
-        subprocess.run([sys.executable, "-m", "vtc_drake.cli", *args], check=True,
-                       cwd=ROOT, stdout=subprocess.DEVNULL)
+        p = subprocess.run([sys.executable, "-c", _PEAK, *args], check=True, cwd=ROOT,
+                           stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
         walls.append(time.perf_counter() - t0)
-        peaks.append(max(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss, before))
-    return {"wall_s": statistics.median(walls), "peak_rss_mb": max(peaks) / 1024.0}
+        kb = [int(line.split()[1]) for line in p.stderr.splitlines()
+              if line.startswith("PEAK_RSS_KB")]
+        peaks.append(kb[-1] / 1024.0)
+    return {"wall_s": statistics.median(walls), "peak_rss_mb": max(peaks)}
 
 
 def main(argv=None):
@@ -214,7 +228,17 @@ def main(argv=None):
             rargs = ["reproduce", "--out", f"{tmp}/rep"] + (["--quick"] if a.quick else [])
             res["vtc_reproduce"] = run_cli(rargs, 1)
             print("vtc reproduce:", res["vtc_reproduce"], flush=True)
-    atomic_write_text(Path(a.out), json.dumps(res, indent=2) + "\n")
+    out = Path(a.out)
+    if skip and out.exists():
+        # a partial run updates the rows it measured and keeps the others
+        old = json.loads(out.read_text())
+        old.update({k: v for k, v in res.items() if k != "commands"})
+        res = old
+    cmd = "python benchmarks/run.py " + " ".join(argv if argv is not None else sys.argv[1:])
+    res["commands"] = [c for c in res.get("commands", []) if c != cmd.strip()] + [cmd.strip()]
+    if not skip:
+        res["commands"] = [cmd.strip()]
+    atomic_write_text(out, json.dumps(res, indent=2) + "\n")
     print(f"wrote {a.out}")
 
 

@@ -11,14 +11,23 @@ with the timing of the modular diagram (every update reads the pre-tick state), 
 ``tests/test_kernels.py`` checks every kernel against its reference to rounding, and a whole
 fused run against the modular diagram.
 
-Compiled code is cached on disk (``cache=True``): the first import in a fresh checkout spends
-a few seconds compiling.
+Compiled code is cached on disk (``cache=True``, in ``vtc_drake/__pycache__``): the first
+simulation in a fresh checkout spends about 20 s compiling, later processes load the cache.
+Unless numba is already imported or ``NUMBA_OPT`` is set, this module sets ``NUMBA_OPT=2``:
+it halves that compile time (LLVM's -O3 took 35 s here) and the kernels run as fast
+(5.8 µs for the PD tick either way).
 """
 
 from __future__ import annotations
 
-import numpy as np
-from numba import njit
+import os
+import sys
+
+if "numba" not in sys.modules:
+    os.environ.setdefault("NUMBA_OPT", "2")
+
+import numpy as np  # noqa: E402
+from numba import njit  # noqa: E402
 
 __all__ = [
     "chain_terms",
@@ -134,6 +143,21 @@ def chain_terms(W, Tm, Tt, M_I, WD, q):
     """``(M(q), ∂M/∂q)`` of a planar chain from its constant tables
     (:class:`~vtc_drake.dynamics.ClosedFormPlanarChain`: ``_W, _T, _Tt, _M_I, _WD``)."""
     n = q.shape[0]
+    if n == 2:
+        # the paper's closed form: M = [[Y1 + 2X c2, Y2 + X c2], [Y2 + X c2, Y3]]
+        X = W[0, 1]
+        Y3 = W[1, 1] + M_I[1, 1]
+        Y1 = W[0, 0] + W[1, 1] + M_I[0, 0]
+        c2 = np.cos(q[1])
+        a = -X * np.sin(q[1])
+        M = np.empty((2, 2))
+        M[0, 0] = Y1 + 2.0 * X * c2
+        M[0, 1] = M[1, 0] = Y3 + X * c2
+        M[1, 1] = Y3
+        dM = np.zeros((2, 2, 2))
+        dM[1, 0, 0] = 2.0 * a
+        dM[1, 0, 1] = dM[1, 1, 0] = a
+        return M, dM
     c = np.empty(n)
     s = np.empty(n)
     th = 0.0

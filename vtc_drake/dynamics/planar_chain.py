@@ -263,7 +263,6 @@ class ClosedFormPlanarChain(ManipulatorModel):
             tables = np.empty((4 + n, n, n))
             tables[0], tables[1], tables[2], tables[3] = self._W, self._T, self._Tt, self._M_I
             tables[4:] = self._WD
-            tables.setflags(write=False)
             self._kernel_tables = tables
         return tables
 
