@@ -1,6 +1,6 @@
 """Benchmarks: speed and memory of the haptic loop and of the analysis, on this machine.
 
-Run: ``python benchmarks/run.py [--repeat 3] [--quick] [--out benchmarks/results.json]``.
+Run: ``python benchmarks/run.py [--repeat 5] [--quick] [--out benchmarks/results.json]``.
 Prints a table and writes JSON (median of ``--repeat`` runs for each timing). Nothing here is
 asserted; targets are compared in the printout.
 """
@@ -160,20 +160,22 @@ def bench_analysis(repeat):
 
 
 _PEAK = """
-import resource, runpy, sys
+import runpy, sys
 sys.argv = ["vtc"] + sys.argv[1:]
 try:
     runpy.run_module("vtc_drake.cli", run_name="__main__")
 finally:
-    # this process's own high-water mark (reset by exec, so none of the parent's pages)
-    print("PEAK_RSS_KB", resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, file=sys.stderr)
+    # VmHWM: the peak RSS of this process's own address space (getrusage would also count
+    # the forked copy of the parent that existed before exec)
+    hwm = [l.split()[1] for l in open("/proc/self/status") if l.startswith("VmHWM")]
+    print("PEAK_RSS_KB", hwm[0], file=sys.stderr)
 """
 
 
 def run_cli(args, repeat):
     """Wall time and peak resident memory of a `vtc` command in a fresh process (the peak is
-    read inside the child: a parent's RUSAGE_CHILDREN would count the pages of this large
-    benchmark process that the fork shares)."""
+    the child's own VmHWM: RUSAGE_CHILDREN would count the pages of this large benchmark
+    process that the fork copied before exec)."""
     walls, peaks = [], []
     for _ in range(repeat):
         t0 = time.perf_counter()
@@ -188,7 +190,7 @@ def run_cli(args, repeat):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--quick", action="store_true", help="short runs, one repeat")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results.json"))
     ap.add_argument("--skip", default="", help="comma list: contact,tick,seven,analysis,cli")

@@ -52,3 +52,17 @@ def test_console_entry_point_runs_as_a_module(tmp_path):
                        capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
     assert "log.csv" in r.stdout
+
+
+def test_observer_and_backend_flags_select_the_model_and_backends_agree(tmp_path):
+    """--observer continuous is saved in scenario.yaml; the fast and python backends write
+    the same log for it (to integration tolerance)."""
+    logs = []
+    for backend in ("fast", "python"):
+        out = tmp_path / backend
+        assert main(["simulate", "contact-task", "--coupling", "pd", "--observer", "continuous",
+                     "--backend", backend, "--duration", "1.2", "--out", str(out)]) == 0
+        assert load_scenario(out / "scenario.yaml").observer.sampling == "continuous"
+        logs.append(np.loadtxt(out / "log.csv", delimiter=",", skiprows=1))
+    assert np.abs(logs[0][:, 1]).max() > 0.1  # the hand moved the device
+    np.testing.assert_allclose(logs[0], logs[1], atol=1e-7)

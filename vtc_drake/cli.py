@@ -30,6 +30,8 @@ def _scenario_from_args(args):
         s.coupling.eta = args.eta
     if args.antiwindup is not None:
         s.observer.antiwindup = args.antiwindup
+    if args.observer is not None:
+        s.observer.sampling = args.observer
     if args.duration is not None:
         if not args.duration > 0:
             raise ConfigError(f"--duration={args.duration!r} must be > 0")
@@ -44,6 +46,8 @@ def _add_scenario_args(p):
     p.add_argument("--eta", type=float, default=None, help="inertia scaling (pd coupling)")
     p.add_argument("--antiwindup", type=_on_off, default=None, metavar="on|off",
                    help="feed the observer the applied (on) or commanded (off) torque")
+    p.add_argument("--observer", choices=("discrete", "continuous"), default=None,
+                   help="observer sampled at the servo period (default) or continuous-time")
     p.add_argument("--duration", type=float, default=None, metavar="S")
 
 
@@ -67,7 +71,7 @@ def cmd_simulate(args) -> int:
             walls=[(w.joint, w.position, w.side) for w in s.walls],
         )
     r = simulate(s, scene=scene if args.meshcat else None,
-                 realtime_rate=1.0 if args.meshcat else 0.0)
+                 realtime_rate=1.0 if args.meshcat else 0.0, backend=args.backend)
     path = r.to_csv(out / "log.csv")
     save_scenario(s, out / "scenario.yaml")
     print(f"simulated {s.name} ({s.coupling.kind}, {s.duration:g} s, {s.num_ticks} ticks) "
@@ -116,6 +120,9 @@ def build_parser() -> argparse.ArgumentParser:
     ps = sub.add_parser("simulate", help="simulate a scenario and write DIR/log.csv")
     _add_scenario_args(ps)
     ps.add_argument("--out", default="out/simulate", metavar="DIR")
+    ps.add_argument("--backend", choices=("auto", "fast", "symbolic", "python"), default="auto",
+                    help="fast (default): compiled continuous half + fused servo; python: the "
+                    "reference LeafSystems")
     ps.add_argument("--meshcat", action="store_true",
                     help="serve the live scene on localhost while simulating (real time)")
     ps.add_argument("--html", default=None, metavar="FILE",

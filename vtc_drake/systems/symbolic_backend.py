@@ -4,10 +4,12 @@ The reference systems (:class:`HapticDevice`, :class:`ForceObserver`, the human 
 Python LeafSystems: every derivative evaluation costs three Python callbacks. Here the same
 equations are written once as Drake symbolic expressions (from the same
 :class:`~vtc_drake.dynamics.ClosedFormPlanarChain`, evaluated on ``Expression`` arrays) and
-simulated by ``SymbolicVectorSystem`` (C++), with Drake's ``Saturation``, ``Multiplexer``, ``MatrixGain``
-(the impedance hand) and a ``TrajectorySource`` for the hand's intended trajectory (a C2 cubic spline through the
-trajectory sampled at the control period). The discrete systems (coupling, proxy, walls) are
-unchanged. ``tests/test_symbolic_backend.py`` checks that both backends give the same run.
+evaluated by ``SymbolicVectorSystem`` (C++): the device is an ``Integrator`` holding
+``[q, q̇, energies]`` fed by its stateless dynamics (:func:`device_dynamics_system`), with
+Drake's ``Saturation``, ``Multiplexer``, ``MatrixGain`` (the impedance hand) and a
+``TrajectorySource`` for the hand's intended trajectory (a C2 cubic spline through the
+trajectory sampled at the control period). ``tests/test_symbolic_backend.py`` checks that
+both backends give the same run.
 
 Only closed-form planar chains with n ≤ 3 are supported (the symbolic M⁻¹ grows fast with n).
 """
