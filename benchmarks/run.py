@@ -10,7 +10,6 @@ from __future__ import annotations
 import argparse
 import json
 import platform
-import resource
 import statistics
 import subprocess
 import sys
@@ -139,7 +138,7 @@ def bench_seven(repeat, duration):
 
 def bench_analysis(repeat):
     from analysis.passivity import min_device_damping
-    from analysis.zwidth import zwidth_map, wall
+    from analysis.zwidth import wall, zwidth_map
 
     out = {}
     H = wall(20.0, 0.03, 1e-3)
@@ -201,6 +200,9 @@ def main(argv=None):
                        "platform": platform.platform()}, "repeat": rep}
     dur = 2.0 if a.quick else 8.0
     if "contact" not in skip:
+        import gc
+
+        gc.collect()
         res["contact_task"] = {k: bench_contact(k, rep, dur) for k in ("vc", "pd")}
         print("contact task:", json.dumps(res["contact_task"], indent=1), flush=True)
         res["contact_task_python_backend"] = {
@@ -214,6 +216,9 @@ def main(argv=None):
                             "modular_update_us: coupling + proxy + walls + sampled observer")
         print("tick:", res["tick"], flush=True)
     if "seven" not in skip:
+        import gc
+
+        gc.collect()
         res["seven_joints"] = bench_seven(rep, 0.5 if a.quick else 2.0)
         print("7 joints:", res["seven_joints"], flush=True)
     if "analysis" not in skip:

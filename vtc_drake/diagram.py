@@ -10,13 +10,19 @@ from vtc_drake.params import ConfigError, Scenario
 from vtc_drake.systems.coupling import Coupling
 from vtc_drake.systems.force_observer import DiscreteForceObserver, ForceObserver
 from vtc_drake.systems.haptic_device import ENERGY_STATES, HapticDevice
-from vtc_drake.systems.human import ForceProfileHuman, HandTrajectory, ImpedanceHuman
 from vtc_drake.systems.haptic_servo import HapticServo
+from vtc_drake.systems.human import ForceProfileHuman, HandTrajectory, ImpedanceHuman
 from vtc_drake.systems.virtual_proxy import VirtualProxy
 from vtc_drake.systems.virtual_wall import VirtualWalls, Wall
 
-__all__ = ["build_diagram", "BACKENDS", "LOGGED_PORTS", "device_models", "initialize_context",
-           "symbolic_supported"]
+__all__ = [
+    "BACKENDS",
+    "LOGGED_PORTS",
+    "build_diagram",
+    "device_models",
+    "initialize_context",
+    "symbolic_supported",
+]
 
 #: ``build_diagram`` backends
 BACKENDS = ("python", "symbolic", "fast")

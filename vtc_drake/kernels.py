@@ -26,27 +26,27 @@ import sys
 if "numba" not in sys.modules:
     os.environ.setdefault("NUMBA_OPT", "2")
 
-import numpy as np  # noqa: E402
-from numba import njit  # noqa: E402
+import numpy as np
+from numba import njit
 
 __all__ = [
+    "FLAGS",
+    "WALL_COLUMNS",
+    "chain_forward_dynamics",
+    "chain_tables_terms",
     "chain_terms",
-    "rate_and_coriolis",
-    "sqrtm",
-    "sqrt_rate",
+    "coupling_work",
+    "expm",
     "mm",
     "mv",
-    "solve",
-    "expm",
     "npmi",
-    "coupling_work",
     "observer_sample",
+    "rate_and_coriolis",
     "servo_tick",
     "servo_tick_chains",
-    "chain_tables_terms",
-    "chain_forward_dynamics",
-    "WALL_COLUMNS",
-    "FLAGS",
+    "solve",
+    "sqrt_rate",
+    "sqrtm",
 ]
 
 _jit = njit(cache=True)

@@ -443,7 +443,7 @@ class MultibodyManipulator(ManipulatorModel):
 
     def mass_matrix_and_partials_fd(self, q: np.ndarray, h: float = 1e-6):
         """``(M(q), ∂M/∂q)`` with the partials by central differences of ``CalcMassMatrix``
-        (2n + 1 evaluations, ~1e-9 relative; ~20x cheaper than the AutoDiff partials). The
+        (2n + 1 evaluations, ~3e-10 relative; for arm7 76 µs against 179 µs with AutoDiff). The
         Christoffel ``C`` built from any partials keeps ``Ṁ − 2C`` skew exactly, so the NPMI's
         energy balance does not depend on this accuracy."""
         q = _as_float_vector("q", q, self.n)

@@ -12,13 +12,13 @@ from vtc_drake.params import ConfigError
 from vtc_drake.systems._common import as_square, as_vector
 
 __all__ = [
-    "ForceObserver",
-    "ForceObserver_",
     "DiscreteForceObserver",
     "DiscreteForceObserver_",
+    "ForceObserver",
+    "ForceObserver_",
     "SampledObserverLayout",
-    "sampled_observer_estimate",
     "chen_two_link_gain",
+    "sampled_observer_estimate",
 ]
 
 

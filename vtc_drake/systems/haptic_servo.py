@@ -12,7 +12,7 @@ from vtc_drake.systems._common import as_square, as_vector, check_n
 from vtc_drake.systems.force_observer import SampledObserverLayout
 from vtc_drake.systems.virtual_proxy import ProxyStateLayout
 
-__all__ = ["HapticServo", "ServoStateLayout", "model_terms", "chain_tables"]
+__all__ = ["HapticServo", "ServoStateLayout", "chain_tables", "model_terms"]
 
 
 def chain_tables(model) -> np.ndarray | None:
