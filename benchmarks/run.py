@@ -8,6 +8,7 @@ asserted; targets are compared in the printout.
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import platform
 import statistics
@@ -200,8 +201,6 @@ def main(argv=None):
                        "platform": platform.platform()}, "repeat": rep}
     dur = 2.0 if a.quick else 8.0
     if "contact" not in skip:
-        import gc
-
         gc.collect()
         res["contact_task"] = {k: bench_contact(k, rep, dur) for k in ("vc", "pd")}
         print("contact task:", json.dumps(res["contact_task"], indent=1), flush=True)
@@ -216,8 +215,6 @@ def main(argv=None):
                             "modular_update_us: coupling + proxy + walls + sampled observer")
         print("tick:", res["tick"], flush=True)
     if "seven" not in skip:
-        import gc
-
         gc.collect()
         res["seven_joints"] = bench_seven(rep, 0.5 if a.quick else 2.0)
         print("7 joints:", res["seven_joints"], flush=True)

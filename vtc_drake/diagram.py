@@ -111,14 +111,11 @@ def build_diagram(scenario: Scenario, *, meshcat=None, track_energy: bool = True
         )
         # the observer believes the estimated model; its damping is the device's nominal b_d
         observer = None
-        if discrete_observer and not fused:
-            observer = DiscreteForceObserver(est_model, scenario.observer.gain_matrix(n),
-                                             dev_cfg.damping, T, state_size=state_size)
-        elif not discrete_observer:
-            observer = ForceObserver(est_model, scenario.observer.gain_matrix(n),
-                                     dev_cfg.damping, state_size=state_size, v0=dev_cfg.v0)
-        if observer is not None:
-            observer = builder.AddNamedSystem("observer", observer)
+        if not discrete_observer:
+            observer = builder.AddNamedSystem(
+                "observer",
+                ForceObserver(est_model, scenario.observer.gain_matrix(n), dev_cfg.damping,
+                              state_size=state_size, v0=dev_cfg.v0))
         ports["device_state"] = device.GetOutputPort("state")
         if fused:  # the human compiled as well (it is evaluated every derivative)
             ports["human_torque"] = _compiled_human(builder, scenario, traj, state_size,
@@ -151,16 +148,8 @@ def build_diagram(scenario: Scenario, *, meshcat=None, track_energy: bool = True
         connect(device.get_output_port(), dev_in.get_input_port(0))
         connect(dev_in.get_output_port(), dynamics.get_input_port())
         connect(dynamics.get_output_port(), device.get_input_port())
-        observer = observer_torque_in = None
-        if discrete_observer and not fused:
-            observer = builder.AddNamedSystem(
-                "observer",
-                DiscreteForceObserver(est_model, scenario.observer.gain_matrix(n),
-                                      dev_cfg.damping, T, state_size=state_size))
-            connect(device.get_output_port(), observer.GetInputPort("device_state"))
-            ports["estimate"] = observer.GetOutputPort("human_torque_estimate")
-            observer_torque_in = observer.GetInputPort("torque")
-        elif not discrete_observer:
+        observer_torque_in = None
+        if not discrete_observer:
             obs_in = builder.AddNamedSystem("observer_input", sb.multiplexer([state_size, n]))
             observer = builder.AddNamedSystem(
                 "observer",
@@ -178,6 +167,14 @@ def build_diagram(scenario: Scenario, *, meshcat=None, track_energy: bool = True
         connect(sat.get_output_port(), dev_in.get_input_port(1))
         connect(ports["human_torque"], dev_in.get_input_port(2))
     # ---- discrete half: the reference systems, or all of them fused into one servo
+    if discrete_observer and not fused:
+        observer = builder.AddNamedSystem(
+            "observer",
+            DiscreteForceObserver(est_model, scenario.observer.gain_matrix(n), dev_cfg.damping,
+                                  T, state_size=state_size))
+        connect(ports["device_state"], observer.GetInputPort("device_state"))
+        ports["estimate"] = observer.GetOutputPort("human_torque_estimate")
+        observer_torque_in = observer.GetInputPort("torque")
     cc = scenario.coupling
     B_vc, K_vc, b_v = cc.matrices(n)
     walls_cfg = scenario.walls

@@ -11,6 +11,7 @@ from vtc_drake.params import ConfigError
 from vtc_drake.systems._common import as_square, as_vector, check_n
 from vtc_drake.systems.force_observer import SampledObserverLayout
 from vtc_drake.systems.virtual_proxy import ProxyStateLayout
+from vtc_drake.systems.virtual_wall import check_walls
 
 __all__ = ["HapticServo", "ServoStateLayout", "chain_tables", "model_terms"]
 
@@ -100,7 +101,7 @@ class HapticServo(LeafSystem):
         check_n("proxy model", proxy_model, n)
         self.n, self.kind, self.period = n, kind, float(period)
         T = self.period
-        walls = tuple(walls)
+        walls = check_walls(walls, n)
         m = len(walls)
         self.walls = walls
         self._dss = 2 * n if device_state_size is None else int(device_state_size)
@@ -116,11 +117,6 @@ class HapticServo(LeafSystem):
             b_obs = as_vector("observer damping", b_obs, n)
         else:
             Y, b_obs = np.zeros((n, n)), np.zeros(n)
-        for j, w in enumerate(walls):
-            if not 0 <= w.joint < n:
-                raise ConfigError(f"walls[{j}].joint={w.joint!r} must be in [0, {n})")
-            if w.side not in (1, -1):
-                raise ConfigError(f"walls[{j}].side={w.side!r} must be +1 or -1")
         self._flags = np.array([kind == "pd", bool(coupling_terms), T, float(eta),
                                 self._own_observer, self._use_input_force], dtype=float)
         self._mats = np.ascontiguousarray(np.stack([

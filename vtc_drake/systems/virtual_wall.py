@@ -11,7 +11,7 @@ from pydrake.systems.scalar_conversion import TemplateSystem
 from vtc_drake.params import ConfigError
 from vtc_drake.systems.virtual_proxy import ProxyStateLayout, contact_row_size
 
-__all__ = ["Wall", "VirtualWalls", "VirtualWalls_"]
+__all__ = ["Wall", "VirtualWalls", "VirtualWalls_", "check_walls"]
 
 
 @dc.dataclass(frozen=True)
@@ -41,6 +41,19 @@ class Wall:
             pulse_gain=o.pulse_gain if o.enabled else 0.0,
             pulse_ticks=int(round(o.pulse_duration / period)) if o.enabled else 0,
         )
+
+
+def check_walls(walls, n: int) -> tuple:
+    """The walls as a tuple, each checked against ``n`` joints (errors name the wall)."""
+    walls = tuple(walls)
+    for i, w in enumerate(walls):
+        if not 0 <= w.joint < n:
+            raise ConfigError(f"walls[{i}].joint={w.joint!r} must be in [0, {n})")
+        if w.side not in (1, -1):
+            raise ConfigError(f"walls[{i}].side={w.side!r} must be +1 or -1")
+        if w.stiffness < 0 or w.damping < 0:
+            raise ConfigError(f"walls[{i}] stiffness and damping must be >= 0")
+    return walls
 
 
 @TemplateSystem.define("VirtualWalls_")
@@ -73,14 +86,7 @@ def VirtualWalls_(T):
 
         def _construct(self, walls, n, period, converter=None):
             LeafSystem_[T].__init__(self, converter)
-            walls = tuple(walls)
-            for i, w in enumerate(walls):
-                if not 0 <= w.joint < n:
-                    raise ConfigError(f"walls[{i}].joint={w.joint!r} must be in [0, {n})")
-                if w.side not in (1, -1):
-                    raise ConfigError(f"walls[{i}].side={w.side!r} must be +1 or -1")
-                if w.stiffness < 0 or w.damping < 0:
-                    raise ConfigError(f"walls[{i}] stiffness and damping must be >= 0")
+            walls = check_walls(walls, n)
             if not period > 0:
                 raise ConfigError(f"period={period!r} must be > 0")
             self.walls = walls
