@@ -30,7 +30,7 @@ from pydrake.trajectories import PiecewisePolynomial
 
 from vtc_drake._linalg import solve
 
-__all__ = ["supports", "device_system", "device_dynamics_system", "integrator", "observer_system", "impedance_human_system",
+__all__ = ["supports", "device_dynamics_system", "integrator", "observer_system", "impedance_human_system",
            "hand_trajectory_source"]
 
 
@@ -75,25 +75,6 @@ def _quiet(fn):
             return fn(*args, **kwargs)
 
     return wrapper
-
-
-@_quiet
-def device_system(model, damping, *, track_energy=True) -> SymbolicVectorSystem:
-    """State ``[q, v, (∫Fᵀv, ∫τᵀv, ∫vᵀ b v)]``; input ``[τ_applied (n), F_human (n)]``;
-    output the state. Same equations as :class:`HapticDevice` (saturation is upstream)."""
-    n = model.n
-    nz = 3 if track_energy else 0
-    x = MakeVectorVariable(2 * n + nz, "x")
-    u = MakeVectorVariable(2 * n, "u")
-    q, v = _expr(x[:n]), _expr(x[n : 2 * n])
-    tau, f_h = _expr(u[:n]), _expr(u[n:])
-    b = np.asarray(damping, float)
-    minv, bias = _forward(model, q, v, None)
-    vdot = minv(tau - b * v + f_h - bias)
-    f = list(v) + list(vdot)
-    if track_energy:
-        f += [f_h @ v, tau @ v, v @ (b * v)]
-    return SymbolicVectorSystem(state=x, input=u, dynamics=np.array(f, dtype=object), output=x)
 
 
 @_quiet
