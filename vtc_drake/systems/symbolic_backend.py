@@ -30,8 +30,8 @@ from pydrake.trajectories import PiecewisePolynomial
 
 from vtc_drake._linalg import solve
 
-__all__ = ["supports", "device_dynamics_system", "integrator", "observer_system", "impedance_human_system",
-           "hand_trajectory_source"]
+__all__ = ["supports", "device_dynamics_system", "integrator", "observer_system",
+           "impedance_human_system", "hand_trajectory_source"]
 
 
 def supports(model) -> bool:
