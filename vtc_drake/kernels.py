@@ -193,7 +193,10 @@ def rate_and_coriolis(dM, v):
                 acc2 += dM[a, b, k] * v[k]
             Md[a, b] = acc
             P[a, b] = acc2
-    C = 0.5 * (Md + P.T - P)
+    C = np.empty((n, n))
+    for a in range(n):
+        for b in range(n):
+            C[a, b] = 0.5 * (Md[a, b] + P[b, a] - P[a, b])
     return Md, C
 
 
@@ -309,8 +312,15 @@ def npmi(M, dM, T, q, nu, f0, D, K, J, g0, Kw, Bw, engaged, onset):
     R, Rinv, U, sq = sqrtm(M)
     v = mv(Rinv, nu)
     Mdot, C = rate_and_coriolis(dM, v)
-    A0 = (2.0 / T) * M + C - mm(R, sqrt_rate(R, U, sq, Mdot)) + D + (0.5 * T) * K
-    b0 = (2.0 / T) * mv(M, v) + f0 - mv(K, q)
+    RX = mm(R, sqrt_rate(R, U, sq, Mdot))
+    A0 = np.empty((n, n))
+    b0 = np.empty(n)
+    for i in range(n):
+        acc = f0[i]
+        for j in range(n):
+            A0[i, j] = (2.0 / T) * M[i, j] + C[i, j] - RX[i, j] + D[i, j] + (0.5 * T) * K[i, j]
+            acc += (2.0 / T) * M[i, j] * v[j] - K[i, j] * q[j]
+        b0[i] = acc
     penalty = engaged.copy()
     impulse = np.zeros(m, dtype=np.bool_)
     for j in range(m):
@@ -319,8 +329,11 @@ def npmi(M, dM, T, q, nu, f0, D, K, J, g0, Kw, Bw, engaged, onset):
     mu = np.zeros(m)
     w = np.zeros(n)
     for _ in range(2 * m + 1):
-        A = A0.copy()
-        b = b0.copy()
+        A = A0
+        b = b0
+        if penalty.any():  # copies only when a wall adds to the system
+            A = A0.copy()
+            b = b0.copy()
         for j in range(m):
             if penalty[j]:
                 gk = Kw[j] * 0.5 * T + Bw[j]
@@ -386,10 +399,20 @@ def npmi(M, dM, T, q, nu, f0, D, K, J, g0, Kw, Bw, engaged, onset):
             f_wall[i] -= J[j, i] * lj
             f_imp[i] -= J[j, i] * mj
         normal[j] = lj + mj
-    q_next = q + T * w
-    nu_next = 2.0 * mv(R, w) - nu
-    tau = f0 - mv(D, w) - mv(K, q + (0.5 * T) * w)
-    return q_next, nu_next, w, tau, f_wall + f_imp, f_wall, normal
+    q_next = np.empty(n)
+    nu_next = np.empty(n)
+    tau = np.empty(n)
+    for i in range(n):
+        q_next[i] = q[i] + T * w[i]
+        acc_r = 0.0
+        acc_t = f0[i]
+        for j in range(n):
+            acc_r += R[i, j] * w[j]
+            acc_t -= D[i, j] * w[j] + K[i, j] * (q[j] + (0.5 * T) * w[j])
+        nu_next[i] = 2.0 * acc_r - nu[i]
+        tau[i] = acc_t
+        f_imp[i] += f_wall[i]
+    return q_next, nu_next, w, tau, f_imp, f_wall, normal
 
 
 @_jit
