@@ -50,6 +50,23 @@ FIND_NODE_JS = """
 }
 """
 
+#: JavaScript statements for a ``(findSrc) => {...}`` page function: ``find`` (FIND_NODE_JS,
+#: passed as source), ``meshes(node)`` (meshes below a node) and ``worldX(path)`` (a node's
+#: world position).
+SCENE_HELPERS_JS = """
+  const find = eval(findSrc);
+  const meshes = (node) => {
+    let n = 0;
+    if (node) node.object.traverse((o) => { if (o.isMesh) n += 1; });
+    return n;
+  };
+  const worldX = (path) => {
+    const node = find(path);
+    node.object.updateMatrixWorld(true);
+    return node.object.matrixWorld.elements.slice(12, 15);
+  };
+"""
+
 
 def launch_chromium(pw):
     """Headless Debian Chromium through Playwright (never a downloaded browser); skips the

@@ -11,7 +11,7 @@ import json
 from pathlib import Path
 
 import pytest
-from conftest import FIND_NODE_JS, launch_chromium
+from conftest import FIND_NODE_JS, SCENE_HELPERS_JS, launch_chromium
 
 from vtc_drake import experiments as ex
 from vtc_drake.reproduce import EXPERIMENTS, load_experiment, reproduce
@@ -231,18 +231,7 @@ def test_saved_recording_holds_device_and_proxy_arms_in_chromium(reproduced):
                 "() => window.viewer && viewer.animator && viewer.animator.actions.length > 0",
                 timeout=30_000)
             result = page.evaluate(
-                """(findSrc) => {
-                  const find = eval(findSrc);
-                  const meshes = (node) => {
-                    let n = 0;
-                    if (node) node.object.traverse((o) => { if (o.isMesh) n += 1; });
-                    return n;
-                  };
-                  const worldX = (path) => {
-                    const node = find(path);
-                    node.object.updateMatrixWorld(true);
-                    return node.object.matrixWorld.elements.slice(12, 15);
-                  };
+                "(findSrc) => {" + SCENE_HELPERS_JS + """
                   viewer.animator.pause();
                   viewer.animator.seek(0.0);
                   const a = worldX(["vtc", "proxy", "link1"]);

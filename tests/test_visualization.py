@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import FIND_NODE_JS, launch_chromium
+from conftest import FIND_NODE_JS, SCENE_HELPERS_JS, launch_chromium
 
 from vtc_drake.visualization import (
     ArmScene,
@@ -186,18 +186,7 @@ def test_static_html_shows_device_and_proxy_in_headless_chromium(recorded_html):
                 timeout=30_000,
             )
             result = page.evaluate(
-                """(findSrc) => {
-                  const find = eval(findSrc);
-                  const meshes = (node) => {
-                    let n = 0;
-                    if (node) node.object.traverse((o) => { if (o.isMesh) n += 1; });
-                    return n;
-                  };
-                  const worldX = (path) => {
-                    const node = find(path);
-                    node.object.updateMatrixWorld(true);
-                    return node.object.matrixWorld.elements.slice(12, 15);
-                  };
+                "(findSrc) => {" + SCENE_HELPERS_JS + """
                   viewer.animator.pause();
                   viewer.animator.seek(0.0);
                   const tip0 = worldX(["vtc", "device", "link1"]);
