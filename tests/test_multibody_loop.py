@@ -38,3 +38,64 @@ def test_seven_joint_urdf_arm_runs_in_the_loop_and_keeps_the_proxy_energy_balanc
     assert abs(work - (r.proxy_energy[-1] - r.proxy_energy[0])) < 1e-9 * max(
         1e-9, np.abs(r.proxy_energy).max())
     assert np.abs(r.q_device[-1, 0]) > 1e-4  # the hand really moved it
+
+
+def test_fast_backend_runs_a_urdf_device_as_a_multibody_plant_equal_to_the_reference():
+    """The fast backend's device is a continuous MultibodyPlant (C++ forward dynamics) with
+    the damping, the hand and the energy integrals as Drake primitives; the reference is the
+    Python HapticDevice on the model's CalcMassMatrix/CalcBiasTerm. Both keep the device's
+    energy balance ½vᵀM(q)v |₀ᵗ = ∫F_hᵀv + ∫τᵀv − ∫vᵀb_d v."""
+    from pydrake.multibody.plant import MultibodyPlant
+
+    from vtc_drake.diagram import build_diagram
+
+    s = n_joint_contact_task(model_file="arm7.urdf", coupling="pd", duration=0.6)
+    d = build_diagram(s, backend="fast")
+    assert isinstance(d.GetSubsystemByName("device_plant"), MultibodyPlant)
+    a, b = simulate(s, backend="python"), simulate(s, backend="fast")
+    for key in ("q_device", "qd_device", "f_human", "tau_device", "q_proxy"):
+        x, y = getattr(a, key), getattr(b, key)
+        assert np.abs(x - y).max() <= 1e-8 * max(1.0, np.abs(x).max()), key
+    assert set(a.energy) == set(b.energy) == {"human_work", "motor_work", "dissipated"}
+    model = s.device.arm.build()
+    for r in (a, b):
+        for k in (0, len(r.t) // 2, len(r.t) - 1):
+            np.testing.assert_allclose(r.energy["human_work"][k], a.energy["human_work"][k],
+                                       rtol=1e-7, atol=1e-12)
+        kinetic = [0.5 * v @ model.mass_matrix(q) @ v for q, v in zip(r.q_device, r.qd_device)]
+        balance = r.energy["human_work"] + r.energy["motor_work"] - r.energy["dissipated"]
+        scale = np.abs(r.energy["dissipated"]).max()
+        assert scale > 1e-6  # the hand did work against the damping
+        assert np.abs(np.asarray(kinetic) - balance).max() <= 1e-6 * scale
+
+
+def test_multibody_device_without_energy_tracking_has_the_bare_state():
+    from vtc_drake.diagram import build_diagram
+
+    s = n_joint_contact_task(model_file="arm7.urdf", duration=0.1)
+    d = build_diagram(s, backend="fast", track_energy=False)
+    assert not d.HasSubsystemNamed("device_energy")
+    assert d.GetSubsystemByName("device").get_output_port(0).size() == 14
+
+
+def test_inertia_scaled_impedances_keep_eq2_per_joint_and_a_fast_explicit_integrator():
+    """Every joint's impedances scale with its inertia: Colgate's b_d > K T/2 + B holds
+    joint by joint, joint 0 (the wall's) keeps the uniform values, and the run is the same
+    contact task (the hand pushes joint 0 into the wall)."""
+    import pytest
+
+    from vtc_drake.params import ConfigError
+
+    s = n_joint_contact_task(model_file="arm7.urdf", impedances="inertia", duration=2.0)
+    u = n_joint_contact_task(model_file="arm7.urdf", duration=2.0)
+    T = s.period
+    M = np.diag(s.device.arm.build().mass_matrix(np.zeros(7)))
+    b = np.asarray(s.device.damping)
+    np.testing.assert_allclose(b / b[0], M / M[0], rtol=1e-12)
+    assert (b > np.asarray(s.coupling.K_vc) * T / 2 + np.asarray(s.coupling.B_vc)).all()
+    assert b[0] == u.device.damping[0] and s.coupling.K_vc[0] == u.coupling.K_vc[0]
+    assert s.integrator.scheme == "runge_kutta3" and u.integrator.scheme == "radau3"
+    rs = simulate(s)
+    assert rs.contact.any() and rs.q_device[:, 0].max() > 0.7
+    with pytest.raises(ConfigError, match="impedances='mass'"):
+        n_joint_contact_task(model_file="arm7.urdf", impedances="mass")

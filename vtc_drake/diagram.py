@@ -21,6 +21,7 @@ __all__ = [
     "build_diagram",
     "device_models",
     "initialize_context",
+    "multibody_device_supported",
     "symbolic_supported",
 ]
 
@@ -57,6 +58,14 @@ def symbolic_supported(scenario: Scenario) -> bool:
     true_model, est_model, _ = device_models(scenario)
     return supports(true_model) and (
         scenario.observer.sampling == "discrete" or supports(est_model))
+
+
+def multibody_device_supported(scenario: Scenario) -> bool:
+    """Whether the fast backend makes the device a continuous ``MultibodyPlant`` (a
+    :class:`~vtc_drake.dynamics.MultibodyManipulator` arm)."""
+    from vtc_drake.dynamics import MultibodyManipulator
+
+    return isinstance(device_models(scenario)[0], MultibodyManipulator)
 
 
 def build_diagram(scenario: Scenario, *, meshcat=None, track_energy: bool = True,
@@ -104,11 +113,29 @@ def build_diagram(scenario: Scenario, *, meshcat=None, track_energy: bool = True
     # ---- continuous half: device, observer, human (Python reference systems or compiled)
     ports = {}
     if backend == "python":
-        device = builder.AddNamedSystem(
-            "device",
-            HapticDevice(true_model, dev_cfg.damping, dev_cfg.torque_limit, dev_cfg.q0,
-                         dev_cfg.v0, track_energy=track_energy),
-        )
+        if fused and multibody_device_supported(scenario):
+            # the device as a continuous MultibodyPlant: its forward dynamics in C++
+            from vtc_drake.systems import symbolic_backend as sb
+
+            sat = builder.AddNamedSystem("saturation",
+                                         sb.saturation_system(dev_cfg.torque_limit))
+            ports["device_state"], plant_state, tau_ins, human_ins = sb.add_multibody_device(
+                builder, true_model, dev_cfg.damping, track_energy=track_energy)
+            for port in tau_ins:
+                connect(sat.get_output_port(), port)
+            ports["applied_torque"] = sat.get_output_port()
+            torque_in = sat.get_input_port()
+        else:
+            device = builder.AddNamedSystem(
+                "device",
+                HapticDevice(true_model, dev_cfg.damping, dev_cfg.torque_limit, dev_cfg.q0,
+                             dev_cfg.v0, track_energy=track_energy),
+            )
+            ports["device_state"] = device.GetOutputPort("state")
+            ports["applied_torque"] = device.GetOutputPort("applied_torque")
+            torque_in = device.GetInputPort("torque")
+            human_ins = (device.GetInputPort("human_torque"),)
+            plant_state = None
         # the observer believes the estimated model; its damping is the device's nominal b_d
         observer = None
         if not discrete_observer:
@@ -116,8 +143,10 @@ def build_diagram(scenario: Scenario, *, meshcat=None, track_energy: bool = True
                 "observer",
                 ForceObserver(est_model, scenario.observer.gain_matrix(n), dev_cfg.damping,
                               state_size=state_size, v0=dev_cfg.v0))
-        ports["device_state"] = device.GetOutputPort("state")
-        if fused:  # the human compiled as well (it is evaluated every derivative)
+        if fused and plant_state is not None:  # the hand reads q, v only
+            ports["human_torque"] = _compiled_human(builder, scenario, traj, 2 * n,
+                                                    plant_state)
+        elif fused:  # the human compiled as well (it is evaluated every derivative)
             ports["human_torque"] = _compiled_human(builder, scenario, traj, state_size,
                                                     ports["device_state"])
         else:
@@ -128,9 +157,8 @@ def build_diagram(scenario: Scenario, *, meshcat=None, track_energy: bool = True
             human = builder.AddNamedSystem("human", human)
             ports["human_torque"] = human.GetOutputPort("human_torque")
             connect(ports["device_state"], human.GetInputPort("device_state"))
-        ports["applied_torque"] = device.GetOutputPort("applied_torque")
-        torque_in = device.GetInputPort("torque")
-        connect(ports["human_torque"], device.GetInputPort("human_torque"))
+        for port in human_ins:
+            connect(ports["human_torque"], port)
         observer_torque_in = None
         if observer is not None:
             ports["estimate"] = observer.GetOutputPort("human_torque_estimate")
@@ -321,11 +349,20 @@ def initialize_context(diagram, context, scenario: Scenario) -> None:
         return
     n = scenario.num_joints
     dev = scenario.device
-    dctx = device.GetMyMutableContextFromRoot(context)
-    x0 = np.zeros(dctx.num_continuous_states())
-    x0[:n] = dev.q0
-    x0[n : 2 * n] = dev.v0
-    dctx.SetContinuousState(x0)
+    if diagram.HasSubsystemNamed("device_plant"):
+        plant = diagram.GetSubsystemByName("device_plant")
+        pctx = plant.GetMyMutableContextFromRoot(context)
+        plant.SetPositionsAndVelocities(pctx, np.concatenate([dev.q0, dev.v0]))
+        if diagram.HasSubsystemNamed("device_energy"):
+            ectx = diagram.GetSubsystemByName("device_energy").GetMyMutableContextFromRoot(
+                context)
+            ectx.SetContinuousState(np.zeros(ectx.num_continuous_states()))
+    else:
+        dctx = device.GetMyMutableContextFromRoot(context)
+        x0 = np.zeros(dctx.num_continuous_states())
+        x0[:n] = dev.q0
+        x0[n : 2 * n] = dev.v0
+        dctx.SetContinuousState(x0)
     if diagram.HasSubsystemNamed("observer"):
         octx = diagram.GetSubsystemByName("observer").GetMyMutableContextFromRoot(context)
         if octx.num_continuous_states():

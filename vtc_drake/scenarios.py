@@ -5,6 +5,8 @@ from __future__ import annotations
 import copy
 from pathlib import Path
 
+import numpy as np
+
 from vtc_drake.params import (
     ConfigError,
     CouplingConfig,
@@ -117,18 +119,28 @@ def get_scenario(name_or_path: str) -> Scenario:
 
 
 def n_joint_contact_task(n: int = 7, *, model_file: str = "", coupling: str = "vc",
-                         duration: float = 8.0) -> Scenario:
+                         duration: float = 8.0, impedances: str = "uniform") -> Scenario:
     """A contact task for an n-joint arm (benchmarks, and a template for bigger devices).
 
     Device: the first n links of :data:`~vtc_drake.dynamics.PLANAR7_PARAMETERS` (or the arm in
-    ``model_file``); proxy: the same kinematics with half the inertia. Gains are chosen for
-    these heavier links and meet the paper's eq (2) at 1 kHz: K_vc = 2, B_vc = 0.05,
-    b_v = 0.05, b_d = 0.15 N m s per joint. The hand moves joint 0 into a wall at 0.75 rad and
-    back; the other joints are held at 0.
+    ``model_file``); proxy: the same kinematics with half the inertia (a URDF arm: the same).
+    Gains are chosen for these heavier links and meet the paper's eq (2) at 1 kHz: K_vc = 2,
+    B_vc = 0.05, b_v = 0.05, b_d = 0.15 N m s per joint; the hand's impedance is K = 1,
+    B = 0.3. The hand moves joint 0 into a wall at 0.75 rad and back; the other joints are
+    held at 0.
+
+    ``impedances="uniform"`` gives every joint those values. ``"inertia"`` scales joint j's
+    (b_d, B_vc, K_vc, b_v and the hand's K and B) by ``M_jj(q0) / M_00(q0)`` of the device:
+    every joint then has joint 0's time constants, and eq (2) holds joint by joint because
+    both of its sides scale alike. A light wrist needs it: on the URDF arm's wrist
+    (M_66 ≈ 1.2e-5 kg m²) the uniform damping makes poles near (0.15 + 0.3) / 1.2e-5 ≈
+    4e4 rad/s, which only an implicit integrator (radau3) takes in about one step a period.
     """
     from vtc_drake.dynamics import PLANAR7_PARAMETERS
     from vtc_drake.params import ArmConfig, ProxyConfig
 
+    if impedances not in ("uniform", "inertia"):
+        raise ConfigError(f"impedances={impedances!r} must be 'uniform' or 'inertia'")
     if not 1 <= n <= 7 and not model_file:
         raise ConfigError(f"n={n!r} must be in [1, 7] for the built-in chain")
     if model_file:
@@ -143,19 +155,27 @@ def n_joint_contact_task(n: int = 7, *, model_file: str = "", coupling: str = "v
                              inertias=[0.5 * i for i in p["inertias"][:n]],
                              lengths=p["lengths"][:n])
     zeros = [0.0] * n
+    scale = np.ones(n)
+    if impedances == "inertia":
+        d = np.diag(dev_arm.build().mass_matrix(np.zeros(n)))
+        scale = d / d[0]
+    sc = [float(x) for x in scale]
     wp = [[t, q] + [0.0] * (n - 1) for t, q in
           [(0.0, 0.0), (0.3, 0.0), (1.5, 1.2), (4.0, 1.2), (5.5, 0.0)]]
     return Scenario(
-        name=f"contact-task-{n}dof" + ("-urdf" if model_file else ""),
+        name=(f"contact-task-{n}dof" + ("-urdf" if model_file else "")
+              + ("-scaled" if impedances == "inertia" else "")),
         duration=duration,
-        device=DeviceConfig(arm=dev_arm, damping=[0.15] * n, torque_limit=[float("inf")] * n,
-                            q0=list(zeros), v0=list(zeros)),
+        device=DeviceConfig(arm=dev_arm, damping=[0.15 * x for x in sc],
+                            torque_limit=[float("inf")] * n, q0=list(zeros), v0=list(zeros)),
         proxy=ProxyConfig(arm=prox_arm, q0=list(zeros), v0=list(zeros)),
-        coupling=CouplingConfig(kind=coupling, B_vc=[0.05] * n, K_vc=[2.0] * n,
-                                b_v=[0.05] * n),
+        coupling=CouplingConfig(kind=coupling, B_vc=[0.05 * x for x in sc],
+                                K_vc=[2.0 * x for x in sc], b_v=[0.05 * x for x in sc]),
         walls=[WallConfig(stiffness=50.0, damping=0.5)],
-        human=HumanConfig(stiffness=[1.0] * n, damping=[0.3] * n, waypoints=wp),
-        # the URDF arm's wrist (M's smallest eigenvalue ~1e-5 kg m²) with this damping is a
-        # ~15 000 rad/s pole: explicit RK3 needs ~16 steps a period, implicit Radau3 about one
-        integrator=IntegratorConfig(scheme="radau3") if model_file else IntegratorConfig(),
+        human=HumanConfig(stiffness=[1.0 * x for x in sc], damping=[0.3 * x for x in sc],
+                          waypoints=wp),
+        # uniform impedances on the URDF arm's light wrist are poles near 4e4 rad/s:
+        # explicit RK3 needs ~16 steps a period there, implicit Radau3 about one
+        integrator=(IntegratorConfig(scheme="radau3") if model_file and impedances == "uniform"
+                    else IntegratorConfig()),
     )

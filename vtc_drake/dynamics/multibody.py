@@ -19,6 +19,8 @@ from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import BodyIndex, JointIndex
 
+from vtc_drake import kernels
+
 from .base import ManipulatorModel
 from .planar_chain import validate_chain_parameters
 
@@ -272,17 +274,9 @@ class MultibodyManipulator(ManipulatorModel):
         self._base_link = base_link
         self.scale = self._check_factor(scale)
 
-        plant = MultibodyPlant(time_step=0.0)
-        parser = Parser(plant)
-        if path is not None:
-            if not Path(path).is_file():
-                raise ValueError(f"path={str(path)!r} is not a file")
-            models = parser.AddModels(str(path))
-        else:
-            models = parser.AddModelsFromString(text, text_ext)
-        plant.mutable_gravity_field().set_gravity_vector(np.zeros(3))
-        self._weld_base(plant, models, base_link)
-        plant.Finalize()
+        if path is not None and not Path(path).is_file():
+            raise ValueError(f"path={str(path)!r} is not a file")
+        plant = self._parse()
 
         if plant.num_positions() != plant.num_velocities():
             raise ValueError(
@@ -304,15 +298,47 @@ class MultibodyManipulator(ManipulatorModel):
         self.context = plant.CreateDefaultContext()
         self._plant_ad = plant.ToAutoDiffXd()
         self._context_ad = self._plant_ad.CreateDefaultContext()
-        if self.scale != 1.0:
-            for body_index in range(plant.num_bodies()):
-                body = plant.get_body(BodyIndex(body_index))
-                m0 = body.default_mass()
-                if m0 == 0.0 or math.isnan(m0):
-                    continue
-                body.SetMass(self.context, self.scale * m0)
-                body_ad = self._plant_ad.get_body(body.index())
-                body_ad.SetMass(self._context_ad, AutoDiffXd(self.scale * m0))
+        self.apply_scale(plant, self.context)
+        self.apply_scale(self._plant_ad, self._context_ad)
+
+    def _parse(self, zero_damping: bool = False) -> MultibodyPlant:
+        plant = MultibodyPlant(time_step=0.0)
+        parser = Parser(plant)
+        if self.source_path is not None:
+            models = parser.AddModels(str(self.source_path))
+        else:
+            models = parser.AddModelsFromString(self._text, self._text_ext)
+        plant.mutable_gravity_field().set_gravity_vector(np.zeros(3))
+        self._weld_base(plant, models, self._base_link)
+        if zero_damping:
+            for j in range(plant.num_joints()):
+                joint = plant.get_mutable_joint(JointIndex(j))
+                if joint.num_velocities() > 0:
+                    joint.set_default_damping_vector(np.zeros(joint.num_velocities()))
+        plant.Finalize()
+        return plant
+
+    def new_plant(self) -> MultibodyPlant:
+        """A fresh finalized continuous plant of the same model (gravity off, base welded) for
+        a diagram, its joints' damping set to zero: the device's damping ``b_d`` is applied as
+        a generalized force, as :class:`~vtc_drake.systems.HapticDevice` does (the model's
+        ``M`` and ``C`` never include a file's joint damping). Its default parameters are
+        unscaled: call :meth:`apply_scale` on its context."""
+        return self._parse(zero_damping=True)
+
+    def apply_scale(self, plant, context) -> None:
+        """Set every body's mass (hence its rotational inertia) in ``context`` of ``plant``
+        (this model's float or AutoDiff plant, or one from :meth:`new_plant`) to
+        :attr:`scale` times its default."""
+        if self.scale == 1.0:
+            return
+        for body_index in range(plant.num_bodies()):
+            body = plant.get_body(BodyIndex(body_index))
+            m0 = body.default_mass()
+            if m0 == 0.0 or math.isnan(m0):
+                continue
+            m = self.scale * m0
+            body.SetMass(context, AutoDiffXd(m) if plant is self._plant_ad else m)
 
     @staticmethod
     def _weld_base(plant: MultibodyPlant, models, base_link: str | None) -> None:
@@ -441,27 +467,76 @@ class MultibodyManipulator(ManipulatorModel):
         M = self.plant.CalcMassMatrix(self.context)
         return np.linalg.solve(M, tau - self.plant.CalcBiasTerm(self.context))
 
-    def mass_matrix_and_partials_fd(self, q: np.ndarray, h: float = 1e-6):
-        """``(M(q), ∂M/∂q)`` with the partials by central differences of ``CalcMassMatrix``
-        (2n + 1 evaluations, ~3e-10 relative; for arm7 76 µs against 179 µs with AutoDiff). The
-        Christoffel ``C`` built from any partials keeps ``Ṁ − 2C`` skew exactly, so the NPMI's
-        energy balance does not depend on this accuracy."""
-        q = _as_float_vector("q", q, self.n)
+    def kernel_tables(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The plant's kinematic tree packed for :func:`vtc_drake.kernels.tree_terms`:
+        ``(ti, anc, tf)``, one row per body (world excluded, parents first) with its inboard
+        joint (the frames on parent and child, the axis), its mass, centre of mass and
+        rotational inertia about the centre of mass (scaled by :attr:`scale`). Built once."""
+        tables = getattr(self, "_kernel_tables", None)
+        if tables is not None:
+            return tables
         plant, ctx = self.plant, self.context
-        plant.SetPositions(ctx, q)
-        M = plant.CalcMassMatrix(ctx)
-        dM = np.empty((self.n, self.n, self.n))
-        x = q.copy()
-        for k in range(self.n):
-            x[k] = q[k] + h
-            plant.SetPositions(ctx, x)
-            Mp = plant.CalcMassMatrix(ctx)
-            x[k] = q[k] - h
-            plant.SetPositions(ctx, x)
-            dM[k] = (Mp - plant.CalcMassMatrix(ctx)) * (0.5 / h)
-            x[k] = q[k]
-        dM = 0.5 * (dM + np.transpose(dM, (0, 2, 1)))
-        return M, dM
+        world = plant.world_body().index()
+        inboard = {}
+        for j in range(plant.num_joints()):
+            joint = plant.get_joint(JointIndex(j))
+            inboard[joint.child_body().index()] = joint
+        order, rows = [], {}
+        pending = [plant.get_body(BodyIndex(b)).index() for b in range(plant.num_bodies())]
+        pending = [b for b in pending if b != world]
+        while pending:  # parents before children
+            progressed = False
+            for b in list(pending):
+                parent = inboard[b].parent_body().index()
+                if parent == world or parent in rows:
+                    rows[b] = len(order)
+                    order.append(b)
+                    pending.remove(b)
+                    progressed = True
+            if not progressed:  # pragma: no cover - a finalized plant is a forest
+                raise ValueError("the plant's bodies do not form a tree rooted at the world")
+        nb, n = len(order), self.n
+        ti = np.zeros((nb, 3), dtype=np.int64)
+        anc = np.zeros((nb, n), dtype=np.int64)
+        tf = np.zeros((nb, kernels.TREE_COLUMNS))
+        for r, b in enumerate(order):
+            joint = inboard[b]
+            parent = joint.parent_body().index()
+            ti[r, 0] = -1 if parent == world else rows[parent]
+            X_PF = joint.frame_on_parent().GetFixedPoseInBodyFrame()
+            X_BM = joint.frame_on_child().GetFixedPoseInBodyFrame()
+            kind = joint.type_name()
+            axis = np.zeros(3)
+            if kind == "weld":
+                X_PF = X_PF @ joint.X_FM()
+                ti[r, 1], ti[r, 2] = 0, -1
+            else:
+                axis = (joint.revolute_axis() if kind == "revolute"
+                        else joint.translation_axis())
+                ti[r, 1], ti[r, 2] = (1 if kind == "revolute" else 2), joint.velocity_start()
+            X_MB = X_BM.inverse()
+            body = plant.get_body(b)
+            G = body.CalcSpatialInertiaInBodyFrame(ctx)
+            mass = G.get_mass()
+            com = G.get_com()
+            I_Bo = G.CalcRotationalInertia().CopyToFullMatrix3()
+            I_cm = I_Bo - mass * (com @ com * np.eye(3) - np.outer(com, com))
+            tf[r] = np.concatenate([
+                X_PF.rotation().matrix().ravel(), X_PF.translation(), axis,
+                X_MB.rotation().matrix().ravel(), X_MB.translation(), [mass], com,
+                I_cm.ravel()])
+            if ti[r, 0] >= 0:
+                anc[r] = anc[ti[r, 0]]
+            if ti[r, 1] > 0:
+                anc[r, ti[r, 2]] = 1
+        self._kernel_tables = (ti, anc, np.ascontiguousarray(tf))
+        return self._kernel_tables
+
+    def terms(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(M(q), ∂M/∂q)`` from the compiled tree kernel (:meth:`kernel_tables`): equal to
+        ``CalcMassMatrix`` and the AutoDiff partials to rounding, in a few microseconds."""
+        ti, anc, tf = self.kernel_tables()
+        return kernels.tree_terms(ti, anc, tf, _as_float_vector("q", q, self.n))
 
     def calc_bias_term(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         """Drake's ``CalcBiasTerm`` (gravity is off, so ``= C(q, v) v``), for cross-checks."""

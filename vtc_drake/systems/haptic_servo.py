@@ -24,13 +24,17 @@ def chain_tables(model) -> np.ndarray | None:
 
 def model_terms(model):
     """A float function ``q -> (M(q), ∂M/∂q)`` for ``model``: the compiled closed form for a
-    :class:`ClosedFormPlanarChain`, central differences of the mass matrix for a
-    ``MultibodyManipulator``, else the model's own methods."""
+    :class:`ClosedFormPlanarChain`, the compiled kinematic-tree kernel for a
+    ``MultibodyManipulator`` (:func:`vtc_drake.kernels.tree_terms`), else the model's own
+    methods."""
     tables = chain_tables(model)
     if tables is not None:
         return lambda q: kernels.chain_tables_terms(tables, np.asarray(q, float))
-    if hasattr(model, "mass_matrix_and_partials_fd"):  # a MultibodyPlant arm
-        return model.mass_matrix_and_partials_fd
+    from vtc_drake.dynamics import MultibodyManipulator
+
+    if isinstance(model, MultibodyManipulator):  # its kinematic tree, compiled
+        ti, anc, tf = model.kernel_tables()
+        return lambda q: kernels.tree_terms(ti, anc, tf, np.asarray(q, float))
     return lambda q: (np.asarray(model.mass_matrix(q), float),
                       np.asarray(model.mass_matrix_partials(q), float))
 

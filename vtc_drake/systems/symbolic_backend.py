@@ -11,7 +11,10 @@ Drake's ``Saturation``, ``Multiplexer``, ``MatrixGain`` (the impedance hand) and
 trajectory sampled at the control period). ``tests/test_symbolic_backend.py`` checks that
 both backends give the same run.
 
-Only closed-form planar chains with n ≤ 3 are supported (the symbolic M⁻¹ grows fast with n).
+Only closed-form planar chains with n ≤ 3 are compiled this way (the symbolic M⁻¹ grows fast
+with n). A ``MultibodyPlant`` arm (:class:`~vtc_drake.dynamics.MultibodyManipulator`) becomes a
+continuous ``MultibodyPlant`` in the diagram instead (:func:`add_multibody_device`): its
+articulated-body forward dynamics run in C++.
 """
 
 from __future__ import annotations
@@ -31,7 +34,8 @@ from pydrake.trajectories import PiecewisePolynomial
 from vtc_drake._linalg import solve
 
 __all__ = ["supports", "device_dynamics_system", "integrator", "observer_system",
-           "impedance_human_system", "hand_trajectory_source"]
+           "impedance_human_system", "hand_trajectory_source", "device_energy_system",
+           "add_multibody_device"]
 
 
 def supports(model) -> bool:
@@ -150,3 +154,67 @@ def integrator(size: int) -> Integrator:
 def multiplexer(sizes) -> Multiplexer:
     return Multiplexer([int(s) for s in sizes])
 
+
+
+@_quiet
+def device_energy_system(damping, n) -> SymbolicVectorSystem:
+    """State: the energies ``[∫ F_humanᵀ v, ∫ τᵀ v, ∫ vᵀ b_d v]`` (what :class:`HapticDevice`
+    integrates); input ``[q, v, τ_applied (n), F_human (n)]``; output the state. Nothing in
+    the loop's dynamics reads the output, so a derivative evaluation costs one symbolic
+    evaluation of the three powers, and the output is evaluated only when logged."""
+    u = MakeVectorVariable(4 * n, "u")
+    v = _expr(u[n : 2 * n])
+    tau, f_h = _expr(u[2 * n : 3 * n]), _expr(u[3 * n :])
+    b = np.asarray(damping, float)
+    z = MakeVectorVariable(3, "energy")
+    return SymbolicVectorSystem(state=z, input=u,
+                                dynamics=np.array([f_h @ v, tau @ v, v @ (b * v)]),
+                                output=_expr(z))
+
+
+def add_multibody_device(builder, model, damping, *, track_energy=True):
+    """The device as a continuous ``MultibodyPlant`` (``device_plant``, from
+    ``model.new_plant()``), its forward dynamics in C++: the generalized force
+    ``τ_applied + F_human − b_d v`` is an ``Adder`` (``device_force``) of the two inputs and a
+    ``MatrixGain`` (``device_damping``) of the plant's state; with ``track_energy``,
+    ``device_energy`` (:func:`device_energy_system`) integrates the powers. ``device``
+    multiplexes ``[q, v, (energies)]``, the state vector of :class:`HapticDevice`.
+
+    Returns ``(state port, plant state port [q, v], applied-torque inputs, human-torque
+    inputs)``: connect the applied (saturated) torque to each of the first inputs and the
+    human's torque to each of the second (a hand model should read the plant's state, which
+    does not evaluate the energies). The model must be unscaled (a plant's default parameters
+    are); :func:`vtc_drake.diagram.initialize_context` sets the initial state."""
+    from pydrake.systems.primitives import Adder
+
+    from vtc_drake.params import ConfigError
+
+    if model.scale != 1.0:
+        raise ConfigError(f"add_multibody_device needs an unscaled model, got scale="
+                          f"{model.scale!r}")
+    n = model.n
+    b = np.asarray(damping, float)
+    plant = builder.AddNamedSystem("device_plant", model.new_plant())
+    gain = np.zeros((n, 2 * n))
+    gain[:, n:] = -np.diag(b)
+    damp = builder.AddNamedSystem("device_damping", MatrixGain(gain))
+    force = builder.AddNamedSystem("device_force", Adder(3, n))
+    x = plant.get_state_output_port()
+    builder.Connect(x, damp.get_input_port())
+    builder.Connect(damp.get_output_port(), force.get_input_port(2))
+    builder.Connect(force.get_output_port(), plant.get_applied_generalized_force_input_port())
+    tau_in, human_in = [force.get_input_port(0)], [force.get_input_port(1)]
+    if not track_energy:
+        state = builder.AddNamedSystem("device", multiplexer([2 * n]))
+        builder.Connect(x, state.get_input_port(0))
+        return state.get_output_port(), x, tuple(tau_in), tuple(human_in)
+    energy = builder.AddNamedSystem("device_energy", device_energy_system(b, n))
+    energy_in = builder.AddNamedSystem("device_energy_input", multiplexer([2 * n, n, n]))
+    builder.Connect(x, energy_in.get_input_port(0))
+    builder.Connect(energy_in.get_output_port(), energy.get_input_port())
+    state = builder.AddNamedSystem("device", multiplexer([2 * n, 3]))
+    builder.Connect(x, state.get_input_port(0))
+    builder.Connect(energy.get_output_port(), state.get_input_port(1))
+    tau_in.append(energy_in.get_input_port(1))
+    human_in.append(energy_in.get_input_port(2))
+    return state.get_output_port(), x, tuple(tau_in), tuple(human_in)
