@@ -125,15 +125,29 @@ def bench_tick(n, repeat, N=5000):
 
 
 def bench_seven(repeat, duration):
-    """7-joint device and proxy at each scenario's default integrator (URDF arm: radau3)."""
+    """7-joint device and proxy at each scenario's default integrator: the planar chain, the
+    URDF arm with uniform impedances (stiff wrist: radau3) and with impedances scaled to each
+    joint's inertia (RK3). The fast backend runs each device as a continuous MultibodyPlant.
+    The integration error is against RK5 at 1e-11 of the same diagram."""
     out = {}
-    for label, kw in (("planar_chain_7", dict(n=7)), ("urdf_arm7", dict(model_file="arm7.urdf"))):
+    cases = (("planar_chain_7", {"n": 7}),
+             ("urdf_arm7", {"model_file": "arm7.urdf"}),
+             ("urdf_arm7_inertia_scaled", {"model_file": "arm7.urdf", "impedances": "inertia"}))
+    for label, kw in cases:
         s = n_joint_contact_task(duration=duration, **kw)
         simulate(s, duration=0.05)  # warm the compiled kernels
-        walls = [simulate(s).wall_time for _ in range(repeat)]
+        runs = [simulate(s) for _ in range(repeat)]
+        walls = [r.wall_time for r in runs]
+        tight = n_joint_contact_task(duration=duration, **kw)
+        tight.integrator = IntegratorConfig(scheme="runge_kutta5", accuracy=1e-11)
+        ref = simulate(tight)
         w = statistics.median(walls)
         out[label] = {"duration_s": duration, "wall_s": w, "realtime_factor": duration / w,
-                      "integrator": s.integrator.scheme}
+                      "wall_s_all": walls,
+                      "integrator": f"{s.integrator.scheme}, accuracy {s.integrator.accuracy:g}",
+                      "device_integration_error_rad":
+                          float(np.abs(runs[-1].q_device - ref.q_device).max()),
+                      "reference": "runge_kutta5, accuracy 1e-11"}
     return out
 
 

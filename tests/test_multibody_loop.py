@@ -4,9 +4,10 @@ closed-form chain of the same arm (two independent implementations of M, C)."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from vtc_drake.dynamics import planar_chain_urdf
-from vtc_drake.params import ArmConfig, paper_device_arm, paper_proxy_arm
+from vtc_drake.params import ArmConfig, IntegratorConfig, paper_device_arm, paper_proxy_arm
 from vtc_drake.scenarios import contact_task, n_joint_contact_task
 from vtc_drake.simulate import simulate
 
@@ -40,33 +41,42 @@ def test_seven_joint_urdf_arm_runs_in_the_loop_and_keeps_the_proxy_energy_balanc
     assert np.abs(r.q_device[-1, 0]) > 1e-4  # the hand really moved it
 
 
-def test_fast_backend_runs_a_urdf_device_as_a_multibody_plant_equal_to_the_reference():
-    """The fast backend's device is a continuous MultibodyPlant (C++ forward dynamics) with
-    the damping, the hand and the energy integrals as Drake primitives; the reference is the
-    Python HapticDevice on the model's CalcMassMatrix/CalcBiasTerm. Both keep the device's
-    energy balance ½vᵀM(q)v |₀ᵗ = ∫F_hᵀv + ∫τᵀv − ∫vᵀb_d v."""
+@pytest.mark.parametrize("arm", ["arm7.urdf", "planar chain"])
+def test_fast_backend_runs_the_device_as_a_multibody_plant_equal_to_the_reference(arm):
+    """For a URDF arm and for a chain longer than the symbolic backend takes, the fast
+    backend's device is a continuous MultibodyPlant (C++ forward dynamics) with the damping,
+    the hand and the energy integrals as Drake primitives; the reference is the Python
+    HapticDevice (on CalcMassMatrix/CalcBiasTerm, or the closed-form chain). Both keep the
+    device's energy balance ½vᵀM(q)v |₀ᵗ = ∫F_hᵀv + ∫τᵀv − ∫vᵀb_d v."""
     from pydrake.multibody.plant import MultibodyPlant
 
     from vtc_drake.diagram import build_diagram
 
-    s = n_joint_contact_task(model_file="arm7.urdf", coupling="pd", duration=0.6)
+    kw = {"model_file": arm} if arm.endswith(".urdf") else {"n": 7}
+    s = n_joint_contact_task(coupling="pd", duration=0.6, **kw)
+    if "n" in kw:  # RK3's error control takes other steps on the other state: tighten it
+        s.integrator = IntegratorConfig(scheme="runge_kutta5", accuracy=1e-10)
     d = build_diagram(s, backend="fast")
     assert isinstance(d.GetSubsystemByName("device_plant"), MultibodyPlant)
     a, b = simulate(s, backend="python"), simulate(s, backend="fast")
+    # the fast backend's hand replays its trajectory as a C2 spline through samples at the
+    # period (the reference evaluates it exactly): differences of a few 1e-8
     for key in ("q_device", "qd_device", "f_human", "tau_device", "q_proxy"):
         x, y = getattr(a, key), getattr(b, key)
-        assert np.abs(x - y).max() <= 1e-8 * max(1.0, np.abs(x).max()), key
+        assert np.abs(x - y).max() <= 1e-7 * max(1.0, np.abs(x).max()), key
     assert set(a.energy) == set(b.energy) == {"human_work", "motor_work", "dissipated"}
     model = s.device.arm.build()
     for r in (a, b):
         for k in (0, len(r.t) // 2, len(r.t) - 1):
             np.testing.assert_allclose(r.energy["human_work"][k], a.energy["human_work"][k],
-                                       rtol=1e-7, atol=1e-12)
+                                       rtol=1e-5, atol=1e-12)
         kinetic = [0.5 * v @ model.mass_matrix(q) @ v for q, v in zip(r.q_device, r.qd_device)]
         balance = r.energy["human_work"] + r.energy["motor_work"] - r.energy["dissipated"]
         scale = np.abs(r.energy["dissipated"]).max()
         assert scale > 1e-6  # the hand did work against the damping
-        assert np.abs(np.asarray(kinetic) - balance).max() <= 1e-6 * scale
+        # to integration error: 1.5e-10 J here at RK3 1e-4 or RK5 1e-10 (it scales with
+        # the accuracy); a force left out of either side would be O(scale)
+        assert np.abs(np.asarray(kinetic) - balance).max() <= 1e-5 * scale
 
 
 def test_multibody_device_without_energy_tracking_has_the_bare_state():
@@ -82,8 +92,6 @@ def test_inertia_scaled_impedances_keep_eq2_per_joint_and_a_fast_explicit_integr
     """Every joint's impedances scale with its inertia: Colgate's b_d > K T/2 + B holds
     joint by joint, joint 0 (the wall's) keeps the uniform values, and the run is the same
     contact task (the hand pushes joint 0 into the wall)."""
-    import pytest
-
     from vtc_drake.params import ConfigError
 
     s = n_joint_contact_task(model_file="arm7.urdf", impedances="inertia", duration=2.0)

@@ -21,7 +21,7 @@ __all__ = [
     "build_diagram",
     "device_models",
     "initialize_context",
-    "multibody_device_supported",
+    "multibody_device_model",
     "symbolic_supported",
 ]
 
@@ -60,12 +60,23 @@ def symbolic_supported(scenario: Scenario) -> bool:
         scenario.observer.sampling == "discrete" or supports(est_model))
 
 
-def multibody_device_supported(scenario: Scenario) -> bool:
-    """Whether the fast backend makes the device a continuous ``MultibodyPlant`` (a
-    :class:`~vtc_drake.dynamics.MultibodyManipulator` arm)."""
-    from vtc_drake.dynamics import MultibodyManipulator
+def multibody_device_model(scenario: Scenario):
+    """The ``MultibodyManipulator`` the fast backend runs as a continuous ``MultibodyPlant``
+    device, or None: a URDF/SDFormat arm itself, and a planar chain too long for the symbolic
+    backend (n > 3) as the URDF of the same chain (:func:`~vtc_drake.dynamics.planar_chain_urdf`;
+    its ``M`` equals the closed form to rounding)."""
+    return _plant_device(device_models(scenario)[0], symbolic_supported(scenario))
 
-    return isinstance(device_models(scenario)[0], MultibodyManipulator)
+
+def _plant_device(model, symbolic_ok: bool):
+    from vtc_drake.dynamics import ClosedFormPlanarChain, MultibodyManipulator
+
+    if isinstance(model, MultibodyManipulator):
+        return model
+    if isinstance(model, ClosedFormPlanarChain) and not symbolic_ok:
+        return MultibodyManipulator.from_planar_chain(model.masses, model.inertias,
+                                                      model.lengths, model.coms)
+    return None
 
 
 def build_diagram(scenario: Scenario, *, meshcat=None, track_energy: bool = True,
@@ -82,8 +93,14 @@ def build_diagram(scenario: Scenario, *, meshcat=None, track_energy: bool = True
     ``backend="python"`` (default) uses the reference Python LeafSystems throughout;
     ``backend="symbolic"`` replaces the continuous half (device, observer, human) by compiled
     Drake systems built from the same equations (:mod:`vtc_drake.systems.symbolic_backend`),
-    for speed; the discrete systems are the same. With the symbolic backend, call
-    :func:`initialize_context` on a new context (``simulate`` does).
+    for speed; the discrete systems are the same. ``backend="fast"`` fuses the discrete half
+    into one :class:`HapticServo` (``servo``) and compiles the continuous half: as the
+    symbolic backend for closed-form chains with n <= 3, else with the device as a continuous
+    ``MultibodyPlant`` (``device_plant``, its damping, force sum and energy integrals as
+    ``device_damping``, ``device_force`` and ``device_energy``; ``device`` multiplexes
+    ``[q, v, energies]``) for URDF arms and longer chains (:func:`multibody_device_model`),
+    the hand as a ``TrajectorySource`` and a ``MatrixGain``. With the symbolic and fast
+    backends, call :func:`initialize_context` on a new context (``simulate`` does).
     """
     scenario.validate()
     n = scenario.num_joints
@@ -102,6 +119,7 @@ def build_diagram(scenario: Scenario, *, meshcat=None, track_energy: bool = True
     if backend == "fast":
         # the continuous half compiled when the arms allow it, the discrete half fused
         backend = "symbolic" if symbolic_supported(scenario) else "python"
+    plant_model = _plant_device(true_model, backend == "symbolic") if fused else None
     if backend == "symbolic":
         from vtc_drake.systems import symbolic_backend as sb
 
@@ -113,14 +131,14 @@ def build_diagram(scenario: Scenario, *, meshcat=None, track_energy: bool = True
     # ---- continuous half: device, observer, human (Python reference systems or compiled)
     ports = {}
     if backend == "python":
-        if fused and multibody_device_supported(scenario):
+        if plant_model is not None:
             # the device as a continuous MultibodyPlant: its forward dynamics in C++
             from vtc_drake.systems import symbolic_backend as sb
 
             sat = builder.AddNamedSystem("saturation",
                                          sb.saturation_system(dev_cfg.torque_limit))
             ports["device_state"], plant_state, tau_ins, human_ins = sb.add_multibody_device(
-                builder, true_model, dev_cfg.damping, track_energy=track_energy)
+                builder, plant_model, dev_cfg.damping, track_energy=track_energy)
             for port in tau_ins:
                 connect(sat.get_output_port(), port)
             ports["applied_torque"] = sat.get_output_port()
