@@ -47,8 +47,8 @@ BRANCHED_URDF = "\n".join([
     _joint("jb", "prismatic", "a", "b", "0.1 0 0.2", "0.3 0 0.1", "1 0 0"),
     _joint("jc", "revolute", "b", "c", "0.15 0 0", "0 0.4 0", "0 1 0"),
     _joint("jd", "revolute", "a", "d", "-0.05 0.02 0.2", "0 0 0.5", "1 0 0"),
-    '  <joint name="je" type="fixed"><parent link="d"/><child link="e"/>'
-    '<origin xyz="0 0 0.12" rpy="0.2 0.1 0"/></joint>',
+    ('  <joint name="je" type="fixed"><parent link="d"/><child link="e"/>'
+     '<origin xyz="0 0 0.12" rpy="0.2 0.1 0"/></joint>'),
     "</robot>", ""])
 
 

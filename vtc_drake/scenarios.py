@@ -19,8 +19,15 @@ from vtc_drake.params import (
     load_scenario,
 )
 
-__all__ = ["BUILTIN", "builtin_scenario", "get_scenario", "contact_task", "inertia_scaling",
-           "saturation", "n_joint_contact_task"]
+__all__ = [
+    "BUILTIN",
+    "builtin_scenario",
+    "contact_task",
+    "get_scenario",
+    "inertia_scaling",
+    "n_joint_contact_task",
+    "saturation",
+]
 
 #: the hand's intended joint-0 trajectory of the contact task: approach, three holds at
 #: different depths (contact torques about 0.1-0.2 N m), release, rest. Wall at 0.75 rad.

@@ -33,9 +33,16 @@ from pydrake.trajectories import PiecewisePolynomial
 
 from vtc_drake._linalg import solve
 
-__all__ = ["supports", "device_dynamics_system", "integrator", "observer_system",
-           "impedance_human_system", "hand_trajectory_source", "device_energy_system",
-           "add_multibody_device"]
+__all__ = [
+    "add_multibody_device",
+    "device_dynamics_system",
+    "device_energy_system",
+    "hand_trajectory_source",
+    "impedance_human_system",
+    "integrator",
+    "observer_system",
+    "supports",
+]
 
 
 def supports(model) -> bool:
