@@ -291,11 +291,26 @@ def expm(A):
         nrm *= 0.5
         s += 1
     As = A * (0.5**s)
-    E = np.eye(n) + As
-    term = As.copy()
-    for k in range(2, 13):
-        term = mm(term, As) * (1.0 / k)
-        E = E + term
+    # the degree-12 Taylor polynomial by Paterson-Stockmeyer: with X = As⁴,
+    # p = B0 + X (B1 + X B2), B_i = Σ_{j<4} As^j / (4i + j)!: five products instead of eleven
+    A2 = mm(As, As)
+    A3 = mm(A2, As)
+    X = mm(A2, A2)
+    f = np.empty(13)
+    f[0] = 1.0
+    for k in range(1, 13):
+        f[k] = f[k - 1] / k
+    B0 = np.empty((n, n))
+    B1 = np.empty((n, n))
+    B2 = np.empty((n, n))
+    for i in range(n):
+        for j in range(n):
+            d = 1.0 if i == j else 0.0
+            a1, a2, a3 = As[i, j], A2[i, j], A3[i, j]
+            B0[i, j] = f[0] * d + f[1] * a1 + f[2] * a2 + f[3] * a3
+            B1[i, j] = f[4] * d + f[5] * a1 + f[6] * a2 + f[7] * a3
+            B2[i, j] = f[8] * d + f[9] * a1 + f[10] * a2 + f[11] * a3 + f[12] * X[i, j]
+    E = B0 + mm(X, B1 + mm(X, B2))
     for _ in range(s):
         E = mm(E, E)
     return E

@@ -166,12 +166,12 @@ def multiplexer(sizes) -> Multiplexer:
 @_quiet
 def device_energy_system(damping, n) -> SymbolicVectorSystem:
     """State: the energies ``[∫ F_humanᵀ v, ∫ τᵀ v, ∫ vᵀ b_d v]`` (what :class:`HapticDevice`
-    integrates); input ``[q, v, τ_applied (n), F_human (n)]``; output the state. Nothing in
+    integrates); input ``[v, τ_applied (n), F_human (n)]``; output the state. Nothing in
     the loop's dynamics reads the output, so a derivative evaluation costs one symbolic
     evaluation of the three powers, and the output is evaluated only when logged."""
-    u = MakeVectorVariable(4 * n, "u")
-    v = _expr(u[n : 2 * n])
-    tau, f_h = _expr(u[2 * n : 3 * n]), _expr(u[3 * n :])
+    u = MakeVectorVariable(3 * n, "u")  # every variable costs a map entry per evaluation
+    v = _expr(u[:n])
+    tau, f_h = _expr(u[n : 2 * n]), _expr(u[2 * n :])
     b = np.asarray(damping, float)
     z = MakeVectorVariable(3, "energy")
     return SymbolicVectorSystem(state=z, input=u,
@@ -216,8 +216,12 @@ def add_multibody_device(builder, model, damping, *, track_energy=True):
         builder.Connect(x, state.get_input_port(0))
         return state.get_output_port(), x, tuple(tau_in), tuple(human_in)
     energy = builder.AddNamedSystem("device_energy", device_energy_system(b, n))
-    energy_in = builder.AddNamedSystem("device_energy_input", multiplexer([2 * n, n, n]))
-    builder.Connect(x, energy_in.get_input_port(0))
+    energy_in = builder.AddNamedSystem("device_energy_input", multiplexer([n, n, n]))
+    pick_v = np.zeros((n, 2 * n))
+    pick_v[:, n:] = np.eye(n)
+    velocity = builder.AddNamedSystem("device_velocity", MatrixGain(pick_v))
+    builder.Connect(x, velocity.get_input_port())
+    builder.Connect(velocity.get_output_port(), energy_in.get_input_port(0))
     builder.Connect(energy_in.get_output_port(), energy.get_input_port())
     state = builder.AddNamedSystem("device", multiplexer([2 * n, 3]))
     builder.Connect(x, state.get_input_port(0))
