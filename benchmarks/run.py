@@ -97,7 +97,9 @@ def bench_tick(n, repeat, N=5000):
         ctx = diagram.CreateDefaultContext()
         syss = [diagram.GetSubsystemByName(k) for k in names]
         ctxs = [sy.GetMyMutableContextFromRoot(ctx) for sy in syss]
-        dev = diagram.GetSubsystemByName("device")
+        # the device's state lives in the plant when the fast backend makes it one
+        dev = diagram.GetSubsystemByName(
+            "device_plant" if diagram.HasSubsystemNamed("device_plant") else "device")
         dctx = dev.GetMyMutableContextFromRoot(ctx)
         x0 = dctx.get_continuous_state_vector().CopyToVector()
 

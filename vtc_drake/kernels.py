@@ -710,6 +710,7 @@ def tree_terms(ti, anc, tf, q):
     Rq = np.empty((3, 3))
     RI = np.empty((3, 3))
     Iw = np.empty((3, 3))
+    mcx = np.zeros((3, 3))  # m [c]×
     IC = np.zeros((n, 6, 6))
     for i in range(nb):
         par, typ, vi = ti[i, 0], ti[i, 1], ti[i, 2]
@@ -763,6 +764,8 @@ def tree_terms(ti, anc, tf, q):
                 Iw[x, y] = RI[x, 0] * RW[i, y, 0] + RI[x, 1] * RW[i, y, 1] \
                     + RI[x, 2] * RW[i, y, 2]
         cc = c[0] * c[0] + c[1] * c[1] + c[2] * c[2]
+        mcx[0, 1], mcx[0, 2], mcx[1, 2] = -m * c[2], m * c[1], -m * c[0]
+        mcx[1, 0], mcx[2, 0], mcx[2, 1] = m * c[2], -m * c[1], m * c[0]
         for j in range(n):
             if anc[i, j] == 0:
                 continue
@@ -770,20 +773,10 @@ def tree_terms(ti, anc, tf, q):
             for x in range(3):  # [[I_c + m [c]×[c]×ᵀ, m [c]×], [m [c]×ᵀ, m 1]]
                 for y in range(3):
                     G[x, y] += Iw[x, y] - m * c[x] * c[y]
+                    G[x, 3 + y] += mcx[x, y]
+                    G[3 + y, x] += mcx[x, y]
                 G[x, x] += m * cc
                 G[3 + x, 3 + x] += m
-            G[0, 4] -= m * c[2]
-            G[0, 5] += m * c[1]
-            G[1, 3] += m * c[2]
-            G[1, 5] -= m * c[0]
-            G[2, 3] -= m * c[1]
-            G[2, 4] += m * c[0]
-            G[4, 0] -= m * c[2]
-            G[5, 0] += m * c[1]
-            G[3, 1] += m * c[2]
-            G[5, 1] -= m * c[0]
-            G[3, 2] -= m * c[1]
-            G[4, 2] += m * c[0]
     # M_ab = S_aᵀ I^C_b S_b for a ⪯ b (joint a moves joint b's body: anc[row of b, a])
     M = np.zeros((n, n))
     F = np.empty((n, 6))

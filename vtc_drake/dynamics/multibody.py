@@ -1,8 +1,11 @@
 """Manipulator model backed by a Drake ``MultibodyPlant`` (URDF / SDFormat), gravity off.
 
 ``M(q)`` comes from ``CalcMassMatrix``; ``∂M/∂q`` from the AutoDiffXd-converted plant with ``q``
-seeded as the AutoDiff variables. One float context and one AutoDiff context are cached and
-reused across calls (so instances are not thread-safe). Float inputs only.
+seeded as the AutoDiff variables (the reference). :meth:`MultibodyManipulator.terms` gives both
+from a compiled kernel of the plant's kinematic tree (:func:`vtc_drake.kernels.tree_terms`), what
+the servo uses; :meth:`MultibodyManipulator.new_plant` a fresh plant of the same model for a
+diagram (the fast backend's continuous device). One float context and one AutoDiff context are
+cached and reused across calls (so instances are not thread-safe). Float inputs only.
 """
 
 from __future__ import annotations
