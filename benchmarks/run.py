@@ -153,6 +153,61 @@ def bench_seven(repeat, duration):
     return out
 
 
+def bench_multibody(repeat, N=2000):
+    """Where a 7-joint MultibodyPlant tick goes: ``M`` and ``∂M/∂q`` of ``arm7.urdf`` from the
+    compiled tree kernel against Drake (``CalcMassMatrix`` + the AutoDiff partials), one
+    derivative evaluation of the fast backend's continuous half, and the integrator's steps
+    and derivative evaluations per tick for each 7-joint scenario."""
+    from vtc_drake.diagram import build_diagram, initialize_context
+    from vtc_drake.dynamics import MODELS_DIR, MultibodyManipulator
+    from vtc_drake.simulate import make_simulator
+
+    model = MultibodyManipulator.from_file(MODELS_DIR / "arm7.urdf")
+    qs = np.random.default_rng(1).uniform(-1.0, 1.0, (N, model.n))
+    model.terms(qs[0])
+
+    def kernel():
+        for q in qs:
+            model.terms(q)
+
+    def drake():
+        for q in qs[: N // 10]:
+            model.mass_matrix(q)
+            model.mass_matrix_partials(q)
+
+    out = {"arm7_terms_kernel_us": median_time(kernel, repeat)[0] / N * 1e6,
+           "arm7_terms_drake_autodiff_us": median_time(drake, repeat)[0] / (N // 10) * 1e6}
+    cases = (("planar_chain_7", {"n": 7}), ("urdf_arm7", {"model_file": "arm7.urdf"}),
+             ("urdf_arm7_inertia_scaled", {"model_file": "arm7.urdf", "impedances": "inertia"}))
+    for label, kw in cases:
+        s = n_joint_contact_task(duration=2.0, **kw)
+        d = build_diagram(s, backend="fast")
+        ctx = d.CreateDefaultContext()
+        initialize_context(d, ctx, s)
+        dx = d.AllocateTimeDerivatives()
+        x0 = ctx.get_continuous_state_vector().CopyToVector()
+
+        def derivs(ctx=ctx, d=d, dx=dx, x0=x0):
+            x = x0.copy()
+            for k in range(N):
+                x[0] = 1e-6 * k  # a new state: nothing cached
+                ctx.SetContinuousState(x)
+                d.CalcTimeDerivatives(ctx, dx)
+
+        row = {"derivative_us": median_time(derivs, repeat)[0] / N * 1e6,
+               "integrator": s.integrator.scheme}
+        sim = make_simulator(d, s)
+        initialize_context(d, sim.get_mutable_context(), s)
+        sim.Initialize()
+        sim.AdvanceTo(s.duration)
+        integ = sim.get_integrator()
+        ticks = s.duration / s.period
+        row["steps_per_tick"] = integ.get_num_steps_taken() / ticks
+        row["derivatives_per_tick"] = integ.get_num_derivative_evaluations() / ticks
+        out[label] = row
+    return out
+
+
 def bench_analysis(repeat):
     from analysis.passivity import min_device_damping
     from analysis.zwidth import wall, zwidth_map
@@ -209,7 +264,8 @@ def main(argv=None):
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--quick", action="store_true", help="short runs, one repeat")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results.json"))
-    ap.add_argument("--skip", default="", help="comma list: contact,tick,seven,analysis,cli")
+    ap.add_argument("--skip", default="",
+                    help="comma list: contact,tick,seven,multibody,analysis,cli")
     a = ap.parse_args(argv)
     rep = 1 if a.quick else a.repeat
     skip = set(filter(None, a.skip.split(",")))
@@ -234,6 +290,9 @@ def main(argv=None):
         gc.collect()
         res["seven_joints"] = bench_seven(rep, 0.5 if a.quick else 2.0)
         print("7 joints:", res["seven_joints"], flush=True)
+    if "multibody" not in skip:
+        res["multibody"] = bench_multibody(rep)
+        print("multibody:", res["multibody"], flush=True)
     if "analysis" not in skip:
         res["analysis"] = bench_analysis(rep)
         print("analysis:", res["analysis"], flush=True)
