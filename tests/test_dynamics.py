@@ -284,12 +284,25 @@ def test_autodiff_mass_and_coriolis_match_float_values_and_finite_differences(n,
     assert model.mass_matrix_rate(q_ad, v_ad).dtype == object
 
 
-def test_multibody_model_rejects_autodiff_input_with_type_error(planar7_mb):
-    q_ad = InitializeAutoDiff(np.zeros(7)).reshape(-1)
-    with pytest.raises(TypeError, match="float arrays only"):
-        planar7_mb.mass_matrix(q_ad)
-    with pytest.raises(TypeError, match="float arrays only"):
-        planar7_mb.coriolis_matrix(np.zeros(7), q_ad)
+def test_multibody_model_takes_autodiff_and_rejects_other_dtypes_naming_the_field(planar7_mb):
+    """AutoDiffXd goes through the scalar-generic tree formulas (tests/test_tree_kernel.py
+    checks their derivatives); other dtypes and shapes are refused with the field named."""
+    from pydrake.autodiffutils import ExtractValue
+
+    q = np.linspace(-0.5, 0.5, 7)
+    q_ad = InitializeAutoDiff(q).reshape(-1)
+    M = planar7_mb.mass_matrix(q_ad)
+    np.testing.assert_allclose(ExtractValue(M.reshape(-1)).reshape(7, 7),
+                               planar7_mb.mass_matrix(q), rtol=0, atol=1e-14)
+    C = planar7_mb.coriolis_matrix(q, InitializeAutoDiff(np.ones(7)).reshape(-1))
+    np.testing.assert_allclose(ExtractValue(C.reshape(-1)).reshape(7, 7),
+                               planar7_mb.coriolis_matrix(q, np.ones(7)), rtol=0, atol=1e-13)
+    with pytest.raises(TypeError, match="q has dtype complex128"):
+        planar7_mb.mass_matrix(np.zeros(7, complex))
+    with pytest.raises(ValueError, match=r"q has shape \(3,\), expected \(7,\)"):
+        planar7_mb.mass_matrix(InitializeAutoDiff(np.zeros(3)).reshape(-1))
+    with pytest.raises(ValueError, match=r"v has shape \(2,\)"):
+        planar7_mb.coriolis_matrix(q, InitializeAutoDiff(np.zeros(2)).reshape(-1))
 
 
 # ---------------------------------------------------------------- passive decomposition

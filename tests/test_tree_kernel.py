@@ -107,3 +107,41 @@ def test_terms_rejects_a_wrong_shape_naming_q():
     model = models()["arm7"]
     with pytest.raises(ValueError, match=r"q has shape \(3,\), expected \(7,\)"):
         model.terms(np.zeros(3))
+
+
+@pytest.mark.parametrize("name", ["arm7", "branched"])
+def test_generic_tree_terms_differentiate_the_kernel(name):
+    """The scalar-generic twin equals the kernel in float; with q as AutoDiffXd its M has the
+    kernel's ∂M/∂q as gradient, and its ∂M/∂q has the central differences of the kernel's
+    partials as gradient (the second derivatives a linearisation needs)."""
+    from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoDiff
+
+    from vtc_drake.dynamics.multibody import tree_terms_generic
+
+    model = models()[name]
+    ti, anc, tf = model.kernel_tables()
+    n = model.n
+    q = RNG.uniform(-1.5, 1.5, n)
+    M, dM = kernels.tree_terms(ti, anc, tf, q)
+    Mg, dMg = tree_terms_generic(ti, anc, tf, q)
+    np.testing.assert_allclose(Mg, M, rtol=0, atol=1e-14 * np.abs(M).max())
+    np.testing.assert_allclose(dMg, dM, rtol=0, atol=1e-14 * np.abs(dM).max())
+    q_ad = InitializeAutoDiff(q).reshape(n)
+    M_ad, dM_ad = tree_terms_generic(ti, anc, tf, q_ad)
+    np.testing.assert_allclose(ExtractValue(M_ad.reshape(-1)).reshape(n, n), M, atol=1e-14)
+    grad = ExtractGradient(M_ad.reshape(-1)).reshape(n, n, n)  # [i, j, k] = ∂M_ij/∂q_k
+    np.testing.assert_allclose(np.moveaxis(grad, -1, 0), dM, rtol=0,
+                               atol=1e-13 * np.abs(dM).max())
+    h = 1e-5
+    grad2 = ExtractGradient(dM_ad.reshape(-1)).reshape(n, n, n, n)  # ∂(dM[k]_ij)/∂q_l
+    for ell in range(n):
+        e = np.zeros(n)
+        e[ell] = h
+        fd = (kernels.tree_terms(ti, anc, tf, q + e)[1]
+              - kernels.tree_terms(ti, anc, tf, q - e)[1]) / (2 * h)
+        np.testing.assert_allclose(grad2[..., ell], fd, rtol=0, atol=1e-8 * np.abs(dM).max())
+    # and through the model's public methods
+    assert np.asarray(model.mass_matrix(q_ad)).dtype == object
+    C = model.coriolis_matrix(q_ad, InitializeAutoDiff(np.ones(n)).reshape(n))
+    np.testing.assert_allclose(ExtractValue(C.reshape(-1)).reshape(n, n),
+                               model.coriolis_matrix(q, np.ones(n)), atol=1e-13)

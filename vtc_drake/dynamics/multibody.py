@@ -33,6 +33,7 @@ __all__ = [
     "MultibodyManipulator",
     "arm7_urdf",
     "planar_chain_urdf",
+    "tree_terms_generic",
     "write_model_files",
 ]
 
@@ -230,12 +231,101 @@ def _as_float_vector(name: str, x: np.ndarray, n: int) -> np.ndarray:
     arr = np.asarray(x)
     if arr.dtype.kind not in "fiub":
         raise TypeError(
-            f"MultibodyManipulator accepts float arrays only; {name} has dtype {arr.dtype} "
-            "(for AutoDiffXd use ClosedFormPlanarChain, or the plant's ToAutoDiffXd())"
+            f"{name} has dtype {arr.dtype}: MultibodyManipulator takes float arrays, or object "
+            "arrays of AutoDiffXd/Expression in mass_matrix, mass_matrix_partials and the "
+            "methods built on them"
         )
     if arr.shape != (n,):
         raise ValueError(f"{name} has shape {arr.shape}, expected ({n},)")
     return arr.astype(float, copy=False)
+
+
+def _skew(c):
+    z = 0.0 * c[0]
+    return np.array([[z, -c[2], c[1]], [c[2], z, -c[0]], [-c[1], c[0], z]])
+
+
+def _crm(s, m):
+    """``s ×ₘ m`` for motion vectors ``[ω; v]`` (any scalar type)."""
+    return np.concatenate([np.cross(s[:3], m[:3]),
+                           np.cross(s[:3], m[3:]) + np.cross(s[3:], m[:3])])
+
+
+def _crf(s, f):
+    """``s ×_f f``: a motion vector crossing a force ``[n; f]`` (any scalar type)."""
+    return np.concatenate([np.cross(s[:3], f[:3]) + np.cross(s[3:], f[3:]),
+                           np.cross(s[:3], f[3:])])
+
+
+def tree_terms_generic(ti, anc, tf, q):
+    """``(M(q), ∂M/∂q)`` from the tables of :meth:`MultibodyManipulator.kernel_tables` for any
+    scalar type (float, AutoDiffXd, Expression): the same composite-rigid-body formulas as
+    the compiled :func:`vtc_drake.kernels.tree_terms`, in numpy on object arrays. Through it
+    the AutoDiff-converted systems differentiate ``M`` and its partials in ``q`` (what
+    linearising a loop with a ``MultibodyPlant`` arm needs: Drake's AutoDiffXd plant gives
+    first derivatives only)."""
+    q = np.asarray(q)
+    nb, n = ti.shape[0], q.shape[0]
+    RW, pW = [None] * nb, [None] * nb
+    S, row_of = [None] * n, [0] * n
+    IC = [np.zeros((6, 6)) for _ in range(n)]
+    eye = np.eye(3)
+    for i in range(nb):
+        par, typ, vi = (int(x) for x in ti[i])
+        row = tf[i]
+        R_PF, axis = row[0:9].reshape(3, 3), row[12:15]
+        if par < 0:
+            RF, pF = R_PF, row[9:12]
+        else:
+            RF, pF = RW[par] @ R_PF, pW[par] + RW[par] @ row[9:12]
+        a = RF @ axis
+        RM, pM = RF, pF
+        if typ == 1:
+            c, s_ = np.cos(q[vi]), np.sin(q[vi])
+            K = _skew(axis)
+            RM = RF @ (eye + s_ * K + (1.0 - c) * (K @ K))  # Rodrigues
+            S[vi] = np.concatenate([a, np.cross(pF, a)])
+        elif typ == 2:
+            pM = pF + a * q[vi]
+            S[vi] = np.concatenate([0.0 * a, a])
+        if typ > 0:
+            row_of[vi] = i
+        RW[i] = RM @ row[15:24].reshape(3, 3)
+        pW[i] = pM + RM @ row[24:27]
+        m = row[27]
+        if m == 0.0:
+            continue
+        com = pW[i] + RW[i] @ row[28:31]
+        Iw = RW[i] @ row[31:40].reshape(3, 3) @ RW[i].T
+        cx = _skew(com)
+        G = np.block([[Iw + m * (cx @ cx.T), m * cx], [m * cx.T, m * np.eye(3)]])
+        for j in range(n):
+            if anc[i, j]:
+                IC[j] = IC[j] + G
+    M = np.empty((n, n), dtype=object if q.dtype == object else float)
+    dM = np.zeros((n, n, n), dtype=M.dtype)
+    F = [IC[b] @ S[b] for b in range(n)]
+    for b in range(n):
+        for a in range(n):
+            if anc[row_of[b], a]:
+                M[a, b] = M[b, a] = S[a] @ F[b]
+            elif not anc[row_of[a], b]:
+                M[a, b] = M[b, a] = 0.0 * q[0]
+    for k in range(n):
+        rk = row_of[k]
+        for b in range(n):
+            rb = row_of[b]
+            if b != k and anc[rb, k]:  # k ≺ b
+                g = _crf(S[k], F[b])
+                for a in range(n):
+                    if anc[rk, a]:
+                        dM[k, a, b] = dM[k, b, a] = S[a] @ g
+            elif anc[rk, b]:  # b ⪯ k
+                g = _crf(S[k], IC[k] @ S[b]) - IC[k] @ _crm(S[k], S[b])
+                for a in range(n):
+                    if anc[rb, a]:
+                        dM[k, a, b] = dM[k, b, a] = S[a] @ g
+    return M, dM
 
 
 class MultibodyManipulator(ManipulatorModel):
@@ -421,12 +511,26 @@ class MultibodyManipulator(ManipulatorModel):
         )
 
     # ------------------------------------------------------------------ dynamics
+    def _generic(self, q) -> tuple[np.ndarray, np.ndarray]:
+        q = np.asarray(q)
+        if q.shape != (self.n,):
+            raise ValueError(f"q has shape {q.shape}, expected ({self.n},)")
+        return tree_terms_generic(*self.kernel_tables(), q)
+
     def mass_matrix(self, q: np.ndarray) -> np.ndarray:
+        """``CalcMassMatrix`` for float ``q``; for AutoDiffXd/Expression ``q`` (object arrays)
+        the scalar-generic tree formulas (:func:`tree_terms_generic`)."""
+        if np.asarray(q).dtype == object:
+            return self._generic(q)[0]
         q = _as_float_vector("q", q, self.n)
         self.plant.SetPositions(self.context, q)
         return self.plant.CalcMassMatrix(self.context)
 
     def mass_matrix_partials(self, q: np.ndarray) -> np.ndarray:
+        """The AutoDiffXd plant's gradient of ``CalcMassMatrix`` for float ``q``; for object
+        ``q`` the scalar-generic closed form (:func:`tree_terms_generic`)."""
+        if np.asarray(q).dtype == object:
+            return self._generic(q)[1]
         q = _as_float_vector("q", q, self.n)
         n = self.n
         q_ad = InitializeAutoDiff(q).reshape(n)
@@ -437,25 +541,33 @@ class MultibodyManipulator(ManipulatorModel):
             grad = np.zeros((n * n, n))
         return np.ascontiguousarray(np.moveaxis(grad.reshape(n, n, n), -1, 0))
 
+    def _vector(self, name: str, x) -> np.ndarray:
+        x = np.asarray(x)
+        if x.dtype == object:
+            if x.shape != (self.n,):
+                raise ValueError(f"{name} has shape {x.shape}, expected ({self.n},)")
+            return x
+        return _as_float_vector(name, x, self.n)
+
     def mass_matrix_rate(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
-        v = _as_float_vector("v", v, self.n)
-        return super().mass_matrix_rate(q, v)
+        return super().mass_matrix_rate(q, self._vector("v", v))
 
     def coriolis_matrix(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
-        v = _as_float_vector("v", v, self.n)
-        return super().coriolis_matrix(q, v)
+        return super().coriolis_matrix(q, self._vector("v", v))
 
     def bias(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         """``C(q, v) v`` from Drake's ``CalcBiasTerm`` (equal to the Christoffel ``C v`` to
         rounding, which the tests check; about 40x cheaper than through the AutoDiff partials,
-        and it is what the device's forward dynamics needs every derivative evaluation)."""
+        and it is what the device's forward dynamics needs every derivative evaluation); the
+        Christoffel form of the generic partials for object arrays."""
+        if np.asarray(q).dtype == object or np.asarray(v).dtype == object:
+            return super().bias(q, self._vector("v", v))
         return self.calc_bias_term(q, v)
 
     def dynamics_terms(
         self, q: np.ndarray, v: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        v = _as_float_vector("v", v, self.n)
-        return super().dynamics_terms(q, v)
+        return super().dynamics_terms(q, self._vector("v", v))
 
     def forward_dynamics(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray) -> np.ndarray:
         """``M⁻¹ (τ − C v)`` from ``CalcMassMatrix`` and ``CalcBiasTerm`` on one context
