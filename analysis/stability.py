@@ -33,6 +33,7 @@ __all__ = [
     "disk_margin",
     "hinf_norm_lmi",
     "hinf_norm_sweep",
+    "loop_crossovers",
     "loop_margins",
     "lyapunov_certificate",
     "spectral_radius",
@@ -337,11 +338,89 @@ def _siso_closed_loop_A(L: Any) -> np.ndarray:
     return A - B @ C / (1.0 + D[0, 0])
 
 
-def loop_margins(L: Any) -> LoopMargins:
+def _roots_on_grid(f, theta: np.ndarray, values: np.ndarray) -> list[float]:
+    """Roots of the real function ``f`` on ``[0, π]``: its sign changes between the grid
+    points (``values = f(theta)``), each refined by Brent's method, and exact zeros on the
+    grid. A sign change through a pole (|f| large on both sides, not small at the root) is
+    dropped by the caller's check."""
+    from scipy.optimize import brentq
+
+    roots = []
+    ok = np.isfinite(values)
+    for i in range(len(theta) - 1):
+        a, b = values[i], values[i + 1]
+        if not (ok[i] and ok[i + 1]):
+            continue
+        if a == 0.0:
+            roots.append(float(theta[i]))
+        elif a * b < 0.0:
+            roots.append(float(brentq(f, theta[i], theta[i + 1], xtol=1e-15, rtol=1e-13)))
+    if ok[-1] and values[-1] == 0.0:
+        roots.append(float(theta[-1]))
+    return roots
+
+
+def loop_crossovers(L: Any, n_grid: int = 20000) -> tuple[np.ndarray, np.ndarray, np.ndarray,
+                                                           np.ndarray]:
+    """Every phase crossover (``L`` real and negative) and gain crossover (``|L| = 1``) of a
+    discrete SISO loop on ``θ = ωT ∈ [0, π]``.
+
+    ``L(e^{jθ})`` is evaluated from the state-space data on ``n_grid`` points (log-spaced
+    from 1e-6 π, and linear) and each sign change of ``Im L`` (with ``Re L < 0``) or of
+    ``|L| − 1`` is refined by Brent's method on the exact response. Returns
+    ``(omega_pc, gain_margins, omega_gc, phase_margins_deg)`` (ω in rad/s).
+    """
+    T = check_discrete(L, "L")
+    A, B, C, D = ss_data(L, "L")
+
+    def H(th):
+        z = np.exp(1j * np.atleast_1d(th))
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            try:
+                return ss_freqresp(A, B, C, D, z)[:, 0, 0]
+            except np.linalg.LinAlgError:  # a pole on the circle (an integrator at z = 1)
+                out = np.full(z.shape, np.nan, dtype=complex)
+                for i, zi in enumerate(z):
+                    try:
+                        out[i] = ss_freqresp(A, B, C, D, zi)[0, 0, 0]
+                    except np.linalg.LinAlgError:
+                        pass
+                return out
+
+    theta = _theta_grid(n_grid)[1:]  # from 1e-6 π: z = 1 is a pole of loops with integrators
+    h = H(theta)
+    h[~np.isfinite(h)] = np.nan
+    pcs, gms = [], []
+    for th in _roots_on_grid(lambda t: float(H(t)[0].imag), theta, h.imag):
+        v = H(th)[0]
+        if np.isfinite(v) and v.real < 0.0 and abs(v.imag) <= 1e-8 * abs(v):
+            pcs.append(th / T)
+            gms.append(-1.0 / v.real)
+    # θ = π: L is real there for a real system; a phase crossover if negative
+    if np.isfinite(h[-1]) and h[-1].real < 0.0 and not any(abs(w * T - np.pi) < 1e-12
+                                                            for w in pcs):
+        pcs.append(np.pi / T)
+        gms.append(-1.0 / h[-1].real)
+    mag = np.abs(h) - 1.0
+    gcs, pms = [], []
+    for th in _roots_on_grid(lambda t: float(abs(H(t)[0]) - 1.0), theta, mag):
+        v = H(th)[0]
+        if np.isfinite(v) and abs(abs(v) - 1.0) <= 1e-8:
+            gcs.append(th / T)
+            pms.append(float(np.rad2deg(np.angle(-v))))  # 180° + ∠L, in (−180°, 180°]
+    return np.array(pcs), np.array(gms), np.array(gcs), np.array(pms)
+
+
+def loop_margins(L: Any, n_grid: int = 20000) -> LoopMargins:
     """Gain, phase and delay margins of a discrete SISO loop transfer ``L``.
 
-    Gain and phase margins come from :func:`control.stability_margins`; the delay margin is
-    computed here as ``PM / omega_c`` (minimum over every gain crossover).
+    From every crossover (:func:`loop_crossovers`): the gain margin is the one whose
+    ``|log GM|`` is smallest (the crossover nearest to instability, as python-control picks
+    it), the phase margin the smallest ``|PM|``, and the delay margin ``PM / ω_c``
+    (``PM`` wrapped to ``[0, 2π)``) minimised over every gain crossover.
+    ``control.stability_margins`` is not used: on these loops (order ~14, poles near z = 1)
+    its polynomial method falls back to a frequency grid and misses or misplaces crossovers
+    (``tests/test_stability.py``).
 
     Parameters
     ----------
@@ -355,23 +434,28 @@ def loop_margins(L: Any) -> LoopMargins:
     T = check_discrete(L, "L")
     if L.ninputs != 1 or L.noutputs != 1:
         raise ValueError(f"L is {L.noutputs}x{L.ninputs}: loop_margins needs a SISO loop")
-    with np.errstate(divide="ignore", invalid="ignore"):  # integrators: L(1) = inf
-        gm, pm, _, wpc, wgc, _ = ct.stability_margins(L)
-        _, pms, _, _, wgcs, _ = ct.stability_margins(L, returnall=True)
-    pms, wgcs = np.atleast_1d(pms), np.atleast_1d(wgcs)
-    dms = [
-        np.mod(np.deg2rad(p), 2 * np.pi) / w for p, w in zip(pms, wgcs) if np.isfinite(w) and w > 0
-    ]
+    if not isinstance(L, ct.StateSpace):
+        L = ct.ss(L)
+    wpc, gms, wgc, pms = loop_crossovers(L, n_grid)
+    gm, w_pc = float("inf"), float("nan")
+    if gms.size:
+        with np.errstate(divide="ignore"):
+            k = int(np.argmin(np.abs(np.log(np.abs(gms)))))
+        gm, w_pc = float(gms[k]), float(wpc[k])
+    pm, w_gc = float("inf"), float("nan")
+    if pms.size:
+        k = int(np.argmin(np.abs(pms)))
+        pm, w_gc = float(pms[k]), float(wgc[k])
+    dms = [np.mod(np.deg2rad(p), 2 * np.pi) / w for p, w in zip(pms, wgc) if w > 0]
     dm = float(min(dms)) if dms else float("inf")
     Acl = _siso_closed_loop_A(L)
     stable = bool(Acl.size == 0 or spectral_radius(Acl) < 1.0)
-    gm = float(gm)
     return LoopMargins(
         gain_margin=gm,
         gain_margin_db=float(20 * np.log10(gm)) if np.isfinite(gm) and gm > 0 else float(gm),
-        phase_margin_deg=float(pm),
-        omega_pc=float(wpc),
-        omega_gc=float(wgc),
+        phase_margin_deg=pm,
+        omega_pc=w_pc,
+        omega_gc=w_gc,
         delay_margin_s=dm,
         delay_margin_samples=dm / T,  # type: ignore[operator]
         closed_loop_stable=stable,

@@ -107,3 +107,64 @@ def test_inertia_scaled_impedances_keep_eq2_per_joint_and_a_fast_explicit_integr
     assert rs.contact.any() and rs.q_device[:, 0].max() > 0.7
     with pytest.raises(ConfigError, match="impedances='mass'"):
         n_joint_contact_task(model_file="arm7.urdf", impedances="mass")
+
+
+def _urdf_twin(scenario, tmp_path):
+    """``scenario`` with its closed-form device and proxy arms replaced by URDF files of the
+    same links (MultibodyPlant models)."""
+    import copy
+
+    s = copy.deepcopy(scenario)
+    for name in ("device", "proxy"):
+        arm = getattr(s, name).arm
+        p = tmp_path / f"{name}.urdf"
+        p.write_text(planar_chain_urdf(arm.masses, arm.inertias, arm.lengths, name=name))
+        getattr(s, name).arm = ArmConfig(model_file=str(p), lengths=list(arm.lengths))
+    return s
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kind", ["vc", "pd"])
+def test_loop_analysis_of_urdf_arms_equals_the_closed_form_chains(kind, tmp_path):
+    """The analysis linearises a MultibodyPlant arm through the scalar-generic tree formulas
+    (AutoDiffXd through M and ∂M/∂q); the paper's arms as URDF files give the closed-form
+    chains' loop: the same equilibrium, spectral radius and margins. The margins are also
+    checked against a brute-force sweep of each broken loop (every crossover found)."""
+    import control as ct
+
+    from analysis.equilibrium import find_equilibrium
+    from analysis.linearize import LoopJacobians
+    from analysis.lmi import ss_freqresp
+    from analysis.loop_passivity import _broken_loop, loop_stability
+    from analysis.report import contact_setpoint
+    from analysis.stability import loop_crossovers
+
+    closed = contact_task(kind)
+    urdf = _urdf_twin(closed, tmp_path)
+    qh = contact_setpoint(closed)
+    eqs = [find_equilibrium(s, hand_setpoint=qh) for s in (closed, urdf)]
+    np.testing.assert_allclose(eqs[1].x, eqs[0].x, rtol=0, atol=1e-10)
+    Js = [LoopJacobians(e) for e in eqs]
+    st = [loop_stability(e, jacobians=J, disk_method="sweep") for e, J in zip(eqs, Js)]
+    assert abs(st[0].spectral_radius - st[1].spectral_radius) < 1e-10
+    for ma, mb in zip(st[0].margins, st[1].margins):
+        for key in ("gain_margin", "phase_margin_deg", "omega_gc", "omega_pc", "delay_margin_s"):
+            a, b = ma["loop"][key], mb["loop"][key]
+            same = a == b or (np.isnan(a) and np.isnan(b))
+            assert same or abs(a - b) <= 1e-6 * max(1.0, abs(a)), (ma["joint"], key, a, b)
+        assert abs(ma["disk"]["alpha"] - mb["disk"]["alpha"]) < 1e-6
+    for j in range(2):  # every crossover of the broken loop, against a brute-force sweep
+        L = ct.ss(_broken_loop(Js[1], j))
+        A, B, C, D = (np.asarray(x, float) for x in (L.A, L.B, L.C, L.D))
+        theta = np.linspace(1e-6, np.pi, 100_001)
+        h = ss_freqresp(A, B, C, D, np.exp(1j * theta))[:, 0, 0]
+        flips = np.flatnonzero(np.sign(h.imag[:-2]) != np.sign(h.imag[1:-1]))
+        # interior crossings of the negative real axis, and θ = π, where L is real
+        n_pc = int(np.sum(h.real[flips] < 0)) + int(h.real[-1] < 0)
+        n_gc = int(np.sum(np.sign(np.abs(h[:-1]) - 1) != np.sign(np.abs(h[1:]) - 1)))
+        w_pc, _, w_gc, pms = loop_crossovers(L)
+        assert (len(w_pc), len(w_gc)) == (n_pc, n_gc), (j, w_pc, w_gc)
+        for w, pm in zip(w_gc, pms):
+            v = ss_freqresp(A, B, C, D, np.exp(1j * w * L.dt))[0, 0, 0]
+            assert abs(abs(v) - 1.0) < 1e-8
+            assert abs(np.rad2deg(np.angle(-v)) - pm) < 1e-8

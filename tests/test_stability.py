@@ -159,3 +159,35 @@ def test_continuous_time_system_is_rejected():
         loop_margins(ct.tf([1.0], [1.0, 1.0]))
     with pytest.raises(ValueError, match="dt=0"):
         hinf_norm_lmi(ct.ss([[-1.0]], [[1.0]], [[1.0]], [[0.0]]))
+
+
+def test_every_crossover_of_a_resonant_loop_matches_a_brute_force_sweep():
+    """A loop with two lightly damped resonances crosses the negative real axis and the unit
+    circle several times: loop_crossovers finds each of them (a 100 001-point sweep counts
+    them), each refined onto the exact crossing, and loop_margins reports the most critical."""
+    from analysis.lmi import ss_freqresp
+    from analysis.stability import loop_crossovers
+
+    z = ct.tf([1.0, 0.0], [1.0], T)
+    L = 0.8 * z**-2
+    for w0, zeta in ((30.0, 0.02), (400.0, 0.01)):  # discretised resonances (ZOH)
+        Lc = ct.tf([w0**2], [1.0, 2 * zeta * w0, w0**2])
+        L = L * ct.sample_system(Lc, T, method="zoh")
+    L = ct.ss(L)
+    A, B, C, D = (np.asarray(x, float) for x in (L.A, L.B, L.C, L.D))
+    theta = np.linspace(1e-6, np.pi, 100_001)
+    h = ss_freqresp(A, B, C, D, np.exp(1j * theta))[:, 0, 0]
+    flips = np.flatnonzero(np.sign(h.imag[:-2]) != np.sign(h.imag[1:-1]))
+    n_pc = int(np.sum(h.real[flips] < 0)) + int(h.real[-1] < 0)
+    n_gc = int(np.sum(np.sign(np.abs(h[:-1]) - 1) != np.sign(np.abs(h[1:]) - 1)))
+    w_pc, gms, w_gc, pms = loop_crossovers(L)
+    assert n_pc >= 2 and n_gc >= 2
+    assert (len(w_pc), len(w_gc)) == (n_pc, n_gc)
+    for w, g in zip(w_pc, gms):
+        v = ss_freqresp(A, B, C, D, np.exp(1j * w * T))[0, 0, 0]
+        assert abs(v.imag) <= 1e-8 * abs(v) and v.real < 0
+        assert_allclose(g, -1.0 / v.real, rtol=1e-12)
+    m = loop_margins(L)
+    k = int(np.argmin(np.abs(np.log(gms))))
+    assert m.gain_margin == gms[k] and m.omega_pc == w_pc[k]
+    assert abs(m.phase_margin_deg) == np.min(np.abs(pms))
