@@ -81,3 +81,21 @@ def launch_chromium(pw):
         executable_path=executable, headless=True,
         args=["--no-sandbox", "--disable-gpu", "--disable-background-networking",
               "--disable-component-update"])
+
+
+def brute_force_crossover_counts(L, n: int = 100_001) -> tuple[int, int]:
+    """Phase and gain crossovers of a discrete SISO state-space loop counted on a plain
+    ``n``-point grid of θ ∈ [1e-6, π] (no refinement): the oracle for
+    ``analysis.stability.loop_crossovers``. Phase crossovers: interior sign changes of
+    ``Im L`` with ``Re L < 0``, and θ = π when ``L(−1) < 0``."""
+    import numpy as np
+
+    from analysis.lmi import ss_freqresp
+
+    A, B, C, D = (np.asarray(x, float) for x in (L.A, L.B, L.C, L.D))
+    theta = np.linspace(1e-6, np.pi, n)
+    h = ss_freqresp(A, B, C, D, np.exp(1j * theta))[:, 0, 0]
+    flips = np.flatnonzero(np.sign(h.imag[:-2]) != np.sign(h.imag[1:-1]))
+    n_pc = int(np.sum(h.real[flips] < 0)) + int(h.real[-1] < 0)
+    n_gc = int(np.sum(np.sign(np.abs(h[:-1]) - 1) != np.sign(np.abs(h[1:]) - 1)))
+    return n_pc, n_gc

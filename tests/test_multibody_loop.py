@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from conftest import brute_force_crossover_counts
 
 from vtc_drake.dynamics import planar_chain_urdf
 from vtc_drake.params import ArmConfig, IntegratorConfig, paper_device_arm, paper_proxy_arm
@@ -156,14 +157,8 @@ def test_loop_analysis_of_urdf_arms_equals_the_closed_form_chains(kind, tmp_path
     for j in range(2):  # every crossover of the broken loop, against a brute-force sweep
         L = ct.ss(_broken_loop(Js[1], j))
         A, B, C, D = (np.asarray(x, float) for x in (L.A, L.B, L.C, L.D))
-        theta = np.linspace(1e-6, np.pi, 100_001)
-        h = ss_freqresp(A, B, C, D, np.exp(1j * theta))[:, 0, 0]
-        flips = np.flatnonzero(np.sign(h.imag[:-2]) != np.sign(h.imag[1:-1]))
-        # interior crossings of the negative real axis, and θ = π, where L is real
-        n_pc = int(np.sum(h.real[flips] < 0)) + int(h.real[-1] < 0)
-        n_gc = int(np.sum(np.sign(np.abs(h[:-1]) - 1) != np.sign(np.abs(h[1:]) - 1)))
         w_pc, _, w_gc, pms = loop_crossovers(L)
-        assert (len(w_pc), len(w_gc)) == (n_pc, n_gc), (j, w_pc, w_gc)
+        assert (len(w_pc), len(w_gc)) == brute_force_crossover_counts(L), (j, w_pc, w_gc)
         for w, pm in zip(w_gc, pms):
             v = ss_freqresp(A, B, C, D, np.exp(1j * w * L.dt))[0, 0, 0]
             assert abs(abs(v) - 1.0) < 1e-8

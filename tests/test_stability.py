@@ -165,6 +165,8 @@ def test_every_crossover_of_a_resonant_loop_matches_a_brute_force_sweep():
     """A loop with two lightly damped resonances crosses the negative real axis and the unit
     circle several times: loop_crossovers finds each of them (a 100 001-point sweep counts
     them), each refined onto the exact crossing, and loop_margins reports the most critical."""
+    from conftest import brute_force_crossover_counts
+
     from analysis.lmi import ss_freqresp
     from analysis.stability import loop_crossovers
 
@@ -175,11 +177,7 @@ def test_every_crossover_of_a_resonant_loop_matches_a_brute_force_sweep():
         L = L * ct.sample_system(Lc, T, method="zoh")
     L = ct.ss(L)
     A, B, C, D = (np.asarray(x, float) for x in (L.A, L.B, L.C, L.D))
-    theta = np.linspace(1e-6, np.pi, 100_001)
-    h = ss_freqresp(A, B, C, D, np.exp(1j * theta))[:, 0, 0]
-    flips = np.flatnonzero(np.sign(h.imag[:-2]) != np.sign(h.imag[1:-1]))
-    n_pc = int(np.sum(h.real[flips] < 0)) + int(h.real[-1] < 0)
-    n_gc = int(np.sum(np.sign(np.abs(h[:-1]) - 1) != np.sign(np.abs(h[1:]) - 1)))
+    n_pc, n_gc = brute_force_crossover_counts(L)
     w_pc, gms, w_gc, pms = loop_crossovers(L)
     assert n_pc >= 2 and n_gc >= 2
     assert (len(w_pc), len(w_gc)) == (n_pc, n_gc)
