@@ -293,14 +293,16 @@ def ss_data(
     if not isinstance(sys, ct.TransferFunction):
         raise TypeError(f"{name}={sys!r} must be a control.StateSpace or control.TransferFunction")
     p, m = sys.noutputs, sys.ninputs
-    if p == 1 and m == 1:
-        s = ct.ss(sys)
-        return tuple(np.array(M, dtype=float) for M in (s.A, s.B, s.C, s.D))  # type: ignore[return-value]
     blocks = []
     for i in range(p):
         for j in range(m):
             num = np.atleast_1d(np.asarray(sys.num[i][j], dtype=float))
             den = np.atleast_1d(np.asarray(sys.den[i][j], dtype=float))
+            num, den = np.trim_zeros(num, "f"), np.trim_zeros(den, "f")
+            if num.size <= 1 and den.size == 1:  # a constant entry: no states
+                g = float(num[0] / den[0]) if num.size else 0.0
+                blocks.append((i, j, np.zeros((0, 0)), None, None, np.array([[g]])))
+                continue
             s = ct.ss(ct.tf(num, den, sys.dt))
             blocks.append((i, j, np.atleast_2d(s.A), s.B, s.C, s.D))
     n = sum(b[2].shape[0] if b[2].size else 0 for b in blocks)

@@ -259,6 +259,19 @@ def run_cli(args, repeat):
     return {"wall_s": statistics.median(walls), "peak_rss_mb": max(peaks)}
 
 
+def versions() -> dict:
+    """Python and the packages whose versions move the numbers."""
+    from importlib import metadata
+
+    out = {"python": platform.python_version()}
+    for pkg in ("drake", "numpy", "scipy", "numba", "control", "cvxpy", "clarabel", "scs"):
+        try:
+            out[pkg] = metadata.version(pkg)
+        except metadata.PackageNotFoundError:
+            out[pkg] = None
+    return out
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--repeat", type=int, default=5)
@@ -269,8 +282,8 @@ def main(argv=None):
     a = ap.parse_args(argv)
     rep = 1 if a.quick else a.repeat
     skip = set(filter(None, a.skip.split(",")))
-    res = {"machine": {"python": platform.python_version(), "cpus": __import__("os").cpu_count(),
-                       "platform": platform.platform()}, "repeat": rep}
+    res = {"machine": {"cpus": __import__("os").cpu_count(), "platform": platform.platform()},
+           "versions": versions(), "repeat": rep}
     dur = 2.0 if a.quick else 8.0
     if "contact" not in skip:
         gc.collect()
@@ -311,6 +324,9 @@ def main(argv=None):
     if skip and out.exists():
         # a partial run updates the rows it measured and keeps the others
         old = json.loads(out.read_text())
+        if old.get("versions") != res["versions"]:
+            raise SystemExit(f"{out} was measured with {old.get('versions')}, this run with "
+                             f"{res['versions']}: a partial run cannot mix them (use --out)")
         old.update({k: v for k, v in res.items() if k != "commands"})
         res = old
     cmd = "python benchmarks/run.py " + " ".join(argv if argv is not None else sys.argv[1:])

@@ -140,7 +140,9 @@ def test_coupled_stiffness_matrix_needs_lambda_max_KT_over_2_plus_B():
 
 def test_circulatory_stiffness_is_never_passive():
     T = 1e-3
-    H = ct.ss(np.zeros((0, 0)), np.zeros((0, 2)), np.zeros((2, 0)), [[10.0, 5.0], [-5.0, 10.0]], T)
+    # a static environment (a constant transfer matrix: python-control's own static StateSpace
+    # trips a NumPy 2.5 deprecation inside python-control)
+    H = ct.tf([[[10.0], [5.0]], [[-5.0], [10.0]]], [[[1.0], [1.0]], [[1.0], [1.0]]], T)
     r = min_device_damping(H, method="both")
     assert r.status == "infeasible" and np.isinf(r.b_min) and np.isinf(r.b_sweep)
     assert not r.verified or r.agreement == 0.0
