@@ -34,13 +34,8 @@ import cvxpy as cp
 import numpy as np
 from scipy.linalg import matrix_balance
 
-from analysis.equilibrium import (
-    Equilibrium,
-    LoopStateMap,
-    equilibrium_residual,
-    find_equilibrium,
-)
-from analysis.lmi import LmiResult, controllable_part, min_eig, solve
+from analysis.equilibrium import Equilibrium, find_equilibrium
+from analysis.lmi import LmiResult, controllable_part, min_eig, solve, sym
 from analysis.linearize import LoopJacobians, lifted_port_model, linearize_loop
 from analysis.passivity import min_device_damping
 from analysis.stability import (
@@ -48,16 +43,20 @@ from analysis.stability import (
     disk_margin,
     loop_margins,
     lyapunov_certificate,
+    multiloop_disk_margin,
     spectral_radius,
 )
-from vtc_drake.diagram import build_diagram
 from vtc_drake.params import Scenario
 
 __all__ = [
     "minimal_realization",
+    "broken_loop",
+    "hold_state_of_full_loop",
     "environment_tf",
     "PortPassivity",
     "port_passivity_index",
+    "port_passivity_study",
+    "lifted_index_dc_limit",
     "colgate_index",
     "LoopStability",
     "loop_stability",
@@ -174,6 +173,7 @@ class PortPassivity:
     index_sweep: float = float("nan")
     omega_worst: float = float("nan")
     method: str = "sweep"
+    dc_limit: dict = dc.field(default_factory=dict)
 
 
 def _dissipativity_lmi(A, B, C, D, solvers=("CLARABEL", "SCS")) -> LmiResult:
@@ -209,19 +209,75 @@ def _dissipativity_lmi(A, B, C, D, solvers=("CLARABEL", "SCS")) -> LmiResult:
     return res
 
 
-def lifted_index_sweep(R: ct.StateSpace, n_freq: int = 400) -> tuple[float, float]:
-    """``sup_θ min{ν : He G(e^{jθ}) + ν G^H G ⪰ 0}`` of a stable lifted ``G`` (and its θ/T).
+def lifted_index_dc_limit(A, B, C, D, *, tol: float = 1e-7) -> dict:
+    """The ``θ → 0`` (``z → 1``) limit of ``λmax(−He Z(e^{jθ}))``, ``Z = G⁻¹``, analytically.
+
+    ``Z`` is realised as the inverse system (``G``'s feedthrough is invertible); its poles at
+    ``z = 1`` (the zeros of the port admittance at DC, e.g. a joint held by a wall) are split
+    off by an ordered Schur form and a Sylvester equation, ``Z = R/(z − 1) + Z_r(z)``. With
+    ``1/(e^{jθ} − 1) = −1/2 − j cot(θ/2)/2``:
+
+    * ``R`` symmetric: the limit is finite, ``λmax(R/2 − sym Z_r(1))``;
+    * ``R`` not symmetric: ``−He Z`` has the eigenvalue ``cot(θ/2) ‖R − Rᵀ‖/4 → ∞``; the index
+      is not finite and grows like ``growth/θ`` (``θ = ωT``, ``growth = ‖R − Rᵀ‖/2``);
+    * a pole of higher order at ``z = 1``: not finite either.
+
+    Returns ``{"value", "finite", "growth", "poles_at_1"}``.
+    """
+    from scipy.linalg import schur, solve_sylvester
+
+    A, B, C, D = (np.asarray(m, float) for m in (A, B, C, D))
+    Di = np.linalg.inv(D)
+    Az, Bz, Cz, Dz = A - B @ Di @ C, B @ Di, -Di @ C, Di
+    n = Az.shape[0]
+    if n == 0:
+        return {"value": float(np.linalg.eigvalsh(-sym(Dz))[-1]), "finite": True,
+                "growth": 0.0, "poles_at_1": 0}
+    scale = max(1.0, float(np.max(np.abs(Az))))
+    T_, U, k = schur(Az, output="real", sort=lambda re, im: abs(complex(re, im) - 1.0)
+                     <= tol * scale)
+    Bt, Ct = U.T @ Bz, Cz @ U
+    if k == 0:
+        Z1 = Dz + Ct @ np.linalg.solve(np.eye(n) - T_, Bt)
+        return {"value": float(np.linalg.eigvalsh(-sym(Z1))[-1]), "finite": True,
+                "growth": 0.0, "poles_at_1": 0}
+    T11, T12, T22 = T_[:k, :k], T_[:k, k:], T_[k:, k:]
+    # block-diagonalise: [I X; 0 I]⁻¹ T [I X; 0 I] = diag(T11, T22) with T11 X − X T22 = −T12
+    X = solve_sylvester(T11, -T22, -T12) if n > k else np.zeros((k, 0))
+    B1 = Bt[:k] - X @ Bt[k:]
+    C1, C2 = Ct[:, :k], Ct[:, k:] + Ct[:, :k] @ X
+    B2 = Bt[k:]
+    Zr1 = Dz + (C2 @ np.linalg.solve(np.eye(n - k) - T22, B2) if n > k else 0.0)
+    N11 = T11 - np.eye(k)
+    if np.max(np.abs(N11)) > 1e3 * tol * scale:  # a Jordan block at 1: 1/(z−1)² terms
+        return {"value": float("inf"), "finite": False, "growth": float("inf"), "poles_at_1": k}
+    R = C1 @ B1
+    skew = 0.5 * (R - R.T)
+    nrm = float(np.linalg.norm(skew, 2))
+    # noise relative to the impedance's size (a spurious split pole has a tiny residue)
+    if nrm > 1e-6 * max(float(np.linalg.norm(R, 2)), float(np.linalg.norm(Zr1, 2)), 1e-300):
+        return {"value": float("inf"), "finite": False, "growth": nrm, "poles_at_1": k}
+    return {"value": float(np.linalg.eigvalsh(sym(0.5 * R) - sym(Zr1))[-1]), "finite": True,
+            "growth": 0.0, "poles_at_1": k}
+
+
+def lifted_index_sweep(R: ct.StateSpace, n_freq: int = 400) -> tuple[float, float, dict]:
+    """``sup_θ min{ν : He G(e^{jθ}) + ν G^H G ⪰ 0}`` of a stable lifted ``G``, its frequency
+    (rad/s; 0 when the supremum is the DC limit) and the analytic DC limit
+    (:func:`lifted_index_dc_limit`).
 
     The frequency-domain form of the same dissipativity (supply ``wᵀy + ν yᵀy``) as the LMI.
     With ``G`` invertible (the lifted feedthrough is) it is ``λmax(−He G⁻¹)``: the extra
-    damping that makes the lifted impedance positive real.
+    damping that makes the lifted impedance positive real. The grid runs from ``θ = 1e-6`` to
+    ``π`` and the ``θ → 0`` limit is taken analytically, so the supremum is over the whole band.
     """
     from analysis.lmi import ss_freqresp
 
     A, B, C, D = (np.asarray(m, float) for m in (R.A, R.B, R.C, R.D))
-    # θ = 0 excluded: with a contact the DC admittance is singular (the impedance infinite)
+    # below θ = 1e-6 the inverse is ill-conditioned (Z has its pole at z = 1 there, and
+    # He Z is a difference of large numbers); the θ → 0 limit is taken analytically instead
     th = np.unique(np.concatenate([np.linspace(0.0, np.pi, n_freq)[1:],
-                                   np.logspace(-4, np.log10(np.pi), n_freq // 2)]))
+                                   np.logspace(-6, np.log10(np.pi), n_freq)]))
     G = ss_freqresp(A, B, C, D, np.exp(1j * th))
     # He G + ν GᴴG ⪰ 0  <=>  He(G⁻¹) + ν I ⪰ 0  (congruence by G⁻¹): ν ≥ λmax(−He Z), Z = G⁻¹
     best, arg = -np.inf, 0.0
@@ -230,7 +286,10 @@ def lifted_index_sweep(R: ct.StateSpace, n_freq: int = 400) -> tuple[float, floa
         lam = np.linalg.eigvalsh(-0.5 * (Z + Z.conj().T))[-1]
         if lam > best:
             best, arg = float(lam), float(th[k])
-    return best, arg / R.dt
+    dc_lim = lifted_index_dc_limit(A, B, C, D)
+    if dc_lim["value"] >= best:
+        best, arg = dc_lim["value"], 0.0
+    return best, arg / R.dt, dc_lim
 
 
 def port_passivity_index(
@@ -260,8 +319,8 @@ def port_passivity_index(
         A, B, C = np.zeros((1, 1)), np.zeros((1, B.shape[1])), np.zeros((C.shape[0], 1))
     if method not in ("sweep", "lmi", "both"):
         raise ValueError(f"method={method!r} must be 'sweep', 'lmi' or 'both'")
-    nu_s, om = (lifted_index_sweep(ct.ss(A, B, C, D, R.dt), n_freq) if method != "lmi"
-                else (float("nan"), float("nan")))
+    nu_s, om, dc_lim = (lifted_index_sweep(ct.ss(A, B, C, D, R.dt), n_freq)
+                        if method != "lmi" else (float("nan"), float("nan"), {}))
     lmi = _dissipativity_lmi(A, B, C, D, solvers) if method != "sweep" else None
     if lmi is not None:
         ok = lmi.status in ("optimal", "optimal_inaccurate") and lmi.verified
@@ -274,7 +333,68 @@ def port_passivity_index(
         N=int(N), index=index, passive=bool(verified and index <= tol),
         status=status, verified=verified, order=int(A.shape[0]), lmi=lmi,
         solve_time=time.perf_counter() - t0, index_sweep=nu_s, omega_worst=om, method=method,
+        dc_limit=dc_lim,
     )
+
+
+def port_passivity_study(
+    equilibrium: Equilibrium,
+    Ns: Sequence[int] = (4, 8, 16),
+    *,
+    jacobians: LoopJacobians | None = None,
+    n_freq: int = 400,
+) -> dict:
+    """The human port's passivity index for a sequence of liftings ``N``, and whether it
+    converged in ``N``.
+
+    Each ``N`` gives the index over the whole band (sweep down to ``θ = 1e-6`` and the
+    analytic DC limit). With successive differences ``d_i`` shrinking by a ratio ``r < 0.75``
+    the sequence is taken as converging geometrically; the extrapolated value is
+    ``ν_N + d_last r/(1 − r)``, and ``converged`` needs ``|d_last| <= 10 %`` of ``|ν_N|`` as
+    well. Otherwise the report says it did not converge, and by how much the last doubling of
+    ``N`` changed it; the passivity verdict is then only verified when every ``ν_N`` and the
+    extrapolation have the same sign.
+    """
+    J = jacobians or LoopJacobians(equilibrium)
+    rows = []
+    for N in Ns:
+        p = port_passivity_index(equilibrium, int(N), jacobians=J, n_freq=n_freq)
+        rows.append({"N": int(N), "index": p.index, "omega_worst": p.omega_worst,
+                     "dc_limit": p.dc_limit, "order": p.order})
+    v = np.array([r["index"] for r in rows], float)
+    out: dict = {"lifted": rows, "index": float(v[-1]), "N": int(Ns[-1]),
+                 "omega_worst": rows[-1]["omega_worst"]}
+    if not np.all(np.isfinite(v)):
+        out.update(converged=False, extrapolated=float("inf") if np.isinf(v[-1]) else None,
+                   change_last=None, passive=False, verified=bool(np.all(np.isinf(v))),
+                   sentence=("not finite: the index grows without bound toward DC "
+                             f"(growth {rows[-1]['dc_limit'].get('growth')})"))
+        return out
+    d = np.diff(v)
+    r = float(abs(d[-1] / d[-2])) if len(d) >= 2 and d[-2] != 0 else float("nan")
+    geometric = bool(len(d) >= 2 and np.isfinite(r) and r < 0.75)
+    ext = float(v[-1] + d[-1] * r / (1 - r)) if geometric else None
+    settled = bool(abs(d[-1]) <= 1e-6 * max(abs(v[-1]), 1e-12))  # no longer moves with N
+    if settled:
+        ext = float(v[-1])
+    converged = bool(settled or (geometric and abs(d[-1]) <= 0.1 * max(abs(v[-1]), 1e-12)))
+    signs = {bool(x <= 0) for x in v} | ({bool(ext <= 0)} if ext is not None else set())
+    passive = bool(v[-1] <= 0)
+    verified = bool(converged or len(signs) == 1)
+    unit = "N m s/rad"
+    if converged:
+        sent = (f"{v[-1]:.4g} {unit} at N = {Ns[-1]} (extrapolated {ext:.4g}; the last "
+                f"doubling of N changed it by {d[-1]:+.2g})")
+    else:
+        sent = (f"not converged in N: {', '.join(f'{x:.4g}' for x in v)} for N = "
+                f"{', '.join(str(int(n)) for n in Ns)} (the last doubling changed it by "
+                f"{d[-1]:+.3g}, {abs(d[-1]) / max(abs(v[-1]), 1e-300):.0%})")
+    where = ("at DC (the z → 1 limit)" if out["omega_worst"] == 0.0
+             else f"at {out['omega_worst']:.4g} rad/s")
+    out.update(converged=converged, extrapolated=ext, change_last=float(d[-1]),
+               ratio=r, passive=passive, verified=verified,
+               sentence=f"{sent}, worst {where}")
+    return out
 
 
 # ---------------------------------------------------------------------------------------------
@@ -313,6 +433,7 @@ class LoopStability:
     margins: list[dict]
     eigenvalues: np.ndarray
     order: int
+    multiloop_disk: dict = dc.field(default_factory=dict)
 
 
 def loop_stability(
@@ -337,7 +458,7 @@ def loop_stability(
     n = J.n
     margins = []
     for j in range(n):
-        Lsys = _broken_loop(J, j)
+        Lsys = broken_loop(J, [j])
         Lr = minimal_realization(Lsys)
         try:
             lm = loop_margins(Lr)
@@ -351,39 +472,71 @@ def loop_stability(
         except Exception as exc:  # noqa: BLE001
             dmd = {"error": str(exc)}
         margins.append({"joint": j, "loop": lmd, "disk": dmd, "order": int(Lr.nstates)})
+    try:
+        ml = multiloop_disk_margin(minimal_realization(broken_loop(J)))
+        multiloop = dc.asdict(ml)
+    except Exception as exc:  # noqa: BLE001
+        multiloop = {"error": str(exc)}
     return LoopStability(
         spectral_radius=rho, stable=bool(rho < 1.0), critical=critical_mode(A, J.T),
         lyapunov=lyap, margins=margins, eigenvalues=np.linalg.eigvals(A), order=A.shape[0],
+        multiloop_disk=multiloop,
     )
 
 
-def _broken_loop(J: LoopJacobians, j: int) -> ct.StateSpace:
-    """SISO ``L_j(z)`` at joint ``j``'s device torque input (negative-feedback convention)."""
+def broken_loop(J: LoopJacobians, joints: Sequence[int] | None = None) -> ct.StateSpace:
+    """The loop broken at the zero-order hold of the device torque of ``joints``.
+
+    Input ``u_k``: the torque the hold applies to those joints over ``[t_k, t_k+1)``; output
+    ``y_k``: the coupling's torque command for them computed at ``t_k`` (negative-feedback
+    convention, ``L = −∂y/∂u``). The hold is a state of its own, ``m_k = u_k−1``: at ``t_k``
+    every discrete system that reads the device's torque (the sampled observer through the
+    applied torque) reads the torque held over the *last* period, as in the real loop, and the
+    device flows with ``u_k`` after the tick. Closing ``u = y`` therefore gives back the full
+    loop exactly: its eigenvalues plus one zero per cut joint (the hold's copy of the
+    coupling's state), ``tests/test_loop_cuts.py``. All other joints stay closed.
+    """
+    joints = list(range(J.n)) if joints is None else [int(j) for j in joints]
+    p = len(joints)
     sl = J.u_off[("device", "torque")]
-    E = np.zeros((J.nU, 1))
-    E[sl.start + j, 0] = 1.0
+    rows = [sl.start + j for j in joints]
+    E = np.zeros((J.nU, p))
+    E[rows, range(p)] = 1.0
     W = J.W.copy()
-    W[sl.start + j, :] = 0.0
+    W[rows, :] = 0.0
     M = np.eye(J.nY) - J.Dy @ W
     Yx = np.linalg.solve(M, J.Cy)
     Yu = np.linalg.solve(M, J.Dy @ E)
     Px, Pu = W @ Yx, W @ Yu + E
     nc, nd = J.smap.nc, J.smap.nd
-    Tx, Tu = J.Gx + J.Gu @ Px, J.Gu @ Pu
-    Fx, Au = J.Fx + J.Fu @ Px, J.Fu @ Pu
+    Tx, Tm = J.Gx + J.Gu @ Px, J.Gu @ Pu  # the tick reads the held torque m_k
+    Fx, Au = J.Fx + J.Fu @ Px, J.Fu @ Pu  # the flow runs on the new one, u_k
     Phi, Gd, Gu = J.zoh(Fx[:, :nc], Fx[:, nc:], Au, J.T)
     S = np.vstack([np.hstack([np.eye(nc), np.zeros((nc, nd))]), Tx])
-    R = np.vstack([np.zeros((nc, 1)), Tu])
+    Rm = np.vstack([np.zeros((nc, p)), Tm])
     Fl = np.block([[Phi, Gd], [np.zeros((nd, nc)), np.eye(nd)]])
-    Flu = np.vstack([Gu, np.zeros((nd, 1))])
-    A = Fl @ S
-    B = Fl @ R + Flu
+    Flu = np.vstack([Gu, np.zeros((nd, p))])
+    nX = nc + nd
+    A = np.block([[Fl @ S, Fl @ Rm], [np.zeros((p, nX)), np.zeros((p, p))]])
+    B = np.vstack([Flu, np.eye(p)])
     so = J.y_off[("coupling", "device_torque")]
-    sel = np.zeros((1, J.nY))
-    sel[0, so.start + j] = 1.0
-    C = sel @ Yx @ S
-    D = sel @ (Yx @ R + Yu)
-    return ct.ss(A, B, -C, -D, J.T)
+    sel = np.zeros((p, J.nY))
+    sel[range(p), [so.start + j for j in joints]] = 1.0
+    C = np.hstack([sel @ Yx @ S, sel @ Yx @ Rm])
+    D = sel @ Yu
+    names = [nm.replace(".", "_") for nm in J.smap.names] + [f"hold_tau{j}" for j in joints]
+    return ct.ss(A, B, -C, -D, J.T, states=names,
+                 inputs=[f"held_torque[{j}]" for j in joints],
+                 outputs=[f"torque_command[{j}]" for j in joints])
+
+
+def hold_state_of_full_loop(J: LoopJacobians, joints: Sequence[int] | None = None) -> np.ndarray:
+    """``m = c X``: the torque the full loop's hold applies to ``joints`` before the tick at the
+    pre-tick state ``X`` (the coupling's command of the last period)."""
+    joints = list(range(J.n)) if joints is None else [int(j) for j in joints]
+    Yx = np.linalg.solve(np.eye(J.nY) - J.Dy @ J.W, J.Cy)
+    so = J.y_off[("coupling", "device_torque")]
+    return Yx[[so.start + j for j in joints]]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -395,7 +548,7 @@ class RobustStability:
     """Stability over a sampled grid of vertices (NOT a proof between grid points)."""
 
     vertices: list[dict]
-    all_stable: bool
+    all_stable: bool | None  # None: some vertex's equilibrium did not converge
     worst_spectral_radius: float
     common_lyapunov: LmiResult | None
     common_lyapunov_note: str
@@ -419,29 +572,36 @@ def robust_stability(
 ) -> RobustStability:
     """Spectral radius at every vertex of a grid, and one Lyapunov matrix for all of them.
 
-    Each vertex has its own equilibrium (found anew) and linear model; the state coordinates
-    are the same (same diagram structure), so a common ``P`` is meaningful. A common ``P`` over
-    the vertices certifies the polytope of the *vertex matrices* (and arbitrary switching among
-    them) — the true parameter dependence is nonlinear, so this is a sampled check.
+    For each device-inertia-estimate scale the equilibrium with the hand at ``hand_setpoint``
+    (the scenario's hand impedance) is found and linearised once; the hand's impedance then
+    varies over the grid with that hold's force fixed (:class:`~analysis.hand_stability.
+    HandLoop`: same equilibrium state, only the hand's rows of the model change). The state
+    coordinates are the same at every vertex, so a common ``P`` is meaningful. A common ``P``
+    over the vertices certifies the polytope of the *vertex matrices* (and arbitrary switching
+    among them) — the true parameter dependence is nonlinear, so this is a sampled check. A
+    scale whose equilibrium does not converge gives vertices marked not verified, never used.
     """
-    n = scenario.num_joints
+    from analysis.hand_stability import HandLoop
+
     verts, As = [], []
     for sc in inertia_scales:
+        s = copy.deepcopy(scenario)
+        s.device.inertia_estimate_scale = float(sc)
+        s.validate()
+        eq = find_equilibrium(s, hand_setpoint=hand_setpoint)
+        loop = HandLoop(eq) if eq.converged else None
         for K in human_stiffness:
             for B in human_damping:
-                s = _with_human(scenario, [K] * n, [B] * n)
-                s.device.inertia_estimate_scale = float(sc)
-                eq = find_equilibrium(s, hand_setpoint=hand_setpoint)
-                J = LoopJacobians(eq)
-                sys = _closed_loop(eq, J)
-                from analysis.linearize import reduce_inert
-
-                red, _ = reduce_inert(sys)
-                rho = spectral_radius(red)
-                verts.append({"inertia_estimate_scale": sc, "K_h": K, "B_h": B,
-                              "spectral_radius": rho, "stable": bool(rho < 1.0),
-                              "equilibrium_converged": eq.converged})
-                As.append(np.asarray(red.A, float))
+                v = {"inertia_estimate_scale": sc, "K_h": K, "B_h": B,
+                     "equilibrium_converged": eq.converged,
+                     "equilibrium_residual": max(eq.residual_continuous, eq.residual_discrete)}
+                if loop is None:  # never used as a value
+                    verts.append(v | {"spectral_radius": None, "stable": None})
+                    continue
+                A = loop.A(K, B)
+                rho = spectral_radius(A)
+                verts.append(v | {"spectral_radius": rho, "stable": bool(rho < 1.0)})
+                As.append(A)
     shapes = {A.shape for A in As}
     cl, note = None, ""
     if len(shapes) == 1:
@@ -453,9 +613,15 @@ def robust_stability(
                 "check, not a proof for parameters between the grid points")
     else:
         note = "vertex models have different reduced orders: no common Lyapunov LMI"
+    bad = [v for v in verts if not v["equilibrium_converged"]]
+    if bad:
+        note += (f"; {len(bad)} of {len(verts)} vertices have no converged equilibrium and are "
+                 "not verified")
+    rhos = [v["spectral_radius"] for v in verts if v["spectral_radius"] is not None]
     return RobustStability(
-        vertices=verts, all_stable=all(v["stable"] for v in verts),
-        worst_spectral_radius=max(v["spectral_radius"] for v in verts),
+        vertices=verts,
+        all_stable=None if bad else all(v["stable"] for v in verts),
+        worst_spectral_radius=max(rhos) if rhos else float("nan"),
         common_lyapunov=cl, common_lyapunov_note=note,
     )
 
@@ -475,21 +641,6 @@ class StiffnessBoundary:
     history: list[tuple[float, float]]
 
 
-def _rho_at(eq0: Equilibrium, K: float, B: float, n: int) -> tuple[float, dict, Equilibrium]:
-    s = _with_human(eq0.scenario, [K] * n, [B] * n)
-    eq = dc.replace(eq0, scenario=s)
-    d = build_diagram(s, track_energy=False, log=False)
-    rc, rd = equilibrium_residual(d, LoopStateMap(d, s), eq.x)
-    if max(rc, rd) > 1e-9:  # the equilibrium moved with K_h: find it again
-        eq = find_equilibrium(s, hand_setpoint=eq0.hand_setpoint)
-    J = LoopJacobians(eq)
-    from analysis.linearize import reduce_inert
-
-    red, _ = reduce_inert(_closed_loop(eq, J))
-    A = np.asarray(red.A, float)
-    return spectral_radius(A), critical_mode(A, s.period), eq
-
-
 def human_stiffness_boundary(
     scenario: Scenario,
     *,
@@ -499,40 +650,33 @@ def human_stiffness_boundary(
     K_hi: float = 2.0,
     rtol: float = 1e-3,
 ) -> StiffnessBoundary:
-    """Smallest human stiffness ``K_h`` (same on every joint) making the loop unstable.
+    """Smallest human stiffness ``K_h`` (same on every joint) in ``[K_lo, K_hi]`` at which the
+    loop loses stability, at the equilibrium with the hand at ``hand_setpoint`` (default: the
+    device's start), the hand's force there held fixed.
 
-    Bisection on ``K_h`` with the spectral radius of the exact sampled-data model (human
-    impedance ``K_h I``, ``B_h I`` in the loop) at the equilibrium with the hand at
-    ``hand_setpoint`` (default: the device's start). Returns the boundary and the frequency of
-    the critical eigenvalue there. Raises if ``[K_lo, K_hi]`` does not bracket a change.
+    The first boundary of :func:`analysis.hand_stability.stiffness_intervals` (which finds
+    them all; use it when stability may return at larger ``K_h``). Raises if the loop is stable
+    on the whole range, or if the equilibrium did not converge.
     """
-    n = scenario.num_joints
-    B = float(scenario.human.damping[0] if B_h is None else B_h)
+    from analysis.hand_stability import HandLoop, stiffness_intervals
+
     qh = list(scenario.device.q0) if hand_setpoint is None else list(hand_setpoint)
-    s = _with_human(scenario, [max(K_lo, 1e-6)] * n, [B] * n)
-    eq0 = find_equilibrium(s, hand_setpoint=qh)
-    hist = []
-    r_lo, m_lo, _ = _rho_at(eq0, max(K_lo, 1e-6), B, n)
-    r_hi, m_hi, _ = _rho_at(eq0, K_hi, B, n)
-    hist += [(K_lo, r_lo), (K_hi, r_hi)]
-    if not (r_lo < 1.0 <= r_hi):
-        raise ValueError(
-            f"K_h in [{K_lo}, {K_hi}] does not bracket the boundary: spectral radius "
-            f"{r_lo:.6f} .. {r_hi:.6f}"
-        )
-    lo, hi, it = K_lo, K_hi, 0
-    m = m_hi
-    while hi - lo > rtol * hi and it < 60:
-        mid = 0.5 * (lo + hi)
-        r, mm, _ = _rho_at(eq0, mid, B, n)
-        hist.append((mid, r))
-        if r < 1.0:
-            lo = mid
-        else:
-            hi, m = mid, mm
-        it += 1
+    eq = find_equilibrium(scenario, hand_setpoint=qh)
+    if not eq.converged:
+        raise ValueError(f"the equilibrium with the hand at {qh} did not converge (residuals "
+                         f"{eq.residual_continuous:.2e}, {eq.residual_discrete:.2e})")
+    loop = HandLoop(eq)
+    si = stiffness_intervals(loop, B_h=B_h, K_range=(K_lo, K_hi),
+                             xtol=min(rtol, 1e-6) if rtol else 1e-6)
+    loss = [c for c in si.crossings if c["becomes"] == "unstable"]
+    if not loss:
+        raise ValueError(f"K_h in [{K_lo}, {K_hi}] does not bracket the boundary: "
+                         f"{si.sentence()}")
+    c = loss[0]
+    m = loop.critical(min(K_hi, c["K"] * (1 + 1e-9) + 1e-12), si.B_h)
     return StiffnessBoundary(
-        K_critical=0.5 * (lo + hi), frequency_rad_s=m["frequency_rad_s"],
-        critical_eigenvalue=m["eigenvalue"], bracket=(lo, hi), iterations=it, B_h=B,
-        history=hist,
+        K_critical=c["K"], frequency_rad_s=c["frequency_rad_s"],
+        critical_eigenvalue=m["eigenvalue"], bracket=c["bracket"],
+        iterations=len(si.grid_K), B_h=si.B_h,
+        history=list(zip(si.grid_K, si.grid_rho)),
     )

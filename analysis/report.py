@@ -22,9 +22,9 @@ from analysis.linearize import LoopJacobians
 from analysis.loop_passivity import (
     colgate_index,
     environment_tf,
-    human_stiffness_boundary,
     loop_stability,
     port_passivity_index,
+    port_passivity_study,
     robust_stability,
 )
 from analysis.passivity import colgate_function, min_device_damping
@@ -113,18 +113,49 @@ def _table(rows: list[tuple[str, Any]]) -> str:
     return f"<table>{body}</table>"
 
 
+#: design thresholds the report flags margins against (the usual classical-control rules)
+THRESHOLDS = {"gain_margin_db": 6.0, "phase_margin_deg": 30.0, "delay_margin_periods": 5.0,
+              "disk_alpha": 0.5}
+
+
+def _flag(ok: bool | None) -> str:
+    if ok is None:
+        return ""
+    return "" if ok else " <span class='bad'>below threshold</span>"
+
+
+def _margin_flags(lp: dict, dk: dict, T: float) -> dict:
+    """Which margins are below :data:`THRESHOLDS` (None when the margin is not defined)."""
+    gm, pm, dm = lp.get("gain_margin_db"), lp.get("phase_margin_deg"), lp.get("delay_margin_s")
+    a = dk.get("alpha")
+    return {
+        "gain_margin_db": None if gm is None else bool(gm >= THRESHOLDS["gain_margin_db"]),
+        "phase_margin_deg": None if pm is None else bool(abs(pm) >= THRESHOLDS["phase_margin_deg"]),
+        "delay_margin_periods": None if dm is None else bool(
+            dm / T >= THRESHOLDS["delay_margin_periods"]),
+        "disk_alpha": None if a is None else bool(a >= THRESHOLDS["disk_alpha"]),
+    }
+
+
 def analyze(scenario: Scenario, out_dir, *, coupling: str | None = None,
-            robust: bool = True, boundary: bool = True) -> dict:
+            robust: bool = True, boundary: bool = True, progress=None,
+            K_range: tuple[float, float] = (0.0, 5.0)) -> dict:
     """Analyse ``scenario`` at its contact equilibrium; write ``report.html`` and ``report.json``.
 
     Steps: the equilibrium with the hand held at :func:`contact_setpoint`; the exact
     sampled-data model; stability (spectral radius, Lyapunov LMI, margins at each joint's
-    torque input, disk margins by LMI and sweep); Colgate's ``b_min`` of the environment through
-    the coupling; the lifted passivity index at the human's port; a Z-width map; a sampled
-    robust-stability grid; for pd the human-stiffness boundary in free space.
+    zero-order hold and the multi-loop disk margin); Colgate's ``b_min`` of the environment
+    through the coupling; the human port's passivity index over the whole band and its
+    convergence in the lifting ``N``; a Z-width map; a sampled robust-stability grid; with
+    ``boundary``, every stable interval of the hand's stiffness at every equilibrium the
+    scenario visits (free space and each contact hold). ``progress`` (a callable taking a
+    string) hears each step as it starts.
 
     Returns the dict written to ``report.json``.
     """
+    from analysis.hand_stability import HandLoop, stability_map, stiffness_intervals, visited_holds
+
+    say = progress or (lambda msg: None)
     t_start = time.perf_counter()
     s = copy.deepcopy(scenario)
     if coupling is not None:
@@ -133,27 +164,50 @@ def analyze(scenario: Scenario, out_dir, *, coupling: str | None = None,
     out = Path(out_dir)
     times: dict[str, float] = {}
     rep: dict[str, Any] = {"scenario": s.name, "coupling": s.coupling.kind,
-                           "period": s.period, "device_damping": list(s.device.damping)}
+                           "period_s": s.period, "device_damping_N_m_s": list(s.device.damping),
+                           "joint_numbering": "joints are numbered from 0 (joint 0 = the "
+                           "shoulder) in every table, figure, CSV column and YAML field",
+                           "thresholds": THRESHOLDS}
 
+    say("equilibrium and the sampled-data model")
     t0 = time.perf_counter()
     qh = contact_setpoint(s)
     eq = find_equilibrium(s, hand_setpoint=qh)
     rep["equilibrium"] = eq.as_dict()
     J = LoopJacobians(eq)
     times["equilibrium_and_model"] = time.perf_counter() - t0
+    if not eq.converged:
+        rep["error"] = (f"the equilibrium with the hand at {qh} did not converge (residuals "
+                        f"{eq.residual_continuous:.3g}, {eq.residual_discrete:.3g}): no linear "
+                        "analysis is reported")
+        rep["verdicts"] = {"equilibrium converged": False}
+        data = _jsonable(rep)
+        atomic_write_text(out / "report.json", json.dumps(data, indent=1))
+        atomic_write_text(out / "report.html", "<!doctype html><html><head><meta charset='utf-8'>"
+                          f"<title>Analysis: not verified</title></head><body><h1>Not verified"
+                          f"</h1><p>{html.escape(rep['error'])}</p></body></html>")
+        return data
 
+    say("stability: spectral radius, Lyapunov LMI, loop and disk margins")
     t0 = time.perf_counter()
     st = loop_stability(eq, jacobians=J, solvers=("CLARABEL",))
+    for m in st.margins:
+        m["below_threshold"] = {k: (v is False) for k, v in
+                                _margin_flags(m["loop"], m["disk"], s.period).items()}
     rep["stability"] = {
         "spectral_radius": st.spectral_radius, "stable": st.stable, "critical": st.critical,
         "order": st.order,
         "lyapunov": {"status": st.lyapunov.status, "verified": st.lyapunov.verified,
                      "margin": st.lyapunov.margin},
-        "margins": st.margins,
+        "margins": st.margins, "multiloop_disk": st.multiloop_disk,
+        "margins_note": "each loop broken at one joint's zero-order hold (the torque held over "
+                        "the period), the other joints closed; the multi-loop disk margin "
+                        "perturbs every joint's hold at once",
         "eigenvalues": [[float(z.real), float(z.imag)] for z in st.eigenvalues],
     }
     times["stability"] = time.perf_counter() - t0
 
+    say("passivity: Colgate's b_min through the coupling")
     t0 = time.perf_counter()
     colg: dict[str, Any] = {}
     try:
@@ -174,22 +228,24 @@ def analyze(scenario: Scenario, out_dir, *, coupling: str | None = None,
     rep["colgate"] = colg
     times["colgate"] = time.perf_counter() - t0
 
+    say("passivity: the human port's index, lifted N = 4, 8, 16, and the N = 2 KYP LMI")
     t0 = time.perf_counter()
-    port = []
-    for N, method in ((2, "both"), (8, "sweep"), (16, "sweep")):
-        p = port_passivity_index(eq, N, jacobians=J, method=method, solvers=("CLARABEL",))
-        port.append({"N": N, "method": method, "index": p.index, "index_sweep": p.index_sweep,
-                     "status": p.status, "verified": p.verified, "passive": p.passive,
-                     "omega_worst": p.omega_worst, "order": p.order})
-    rep["port_passivity"] = {"lifted": port, "passive": bool(port[-1]["passive"]),
-                             "index": port[-1]["index"]}
+    study = port_passivity_study(eq, (4, 8, 16), jacobians=J)
+    lmi = port_passivity_index(eq, 2, jacobians=J, method="both", solvers=("CLARABEL",))
+    study["lmi_N2"] = {"index": lmi.index, "index_sweep": lmi.index_sweep,
+                       "status": lmi.status, "verified": lmi.verified}
+    rep["port_passivity"] = study
     times["port_passivity"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
     T = s.period
     b_dev = float(min(s.device.damping))
-    zw = zwidth_map(b_dev, T, (0.0, 4.0 * b_dev / T), (0.0, 1.5 * b_dev), n_K=30, n_B=30)
     w = s.walls[0] if s.walls else None
+    K_hi = 4.0 * b_dev / T
+    if w is not None:
+        K_hi = max(K_hi, 1.2 * w.stiffness)
+    zw = zwidth_map(b_dev, T, (0.0, K_hi), (0.0, 1.5 * max(b_dev, w.damping if w else 0.0)),
+                    n_K=30, n_B=30)
     rep["zwidth"] = {"b": b_dev, "K_max_at_B0": float(zw.K_max[0]),
                      "wall": None if w is None else {"K": w.stiffness, "B": w.damping,
                                                      "passive_at_device": bool(
@@ -197,6 +253,7 @@ def analyze(scenario: Scenario, out_dir, *, coupling: str | None = None,
     times["zwidth"] = time.perf_counter() - t0
 
     if robust:
+        say("robust stability: a sampled grid of inertia estimates and hand impedances")
         t0 = time.perf_counter()
         rb = robust_stability(s, hand_setpoint=qh, inertia_scales=(0.7, 1.0, 1.3),
                               human_stiffness=(0.05, 0.2), human_damping=(0.005, 0.02),
@@ -209,17 +266,38 @@ def analyze(scenario: Scenario, out_dir, *, coupling: str | None = None,
                          else rb.common_lyapunov.verified,
                          "note": rb.common_lyapunov_note}
         times["robust"] = time.perf_counter() - t0
-    if boundary and s.coupling.kind == "pd":
+    maps = []
+    if boundary:
         t0 = time.perf_counter()
-        free = dc.replace(copy.deepcopy(s), walls=[])
-        try:
-            b = human_stiffness_boundary(free, hand_setpoint=list(s.device.q0), K_hi=3.0)
-            rep["human_stiffness_boundary"] = {"K_critical": b.K_critical, "B_h": b.B_h,
-                                               "frequency_rad_s": b.frequency_rad_s,
-                                               "bracket": b.bracket}
-        except ValueError as exc:
-            rep["human_stiffness_boundary"] = {"error": str(exc)}
-        times["human_stiffness_boundary"] = time.perf_counter() - t0
+        holds = []
+        for h in visited_holds(s):
+            say(f"hand stiffness: every stable interval, {h.label}")
+            e = find_equilibrium(s, hand_setpoint=h.hand_setpoint)
+            loop = HandLoop(e) if e.converged else None
+            si = (stiffness_intervals(loop, hold=h.label, K_range=K_range)
+                  if loop is not None else None)
+            if si is None:
+                holds.append({"hold": h.label, "converged": False,
+                              "sentence": f"{h.label}: not verified (its equilibrium did not "
+                                          f"converge, residuals {e.residual_continuous:.2e}, "
+                                          f"{e.residual_discrete:.2e})"})
+                continue
+            d = dc.asdict(si)
+            d.pop("grid_K"), d.pop("grid_rho")
+            d["sentence"] = si.sentence()
+            holds.append(d)
+            if len(maps) < 2 and (not maps or h.in_contact != maps[0]["in_contact"]):
+                Kg = np.linspace(K_range[0], K_range[1], 26)[1:]
+                Bg = np.linspace(0.0, 0.1, 11)[1:]
+                rho = stability_map(loop, Kg, Bg)
+                maps.append({"hold": h.label, "in_contact": h.in_contact, "K": Kg, "B": Bg,
+                             "rho": rho})
+        rep["hand_stiffness"] = {"holds": holds, "K_range": K_range,
+                                 "parametrisation": "each hold's hand force is kept; K_h "
+                                 "and B_h are the hand's impedance about it (its set-point "
+                                 "moves with K_h), same on every joint"}
+        rep["hand_stiffness_maps"] = maps
+        times["hand_stiffness"] = time.perf_counter() - t0
 
     # ---- figures
     t0 = time.perf_counter()
@@ -233,43 +311,88 @@ def analyze(scenario: Scenario, out_dir, *, coupling: str | None = None,
                                       xlog=True, rules=rules)
     figs["eigenvalues"] = _eig_chart(st.eigenvalues, "Closed-loop eigenvalues (z-plane)")
     figs["zwidth"] = _zwidth_chart(zw, {"B": w.damping if w else 0.0, "K": w.stiffness if w else 0.0},
-                                   f"Z-width at b = {b_dev:g} (closed form K = 2(b − B)/T)")
+                                   f"Z-width at b = {b_dev:g} N m s (closed form K = 2(b − B)/T)")
+    for i, m in enumerate(maps):
+        figs[f"map{i}"] = _map_chart(m)
     times["figures"] = time.perf_counter() - t0
     times["total"] = time.perf_counter() - t_start
     rep["times_s"] = times
 
-    # ---- verdicts
-    passive_vc = colg.get("device_damping_ok")
+    # ---- verdicts, in words first
+    kind = s.coupling.kind.upper()
+    passive = study["passive"] if study["verified"] else None
+    sentences = []
+    stab = ("stable" if st.stable else "UNSTABLE") + (
+        f" (spectral radius {st.spectral_radius:.6f}; Lyapunov certificate "
+        f"{'verified' if st.lyapunov.ok else 'not verified: ' + str(st.lyapunov.status)})")
+    port_words = ("passive at the human port" if passive else
+                  "not passive at the human port" if passive is False else
+                  "passivity at the human port not verified")
+    sentences.append(f"{kind}: {stab}; {port_words}: index {study['sentence']}.")
+    def _words(m):
+        lp, dk = m["loop"], m["disk"]
+        said = {"gain_margin_db": f"gain margin {_fmt(lp.get('gain_margin_db'), 3)} dB",
+                "phase_margin_deg": f"phase margin {_fmt(lp.get('phase_margin_deg'), 3)}°",
+                "delay_margin_periods": "delay margin "
+                f"{_fmt((lp.get('delay_margin_s') or 0) / T, 3)} periods",
+                "disk_alpha": f"disk margin α = {_fmt(dk.get('alpha'), 3)}"}
+        return ", ".join(said[k] for k, v in m["below_threshold"].items() if v)
+
+    low = [f"joint {m['joint']}: {_words(m)}" for m in st.margins
+           if any(m["below_threshold"].values())]
+    if low:
+        sentences.append("Margins below the design thresholds: " + "; ".join(low) + ".")
+    if "hand_stiffness" in rep:
+        for hd in rep["hand_stiffness"]["holds"]:
+            sentences.append(hd["sentence"] + ".")
     verdicts = [
+        ("equilibrium converged", eq.converged),
         ("loop stable (spectral radius < 1)", st.stable),
         ("Lyapunov certificate (LMI, verified)", st.lyapunov.ok),
-        ("human port passive (lifted, N=16)", rep["port_passivity"]["passive"]),
-        ("Colgate: b_d ≥ b_min through the coupling", passive_vc),
+        ("human port passive (whole band, converged in N)", passive),
+        ("Colgate: b_d ≥ b_min through the coupling", colg.get("device_damping_ok")),
     ]
     if "robust" in rep:
         verdicts.append(("sampled robust grid all stable", rep["robust"]["all_stable"]))
     rep["verdicts"] = {k: v for k, v in verdicts}
+    rep["verdict_sentences"] = sentences
     data = _jsonable(rep)
     atomic_write_text(out / "report.json", json.dumps(data, indent=1))
 
     def badge(v):
         if v is None:
-            return "<span class='na'>n/a</span>"
+            return "<span class='na'>not verified</span>"
         return "<span class='ok'>YES</span>" if v else "<span class='bad'>NO</span>"
 
     vt = "".join(f"<tr><th>{html.escape(k)}</th><td>{badge(v)}</td></tr>" for k, v in verdicts)
     mrows = []
     for m in st.margins:
-        lp, dk = m["loop"], m["disk"]
-        mrows.append(f"<tr><td>{m['joint']}</td><td>{_fmt(lp.get('gain_margin_db'))}</td>"
-                     f"<td>{_fmt(lp.get('phase_margin_deg'))}</td>"
-                     f"<td>{_fmt(lp.get('delay_margin_s'))}</td>"
-                     f"<td>{_fmt(dk.get('alpha_lmi'))}</td><td>{_fmt(dk.get('alpha_sweep'))}</td>"
-                     f"<td>{_fmt(dk.get('phase_margin_deg'))}</td></tr>")
-    prow = "".join(f"<tr><td>{p['N']}</td><td>{p['method']}</td><td>{_fmt(p['index'])}</td>"
-                   f"<td>{_fmt(p['index_sweep'])}</td><td>{p['status']}</td>"
-                   f"<td>{_fmt(p['verified'])}</td></tr>" for p in port)
+        lp, dk, fl = m["loop"], m["disk"], _margin_flags(m["loop"], m["disk"], T)
+        dm = lp.get("delay_margin_s")
+        mrows.append(
+            f"<tr><td>{m['joint']}</td>"
+            f"<td>{_fmt(lp.get('gain_margin_db'))} dB at {_fmt(lp.get('omega_pc'))} rad/s"
+            f"{_flag(fl['gain_margin_db'])}</td>"
+            f"<td>{_fmt(lp.get('phase_margin_deg'))}° at {_fmt(lp.get('omega_gc'))} rad/s"
+            f"{_flag(fl['phase_margin_deg'])}</td>"
+            f"<td>{_fmt(dm)} s = {_fmt(None if dm is None else dm / T)} periods"
+            f"{_flag(fl['delay_margin_periods'])}</td>"
+            f"<td>{_fmt(dk.get('alpha'))} (LMI {_fmt(dk.get('alpha_lmi'))}, sweep "
+            f"{_fmt(dk.get('alpha_sweep'))}){_flag(fl['disk_alpha'])}</td></tr>")
+    ml = st.multiloop_disk
+    mlrow = ("" if "alpha" not in ml else
+             f"<tr><td>all at once</td><td colspan='3'>multi-loop disk margin: gains "
+             f"{_fmt(ml['gain_range'][0])}–{_fmt(ml['gain_range'][1])}, phases ±"
+             f"{_fmt(ml['phase_margin_deg'])}° on every joint simultaneously (worst at "
+             f"{_fmt(ml['omega_worst'])} rad/s)</td><td>{_fmt(ml['alpha'])}"
+             f"{'' if ml['exact'] else ' (a guaranteed lower bound; at most ' + _fmt(ml['alpha_upper']) + ')'}"
+             f"{_flag(ml['alpha'] >= THRESHOLDS['disk_alpha'])}</td></tr>")
+    prow = "".join(f"<tr><td>{p['N']}</td><td>{_fmt(p['index'])} N m s/rad</td>"
+                   f"<td>{'DC (z → 1 limit)' if p['omega_worst'] == 0 else _fmt(p['omega_worst']) + ' rad/s'}"
+                   f"</td><td>{_fmt(p['dc_limit'].get('value'))} N m s/rad</td></tr>"
+                   for p in study["lifted"])
     eqd = rep["equilibrium"]
+    units = lambda v, u: f"{np.array2string(np.asarray(v, float), precision=5)} {u}"  # noqa: E731
     parts = [
         "<!doctype html><html><head><meta charset='utf-8'>",
         f"<title>Analysis: {html.escape(s.name)} ({s.coupling.kind})</title>",
@@ -279,25 +402,33 @@ def analyze(scenario: Scenario, out_dir, *, coupling: str | None = None,
         ".bad{color:#fff;background:#D55E00;padding:1px 6px}.na{background:#ddd;padding:1px 6px}"
         "</style></head><body>",
         f"<h1>{html.escape(s.name)} — coupling {s.coupling.kind}</h1>",
-        "<h2>Verdicts</h2>", f"<table>{vt}</table>",
+        "<h2>Verdicts</h2>",
+        "<ul>" + "".join(f"<li>{html.escape(x)}</li>" for x in sentences) + "</ul>",
+        f"<table>{vt}</table>",
+        "<p>Thresholds flagged: gain margin &lt; 6 dB, phase margin &lt; 30°, delay margin "
+        "&lt; 5 servo periods, disk margin α &lt; 0.5. Joints are numbered from 0 (joint 0 "
+        "is the shoulder, the wall's joint) everywhere.</p>",
         "<h2>Equilibrium</h2>",
-        _table([("hand set-point", str(qh)), ("q device", str(np.round(eqd["q_device"], 6))),
-                ("q proxy", str(np.round(eqd["q_proxy"], 6))),
-                ("coordination error", str(eqd["error"])),
-                ("wall force", str(eqd["wall_force"])),
+        _table([("hand set-point", units(qh, "rad")),
+                ("q device", units(eqd["q_device"], "rad")),
+                ("q proxy", units(eqd["q_proxy"], "rad")),
+                ("coordination error", units(eqd["error"], "rad")),
+                ("wall torque on the proxy", units(eqd["wall_force"], "N m")),
                 ("residual max|ẋ_c|", eqd["residual_continuous"]),
-                ("residual max|x_d⁺−x_d|", eqd["residual_discrete"])]),
+                ("residual max|x_d⁺−x_d|", eqd["residual_discrete"]),
+                ("converged", eqd["converged"])]),
         "<h2>Stability</h2>",
         _table([("spectral radius", st.spectral_radius),
-                ("critical eigenvalue frequency (rad/s)", st.critical["frequency_rad_s"]),
-                ("critical decay rate (1/s)", st.critical["rate_per_s"]),
+                ("critical mode frequency (rad/s)", st.critical["frequency_rad_s"]),
+                ("critical mode decay rate (1/s)", st.critical["rate_per_s"]),
                 ("model order (minimal)", st.order),
                 ("Lyapunov LMI status", st.lyapunov.status),
                 ("Lyapunov verified", st.lyapunov.verified)]),
-        "<h3>Margins at each joint's device-torque input</h3>",
-        "<table><tr><th>joint</th><th>GM (dB)</th><th>PM (deg)</th><th>delay margin (s)</th>"
-        "<th>disk α (LMI)</th><th>disk α (sweep)</th><th>disk PM (deg)</th></tr>"
-        + "".join(mrows) + "</table>",
+        "<h3>Margins at each joint's zero-order hold</h3>",
+        f"<p>{html.escape(rep['stability']['margins_note'])}.</p>",
+        "<table><tr><th>joint</th><th>gain margin</th><th>phase margin</th>"
+        "<th>delay margin</th><th>disk margin α</th></tr>"
+        + "".join(mrows) + mlrow + "</table>",
         figs["eigenvalues"],
         "<h2>Passivity</h2>",
         "<h3>Colgate: environment through the coupling</h3>",
@@ -305,25 +436,61 @@ def analyze(scenario: Scenario, out_dir, *, coupling: str | None = None,
                                            "omega_worst", "extra_damping_needed",
                                            "observer_frozen", "error") if k in colg]),
         figs.get("colgate", ""),
-        "<h3>Lifted passivity index at the human port (extra damping needed; ≤ 0 passive)</h3>",
-        "<table><tr><th>N</th><th>method</th><th>index</th><th>sweep</th><th>status</th>"
-        "<th>verified</th></tr>" + prow + "</table>",
+        "<h3>Passivity index at the human port (extra device damping needed; ≤ 0: passive)</h3>",
+        f"<p>{html.escape(study['sentence'])}. Converged in N: "
+        f"{'yes' if study['converged'] else 'no'}. The sweep runs down to θ = ωT = 1e-6 and "
+        "the DC (z → 1) limit is computed analytically.</p>",
+        "<table><tr><th>N</th><th>index</th><th>worst at</th><th>DC limit</th></tr>"
+        + prow + "</table>",
+        f"<p>KYP LMI certificate at N = 2: index {_fmt(lmi.index)} N m s/rad "
+        f"(sweep {_fmt(lmi.index_sweep)}), {'verified' if lmi.verified else 'not verified'}"
+        f" ({html.escape(str(lmi.status))}).</p>",
         "<h3>Z-width</h3>", figs["zwidth"],
     ]
     if "robust" in rep:
         rb_rows = "".join(
             f"<tr><td>{v['inertia_estimate_scale']}</td><td>{v['K_h']}</td><td>{v['B_h']}</td>"
-            f"<td>{_fmt(v['spectral_radius'], 8)}</td><td>{_fmt(v['stable'])}</td></tr>"
+            f"<td>{_fmt(v['spectral_radius'], 8)}</td><td>{_fmt(v['stable'])}</td>"
+            f"<td>{_fmt(v['equilibrium_converged'])}</td></tr>"
             for v in rep["robust"]["vertices"])
         parts += ["<h2>Robust stability (sampled grid)</h2>",
                   f"<p>{html.escape(rep['robust']['note'])}; common Lyapunov: "
                   f"{rep['robust']['common_lyapunov_status']}, verified "
-                  f"{rep['robust']['common_lyapunov_verified']}</p>",
-                  "<table><tr><th>inertia estimate scale</th><th>K_h</th><th>B_h</th>"
-                  "<th>spectral radius</th><th>stable</th></tr>" + rb_rows + "</table>"]
-    if "human_stiffness_boundary" in rep:
-        parts += ["<h2>Human-stiffness boundary (free space)</h2>",
-                  _table(list(rep["human_stiffness_boundary"].items()))]
+                  f"{rep['robust']['common_lyapunov_verified']}. A spectral radius above 1 at "
+                  "a vertex means the loop is unstable with that device estimate and hand "
+                  "impedance.</p>",
+                  "<table><tr><th>inertia estimate scale</th><th>K_h (N m/rad)</th>"
+                  "<th>B_h (N m s/rad)</th><th>spectral radius</th><th>stable</th>"
+                  "<th>equilibrium converged</th></tr>" + rb_rows + "</table>"]
+    if "hand_stiffness" in rep:
+        hrows = "".join(
+            f"<tr><td>{html.escape(hd['hold'])}</td><td>{html.escape(hd['sentence'])}</td>"
+            "<td>" + "; ".join(f"K = {c['K']:.4g} becomes {c['becomes']} "
+                               f"({c['frequency_rad_s']:.3g} rad/s)"
+                               for c in hd.get("crossings", [])) + "</td></tr>"
+            for hd in rep["hand_stiffness"]["holds"])
+        parts += ["<h2>Stability against the hand's stiffness</h2>",
+                  f"<p>{html.escape(rep['hand_stiffness']['parametrisation'])}; B_h = "
+                  f"{_fmt(s.human.damping[0])} N m s/rad, η = {_fmt(s.coupling.eta)}.</p>",
+                  "<table><tr><th>equilibrium</th><th>verdict</th><th>boundaries</th></tr>"
+                  + hrows + "</table>"]
+        parts += [figs[k] for k in figs if k.startswith("map")]
     parts += ["<h2>Timing (s)</h2>", _table(list(times.items())), "</body></html>"]
     atomic_write_text(out / "report.html", "\n".join(parts))
     return data
+
+
+def _map_chart(m) -> str:
+    rows = [{"K": float(k), "B": float(b), "stable": bool(m["rho"][i, j] < 1.0)}
+            for i, k in enumerate(m["K"]) for j, b in enumerate(m["B"])]
+    dk = float(m["K"][1] - m["K"][0]) if len(m["K"]) > 1 else 1.0
+    db = float(m["B"][1] - m["B"][0]) if len(m["B"]) > 1 else 1.0
+    for r in rows:
+        r.update(K2=r["K"] + dk, B2=r["B"] + db)
+    c = alt.Chart(alt.Data(values=rows)).mark_rect().encode(
+        x=alt.X("K:Q", title="hand stiffness K_h (N m/rad)"), x2="K2:Q",
+        y=alt.Y("B:Q", title="hand damping B_h (N m s/rad)"), y2="B2:Q",
+        color=alt.Color("stable:N", scale=alt.Scale(domain=[True, False],
+                                                    range=["#bfe3d5", "#f4c7b8"])))
+    return _svg(c.properties(width=420, height=240,
+                             title=f"Stability map, {m['hold']}"))

@@ -36,6 +36,8 @@ __all__ = [
     "loop_crossovers",
     "loop_margins",
     "lyapunov_certificate",
+    "MultiloopDiskMargin",
+    "multiloop_disk_margin",
     "spectral_radius",
 ]
 
@@ -570,3 +572,136 @@ def disk_margin(
     agreement = abs(a_l - a_s) / a_s if (a_l is not None and a_s is not None) else None
     rng, ph = _disk_quantities(alpha)
     return DiskMargin(alpha, a_l, a_s, rng, ph, om, status, agreement, lmi)
+
+
+# ---------------------------------------------------------------------------------------------
+# Multi-loop disk margin (all loops perturbed at once, independently)
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass
+class MultiloopDiskMargin:
+    """Balanced disk margin of a square MIMO loop for independent, simultaneous perturbations.
+
+    Every loop channel ``i`` may carry its own multiplicative perturbation ``f_i`` in the disk
+    ``D(alpha, 0)`` at the same time; ``alpha_max = 1 / sup_ω μ_Δ(S − I/2)`` with ``Δ``
+    diagonal complex (Seiler, Packard & Gahinet 2020, section "multiloop disk margins").
+    ``μ`` is bracketed at every frequency: below by ``max(ρ(M), max_i |M_ii|)``, above by the
+    optimally D-scaled largest singular value ``min_D σ̄(D M D⁻¹)`` (convex in ``log D``), which
+    equals ``μ`` for up to three channels.
+
+    Attributes
+    ----------
+    alpha : float
+        ``1 / sup μ_upper``: a guaranteed margin (0 if the nominal loop is unstable).
+    alpha_upper : float
+        ``1 / sup μ_lower``: no larger margin is possible. ``alpha == alpha_upper`` up to the
+        optimisation tolerance when the bound is exact.
+    exact : bool
+        ``μ`` equals its D-scaled bound (at most three channels).
+    gain_range, phase_margin_deg : as :class:`DiskMargin`, for ``alpha``.
+    omega_worst : float
+        Frequency (rad/s) of the peak of ``μ_upper``.
+    status : str
+        ``"ok"`` or ``"unstable"`` (nominal closed loop).
+    """
+
+    alpha: float
+    alpha_upper: float
+    exact: bool
+    gain_range: tuple[float, float]
+    phase_margin_deg: float
+    omega_worst: float
+    status: str
+
+
+def _osborne(M: np.ndarray, n_iter: int = 30) -> np.ndarray:
+    """Diagonal balancing of a batch ``(k, n, n)`` (Osborne's iteration, all indices at once):
+    ``d`` with the off-diagonal row and column norms of ``D M D⁻¹`` near equal."""
+    d = np.ones(M.shape[:2])
+    absM2 = np.abs(M) ** 2 * (1.0 - np.eye(M.shape[1]))
+    for _ in range(n_iter):
+        S = absM2 * (d[:, :, None] ** 2) / (d[:, None, :] ** 2)
+        row, col = np.sqrt(S.sum(axis=2)), np.sqrt(S.sum(axis=1))
+        ok = (row > 0) & (col > 0)
+        # all indices at once (Jacobi style): the fourth root, as every d_j moves too
+        d = np.where(ok, d * (np.where(ok, col, 1.0) / np.where(ok, row, 1.0)) ** 0.25, d)
+    return d
+
+
+def _mu_bounds(M: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Batched ``(upper, lower)`` bounds of μ for diagonal complex ``Δ``: ``σ̄`` after
+    Osborne's scaling; ``max(ρ(M), max_i |M_ii|)``."""
+    d = _osborne(M)
+    up = np.linalg.svd(M * d[:, :, None] / d[:, None, :], compute_uv=False)[:, 0]
+    lo = np.maximum(np.max(np.abs(np.linalg.eigvals(M)), axis=1),
+                    np.max(np.abs(np.diagonal(M, axis1=1, axis2=2)), axis=1))
+    return up, lo
+
+
+def _mu_upper_opt(M: np.ndarray) -> float:
+    """``min_D σ̄(D M D⁻¹)`` over positive diagonal ``D`` (convex in ``log D``; ``d_0 = 1``),
+    started from Osborne's scaling."""
+    from scipy.optimize import minimize
+
+    n = M.shape[0]
+    if n == 1:
+        return float(abs(M[0, 0]))
+    d = _osborne(M[None])[0]
+
+    def f(x):
+        e = np.exp(np.concatenate([[0.0], x]))
+        return float(np.linalg.svd(M * e[:, None] / e[None, :], compute_uv=False)[0])
+
+    x0 = np.log(d[1:] / d[0])
+    f0 = f(x0)
+    r = minimize(f, x0, method="Nelder-Mead",
+                 options={"xatol": 1e-10, "fatol": 1e-14 * max(f0, 1e-300), "maxiter": 4000})
+    return float(min(r.fun, f0))
+
+
+def multiloop_disk_margin(L: Any, n: int = 4000, n_refine: int = 3) -> MultiloopDiskMargin:
+    """Balanced multi-loop disk margin of a square discrete MIMO loop ``L`` (negative feedback).
+
+    ``S = (I + L)⁻¹``; the peak over ``θ ∈ [0, π]`` of the μ bounds of ``S − I/2`` on a grid of
+    ``n`` points (log and linear), the ``n_refine`` highest peaks refined in frequency with the
+    optimal D-scaling. See :class:`MultiloopDiskMargin`.
+    """
+    T = check_discrete(L, "L", need_dt=False)
+    A, B, C, D = ss_data(L, "L")
+    p = B.shape[1]
+    if C.shape[0] != p:
+        raise ValueError(f"L is {C.shape[0]}x{p}: a multi-loop disk margin needs a square loop")
+    dt = T if T else 1.0
+    Einv = np.linalg.inv(np.eye(p) + D)
+    As, Bs, Cs, Ds = A - B @ Einv @ C, B @ Einv, -Einv @ C, Einv - 0.5 * np.eye(p)
+    if As.size and spectral_radius(As) >= 1.0:
+        rng, ph = _disk_quantities(0.0)
+        return MultiloopDiskMargin(0.0, 0.0, p <= 3, rng, ph, float("nan"), "unstable")
+    theta = _theta_grid(n)
+    G = ss_freqresp(As, Bs, Cs, Ds, np.exp(1j * theta))
+    up, lo = _mu_bounds(G)
+    mu_lo = float(lo.max())
+    best, best_t = -np.inf, 0.0
+    ext = np.concatenate([[-np.inf], up, [-np.inf]])
+    idx = np.flatnonzero((ext[1:-1] >= ext[:-2]) & (ext[1:-1] >= ext[2:]))
+    idx = idx[np.argsort(up[idx])[::-1][:n_refine]]
+
+    def mu_at(t):
+        return _mu_upper_opt(ss_freqresp(As, Bs, Cs, Ds, np.exp(1j * np.array([t])))[0])
+
+    for i in idx:
+        lo_t, hi_t = theta[max(i - 1, 0)], theta[min(i + 1, theta.size - 1)]
+        cand = [(mu_at(theta[i]), theta[i])]
+        if hi_t > lo_t:
+            r = minimize_scalar(lambda t: -mu_at(t), bounds=(lo_t, hi_t), method="bounded",
+                                options={"xatol": 1e-10 * np.pi})
+            cand.append((-r.fun, r.x))
+        for v, t in cand:
+            if v > best:
+                best, best_t = float(v), float(t)
+    mu_up = best
+    alpha = 1.0 / mu_up if mu_up > 0 else float("inf")
+    alpha_up = 1.0 / max(mu_lo, 1e-300)
+    rng, ph = _disk_quantities(alpha)
+    return MultiloopDiskMargin(alpha, alpha_up, p <= 3, rng, ph, best_t / dt, "ok")

@@ -172,3 +172,41 @@ def test_pd_environment_lmi_and_sweep_agree_on_min_device_damping():
     assert abs(r.b_lmi - r.b_sweep) <= 0.01 * r.b_sweep
     # and the paper's b_d does not satisfy it: PD's feedforward is not passive
     assert r.b_min > 0.0025
+
+
+@pytest.mark.parametrize("fix", ["vc", "pd"])
+def test_passivity_index_dc_limit_is_the_low_frequency_response(fix, vc, pd):
+    """The analytic z → 1 limit (Schur split of the impedance's pole at 1) against the lifted
+    frequency response evaluated directly just above DC."""
+    from analysis.linearize import lifted_port_model
+    from analysis.lmi import ss_freqresp
+    from analysis.loop_passivity import lifted_index_dc_limit, minimal_realization
+
+    e, J = vc if fix == "vc" else pd
+    R = minimal_realization(lifted_port_model(e, 8, jacobians=J))
+    A, B, C, D = (np.asarray(m, float) for m in (R.A, R.B, R.C, R.D))
+    lim = lifted_index_dc_limit(A, B, C, D)
+    assert lim["finite"] and lim["poles_at_1"] >= 1  # the wall holds joint 0 at DC
+    Z = np.linalg.inv(ss_freqresp(A, B, C, D, np.exp(1j * np.array([1e-6])))[0])
+    near_dc = np.linalg.eigvalsh(-0.5 * (Z + Z.conj().T))[-1]
+    assert lim["value"] == pytest.approx(near_dc, rel=1e-4, abs=1e-8)
+
+
+def test_port_index_convergence_in_N_is_reported_honestly():
+    from analysis.loop_passivity import port_passivity_study
+
+    for T, converges in ((1e-3, True), (0.5e-3, False)):
+        s = contact_task("pd")
+        s.period = T
+        s.validate()
+        e = find_equilibrium(s, hand_setpoint=[2.75, 0.0])
+        st = port_passivity_study(e)
+        assert st["converged"] is converges, st["sentence"]
+        assert not st["passive"] and st["verified"]  # every N says "not passive"
+        if converges:  # PD at 1 ms: finite, worst at DC (not at a grid edge)
+            assert st["omega_worst"] == 0.0 and 50.0 < st["index"] < 100.0
+        else:
+            assert "not converged" in st["sentence"]
+    s = contact_task("vc")
+    st = port_passivity_study(find_equilibrium(s, hand_setpoint=[2.75, 0.0]))
+    assert st["converged"] and st["passive"] and st["extrapolated"] < 0

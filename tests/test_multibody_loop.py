@@ -136,7 +136,7 @@ def test_loop_analysis_of_urdf_arms_equals_the_closed_form_chains(kind, tmp_path
     from analysis.equilibrium import find_equilibrium
     from analysis.linearize import LoopJacobians
     from analysis.lmi import ss_freqresp
-    from analysis.loop_passivity import _broken_loop, loop_stability
+    from analysis.loop_passivity import broken_loop, loop_stability
     from analysis.report import contact_setpoint
     from analysis.stability import loop_crossovers
 
@@ -155,7 +155,7 @@ def test_loop_analysis_of_urdf_arms_equals_the_closed_form_chains(kind, tmp_path
             assert same or abs(a - b) <= 1e-6 * max(1.0, abs(a)), (ma["joint"], key, a, b)
         assert abs(ma["disk"]["alpha"] - mb["disk"]["alpha"]) < 1e-6
     for j in range(2):  # every crossover of the broken loop, against a brute-force sweep
-        L = ct.ss(_broken_loop(Js[1], j))
+        L = ct.ss(broken_loop(Js[1], [j]))
         A, B, C, D = (np.asarray(x, float) for x in (L.A, L.B, L.C, L.D))
         w_pc, _, w_gc, pms = loop_crossovers(L)
         assert (len(w_pc), len(w_gc)) == brute_force_crossover_counts(L), (j, w_pc, w_gc)

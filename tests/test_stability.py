@@ -189,3 +189,46 @@ def test_every_crossover_of_a_resonant_loop_matches_a_brute_force_sweep():
     k = int(np.argmin(np.abs(np.log(gms))))
     assert m.gain_margin == gms[k] and m.omega_pc == w_pc[k]
     assert abs(m.phase_margin_deg) == np.min(np.abs(pms))
+
+
+# ---------------------------------------------------------------- multi-loop disk margin
+
+
+def _mu_by_unitary_search(M, n_phase=181):
+    """μ for diagonal complex Δ, as ``max_U ρ(U M)`` over diagonal unitary ``U`` (a global
+    search on a phase grid; equal to the D-scaled bound for up to three blocks)."""
+    import itertools
+
+    n = M.shape[0]
+    ph = np.linspace(0.0, 2 * np.pi, n_phase, endpoint=False)
+    best = 0.0
+    for p in itertools.product(ph, repeat=n - 1):
+        U = np.diag(np.exp(1j * np.concatenate([[0.0], p])))
+        best = max(best, float(np.max(np.abs(np.linalg.eigvals(U @ M)))))
+    return best
+
+
+@pytest.mark.parametrize("n, seed", [(2, 0), (2, 1), (3, 2), (3, 3)])
+def test_d_scaled_mu_bound_equals_mu_for_up_to_three_blocks(n, seed):
+    from analysis.stability import _mu_upper_opt
+
+    rng = np.random.default_rng(seed)
+    M = rng.normal(size=(n, n)) + 1j * rng.normal(size=(n, n))
+    M[0, -1] *= 8.0  # badly scaled: the unscaled σ̄ is far above μ
+    up = _mu_upper_opt(M)
+    assert up < np.linalg.svd(M, compute_uv=False)[0] * 0.999
+    assert up == pytest.approx(_mu_by_unitary_search(M, 361 if n == 2 else 91), rel=2e-3)
+
+
+def test_multiloop_disk_margin_of_decoupled_loops_is_the_smallest_single_loop_one():
+    from analysis.stability import disk_margin, multiloop_disk_margin
+
+    T = 1e-3
+    L1 = ct.tf([0.3, 0.1], [1.0, -0.9], T)
+    L2 = ct.tf([0.02, 0.0], [1.0, -1.6, 0.65], T)
+    L = ct.ss(ct.append(ct.ss(L1), ct.ss(L2)))
+    ml = multiloop_disk_margin(L)
+    singles = [disk_margin(Li, method="sweep").alpha for Li in (L1, L2)]
+    assert ml.status == "ok" and ml.exact
+    assert ml.alpha == pytest.approx(min(singles), rel=1e-4)
+    assert ml.alpha_upper == pytest.approx(ml.alpha, rel=1e-4)  # diagonal: the bounds meet

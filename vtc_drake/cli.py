@@ -93,7 +93,10 @@ def cmd_analyze(args) -> int:
 
     s = _scenario_from_args(args)
     out = Path(args.out)
-    result = analyze(s, out, coupling=args.coupling)
+    result = analyze(s, out, coupling=args.coupling,
+                     progress=lambda msg: print(f"analysing: {msg}", flush=True))
+    for line in result.get("verdict_sentences", []):
+        print(line)
     for key in ("report_html", "report_json"):
         if key in result:
             print(f"wrote {result[key]}")

@@ -575,8 +575,8 @@ def servo_tick(fp, mats, b_obs, walls, x, q1, v1, F_in, tau_applied, M1, dM1, M2
         if engaged[j]:
             x_new[ow + j] = 0.0
             any_engaged = True
-        else:
-            x_new[ow + j] = xw[j] + 1.0
+        else:  # up to the refractory period, as VirtualWalls
+            x_new[ow + j] = min(xw[j] + 1.0, walls[j, 8])
         if onset[j] and walls[j, 7] > 0 and walls[j, 6] > 0.0 and vin[j] > 0.0:
             if not fired_any:
                 pulse[:] = 0.0

@@ -81,7 +81,7 @@ def VirtualWalls_(T):
         ``g(q) = J q − g0`` (> 0 inside). A new onset needs the wall to have been free for
         ``max(1, pulse_ticks)`` ticks (no pulse train from a chattering contact), and the pulse
         stops early when every wall is free again. Discrete state: ticks since each wall was
-        last engaged, the pulse torque (n) and the pulse ticks left.
+        last engaged (up to the refractory period), the pulse torque (n) and the pulse ticks left.
         """
 
         def _construct(self, walls, n, period, converter=None):
@@ -166,7 +166,11 @@ def VirtualWalls_(T):
             eng = [(r[n + 3] > 0.5, r[n + 4] > 0.5, self._J[j] @ v) for j, r in enumerate(rows)]
             since = x[:m].copy()
             for j, (engaged, _, _) in enumerate(eng):
-                since[j] = since[j] * 0.0 if engaged else since[j] + 1.0
+                # counts up to the refractory period and stays there: only ``since >= that``
+                # is ever read, and a free wall is then a fixed point of the update
+                r = self._refractory[j]
+                since[j] = (since[j] * 0.0 if engaged else
+                            since[j] + 1.0 if since[j] + 1.0 < r else since[j] * 0.0 + r)
             pulse = x[m : m + n]
             ticks = x[m + n]
             fired = [j for j, (w, (_, onset, vin)) in enumerate(zip(self.walls, eng))
