@@ -569,6 +569,7 @@ def robust_stability(
     human_stiffness: Sequence[float] = (0.05, 0.1, 0.2),
     human_damping: Sequence[float] = (0.005, 0.01, 0.02),
     solvers: tuple[str, ...] = ("CLARABEL", "SCS"),
+    common_lyapunov: bool = True,
 ) -> RobustStability:
     """Spectral radius at every vertex of a grid, and one Lyapunov matrix for all of them.
 
@@ -602,9 +603,16 @@ def robust_stability(
                 rho = spectral_radius(A)
                 verts.append(v | {"spectral_radius": rho, "stable": bool(rho < 1.0)})
                 As.append(A)
+    for v, A in zip([v for v in verts if v["spectral_radius"] is not None], As):
+        cert = lyapunov_certificate(A, solvers=solvers) if v["stable"] else None
+        v["lyapunov_verified"] = None if cert is None else bool(cert.ok)
     shapes = {A.shape for A in As}
     cl, note = None, ""
-    if len(shapes) == 1:
+    if not common_lyapunov:
+        note = ("each vertex stable by its own spectral radius and Lyapunov certificate (a "
+                "sampled check, not a proof between the grid points); no common Lyapunov "
+                "matrix was sought (robust_stability(..., common_lyapunov=True))")
+    elif len(shapes) == 1:
         # common balancing of the vertex matrices for conditioning
         _, (sc_, _) = matrix_balance(As[len(As) // 2], permute=False, separate=True)
         Ab = [A * (1.0 / sc_)[:, None] * sc_[None, :] for A in As]

@@ -20,8 +20,10 @@ import vl_convert
 from analysis.equilibrium import find_equilibrium
 from analysis.linearize import LoopJacobians
 from analysis.loop_passivity import (
+    broken_loop,
     colgate_index,
     environment_tf,
+    minimal_realization,
     loop_stability,
     port_passivity_index,
     port_passivity_study,
@@ -58,11 +60,14 @@ def _svg(chart) -> str:
     return vl_convert.vegalite_to_svg(chart.to_dict())
 
 
-def _line_chart(rows, x, y, color, title, *, xlog=False, ylog=False, rules=None) -> str:
+def _line_chart(rows, x, y, color, title, *, xlog=False, ylog=False, rules=None,
+                x_title=None, y_title=None) -> str:
     base = alt.Chart(alt.Data(values=rows)).mark_line().encode(
-        x=alt.X(f"{x}:Q", scale=alt.Scale(type="log" if xlog else "linear")),
-        y=alt.Y(f"{y}:Q", scale=alt.Scale(type="log" if ylog else "linear", zero=False)),
-        color=f"{color}:N",
+        x=alt.X(f"{x}:Q", scale=alt.Scale(type="log" if xlog else "linear"),
+                title=x_title or x),
+        y=alt.Y(f"{y}:Q", scale=alt.Scale(type="log" if ylog else "linear", zero=False),
+                title=y_title or y),
+        color=alt.Color(f"{color}:N", title=None),
     )
     layers = [base]
     if rules:
@@ -72,30 +77,124 @@ def _line_chart(rows, x, y, color, title, *, xlog=False, ylog=False, rules=None)
 
 
 def _eig_chart(eigs, title) -> str:
+    """The z-plane zoomed on the eigenvalues (with the unit circle's arc through the view)."""
+    z = np.asarray(eigs, complex)
+    re, im = z.real, z.imag
+    pad = 0.1 * max(re.max() - re.min(), im.max() - im.min(), 1e-3)
+    x0, x1 = float(re.min() - pad), float(min(re.max() + pad, 1.05))
+    y0, y1 = float(im.min() - pad), float(im.max() + pad)
+    x1 = max(x1, 1.0 + pad / 4)
+    th = np.linspace(0, 2 * np.pi, 20001)
+    circle = [{"re": float(np.cos(t)), "im": float(np.sin(t)), "k": i}
+              for i, t in enumerate(th) if x0 <= np.cos(t) <= x1 and y0 <= np.sin(t) <= y1]
+    pts = [{"re": float(v.real), "im": float(v.imag), "modulus": float(abs(v))} for v in z]
+    xs = alt.Scale(domain=[x0, x1], zero=False, nice=False)
+    ys = alt.Scale(domain=[y0, y1], zero=False, nice=False)
+    c = alt.Chart(alt.Data(values=circle)).mark_line(color="#999", clip=True).encode(
+        x=alt.X("re:Q", scale=xs, title="Re z"), y=alt.Y("im:Q", scale=ys, title="Im z"),
+        order="k:Q")
+    p = alt.Chart(alt.Data(values=pts)).mark_point(color="#D55E00", shape="cross", size=60,
+                                                    clip=True).encode(
+        x=alt.X("re:Q", scale=xs), y=alt.Y("im:Q", scale=ys), tooltip=["modulus:Q"])
+    return _svg(alt.layer(c, p).properties(width=420, height=320, title=title))
+
+
+def _modes_table(eigs, T, k: int = 10) -> str:
+    """The ``k`` slowest-decaying modes: modulus, frequency, damping ratio, time constant."""
+    z = np.asarray(eigs, complex)
+    z = z[np.abs(z) > 1e-12]
+    z = z[np.argsort(-np.abs(z))]
+    rows, seen = [], []
+    for v in z:
+        if v.imag < -1e-12 or any(abs(v - w) < 1e-12 for w in seen):
+            continue  # one of each conjugate pair
+        seen.append(v)
+        sv = np.log(v) / T
+        wn = abs(sv)
+        zeta = -sv.real / wn if wn > 0 else float("nan")
+        rows.append(f"<tr><td>{abs(v):.6f}</td><td>{abs(sv.imag):.4g}</td>"
+                    f"<td>{_fmt(zeta, 3)}</td><td>{_fmt(-1.0 / sv.real if sv.real else float('inf'), 3)}"
+                    "</td></tr>")
+        if len(rows) >= k:
+            break
+    return ("<table><tr><th>|z|</th><th>frequency (rad/s)</th><th>damping ratio ζ</th>"
+            "<th>time constant (s)</th></tr>" + "".join(rows) + "</table>")
+
+
+def _loop_charts(Ls, T, n: int = 400) -> tuple[str, str]:
+    """Bode (magnitude in dB, phase in degrees) and Nyquist charts of the broken loops."""
+    from analysis.lmi import ss_freqresp
+
+    om = np.logspace(np.log10(0.1), np.log10(np.pi / T), n)  # rad/s
+    bode, nyq = [], []
+    for name, L in Ls:
+        A, B, C, D = (np.asarray(m, float) for m in (L.A, L.B, L.C, L.D))
+        h = ss_freqresp(A, B, C, D, np.exp(1j * om * T))[:, 0, 0]
+        ph = np.rad2deg(np.unwrap(np.angle(h)))
+        for w, v, p in zip(om, h, ph):
+            if np.isfinite(v) and abs(v) > 0:
+                bode.append({"omega": float(w), "dB": float(20 * np.log10(abs(v))),
+                             "phase": float(p), "loop": name})
+                if abs(v) < 20:
+                    nyq.append({"re": float(v.real), "im": float(v.imag), "loop": name,
+                                "k": len(nyq)})
+    base = alt.Chart(alt.Data(values=bode)).encode(
+        x=alt.X("omega:Q", scale=alt.Scale(type="log"), title="ω (rad/s)"),
+        color=alt.Color("loop:N", title="loop broken at"))
+    mag = base.mark_line().encode(y=alt.Y("dB:Q", title="|L| (dB)"))
+    zero = alt.Chart(alt.Data(values=[{"y": 0.0}])).mark_rule(strokeDash=[4, 3]).encode(y="y:Q")
+    phs = base.mark_line().encode(y=alt.Y("phase:Q", title="∠L (deg)"))
+    b = alt.vconcat(alt.layer(mag, zero).properties(width=460, height=180),
+                    phs.properties(width=460, height=160)).properties(
+        title="Bode diagram of each broken loop")
     th = np.linspace(0, 2 * np.pi, 361)
-    circle = [{"re": float(np.cos(t)), "im": float(np.sin(t)), "k": i} for i, t in enumerate(th)]
-    pts = [{"re": float(z.real), "im": float(z.imag), "modulus": float(abs(z))} for z in eigs]
-    c = alt.Chart(alt.Data(values=circle)).mark_line(color="#999").encode(
-        x=alt.X("re:Q", scale=alt.Scale(domain=[-1.1, 1.1])),
-        y=alt.Y("im:Q", scale=alt.Scale(domain=[-1.1, 1.1])), order="k:Q")
-    p = alt.Chart(alt.Data(values=pts)).mark_point(color="#D55E00", shape="cross").encode(
-        x="re:Q", y="im:Q", tooltip=["modulus:Q"])
-    return _svg(alt.layer(c, p).properties(width=320, height=320, title=title))
+    circ = [{"re": float(np.cos(t)) - 1.0, "im": float(np.sin(t)), "k": i}
+            for i, t in enumerate(th)]
+    cp = alt.Chart(alt.Data(values=circ)).mark_line(color="#bbb").encode(
+        x="re:Q", y="im:Q", order="k:Q")
+    crit = alt.Chart(alt.Data(values=[{"re": -1.0, "im": 0.0}])).mark_point(
+        color="black", shape="cross", size=120).encode(x="re:Q", y="im:Q")
+    lines = alt.Chart(alt.Data(values=nyq)).mark_line().encode(
+        x=alt.X("re:Q", title="Re L"), y=alt.Y("im:Q", title="Im L"),
+        color=alt.Color("loop:N", title="loop broken at"), order="k:Q")
+    ny = alt.layer(cp, lines, crit).properties(
+        width=420, height=320,
+        title="Nyquist diagram (|L| < 20 shown; the grey circle is |1 + L| = 1 about −1)")
+    return _svg(b), _svg(ny)
 
 
-def _zwidth_chart(zw, point, title) -> str:
-    rows = []
-    for i, K in enumerate(zw.K):
-        for j, B in enumerate(zw.B):
-            rows.append({"K": float(K), "B": float(B), "passive": bool(zw.passive[i, j])})
-    heat = alt.Chart(alt.Data(values=rows)).mark_rect().encode(
-        x=alt.X("B:Q", bin=alt.Bin(maxbins=len(zw.B))), y=alt.Y("K:Q", bin=alt.Bin(maxbins=len(zw.K))),
-        color=alt.Color("passive:N", scale=alt.Scale(range=["#f4c7b8", "#bfe3d5"])))
-    bnd = [{"B": float(B), "K": float(k)} for B, k in zip(zw.B, zw.K_max) if k >= 0]
-    line = alt.Chart(alt.Data(values=bnd)).mark_line(color="black").encode(x="B:Q", y="K:Q")
-    pt = alt.Chart(alt.Data(values=[point])).mark_point(color="black", size=80, filled=True).encode(
-        x="B:Q", y="K:Q")
-    return _svg(alt.layer(heat, line, pt).properties(width=420, height=300, title=title))
+def _zwidth_chart(b: float, T: float, points, title) -> str:
+    """Colgate's passive region ``K T/2 + B <= b`` of a spring-damper wall at the device
+    damping ``b`` (log axes spanning it and the labelled points: the wall, the coupling), its
+    boundary ``K = 2(b − B)/T`` drawn."""
+    Ks = [p["K"] for p in points if p["K"] > 0] + [2.0 * b / T]
+    Bs = [p["B"] for p in points if p["B"] > 0] + [b]
+    k0, k1 = 0.3 * min(Ks), 3.0 * max(Ks)
+    b0, b1 = 0.3 * min(Bs), 3.0 * max(Bs)
+    kg, bg = np.geomspace(k0, k1, 41), np.geomspace(b0, b1, 41)
+    rows = [{"K": float(kg[i]), "K2": float(kg[i + 1]), "B": float(bg[j]), "B2": float(bg[j + 1]),
+             "passive": "passive" if np.sqrt(kg[i] * kg[i + 1]) * T / 2 + np.sqrt(
+                 bg[j] * bg[j + 1]) <= b else "not passive"}
+            for i in range(40) for j in range(40)]
+    xs = alt.Scale(type="log", domain=[b0, b1], nice=False)
+    ys = alt.Scale(type="log", domain=[k0, k1], nice=False)
+    heat = alt.Chart(alt.Data(values=rows)).mark_rect(opacity=0.8).encode(
+        x=alt.X("B:Q", title="damping B (N m s/rad)", scale=xs), x2="B2:Q",
+        y=alt.Y("K:Q", title="stiffness K (N m/rad)", scale=ys), y2="K2:Q",
+        color=alt.Color("passive:N", title="at the device",
+                        scale=alt.Scale(domain=["passive", "not passive"],
+                                        range=["#bfe3d5", "#f4c7b8"])))
+    bb = np.geomspace(b0, b * (1 - 1e-6), 200)
+    bnd = [{"B": float(x), "K": float(2.0 * (b - x) / T), "k": i} for i, x in enumerate(bb)
+           if 2.0 * (b - x) / T >= k0]
+    line = alt.Chart(alt.Data(values=bnd)).mark_line(color="black").encode(
+        x=alt.X("B:Q", scale=xs), y=alt.Y("K:Q", scale=ys), order="k:Q")
+    pts = alt.Chart(alt.Data(values=[p for p in points if p["K"] > 0 and p["B"] > 0]))
+    pt = pts.mark_point(color="black", size=90, filled=True).encode(
+        x=alt.X("B:Q", scale=xs), y=alt.Y("K:Q", scale=ys))
+    lab = pts.mark_text(align="left", dx=8, dy=-8, fontSize=12).encode(
+        x=alt.X("B:Q", scale=xs), y=alt.Y("K:Q", scale=ys), text="label:N")
+    return _svg(alt.layer(heat, line, pt, lab).properties(width=440, height=320, title=title))
 
 
 def _fmt(v, p=4) -> str:
@@ -241,11 +340,15 @@ def analyze(scenario: Scenario, out_dir, *, coupling: str | None = None,
     T = s.period
     b_dev = float(min(s.device.damping))
     w = s.walls[0] if s.walls else None
-    K_hi = 4.0 * b_dev / T
+    Bc, Kc, _ = s.coupling.matrices(s.num_joints)  # (B_vc, K_vc, b_v)
+    zw_points = [{"K": float(Kc[0, 0]), "B": float(Bc[0, 0]),
+                  "label": f"coupling joint 0 ({s.coupling.kind})"}]
     if w is not None:
-        K_hi = max(K_hi, 1.2 * w.stiffness)
-    zw = zwidth_map(b_dev, T, (0.0, K_hi), (0.0, 1.5 * max(b_dev, w.damping if w else 0.0)),
-                    n_K=30, n_B=30)
+        zw_points.append({"K": float(w.stiffness), "B": float(w.damping),
+                          "label": f"wall (joint {w.joint})"})
+    K_hi = 1.25 * max([2.0 * b_dev / T] + [p["K"] for p in zw_points])
+    B_hi = 1.25 * max([b_dev] + [p["B"] for p in zw_points])
+    zw = zwidth_map(b_dev, T, (0.0, K_hi), (0.0, B_hi), n_K=40, n_B=40)
     rep["zwidth"] = {"b": b_dev, "K_max_at_B0": float(zw.K_max[0]),
                      "wall": None if w is None else {"K": w.stiffness, "B": w.damping,
                                                      "passive_at_device": bool(
@@ -257,7 +360,7 @@ def analyze(scenario: Scenario, out_dir, *, coupling: str | None = None,
         t0 = time.perf_counter()
         rb = robust_stability(s, hand_setpoint=qh, inertia_scales=(0.7, 1.0, 1.3),
                               human_stiffness=(0.05, 0.2), human_damping=(0.005, 0.02),
-                              solvers=("CLARABEL",))
+                              solvers=("CLARABEL",), common_lyapunov=False)
         rep["robust"] = {"vertices": rb.vertices, "all_stable": rb.all_stable,
                          "worst_spectral_radius": rb.worst_spectral_radius,
                          "common_lyapunov_status": None if rb.common_lyapunov is None
@@ -287,8 +390,8 @@ def analyze(scenario: Scenario, out_dir, *, coupling: str | None = None,
             d["sentence"] = si.sentence()
             holds.append(d)
             if len(maps) < 2 and (not maps or h.in_contact != maps[0]["in_contact"]):
-                Kg = np.linspace(K_range[0], K_range[1], 26)[1:]
-                Bg = np.linspace(0.0, 0.1, 11)[1:]
+                Kg = np.geomspace(max(K_range[0], 1e-3 * K_range[1]), K_range[1], 31)
+                Bg = np.geomspace(1e-3, 0.2, 13)
                 rho = stability_map(loop, Kg, Bg)
                 maps.append({"hold": h.label, "in_contact": h.in_contact, "K": Kg, "B": Bg,
                              "rho": rho})
@@ -308,10 +411,14 @@ def analyze(scenario: Scenario, out_dir, *, coupling: str | None = None,
         rules = [{"value": float(v), "label": f"b_d[{i}]"} for i, v in enumerate(s.device.damping)]
         figs["colgate"] = _line_chart(rows, "omega", "b", "curve",
                                       "Colgate function of the environment through the coupling",
-                                      xlog=True, rules=rules)
-    figs["eigenvalues"] = _eig_chart(st.eigenvalues, "Closed-loop eigenvalues (z-plane)")
-    figs["zwidth"] = _zwidth_chart(zw, {"B": w.damping if w else 0.0, "K": w.stiffness if w else 0.0},
-                                   f"Z-width at b = {b_dev:g} N m s (closed form K = 2(b − B)/T)")
+                                      xlog=True, rules=rules, x_title="ω (rad/s)",
+                                      y_title="device damping needed b(ω) (N m s/rad)")
+    figs["eigenvalues"] = _eig_chart(st.eigenvalues, "Closed-loop eigenvalues (z-plane, zoomed)")
+    figs["modes"] = _modes_table(st.eigenvalues, T)
+    figs["bode"], figs["nyquist"] = _loop_charts(
+        [(f"joint {j}", minimal_realization(broken_loop(J, [j]))) for j in range(J.n)], T)
+    figs["zwidth"] = _zwidth_chart(
+        b_dev, T, zw_points, f"Z-width at b = {b_dev:g} N m s/rad: passive below K = 2(b − B)/T")
     for i, m in enumerate(maps):
         figs[f"map{i}"] = _map_chart(m)
     times["figures"] = time.perf_counter() - t0
@@ -369,14 +476,18 @@ def analyze(scenario: Scenario, out_dir, *, coupling: str | None = None,
     for m in st.margins:
         lp, dk, fl = m["loop"], m["disk"], _margin_flags(m["loop"], m["disk"], T)
         dm = lp.get("delay_margin_s")
+        gm, pm = lp.get("gain_margin_db"), lp.get("phase_margin_deg")
+        gm_s = ("none (no phase crossover)" if gm is None or not np.isfinite(gm) else
+                f"{_fmt(gm)} dB at {_fmt(lp.get('omega_pc'))} rad/s")
+        pm_s = ("none (no gain crossover)" if pm is None or not np.isfinite(pm) else
+                f"{_fmt(pm)}° at {_fmt(lp.get('omega_gc'))} rad/s")
+        dm_s = ("none (no gain crossover)" if dm is None or not np.isfinite(dm) else
+                f"{_fmt(dm)} s = {_fmt(dm / T)} periods")
         mrows.append(
             f"<tr><td>{m['joint']}</td>"
-            f"<td>{_fmt(lp.get('gain_margin_db'))} dB at {_fmt(lp.get('omega_pc'))} rad/s"
-            f"{_flag(fl['gain_margin_db'])}</td>"
-            f"<td>{_fmt(lp.get('phase_margin_deg'))}° at {_fmt(lp.get('omega_gc'))} rad/s"
-            f"{_flag(fl['phase_margin_deg'])}</td>"
-            f"<td>{_fmt(dm)} s = {_fmt(None if dm is None else dm / T)} periods"
-            f"{_flag(fl['delay_margin_periods'])}</td>"
+            f"<td>{gm_s}{_flag(fl['gain_margin_db'])}</td>"
+            f"<td>{pm_s}{_flag(fl['phase_margin_deg'])}</td>"
+            f"<td>{dm_s}{_flag(fl['delay_margin_periods'])}</td>"
             f"<td>{_fmt(dk.get('alpha'))} (LMI {_fmt(dk.get('alpha_lmi'))}, sweep "
             f"{_fmt(dk.get('alpha_sweep'))}){_flag(fl['disk_alpha'])}</td></tr>")
     ml = st.multiloop_disk
@@ -429,7 +540,9 @@ def analyze(scenario: Scenario, out_dir, *, coupling: str | None = None,
         "<table><tr><th>joint</th><th>gain margin</th><th>phase margin</th>"
         "<th>delay margin</th><th>disk margin α</th></tr>"
         + "".join(mrows) + mlrow + "</table>",
-        figs["eigenvalues"],
+        figs["bode"], figs["nyquist"],
+        "<h3>Closed-loop modes</h3>", figs["eigenvalues"],
+        "<p>The slowest-decaying modes (s = ln(z)/T):</p>", figs["modes"],
         "<h2>Passivity</h2>",
         "<h3>Colgate: environment through the coupling</h3>",
         _table([(k, colg.get(k)) for k in ("b_min", "b_lmi", "b_sweep", "status", "verified",
@@ -442,26 +555,30 @@ def analyze(scenario: Scenario, out_dir, *, coupling: str | None = None,
         "the DC (z → 1) limit is computed analytically.</p>",
         "<table><tr><th>N</th><th>index</th><th>worst at</th><th>DC limit</th></tr>"
         + prow + "</table>",
-        f"<p>KYP LMI certificate at N = 2: index {_fmt(lmi.index)} N m s/rad "
-        f"(sweep {_fmt(lmi.index_sweep)}), {'verified' if lmi.verified else 'not verified'}"
-        f" ({html.escape(str(lmi.status))}).</p>",
+        "<p>KYP LMI certificate at N = 2: "
+        + (f"index {_fmt(lmi.index)} N m s/rad (the sweep at N = 2: "
+           f"{_fmt(lmi.index_sweep)}), certificate verified.</p>" if lmi.verified else
+           f"no certificate: the solver returned '{html.escape(str(lmi.status))}' (value "
+           f"{_fmt(lmi.index)}); the frequency sweep's {_fmt(lmi.index_sweep)} N m s/rad "
+           "stands alone, not verified by an LMI.</p>"),
         "<h3>Z-width</h3>", figs["zwidth"],
     ]
     if "robust" in rep:
         rb_rows = "".join(
             f"<tr><td>{v['inertia_estimate_scale']}</td><td>{v['K_h']}</td><td>{v['B_h']}</td>"
             f"<td>{_fmt(v['spectral_radius'], 8)}</td><td>{_fmt(v['stable'])}</td>"
+            f"<td>{_fmt(v.get('lyapunov_verified'))}</td>"
             f"<td>{_fmt(v['equilibrium_converged'])}</td></tr>"
             for v in rep["robust"]["vertices"])
         parts += ["<h2>Robust stability (sampled grid)</h2>",
-                  f"<p>{html.escape(rep['robust']['note'])}; common Lyapunov: "
-                  f"{rep['robust']['common_lyapunov_status']}, verified "
-                  f"{rep['robust']['common_lyapunov_verified']}. A spectral radius above 1 at "
+                  f"<p>{html.escape(rep['robust']['note'])}. A spectral radius above 1 at "
                   "a vertex means the loop is unstable with that device estimate and hand "
                   "impedance.</p>",
+                  _unstable_vertices_note(rep["robust"]["vertices"]),
                   "<table><tr><th>inertia estimate scale</th><th>K_h (N m/rad)</th>"
                   "<th>B_h (N m s/rad)</th><th>spectral radius</th><th>stable</th>"
-                  "<th>equilibrium converged</th></tr>" + rb_rows + "</table>"]
+                  "<th>Lyapunov certificate</th><th>equilibrium converged</th></tr>"
+                  + rb_rows + "</table>"]
     if "hand_stiffness" in rep:
         hrows = "".join(
             f"<tr><td>{html.escape(hd['hold'])}</td><td>{html.escape(hd['sentence'])}</td>"
@@ -480,17 +597,38 @@ def analyze(scenario: Scenario, out_dir, *, coupling: str | None = None,
     return data
 
 
+def _unstable_vertices_note(vertices) -> str:
+    bad = [v for v in vertices if v["stable"] is False]
+    if not bad:
+        return ""
+    items = "; ".join(f"inertia estimate ×{v['inertia_estimate_scale']:g}, K_h = {v['K_h']:g} "
+                      f"N m/rad, B_h = {v['B_h']:g} N m s/rad: spectral radius "
+                      f"{v['spectral_radius']:.6f}" for v in bad)
+    return ("<p class='warn'>Unstable at " + html.escape(items) + ". A spectral radius above 1 "
+            "means the loop diverges with that hand (the rate is ln ρ / T per second): the hand "
+            "is stiffer than the stability boundary of this equilibrium, see the hand-stiffness "
+            "section.</p>")
+
+
 def _map_chart(m) -> str:
-    rows = [{"K": float(k), "B": float(b), "stable": bool(m["rho"][i, j] < 1.0)}
-            for i, k in enumerate(m["K"]) for j, b in enumerate(m["B"])]
-    dk = float(m["K"][1] - m["K"][0]) if len(m["K"]) > 1 else 1.0
-    db = float(m["B"][1] - m["B"][0]) if len(m["B"]) > 1 else 1.0
-    for r in rows:
-        r.update(K2=r["K"] + dk, B2=r["B"] + db)
+    """Stable / unstable cells of the (K_h, B_h) grid, log axes (cells between geometric
+    midpoints of the grid points)."""
+    def edges(v):
+        v = np.asarray(v, float)
+        mid = np.sqrt(v[1:] * v[:-1])
+        return np.concatenate([[v[0] ** 2 / mid[0]], mid, [v[-1] ** 2 / mid[-1]]])
+
+    ke, be = edges(m["K"]), edges(m["B"])
+    rows = [{"K": float(ke[i]), "K2": float(ke[i + 1]), "B": float(be[j]), "B2": float(be[j + 1]),
+             "stable": "stable" if m["rho"][i, j] < 1.0 else "unstable"}
+            for i in range(len(m["K"])) for j in range(len(m["B"]))]
     c = alt.Chart(alt.Data(values=rows)).mark_rect().encode(
-        x=alt.X("K:Q", title="hand stiffness K_h (N m/rad)"), x2="K2:Q",
-        y=alt.Y("B:Q", title="hand damping B_h (N m s/rad)"), y2="B2:Q",
-        color=alt.Color("stable:N", scale=alt.Scale(domain=[True, False],
-                                                    range=["#bfe3d5", "#f4c7b8"])))
-    return _svg(c.properties(width=420, height=240,
-                             title=f"Stability map, {m['hold']}"))
+        x=alt.X("K:Q", title="hand stiffness K_h (N m/rad)",
+                scale=alt.Scale(type="log", domain=[float(ke[0]), float(ke[-1])], nice=False)),
+        x2="K2:Q",
+        y=alt.Y("B:Q", title="hand damping B_h (N m s/rad)",
+                scale=alt.Scale(type="log", domain=[float(be[0]), float(be[-1])], nice=False)),
+        y2="B2:Q",
+        color=alt.Color("stable:N", title=None, scale=alt.Scale(domain=["stable", "unstable"],
+                                                                range=["#bfe3d5", "#f4c7b8"])))
+    return _svg(c.properties(width=420, height=240, title=f"Stability map, {m['hold']}"))

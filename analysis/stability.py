@@ -75,6 +75,42 @@ def spectral_radius(sys: Any) -> float:
     return float(np.max(np.abs(np.linalg.eigvals(A)))) if A.size else 0.0
 
 
+def _check_P(P: np.ndarray, A_list, rho: float) -> tuple[float, list[float]]:
+    """Scale-free margin ``min(λmin(P), λmin(ρ²P − AᵀPA)) / ‖P‖`` and the per-vertex ones."""
+    P = 0.5 * (P + P.T)
+    nP = float(np.linalg.norm(P, 2))
+    dec = [min_eig(rho**2 * P - A.T @ P @ A) / nP for A in A_list]
+    return min(min_eig(P) / nP, *dec), dec
+
+
+def _lyap_equation(A_list, rho: float) -> LmiResult | None:
+    """A certificate from the discrete Lyapunov equation ``(A/ρ)ᵀP(A/ρ) − P = −I`` of each
+    vertex (scipy), checked on every vertex: the structure first, the LMI only if none holds."""
+    from scipy.linalg import solve_discrete_lyapunov
+
+    cands = []
+    for A in A_list:
+        if spectral_radius(A) >= rho:
+            return None
+        try:
+            cands.append(solve_discrete_lyapunov((A / rho).T, np.eye(A.shape[0])))
+        except (np.linalg.LinAlgError, ValueError):
+            continue
+    if len(cands) > 1:
+        cands.append(sum(cands) / len(cands))
+    for P in cands:
+        if not np.all(np.isfinite(P)):
+            continue
+        margin, dec = _check_P(P, A_list, rho)
+        if margin > 1e-12:
+            P = 0.5 * (P + P.T)
+            return LmiResult(status="optimal", value=float(np.trace(P)), margin=margin,
+                             verified=True, certificate={"P": P}, solver="scipy",
+                             info={"decay": rho, "vertex_margins": dec,
+                                   "method": "discrete Lyapunov equation (scipy), checked"})
+    return None
+
+
 def _lyap_lmi(A_list: Sequence[np.ndarray], decay: float | None, solvers) -> LmiResult:
     n = A_list[0].shape[0]
     rho = 1.0 if decay is None else float(decay)
@@ -82,6 +118,9 @@ def _lyap_lmi(A_list: Sequence[np.ndarray], decay: float | None, solvers) -> Lmi
         raise ValueError(f"decay={decay!r} must be > 0")
     if n == 0:
         return LmiResult(status="optimal", value=0.0, margin=float("inf"), verified=True)
+    eq = _lyap_equation(A_list, rho)
+    if eq is not None:
+        return eq
     P = cp.Variable((n, n), symmetric=True, name="P")
     I = np.eye(n)
     # Homogeneous in P: strict feasibility (P ≻ 0, rho^2 P - A^T P A ≻ 0) <=> this is feasible.

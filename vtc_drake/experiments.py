@@ -240,7 +240,8 @@ def apparent_inertia(r: SimulationResult, start: float, stop: float, *,
 
 def time_panels(runs: dict[str, SimulationResult], *, joint: int = 0, contact: bool = False,
                 command: bool = False, estimate: bool = False) -> list[Panel]:
-    """The paper's panels for ``joint`` (numbered from 1 on the axes, as in the paper): device
+    """The paper's panels for ``joint`` (numbered from 0, as everywhere in the project: the
+    paper's joint 1 is joint 0 here): device
     and proxy angles, coordination error, applied device torque (with ``command`` also the
     commanded one, dashed), with ``contact`` the wall's contact torque, with ``estimate`` the
     true and the observer's estimated human torque."""
@@ -262,7 +263,7 @@ def time_panels(runs: dict[str, SimulationResult], *, joint: int = 0, contact: b
             tru, est = ("true", "estimated") if one else (label, f"{label} estimated")
             human += [Series(tru, r.t, r.f_human[:, j]),
                       Series(est, r.t, r.f_human_est[:, j], dash=True)]
-    n = j + 1
+    n = j
     panels = [
         Panel(f"angle q{n} [rad]", angles),
         Panel(f"error q{n},device − q{n},proxy [rad]", errors),

@@ -124,7 +124,7 @@ class Panel:
     Parameters
     ----------
     y_title : str
-        Axis title with unit, e.g. ``"angle, joint 1 [rad]"``.
+        Axis title with unit, e.g. ``"angle, joint 0 [rad]"``.
     series : list of Series
         Curves drawn in this panel (at least one, names unique within the panel).
     """

@@ -135,7 +135,7 @@ def claims_table(m: dict[str, dict]) -> tuple[list[dict], dict]:
     }
     n = numbers
     rows = [
-        _row("VC: steady error per unit contact torque (joint 1)",
+        _row("VC: steady error per unit contact torque (joint 0)",
              f"1/K_vc = {n['vc_error_per_torque_expected']:.3f} rad/(N m)",
              f"{n['vc_error_per_torque']:.3f} rad/(N m) "
              f"({100 * n['vc_error_per_torque_rel_error']:+.2f} %)",
@@ -208,6 +208,10 @@ def _index_html(title: str, rows, sections, diagrams, reports, wall: float, quic
            f"<style>{_CSS}</style></head><body><h1>{e(title)}</h1>",
            f"<p>{'Quick (shortened) run' if quick else 'Full run'}; wall time {wall:.1f} s. "
            "Numbers: <a href='claims.json'>claims.json</a>.</p>",
+           "<h2 id='verdicts'>Verdicts of the formal analysis</h2>",
+           "".join(f"<h3><a class='report' href='{e(p)}'>{e(label)}</a></h3><ul>"
+                   + "".join(f"<li>{e(x)}</li>" for x in sents) + "</ul>"
+                   for label, (p, sents) in reports.items()),
            "<h2 id='claims'>The paper's claims, measured in this run</h2>",
            "<table id='claims-table'><thead><tr><th>claim</th><th>expected</th>"
            "<th>measured</th><th>holds</th></tr></thead><tbody>"]
@@ -232,8 +236,8 @@ def _index_html(title: str, rows, sections, diagrams, reports, wall: float, quic
     for label, p in diagrams.items():
         out.append(f"<figure><img class='diagram' src='{e(p)}' alt='{e(label)}'>"
                    f"<figcaption>{e(label)}</figcaption></figure>")
-    out.append("<h2 id='analysis'>Formal analysis of the contact task</h2><ul>")
-    for label, p in reports.items():
+    out.append("<h2 id='analysis'>Formal analysis reports</h2><ul>")
+    for label, (p, _) in reports.items():
         out.append(f"<li><a class='report' href='{e(p)}'>{e(label)}</a></li>")
     out.append("</ul></body></html>\n")
     return "\n".join(out)
@@ -296,11 +300,17 @@ def reproduce(out_dir, *, quick: bool = False,
 
     reports = {}
     contact = results["contact_task"]["runs"]
-    for kind, r in (("vc", contact["VC"]), ("pd", contact["PD"])):
-        say(f"analysis: contact task, {kind}")
-        analyze(r.scenario, out / "analysis" / kind, coupling=kind,
-                robust=not quick, boundary=not quick)
-        reports[f"contact task, {kind.upper()} coupling"] = f"analysis/{kind}/report.html"
+    todo = [(f"contact task, {k.upper()} coupling", k, r.scenario, k)
+            for k, r in (("vc", contact["VC"]), ("pd", contact["PD"]))]
+    shaking = next(iter(results["inertia_scaling"]["runs"].values())).scenario
+    todo.append((f"inertia scaling (free space), PD coupling, η = {shaking.coupling.eta:g}",
+                 "pd", shaking, "inertia_scaling"))
+    for label, kind, scen, sub in todo:
+        say(f"analysis: {label}")
+        rep = analyze(scen, out / "analysis" / sub, coupling=kind,
+                      robust=not quick, boundary=not quick,
+                      progress=lambda m, label=label: say(f"analysis: {label}: {m}"))
+        reports[label] = (f"analysis/{sub}/report.html", rep.get("verdict_sentences", []))
 
     rows, numbers = claims_table({k: v["measured"] for k, v in results.items()})
     wall = time.perf_counter() - t0
