@@ -569,7 +569,7 @@ def robust_stability(
     human_stiffness: Sequence[float] = (0.05, 0.1, 0.2),
     human_damping: Sequence[float] = (0.005, 0.01, 0.02),
     solvers: tuple[str, ...] = ("CLARABEL", "SCS"),
-    common_lyapunov: bool = True,
+    find_common_lyapunov: bool = True,
 ) -> RobustStability:
     """Spectral radius at every vertex of a grid, and one Lyapunov matrix for all of them.
 
@@ -608,10 +608,10 @@ def robust_stability(
         v["lyapunov_verified"] = None if cert is None else bool(cert.ok)
     shapes = {A.shape for A in As}
     cl, note = None, ""
-    if not common_lyapunov:
+    if not find_common_lyapunov:
         note = ("each vertex stable by its own spectral radius and Lyapunov certificate (a "
                 "sampled check, not a proof between the grid points); no common Lyapunov "
-                "matrix was sought (robust_stability(..., common_lyapunov=True))")
+                "matrix was sought (robust_stability(..., find_common_lyapunov=True))")
     elif len(shapes) == 1:
         # common balancing of the vertex matrices for conditioning
         _, (sc_, _) = matrix_balance(As[len(As) // 2], permute=False, separate=True)

@@ -360,7 +360,7 @@ def analyze(scenario: Scenario, out_dir, *, coupling: str | None = None,
         t0 = time.perf_counter()
         rb = robust_stability(s, hand_setpoint=qh, inertia_scales=(0.7, 1.0, 1.3),
                               human_stiffness=(0.05, 0.2), human_damping=(0.005, 0.02),
-                              solvers=("CLARABEL",), common_lyapunov=False)
+                              solvers=("CLARABEL",), find_common_lyapunov=False)
         rep["robust"] = {"vertices": rb.vertices, "all_stable": rb.all_stable,
                          "worst_spectral_radius": rb.worst_spectral_radius,
                          "common_lyapunov_status": None if rb.common_lyapunov is None
