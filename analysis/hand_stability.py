@@ -31,7 +31,7 @@ import numpy as np
 from scipy.optimize import brentq, minimize_scalar
 
 from analysis.equilibrium import Equilibrium, find_equilibrium
-from analysis.linearize import LoopJacobians, _period_abcd, inert_states
+from analysis.linearize import LoopJacobians, inert_states
 from vtc_drake.params import Scenario
 
 __all__ = [
@@ -146,9 +146,9 @@ class HandLoop:
             raise ValueError(f"{name}={v!r} must be one finite value >= 0, or {self.n}")
         return a
 
-    def A(self, K, B, *, reduce: bool = True) -> np.ndarray:
-        """Closed-loop one-period matrix with the hand ``(K_h, B_h)`` (scalars: every joint)."""
-        K, B = self._vector(K, "K_h"), self._vector(B, "B_h")
+    def _pieces(self, K, B) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Tick map ``Tx`` and flow matrices ``(Ac, Acd)`` with the hand ``(K, B)`` (vectors),
+        from the diagram's Jacobians with the hand's rows replaced."""
         J = self.J
         Dy = J.Dy.copy()
         r, c = self._rows, self._cols
@@ -157,7 +157,51 @@ class HandLoop:
         Dy[r, c] = blk
         Jk = copy.copy(J)
         Jk.Dy = Dy
-        A, _, _, _ = _period_abcd(Jk, ["human_torque"], ["device_position"], [])
+        Tx, _, Ac, Acd, _, _, _ = Jk.pieces(["human_torque"], [])
+        return Tx, Ac, Acd
+
+    def _affine(self):
+        """The pieces are affine in the hand's gains when nothing algebraic loops back through
+        the hand (its force only drives the device): ``P0 + Σ K_i P_Ki + Σ B_i P_Bi``, from
+        ``2n + 1`` evaluations, checked at a third point; ``None`` if the check fails."""
+        n = self.n
+        z = np.zeros(n)
+        P0 = self._pieces(z, z)
+        basis = []
+        for i in range(2 * n):
+            e = np.zeros(2 * n)
+            e[i] = 1.0
+            Pi = self._pieces(e[:n], e[n:])
+            basis.append(tuple(a - b for a, b in zip(Pi, P0)))
+        rng = np.random.default_rng(0)
+        Kt, Bt = rng.uniform(0.1, 3.0, n), rng.uniform(0.001, 0.2, n)
+        direct = self._pieces(Kt, Bt)
+        pred = self._combine(P0, basis, Kt, Bt)
+        for a, b in zip(direct, pred):
+            if not np.allclose(a, b, rtol=1e-9, atol=1e-9 * max(1.0, float(np.max(np.abs(a))))):
+                return None
+        return P0, basis
+
+    @staticmethod
+    def _combine(P0, basis, K, B):
+        w = np.concatenate([K, B])
+        return tuple(p0 + sum(wi * bi[k] for wi, bi in zip(w, basis) if wi != 0.0)
+                     for k, p0 in enumerate(P0))
+
+    def A(self, K, B, *, reduce: bool = True) -> np.ndarray:
+        """Closed-loop one-period matrix with the hand ``(K_h, B_h)`` (scalars: every joint)."""
+        K, B = self._vector(K, "K_h"), self._vector(B, "B_h")
+        if not hasattr(self, "_aff"):
+            self._aff = self._affine()
+        if self._aff is not None:
+            Tx, Ac, Acd = self._combine(*self._aff, K, B)
+        else:
+            Tx, Ac, Acd = self._pieces(K, B)
+        J = self.J
+        nc, nd = J.smap.nc, J.smap.nd
+        Phi, Gd, _ = J.zoh(Ac, Acd, np.zeros((nc, 0)), J.T)
+        # x_d⁺ = Tx x; x_c⁺ = Φ x_c + Γd x_d⁺
+        A = np.vstack([np.hstack([Phi, np.zeros((nc, nd))]) + Gd @ Tx, Tx])
         if reduce:
             A = A[np.ix_(self._keep, self._keep)]
         return A

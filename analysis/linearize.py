@@ -284,14 +284,19 @@ class LoopJacobians:
 
     @staticmethod
     def zoh(Ac, Acd, Au, h):
-        """Exact ``x_c(h) = Φ x_c + Γd x_d + Γu w`` for held ``x_d, w`` (augmented expm)."""
-        nc, nd, nw = Ac.shape[0], Acd.shape[1], Au.shape[1]
-        Z = np.zeros((nc + nd + nw, nc + nd + nw))
+        """Exact ``x_c(h) = Φ x_c + Γd x_d + Γu w`` for held ``x_d, w``.
+
+        ``Φ = e^{Ac h}`` and ``Γ = Ψ [Acd, Au]`` with ``Ψ = ∫_0^h e^{Ac s} ds``, both from one
+        exponential of the ``2 nc`` block matrix ``[[Ac, I], [0, 0]] h`` (the held inputs enter
+        only through ``Ψ``, so their number does not grow the exponential).
+        """
+        nc = Ac.shape[0]
+        Z = np.zeros((2 * nc, 2 * nc))
         Z[:nc, :nc] = Ac
-        Z[:nc, nc : nc + nd] = Acd
-        Z[:nc, nc + nd :] = Au
+        Z[:nc, nc:] = np.eye(nc)
         E = expm(Z * h)
-        return E[:nc, :nc], E[:nc, nc : nc + nd], E[:nc, nc + nd :]
+        Phi, Psi = E[:nc, :nc], E[:nc, nc:]
+        return Phi, Psi @ Acd, Psi @ Au
 
 
 def var_value(v) -> np.ndarray:

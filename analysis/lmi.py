@@ -303,8 +303,13 @@ def ss_data(
                 g = float(num[0] / den[0]) if num.size else 0.0
                 blocks.append((i, j, np.zeros((0, 0)), None, None, np.array([[g]])))
                 continue
-            s = ct.ss(ct.tf(num, den, sys.dt))
-            blocks.append((i, j, np.atleast_2d(s.A), s.B, s.C, s.D))
+            # a plain (controller canonical) realisation of the entry, without python-control's
+            # conversion: with slycot installed that one cancels common factors and may hand
+            # back a static StateSpace (a NumPy 2.5 deprecation inside python-control)
+            from scipy.signal import tf2ss
+
+            Ab, Bb, Cb, Db = tf2ss(num, den)
+            blocks.append((i, j, np.atleast_2d(Ab), Bb, Cb, Db))
     n = sum(b[2].shape[0] if b[2].size else 0 for b in blocks)
     A = np.zeros((n, n))
     B = np.zeros((n, m))
@@ -379,13 +384,83 @@ def freqresp(sys: object, theta: np.ndarray) -> np.ndarray:
 
 
 def ss_freqresp(
-    A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray, z: np.ndarray
+    A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray, z: np.ndarray,
+    *, method: str = "auto", chunk: int = 256,
 ) -> np.ndarray:
-    """``C (zI - A)^{-1} B + D`` for an array of complex ``z``; shape ``(len(z), p, m)``."""
+    """``C (zI - A)^{-1} B + D`` for an array of complex ``z``; shape ``(len(z), p, m)``.
+
+    ``method="solve"``: a batched linear solve per point (in chunks of ``chunk`` points, so
+    memory stays ``chunk·n²``). ``"auto"`` (default) uses the modal form
+    ``C V (z − Λ)^{-1} V^{-1} B + D`` when there are many points and ``A``'s eigenvector matrix
+    is well conditioned (``cond(V) <= 1e4``: about 1e-12 relative error), O(n) a point, and the
+    solve otherwise.
+    """
     z = np.atleast_1d(z)
     n = A.shape[0]
     if n == 0:
         return np.broadcast_to(D.astype(complex), (z.size,) + D.shape).copy()
-    M = z[:, None, None] * np.eye(n)[None] - A[None]
-    X = np.linalg.solve(M, np.broadcast_to(B.astype(complex), (z.size,) + B.shape))
-    return np.einsum("ij,kjl->kil", C, X) + D[None]
+    if method not in ("auto", "solve"):
+        raise ValueError(f"method={method!r} must be 'auto' or 'solve'")
+    if method == "auto" and z.size >= 64 and n >= 6:
+        lam, V = np.linalg.eig(A)
+        if np.isfinite(lam).all() and np.linalg.cond(V) <= 1e4:
+            CV = C @ V
+            VB = np.linalg.solve(V, B.astype(complex))
+            out = np.empty((z.size,) + D.shape, dtype=complex)
+            for k in range(0, z.size, 4 * chunk):
+                r = 1.0 / (z[k : k + 4 * chunk, None] - lam[None, :])
+                out[k : k + 4 * chunk] = np.einsum("ij,kj,jl->kil", CV, r, VB) + D[None]
+            return out
+    out = np.empty((z.size,) + D.shape, dtype=complex)
+    I = np.eye(n)[None]
+    Bc = B.astype(complex)
+    for k in range(0, z.size, chunk):
+        zk = z[k : k + chunk]
+        M = zk[:, None, None] * I - A[None]
+        X = np.linalg.solve(M, np.broadcast_to(Bc, (zk.size,) + B.shape))
+        out[k : k + chunk] = np.einsum("ij,kjl->kil", C, X) + D[None]
+    return out
+
+
+def dissipativity_certificate(
+    A: np.ndarray, B: np.ndarray, Q: np.ndarray, S: np.ndarray, R: np.ndarray,
+    *, psd_storage: bool = True,
+) -> LmiResult:
+    """A storage ``P`` for the discrete dissipation inequality, from a Riccati equation.
+
+    The KYP matrix inequality
+
+        [[AᵀPA − P, AᵀPB], [BᵀPA, BᵀPB]] ⪯ [[Q, S], [Sᵀ, R]]        (and P ⪰ 0)
+
+    has, at its boundary, the solution ``P = −X`` of the discrete algebraic Riccati equation
+    ``AᵀXA − X − (AᵀXB + S)(R + BᵀXB)⁻¹(BᵀXA + Sᵀ) + Q = 0`` (scipy's
+    ``solve_discrete_are``; its Schur complement is zero, the (2, 2) block positive). The
+    candidate is then *checked* on the inequality itself, as any LMI solver's point is:
+    ``verified`` iff the matrix is positive semidefinite to ``1e-9`` of its scale (and
+    ``P ⪰ 0`` when ``psd_storage``). Milliseconds where an interior-point LMI takes seconds to
+    minutes (7 joints); a failed check returns ``verified=False`` and the caller falls back to
+    the LMI.
+    """
+    import scipy.linalg
+
+    A, B, Q, S, R = (np.asarray(M, float) for M in (A, B, Q, S, R))
+    t0 = time.perf_counter()
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            X = scipy.linalg.solve_discrete_are(A, B, sym(Q), sym(R), s=S)
+    except (np.linalg.LinAlgError, ValueError) as exc:
+        return LmiResult(status="failed", value=float("nan"), solver="scipy DARE",
+                         info={"reason": str(exc)}, solve_time=time.perf_counter() - t0)
+    P = -sym(X)
+    F = np.block([[Q - (A.T @ P @ A - P), S - A.T @ P @ B],
+                  [S.T - B.T @ P @ A, R - B.T @ P @ B]])
+    F = sym(F)
+    scale = max(1.0, float(np.max(np.abs(F))), float(np.max(np.abs(P))))
+    mF = min_eig(F)
+    mP = min_eig(P) if psd_storage else 0.0
+    ok = bool(np.isfinite(mF) and mF >= -1e-9 * scale and mP >= -1e-9 * scale)
+    return LmiResult(status="optimal" if ok else "failed", value=float("nan"),
+                     certificate={"P": P}, margin=min(mF, mP) / scale, verified=ok,
+                     solver="scipy DARE", solve_time=time.perf_counter() - t0,
+                     info={"method": "Riccati candidate, checked on the LMI"})

@@ -35,7 +35,14 @@ import numpy as np
 from scipy.linalg import matrix_balance
 
 from analysis.equilibrium import Equilibrium, find_equilibrium
-from analysis.lmi import LmiResult, controllable_part, min_eig, solve, sym
+from analysis.lmi import (
+    LmiResult,
+    controllable_part,
+    dissipativity_certificate,
+    min_eig,
+    solve,
+    sym,
+)
 from analysis.linearize import LoopJacobians, lifted_port_model, linearize_loop
 from analysis.passivity import min_device_damping
 from analysis.stability import (
@@ -192,20 +199,29 @@ def _dissipativity_lmi(A, B, C, D, solvers=("CLARABEL", "SCS")) -> LmiResult:
     F = 0.5 * (F + F.T)
     sc = max(float(np.max(np.abs(S))), 1e-300)
     prob = cp.Problem(cp.Minimize(nu), [P >> 0, F / sc >> 0])
-    out = solve(prob, solvers)
-    res = LmiResult.from_outcome(out, order=n)
-    if out.status in ("optimal", "optimal_inaccurate") and P.value is not None:
-        Pv = 0.5 * (P.value + P.value.T)
-        nv = float(nu.value)
-        Fv = S + nv * G - (AB.T @ Pv @ AB - E @ Pv @ E.T)
-        tol = 1e-7 * max(1.0, float(np.max(np.abs(Fv))))
-        res.value = nv
-        res.certificate = {"P": Pv}
-        res.margin = min(min_eig(Fv) / sc, min_eig(Pv))
-        res.verified = bool(min_eig(Fv) >= -tol * sc * 10 and min_eig(Pv) >= -1e-6 * max(
-            1.0, float(np.max(np.abs(Pv)))))
-    elif out.status == "infeasible":
-        res.value = float("inf")
+    # each solver on its own, and the first whose point *verifies* wins: a solver's
+    # "optimal_inaccurate" point may check out while another's "optimal" one (SCS at its
+    # default accuracy) does not
+    res = None
+    for name in solvers:
+        out = solve(prob, (name,))
+        r = LmiResult.from_outcome(out, order=n)
+        if out.status in ("optimal", "optimal_inaccurate") and P.value is not None:
+            Pv = 0.5 * (P.value + P.value.T)
+            nv = float(nu.value)
+            Fv = S + nv * G - (AB.T @ Pv @ AB - E @ Pv @ E.T)
+            tol = 1e-7 * max(1.0, float(np.max(np.abs(Fv))))
+            r.value = nv
+            r.certificate = {"P": Pv}
+            r.margin = min(min_eig(Fv) / sc, min_eig(Pv))
+            r.verified = bool(min_eig(Fv) >= -tol * sc * 10 and min_eig(Pv) >= -1e-6 * max(
+                1.0, float(np.max(np.abs(Pv)))))
+        elif out.status == "infeasible":
+            r.value = float("inf")
+        if res is None or (r.verified and not res.verified):
+            res = r
+        if r.verified:
+            break
     return res
 
 
@@ -278,7 +294,7 @@ def lifted_index_sweep(R: ct.StateSpace, n_freq: int = 400) -> tuple[float, floa
     # He Z is a difference of large numbers); the θ → 0 limit is taken analytically instead
     th = np.unique(np.concatenate([np.linspace(0.0, np.pi, n_freq)[1:],
                                    np.logspace(-6, np.log10(np.pi), n_freq)]))
-    G = ss_freqresp(A, B, C, D, np.exp(1j * th))
+    G = ss_freqresp(A, B, C, D, np.exp(1j * th), method="solve")  # inverted below: exact
     # He G + ν GᴴG ⪰ 0  <=>  He(G⁻¹) + ν I ⪰ 0  (congruence by G⁻¹): ν ≥ λmax(−He Z), Z = G⁻¹
     best, arg = -np.inf, 0.0
     for k in range(th.size):
@@ -301,6 +317,7 @@ def port_passivity_index(
     tol: float = 1e-7,
     method: str = "sweep",
     n_freq: int = 400,
+    lmi_max_order: int = 30,
 ) -> PortPassivity:
     """Passivity index of the human's port (force in, device velocity out), ``N`` sub-steps.
 
@@ -321,11 +338,39 @@ def port_passivity_index(
         raise ValueError(f"method={method!r} must be 'sweep', 'lmi' or 'both'")
     nu_s, om, dc_lim = (lifted_index_sweep(ct.ss(A, B, C, D, R.dt), n_freq)
                         if method != "lmi" else (float("nan"), float("nan"), {}))
-    lmi = _dissipativity_lmi(A, B, C, D, solvers) if method != "sweep" else None
-    if lmi is not None:
+    lmi = None
+    if method == "both" and np.isfinite(nu_s):
+        # a Riccati storage just above the sweep's index, checked on the KYP inequality: with
+        # the sweep's lower bound it brackets the index in [ν_sweep, ν_sweep + δ]; δ grows
+        # (1e-6, 1e-4, 1e-2 relative) when the supremum sits where the Riccati pencil touches
+        # the unit circle (at DC for the pd coupling in contact)
+        for rel in (1e-6, 1e-4, 1e-2):
+            nu_c = nu_s + max(rel * abs(nu_s), 1e-12)
+            cert = dissipativity_certificate(
+                A, B, nu_c * C.T @ C, 0.5 * C.T + nu_c * C.T @ D,
+                0.5 * (D + D.T) + nu_c * D.T @ D)
+            if cert.verified:
+                cert.value = nu_c
+                cert.info["bracket"] = (float(nu_s), float(nu_c))
+                lmi = cert
+                break
+    if lmi is None and method == "both" and (nu_s > tol or A.shape[0] > lmi_max_order):
+        # an LMI certifies an upper bound on the index; a positive sweep value is itself a
+        # counterexample to passivity (the frequency where the inequality fails), and above
+        # lmi_max_order states an interior-point solve takes minutes
+        why = ("the sweep already shows the port is not passive (a counterexample at "
+               f"{om:.4g} rad/s); an LMI would only bound the index from above"
+               if nu_s > tol else f"order {A.shape[0]} > lmi_max_order={lmi_max_order}")
+        lmi = LmiResult(status="skipped", value=float("nan"), info={"reason": why})
+    if lmi is None and method != "sweep":
+        lmi = _dissipativity_lmi(A, B, C, D, solvers)
+    if lmi is not None and lmi.status == "skipped":
+        # verified only as "not passive" (the counterexample); a passive claim needs the LMI
+        index, status, verified = nu_s, "skipped", bool(nu_s > tol)
+    elif lmi is not None:
         ok = lmi.status in ("optimal", "optimal_inaccurate") and lmi.verified
         if method == "both":  # the LMI value must also agree with the sweep's
-            ok = ok and abs(lmi.value - nu_s) <= 1e-2 * max(abs(nu_s), 1e-6)
+            ok = ok and abs(lmi.value - nu_s) <= 1.01e-2 * max(abs(nu_s), 1e-6)
         index, status, verified = float(lmi.value), lmi.status, bool(ok)
     else:
         index, status, verified = nu_s, "sweep", bool(np.isfinite(nu_s))

@@ -39,6 +39,7 @@ from analysis.lmi import (
     LmiResult,
     check_discrete,
     controllable_part,
+    dissipativity_certificate,
     freqresp,
     min_eig,
     solve,
@@ -212,7 +213,9 @@ def _bound_at_zero(H: Any, T: float) -> float:
     else:
         H1, dH1 = D, np.zeros_like(D)
     skew = 0.5 * (H1 - H1.T)
-    if np.linalg.norm(skew) > 1e-12 * max(1.0, np.linalg.norm(H1)):
+    # a circulatory DC stiffness (skew part) makes the bound grow without limit; rounding in
+    # H(1) = C (I − A)⁻¹ B + D with a pole near z = 1 leaves a skew part of ~1e-12 (7 joints)
+    if np.linalg.norm(skew) > 1e-8 * max(1.0, np.linalg.norm(H1)):
         return float("inf")
     return float(T * np.linalg.eigvalsh(sym(0.5 * H1 - dH1))[-1])
 
@@ -514,7 +517,7 @@ def min_device_damping_lmi(
     Aq, Bq, C0, C1, D0, D1, H1 = _kyp_data(H, T, formulation)
     if formulation == "reduced":
         skew = 0.5 * (H1 - H1.T)
-        if np.linalg.norm(skew) > 1e-12 * max(1.0, np.linalg.norm(H1)):
+        if np.linalg.norm(skew) > 1e-8 * max(1.0, np.linalg.norm(H1)):  # as _bound_at_zero
             return LmiResult(
                 status="infeasible",
                 value=float("inf"),
@@ -530,6 +533,26 @@ def min_device_damping_lmi(
     res.info.update(
         {"scale": s, "first_solve": fresh, "order": Aq.shape[0], "formulation": formulation}
     )
+    return res
+
+
+def kyp_certificate_at(H: Any, b: float) -> LmiResult:
+    """Certify Colgate's condition at device damping ``b`` without an LMI solver: a Riccati
+    storage for the positive-real lemma of the reduced ``Q_b(z)`` (see
+    :func:`min_device_damping_lmi`), checked on the KYP inequality. ``value = b`` when
+    verified (then ``b_min <= b``)."""
+    T, _ = _check_env(H)
+    Aq, Bq, C0, C1, D0, D1, H1 = _kyp_data(H, T, "reduced")
+    skew = 0.5 * (H1 - H1.T)
+    if np.linalg.norm(skew) > 1e-8 * max(1.0, np.linalg.norm(H1)):
+        return LmiResult(status="infeasible", value=float("inf"),
+                         info={"reason": "H(1) is not symmetric: circulatory static stiffness"})
+    Aq, Bq, C0, C1 = _input_normal(Aq, Bq, C0, C1)
+    C, D = C0 + b * C1, D0 + b * D1
+    n = Aq.shape[0]
+    res = dissipativity_certificate(Aq, Bq, np.zeros((n, n)), C.T, D + D.T)
+    res.value = float(b) if res.verified else float("nan")
+    res.info.update({"formulation": "reduced", "order": n, "at": float(b)})
     return res
 
 
@@ -631,7 +654,18 @@ def min_device_damping(
         times["sweep"] = time.perf_counter() - t0
     if method in ("lmi", "both"):
         t0 = time.perf_counter()
-        lmi = min_device_damping_lmi(H, formulation=formulation, solvers=solvers)
+        lmi = None
+        if b_sw is not None and np.isfinite(b_sw):
+            # a Riccati storage just above the sweep's value, checked on the KYP inequality:
+            # with the sweep's lower bound it brackets b_min in [b_sweep, b_sweep (1 + rel)]
+            for rel in (1e-6, 1e-4, min(1e-3, rtol)):
+                cert = kyp_certificate_at(H, b_sw + max(rel * abs(b_sw), 1e-15))
+                if cert.verified:
+                    cert.info["bracket"] = (float(b_sw), float(cert.value))
+                    lmi = cert
+                    break
+        if lmi is None:
+            lmi = min_device_damping_lmi(H, formulation=formulation, solvers=solvers)
         times["lmi"] = time.perf_counter() - t0
         b_lmi = lmi.value
     agreement = None

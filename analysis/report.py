@@ -312,7 +312,8 @@ def analyze(scenario: Scenario, out_dir, *, coupling: str | None = None,
     try:
         H = environment_tf(eq, jacobians=J)
         r = min_device_damping(H, method="both")
-        ci = colgate_index(H, s.device.damping, method="both")
+        # the extra damping needed, by the sweep (b_min above carries the LMI certificate)
+        ci = colgate_index(H, s.device.damping, method="sweep")
         om = np.logspace(-1, np.log10(np.pi / s.period), 300)
         bw = colgate_function(H, om)
         colg = {"b_min": r.b_min, "b_lmi": r.b_lmi, "b_sweep": r.b_sweep, "status": r.status,
@@ -320,7 +321,9 @@ def analyze(scenario: Scenario, out_dir, *, coupling: str | None = None,
                 "extra_damping_needed": ci.b_min, "extra_damping_status": ci.status,
                 "extra_damping_verified": ci.verified, "order": H.nstates,
                 "observer_frozen": s.coupling.kind == "pd",
-                "device_damping_ok": bool(r.verified and r.b_min <= min(s.device.damping)),
+                # None (not verified) when the LMI and the sweep do not agree
+                "device_damping_ok": (bool(r.b_min <= min(s.device.damping)) if r.verified
+                                      else None),
                 "omega": om, "b_of_omega": bw}
     except ValueError as exc:
         colg = {"error": str(exc)}
@@ -332,7 +335,10 @@ def analyze(scenario: Scenario, out_dir, *, coupling: str | None = None,
     study = port_passivity_study(eq, (4, 8, 16), jacobians=J)
     lmi = port_passivity_index(eq, 2, jacobians=J, method="both", solvers=("CLARABEL",))
     study["lmi_N2"] = {"index": lmi.index, "index_sweep": lmi.index_sweep,
-                       "status": lmi.status, "verified": lmi.verified}
+                       "status": lmi.status, "verified": lmi.verified,
+                       "method": None if lmi.lmi is None else lmi.lmi.info.get(
+                           "method", lmi.lmi.solver),
+                       "reason": None if lmi.lmi is None else lmi.lmi.info.get("reason")}
     rep["port_passivity"] = study
     times["port_passivity"] = time.perf_counter() - t0
 
@@ -488,8 +494,10 @@ def analyze(scenario: Scenario, out_dir, *, coupling: str | None = None,
             f"<td>{gm_s}{_flag(fl['gain_margin_db'])}</td>"
             f"<td>{pm_s}{_flag(fl['phase_margin_deg'])}</td>"
             f"<td>{dm_s}{_flag(fl['delay_margin_periods'])}</td>"
-            f"<td>{_fmt(dk.get('alpha'))} (LMI {_fmt(dk.get('alpha_lmi'))}, sweep "
-            f"{_fmt(dk.get('alpha_sweep'))}){_flag(fl['disk_alpha'])}</td></tr>")
+            f"<td>{_fmt(dk.get('alpha'))} ("
+            + (f"SLICOT H∞ {_fmt(dk.get('alpha_exact'))}, " if dk.get("alpha_exact") else "")
+            + (f"LMI {_fmt(dk.get('alpha_lmi'))}, " if dk.get("alpha_lmi") else "")
+            + f"sweep {_fmt(dk.get('alpha_sweep'))}){_flag(fl['disk_alpha'])}</td></tr>")
     ml = st.multiloop_disk
     mlrow = ("" if "alpha" not in ml else
              f"<tr><td>all at once</td><td colspan='3'>multi-loop disk margin: gains "
@@ -555,12 +563,15 @@ def analyze(scenario: Scenario, out_dir, *, coupling: str | None = None,
         "the DC (z → 1) limit is computed analytically.</p>",
         "<table><tr><th>N</th><th>index</th><th>worst at</th><th>DC limit</th></tr>"
         + prow + "</table>",
-        "<p>KYP LMI certificate at N = 2: "
-        + (f"index {_fmt(lmi.index)} N m s/rad (the sweep at N = 2: "
-           f"{_fmt(lmi.index_sweep)}), certificate verified.</p>" if lmi.verified else
-           f"no certificate: the solver returned '{html.escape(str(lmi.status))}' (value "
-           f"{_fmt(lmi.index)}); the frequency sweep's {_fmt(lmi.index_sweep)} N m s/rad "
-           "stands alone, not verified by an LMI.</p>"),
+        "<p>KYP certificate at N = 2: "
+        + (f"a storage function verified on the KYP inequality ("
+           f"{html.escape(str(study['lmi_N2']['method']))}) bounds the index by "
+           f"{_fmt(lmi.index)} N m s/rad; the sweep at N = 2 gives {_fmt(lmi.index_sweep)}."
+           "</p>" if lmi.verified and lmi.status != "skipped" else
+           f"none sought: {html.escape(str(study['lmi_N2']['reason']))}.</p>"
+           if lmi.status == "skipped" else
+           f"none: the solver returned '{html.escape(str(lmi.status))}'; the frequency "
+           f"sweep's {_fmt(lmi.index_sweep)} N m s/rad is not backed by a certificate.</p>"),
         "<h3>Z-width</h3>", figs["zwidth"],
     ]
     if "robust" in rep:

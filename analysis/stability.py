@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Any
 
 import control as ct
 import cvxpy as cp
@@ -31,6 +31,7 @@ __all__ = [
     "LoopMargins",
     "common_lyapunov",
     "disk_margin",
+    "hinf_norm_exact",
     "hinf_norm_lmi",
     "hinf_norm_sweep",
     "loop_crossovers",
@@ -111,16 +112,20 @@ def _lyap_equation(A_list, rho: float) -> LmiResult | None:
     return None
 
 
-def _lyap_lmi(A_list: Sequence[np.ndarray], decay: float | None, solvers) -> LmiResult:
+def _lyap_lmi(A_list: Sequence[np.ndarray], decay: float | None, solvers,
+              method: str = "auto") -> LmiResult:
     n = A_list[0].shape[0]
     rho = 1.0 if decay is None else float(decay)
     if not (np.isfinite(rho) and rho > 0):
         raise ValueError(f"decay={decay!r} must be > 0")
+    if method not in ("auto", "lmi"):
+        raise ValueError(f"method={method!r} must be 'auto' (Lyapunov equation first) or 'lmi'")
     if n == 0:
         return LmiResult(status="optimal", value=0.0, margin=float("inf"), verified=True)
-    eq = _lyap_equation(A_list, rho)
-    if eq is not None:
-        return eq
+    if method == "auto":
+        eq = _lyap_equation(A_list, rho)
+        if eq is not None:
+            return eq
     P = cp.Variable((n, n), symmetric=True, name="P")
     I = np.eye(n)
     # Homogeneous in P: strict feasibility (P ≻ 0, rho^2 P - A^T P A ≻ 0) <=> this is feasible.
@@ -153,10 +158,13 @@ def lyapunov_certificate(
     decay: float | None = None,
     *,
     solvers: tuple[str, ...] = ("CLARABEL", "SCS"),
+    method: str = "auto",
 ) -> LmiResult:
-    """Discrete Lyapunov certificate ``P ≻ 0``, ``A^T P A - rho^2 P ≺ 0`` by an LMI.
+    """Discrete Lyapunov certificate ``P ≻ 0``, ``A^T P A - rho^2 P ≺ 0``.
 
-    Solved in the homogeneous form ``P ⪰ I``, ``rho^2 P - A^T P A ⪰ I``, minimise ``trace P``.
+    ``method="auto"``: ``P`` from the discrete Lyapunov equation (scipy), checked; the LMI
+    only if that check fails. ``"lmi"``: the LMI in the homogeneous form ``P ⪰ I``,
+    ``rho^2 P - A^T P A ⪰ I``, minimise ``trace P``.
 
     Parameters
     ----------
@@ -173,7 +181,7 @@ def lyapunov_certificate(
         ||P||`` at the returned ``P`` (scale-free); ``verified`` iff ``margin > 1e-12``.
     """
     A = _as_A(sys_or_A, "sys_or_A")
-    return _lyap_lmi([A], decay, solvers)
+    return _lyap_lmi([A], decay, solvers, method)
 
 
 def common_lyapunov(
@@ -181,8 +189,11 @@ def common_lyapunov(
     decay: float | None = None,
     *,
     solvers: tuple[str, ...] = ("CLARABEL", "SCS"),
+    method: str = "auto",
 ) -> LmiResult:
-    """One Lyapunov matrix for a list of discrete vertex matrices.
+    """One Lyapunov matrix for a list of discrete vertex matrices (``method`` as
+    :func:`lyapunov_certificate`: each vertex's Lyapunov-equation solution and their mean are
+    tried on every vertex before the LMI).
 
     Feasible iff there is ``P ≻ 0`` with ``A_i^T P A_i - rho^2 P ≺ 0`` for every ``i`` (which
     proves stability of the polytope / arbitrary switching among the vertices).
@@ -199,7 +210,7 @@ def common_lyapunov(
     shapes = {A.shape for A in As}
     if len(shapes) != 1:
         raise ValueError(f"A_list has matrices of shapes {sorted(shapes)!r}: all must agree")
-    return _lyap_lmi(As, decay, solvers)
+    return _lyap_lmi(As, decay, solvers, method)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -268,6 +279,25 @@ def hinf_norm_sweep(sys: Any, n: int = 4000, *, n_refine: int = 3) -> tuple[floa
         if -r.fun > best:
             best, best_t = float(-r.fun), float(r.x)
     return best, best_t / dt
+
+
+def hinf_norm_exact(sys: Any, tol: float = 1e-10) -> tuple[float, float]:
+    """H-infinity norm of a stable discrete system by SLICOT's AB13DD (Bruinsma-Steinbuch
+    level-set iteration, through python-control's ``linfnorm``), and its peak frequency
+    (rad/s when ``dt`` is a number). ``inf`` when the system is not stable."""
+    A, B, C, D = _stable_ss(sys, "sys")
+    if A.size and spectral_radius(A) >= 1.0:
+        return float("inf"), float("nan")
+    g, f = ct.linfnorm(ct.ss(A, B, C, D, sys.dt if sys.dt else True), tol)
+    return float(g), float(f)
+
+
+def _have_slycot() -> bool:
+    try:
+        import slycot  # noqa: F401
+    except ImportError:
+        return False
+    return True
 
 
 def hinf_norm_lmi(sys: Any, *, solvers: tuple[str, ...] = ("CLARABEL", "SCS")) -> LmiResult:
@@ -395,7 +425,12 @@ def _roots_on_grid(f, theta: np.ndarray, values: np.ndarray) -> list[float]:
         if a == 0.0:
             roots.append(float(theta[i]))
         elif a * b < 0.0:
-            roots.append(float(brentq(f, theta[i], theta[i + 1], xtol=1e-15, rtol=1e-13)))
+            # the grid may come from a faster, slightly less exact evaluation: bracket with f
+            fa, fb = f(theta[i]), f(theta[i + 1])
+            if fa == 0.0:
+                roots.append(float(theta[i]))
+            elif fa * fb < 0.0:
+                roots.append(float(brentq(f, theta[i], theta[i + 1], xtol=1e-15, rtol=1e-13)))
     if ok[-1] and values[-1] == 0.0:
         roots.append(float(theta[-1]))
     return roots
@@ -542,6 +577,7 @@ class DiskMargin:
     status: str
     agreement: float | None
     lmi: LmiResult | None = None
+    alpha_exact: float | None = None
 
 
 def _disk_quantities(alpha: float) -> tuple[tuple[float, float], float]:
@@ -554,7 +590,7 @@ def _disk_quantities(alpha: float) -> tuple[tuple[float, float], float]:
 def disk_margin(
     L: Any,
     *,
-    method: Literal["lmi", "sweep", "both"] = "both",
+    method: str = "both",
     n: int = 4000,
     solvers: tuple[str, ...] = ("CLARABEL", "SCS"),
 ) -> DiskMargin:
@@ -580,8 +616,11 @@ def disk_margin(
     P. Seiler, A. Packard, P. Gahinet, "An introduction to disk margins", IEEE Control Systems
     Magazine 40(5), 2020.
     """
-    if method not in ("lmi", "sweep", "both"):
-        raise ValueError(f"method={method!r} must be 'lmi', 'sweep' or 'both'")
+    methods = ("lmi", "sweep", "exact", "sweep+lmi", "sweep+exact", "both")
+    if method not in methods:
+        raise ValueError(f"method={method!r} must be one of {methods}")
+    if method == "both":  # the sweep and an independent second method
+        method = "sweep+exact" if _have_slycot() else "sweep+lmi"
     check_discrete(L, "L", need_dt=False)
     if L.ninputs != 1 or L.noutputs != 1:
         raise ValueError(f"L is {L.noutputs}x{L.ninputs}: disk_margin needs a SISO loop")
@@ -594,23 +633,31 @@ def disk_margin(
         rng, ph = _disk_quantities(0.0)
         return DiskMargin(0.0, None, None, rng, ph, None, "unstable", None)
     Ssys = ct.ss(As, Bs, Cs, Ds, L.dt)
-    a_l = a_s = om = None
+    a_l = a_s = a_x = om = None
     lmi = None
-    if method in ("sweep", "both"):
+    if "sweep" in method:
         nrm, om = hinf_norm_sweep(Ssys, n)
         a_s = 1.0 / nrm
-    if method in ("lmi", "both"):
+    if "exact" in method:
+        nrm, om_x = hinf_norm_exact(Ssys)
+        a_x = 1.0 / nrm
+        om = om_x if om is None else om
+    if "lmi" in method:
         lmi = hinf_norm_lmi(Ssys, solvers=solvers)
         a_l = 1.0 / lmi.value if lmi.value and np.isfinite(lmi.value) else float("nan")
-    if lmi is not None and lmi.status in ("optimal", "optimal_inaccurate"):
+    if a_x is not None:
+        alpha, status = float(a_x), "optimal"
+    elif lmi is not None and lmi.status in ("optimal", "optimal_inaccurate"):
         alpha, status = float(a_l), lmi.status  # type: ignore[arg-type]
     elif a_s is not None:
         alpha, status = float(a_s), ("optimal" if lmi is None else lmi.status)
     else:
         alpha, status = float("nan"), lmi.status if lmi else "failed"
-    agreement = abs(a_l - a_s) / a_s if (a_l is not None and a_s is not None) else None
+    second = a_x if a_x is not None else a_l
+    agreement = (abs(second - a_s) / a_s if (second is not None and a_s is not None
+                                             and np.isfinite(second)) else None)
     rng, ph = _disk_quantities(alpha)
-    return DiskMargin(alpha, a_l, a_s, rng, ph, om, status, agreement, lmi)
+    return DiskMargin(alpha, a_l, a_s, rng, ph, om, status, agreement, lmi, alpha_exact=a_x)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -57,7 +57,8 @@ def test_lifted_index_converges_to_colgate_on_vc(vc):
 def test_lifted_kyp_lmi_matches_its_frequency_sweep(vc):
     e, J = vc
     p = port_passivity_index(e, 2, jacobians=J, method="both")
-    assert p.status == "optimal" and p.verified and p.passive
+    # the solver's word is not the test: its point must satisfy the LMI (verified)
+    assert p.status in ("optimal", "optimal_inaccurate") and p.verified and p.passive
     assert p.index == pytest.approx(p.index_sweep, rel=1e-3)
 
 
@@ -210,3 +211,28 @@ def test_port_index_convergence_in_N_is_reported_honestly():
     s = contact_task("vc")
     st = port_passivity_study(find_equilibrium(s, hand_setpoint=[2.75, 0.0]))
     assert st["converged"] and st["passive"] and st["extrapolated"] < 0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kind", ["vc", "pd"])
+def test_structured_methods_give_the_lmi_answers_on_a_three_joint_chain(kind):
+    """The fast path (Lyapunov equations, SLICOT's H-infinity norm) against the LMIs it
+    replaced, on a 3-joint chain: the same certificates, disk margins and verdicts."""
+    from analysis.report import contact_setpoint
+    from analysis.stability import lyapunov_certificate
+    from vtc_drake.scenarios import n_joint_contact_task
+
+    s = n_joint_contact_task(3, coupling=kind)
+    e = find_equilibrium(s, hand_setpoint=contact_setpoint(s))
+    assert e.converged
+    J = LoopJacobians(e)
+    fast = loop_stability(e, jacobians=J)
+    slow = loop_stability(e, jacobians=J, disk_method="sweep+lmi")
+    assert fast.stable == slow.stable and fast.lyapunov.ok
+    from analysis.loop_passivity import _closed_loop, minimal_realization
+
+    A = np.asarray(minimal_realization(_closed_loop(e, J)).A)
+    assert lyapunov_certificate(A, method="lmi").ok == lyapunov_certificate(A).ok
+    for a, b in zip(fast.margins, slow.margins):
+        assert a["disk"]["alpha_exact"] == pytest.approx(b["disk"]["alpha_lmi"], rel=1e-3)
+        assert a["disk"]["alpha"] == pytest.approx(a["disk"]["alpha_sweep"], rel=1e-4)

@@ -135,9 +135,12 @@ def test_delay_of_exactly_the_margin_makes_the_loop_marginally_stable():
 @pytest.mark.parametrize("k", [0.25, 0.5, 0.8])
 def test_disk_margin_lmi_matches_sweep_and_sits_inside_classical_margins(k):
     L = ct.tf([k], [1.0, -1.0, 0.0], T)
-    d = disk_margin(L)
+    d = disk_margin(L, method="sweep+lmi")
     m = loop_margins(L)
     assert d.status == "optimal" and d.lmi.verified
+    x = disk_margin(L)  # sweep and SLICOT's H-infinity norm
+    assert x.alpha_exact is not None and x.agreement < 1e-6
+    assert_allclose(x.alpha, d.alpha_lmi, rtol=1e-5)
     assert d.agreement < 1e-2
     lo, hi = d.gain_range
     assert lo < 1 < hi <= m.gain_margin * (1 + 1e-9)
@@ -147,10 +150,11 @@ def test_disk_margin_lmi_matches_sweep_and_sits_inside_classical_margins(k):
 def test_disk_margin_of_first_order_loop_by_hand():
     # L = k/(z - 1): S - 1/2 = (z - 1)/(z - 1 + k) - 1/2, peak at z = -1: |(-2)/(k - 2) - 1/2|.
     k = 0.5
-    d = disk_margin(ct.tf([k], [1.0, -1.0], T))
+    d = disk_margin(ct.tf([k], [1.0, -1.0], T), method="sweep+lmi")
     peak = abs(-2 / (k - 2) - 0.5)
     assert_allclose(d.alpha_sweep, 1 / peak, rtol=1e-9)
     assert_allclose(d.alpha_lmi, 1 / peak, rtol=1e-5)
+    assert_allclose(disk_margin(ct.tf([k], [1.0, -1.0], T)).alpha_exact, 1 / peak, rtol=1e-9)
     assert_allclose(d.gain_range[1], (1 + d.alpha / 2) / (1 - d.alpha / 2), rtol=1e-12)
 
 
