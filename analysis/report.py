@@ -455,6 +455,15 @@ def analyze(scenario: Scenario, out_dir, *, coupling: str | None = None,
            if any(m["below_threshold"].values())]
     if low:
         sentences.append("Margins below the design thresholds: " + "; ".join(low) + ".")
+    if "robust" in rep:
+        bad = [v for v in rep["robust"]["vertices"] if v["stable"] is False]
+        if bad:
+            sentences.append(
+                f"Sampled robust grid: unstable at {len(bad)} of {len(rep['robust']['vertices'])}"
+                " vertices (" + "; ".join(
+                    f"estimate ×{v['inertia_estimate_scale']:g}, K_h = {v['K_h']:g}, B_h = "
+                    f"{v['B_h']:g}: ρ = {v['spectral_radius']:.6f}" for v in bad)
+                + "): those hands are stiffer than this equilibrium's stability boundary.")
     if "hand_stiffness" in rep:
         for hd in rep["hand_stiffness"]["holds"]:
             sentences.append(hd["sentence"] + ".")

@@ -230,6 +230,29 @@ def bench_analysis(repeat):
     return out
 
 
+def bench_analyze_cli(repeat):
+    """``vtc analyze`` as a user runs it (a fresh process: start-up, imports, the report):
+    the 2-joint contact task and the 7-joint tasks (planar chain and ``arm7.urdf``), both
+    couplings."""
+    from vtc_drake.params import save_scenario
+
+    arm7 = str(ROOT / "vtc_drake" / "models" / "arm7.urdf")
+    out = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        cases = {f"contact_task_{k}": ["analyze", "contact-task", "--coupling", k]
+                 for k in ("vc", "pd")}
+        for k in ("vc", "pd"):
+            for name, s in ((f"planar7_{k}", n_joint_contact_task(7, coupling=k)),
+                            (f"arm7_urdf_{k}", n_joint_contact_task(model_file=arm7,
+                                                                    coupling=k))):
+                path = save_scenario(s, Path(tmp) / f"{name}.yaml")
+                cases[name] = ["analyze", str(path)]
+        for name, args in cases.items():
+            out[name] = run_cli(args + ["--out", f"{tmp}/{name}"], repeat)
+            print(f"vtc analyze {name}:", out[name], flush=True)
+    return out
+
+
 _PEAK = """
 import runpy, sys
 sys.argv = ["vtc"] + sys.argv[1:]
@@ -278,7 +301,7 @@ def main(argv=None):
     ap.add_argument("--quick", action="store_true", help="short runs, one repeat")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results.json"))
     ap.add_argument("--skip", default="",
-                    help="comma list: contact,tick,seven,multibody,analysis,cli")
+                    help="comma list: contact,tick,seven,multibody,analysis,analyze,cli")
     a = ap.parse_args(argv)
     rep = 1 if a.quick else a.repeat
     skip = set(filter(None, a.skip.split(",")))
@@ -309,6 +332,8 @@ def main(argv=None):
     if "analysis" not in skip:
         res["analysis"] = bench_analysis(rep)
         print("analysis:", res["analysis"], flush=True)
+    if "analyze" not in skip:
+        res["vtc_analyze"] = bench_analyze_cli(1 if a.quick else min(rep, 3))
     if "cli" not in skip:
         with tempfile.TemporaryDirectory() as tmp:
             res["vtc_simulate_contact_task"] = run_cli(
