@@ -40,7 +40,9 @@ __all__ = [
     "HandLoop",
     "StiffnessIntervals",
     "stiffness_intervals",
+    "stability_intervals",
     "stability_map",
+    "hand_loops",
 ]
 
 
@@ -321,7 +323,7 @@ def stiffness_intervals(
     *,
     hold: str = "",
     B_h: float | None = None,
-    K_range: tuple[float, float] = (0.0, 5.0),
+    K_range: tuple[float, float] = (0.0, 20.0),
     n_grid: int = 121,
     xtol: float = 1e-6,
 ) -> StiffnessIntervals:
@@ -422,9 +424,47 @@ def stability_map(loop: HandLoop, K: Sequence[float], B: Sequence[float]) -> np.
     return np.array([[loop.spectral_radius(k, b) for b in B] for k in K])
 
 
-def holds_of(scenario: Scenario, holds: Sequence[Hold] | None = None):
-    """``(hold, equilibrium)`` for every visited hold (equilibria found, not yet checked)."""
+def hand_loops(scenario: Scenario, *, eta: float | None = None,
+               holds: Sequence[Hold] | None = None):
+    """``(hold, equilibrium, HandLoop or None)`` for every hold the scenario visits
+    (:func:`visited_holds`), with the coupling's inertia scaling ``eta`` if given; the loop is
+    None when the hold's equilibrium did not converge."""
+    s = scenario
+    if eta is not None:
+        s = copy.deepcopy(scenario)
+        s.coupling.eta = float(eta)
+        s.validate()
     out = []
-    for h in (visited_holds(scenario) if holds is None else holds):
-        out.append((h, find_equilibrium(scenario, hand_setpoint=h.hand_setpoint)))
+    for h in (visited_holds(s) if holds is None else holds):
+        e = find_equilibrium(s, hand_setpoint=h.hand_setpoint)
+        out.append((h, e, HandLoop(e) if e.converged else None))
+    return out
+
+
+def stability_intervals(
+    scenario: Scenario,
+    *,
+    B_h: float | None = None,
+    eta: float | None = None,
+    K_range: tuple[float, float] = (0.0, 20.0),
+    n_grid: int = 121,
+) -> list[StiffnessIntervals]:
+    """Every stable interval of ``K_h`` at every hold the scenario visits, with the hand's
+    damping ``B_h`` (default: the scenario's) and the coupling's ``eta`` (default: the
+    scenario's). A hold whose equilibrium did not converge is returned not verified."""
+    out = []
+    for h, e, loop in hand_loops(scenario, eta=eta):
+        if loop is None:
+            out.append(StiffnessIntervals(
+                hold=h.label, in_contact=h.in_contact, hand_force=[], B_h=float(
+                    e.scenario.human.damping[0] if B_h is None else B_h),
+                eta=float(e.scenario.coupling.eta), K_range=tuple(K_range), stable=[],
+                crossings=[], grid_K=[], grid_rho=[], resolution=float("nan"),
+                equilibrium={"residual_continuous": e.residual_continuous,
+                             "residual_discrete": e.residual_discrete, "converged": False},
+                converged=False, note=f"its equilibrium did not converge (residuals "
+                f"{e.residual_continuous:.2e}, {e.residual_discrete:.2e})"))
+            continue
+        out.append(stiffness_intervals(loop, hold=h.label, B_h=B_h, K_range=K_range,
+                                       n_grid=n_grid))
     return out

@@ -238,7 +238,7 @@ def _margin_flags(lp: dict, dk: dict, T: float) -> dict:
 
 def analyze(scenario: Scenario, out_dir, *, coupling: str | None = None,
             robust: bool = True, boundary: bool = True, progress=None,
-            K_range: tuple[float, float] = (0.0, 5.0)) -> dict:
+            K_range: tuple[float, float] = (0.0, 20.0)) -> dict:
     """Analyse ``scenario`` at its contact equilibrium; write ``report.html`` and ``report.json``.
 
     Steps: the equilibrium with the hand held at :func:`contact_setpoint`; the exact
@@ -252,7 +252,7 @@ def analyze(scenario: Scenario, out_dir, *, coupling: str | None = None,
 
     Returns the dict written to ``report.json``.
     """
-    from analysis.hand_stability import HandLoop, stability_map, stiffness_intervals, visited_holds
+    from analysis.hand_stability import hand_loops, stability_map, stiffness_intervals
 
     say = progress or (lambda msg: None)
     t_start = time.perf_counter()
@@ -379,18 +379,15 @@ def analyze(scenario: Scenario, out_dir, *, coupling: str | None = None,
     if boundary:
         t0 = time.perf_counter()
         holds = []
-        for h in visited_holds(s):
+        for h, e, loop in hand_loops(s):
             say(f"hand stiffness: every stable interval, {h.label}")
-            e = find_equilibrium(s, hand_setpoint=h.hand_setpoint)
-            loop = HandLoop(e) if e.converged else None
-            si = (stiffness_intervals(loop, hold=h.label, K_range=K_range)
-                  if loop is not None else None)
-            if si is None:
-                holds.append({"hold": h.label, "converged": False,
+            if loop is None:
+                holds.append({"hold": h.label, "in_contact": h.in_contact, "converged": False,
                               "sentence": f"{h.label}: not verified (its equilibrium did not "
                                           f"converge, residuals {e.residual_continuous:.2e}, "
                                           f"{e.residual_discrete:.2e})"})
                 continue
+            si = stiffness_intervals(loop, hold=h.label, K_range=K_range)
             d = dc.asdict(si)
             d.pop("grid_K"), d.pop("grid_rho")
             d["sentence"] = si.sentence()
@@ -520,7 +517,30 @@ def analyze(scenario: Scenario, out_dir, *, coupling: str | None = None,
                    f"</td><td>{_fmt(p['dc_limit'].get('value'))} N m s/rad</td></tr>"
                    for p in study["lifted"])
     eqd = rep["equilibrium"]
-    units = lambda v, u: f"{np.array2string(np.asarray(v, float), precision=5)} {u}"  # noqa: E731
+    def units(v, u):
+        return "[" + ", ".join(f"{float(x):.5g}" for x in np.asarray(v, float).ravel()) + f"] {u}"
+
+    lyap_words = (
+        f"verified ({st.lyapunov.info.get('method', 'LMI, ' + st.lyapunov.solver)})"
+        if st.lyapunov.ok else
+        f"not verified (the solver returned '{st.lyapunov.status}' and its point fails the "
+        "inequality)" if st.lyapunov.status in ("optimal", "optimal_inaccurate") else
+        f"none (the LMI is '{st.lyapunov.status}')")
+    if colg and "b_min" in colg:
+        lm = r.lmi
+        how = ("not certified" if lm is None else
+               lm.info.get("method", f"KYP LMI ({lm.solver}, '{lm.status}')"))
+        col_rows = [
+            ("b_min (N m s/rad)", colg["b_min"]),
+            ("frequency sweep (N m s/rad)", colg["b_sweep"]),
+            ("worst frequency (rad/s)", colg["omega_worst"]),
+            ("certificate", f"{'verified' if colg['verified'] else 'not verified'}: {how}"),
+            ("extra device damping needed beyond b_d (N m s/rad; ≤ 0: enough)",
+             colg["extra_damping_needed"]),
+            ("human-force estimate", "frozen (the observer cut out)" if colg["observer_frozen"]
+             else "not used by this coupling")]
+    else:
+        col_rows = [("not computed", colg.get("error", ""))]
     parts = [
         "<!doctype html><html><head><meta charset='utf-8'>",
         f"<title>Analysis: {html.escape(s.name)} ({s.coupling.kind})</title>",
@@ -550,8 +570,7 @@ def analyze(scenario: Scenario, out_dir, *, coupling: str | None = None,
                 ("critical mode frequency (rad/s)", st.critical["frequency_rad_s"]),
                 ("critical mode decay rate (1/s)", st.critical["rate_per_s"]),
                 ("model order (minimal)", st.order),
-                ("Lyapunov LMI status", st.lyapunov.status),
-                ("Lyapunov verified", st.lyapunov.verified)]),
+                ("Lyapunov certificate", lyap_words)]),
         "<h3>Margins at each joint's zero-order hold</h3>",
         f"<p>{html.escape(rep['stability']['margins_note'])}.</p>",
         "<table><tr><th>joint</th><th>gain margin</th><th>phase margin</th>"
@@ -562,9 +581,7 @@ def analyze(scenario: Scenario, out_dir, *, coupling: str | None = None,
         "<p>The slowest-decaying modes (s = ln(z)/T):</p>", figs["modes"],
         "<h2>Passivity</h2>",
         "<h3>Colgate: environment through the coupling</h3>",
-        _table([(k, colg.get(k)) for k in ("b_min", "b_lmi", "b_sweep", "status", "verified",
-                                           "omega_worst", "extra_damping_needed",
-                                           "observer_frozen", "error") if k in colg]),
+        _table(col_rows),
         figs.get("colgate", ""),
         "<h3>Passivity index at the human port (extra device damping needed; ≤ 0: passive)</h3>",
         f"<p>{html.escape(study['sentence'])}. Converged in N: "

@@ -50,12 +50,13 @@ def test_hand_loop_equals_the_loop_linearised_anew(pd_holds, where, K, B):
 
 def test_contact_hold_is_stable_on_two_intervals_and_brute_force_agrees(pd_holds):
     h, loop = pd_holds[(2.75, 0.0)]
-    si = stiffness_intervals(loop, hold=h.label, K_range=(0.0, 5.0))
+    si = stiffness_intervals(loop, hold=h.label, K_range=(0.0, 20.0))
     assert si.converged and si.in_contact
-    # not one threshold: stable, unstable, stable again as K_h grows (K_h = 0 is marginal)
+    # not one threshold: stable, unstable, stable again, unstable again as K_h grows
+    # (K_h = 0 is marginal)
     assert len(si.stable) == 2 and si.marginal == [0.0]
-    assert [c["becomes"] for c in si.crossings] == ["unstable", "stable"]
-    K = np.linspace(1e-3, 4.999, 2001)
+    assert [c["becomes"] for c in si.crossings] == ["unstable", "stable", "unstable"]
+    K = np.linspace(1e-3, 20.0, 4001)
     stable = np.array([loop.spectral_radius(k, si.B_h) < 1.0 for k in K])
     inside = np.array([any(a < k < b for a, b in si.stable) for k in K])
     near = np.array([min(abs(k - c["K"]) for c in si.crossings) < 1e-5 for k in K])
@@ -87,7 +88,8 @@ def _dominant_mode(y, T, skip, dec):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("K", [1.0, 2.2, 4.7], ids=["stable", "unstable", "stable-again"])
+@pytest.mark.parametrize("K", [1.0, 2.2, 4.7, 18.0],
+                         ids=["stable", "unstable", "stable-again", "unstable-again"])
 def test_nonlinear_contact_hold_grows_or_decays_at_the_predicted_rate(pd_holds, K):
     _, loop = pd_holds[(2.75, 0.0)]
     s, qh = loop.scenario_for(K)
@@ -104,7 +106,7 @@ def test_nonlinear_contact_hold_grows_or_decays_at_the_predicted_rate(pd_holds, 
     jmax = iq[int(np.argmax(np.abs(v[iq])))]
     dx = 2e-5 * v / abs(v[jmax])
     T = e.scenario.period
-    ticks = 1500
+    ticks = 1500 if abs(pred["rate_per_s"]) > 0.5 else 3000
     X = nonlinear_response(e, dx=dx, ticks=ticks, accuracy=1e-8)
     y = X[:, jmax]
     rate, freq = _dominant_mode(y, T, skip=100, dec=5)
@@ -112,3 +114,22 @@ def test_nonlinear_contact_hold_grows_or_decays_at_the_predicted_rate(pd_holds, 
     assert rate == pytest.approx(pred["rate_per_s"], abs=0.15 * abs(pred["rate_per_s"]) + 0.05)
     grows = np.max(np.abs(y[-200:])) > np.max(np.abs(y[100:300]))
     assert grows == (pred["rate_per_s"] > 0)
+
+
+def test_eta_is_a_parameter_and_free_space_ignores_walls_it_does_not_touch():
+    """Free space of the contact task at η = 0.65 (a wall present, not touched) has the
+    boundary of the wall-less inertia-scaling scenario at η = 0.65, and η moves it."""
+    from analysis.hand_stability import stability_intervals
+    from vtc_drake.scenarios import inertia_scaling
+
+    s = contact_task("pd")
+    free = visited_holds(s)[:1]
+    a = stability_intervals(s, eta=0.65, K_range=(0.0, 2.0))[0]
+    b = stiffness_intervals(HandLoop(find_equilibrium(inertia_scaling(0.65),
+                                                      hand_setpoint=[0.0, 0.0])),
+                            K_range=(0.0, 2.0))
+    assert a.hold == free[0].label and a.eta == 0.65
+    assert [c["K"] for c in a.crossings] == pytest.approx([c["K"] for c in b.crossings],
+                                                          rel=1e-6)
+    one = stability_intervals(s, K_range=(0.0, 2.0))[0]
+    assert one.crossings[0]["K"] > a.crossings[0]["K"] * 1.2  # η = 0.65 is less robust
