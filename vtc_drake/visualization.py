@@ -50,6 +50,7 @@ from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.framework import LeafSystem
 
 from vtc_drake._io import atomic_write_text
+from vtc_drake.systems._common import NO_TIME_DERIVATIVES
 
 __all__ = [
     "DEVICE_RGBA",
@@ -582,6 +583,9 @@ class LiveVisualizer(LeafSystem):
         - device_state
         - proxy_state
     """
+
+    if NO_TIME_DERIVATIVES is not None:  # no continuous state (systems._common)
+        DoCalcTimeDerivatives = NO_TIME_DERIVATIVES
 
     def __init__(self, scene: ArmScene, n: int, device_state_size: int, proxy_layout,
                  *, period: float = 1.0 / 30.0):

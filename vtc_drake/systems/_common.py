@@ -6,7 +6,31 @@ import numpy as np
 
 from vtc_drake.params import ConfigError
 
-__all__ = ["as_vector", "as_square", "clip", "check_n"]
+__all__ = ["as_vector", "as_square", "clip", "check_n", "NO_TIME_DERIVATIVES"]
+
+
+def _pydrake_binds_with_nanobind() -> bool:
+    """pydrake 1.57+ is bound with nanobind (1.51 with pybind11); unknown builds: assume so."""
+    try:
+        from importlib.metadata import version
+
+        major, minor = (int(x) for x in version("drake").split(".")[:2])
+    except Exception:  # noqa: BLE001 - a source build has no distribution metadata
+        return True
+    return (major, minor) >= (1, 57)
+
+
+def _no_time_derivatives(self, context, derivatives) -> None:
+    """No continuous state: nothing to compute."""
+
+
+#: ``DoCalcTimeDerivatives = NO_TIME_DERIVATIVES`` in the class body of a LeafSystem without
+#: continuous state (when not None). Under nanobind, a Python system that does not override
+#: it makes Drake's binding throw and catch a C++ exception inside *every* derivative
+#: evaluation of the diagram it is in ("not overridden"): about 2.4 µs each, a third of the
+#: 2-joint task's wall time on Drake 1.58. An empty override costs a Python call instead
+#: (cheaper there; under pybind11 the lookup is cheap and the override is left out).
+NO_TIME_DERIVATIVES = _no_time_derivatives if _pydrake_binds_with_nanobind() else None
 
 
 def as_vector(name: str, x, n: int) -> np.ndarray:

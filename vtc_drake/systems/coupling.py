@@ -10,7 +10,7 @@ from pydrake.systems.scalar_conversion import TemplateSystem
 
 from vtc_drake._linalg import solve
 from vtc_drake.params import ConfigError
-from vtc_drake.systems._common import as_square, check_n
+from vtc_drake.systems._common import NO_TIME_DERIVATIVES, as_square, check_n
 from vtc_drake.systems.virtual_proxy import ProxyStateLayout, impedance_size
 
 __all__ = ["Coupling", "Coupling_", "VirtualCoupling", "TransparentCoupling"]
@@ -57,6 +57,9 @@ def Coupling_(T):
 
         Discrete state: ``[q1,k, q1,k−1, a_k]`` with ``a_k`` the part of τ1 fixed at t_k.
         """
+
+        if NO_TIME_DERIVATIVES is not None:  # no continuous state (systems._common)
+            DoCalcTimeDerivatives = NO_TIME_DERIVATIVES
 
         def _construct(
             self,

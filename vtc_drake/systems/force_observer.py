@@ -9,7 +9,7 @@ from pydrake.systems.scalar_conversion import TemplateSystem
 
 from vtc_drake._linalg import expm, solve
 from vtc_drake.params import ConfigError
-from vtc_drake.systems._common import as_square, as_vector
+from vtc_drake.systems._common import NO_TIME_DERIVATIVES, as_square, as_vector
 
 __all__ = [
     "DiscreteForceObserver",
@@ -183,6 +183,9 @@ def DiscreteForceObserver_(T):
 
         Discrete state: :class:`SampledObserverLayout`.
         """
+
+        if NO_TIME_DERIVATIVES is not None:  # no continuous state (systems._common)
+            DoCalcTimeDerivatives = NO_TIME_DERIVATIVES
 
         def _construct(self, model, gain, damping, period, *, state_size=None, converter=None):
             LeafSystem_[T].__init__(self, converter)

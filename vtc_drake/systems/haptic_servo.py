@@ -8,7 +8,7 @@ from pydrake.systems.framework import BasicVector, LeafSystem
 from vtc_drake import kernels
 from vtc_drake.dynamics import ClosedFormPlanarChain
 from vtc_drake.params import ConfigError
-from vtc_drake.systems._common import as_square, as_vector, check_n
+from vtc_drake.systems._common import NO_TIME_DERIVATIVES, as_square, as_vector, check_n
 from vtc_drake.systems.force_observer import SampledObserverLayout
 from vtc_drake.systems.virtual_proxy import ProxyStateLayout
 from vtc_drake.systems.virtual_wall import check_walls
@@ -161,6 +161,9 @@ class HapticServo(LeafSystem):
         self.state_output = self.DeclareStateOutputPort("state", self._xs)
         self.DeclarePeriodicDiscreteUpdateEvent(period_sec=T, offset_sec=0.0,
                                                 update=self._update)
+
+    if NO_TIME_DERIVATIVES is not None:  # see systems._common
+        DoCalcTimeDerivatives = NO_TIME_DERIVATIVES
 
     def tick(self, x, tau_prev, q1, v1, human_force, applied_torque):
         """One servo period as a pure function: from the pre-tick state ``x``

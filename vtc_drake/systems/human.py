@@ -11,7 +11,7 @@ from pydrake.systems.framework import LeafSystem_
 from pydrake.systems.scalar_conversion import TemplateSystem
 
 from vtc_drake.params import ConfigError
-from vtc_drake.systems._common import as_vector
+from vtc_drake.systems._common import NO_TIME_DERIVATIVES, as_vector
 
 __all__ = [
     "HandTrajectory",
@@ -89,6 +89,9 @@ def ImpedanceHuman_(T):
             - human_torque
         """
 
+        if NO_TIME_DERIVATIVES is not None:  # no continuous state (systems._common)
+            DoCalcTimeDerivatives = NO_TIME_DERIVATIVES
+
         def _construct(self, stiffness, damping, trajectory, *, state_size=None, converter=None):
             LeafSystem_[T].__init__(self, converter)
             n = trajectory.n
@@ -152,6 +155,9 @@ def ForceProfileHuman_(T):
 
         (``device_state`` is accepted, and ignored, so both human models wire the same way.)
         """
+
+        if NO_TIME_DERIVATIVES is not None:  # no continuous state (systems._common)
+            DoCalcTimeDerivatives = NO_TIME_DERIVATIVES
 
         def _construct(self, profile, *, state_size=None, converter=None):
             LeafSystem_[T].__init__(self, converter)

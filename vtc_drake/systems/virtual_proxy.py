@@ -9,7 +9,7 @@ from pydrake.systems.scalar_conversion import TemplateSystem
 
 from vtc_drake._linalg import SpdSqrt, solve
 from vtc_drake.params import ConfigError
-from vtc_drake.systems._common import as_vector
+from vtc_drake.systems._common import NO_TIME_DERIVATIVES, as_vector
 
 __all__ = [
     "VirtualProxy",
@@ -166,6 +166,9 @@ def VirtualProxy_(T):
 
         ``state`` is the discrete state, laid out by :class:`ProxyStateLayout`.
         """
+
+        if NO_TIME_DERIVATIVES is not None:  # no continuous state (systems._common)
+            DoCalcTimeDerivatives = NO_TIME_DERIVATIVES
 
         def _construct(self, model, period, q0=None, v0=None, num_walls=0, converter=None):
             LeafSystem_[T].__init__(self, converter)

@@ -9,6 +9,7 @@ from pydrake.systems.framework import BasicVector_, LeafSystem_
 from pydrake.systems.scalar_conversion import TemplateSystem
 
 from vtc_drake.params import ConfigError
+from vtc_drake.systems._common import NO_TIME_DERIVATIVES
 from vtc_drake.systems.virtual_proxy import ProxyStateLayout, contact_row_size
 
 __all__ = ["Wall", "VirtualWalls", "VirtualWalls_", "check_walls"]
@@ -83,6 +84,9 @@ def VirtualWalls_(T):
         stops early when every wall is free again. Discrete state: ticks since each wall was
         last engaged (up to the refractory period), the pulse torque (n) and the pulse ticks left.
         """
+
+        if NO_TIME_DERIVATIVES is not None:  # no continuous state (systems._common)
+            DoCalcTimeDerivatives = NO_TIME_DERIVATIVES
 
         def _construct(self, walls, n, period, converter=None):
             LeafSystem_[T].__init__(self, converter)
