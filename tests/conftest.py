@@ -99,3 +99,16 @@ def brute_force_crossover_counts(L, n: int = 100_001) -> tuple[int, int]:
     n_pc = int(np.sum(h.real[flips] < 0)) + int(h.real[-1] < 0)
     n_gc = int(np.sum(np.sign(np.abs(h[:-1]) - 1) != np.sign(np.abs(h[1:]) - 1)))
     return n_pc, n_gc
+
+
+def dominant_mode(y, T, skip, dec):
+    """AR(2) fit of decimated samples of a simulated signal: (rate 1/s, frequency rad/s) of its
+    dominant mode, to compare with a linear model's prediction."""
+    import numpy as np
+
+    z = y[skip::dec]
+    Y = np.column_stack([z[1:-1], z[:-2]])
+    a = np.linalg.lstsq(Y, z[2:], rcond=None)[0]
+    r = np.roots([1.0, -a[0], -a[1]])
+    r = r[np.argmax(np.abs(r))]
+    return np.log(abs(r)) / (dec * T), abs(np.angle(r)) / (dec * T)

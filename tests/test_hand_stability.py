@@ -8,6 +8,7 @@ whose growth or decay rate and frequency must be the predicted ones.
 
 import numpy as np
 import pytest
+from conftest import dominant_mode
 
 from analysis.equilibrium import find_equilibrium
 from analysis.hand_stability import HandLoop, stiffness_intervals, visited_holds
@@ -77,16 +78,6 @@ def test_vc_is_stable_for_every_hand_stiffness_in_contact_and_free_space():
         assert not si.crossings and len(si.stable) == 1, si.sentence()
 
 
-def _dominant_mode(y, T, skip, dec):
-    """AR(2) fit of decimated samples: (rate 1/s, frequency rad/s) of the dominant mode."""
-    z = y[skip::dec]
-    Y = np.column_stack([z[1:-1], z[:-2]])
-    a = np.linalg.lstsq(Y, z[2:], rcond=None)[0]
-    r = np.roots([1.0, -a[0], -a[1]])
-    r = r[np.argmax(np.abs(r))]
-    return np.log(abs(r)) / (dec * T), abs(np.angle(r)) / (dec * T)
-
-
 @pytest.mark.slow
 @pytest.mark.parametrize("K", [1.0, 2.2, 4.7, 18.0],
                          ids=["stable", "unstable", "stable-again", "unstable-again"])
@@ -109,7 +100,7 @@ def test_nonlinear_contact_hold_grows_or_decays_at_the_predicted_rate(pd_holds, 
     ticks = 1500 if abs(pred["rate_per_s"]) > 0.5 else 3000
     X = nonlinear_response(e, dx=dx, ticks=ticks, accuracy=1e-8)
     y = X[:, jmax]
-    rate, freq = _dominant_mode(y, T, skip=100, dec=5)
+    rate, freq = dominant_mode(y, T, skip=100, dec=5)
     assert freq == pytest.approx(pred["frequency_rad_s"], rel=0.05)
     assert rate == pytest.approx(pred["rate_per_s"], abs=0.15 * abs(pred["rate_per_s"]) + 0.05)
     grows = np.max(np.abs(y[-200:])) > np.max(np.abs(y[100:300]))

@@ -4,6 +4,7 @@ and the human-stiffness boundary checked against nonlinear simulations."""
 
 import numpy as np
 import pytest
+from conftest import dominant_mode
 
 from analysis.equilibrium import find_equilibrium
 from analysis.linearize import LoopJacobians, linearize_loop, nonlinear_response
@@ -122,16 +123,6 @@ def test_pd_human_stiffness_boundary_in_the_documented_range(boundary):
     assert loop_stability(e, disk_method="sweep").stable
 
 
-def _dominant_mode_from_data(y, T, skip, dec):
-    """AR(2) fit of decimated samples: (rate 1/s, frequency rad/s) of the dominant mode."""
-    z = y[skip::dec]
-    Y = np.column_stack([z[1:-1], z[:-2]])
-    a = np.linalg.lstsq(Y, z[2:], rcond=None)[0]
-    r = np.roots([1.0, -a[0], -a[1]])
-    r = r[np.argmax(np.abs(r))]
-    return np.log(abs(r)) / (dec * T), abs(np.angle(r)) / (dec * T)
-
-
 @pytest.mark.slow
 @pytest.mark.parametrize("factor", [1.6, 0.6])
 def test_nonlinear_simulation_oscillates_at_the_predicted_frequency_and_rate(boundary, factor):
@@ -148,7 +139,7 @@ def test_nonlinear_simulation_oscillates_at_the_predicted_frequency_and_rate(bou
     dx = 1e-3 * v / np.max(np.abs(v[[iq, iq + 1]]))
     X = nonlinear_response(e, dx=dx, ticks=2000, accuracy=1e-7)
     y = X[:, iq]
-    rate, freq = _dominant_mode_from_data(y, T, skip=200, dec=25)
+    rate, freq = dominant_mode(y, T, skip=200, dec=25)
     assert freq == pytest.approx(pred["frequency_rad_s"], rel=0.10)
     assert rate == pytest.approx(pred["rate_per_s"], rel=0.10)
     if factor > 1:
