@@ -13,13 +13,14 @@ tools of :mod:`analysis.passivity` and :mod:`analysis.stability`:
   rate ``F_hᵀ q̇ + ν q̇ᵀ q̇``: the *passivity index* ``ν*`` is the smallest extra device damping
   (``ν I`` added to ``b_d``) that makes the port passive (``ν* ≤ 0``: passive, with excess
   ``−ν*``).
-* :func:`loop_stability` — spectral radius, Lyapunov certificate, per-joint loop margins at the
-  device's torque input (gain/phase/delay, disk margin by LMI and sweep).
+* :func:`loop_stability` — spectral radius, Lyapunov certificate, per-joint loop margins with
+  the loop broken at each joint's zero-order hold (:func:`broken_loop`: gain/phase/delay, disk
+  margin by SLICOT's H∞ norm and a sweep) and the multi-loop disk margin.
 * :func:`robust_stability` — a sampled grid of device-inertia-estimate errors and human
   impedances, with a common Lyapunov matrix over the vertices (sampled, not a proof for the
   continuum between them).
-* :func:`human_stiffness_boundary` — bisection on ``K_h`` with the spectral radius, and the
-  critical eigenvalue's frequency.
+* :func:`human_stiffness_boundary` — the first stiffness at which the loop loses stability
+  (every stable interval: :mod:`analysis.hand_stability`).
 """
 
 from __future__ import annotations
@@ -486,11 +487,12 @@ def loop_stability(
     disk_method: str = "both",
     solvers: tuple[str, ...] = ("CLARABEL", "SCS"),
 ) -> LoopStability:
-    """Spectral radius, Lyapunov certificate and per-joint margins at the device torque input.
+    """Spectral radius, Lyapunov certificate, per-joint margins and the multi-loop disk margin.
 
-    The loop is broken at one joint's motor-torque input at a time (the other joints closed):
-    ``L_j = −(∂ τ_cmd,j / ∂ u_j)`` with negative-feedback convention, then
-    :func:`~analysis.stability.loop_margins` and :func:`~analysis.stability.disk_margin`.
+    The loop is broken at one joint's zero-order hold at a time (:func:`broken_loop`, the other
+    joints closed; negative-feedback convention), then
+    :func:`~analysis.stability.loop_margins` and :func:`~analysis.stability.disk_margin`; all
+    joints at once for :func:`~analysis.stability.multiloop_disk_margin`.
     The Lyapunov LMI is solved on the minimal realisation of the closed loop (the spectral
     radius is from the full model minus inert states and agrees with it).
     """
@@ -597,13 +599,6 @@ class RobustStability:
     worst_spectral_radius: float
     common_lyapunov: LmiResult | None
     common_lyapunov_note: str
-
-
-def _with_human(s: Scenario, K: Sequence[float], B: Sequence[float]) -> Scenario:
-    s = copy.deepcopy(s)
-    s.human.stiffness = [float(k) for k in K]
-    s.human.damping = [float(b) for b in B]
-    return s.validate()
 
 
 def robust_stability(
