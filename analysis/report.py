@@ -467,7 +467,7 @@ def analyze(scenario: Scenario, out_dir, *, coupling: str | None = None,
     verdicts = [
         ("equilibrium converged", eq.converged),
         ("loop stable (spectral radius < 1)", st.stable),
-        ("Lyapunov certificate (LMI, verified)", st.lyapunov.ok),
+        ("Lyapunov certificate (verified)", st.lyapunov.ok),
         ("human port passive (whole band, converged in N)", passive),
         ("Colgate: b_d ≥ b_min through the coupling", colg.get("device_damping_ok")),
     ]
