@@ -130,6 +130,7 @@ class HandLoop:
         self.force = np.asarray(
             [s.human.stiffness[i] * (equilibrium.hand_setpoint[i] - equilibrium.q_device[i])
              for i in range(n)], float) if equilibrium.hand_setpoint is not None else np.zeros(n)
+        self._aff = self._affine()
         # states nothing reads (logged values, a latched pulse): structural, the same for all K
         import control as ct
 
@@ -193,8 +194,6 @@ class HandLoop:
     def A(self, K, B, *, reduce: bool = True) -> np.ndarray:
         """Closed-loop one-period matrix with the hand ``(K_h, B_h)`` (scalars: every joint)."""
         K, B = self._vector(K, "K_h"), self._vector(B, "B_h")
-        if not hasattr(self, "_aff"):
-            self._aff = self._affine()
         if self._aff is not None:
             Tx, Ac, Acd = self._combine(*self._aff, K, B)
         else:
@@ -425,19 +424,24 @@ def stability_map(loop: HandLoop, K: Sequence[float], B: Sequence[float]) -> np.
 
 
 def hand_loops(scenario: Scenario, *, eta: float | None = None,
-               holds: Sequence[Hold] | None = None):
+               holds: Sequence[Hold] | None = None, known: dict | None = None):
     """``(hold, equilibrium, HandLoop or None)`` for every hold the scenario visits
     (:func:`visited_holds`), with the coupling's inertia scaling ``eta`` if given; the loop is
-    None when the hold's equilibrium did not converge."""
+    None when the hold's equilibrium did not converge. ``known`` maps a hand set-point (tuple)
+    to an ``(equilibrium, LoopJacobians)`` already found for this scenario (not with ``eta``)."""
     s = scenario
     if eta is not None:
         s = copy.deepcopy(scenario)
         s.coupling.eta = float(eta)
         s.validate()
     out = []
+    known = {} if (known is None or eta is not None) else known
     for h in (visited_holds(s) if holds is None else holds):
-        e = find_equilibrium(s, hand_setpoint=h.hand_setpoint)
-        out.append((h, e, HandLoop(e) if e.converged else None))
+        key = tuple(float(v) for v in h.hand_setpoint)
+        e, J = known.get(key, (None, None))
+        if e is None:
+            e = find_equilibrium(s, hand_setpoint=h.hand_setpoint)
+        out.append((h, e, HandLoop(e, J) if e.converged else None))
     return out
 
 

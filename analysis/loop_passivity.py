@@ -480,6 +480,8 @@ class LoopStability:
     eigenvalues: np.ndarray
     order: int
     multiloop_disk: dict = dc.field(default_factory=dict)
+    #: each joint's broken loop (minimal realisation), as the margins were computed from it
+    loops: list = dc.field(default_factory=list)
 
 
 def loop_stability(
@@ -503,10 +505,10 @@ def loop_stability(
     rho = spectral_radius(A)
     lyap = lyapunov_certificate(A, solvers=solvers)
     n = J.n
-    margins = []
+    margins, loops = [], []
     for j in range(n):
-        Lsys = broken_loop(J, [j])
-        Lr = minimal_realization(Lsys)
+        Lr = minimal_realization(broken_loop(J, [j]))
+        loops.append(Lr)
         try:
             lm = loop_margins(Lr)
             lmd = dc.asdict(lm)
@@ -527,7 +529,7 @@ def loop_stability(
     return LoopStability(
         spectral_radius=rho, stable=bool(rho < 1.0), critical=critical_mode(A, J.T),
         lyapunov=lyap, margins=margins, eigenvalues=np.linalg.eigvals(A), order=A.shape[0],
-        multiloop_disk=multiloop,
+        multiloop_disk=multiloop, loops=loops,
     )
 
 

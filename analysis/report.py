@@ -20,10 +20,8 @@ import vl_convert
 from analysis.equilibrium import find_equilibrium
 from analysis.linearize import LoopJacobians
 from analysis.loop_passivity import (
-    broken_loop,
     colgate_index,
     environment_tf,
-    minimal_realization,
     loop_stability,
     port_passivity_index,
     port_passivity_study,
@@ -379,7 +377,8 @@ def analyze(scenario: Scenario, out_dir, *, coupling: str | None = None,
     if boundary:
         t0 = time.perf_counter()
         holds = []
-        for h, e, loop in hand_loops(s):
+        # the analysed hold's equilibrium and Jacobians are already at hand
+        for h, e, loop in hand_loops(s, known={tuple(qh): (eq, J)}):
             say(f"hand stiffness: every stable interval, {h.label}")
             if loop is None:
                 holds.append({"hold": h.label, "in_contact": h.in_contact, "converged": False,
@@ -419,7 +418,7 @@ def analyze(scenario: Scenario, out_dir, *, coupling: str | None = None,
     figs["eigenvalues"] = _eig_chart(st.eigenvalues, "Closed-loop eigenvalues (z-plane, zoomed)")
     figs["modes"] = _modes_table(st.eigenvalues, T)
     figs["bode"], figs["nyquist"] = _loop_charts(
-        [(f"joint {j}", minimal_realization(broken_loop(J, [j]))) for j in range(J.n)], T)
+        [(f"joint {j}", L) for j, L in enumerate(st.loops)], T)
     figs["zwidth"] = _zwidth_chart(
         b_dev, T, zw_points, f"Z-width at b = {b_dev:g} N m s/rad: passive below K = 2(b − B)/T")
     for i, m in enumerate(maps):
