@@ -71,7 +71,7 @@ class LoopStateMap:
             k = sc.num_continuous_states()
             if k:
                 self.slices[sys.get_name()] = slice(off, off + k)
-                self.names += _names(sys.get_name(), "c", k, n, m)
+                self.names += _names(sys, "c", k)
                 off += k
         if off != self.nc:
             raise RuntimeError(f"continuous states {off} != diagram's {self.nc}")
@@ -82,7 +82,7 @@ class LoopStateMap:
                 sl = slice(off, off + k)
                 self.groups.append((sys.get_name(), sl))
                 self.slices.setdefault(sys.get_name(), sl)
-                self.names += _names(sys.get_name(), "d", k, n, m)
+                self.names += _names(sys, "d", k)
                 off += k
         self.size = off
         self.nd = off - self.nc
@@ -113,28 +113,14 @@ class LoopStateMap:
         return np.concatenate([values.get_vector(g).CopyToVector() for g in range(len(self.groups))])
 
 
-def _names(sys: str, kind: str, k: int, n: int, m: int) -> list[str]:
-    if sys == "device":
-        base = [f"q{i}" for i in range(n)] + [f"v{i}" for i in range(n)]
-    elif sys == "observer" and kind == "c":
-        base = [f"z{i}" for i in range(n)]
-    elif sys == "observer":  # the sampled observer: [d̂, q, p, c, primed]
-        base = [f"{f}{i}" for f in ("d_hat", "q", "p", "c") for i in range(n)] + ["primed"]
-    elif sys == "coupling":
-        base = [f"q1_k{i}" for i in range(n)] + [f"q1_km1_{i}" for i in range(n)]
-        base += [f"a{i}" for i in range(n)]
-    elif sys == "proxy":
-        base = []
-        for f in ("q", "nu", "q_prev", "v_rep", "tau", "f_env", "f_wall"):
-            base += [f"{f}{i}" for i in range(n)]
-        base += [f"lam{j}" for j in range(m)]
-    elif sys == "walls":
-        base = [f"engaged{j}" for j in range(m)] + [f"pulse{i}" for i in range(n)]
-        base += ["pulse_ticks"]
-    else:
-        base = []
+def _names(system, kind: str, k: int) -> list[str]:
+    """``<system>.<entry>`` for each of ``k`` state entries: from the system's own ``layout``
+    (:mod:`vtc_drake.layouts`) when it has one of that size, else numbered."""
+    lay = getattr(system, "layout", None)
+    base = lay.names() if lay is not None and getattr(lay, "size", None) == k else []
     if len(base) != k:
         base = [f"{kind}{i}" for i in range(k)]
+    sys = system.get_name()
     return [f"{sys}.{b}" for b in base]
 
 

@@ -36,7 +36,7 @@ from scipy.linalg import expm
 
 from analysis.equilibrium import Equilibrium, LoopStateMap
 from vtc_drake.diagram import build_diagram
-from vtc_drake.systems.virtual_proxy import ProxyStateLayout
+from vtc_drake.layouts import proxy_layout
 
 __all__ = [
     "INPUTS",
@@ -229,7 +229,7 @@ class LoopJacobians:
 
     def _select(self, outputs: Sequence[str]) -> tuple[np.ndarray, list[str]]:
         n = self.n
-        lay = ProxyStateLayout(n, len(self.scenario.walls))
+        lay = proxy_layout(n, len(self.scenario.walls))
         rows, names = [], []
         for nm in outputs:
             if nm == "coordination_error":

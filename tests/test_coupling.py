@@ -10,7 +10,7 @@ from conftest import contact_run
 from vtc_drake.dynamics import passive_decomposition
 from vtc_drake.params import paper_device_arm, paper_proxy_arm
 from vtc_drake.systems.coupling import Coupling
-from vtc_drake.systems.virtual_proxy import ProxyStateLayout
+from vtc_drake.layouts import proxy_layout
 
 T = 1e-3
 B = np.diag([0.001, 0.0008])
@@ -25,7 +25,7 @@ def setup(kind, eta=1.0, terms=False, seed=0):
     c = Coupling(kind, dev, prx, T, B, K, BV, eta=eta, coupling_terms=terms, num_walls=1,
                  device_state_size=4)
     ctx = c.CreateDefaultContext()
-    lay = ProxyStateLayout(2, 1)
+    lay = proxy_layout(2, 1)
     q1_prev = rng.normal(0, 0.5, 2)
     q1 = q1_prev + T * rng.normal(0, 1.0, 2)
     xp = np.zeros(lay.size)

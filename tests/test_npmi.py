@@ -6,8 +6,9 @@ import numpy as np
 import pytest
 
 from vtc_drake.dynamics import ClosedFormPlanarChain
+from vtc_drake import kernels
+from vtc_drake.layouts import proxy_layout
 from vtc_drake.systems.virtual_proxy import (
-    ProxyStateLayout,
     VirtualProxy,
     contact_row_size,
     impedance_size,
@@ -86,19 +87,15 @@ def test_npmi_energy_identity_holds_with_walls_and_onset_impulses():
 
 
 def model_velocity(model, q, nu):
-    from vtc_drake._linalg import SpdSqrt
-
-    return SpdSqrt(model.mass_matrix(q)).R_inv @ nu
+    return kernels.spd_sqrt(model.mass_matrix(q))[1] @ nu
 
 
 def test_onset_impulse_removes_the_approach_velocity_and_only_removes_energy():
     model = ClosedFormPlanarChain(masses=[1.0, 0.5], inertias=[0.02, 0.01], lengths=[1.0, 0.6])
     T = 1e-3
     q = np.array([0.2999, 0.1])
-    from vtc_drake._linalg import SpdSqrt
-
     v = np.array([0.5, -0.2])
-    R = SpdSqrt(model.mass_matrix(q)).R
+    R = kernels.spd_sqrt(model.mass_matrix(q))[0]
     nu = R @ v
     J = np.array([1.0, 0.0])
     zero = np.zeros(2)
@@ -116,7 +113,7 @@ def test_proxy_system_update_matches_npmi_and_keeps_energy_balance():
     model = chain(2, rng)
     T = 5e-3
     proxy = VirtualProxy(model, T, q0=[0.1, -0.2], v0=[0.3, 0.0], num_walls=0)
-    lay = ProxyStateLayout(2, 0)
+    lay = proxy_layout(2, 0)
     ctx = proxy.CreateDefaultContext()
     x = ctx.get_discrete_state_vector().CopyToVector()
     kappa0 = proxy.kinetic_energy(x)
@@ -152,20 +149,18 @@ def test_npmi_transformed_coriolis_is_skew_so_free_motion_conserves_energy():
 def test_closed_form_2x2_square_root_and_sylvester_match_the_general_solution():
     import scipy.linalg
 
-    from vtc_drake._linalg import SpdSqrt, solve
-
     rng = np.random.default_rng(5)
     for _ in range(200):
         P = rng.normal(size=(2, 2))
         M = P @ P.T + 1e-3 * np.eye(2)
         S = rng.normal(size=(2, 2))
         Mdot = S + S.T
-        f = SpdSqrt(M)
-        assert np.allclose(f.R, scipy.linalg.sqrtm(M).real, rtol=1e-9, atol=1e-12)
-        assert np.allclose(f.R @ f.R_inv, np.eye(2), atol=1e-9)
-        X = f.rate(Mdot)
-        assert np.allclose(X, scipy.linalg.solve_sylvester(f.R, f.R, Mdot), rtol=1e-8,
+        R, R_inv, U, s = kernels.spd_sqrt(M)
+        assert np.allclose(R, scipy.linalg.sqrtm(M).real, rtol=1e-9, atol=1e-12)
+        assert np.allclose(R @ R_inv, np.eye(2), atol=1e-9)
+        X = kernels.sqrt_rate(R, U, s, Mdot)
+        assert np.allclose(X, scipy.linalg.solve_sylvester(R, R, Mdot), rtol=1e-8,
                            atol=1e-10 * np.abs(Mdot).max())
         A = rng.normal(size=(2, 2))
         b = rng.normal(size=(2, 3))
-        assert np.allclose(solve(A, b), np.linalg.solve(A, b), rtol=1e-10, atol=1e-12)
+        assert np.allclose(kernels.solve(A, b), np.linalg.solve(A, b), rtol=1e-10, atol=1e-12)

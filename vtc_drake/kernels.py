@@ -1,25 +1,23 @@
-"""Compiled (numba) float kernels of one servo tick: the code a 1 kHz haptic servo would run.
+"""The compiled copy of :mod:`vtc_drake.equations` (one source, two scalar types), and the
+compiled model terms of the arms: the code a 1 kHz haptic servo runs.
 
-These are the float twins of the reference, scalar-type-generic code of the LeafSystems
-(:func:`~vtc_drake.systems.virtual_proxy.npmi_step`, ``Coupling._calc_work``,
-``VirtualWalls``, :func:`~vtc_drake.systems.force_observer.sampled_observer_estimate`,
-:class:`~vtc_drake.dynamics.ClosedFormPlanarChain`), written as loops over small arrays so
-that numba compiles them to machine code (a numpy call on a 2×2 matrix costs about a
-microsecond; these cost tens of nanoseconds). :func:`servo_tick` chains them in the order and
-with the timing of the modular diagram (every update reads the pre-tick state), and
-:class:`~vtc_drake.systems.haptic_servo.HapticServo` wraps it as one Drake system.
-``tests/test_kernels.py`` checks every kernel against its reference to rounding, and a whole
-fused run against the modular diagram.
+:mod:`vtc_drake.equations` is loaded a second time from its own file under the name
+``vtc_drake._equations_compiled`` and ``numba.jit_module`` compiles every function in it (its
+flag ``COMPILED`` is then True): the functions of this module with the names of that one
+(:func:`npmi`, :func:`coupling_work`, :func:`servo_tick`, ...) are those compiled functions,
+on float arrays. :func:`impl` gives the copy for a dtype: this one for floats, the plain one for
+object arrays (AutoDiffXd). The model terms below (the planar chain's ``M(q), ∂M/∂q`` and the
+kinematic tree's) are float kernels of the models in :mod:`vtc_drake.dynamics`.
 
 Compiled code is cached on disk (``cache=True``, in ``vtc_drake/__pycache__``): the first
 simulation in a fresh checkout spends about 20 s compiling, later processes load the cache.
 Unless numba is already imported or ``NUMBA_OPT`` is set, this module sets ``NUMBA_OPT=2``:
-it halves that compile time (LLVM's -O3 took 35 s here) and the kernels run as fast
-(5.8 µs for the PD tick either way).
+it halves that compile time (LLVM's -O3 took 35 s here) and the kernels run as fast.
 """
 
 from __future__ import annotations
 
+import importlib.util
 import os
 import sys
 
@@ -29,115 +27,58 @@ if "numba" not in sys.modules:
 import numpy as np
 from numba import njit
 
+from vtc_drake import equations as _plain
+
 __all__ = [
-    "FLAGS",
     "TREE_COLUMNS",
-    "WALL_COLUMNS",
     "chain_forward_dynamics",
     "chain_tables_terms",
     "chain_terms",
-    "coupling_work",
-    "expm",
-    "mm",
-    "mv",
-    "npmi",
-    "observer_sample",
-    "rate_and_coriolis",
-    "servo_tick",
+    "compiled",
+    "impl",
     "servo_tick_chains",
-    "solve",
-    "sqrt_rate",
-    "sqrtm",
     "tree_terms",
 ]
 
 _jit = njit(cache=True)
 
 
-# ---- small dense linear algebra as plain loops: for n <= 7 these beat a BLAS/LAPACK call,
-# whose fixed cost (~0.5 µs) dominates on 2x2 matrices
-@_jit
-def mm(A, B):
-    """``A @ B`` for 2-D ``A, B``."""
-    n, k = A.shape
-    m = B.shape[1]
-    out = np.zeros((n, m))
-    for i in range(n):
-        for r in range(k):
-            a = A[i, r]
-            for j in range(m):
-                out[i, j] += a * B[r, j]
-    return out
+def _load_compiled():
+    name = "vtc_drake._equations_compiled"
+    if name in sys.modules:
+        return sys.modules[name]
+    spec = importlib.util.spec_from_file_location(name, _plain.__file__)
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[name] = mod
+    spec.loader.exec_module(mod)  # its last lines call numba.jit_module
+    return mod
 
 
-@_jit
-def mv(A, x):
-    """``A @ x`` for 2-D ``A``, 1-D ``x``."""
-    n, k = A.shape
-    out = np.zeros(n)
-    for i in range(n):
-        acc = 0.0
-        for r in range(k):
-            acc += A[i, r] * x[r]
-        out[i] = acc
-    return out
+#: :mod:`vtc_drake.equations` compiled
+compiled = _load_compiled()
 
 
-@_jit
-def mtv(A, x):
-    """``Aᵀ @ x``."""
-    k, n = A.shape
-    out = np.zeros(n)
-    for r in range(k):
-        xr = x[r]
-        for i in range(n):
-            out[i] += A[r, i] * xr
-    return out
+def impl(*arrays):
+    """The copy of :mod:`vtc_drake.equations` for these arrays: compiled when all are float
+    (or int/bool), plain for object arrays (AutoDiffXd)."""
+    for a in arrays:
+        if np.asarray(a).dtype == object:
+            return _plain
+    return compiled
 
 
-@_jit
-def solve(A, B):
-    """``A⁻¹ B`` (``B`` 2-D) by Gaussian elimination with partial pivoting."""
-    n = A.shape[0]
-    m = B.shape[1]
-    a = A.copy()
-    b = B.copy()
-    for c in range(n):
-        p = c
-        big = abs(a[c, c])
-        for r in range(c + 1, n):
-            if abs(a[r, c]) > big:
-                big = abs(a[r, c])
-                p = r
-        if big == 0.0:
-            raise ValueError("singular matrix")
-        if p != c:
-            for j in range(n):
-                a[c, j], a[p, j] = a[p, j], a[c, j]
-            for j in range(m):
-                b[c, j], b[p, j] = b[p, j], b[c, j]
-        inv = 1.0 / a[c, c]
-        for r in range(c + 1, n):
-            f = a[r, c] * inv
-            if f != 0.0:
-                for j in range(c, n):
-                    a[r, j] -= f * a[c, j]
-                for j in range(m):
-                    b[r, j] -= f * b[c, j]
-    x = np.zeros((n, m))
-    for j in range(m):
-        for r in range(n - 1, -1, -1):
-            acc = b[r, j]
-            for k in range(r + 1, n):
-                acc -= a[r, k] * x[k, j]
-            x[r, j] = acc / a[r, r]
-    return x
-
-
-@_jit
-def solve_vec(A, b):
-    """``A⁻¹ b`` for a vector ``b``."""
-    return solve(A, b.reshape(b.shape[0], 1))[:, 0]
+# the compiled equations under their own names (kernels.npmi, kernels.servo_tick, ...)
+for _name in dir(compiled):
+    _obj = getattr(compiled, _name)
+    if not _name.startswith("__") and (callable(_obj) or _name.isupper()):
+        globals().setdefault(_name, _obj)
+        if callable(_obj) and not _name.startswith("_"):
+            __all__.append(_name)
+del _name, _obj
+mm, mv, rate_and_coriolis, solve, solve_vec = (compiled.mm, compiled.mv,
+                                               compiled.rate_and_coriolis, compiled.solve,
+                                               compiled.solve_vec)
+servo_tick = compiled.servo_tick
 
 
 @_jit
@@ -178,427 +119,6 @@ def chain_terms(W, Tm, Tt, M_I, WD, q):
     for k in range(n):
         dM[k] = mm(mm(Tt, WD[k] * S), Tm)
     return M, dM
-
-
-@_jit
-def rate_and_coriolis(dM, v):
-    """``(Ṁ, C)`` from the partials ``dM[k] = ∂M/∂q_k`` (Christoffel form, ``Ṁ = C + Cᵀ``)."""
-    n = v.shape[0]
-    Md = np.zeros((n, n))
-    P = np.zeros((n, n))
-    for a in range(n):
-        for b in range(n):
-            acc = 0.0
-            acc2 = 0.0
-            for k in range(n):
-                acc += dM[k, a, b] * v[k]
-                acc2 += dM[a, b, k] * v[k]
-            Md[a, b] = acc
-            P[a, b] = acc2
-    C = np.empty((n, n))
-    for a in range(n):
-        for b in range(n):
-            C[a, b] = 0.5 * (Md[a, b] + P[b, a] - P[a, b])
-    return Md, C
-
-
-@_jit
-def sqrtm(M):
-    """``(R, R⁻¹, U, s)``: ``R = M^{1/2}`` of a symmetric positive definite ``M`` and its
-    eigenvectors and singular values (closed form for 2×2, as ``SpdSqrt``; ``U, s`` unused)."""
-    n = M.shape[0]
-    if n == 2:
-        a = M[0, 0]
-        b = 0.5 * (M[0, 1] + M[1, 0])
-        d = M[1, 1]
-        det = a * d - b * b
-        if not (a > 0.0 and det > 0.0):
-            raise ValueError("mass matrix is not positive definite")
-        sd = np.sqrt(det)
-        t = np.sqrt(a + d + 2.0 * sd)
-        r11 = (a + sd) / t
-        r12 = b / t
-        r22 = (d + sd) / t
-        R = np.array([[r11, r12], [r12, r22]])
-        Rinv = np.array([[r22 / sd, -r12 / sd], [-r12 / sd, r11 / sd]])
-        return R, Rinv, np.zeros((2, 2)), np.zeros(2)
-    lam, U = np.linalg.eigh(M)
-    if not lam[0] > 0.0:
-        raise ValueError("mass matrix is not positive definite")
-    sq = np.sqrt(lam)
-    return mm(U * sq, U.T), mm(U / sq, U.T), U, sq
-
-
-@_jit
-def sqrt_rate(R, U, sq, Mdot):
-    """``X`` with ``R X + X R = Ṁ`` (``U, sq`` from :func:`sqrtm`)."""
-    n = R.shape[0]
-    if n == 2:
-        r11 = R[0, 0]
-        r12 = R[0, 1]
-        r22 = R[1, 1]
-        m11 = Mdot[0, 0]
-        m12 = 0.5 * (Mdot[0, 1] + Mdot[1, 0])
-        m22 = Mdot[1, 1]
-        tr = r11 + r22
-        y = (m12 - 0.5 * r12 * (m11 / r11 + m22 / r22)) / (
-            tr - r12 * r12 * (1.0 / r11 + 1.0 / r22))
-        x = (0.5 * m11 - r12 * y) / r11
-        w = (0.5 * m22 - r12 * y) / r22
-        return np.array([[x, y], [y, w]])
-    B = mm(mm(U.T, Mdot), U)
-    for i in range(n):
-        for j in range(n):
-            B[i, j] = B[i, j] / (sq[i] + sq[j])
-    return mm(mm(U, B), U.T)
-
-
-@_jit
-def expm(A):
-    """``exp(A)``: for 2×2 the closed form ``e^μ (ch(δ) I + sh(δ)/δ (A − μI))`` (μ = tr/2,
-    δ² = μ² − det; ch/sh become cos/sin for δ² < 0), else the twin of
-    :func:`vtc_drake._linalg.expm` (same scaling, degree and squarings)."""
-    n = A.shape[0]
-    if n == 2:
-        mu = 0.5 * (A[0, 0] + A[1, 1])
-        d2 = mu * mu - (A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0])
-        if d2 > 1e-12:
-            dl = np.sqrt(d2)
-            ch = np.cosh(dl)
-            sh = np.sinh(dl) / dl
-        elif d2 < -1e-12:
-            dl = np.sqrt(-d2)
-            ch = np.cos(dl)
-            sh = np.sin(dl) / dl
-        else:  # δ → 0: series to O(δ⁴), below rounding here
-            ch = 1.0 + 0.5 * d2
-            sh = 1.0 + d2 / 6.0
-        e = np.exp(mu)
-        out = np.empty((2, 2))
-        out[0, 0] = e * (ch + sh * (A[0, 0] - mu))
-        out[0, 1] = e * sh * A[0, 1]
-        out[1, 0] = e * sh * A[1, 0]
-        out[1, 1] = e * (ch + sh * (A[1, 1] - mu))
-        return out
-    nrm = 0.0
-    for j in range(n):
-        col = 0.0
-        for i in range(n):
-            col += abs(A[i, j])
-        nrm = max(nrm, col)
-    s = 0
-    while nrm > 0.5:
-        nrm *= 0.5
-        s += 1
-    As = A * (0.5**s)
-    # the degree-12 Taylor polynomial by Paterson-Stockmeyer: with X = As⁴,
-    # p = B0 + X (B1 + X B2), B_i = Σ_{j<4} As^j / (4i + j)!: five products instead of eleven
-    A2 = mm(As, As)
-    A3 = mm(A2, As)
-    X = mm(A2, A2)
-    f = np.empty(13)
-    f[0] = 1.0
-    for k in range(1, 13):
-        f[k] = f[k - 1] / k
-    B0 = np.empty((n, n))
-    B1 = np.empty((n, n))
-    B2 = np.empty((n, n))
-    for i in range(n):
-        for j in range(n):
-            d = 1.0 if i == j else 0.0
-            a1, a2, a3 = As[i, j], A2[i, j], A3[i, j]
-            B0[i, j] = f[0] * d + f[1] * a1 + f[2] * a2 + f[3] * a3
-            B1[i, j] = f[4] * d + f[5] * a1 + f[6] * a2 + f[7] * a3
-            B2[i, j] = f[8] * d + f[9] * a1 + f[10] * a2 + f[11] * a3 + f[12] * X[i, j]
-    E = B0 + mm(X, B1 + mm(X, B2))
-    for _ in range(s):
-        E = mm(E, E)
-    return E
-
-
-@_jit
-def npmi(M, dM, T, q, nu, f0, D, K, J, g0, Kw, Bw, engaged, onset):
-    """One NPMI step (twin of :func:`~vtc_drake.systems.virtual_proxy.npmi_step`) with all
-    ``m`` walls given as arrays and a mask of the engaged ones.
-
-    Returns ``(q_next, nu_next, w, tau, f_env, f_wall, lam)``, ``lam`` of length m (zero for
-    walls not engaged).
-    """
-    n = q.shape[0]
-    m = g0.shape[0]
-    R, Rinv, U, sq = sqrtm(M)
-    v = mv(Rinv, nu)
-    Mdot, C = rate_and_coriolis(dM, v)
-    RX = mm(R, sqrt_rate(R, U, sq, Mdot))
-    A0 = np.empty((n, n))
-    b0 = np.empty(n)
-    for i in range(n):
-        acc = f0[i]
-        for j in range(n):
-            A0[i, j] = (2.0 / T) * M[i, j] + C[i, j] - RX[i, j] + D[i, j] + (0.5 * T) * K[i, j]
-            acc += (2.0 / T) * M[i, j] * v[j] - K[i, j] * q[j]
-        b0[i] = acc
-    penalty = engaged.copy()
-    impulse = np.zeros(m, dtype=np.bool_)
-    for j in range(m):
-        impulse[j] = engaged[j] and onset[j]
-    lam = np.zeros(m)
-    mu = np.zeros(m)
-    w = np.zeros(n)
-    for _ in range(2 * m + 1):
-        A = A0
-        b = b0
-        if penalty.any():  # copies only when a wall adds to the system
-            A = A0.copy()
-            b = b0.copy()
-        for j in range(m):
-            if penalty[j]:
-                gk = Kw[j] * 0.5 * T + Bw[j]
-                Jq = 0.0
-                for i in range(n):
-                    Jq += J[j, i] * q[i]
-                for r in range(n):
-                    b[r] -= J[j, r] * (Kw[j] * (Jq - g0[j]))
-                    for c in range(n):
-                        A[r, c] += gk * J[j, r] * J[j, c]
-        k = 0
-        for j in range(m):
-            if impulse[j]:
-                k += 1
-        if k > 0:
-            big = np.zeros((n + k, n + k))
-            rhs = np.zeros(n + k)
-            big[:n, :n] = A
-            rhs[:n] = b
-            i = 0
-            for j in range(m):
-                if impulse[j]:
-                    Jv = 0.0
-                    for c in range(n):
-                        big[c, n + i] = J[j, c]
-                        big[n + i, c] = J[j, c]
-                        Jv += J[j, c] * v[c]
-                    rhs[n + i] = 0.5 * Jv
-                    i += 1
-            sol = solve_vec(big, rhs)
-            w = sol[:n].copy()
-            i = 0
-            for j in range(m):
-                if impulse[j]:
-                    mu[j] = sol[n + i]
-                    i += 1
-        else:
-            w = solve_vec(A, b)
-        changed = False
-        for j in range(m):
-            if penalty[j]:
-                Jq = 0.0
-                Jw = 0.0
-                for i in range(n):
-                    Jq += J[j, i] * q[i]
-                    Jw += J[j, i] * w[i]
-                lam[j] = Kw[j] * (Jq - g0[j]) + (Kw[j] * 0.5 * T + Bw[j]) * Jw
-                if lam[j] < 0.0:
-                    penalty[j] = False
-                    changed = True
-            if impulse[j] and mu[j] < 0.0:
-                impulse[j] = False
-                changed = True
-        if not changed:
-            break
-    f_wall = np.zeros(n)
-    f_imp = np.zeros(n)
-    normal = np.zeros(m)
-    for j in range(m):
-        lj = lam[j] if penalty[j] else 0.0
-        mj = mu[j] if impulse[j] else 0.0
-        for i in range(n):
-            f_wall[i] -= J[j, i] * lj
-            f_imp[i] -= J[j, i] * mj
-        normal[j] = lj + mj
-    q_next = np.empty(n)
-    nu_next = np.empty(n)
-    tau = np.empty(n)
-    for i in range(n):
-        q_next[i] = q[i] + T * w[i]
-        acc_r = 0.0
-        acc_t = f0[i]
-        for j in range(n):
-            acc_r += R[i, j] * w[j]
-            acc_t -= D[i, j] * w[j] + K[i, j] * (q[j] + (0.5 * T) * w[j])
-        nu_next[i] = 2.0 * acc_r - nu[i]
-        tau[i] = acc_t
-        f_imp[i] += f_wall[i]
-    return q_next, nu_next, w, tau, f_imp, f_wall, normal
-
-
-@_jit
-def coupling_work(kind_pd, coupling_terms, T, B, K, bv, eta, q1, q1_prev, q2, v2_prev, F1, F2,
-                  M1, dM1, M2, dM2):
-    """Twin of ``Coupling._calc_work``: ``(f0, D, a)``, the proxy impedance and the part of
-    the device torque fixed at t_k."""
-    n = q1.shape[0]
-    y_dot = (q1 - q1_prev) / T
-    f0 = mv(B, y_dot) + mv(K, q1)
-    D = bv + B
-    a = -mv(B, y_dot - v2_prev) - mv(K, q1)
-    if kind_pd:
-        ML = M1 + M2
-        phi = solve(ML, M2)
-        FL = F1 + F2
-        phiT_FL = mtv(phi, FL)
-        a = a + ((1.0 - eta) / eta) * FL - phiT_FL / eta + F2
-        f0 = f0 + phiT_FL / eta - F2
-        if coupling_terms:
-            eye = np.eye(n)
-            M1d, C1 = rate_and_coriolis(dM1, y_dot)
-            M2d, C2 = rate_and_coriolis(dM2, v2_prev)
-            phiT = np.ascontiguousarray(phi.T)
-            phid = solve(ML, M2d - mm(M1d + M2d, phi))
-            C_LE = mm(C1, phi) - mm(C2, eye - phi) + mm(ML, phid)
-            C_EL = mm(phiT, C1) - mm(eye - phiT, C2)
-            a = a + mv(mm(eye - phiT, C_LE) + mm(C_EL, eye - phi), y_dot)
-            a = a + mv(-mm(eye - phiT, C_LE) + mm(C_EL, phi), v2_prev)
-            f0 = f0 + mv(mm(phiT, C_LE) - mm(C_EL, eye - phi), y_dot)
-            D = D + mm(phiT, C_LE) + mm(C_EL, phi)
-    return f0, D, a
-
-
-@_jit
-def observer_sample(Y, b, T, x, q, v, tau, M, dM):
-    """Twin of :func:`~vtc_drake.systems.force_observer.sampled_observer_estimate` given the
-    estimated model's ``M(q)`` and partials: ``(d̂_k, p_k, c_k)``."""
-    n = q.shape[0]
-    p = mv(M, v)
-    _, C = rate_and_coriolis(dM, v)
-    c = mtv(C, v)
-    d_prev = x[:n].copy()
-    if not x[4 * n] > 0.5:
-        return d_prev, p, c
-    d_bar = ((p - x[2 * n : 3 * n]) + b * (q - x[n : 2 * n])) * (1.0 / T)
-    d_bar = d_bar - 0.5 * (c + x[3 * n : 4 * n]) - tau
-    L = mm(Y, solve(M, np.eye(n)))
-    E = expm(-T * L)
-    return mv(E, d_prev) + d_bar - mv(E, d_bar), p, c
-
-
-#: columns of the per-wall parameter table of :func:`servo_tick`
-WALL_COLUMNS = ("joint", "side", "g0", "stiffness", "damping", "onset", "pulse_gain",
-                "pulse_ticks", "refractory")
-#: entries of the flag/scalar vector of :func:`servo_tick`
-FLAGS = ("kind_pd", "coupling_terms", "period", "eta", "own_observer", "use_input_force")
-
-
-@_jit
-def servo_tick(fp, mats, b_obs, walls, x, q1, v1, F_in, tau_applied, M1, dM1, M2, dM2):
-    """One tick of the whole discrete half: observer sample, coupling, wall engagement, NPMI
-    step, wall and coupling state, and the device torque held over ``[t_k, t_k+1)``.
-
-    ``fp``: the entries of :data:`FLAGS`; ``mats = [B_vc, K_vc, b_v, Y]``; ``b_obs`` the
-    observer's damping; ``walls`` one row per wall (:data:`WALL_COLUMNS`). ``x`` is the
-    pre-tick state ``[coupling (3n), proxy (7n+m), walls (m+n+1), observer (4n+1)]`` (the
-    layouts of the modular systems); ``F_in`` the human force the coupling uses when
-    ``use_input_force`` (the true force, or a continuous observer's estimate), else it uses
-    the servo's own observer; ``tau_applied`` the torque applied over the last period;
-    ``M1, dM1`` the estimated device model at ``q1``, ``M2, dM2`` the proxy model at the
-    proxy's ``q``. Returns ``(x_new, device_torque)``.
-    """
-    n = q1.shape[0]
-    m = walls.shape[0]
-    kind_pd = fp[0] > 0.5
-    coupling_terms = fp[1] > 0.5
-    T = fp[2]
-    eta = fp[3]
-    own_observer = fp[4] > 0.5
-    use_input_force = fp[5] > 0.5
-    B = mats[0]
-    K = mats[1]
-    bv = mats[2]
-    Y = mats[3]
-    oc = 0
-    op = 3 * n
-    ow = op + 7 * n + m
-    oo = ow + m + n + 1
-    x_new = x.copy()
-    xc = x[oc:op]
-    xp = x[op:ow]
-    xw = x[ow:oo]
-    xo = x[oo:]
-    # observer sample d̂_k
-    if own_observer:
-        est, p, c = observer_sample(Y, b_obs, T, xo, q1, v1, tau_applied, M1, dM1)
-        x_new[oo : oo + n] = est
-        x_new[oo + n : oo + 2 * n] = q1
-        x_new[oo + 2 * n : oo + 3 * n] = p
-        x_new[oo + 3 * n : oo + 4 * n] = c
-        x_new[oo + 4 * n] = 1.0
-    else:
-        est = np.zeros(n)
-    F1 = F_in.copy() if use_input_force else est
-    # proxy layout: q, nu, q_prev, v_rep, tau, f_env, f_wall, lam
-    q2 = xp[:n].copy()
-    nu2 = xp[n : 2 * n].copy()
-    v2_prev = xp[3 * n : 4 * n].copy()
-    F2 = xp[6 * n : 7 * n].copy()
-    f0, D, a = coupling_work(kind_pd, coupling_terms, T, B, K, bv, eta, q1, xc[:n].copy(), q2,
-                             v2_prev, F1, F2, M1, dM1, M2, dM2)
-    # wall engagement at t_k
-    J = np.zeros((m, n))
-    engaged = np.zeros(m, dtype=np.bool_)
-    onset = np.zeros(m, dtype=np.bool_)
-    vin = np.zeros(m)
-    for j in range(m):
-        joint = int(walls[j, 0])
-        J[j, joint] = walls[j, 1]
-        g = walls[j, 1] * q2[joint] - walls[j, 2]
-        Jv = walls[j, 1] * v2_prev[joint]
-        engaged[j] = g >= 0.0 or g + T * Jv > 0.0
-        onset[j] = engaged[j] and walls[j, 5] > 0.5 and xw[j] >= walls[j, 8]
-        vin[j] = Jv
-    q_next, nu_next, w, tau2, f_env, f_wall, lam = npmi(
-        M2, dM2, T, q2, nu2, f0, D, K, J, walls[:, 2].copy(), walls[:, 3].copy(),
-        walls[:, 4].copy(), engaged, onset)
-    x_new[op : op + n] = q_next
-    x_new[op + n : op + 2 * n] = nu_next
-    x_new[op + 2 * n : op + 3 * n] = q2
-    x_new[op + 3 * n : op + 4 * n] = w
-    x_new[op + 4 * n : op + 5 * n] = tau2
-    x_new[op + 5 * n : op + 6 * n] = f_env
-    x_new[op + 6 * n : op + 7 * n] = f_wall
-    x_new[op + 7 * n : ow] = lam
-    # walls: [ticks since engaged (m), pulse (n), pulse ticks left]
-    any_engaged = False
-    fired_any = False
-    max_ticks = 0.0
-    pulse = xw[m : m + n].copy()
-    for j in range(m):
-        if engaged[j]:
-            x_new[ow + j] = 0.0
-            any_engaged = True
-        else:  # up to the refractory period, as VirtualWalls
-            x_new[ow + j] = min(xw[j] + 1.0, walls[j, 8])
-        if onset[j] and walls[j, 7] > 0 and walls[j, 6] > 0.0 and vin[j] > 0.0:
-            if not fired_any:
-                pulse[:] = 0.0
-                fired_any = True
-            pulse[int(walls[j, 0])] -= walls[j, 1] * walls[j, 6] * vin[j]
-            max_ticks = max(max_ticks, walls[j, 7])
-    ticks = xw[m + n]
-    if fired_any:
-        ticks = max_ticks
-    else:
-        ticks = ticks - 1.0 if ticks > 0.5 else 0.0
-    if not ticks > 0.5 or not any_engaged:
-        pulse[:] = 0.0
-        ticks = 0.0
-    x_new[ow + m : ow + m + n] = pulse
-    x_new[ow + m + n] = ticks
-    # coupling state [q1_k, q1_k-1, a_k] and the torque held over the tick
-    x_new[oc : oc + n] = q1
-    x_new[oc + n : oc + 2 * n] = xc[:n]
-    x_new[oc + 2 * n : op] = a
-    tau1 = a + mv(K, 0.5 * (q_next + q2)) + pulse
-    return x_new, tau1
 
 
 @_jit
@@ -813,10 +333,12 @@ def tree_terms(ti, anc, tf, q):
 
 
 @_jit
-def servo_tick_chains(fp, mats, b_obs, walls, chain1, chain2, x, q1, v1, F_in, tau_applied):
-    """:func:`servo_tick` for planar-chain device estimate and proxy given by their packed
+def servo_tick_chains(opts, mats, b_obs, walls, at, chain1, chain2, x, q1, v1, F_in,
+                      tau_applied):
+    """:func:`servo_tick` for a planar-chain device estimate and proxy given by their packed
     tables (:func:`chain_tables_terms`), the model terms computed in the same compiled call."""
     n = q1.shape[0]
     M1, dM1 = chain_tables_terms(chain1, q1)
-    M2, dM2 = chain_tables_terms(chain2, x[3 * n : 4 * n].copy())
-    return servo_tick(fp, mats, b_obs, walls, x, q1, v1, F_in, tau_applied, M1, dM1, M2, dM2)
+    M2, dM2 = chain_tables_terms(chain2, x[at[S_Q] : at[S_Q] + n].copy())
+    return servo_tick(opts, mats, b_obs, walls, at, x, q1, v1, F_in, tau_applied, M1, dM1, M2,
+                      dM2)

@@ -12,7 +12,7 @@ from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator
 from vtc_drake._io import atomic_write_text
 from vtc_drake.diagram import LOGGED_PORTS, build_diagram, initialize_context
 from vtc_drake.params import ConfigError, Scenario
-from vtc_drake.systems.virtual_proxy import ProxyStateLayout
+from vtc_drake.layouts import proxy_layout
 
 __all__ = ["SimulationResult", "simulate", "make_simulator", "CSV_COLUMNS"]
 
@@ -163,13 +163,13 @@ def _collect(diagram, context, scenario, N, wall) -> SimulationResult:
             logs["log_observer"] = data[:, o + 3 * n :]
         else:
             # the servo's own observer: d̂_k is in the state after tick k, logged at t_{k+1}
-            d_hat = servo.layout.observer.start
+            d_hat = servo.layout.observer.d_hat.start
             logs["log_observer"] = data[1:, ss + d_hat : ss + d_hat + n]
         lay = servo.layout.proxy
     else:
         for name in LOGGED_PORTS:
             logs[name] = diagram.GetSubsystemByName(name).FindLog(context).data().T.copy()
-        lay = ProxyStateLayout(n, len(scenario.walls))
+        lay = proxy_layout(n, len(scenario.walls))
     for name, d in logs.items():
         need = N + 1 if name == "log_observer" else N + 2
         if d.shape[0] < need:

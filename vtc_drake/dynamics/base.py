@@ -14,6 +14,15 @@ import numpy as np
 __all__ = ["ManipulatorModel", "coriolis_from_partials", "mass_matrix_rate_from_partials"]
 
 
+def is_symbolic(a) -> bool:
+    """Whether an object array holds ``pydrake.symbolic`` expressions (not comparable: no
+    pivoting)."""
+    a = np.asarray(a)
+    if a.dtype != object or a.size == 0:
+        return False
+    return type(a.flat[0]).__module__.startswith("pydrake.symbolic")
+
+
 def mass_matrix_rate_from_partials(dM: np.ndarray, v: np.ndarray) -> np.ndarray:
     """``Ṁ = Σ_k dM[k] v_k`` for ``dM`` of shape (n, n, n) with ``dM[k] = ∂M/∂q_k``."""
     n = dM.shape[0]
@@ -64,10 +73,17 @@ class ManipulatorModel(abc.ABC):
         return coriolis_from_partials(self.mass_matrix_partials(q), np.asarray(v))
 
     def solve_mass(self, q: np.ndarray, w: np.ndarray) -> np.ndarray:
-        """``M(q)^{-1} w`` (float or AutoDiff); forward dynamics is ``solve_mass(q, τ − C q̇)``."""
-        from vtc_drake._linalg import solve
+        """``M(q)^{-1} w`` (float, AutoDiffXd or Expression; :func:`vtc_drake.equations.solve`);
+        forward dynamics is ``solve_mass(q, τ − C q̇)``."""
+        from vtc_drake import kernels
 
-        return solve(self.mass_matrix(q), w)
+        M = self.mass_matrix(q)
+        w = np.asarray(w)
+        eq = kernels.impl(M, w)
+        if eq is kernels.compiled:
+            return eq.solve_vec(np.asarray(M, float), np.asarray(w, float))
+        M = np.asarray(M, dtype=object)
+        return eq.solve_vec(M, np.asarray(w, dtype=object), not is_symbolic(M))
 
     def forward_dynamics(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray) -> np.ndarray:
         """``q̈ = M(q)^{-1} (τ − C(q, v) v)``."""

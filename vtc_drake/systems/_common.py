@@ -6,7 +6,8 @@ import numpy as np
 
 from vtc_drake.params import ConfigError
 
-__all__ = ["as_vector", "as_square", "clip", "check_n", "NO_TIME_DERIVATIVES"]
+__all__ = ["as_vector", "as_square", "clip", "check_n", "float_terms", "model_terms",
+           "NO_TIME_DERIVATIVES"]
 
 
 def _pydrake_binds_with_nanobind() -> bool:
@@ -74,3 +75,42 @@ def clip(x: np.ndarray, lim: np.ndarray) -> np.ndarray:
 def check_n(name: str, model, n: int) -> None:
     if model.n != n:
         raise ConfigError(f"{name} has {model.n} joints, expected {n}")
+
+
+def float_terms(model):
+    """A float function ``q -> (M(q), ∂M/∂q)`` for ``model``: the compiled closed form of a
+    ``ClosedFormPlanarChain``, the compiled kinematic-tree kernel of a ``MultibodyManipulator``
+    (:mod:`vtc_drake.kernels`), else the model's own methods. Cached on the model."""
+    f = getattr(model, "_vtc_float_terms", None)
+    if f is not None:
+        return f
+    from vtc_drake import kernels
+    from vtc_drake.dynamics import ClosedFormPlanarChain, MultibodyManipulator
+
+    if isinstance(model, ClosedFormPlanarChain):
+        tables = model.kernel_tables()
+
+        def f(q):
+            return kernels.chain_tables_terms(tables, np.asarray(q, float))
+    elif isinstance(model, MultibodyManipulator):
+        ti, anc, tf = model.kernel_tables()
+
+        def f(q):
+            return kernels.tree_terms(ti, anc, tf, np.asarray(q, float))
+    else:
+        def f(q):
+            return (np.asarray(model.mass_matrix(q), float),
+                    np.asarray(model.mass_matrix_partials(q), float))
+    try:
+        model._vtc_float_terms = f
+    except AttributeError:  # a model with __slots__: no cache
+        pass
+    return f
+
+
+def model_terms(model, q):
+    """``(M(q), ∂M/∂q)`` of ``model`` in the scalar type of ``q``: compiled for floats
+    (:func:`float_terms`), the model's scalar-generic methods for AutoDiffXd."""
+    if np.asarray(q).dtype != object:
+        return float_terms(model)(q)
+    return model.mass_matrix(q), model.mass_matrix_partials(q)

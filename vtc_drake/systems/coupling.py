@@ -8,10 +8,11 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector_, LeafSystem_, ValueProducer
 from pydrake.systems.scalar_conversion import TemplateSystem
 
-from vtc_drake._linalg import solve
+from vtc_drake import kernels
+from vtc_drake.layouts import coupling_layout, proxy_layout
 from vtc_drake.params import ConfigError
-from vtc_drake.systems._common import NO_TIME_DERIVATIVES, as_square, check_n
-from vtc_drake.systems.virtual_proxy import ProxyStateLayout, impedance_size
+from vtc_drake.systems._common import NO_TIME_DERIVATIVES, as_square, check_n, model_terms
+from vtc_drake.systems.virtual_proxy import impedance_size
 
 __all__ = ["Coupling", "Coupling_", "VirtualCoupling", "TransparentCoupling"]
 
@@ -99,7 +100,10 @@ def Coupling_(T):
             self.coupling_terms = bool(coupling_terms)
             self._q1_0 = np.zeros(n) if q1_0 is None else np.asarray(q1_0, float)
             self.num_walls = int(num_walls)
-            self._lay = ProxyStateLayout(n, self.num_walls)
+            self._lay = proxy_layout(n, self.num_walls)
+            self._own = self.layout = coupling_layout(n)
+            # stand-ins for what the standard coupling does not read (typed as the real ones)
+            self._none = (np.zeros(n), np.zeros((n, n)), np.zeros((n, n, n)))
             self._dss = 2 * n if device_state_size is None else int(device_state_size)
             self._xd = self.DeclareDiscreteState(
                 BasicVector_[T](np.concatenate([self._q1_0, self._q1_0, np.zeros(n)]))
@@ -168,44 +172,25 @@ def Coupling_(T):
 
         # ---- the work done once per tick, from the pre-tick context
         def _calc_work(self, context, value):
-            n, Tp, lay = self.n, self.period, self._lay
+            n, lay = self.n, self._lay
             xd = context.get_discrete_state(self._xd).CopyToVector()
             q1 = self.device_state_input.Eval(context)[:n]
-            y_dot = (q1 - xd[:n]) / Tp
             xp = self.proxy_state_input.Eval(context)
             q2 = xp[lay.q]
-            v2_prev = xp[lay.v_rep]
-            B, K, bv = self.B_vc, self.K_vc, self.b_v
-            # VC: proxy force f0 − D w − K q̄ ; device a + K q̄
-            f0 = B @ y_dot + K @ q1
-            D = bv + B
-            a = -B @ (y_dot - v2_prev) - K @ q1
-            if self.kind == "pd":
+            transparent = self.kind == "pd"
+            if transparent:
                 F1 = self.human_force_input.Eval(context)
-                F2 = xp[lay.f_wall]
-                M1 = self._dev.mass_matrix(q1)
-                M2 = self._prx.mass_matrix(q2)
-                ML = M1 + M2
-                phi = solve(ML, M2)
-                FL = F1 + F2
-                eta = self.eta
-                phiT_FL = phi.T @ FL
-                a = a + ((1.0 - eta) / eta) * FL - phiT_FL / eta + F2
-                f0 = f0 + phiT_FL / eta - F2
-                if self.coupling_terms:
-                    I = np.eye(n)
-                    C1 = self._dev.coriolis_matrix(q1, y_dot)
-                    C2 = self._prx.coriolis_matrix(q2, v2_prev)
-                    M1d = self._dev.mass_matrix_rate(q1, y_dot)
-                    M2d = self._prx.mass_matrix_rate(q2, v2_prev)
-                    phid = solve(ML, M2d - (M1d + M2d) @ phi)
-                    C_LE = C1 @ phi - C2 @ (I - phi) + ML @ phid
-                    C_EL = phi.T @ C1 - (I - phi.T) @ C2
-                    a = a + ((I - phi.T) @ C_LE + C_EL @ (I - phi)) @ y_dot
-                    a = a + (-(I - phi.T) @ C_LE + C_EL @ phi) @ v2_prev
-                    f0 = f0 + (phi.T @ C_LE - C_EL @ (I - phi)) @ y_dot
-                    D = D + phi.T @ C_LE + C_EL @ phi
-            value.set_value(np.concatenate([f0, D.reshape(-1), K.reshape(-1), a]))
+                M1, dM1 = model_terms(self._dev, q1)
+                M2, dM2 = model_terms(self._prx, q2)
+            else:  # not read by the standard coupling
+                F1, M1, dM1 = self._none
+                M2, dM2 = M1, dM1
+            eq = kernels.impl(xd, q1, xp, F1, M1, M2)
+            f0, D, a = eq.coupling_work(
+                transparent, self.coupling_terms, self.period, self.B_vc, self.K_vc, self.b_v,
+                self.eta, q1, xd[self._own.q1], q2, xp[lay.v_rep], F1,
+                xp[lay.f_wall], M1, dM1, M2, dM2)
+            value.set_value(np.concatenate([f0, D.reshape(-1), self.K_vc.reshape(-1), a]))
 
         def _calc_impedance(self, context, output):
             output.SetFromVector(self._work.Eval(context)[: impedance_size(self.n)])

@@ -7,16 +7,16 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector_, LeafSystem_, ValueProducer
 from pydrake.systems.scalar_conversion import TemplateSystem
 
-from vtc_drake._linalg import expm, solve
+from vtc_drake import kernels
+from vtc_drake.layouts import Layout, observer_layout
 from vtc_drake.params import ConfigError
-from vtc_drake.systems._common import NO_TIME_DERIVATIVES, as_square, as_vector
+from vtc_drake.systems._common import NO_TIME_DERIVATIVES, as_square, as_vector, model_terms
 
 __all__ = [
     "DiscreteForceObserver",
     "DiscreteForceObserver_",
     "ForceObserver",
     "ForceObserver_",
-    "SampledObserverLayout",
     "chen_two_link_gain",
     "sampled_observer_estimate",
 ]
@@ -66,6 +66,7 @@ def ForceObserver_(T):
             self._v0 = np.zeros(n) if v0 is None else as_vector("v0", v0, n)
             # z(0) = −p(q̇0) so that the estimate starts at zero
             self._xc = self.DeclareContinuousState(BasicVector_[T](-self._Y @ self._v0))
+            self.layout = Layout("ObserverState", [("z", n, True)])
             self.device_state_input = self.DeclareVectorInputPort("device_state", self._state_size)
             self.torque_input = self.DeclareVectorInputPort("torque", n)
             self.estimate_output = self.DeclareVectorOutputPort(
@@ -114,52 +115,16 @@ def ForceObserver_(T):
 ForceObserver = ForceObserver_[None]
 
 
-class SampledObserverLayout:
-    """Slices of :class:`DiscreteForceObserver`'s state ``[d̂, q, p, c, primed]``: the last
-    estimate, and the last sample's position, momentum ``p = M̂ q̇`` and ``c = Ĉᵀ q̇``."""
-
-    def __init__(self, n: int):
-        self.n = n
-        self.d_hat = slice(0, n)
-        self.q = slice(n, 2 * n)
-        self.p = slice(2 * n, 3 * n)
-        self.c = slice(3 * n, 4 * n)
-        self.primed = 4 * n
-        self.size = 4 * n + 1
-
-
 def sampled_observer_estimate(model, Y, damping, period, x, q, v, tau):
-    """One sample of the discrete-time observer: ``(d̂_k, p_k, c_k)`` from the state ``x``
-    (:class:`SampledObserverLayout`), the sample ``q, v`` at t_k and the applied torque
-    ``tau`` held over ``[t_{k−1}, t_k)``.
-
-    The human torque ``d = M̂q̈ + Ĉq̇ + b̂q̇ − τ`` averaged over the last period is known
-    from the samples (``∫(M̂q̈ + Ĉq̇) = Δ(M̂q̇) − ∫Ĉᵀq̇``, since ``dM̂/dt = Ĉ + Ĉᵀ``; only
-    the last integral is approximated, by the trapezoid rule)::
-
-        d̄_k = (p_k − p_{k−1})/T − (c_k + c_{k−1})/2 + b̂ (q_k − q_{k−1})/T − τ
-
-    and the estimate is the exact zero-order-hold discretisation of the continuous observer's
-    error dynamics ``ḋ̂ = L (d − d̂)``, ``L = Y M̂(q_k)^{-1}`` frozen over the period::
-
-        d̂_k = E d̂_{k−1} + (I − E) d̄_k,    E = exp(−L T).
-
-    For one link and a constant human torque F this gives ``d̂_k = F (1 − e^{−ckT/M})``, the
-    continuous observer's response at the samples. Before the first sample (``primed = 0``)
-    the estimate stays at its initial value.
-    """
-    lay = SampledObserverLayout(len(q))
-    M = model.mass_matrix(q)
-    p = M @ v
-    c = model.coriolis_matrix(q, v).T @ v
-    d_prev = x[lay.d_hat]
-    if not x[lay.primed] > 0.5:
-        return d_prev, p, c
-    Tp = period
-    d_bar = ((p - x[lay.p]) + damping * (q - x[lay.q])) * (1.0 / Tp) - 0.5 * (c + x[lay.c]) - tau
-    L = Y @ solve(M, np.eye(len(q)))
-    E = expm(-Tp * L)
-    return E @ d_prev + d_bar - E @ d_bar, p, c
+    """One sample of the discrete-time observer (:func:`vtc_drake.equations.observer_sample`,
+    in the scalar type of the inputs): ``(d̂_k, p_k, c_k)`` from the state ``x``
+    (:func:`~vtc_drake.layouts.observer_layout`), the sample ``q, v`` at t_k and the applied
+    torque ``tau`` held over ``[t_{k−1}, t_k)``, with the estimated model ``model``."""
+    lay = observer_layout(len(q))
+    M, dM = model_terms(model, q)
+    eq = kernels.impl(x, q, v, tau, M)
+    return eq.observer_sample(Y, damping, float(period), x[lay.d_hat], x[lay.q], x[lay.p],
+                              x[lay.c], x[lay.index("primed")], q, v, tau, M, dM)
 
 
 @TemplateSystem.define("DiscreteForceObserver_")
@@ -181,7 +146,7 @@ def DiscreteForceObserver_(T):
             output_ports:
             - human_torque_estimate
 
-        Discrete state: :class:`SampledObserverLayout`.
+        Discrete state: :func:`~vtc_drake.layouts.observer_layout`.
         """
 
         if NO_TIME_DERIVATIVES is not None:  # no continuous state (systems._common)
@@ -198,7 +163,7 @@ def DiscreteForceObserver_(T):
             self._Y = as_square("observer gain", gain, n)
             self._b = as_vector("observer damping", damping, n)
             self._state_size = 2 * n if state_size is None else int(state_size)
-            self.layout = SampledObserverLayout(n)
+            self.layout = observer_layout(n)
             self._xd = self.DeclareDiscreteState(self.layout.size)
             self.device_state_input = self.DeclareVectorInputPort("device_state", self._state_size)
             self.torque_input = self.DeclareVectorInputPort("torque", n)

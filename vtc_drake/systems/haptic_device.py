@@ -6,6 +6,7 @@ import numpy as np
 from pydrake.systems.framework import BasicVector_, LeafSystem_
 from pydrake.systems.scalar_conversion import TemplateSystem
 
+from vtc_drake.layouts import device_layout
 from vtc_drake.params import ConfigError
 from vtc_drake.systems._common import as_vector, clip
 
@@ -66,6 +67,7 @@ def HapticDevice_(T):
             nz = len(ENERGY_STATES) if track_energy else 0
             x0 = np.concatenate([self._q0, self._v0, np.zeros(nz)])
             self._x0 = x0
+            self.layout = device_layout(n, ENERGY_STATES if track_energy else ())
             self._xc = self.DeclareContinuousState(BasicVector_[T](x0), n, n, nz)
             self.torque_input = self.DeclareVectorInputPort("torque", n)
             self.human_input = self.DeclareVectorInputPort("human_torque", n)

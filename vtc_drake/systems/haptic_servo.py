@@ -7,54 +7,18 @@ from pydrake.systems.framework import BasicVector, LeafSystem
 
 from vtc_drake import kernels
 from vtc_drake.dynamics import ClosedFormPlanarChain
+from vtc_drake.layouts import ServoLayout
 from vtc_drake.params import ConfigError
-from vtc_drake.systems._common import NO_TIME_DERIVATIVES, as_square, as_vector, check_n
-from vtc_drake.systems.force_observer import SampledObserverLayout
-from vtc_drake.systems.virtual_proxy import ProxyStateLayout
-from vtc_drake.systems.virtual_wall import check_walls
+from vtc_drake.systems._common import NO_TIME_DERIVATIVES, as_square, as_vector, check_n, float_terms
+from vtc_drake.systems.virtual_wall import check_walls, wall_table
 
-__all__ = ["HapticServo", "ServoStateLayout", "chain_tables", "model_terms"]
+__all__ = ["HapticServo", "chain_tables"]
 
 
 def chain_tables(model) -> np.ndarray | None:
     """The packed constant tables of a :class:`ClosedFormPlanarChain` for the compiled
     kernels, or None for other models."""
     return model.kernel_tables() if isinstance(model, ClosedFormPlanarChain) else None
-
-
-def model_terms(model):
-    """A float function ``q -> (M(q), ∂M/∂q)`` for ``model``: the compiled closed form for a
-    :class:`ClosedFormPlanarChain`, the compiled kinematic-tree kernel for a
-    ``MultibodyManipulator`` (:func:`vtc_drake.kernels.tree_terms`), else the model's own
-    methods."""
-    tables = chain_tables(model)
-    if tables is not None:
-        return lambda q: kernels.chain_tables_terms(tables, np.asarray(q, float))
-    from vtc_drake.dynamics import MultibodyManipulator
-
-    if isinstance(model, MultibodyManipulator):  # its kinematic tree, compiled
-        ti, anc, tf = model.kernel_tables()
-        return lambda q: kernels.tree_terms(ti, anc, tf, np.asarray(q, float))
-    return lambda q: (np.asarray(model.mass_matrix(q), float),
-                      np.asarray(model.mass_matrix_partials(q), float))
-
-
-class ServoStateLayout:
-    """Slices of :class:`HapticServo`'s state: ``coupling`` ``[q1,k, q1,k−1, a_k]``,
-    ``proxy`` (a :class:`ProxyStateLayout` with offset), ``walls`` ``[ticks since engaged (m),
-    pulse (n), pulse ticks left]`` and ``observer`` (:class:`SampledObserverLayout`)."""
-
-    def __init__(self, n: int, m: int):
-        self.coupling = slice(0, 3 * n)
-        op = 3 * n
-        ow = op + 7 * n + m
-        oo = ow + m + n + 1
-        self.size = oo + 4 * n + 1
-        self.proxy = ProxyStateLayout(n, m, offset=op, vector_size=self.size)
-        self.proxy_slice = slice(op, ow)
-        self.walls = slice(ow, oo)
-        self.observer = slice(oo, self.size)
-        self.observer_fields = SampledObserverLayout(n)
 
 
 class HapticServo(LeafSystem):
@@ -86,7 +50,7 @@ class HapticServo(LeafSystem):
     ``applied_torque`` feeds it (anti-wind-up; otherwise it reads the commanded torque, its own
     last output). ``human_force`` is the force the coupling uses with ``use_input_force``
     (default: when there is no own observer): the true human torque or a continuous
-    observer's estimate. ``state`` is the servo state (:class:`ServoStateLayout`): the
+    observer's estimate. ``state`` is the servo state (:class:`~vtc_drake.layouts.ServoLayout`): the
     modular systems' states side by side.
     """
 
@@ -121,35 +85,33 @@ class HapticServo(LeafSystem):
             b_obs = as_vector("observer damping", b_obs, n)
         else:
             Y, b_obs = np.zeros((n, n)), np.zeros(n)
-        self._flags = np.array([kind == "pd", bool(coupling_terms), T, float(eta),
-                                self._own_observer, self._use_input_force], dtype=float)
+        self._opts = np.array([kind == "pd", bool(coupling_terms), T, float(eta),
+                               self._own_observer, self._use_input_force], dtype=float)
         self._mats = np.ascontiguousarray(np.stack([
             as_square("B_vc", B_vc, n), as_square("K_vc", K_vc, n), as_square("b_v", b_v, n),
             Y]))
         self._b_obs = np.ascontiguousarray(b_obs, dtype=float)
-        self._walls = np.array(
-            [[w.joint, w.side, w.side * w.position, w.stiffness, w.damping, float(w.onset),
-              w.pulse_gain, w.pulse_ticks, max(1, w.pulse_ticks)] for w in walls],
-            dtype=float).reshape(m, len(kernels.WALL_COLUMNS))
+        self._walls = wall_table(walls)
         self._zero = np.zeros(n)
         self._chain1 = chain_tables(device_model)
         self._chain2 = chain_tables(proxy_model)
-        self._terms1 = model_terms(device_model)
-        self._terms2 = model_terms(proxy_model)
+        self._terms1 = float_terms(device_model)
+        self._terms2 = float_terms(proxy_model)
         q1_0 = np.zeros(n) if q1_0 is None else as_vector("device.q0", q1_0, n)
         pq0 = np.zeros(n) if proxy_q0 is None else as_vector("proxy.q0", proxy_q0, n)
         pv0 = np.zeros(n) if proxy_v0 is None else as_vector("proxy.v0", proxy_v0, n)
-        lay = self.layout = ServoStateLayout(n, m)
+        lay = self.layout = ServoLayout(n, m)
+        self._at = lay.at
         self.proxy_layout = lay.proxy
         x0 = np.zeros(lay.size)
-        x0[lay.coupling] = np.concatenate([q1_0, q1_0, np.zeros(n)])
+        x0[lay.coupling.q1] = q1_0
+        x0[lay.coupling.q1_prev] = q1_0
         px = lay.proxy
         x0[px.q] = pq0
         x0[px.q_prev] = pq0
-        R = kernels.sqrtm(self._terms2(pq0)[0])[0]
-        x0[px.nu] = R @ pv0
+        x0[px.nu] = kernels.proxy_momentum(self._terms2(pq0)[0], pv0)
         x0[px.v_rep] = pv0
-        x0[lay.walls] = np.concatenate([self._walls[:, 8], np.zeros(n + 1)])
+        x0[lay.walls.since] = self._walls[:, kernels.W_REFRACTORY]
         # the torque before the first tick: what the modular coupling outputs (a = 0, q̄ = q0)
         tau0 = as_square("K_vc", K_vc, n) @ pq0
         self._xs = self.DeclareDiscreteState(BasicVector(x0))
@@ -167,17 +129,17 @@ class HapticServo(LeafSystem):
 
     def tick(self, x, tau_prev, q1, v1, human_force, applied_torque):
         """One servo period as a pure function: from the pre-tick state ``x``
-        (:class:`ServoStateLayout`), the torque held over the last period and the samples at
+        (:class:`~vtc_drake.layouts.ServoLayout`), the torque held over the last period and the samples at
         t_k, the new state and the torque to hold until the next tick."""
         tau_obs = applied_torque if self._antiwindup else tau_prev
         if self._chain1 is not None and self._chain2 is not None:
-            return kernels.servo_tick_chains(self._flags, self._mats, self._b_obs, self._walls,
-                                             self._chain1, self._chain2, x, q1, v1,
+            return kernels.servo_tick_chains(self._opts, self._mats, self._b_obs, self._walls,
+                                             self._at, self._chain1, self._chain2, x, q1, v1,
                                              human_force, tau_obs)
         M1, dM1 = self._terms1(q1)
         M2, dM2 = self._terms2(x[self.layout.proxy.q])
-        return kernels.servo_tick(self._flags, self._mats, self._b_obs, self._walls, x, q1,
-                                  v1, human_force, tau_obs, M1, dM1, M2, dM2)
+        return kernels.servo_tick(self._opts, self._mats, self._b_obs, self._walls, self._at,
+                                  x, q1, v1, human_force, tau_obs, M1, dM1, M2, dM2)
 
     def _update(self, context, discrete_state):
         n = self.n

@@ -31,7 +31,6 @@ from pydrake.systems.primitives import (
 )
 from pydrake.trajectories import PiecewisePolynomial
 
-from vtc_drake._linalg import solve
 
 __all__ = [
     "add_multibody_device",
@@ -72,7 +71,7 @@ def _forward(model, q, v, w):
 
         return minv, bias
     M = model.mass_matrix(q)
-    return (lambda r: solve(M, r)), model.bias(q, v)
+    return (lambda r: model.solve_mass(q, r)), model.bias(q, v)
 
 
 def _quiet(fn):

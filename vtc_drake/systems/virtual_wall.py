@@ -8,11 +8,13 @@ import numpy as np
 from pydrake.systems.framework import BasicVector_, LeafSystem_
 from pydrake.systems.scalar_conversion import TemplateSystem
 
+from vtc_drake import kernels
+from vtc_drake.layouts import proxy_layout, walls_layout
 from vtc_drake.params import ConfigError
 from vtc_drake.systems._common import NO_TIME_DERIVATIVES
-from vtc_drake.systems.virtual_proxy import ProxyStateLayout, contact_row_size
+from vtc_drake.systems.virtual_proxy import contact_row_size
 
-__all__ = ["Wall", "VirtualWalls", "VirtualWalls_", "check_walls"]
+__all__ = ["Wall", "VirtualWalls", "VirtualWalls_", "check_walls", "wall_table"]
 
 
 @dc.dataclass(frozen=True)
@@ -57,6 +59,14 @@ def check_walls(walls, n: int) -> tuple:
     return walls
 
 
+def wall_table(walls) -> np.ndarray:
+    """The walls as the float table of :func:`vtc_drake.equations.walls_engage` (one row per
+    wall; columns ``W_*`` of :mod:`vtc_drake.equations`)."""
+    rows = [[w.joint, w.side, w.side * w.position, w.stiffness, w.damping, float(w.onset),
+             w.pulse_gain, w.pulse_ticks, max(1, w.pulse_ticks)] for w in walls]
+    return np.ascontiguousarray(np.array(rows, dtype=float).reshape(len(rows), 9))
+
+
 @TemplateSystem.define("VirtualWalls_")
 def VirtualWalls_(T):
     class Impl(LeafSystem_[T]):
@@ -97,13 +107,14 @@ def VirtualWalls_(T):
             self.n = n
             self.period = float(period)
             m = len(walls)
-            self._layout = ProxyStateLayout(n, m)
-            self._refractory = [max(1, w.pulse_ticks) for w in walls]
-            # [ticks since each wall was last engaged, pulse torque (n), pulse ticks left]
-            x0 = np.concatenate([np.array(self._refractory, float), np.zeros(n + 1)])
+            self._table = wall_table(walls)
+            self._proxy = proxy_layout(n, m)
+            self.layout = walls_layout(n, m)
+            x0 = np.zeros(self.layout.size)
+            x0[self.layout.since] = self._table[:, 8]  # free for long enough: the first contact fires
             self._xd = self.DeclareDiscreteState(BasicVector_[T](x0))
             self.proxy_state_input = self.DeclareVectorInputPort(
-                "proxy_state", self._layout.size
+                "proxy_state", self._proxy.size
             )
             self.contacts_output = self.DeclareVectorOutputPort(
                 "contacts",
@@ -120,80 +131,41 @@ def VirtualWalls_(T):
             self.DeclarePeriodicDiscreteUpdateEvent(
                 period_sec=self.period, offset_sec=0.0, update=self._update
             )
-            J = np.zeros((m, n))
-            for j, w in enumerate(walls):
-                J[j, w.joint] = w.side
-            self._J = J
-            self._g0 = np.array([w.side * w.position for w in walls])
 
         def _construct_copy(self, other, converter=None):
             Impl._construct(self, other.walls, other.n, other.period, converter=converter)
 
         def _engagement(self, context):
-            """(engaged, onset, approach velocity) per wall at this tick."""
-            lay = self._layout
+            """``(J, engaged, onset, v_in)`` at this tick (:func:`~vtc_drake.equations.walls_engage`)."""
             x = self.proxy_state_input.Eval(context)
-            q = x[lay.q]
-            v = x[lay.v_rep]
-            since = context.get_discrete_state(self._xd).CopyToVector()[: len(self.walls)]
-            g = self._J @ q - self._g0
-            g_pred = g + self.period * (self._J @ v)
-            out = []
-            for j, w in enumerate(self.walls):
-                engaged = bool(g[j] >= 0.0 or g_pred[j] > 0.0)
-                # a new contact only after the proxy was free for the refractory time, so a
-                # chattering contact does not fire pulse after pulse
-                onset = engaged and w.onset and since[j] >= self._refractory[j]
-                out.append((engaged, onset, self._J[j] @ v))
-            return out
+            xw = context.get_discrete_state(self._xd).CopyToVector()
+            eq = kernels.impl(x, xw)
+            return eq, eq.walls_engage(self._table, self.n, self.period, x[self._proxy.q],
+                                       x[self._proxy.v_rep], xw[self.layout.since])
 
         def _calc_contacts(self, context, output):
-            rows = []
-            for j, (w, (engaged, onset, _)) in enumerate(zip(self.walls, self._engagement(context))):
-                rows.append(self._J[j])
-                rows.append([self._g0[j], w.stiffness, w.damping, float(engaged), float(onset)])
-            if rows:
-                output.SetFromVector(np.concatenate(rows))
+            m = len(self.walls)
+            if not m:
+                return
+            _, (J, engaged, onset, _) = self._engagement(context)
+            t = self._table
+            rows = np.column_stack([J, t[:, 2], t[:, 3], t[:, 4], engaged.astype(float),
+                                    onset.astype(float)])
+            output.SetFromVector(rows.reshape(-1))
 
         def _calc_pulse(self, context, output):
             x = context.get_discrete_state(self._xd).CopyToVector()
-            m, n = len(self.walls), self.n
-            output.SetFromVector(x[m : m + n])
+            output.SetFromVector(x[self.layout.pulse])
 
         def _update(self, context, discrete_state):
-            m, n = len(self.walls), self.n
+            lay = self.layout
             x = context.get_discrete_state(self._xd).CopyToVector()
-            # the engagement was already computed for the proxy's input this tick: reuse the
-            # (cached) contacts output instead of recomputing it
-            rows = self.contacts_output.Eval(context).reshape(m, n + 5)
-            v = self.proxy_state_input.Eval(context)[self._layout.v_rep]
-            eng = [(r[n + 3] > 0.5, r[n + 4] > 0.5, self._J[j] @ v) for j, r in enumerate(rows)]
-            since = x[:m].copy()
-            for j, (engaged, _, _) in enumerate(eng):
-                # counts up to the refractory period and stays there: only ``since >= that``
-                # is ever read, and a free wall is then a fixed point of the update
-                r = self._refractory[j]
-                since[j] = (since[j] * 0.0 if engaged else
-                            since[j] + 1.0 if since[j] + 1.0 < r else since[j] * 0.0 + r)
-            pulse = x[m : m + n]
-            ticks = x[m + n]
-            fired = [j for j, (w, (_, onset, vin)) in enumerate(zip(self.walls, eng))
-                     if onset and w.pulse_ticks > 0 and w.pulse_gain > 0 and vin > 0.0]
-            if fired:
-                pulse = pulse * 0.0
-                for j in fired:
-                    w = self.walls[j]
-                    pulse[w.joint] = pulse[w.joint] - w.side * w.pulse_gain * eng[j][2]
-                ticks = ticks * 0.0 + max(self.walls[j].pulse_ticks for j in fired)
-            else:
-                ticks = ticks - 1.0 if ticks > 0.5 else ticks * 0.0
-            # the pulse lasts its ticks, and ends early when the contact that fired it ends
-            if not ticks > 0.5 or not any(e for e, _, _ in eng):
-                pulse = pulse * 0.0
-                ticks = ticks * 0.0
+            eq, (_, engaged, onset, vin) = self._engagement(context)
+            since, pulse, left = eq.walls_advance(self._table, self.n, x[lay.since],
+                                                  x[lay.pulse], x[lay.index("pulse_left")],
+                                                  engaged, onset, vin)
             discrete_state.get_mutable_vector(self._xd).SetFromVector(
-                np.concatenate([since, pulse, [ticks]])
-            )
+                np.concatenate([since, pulse, [left]]))
 
     return Impl
 

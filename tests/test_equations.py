@@ -1,22 +1,24 @@
-"""The compiled servo kernels against the reference (scalar-type-generic) code, piece by
-piece on random inputs, and the fused HapticServo against the modular diagram on whole runs."""
+"""The one source of the discrete half (:mod:`vtc_drake.equations`), run plainly and compiled
+(:mod:`vtc_drake.kernels`): both copies give the same floats, the plain copy gives exact
+AutoDiff gradients, the pieces meet their closed forms, and the fused HapticServo reproduces
+the modular diagram on whole runs."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
+from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoDiff
 from scipy.linalg import expm as scipy_expm
+from scipy.linalg import solve_sylvester, sqrtm
 
-from vtc_drake import kernels
-from vtc_drake._linalg import SpdSqrt, expm
+from vtc_drake import equations, kernels
 from vtc_drake.dynamics import ClosedFormPlanarChain
+from vtc_drake.layouts import ServoLayout, observer_layout
 from vtc_drake.params import ConfigError
 from vtc_drake.scenarios import contact_task, n_joint_contact_task, saturation
 from vtc_drake.simulate import simulate
-from vtc_drake.systems.force_observer import SampledObserverLayout, sampled_observer_estimate
 from vtc_drake.systems.haptic_servo import HapticServo
-from vtc_drake.systems.virtual_proxy import npmi_step
-from vtc_drake.systems.virtual_wall import Wall
+from vtc_drake.systems.virtual_wall import Wall, wall_table
 
 RNG = np.random.default_rng(7)
 
@@ -45,30 +47,31 @@ def test_chain_terms_coriolis_and_forward_dynamics_match_the_model(n):
 
 
 @pytest.mark.parametrize("n", [2, 3, 6])
-def test_sqrtm_and_its_rate_match_spdsqrt(n):
+def test_spd_sqrt_and_its_rate_meet_their_definitions(n):
     for _ in range(5):
         A = RNG.normal(size=(n, n))
         M = A @ A.T + n * np.eye(n)
         Md = RNG.normal(size=(n, n))
         Md = Md + Md.T
-        R, Rinv, U, s = kernels.sqrtm(M)
-        X = kernels.sqrt_rate(R, U, s, Md)
-        ref = SpdSqrt(M)
-        np.testing.assert_allclose(R, ref.R, rtol=1e-12)
-        np.testing.assert_allclose(Rinv, ref.R_inv, rtol=1e-12)
-        np.testing.assert_allclose(R @ R, M, rtol=1e-12)
-        np.testing.assert_allclose(R @ X + X @ R, Md, rtol=1e-10, atol=1e-12)
+        for eq in (kernels, equations):  # compiled (eigh for n > 2) and plain (Denman-Beavers)
+            R, Rinv, U, s = eq.spd_sqrt(M)
+            X = eq.sqrt_rate(R, U, s, Md)
+            np.testing.assert_allclose(R, sqrtm(M).real, rtol=1e-11)
+            np.testing.assert_allclose(R @ Rinv, np.eye(n), atol=1e-11)
+            np.testing.assert_allclose(X, solve_sylvester(R, R, Md), rtol=1e-9, atol=1e-11)
+    with pytest.raises(ValueError, match="not positive definite"):
+        kernels.spd_sqrt(-np.eye(2))
 
 
 @pytest.mark.parametrize("n", [1, 2, 3, 4])
-def test_expm_twins_match_scipy(n):
+def test_expm_matches_scipy_in_both_copies(n):
     for scale in (1e-8, 0.05, 0.4, 3.0):
         for _ in range(4):
             A = scale * RNG.normal(size=(n, n))
             ref = scipy_expm(A)
             tol = 1e-12 * max(1.0, np.abs(ref).max())
             assert np.abs(kernels.expm(A) - ref).max() < tol
-            assert np.abs(expm(A) - ref).max() < tol
+            assert np.abs(equations.expm(A) - ref).max() < tol
     # repeated eigenvalue (the 2x2 closed form's δ → 0 branch)
     A = np.array([[0.3, 0.0], [1e-9, 0.3]])
     np.testing.assert_allclose(kernels.expm(A), scipy_expm(A), rtol=1e-14, atol=1e-20)
@@ -85,49 +88,102 @@ def test_solve_matches_lapack_with_pivoting():
         kernels.solve(np.zeros((2, 2)), np.ones((2, 1)))
 
 
+def _wall_rows(n, case, q):
+    walls = []
+    if case != "none":
+        walls.append(Wall(joint=0, position=q[0] - 1e-3 if case != "pulling" else q[0] + 0.05,
+                          onset=case == "onset", pulse_gain=0.1, pulse_ticks=3))
+    if case == "two" and n > 1:
+        walls.append(Wall(joint=1, position=q[1] + 1e-3, side=-1, onset=True, pulse_gain=0.2,
+                          pulse_ticks=2))
+    return wall_table(walls)
+
+
+def _servo_inputs(n, case, transparent, observer):
+    """Random inputs of one fused tick (and so of every function it calls)."""
+    chain_ = chain(n)
+    q1, v1, F, ta = RNG.normal(size=(4, n)) * 0.2
+    walls = _wall_rows(n, case, np.zeros(n))
+    lay = ServoLayout(n, walls.shape[0])
+    x = RNG.normal(size=lay.size) * 0.05
+    x[lay.walls.since] = RNG.integers(0, 4, walls.shape[0])
+    x[lay.walls.index("pulse_left")] = 1.0
+    x[lay.observer.index("primed")] = 1.0
+    opts = np.array([transparent, transparent, 1e-3, 0.7, observer, not observer], float)
+    mats = np.stack([np.diag(RNG.uniform(1e-3, 2e-3, n)), np.diag(RNG.uniform(0.1, 0.2, n)),
+                     np.diag(RNG.uniform(1e-3, 2e-3, n)), 0.03 * np.tril(np.ones((n, n)))])
+    M1, dM1 = kernels.chain_tables_terms(chain_.kernel_tables(), q1)
+    M2, dM2 = kernels.chain_tables_terms(chain_.kernel_tables(), x[lay.proxy.q])
+    return (opts, mats, RNG.uniform(1e-3, 3e-3, n), walls, lay.at, x, q1, v1, F, ta, M1, dM1,
+            M2, dM2)
+
+
 @pytest.mark.parametrize("n", [2, 3])
-@pytest.mark.parametrize("walls", ["none", "penalty", "onset", "pulling"])
-def test_npmi_matches_npmi_step(n, walls):
-    model = chain(n)
-    T = 1e-3
-    for _ in range(5):
-        q, nu, f0 = RNG.normal(size=(3, n))
-        D = np.diag(RNG.uniform(0.0, 0.1, n))
-        K = np.diag(RNG.uniform(0.0, 5.0, n))
-        M, dM = kernels.chain_tables_terms(model.kernel_tables(), q)
-        rows = []
-        if walls != "none":
-            J = np.zeros(n)
-            J[0] = 1.0
-            g0 = q[0] - 1e-3
-            if walls == "pulling":  # the penalty would pull: dropped by the active set
-                g0 = q[0] + 0.05
-            rows = [(J, g0, 20.0, 0.03, walls == "onset")]
-        ref = npmi_step(model, T, q, nu, f0, D, K, rows)
-        m = len(rows)
-        Jm = np.array([r[0] for r in rows]).reshape(m, n)
-        out = kernels.npmi(M, dM, T, q, nu, f0, D, K, Jm,
-                           np.array([r[1] for r in rows], float), np.full(m, 20.0),
-                           np.full(m, 0.03), np.ones(m, np.bool_),
-                           np.array([r[4] for r in rows], np.bool_))
-        for got, key in zip(out, ["q_next", "nu_next", "w", "tau", "f_env", "f_wall", "lam"]):
-            np.testing.assert_allclose(got, ref[key], rtol=1e-9, atol=1e-12, err_msg=key)
+@pytest.mark.parametrize("case", ["none", "penalty", "onset", "pulling", "two"])
+@pytest.mark.parametrize("transparent", [False, True])
+def test_the_plain_and_compiled_copies_of_a_servo_tick_agree(n, case, transparent):
+    """The whole tick (observer, coupling with its C terms, walls, NPMI with the active set)
+    run plainly on floats and compiled: numba's semantics are Python's, to rounding."""
+    for observer in (True, False):
+        args = _servo_inputs(n, case, transparent, observer)
+        x_c, tau_c = kernels.servo_tick(*args)
+        x_p, tau_p = equations.servo_tick(*args)
+        # n = 3 takes the one branch that differs (the square root: eigh vs Denman-Beavers)
+        tol = 1e-13 if n == 2 else 1e-9
+        np.testing.assert_allclose(x_p, x_c, rtol=tol, atol=tol)
+        np.testing.assert_allclose(tau_p, tau_c, rtol=tol, atol=tol)
 
 
-def test_observer_sample_matches_the_reference():
-    model = chain(2)
-    Y = 0.035 * np.array([[1.0, 0.0], [1.0, 1.0]])
-    b = np.array([0.0025, 0.002])
-    lay = SampledObserverLayout(2)
-    for primed in (0.0, 1.0):
-        x = RNG.normal(size=lay.size) * 0.1
-        x[lay.primed] = primed
-        q, v, tau = RNG.normal(size=(3, 2))
-        M, dM = kernels.chain_tables_terms(model.kernel_tables(), q)
-        got = kernels.observer_sample(Y, b, 1e-3, x, q, v, tau, M, dM)
-        ref = sampled_observer_estimate(model, Y, b, 1e-3, x, q, v, tau)
-        for g, r in zip(got, ref):
-            np.testing.assert_allclose(g, r, rtol=1e-10, atol=1e-14)
+@pytest.mark.parametrize("case", ["none", "onset", "two"])
+def test_the_plain_copy_gives_exact_gradients_on_autodiff(case):
+    """The same code on AutoDiffXd arrays: its gradients of the tick with respect to the state
+    equal central differences of the compiled floats (what the analysis linearises)."""
+    args = list(_servo_inputs(2, case, True, True))
+    x = args[5]
+    xa = InitializeAutoDiff(x).reshape(-1)
+    args_ad = list(args)
+    args_ad[5] = xa
+    # the proxy's model terms follow the state: recompute them inside, as the systems do
+    lay = ServoLayout(2, args[3].shape[0])
+    chain_ = chain(2)
+
+    def tick(eq, xx, terms):
+        a = list(args_ad if eq is equations else args)
+        a[5] = xx
+        a[12], a[13] = terms(xx[lay.proxy.q])
+        return eq.servo_tick(*a)[0]
+
+    xn = tick(equations, xa, lambda q: (chain_.mass_matrix(q), chain_.mass_matrix_partials(q)))
+    G = ExtractGradient(xn)
+    np.testing.assert_allclose(ExtractValue(xn).ravel(),
+                               tick(kernels, x, lambda q: kernels.chain_tables_terms(
+                                   chain_.kernel_tables(), q)), rtol=1e-12, atol=1e-14)
+    h = 1e-6
+    fd = np.empty_like(G)
+    for i in range(len(x)):
+        e = np.zeros_like(x)
+        e[i] = h
+        f = lambda xx: tick(kernels, xx, lambda q: kernels.chain_tables_terms(  # noqa: E731
+            chain_.kernel_tables(), q))
+        fd[:, i] = (f(x + e) - f(x - e)) / (2 * h)
+    assert np.abs(G - fd).max() < 1e-5 * max(1.0, np.abs(G).max())
+
+
+def test_observer_sample_converges_to_a_constant_torque():
+    """The sampled observer on a resting one-link arm: d̂_k = F (1 − e^{−ckT/M})."""
+    model = ClosedFormPlanarChain([0.1], [1e-4], [0.1])
+    M = model.mass_matrix(np.zeros(1))[0, 0]
+    c, T, F = 0.02, 1e-3, 0.3
+    lay = observer_layout(1)
+    x = np.zeros(lay.size)
+    for k in range(1, 40):
+        d, p, cc = kernels.observer_sample(np.array([[c]]), np.zeros(1), T, x[lay.d_hat],
+                                           x[lay.q], x[lay.p], x[lay.c], x[lay.index("primed")],
+                                           np.zeros(1), np.zeros(1), -np.array([F]),
+                                           np.array([[M]]), np.zeros((1, 1, 1)))
+        x[lay.d_hat], x[lay.p], x[lay.c], x[lay.index("primed")] = d, p, cc, 1.0
+        np.testing.assert_allclose(d[0], F * (1 - np.exp(-c * (k - 1) * T / M)), rtol=1e-12,
+                                   atol=1e-15)
 
 
 def fused_cases():

@@ -1,0 +1,701 @@
+"""The discrete half's equations, written once: coupling, NPMI proxy step with walls, walls'
+engagement and onset, sampled human-force observer, and the fused servo tick.
+
+Every function here is written in the subset of Python that numba compiles *and* that runs
+unchanged on numpy object arrays of ``AutoDiffXd``:
+
+* arrays are made as ``np.zeros(shape) * z`` with ``z`` a zero of the working scalar type
+  (``0.0 * q[0]``), so that they hold AutoDiffXd when the inputs do;
+* scalar loops instead of numpy linear algebra; sums as ``acc = acc + ...`` (never ``+=`` on an
+  element, which some scalar types do in place on a shared object);
+* no Python objects, lists or dicts; flags and tables are float/int/bool arrays.
+
+The module is imported twice. As ``vtc_drake.equations`` it is plain Python: the LeafSystems
+(:mod:`vtc_drake.systems`) run it on AutoDiffXd when the analysis differentiates them. As
+:mod:`vtc_drake.kernels` the same file is loaded a second time and every function is compiled
+by ``numba.jit_module``: the float LeafSystems and the fused
+:class:`~vtc_drake.systems.haptic_servo.HapticServo` run that copy. :func:`impl` picks the
+copy for a dtype. The one place where the two copies take different branches is the square
+root of an n > 2 mass matrix (:func:`spd_sqrt`): compiled, a symmetric eigendecomposition
+(LAPACK); plain, a Denman-Beavers iteration through which AutoDiff gradients propagate
+(``COMPILED`` is a compile-time constant in numba). ``tests/unit/test_equations.py`` runs both
+copies on the same floats.
+
+State layouts are not written here: the fused tick takes the field offsets of
+:class:`~vtc_drake.layouts.ServoLayout` as an int array (see :data:`vtc_drake.layouts.SERVO_FIELDS`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+#: True in the compiled copy (:mod:`vtc_drake.kernels`); a constant to numba
+COMPILED = False
+
+# ---- index constants of the packed tables (mirrored in vtc_drake.layouts, which checks them)
+#: columns of a wall row: joint, side, g0 = side·position, stiffness, damping, onset (0/1),
+#: pulse gain, pulse ticks, refractory ticks
+W_JOINT, W_SIDE, W_G0, W_K, W_B, W_ONSET, W_PULSE_GAIN, W_PULSE_TICKS, W_REFRACTORY = range(9)
+#: entries of the servo's option vector
+O_TRANSPARENT, O_COUPLING_TERMS, O_PERIOD, O_ETA, O_OWN_OBSERVER, O_INPUT_FORCE = range(6)
+#: entries of the servo's offset vector (starts of the state fields, see vtc_drake.layouts)
+(S_Q1, S_Q1_PREV, S_A, S_Q, S_NU, S_Q_PREV, S_V_REP, S_TAU, S_F_ENV, S_F_WALL, S_LAM,
+ S_SINCE, S_PULSE, S_PULSE_LEFT, S_D_HAT, S_OQ, S_OP, S_OC, S_PRIMED, S_SIZE) = range(20)
+
+
+# ---------------------------------------------------------------- arrays of the working type
+def zeros1(n, z):
+    """``n`` zeros of the scalar type of ``z``."""
+    return np.zeros(n) * z
+
+
+def zeros2(n, m, z):
+    return np.zeros((n, m)) * z
+
+
+def identity(n, z):
+    out = np.zeros((n, n)) * z
+    for i in range(n):
+        out[i, i] = z + 1.0
+    return out
+
+
+# ---------------------------------------------------------------- small dense linear algebra
+# plain loops: for n <= 7 they beat a BLAS/LAPACK call, whose fixed cost (~0.5 µs) dominates
+def mm(A, B):
+    """``A @ B`` for 2-D ``A, B``."""
+    n, k = A.shape
+    m = B.shape[1]
+    z = 0.0 * A[0, 0] * B[0, 0]
+    out = zeros2(n, m, z)
+    for i in range(n):
+        for r in range(k):
+            a = A[i, r]
+            for j in range(m):
+                out[i, j] = out[i, j] + a * B[r, j]
+    return out
+
+
+def mv(A, x):
+    """``A @ x`` for 2-D ``A``, 1-D ``x``."""
+    n, k = A.shape
+    z = 0.0 * A[0, 0] * x[0]
+    out = zeros1(n, z)
+    for i in range(n):
+        acc = z
+        for r in range(k):
+            acc = acc + A[i, r] * x[r]
+        out[i] = acc
+    return out
+
+
+def mtv(A, x):
+    """``Aᵀ @ x``."""
+    k, n = A.shape
+    z = 0.0 * A[0, 0] * x[0]
+    out = zeros1(n, z)
+    for r in range(k):
+        xr = x[r]
+        for i in range(n):
+            out[i] = out[i] + A[r, i] * xr
+    return out
+
+
+def solve(A, B, pivot=True):
+    """``A⁻¹ B`` (``B`` 2-D) by Gaussian elimination, with partial pivoting unless ``pivot``
+    is False (for symbolic ``Expression`` entries, which cannot be compared; our matrices are
+    then symmetric positive definite)."""
+    n = A.shape[0]
+    m = B.shape[1]
+    a = A.copy()
+    b = B.copy()
+    z = 0.0 * a[0, 0] * b[0, 0]
+    for c in range(n):
+        if pivot:
+            p = c
+            big = abs(a[c, c])
+            for r in range(c + 1, n):
+                if abs(a[r, c]) > big:
+                    big = abs(a[r, c])
+                    p = r
+            if big == 0.0:
+                raise ValueError("singular matrix")
+            if p != c:
+                for j in range(n):
+                    t = a[c, j]
+                    a[c, j] = a[p, j]
+                    a[p, j] = t
+                for j in range(m):
+                    t = b[c, j]
+                    b[c, j] = b[p, j]
+                    b[p, j] = t
+        inv = 1.0 / a[c, c]
+        for r in range(c + 1, n):
+            f = a[r, c] * inv
+            if not pivot or f != 0.0:
+                for j in range(c, n):
+                    a[r, j] = a[r, j] - f * a[c, j]
+                for j in range(m):
+                    b[r, j] = b[r, j] - f * b[c, j]
+    x = zeros2(n, m, z)
+    for j in range(m):
+        for r in range(n - 1, -1, -1):
+            acc = b[r, j]
+            for k in range(r + 1, n):
+                acc = acc - a[r, k] * x[k, j]
+            x[r, j] = acc / a[r, r]
+    return x
+
+
+def solve_vec(A, b, pivot=True):
+    """``A⁻¹ b`` for a vector ``b``."""
+    return solve(A, b.reshape(b.shape[0], 1), pivot)[:, 0]
+
+
+def rate_and_coriolis(dM, v):
+    """``(Ṁ, C)`` from the partials ``dM[k] = ∂M/∂q_k`` (Christoffel form, ``Ṁ = C + Cᵀ``):
+    ``C_ab = ½ (Σ_k ∂M_ab/∂q_k v_k + Σ_k ∂M_bk/∂q_a v_k − Σ_k ∂M_ak/∂q_b v_k)``."""
+    n = v.shape[0]
+    z = 0.0 * dM[0, 0, 0] * v[0]
+    Md = zeros2(n, n, z)
+    P = zeros2(n, n, z)
+    for a in range(n):
+        for b in range(n):
+            acc = z
+            acc2 = z
+            for k in range(n):
+                acc = acc + dM[k, a, b] * v[k]
+                acc2 = acc2 + dM[a, b, k] * v[k]
+            Md[a, b] = acc
+            P[a, b] = acc2
+    C = zeros2(n, n, z)
+    for a in range(n):
+        for b in range(n):
+            C[a, b] = 0.5 * (Md[a, b] + P[b, a] - P[a, b])
+    return Md, C
+
+
+def spd_sqrt(M):
+    """``(R, R⁻¹, U, s)``: ``R = M^{1/2}`` of a symmetric positive definite ``M`` and, for
+    n > 2 in the compiled copy, its eigenvectors ``U`` and ``s = √λ`` (used by
+    :func:`sqrt_rate`; zeros otherwise). 2×2 in closed form: ``R = (M + √det I)/t``,
+    ``t = √(tr M + 2√det)``."""
+    n = M.shape[0]
+    z = 0.0 * M[0, 0]
+    if n == 2:
+        a = M[0, 0]
+        b = 0.5 * (M[0, 1] + M[1, 0])
+        d = M[1, 1]
+        det = a * d - b * b
+        if not (a > 0.0 and det > 0.0):
+            raise ValueError("mass matrix is not positive definite")
+        sd = np.sqrt(det)
+        t = np.sqrt(a + d + 2.0 * sd)
+        r11 = (a + sd) / t
+        r12 = b / t
+        r22 = (d + sd) / t
+        R = zeros2(2, 2, z)
+        Rinv = zeros2(2, 2, z)
+        R[0, 0] = r11
+        R[0, 1] = r12
+        R[1, 0] = r12
+        R[1, 1] = r22
+        Rinv[0, 0] = r22 / sd
+        Rinv[0, 1] = -r12 / sd
+        Rinv[1, 0] = -r12 / sd
+        Rinv[1, 1] = r11 / sd
+        return R, Rinv, np.zeros((2, 2)), np.zeros(2)
+    if COMPILED:
+        lam, U = np.linalg.eigh(M)
+        if not lam[0] > 0.0:
+            raise ValueError("mass matrix is not positive definite")
+        sq = np.sqrt(lam)
+        return mm(U * sq, U.T), mm(U / sq, U.T), U, sq
+    # Denman-Beavers: Y → M^{1/2}, Z → M^{-1/2}; a fixed count, the same smooth map each call
+    if not M[0, 0] > 0.0:
+        raise ValueError("mass matrix is not positive definite")
+    Y = M.copy()
+    Z = identity(n, z)
+    eye = identity(n, z)
+    for _ in range(40):
+        Yi = solve(Y, eye)
+        Zi = solve(Z, eye)
+        Y = 0.5 * (Y + Zi)
+        Z = 0.5 * (Z + Yi)
+    return Y, Z, np.zeros((n, n)), np.zeros(n)
+
+
+def sqrt_rate(R, U, sq, Mdot):
+    """``X`` with ``R X + X R = Ṁ`` (the rate of ``R = M^{1/2}``; ``U, sq`` from
+    :func:`spd_sqrt`)."""
+    n = R.shape[0]
+    if n == 2:
+        r11 = R[0, 0]
+        r12 = R[0, 1]
+        r22 = R[1, 1]
+        m11 = Mdot[0, 0]
+        m12 = 0.5 * (Mdot[0, 1] + Mdot[1, 0])
+        m22 = Mdot[1, 1]
+        tr = r11 + r22
+        # 2 r11 x + 2 r12 y = m11;  r12 x + tr y + r12 w = m12;  2 r12 y + 2 r22 w = m22
+        y = (m12 - 0.5 * r12 * (m11 / r11 + m22 / r22)) / (
+            tr - r12 * r12 * (1.0 / r11 + 1.0 / r22))
+        x = (0.5 * m11 - r12 * y) / r11
+        w = (0.5 * m22 - r12 * y) / r22
+        X = zeros2(2, 2, 0.0 * y)
+        X[0, 0] = x
+        X[0, 1] = y
+        X[1, 0] = y
+        X[1, 1] = w
+        return X
+    if COMPILED:
+        B = mm(mm(U.T, Mdot), U)
+        for i in range(n):
+            for j in range(n):
+                B[i, j] = B[i, j] / (sq[i] + sq[j])
+        return mm(mm(U, B), U.T)
+    # (I ⊗ R + Rᵀ ⊗ I) vec(X) = vec(Ṁ), column-major vec
+    z = 0.0 * R[0, 0] * Mdot[0, 0]
+    K = zeros2(n * n, n * n, z)
+    rhs = zeros1(n * n, z)
+    for j in range(n):
+        for i in range(n):
+            row = j * n + i
+            rhs[row] = Mdot[i, j]
+            for k in range(n):
+                K[row, j * n + k] = K[row, j * n + k] + R[i, k]
+                K[row, k * n + i] = K[row, k * n + i] + R[k, j]
+    x = solve_vec(K, rhs)
+    X = zeros2(n, n, z)
+    for j in range(n):
+        for i in range(n):
+            X[i, j] = x[j * n + i]
+    return X
+
+
+def expm(A):
+    """``exp(A)``: for 2×2 the closed form ``e^μ (ch(δ) I + sh(δ)/δ (A − μI))`` (μ = tr/2,
+    δ² = μ² − det; ch/sh become cos/sin for δ² < 0), else scaling and squaring of the
+    degree-12 Taylor polynomial (‖A/2^s‖₁ ≤ ½, truncation below 3e-14 relative)."""
+    n = A.shape[0]
+    z = 0.0 * A[0, 0]
+    if n == 2:
+        mu = 0.5 * (A[0, 0] + A[1, 1])
+        d2 = mu * mu - (A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0])
+        if d2 > 1e-12:
+            dl = np.sqrt(d2)
+            ch = np.cosh(dl)
+            sh = np.sinh(dl) / dl
+        elif d2 < -1e-12:
+            dl = np.sqrt(-d2)
+            ch = np.cos(dl)
+            sh = np.sin(dl) / dl
+        else:  # δ → 0: series to O(δ⁴), below rounding here
+            ch = 1.0 + 0.5 * d2
+            sh = 1.0 + d2 / 6.0
+        e = np.exp(mu)
+        out = zeros2(2, 2, z)
+        out[0, 0] = e * (ch + sh * (A[0, 0] - mu))
+        out[0, 1] = e * sh * A[0, 1]
+        out[1, 0] = e * sh * A[1, 0]
+        out[1, 1] = e * (ch + sh * (A[1, 1] - mu))
+        return out
+    nrm = 0.0
+    for j in range(n):
+        col = 0.0
+        for i in range(n):
+            col = col + abs(A[i, j])
+        if col > nrm:
+            nrm = col
+    s = 0
+    while nrm > 0.5:
+        nrm = nrm * 0.5
+        s += 1
+    As = A * (0.5**s)
+    # p = B0 + X (B1 + X B2) with X = As⁴, B_i = Σ_{j<4} As^j / (4i + j)! (Paterson-Stockmeyer)
+    A2 = mm(As, As)
+    A3 = mm(A2, As)
+    X = mm(A2, A2)
+    f = np.empty(13)
+    f[0] = 1.0
+    for k in range(1, 13):
+        f[k] = f[k - 1] / k
+    B0 = zeros2(n, n, z)
+    B1 = zeros2(n, n, z)
+    B2 = zeros2(n, n, z)
+    for i in range(n):
+        for j in range(n):
+            d = 1.0 if i == j else 0.0
+            a1 = As[i, j]
+            a2 = A2[i, j]
+            a3 = A3[i, j]
+            B0[i, j] = f[0] * d + f[1] * a1 + f[2] * a2 + f[3] * a3
+            B1[i, j] = f[4] * d + f[5] * a1 + f[6] * a2 + f[7] * a3
+            B2[i, j] = f[8] * d + f[9] * a1 + f[10] * a2 + f[11] * a3 + f[12] * X[i, j]
+    E = B0 + mm(X, B1 + mm(X, B2))
+    for _ in range(s):
+        E = mm(E, E)
+    return E
+
+
+# ---------------------------------------------------------------- the proxy: NPMI step
+def npmi(M, dM, T, q, nu, f0, D, K, J, g0, Kw, Bw, engaged, onset):
+    """One NPMI step (paper eqs 12-15) with implicit impedance and wall forces.
+
+    Solves, for the representative velocity ``w = (q_{k+1} − q_k)/T``::
+
+        (2M/T)(w − v_k) + (C − R Ṙ) w = f0 − D w − K q̄ + f_env(w),   q̄ = q_k + (T/2) w
+
+    (paper eq 12 multiplied by ``R = M^{1/2}``; ``v_k = R⁻¹ ν_k``), one linear solve.
+    Wall ``j`` (row ``J[j]`` of the gap ``g = J q − g0``, > 0 inside) adds, when
+    ``engaged[j]``, the penalty ``f = −Jᵀλ, λ = Kw (J q̄ − g0) + Bw J w`` kept while ``λ ≥ 0``;
+    with ``onset[j]`` also the constraint ``J v_{k+1} = 0`` (the inelastic impulse that removes
+    the approach velocity), kept while its multiplier pushes out. A component that would pull
+    is dropped and the step re-solved (only on the tick a contact ends): at most ``2m + 1``
+    solves, usually one. Returns ``(q_next, nu_next, w, tau, f_env, f_wall, lam)`` with
+    ``tau`` the impedance force, ``f_env`` every wall force (impulse as its equivalent force),
+    ``f_wall`` its penalty part and ``lam`` each wall's normal force (zero when free).
+    """
+    n = q.shape[0]
+    m = g0.shape[0]
+    z = 0.0 * q[0] * M[0, 0] * nu[0] * f0[0]
+    R, Rinv, U, sq = spd_sqrt(M)
+    v = mv(Rinv, nu)
+    Mdot, C = rate_and_coriolis(dM, v)
+    RX = mm(R, sqrt_rate(R, U, sq, Mdot))
+    A0 = zeros2(n, n, z)
+    b0 = zeros1(n, z)
+    for i in range(n):
+        acc = f0[i]
+        for j in range(n):
+            A0[i, j] = (2.0 / T) * M[i, j] + C[i, j] - RX[i, j] + D[i, j] + (0.5 * T) * K[i, j]
+            acc = acc + (2.0 / T) * M[i, j] * v[j] - K[i, j] * q[j]
+        b0[i] = acc
+    penalty = engaged.copy()
+    impulse = np.zeros(m, dtype=np.bool_)
+    for j in range(m):
+        impulse[j] = engaged[j] and onset[j]
+    lam = zeros1(m, z)
+    mu = zeros1(m, z)
+    w = zeros1(n, z)
+    for _ in range(2 * m + 1):
+        A = A0
+        b = b0
+        if penalty.any():  # copies only when a wall adds to the system
+            A = A0.copy()
+            b = b0.copy()
+        for j in range(m):
+            if penalty[j]:
+                gk = Kw[j] * 0.5 * T + Bw[j]
+                Jq = z
+                for i in range(n):
+                    Jq = Jq + J[j, i] * q[i]
+                for r in range(n):
+                    b[r] = b[r] - J[j, r] * (Kw[j] * (Jq - g0[j]))
+                    for c in range(n):
+                        A[r, c] = A[r, c] + gk * J[j, r] * J[j, c]
+        k = 0
+        for j in range(m):
+            if impulse[j]:
+                k += 1
+        if k > 0:
+            big = zeros2(n + k, n + k, z)
+            rhs = zeros1(n + k, z)
+            for r in range(n):
+                rhs[r] = b[r]
+                for c in range(n):
+                    big[r, c] = A[r, c]
+            i = 0
+            for j in range(m):
+                if impulse[j]:
+                    Jv = z
+                    for c in range(n):
+                        big[c, n + i] = z + J[j, c]
+                        big[n + i, c] = z + J[j, c]
+                        Jv = Jv + J[j, c] * v[c]
+                    rhs[n + i] = 0.5 * Jv
+                    i += 1
+            sol = solve_vec(big, rhs)
+            w = sol[:n].copy()
+            i = 0
+            for j in range(m):
+                if impulse[j]:
+                    mu[j] = sol[n + i]
+                    i += 1
+        else:
+            w = solve_vec(A, b)
+        changed = False
+        for j in range(m):
+            if penalty[j]:
+                Jq = z
+                Jw = z
+                for i in range(n):
+                    Jq = Jq + J[j, i] * q[i]
+                    Jw = Jw + J[j, i] * w[i]
+                lam[j] = Kw[j] * (Jq - g0[j]) + (Kw[j] * 0.5 * T + Bw[j]) * Jw
+                if lam[j] < 0.0:
+                    penalty[j] = False
+                    changed = True
+            if impulse[j] and mu[j] < 0.0:
+                impulse[j] = False
+                changed = True
+        if not changed:
+            break
+    f_wall = zeros1(n, z)
+    f_env = zeros1(n, z)
+    normal = zeros1(m, z)
+    for j in range(m):
+        lj = lam[j] if penalty[j] else z
+        mj = mu[j] if impulse[j] else z
+        for i in range(n):
+            f_wall[i] = f_wall[i] - J[j, i] * lj
+            f_env[i] = f_env[i] - J[j, i] * mj
+        normal[j] = lj + mj
+    q_next = zeros1(n, z)
+    nu_next = zeros1(n, z)
+    tau = zeros1(n, z)
+    for i in range(n):
+        q_next[i] = q[i] + T * w[i]
+        acc_r = z
+        acc_t = f0[i]
+        for j in range(n):
+            acc_r = acc_r + R[i, j] * w[j]
+            acc_t = acc_t - (D[i, j] * w[j] + K[i, j] * (q[j] + (0.5 * T) * w[j]))
+        nu_next[i] = 2.0 * acc_r - nu[i]
+        tau[i] = acc_t
+        f_env[i] = f_env[i] + f_wall[i]
+    return q_next, nu_next, w, tau, f_env, f_wall, normal
+
+
+def proxy_momentum(M, v):
+    """``ν = M^{1/2} v``: the NPMI's transformed velocity."""
+    return mv(spd_sqrt(M)[0], v)
+
+
+# ---------------------------------------------------------------- the coupling
+def coupling_work(transparent, coupling_terms, T, B, K, bv, eta, q1, q1_prev, q2, v2_prev,
+                  F1, F2, M1, dM1, M2, dM2):
+    """The coupling's work at t_k: ``(f0, D, a)``, the proxy impedance (the proxy's coupling
+    force is ``f0 − D v2,k − K q̄2,k``) and the part ``a`` of the device torque fixed at t_k
+    (the torque held over the tick is ``a + K q̄2,k``).
+
+    The standard virtual coupling (paper eq 1), with ``ẏ_k = (q1,k − q1,k−1)/T``::
+
+        τ1 = −B (ẏ_k − v2,k−1) − K (q1,k − q̄2,k),   T2 = −b_v v2,k − B (v2,k − ẏ_k) − K (q̄2,k − q1,k)
+
+    With ``transparent`` the passive-decomposition feedforward (paper eqs 16-19), with
+    ``φ = (M1 + M2)⁻¹ M2`` from the *estimated* device model, ``F1`` the human torque (true or
+    estimated) and ``F2`` the proxy's last wall force::
+
+        τ1 += ((1−η)/η I − φᵀ/η)(F1 + F2) + F2,   T2 += (1/η) φᵀ (F1 + F2) − F2
+
+    and, with ``coupling_terms``, the C_LE/C_EL terms expanded from eqs (16)-(17):
+    ``τ1 += [(I−φᵀ)C_LE + C_EL(I−φ)] ẏ_k + [−(I−φᵀ)C_LE + C_EL φ] v2,k−1`` and
+    ``T2 += [φᵀC_LE − C_EL(I−φ)] ẏ_k − [φᵀC_LE + C_EL φ] v2,k``. ``M1, dM1, M2, dM2`` are
+    read only when ``transparent``.
+    """
+    n = q1.shape[0]
+    y_dot = (q1 - q1_prev) / T
+    f0 = mv(B, y_dot) + mv(K, q1)
+    D = bv + B
+    a = -mv(B, y_dot - v2_prev) - mv(K, q1)
+    if transparent:
+        ML = M1 + M2
+        phi = solve(ML, M2)
+        FL = F1 + F2
+        phiT_FL = mtv(phi, FL)
+        a = a + ((1.0 - eta) / eta) * FL - phiT_FL / eta + F2
+        f0 = f0 + phiT_FL / eta - F2
+        if coupling_terms:
+            eye = np.eye(n)
+            M1d, C1 = rate_and_coriolis(dM1, y_dot)
+            M2d, C2 = rate_and_coriolis(dM2, v2_prev)
+            phiT = np.ascontiguousarray(phi.T)
+            phid = solve(ML, M2d - mm(M1d + M2d, phi))
+            C_LE = mm(C1, phi) - mm(C2, eye - phi) + mm(ML, phid)
+            C_EL = mm(phiT, C1) - mm(eye - phiT, C2)
+            a = a + mv(mm(eye - phiT, C_LE) + mm(C_EL, eye - phi), y_dot)
+            a = a + mv(-mm(eye - phiT, C_LE) + mm(C_EL, phi), v2_prev)
+            f0 = f0 + mv(mm(phiT, C_LE) - mm(C_EL, eye - phi), y_dot)
+            D = D + mm(phiT, C_LE) + mm(C_EL, phi)
+    return f0, D, a
+
+
+# ---------------------------------------------------------------- the walls
+def walls_engage(walls, n, T, q, v_prev, since):
+    """Each wall's state at tick k (one row of ``walls`` per wall, columns ``W_*``).
+
+    Wall ``j`` is *engaged* for the step k→k+1 when the proxy touches it (``g(q_k) ≥ 0``) or
+    would cross it on its last velocity (``g(q_k) + T J v_{k−1} > 0``); its *onset* is the
+    first engaged tick after the wall was free for its refractory time (``since``: ticks since
+    each wall was last engaged). Returns ``(J, engaged, onset, v_in)``, ``v_in = J v_{k−1}``
+    the approach velocity.
+    """
+    m = walls.shape[0]
+    J = np.zeros((m, n))
+    engaged = np.zeros(m, dtype=np.bool_)
+    onset = np.zeros(m, dtype=np.bool_)
+    vin = zeros1(m, 0.0 * q[0] * v_prev[0])
+    for j in range(m):
+        joint = int(walls[j, W_JOINT])
+        side = walls[j, W_SIDE]
+        J[j, joint] = side
+        g = side * q[joint] - walls[j, W_G0]
+        Jv = side * v_prev[joint]
+        engaged[j] = g >= 0.0 or g + T * Jv > 0.0
+        onset[j] = engaged[j] and walls[j, W_ONSET] > 0.5 and since[j] >= walls[j, W_REFRACTORY]
+        vin[j] = Jv
+    return J, engaged, onset, vin
+
+
+def walls_advance(walls, n, since, pulse, left, engaged, onset, vin):
+    """The walls' state after tick k: ``(since, pulse, left)``.
+
+    ``since`` counts the ticks since each wall was last engaged, up to its refractory time
+    (only ``since ≥ refractory`` is read, so a free wall is a fixed point). An onset with
+    approach velocity ``v_in > 0`` fires the device pulse ``−side · pulse_gain · v_in`` on the
+    wall's joint for ``pulse_ticks`` ticks (``left``); the pulse ends early when every wall is
+    free again.
+    """
+    m = walls.shape[0]
+    z = 0.0 * pulse[0] * left
+    since_new = zeros1(m, z)
+    pulse_new = pulse.copy()
+    any_engaged = False
+    fired = False
+    most = 0.0
+    for j in range(m):
+        if engaged[j]:
+            since_new[j] = z
+            any_engaged = True
+        elif since[j] + 1.0 < walls[j, W_REFRACTORY]:
+            since_new[j] = since[j] + 1.0
+        else:
+            since_new[j] = z + walls[j, W_REFRACTORY]
+        if (onset[j] and walls[j, W_PULSE_TICKS] > 0 and walls[j, W_PULSE_GAIN] > 0.0
+                and vin[j] > 0.0):
+            if not fired:
+                for i in range(n):
+                    pulse_new[i] = z
+                fired = True
+            joint = int(walls[j, W_JOINT])
+            pulse_new[joint] = (pulse_new[joint]
+                                - walls[j, W_SIDE] * walls[j, W_PULSE_GAIN] * vin[j])
+            if walls[j, W_PULSE_TICKS] > most:
+                most = walls[j, W_PULSE_TICKS]
+    if fired:
+        left_new = z + most
+    elif left > 0.5:
+        left_new = left - 1.0
+    else:
+        left_new = z
+    if not left_new > 0.5 or not any_engaged:
+        for i in range(n):
+            pulse_new[i] = z
+        left_new = z
+    return since_new, pulse_new, left_new
+
+
+# ---------------------------------------------------------------- the sampled observer
+def observer_sample(Y, b, T, d_prev, q_prev, p_prev, c_prev, primed, q, v, tau, M, dM):
+    """One sample of the discrete-time human-force observer: ``(d̂_k, p_k, c_k)``.
+
+    From the samples, the human torque ``d = M̂q̈ + Ĉq̇ + b̂q̇ − τ`` averaged over the last
+    period is (``∫(M̂q̈ + Ĉq̇) = Δ(M̂q̇) − ∫Ĉᵀq̇``, since ``dM̂/dt = Ĉ + Ĉᵀ``; the last integral
+    by the trapezoid rule)::
+
+        d̄_k = (p_k − p_{k−1})/T − (c_k + c_{k−1})/2 + b̂ (q_k − q_{k−1})/T − τ,   p = M̂q̇, c = Ĉᵀq̇
+
+    and the estimate is the exact zero-order-hold discretisation of ``ḋ̂ = L (d − d̂)``,
+    ``L = Y M̂(q_k)⁻¹`` frozen over the period: ``d̂_k = E d̂_{k−1} + (I − E) d̄_k``,
+    ``E = exp(−L T)``. ``tau`` is the torque held over ``[t_{k−1}, t_k)``; before the first
+    sample (``primed ≤ ½``) the estimate stays at ``d_prev``.
+    """
+    n = q.shape[0]
+    p = mv(M, v)
+    _, C = rate_and_coriolis(dM, v)
+    c = mtv(C, v)
+    if not primed > 0.5:
+        return d_prev.copy(), p, c
+    d_bar = ((p - p_prev) + b * (q - q_prev)) * (1.0 / T) - 0.5 * (c + c_prev) - tau
+    L = mm(Y, solve(M, np.eye(n)))
+    E = expm(-T * L)
+    return mv(E, d_prev) + d_bar - mv(E, d_bar), p, c
+
+
+# ---------------------------------------------------------------- the fused servo tick
+def servo_tick(opts, mats, b_obs, walls, at, x, q1, v1, F_in, tau_applied, M1, dM1, M2, dM2):
+    """One tick of the whole discrete half, in the order and with the timing of the modular
+    diagram (every update reads the pre-tick state): observer sample, coupling work, wall
+    engagement, NPMI step, wall and coupling state, and the device torque held over
+    ``[t_k, t_k+1)``.
+
+    ``opts``: the ``O_*`` entries; ``mats = [B_vc, K_vc, b_v, Y]``; ``b_obs`` the observer's
+    damping; ``walls`` one row per wall (``W_*``); ``at`` the start of every state field
+    (``S_*``, from :class:`~vtc_drake.layouts.ServoLayout`); ``x`` the pre-tick state;
+    ``F_in`` the human force the coupling uses when ``opts[O_INPUT_FORCE]`` (else the servo's
+    own observer estimate); ``tau_applied`` the torque applied over the last period;
+    ``M1, dM1`` the estimated device model at ``q1``, ``M2, dM2`` the proxy's at its ``q``.
+    Returns ``(x_new, device_torque)``.
+    """
+    n = q1.shape[0]
+    T = opts[O_PERIOD]
+    B = mats[0]
+    K = mats[1]
+    x_new = x.copy()
+    if opts[O_OWN_OBSERVER] > 0.5:
+        est, p, c = observer_sample(
+            mats[3], b_obs, T, x[at[S_D_HAT] : at[S_D_HAT] + n], x[at[S_OQ] : at[S_OQ] + n],
+            x[at[S_OP] : at[S_OP] + n], x[at[S_OC] : at[S_OC] + n], x[at[S_PRIMED]],
+            q1, v1, tau_applied, M1, dM1)
+        x_new[at[S_D_HAT] : at[S_D_HAT] + n] = est
+        x_new[at[S_OQ] : at[S_OQ] + n] = q1
+        x_new[at[S_OP] : at[S_OP] + n] = p
+        x_new[at[S_OC] : at[S_OC] + n] = c
+        x_new[at[S_PRIMED]] = 1.0
+    else:
+        est = np.zeros(n)
+    F1 = F_in.copy() if opts[O_INPUT_FORCE] > 0.5 else est
+    q2 = x[at[S_Q] : at[S_Q] + n].copy()
+    v2_prev = x[at[S_V_REP] : at[S_V_REP] + n].copy()
+    f0, D, a = coupling_work(
+        opts[O_TRANSPARENT] > 0.5, opts[O_COUPLING_TERMS] > 0.5, T, B, K, mats[2],
+        opts[O_ETA], q1, x[at[S_Q1] : at[S_Q1] + n].copy(), q2, v2_prev, F1,
+        x[at[S_F_WALL] : at[S_F_WALL] + n].copy(), M1, dM1, M2, dM2)
+    m = walls.shape[0]
+    J, engaged, onset, vin = walls_engage(walls, n, T, q2, v2_prev,
+                                          x[at[S_SINCE] : at[S_SINCE] + m])
+    q_next, nu_next, w, tau2, f_env, f_wall, lam = npmi(
+        M2, dM2, T, q2, x[at[S_NU] : at[S_NU] + n].copy(), f0, D, K, J,
+        walls[:, W_G0].copy(), walls[:, W_K].copy(), walls[:, W_B].copy(), engaged, onset)
+    x_new[at[S_Q] : at[S_Q] + n] = q_next
+    x_new[at[S_NU] : at[S_NU] + n] = nu_next
+    x_new[at[S_Q_PREV] : at[S_Q_PREV] + n] = q2
+    x_new[at[S_V_REP] : at[S_V_REP] + n] = w
+    x_new[at[S_TAU] : at[S_TAU] + n] = tau2
+    x_new[at[S_F_ENV] : at[S_F_ENV] + n] = f_env
+    x_new[at[S_F_WALL] : at[S_F_WALL] + n] = f_wall
+    x_new[at[S_LAM] : at[S_LAM] + m] = lam
+    since, pulse, left = walls_advance(
+        walls, n, x[at[S_SINCE] : at[S_SINCE] + m], x[at[S_PULSE] : at[S_PULSE] + n],
+        x[at[S_PULSE_LEFT]], engaged, onset, vin)
+    x_new[at[S_SINCE] : at[S_SINCE] + m] = since
+    x_new[at[S_PULSE] : at[S_PULSE] + n] = pulse
+    x_new[at[S_PULSE_LEFT]] = left
+    x_new[at[S_Q1] : at[S_Q1] + n] = q1
+    x_new[at[S_Q1_PREV] : at[S_Q1_PREV] + n] = x[at[S_Q1] : at[S_Q1] + n]
+    x_new[at[S_A] : at[S_A] + n] = a
+    return x_new, device_torque(a, K, q_next, q2, pulse)
+
+
+def device_torque(a, K, q_next, q, pulse):
+    """The device torque held over ``[t_k, t_k+1)``: ``a_k + K q̄2,k`` plus the onset pulse,
+    ``q̄2,k = (q2,k+1 + q2,k)/2``."""
+    return a + mv(K, 0.5 * (q_next + q)) + pulse
+
+
+if __name__ == "vtc_drake._equations_compiled":  # the second import, by vtc_drake.kernels
+    import numba
+
+    COMPILED = True
+    numba.jit_module(cache=True)
