@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses as dc
+
 import numpy as np
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput, Multiplexer
@@ -17,6 +19,16 @@ from vtc_drake.systems.virtual_wall import VirtualWalls, Wall
 
 __all__ = [
     "BACKENDS",
+    "CONTINUOUS",
+    "SERVOS",
+    "add_continuous_observer",
+    "add_device",
+    "add_fused_servo",
+    "add_human",
+    "add_loggers",
+    "add_modular_servo",
+    "add_visualizer",
+    "resolve_choices",
     "LOGGED_PORTS",
     "build_diagram",
     "device_models",
@@ -79,233 +91,346 @@ def _plant_device(model, symbolic_ok: bool):
     return None
 
 
-def build_diagram(scenario: Scenario, *, meshcat=None, track_energy: bool = True,
-                  log: bool = True, scene=None, backend: str = "python"):
-    """Build the sampled-data haptic loop of ``scenario`` as a Drake ``Diagram``.
+#: the continuous half: Python reference LeafSystems, compiled Drake systems built from the
+#: same equations (closed-form chains, n <= 3), or the device as a ``MultibodyPlant``
+CONTINUOUS = ("reference", "compiled", "plant")
+#: the discrete half: one LeafSystem per element, or all of them fused into one HapticServo
+SERVOS = ("modular", "fused")
 
-    Subsystems (named): ``device`` (:class:`HapticDevice`, continuous), ``observer``
-    (:class:`ForceObserver`, continuous), ``coupling`` (:class:`Coupling`, discrete),
-    ``proxy`` (:class:`VirtualProxy`, discrete NPMI), ``walls`` (:class:`VirtualWalls`,
-    discrete; absent without walls) and ``human``; with ``log``, one ``VectorLogSink`` per
-    entry of :data:`LOGGED_PORTS`, sampling every period. With ``meshcat`` (a
-    ``pydrake.geometry.Meshcat``), a ``visualizer`` draws device, proxy and walls live.
 
-    ``backend="python"`` (default) uses the reference Python LeafSystems throughout;
-    ``backend="symbolic"`` replaces the continuous half (device, observer, human) by compiled
-    Drake systems built from the same equations (:mod:`vtc_drake.systems.symbolic_backend`),
-    for speed; the discrete systems are the same. ``backend="fast"`` fuses the discrete half
-    into one :class:`HapticServo` (``servo``) and compiles the continuous half: as the
-    symbolic backend for closed-form chains with n <= 3, else with the device as a continuous
-    ``MultibodyPlant`` (``device_plant``, its damping, force sum and energy integrals as
-    ``device_damping``, ``device_force`` and ``device_energy``; ``device`` multiplexes
-    ``[q, v, energies]``) for URDF arms and longer chains (:func:`multibody_device_model`),
-    the hand as a ``TrajectorySource`` and a ``MatrixGain``. With the symbolic and fast
-    backends, call :func:`initialize_context` on a new context (``simulate`` does).
-    """
-    scenario.validate()
-    n = scenario.num_joints
-    T = scenario.period
-    dev_cfg = scenario.device
-    true_model, est_model, proxy_model = device_models(scenario)
-    builder = DiagramBuilder()
-    connect = builder.Connect
-    state_size = 2 * n + (len(ENERGY_STATES) if track_energy else 0)
-    h = scenario.human
-    traj = HandTrajectory(h.waypoints, h.sine)
+def resolve_choices(scenario: Scenario, backend: str = "python", continuous: str | None = None,
+                    servo: str | None = None) -> tuple[str, str]:
+    """``(continuous, servo)`` for a scenario: the two independent choices of
+    :func:`build_diagram`, from ``backend`` (``"python"`` = reference + modular,
+    ``"symbolic"`` = compiled + modular, ``"fast"`` = the fastest continuous half the arms
+    allow + fused) unless given."""
     if backend not in BACKENDS:
         raise ConfigError(f"backend={backend!r} must be one of {BACKENDS}")
-    discrete_observer = scenario.observer.sampling == "discrete"
-    fused = backend == "fast"
-    if backend == "fast":
-        # the continuous half compiled when the arms allow it, the discrete half fused
-        backend = "symbolic" if symbolic_supported(scenario) else "python"
-    plant_model = _plant_device(true_model, backend == "symbolic") if fused else None
-    if backend == "symbolic":
+    if servo is None:
+        servo = "fused" if backend == "fast" else "modular"
+    if continuous is None:
+        if backend == "python":
+            continuous = "reference"
+        elif backend == "symbolic":
+            continuous = "compiled"
+        elif symbolic_supported(scenario):
+            continuous = "compiled"
+        else:
+            continuous = "plant" if _plant_device(device_models(scenario)[0], False) else \
+                "reference"
+    if continuous not in CONTINUOUS:
+        raise ConfigError(f"continuous={continuous!r} must be one of {CONTINUOUS}")
+    if servo not in SERVOS:
+        raise ConfigError(f"servo={servo!r} must be one of {SERVOS}")
+    if continuous == "compiled" and not symbolic_supported(scenario):
+        raise ConfigError(
+            "backend='symbolic' (continuous='compiled') needs closed-form planar chains with "
+            "n <= 3; use backend='python' or 'fast' for this arm")
+    if continuous == "plant" and _plant_device(device_models(scenario)[0], False) is None:
+        raise ConfigError("continuous='plant' needs a URDF/SDFormat arm or a planar chain")
+    return continuous, servo
+
+
+@dc.dataclass
+class _Loop:
+    """What the steps of :func:`build_diagram` share: the scenario decoded once, and the
+    loop's signals as they are added."""
+
+    scenario: Scenario
+    continuous: str
+    servo: str
+    track_energy: bool
+    builder: DiagramBuilder
+    n: int = 0
+    period: float = 0.0
+    state_size: int = 0
+    models: tuple = ()
+    traj: object = None
+    device_state: object = None  # [q, v, energies]
+    plant_state: object = None  # [q, v] of a MultibodyPlant device
+    applied_torque: object = None
+    torque_in: object = None  # where the commanded torque goes
+    human_ins: tuple = ()  # the device's inputs of the human torque
+    human_torque: object = None
+    estimate: object = None  # a continuous observer's estimate
+    observer_torque_in: object = None
+    device_torque: object = None  # the commanded torque (the servo's output)
+    proxy_state: object = None
+    proxy_layout: object = None
+
+    def __post_init__(self):
+        s = self.scenario
+        self.n = s.num_joints
+        self.period = s.period
+        self.models = device_models(s)
+        self.state_size = 2 * self.n + (len(ENERGY_STATES) if self.track_energy else 0)
+        self.traj = HandTrajectory(s.human.waypoints, s.human.sine)
+
+    @property
+    def discrete_observer(self) -> bool:
+        return self.scenario.observer.sampling == "discrete"
+
+    def add(self, name, system):
+        return self.builder.AddNamedSystem(name, system)
+
+    def connect(self, a, b):
+        self.builder.Connect(a, b)
+
+
+def build_diagram(scenario: Scenario, *, meshcat=None, track_energy: bool = True,
+                  log: bool = True, scene=None, backend: str = "python",
+                  continuous: str | None = None, servo: str | None = None):
+    """Build the sampled-data haptic loop of ``scenario`` as a Drake ``Diagram``.
+
+    Two independent choices (:func:`resolve_choices`; ``backend`` names common pairs):
+
+    * ``continuous`` (:data:`CONTINUOUS`): ``"reference"`` the Python LeafSystems
+      ``device`` (:class:`HapticDevice`), ``observer`` (:class:`ForceObserver`) and ``human``;
+      ``"compiled"`` Drake systems built from the same equations
+      (:mod:`vtc_drake.systems.symbolic_backend`: ``device`` an ``Integrator`` of
+      ``device_dynamics``, the hand a ``TrajectorySource`` and a ``MatrixGain``);
+      ``"plant"`` the device as a continuous ``MultibodyPlant`` (``device_plant``, with
+      ``device_damping``, ``device_force``, ``device_energy``; ``device`` multiplexes
+      ``[q, v, energies]``) for URDF arms and long chains (:func:`multibody_device_model`).
+    * ``servo`` (:data:`SERVOS`): ``"modular"`` the discrete systems ``coupling``
+      (:class:`Coupling`), ``proxy`` (:class:`VirtualProxy`), ``walls`` (:class:`VirtualWalls`,
+      absent without walls) and, when sampled, ``observer`` (:class:`DiscreteForceObserver`);
+      ``"fused"`` all of them as one ``servo`` (:class:`HapticServo`, compiled kernels). The
+      human is compiled whenever the servo is fused or the continuous half compiled.
+
+    Both servos give the commanded torque and the proxy's state (``device_torque``,
+    ``proxy_state`` of :class:`_Loop`), so logging and drawing are one path. With ``log``,
+    loggers sample every period (:data:`LOGGED_PORTS`; one multiplexed ``log`` for the fused
+    servo). With ``meshcat``, a ``visualizer`` draws device, proxy and walls live. With a
+    compiled or plant continuous half, call :func:`initialize_context` on a new context
+    (``simulate`` does).
+    """
+    scenario.validate()
+    continuous, servo = resolve_choices(scenario, backend, continuous, servo)
+    loop = _Loop(scenario, continuous, servo, track_energy, DiagramBuilder())
+    add_device(loop)
+    add_human(loop)
+    add_continuous_observer(loop)
+    if servo == "fused":
+        add_fused_servo(loop)
+    else:
+        add_modular_servo(loop)
+    if log:
+        add_loggers(loop)
+    if meshcat is not None or scene is not None:
+        add_visualizer(loop, meshcat, scene)
+    diagram = loop.builder.Build()
+    diagram.set_name(f"haptic_loop[{scenario.name}]")
+    return diagram
+
+
+def add_device(loop: _Loop) -> None:
+    """The device (continuous), its torque saturation and its state ``[q, v, energies]``."""
+    from vtc_drake.systems import symbolic_backend as sb
+
+    dev = loop.scenario.device
+    true_model = loop.models[0]
+    if loop.continuous == "reference":
+        device = loop.add("device", HapticDevice(true_model, dev.damping, dev.torque_limit,
+                                                 dev.q0, dev.v0, track_energy=loop.track_energy))
+        loop.device_state = device.GetOutputPort("state")
+        loop.applied_torque = device.GetOutputPort("applied_torque")
+        loop.torque_in = device.GetInputPort("torque")
+        loop.human_ins = (device.GetInputPort("human_torque"),)
+        return
+    sat = loop.add("saturation", sb.saturation_system(dev.torque_limit))
+    loop.applied_torque = sat.get_output_port()
+    loop.torque_in = sat.get_input_port()
+    if loop.continuous == "plant":  # its forward dynamics in C++
+        plant_model = _plant_device(true_model, False)
+        loop.device_state, loop.plant_state, tau_ins, loop.human_ins = sb.add_multibody_device(
+            loop.builder, plant_model, dev.damping, track_energy=loop.track_energy)
+        for port in tau_ins:
+            loop.connect(sat.get_output_port(), port)
+        return
+    # compiled: an Integrator holding [q, v, energies] fed by its (stateless) dynamics
+    n, size = loop.n, loop.state_size
+    device = loop.add("device", sb.integrator(size))
+    dev_in = loop.add("device_input", sb.multiplexer([size, n, n]))
+    dynamics = loop.add("device_dynamics", sb.device_dynamics_system(
+        true_model, dev.damping, track_energy=loop.track_energy))
+    loop.connect(device.get_output_port(), dev_in.get_input_port(0))
+    loop.connect(dev_in.get_output_port(), dynamics.get_input_port())
+    loop.connect(dynamics.get_output_port(), device.get_input_port())
+    loop.connect(sat.get_output_port(), dev_in.get_input_port(1))
+    loop.device_state = device.get_output_port()
+    loop.human_ins = (dev_in.get_input_port(2),)
+
+
+def add_human(loop: _Loop) -> None:
+    """The human: a Python LeafSystem, or Drake primitives when the rest is compiled (it is
+    evaluated at every derivative)."""
+    s, h = loop.scenario, loop.scenario.human
+    if loop.continuous == "compiled" or loop.servo == "fused":
+        if loop.plant_state is not None:  # the hand reads q, v only
+            loop.human_torque = _compiled_human(loop.builder, s, loop.traj, 2 * loop.n,
+                                                loop.plant_state)
+        else:
+            loop.human_torque = _compiled_human(loop.builder, s, loop.traj, loop.state_size,
+                                                loop.device_state)
+    else:
+        if h.kind == "impedance":
+            human = ImpedanceHuman(h.stiffness, h.damping, loop.traj, state_size=loop.state_size)
+        else:
+            human = ForceProfileHuman(loop.traj, state_size=loop.state_size)
+        human = loop.add("human", human)
+        loop.human_torque = human.GetOutputPort("human_torque")
+        loop.connect(loop.device_state, human.GetInputPort("device_state"))
+    for port in loop.human_ins:
+        loop.connect(loop.human_torque, port)
+
+
+def add_continuous_observer(loop: _Loop) -> None:
+    """The continuous human-force observer (when the scenario's observer is continuous); it
+    believes the estimated device model, and its damping is the device's nominal b_d."""
+    if loop.discrete_observer:
+        return
+    s = loop.scenario
+    n = loop.n
+    Y = s.observer.gain_matrix(n)
+    est_model = loop.models[1]
+    if loop.continuous == "compiled":
         from vtc_drake.systems import symbolic_backend as sb
 
-        if not symbolic_supported(scenario):
-            raise ConfigError(
-                "backend='symbolic' needs closed-form planar chains with n <= 3; "
-                "use backend='python' or 'fast' for this arm"
-            )
-    # ---- continuous half: device, observer, human (Python reference systems or compiled)
-    ports = {}
-    if backend == "python":
-        if plant_model is not None:
-            # the device as a continuous MultibodyPlant: its forward dynamics in C++
-            from vtc_drake.systems import symbolic_backend as sb
+        obs_in = loop.add("observer_input", sb.multiplexer([loop.state_size, n]))
+        observer = loop.add("observer", sb.observer_system(est_model, Y, s.device.damping,
+                                                           loop.state_size))
+        loop.connect(loop.device_state, obs_in.get_input_port(0))
+        loop.connect(obs_in.get_output_port(), observer.get_input_port())
+        loop.estimate = observer.get_output_port()
+        loop.observer_torque_in = obs_in.get_input_port(1)
+        return
+    observer = loop.add("observer", ForceObserver(est_model, Y, s.device.damping,
+                                                  state_size=loop.state_size, v0=s.device.v0))
+    loop.estimate = observer.GetOutputPort("human_torque_estimate")
+    loop.connect(loop.device_state, observer.GetInputPort("device_state"))
+    loop.observer_torque_in = observer.GetInputPort("torque")
 
-            sat = builder.AddNamedSystem("saturation",
-                                         sb.saturation_system(dev_cfg.torque_limit))
-            ports["device_state"], plant_state, tau_ins, human_ins = sb.add_multibody_device(
-                builder, plant_model, dev_cfg.damping, track_energy=track_energy)
-            for port in tau_ins:
-                connect(sat.get_output_port(), port)
-            ports["applied_torque"] = sat.get_output_port()
-            torque_in = sat.get_input_port()
-        else:
-            device = builder.AddNamedSystem(
-                "device",
-                HapticDevice(true_model, dev_cfg.damping, dev_cfg.torque_limit, dev_cfg.q0,
-                             dev_cfg.v0, track_energy=track_energy),
-            )
-            ports["device_state"] = device.GetOutputPort("state")
-            ports["applied_torque"] = device.GetOutputPort("applied_torque")
-            torque_in = device.GetInputPort("torque")
-            human_ins = (device.GetInputPort("human_torque"),)
-            plant_state = None
-        # the observer believes the estimated model; its damping is the device's nominal b_d
-        observer = None
-        if not discrete_observer:
-            observer = builder.AddNamedSystem(
-                "observer",
-                ForceObserver(est_model, scenario.observer.gain_matrix(n), dev_cfg.damping,
-                              state_size=state_size, v0=dev_cfg.v0))
-        if fused and plant_state is not None:  # the hand reads q, v only
-            ports["human_torque"] = _compiled_human(builder, scenario, traj, 2 * n,
-                                                    plant_state)
-        elif fused:  # the human compiled as well (it is evaluated every derivative)
-            ports["human_torque"] = _compiled_human(builder, scenario, traj, state_size,
-                                                    ports["device_state"])
-        else:
-            if h.kind == "impedance":
-                human = ImpedanceHuman(h.stiffness, h.damping, traj, state_size=state_size)
-            else:
-                human = ForceProfileHuman(traj, state_size=state_size)
-            human = builder.AddNamedSystem("human", human)
-            ports["human_torque"] = human.GetOutputPort("human_torque")
-            connect(ports["device_state"], human.GetInputPort("device_state"))
-        for port in human_ins:
-            connect(ports["human_torque"], port)
-        observer_torque_in = None
-        if observer is not None:
-            ports["estimate"] = observer.GetOutputPort("human_torque_estimate")
-            connect(ports["device_state"], observer.GetInputPort("device_state"))
-            observer_torque_in = observer.GetInputPort("torque")
-    else:
-        sat = builder.AddNamedSystem("saturation", sb.saturation_system(dev_cfg.torque_limit))
-        # the device: an Integrator holding [q, v, energies] fed by its (stateless, compiled)
-        # dynamics ẋ = f(x, τ, F_h)
-        device = builder.AddNamedSystem("device", sb.integrator(state_size))
-        dev_in = builder.AddNamedSystem("device_input", sb.multiplexer([state_size, n, n]))
-        dynamics = builder.AddNamedSystem(
-            "device_dynamics",
-            sb.device_dynamics_system(true_model, dev_cfg.damping, track_energy=track_energy))
-        connect(device.get_output_port(), dev_in.get_input_port(0))
-        connect(dev_in.get_output_port(), dynamics.get_input_port())
-        connect(dynamics.get_output_port(), device.get_input_port())
-        observer_torque_in = None
-        if not discrete_observer:
-            obs_in = builder.AddNamedSystem("observer_input", sb.multiplexer([state_size, n]))
-            observer = builder.AddNamedSystem(
-                "observer",
-                sb.observer_system(est_model, scenario.observer.gain_matrix(n),
-                                   dev_cfg.damping, state_size))
-            connect(device.get_output_port(), obs_in.get_input_port(0))
-            connect(obs_in.get_output_port(), observer.get_input_port())
-            ports["estimate"] = observer.get_output_port()
-            observer_torque_in = obs_in.get_input_port(1)
-        ports["device_state"] = device.get_output_port()
-        ports["applied_torque"] = sat.get_output_port()
-        ports["human_torque"] = _compiled_human(builder, scenario, traj, state_size,
-                                                ports["device_state"])
-        torque_in = sat.get_input_port()
-        connect(sat.get_output_port(), dev_in.get_input_port(1))
-        connect(ports["human_torque"], dev_in.get_input_port(2))
-    # ---- discrete half: the reference systems, or all of them fused into one servo
-    if discrete_observer and not fused:
-        observer = builder.AddNamedSystem(
-            "observer",
-            DiscreteForceObserver(est_model, scenario.observer.gain_matrix(n), dev_cfg.damping,
-                                  T, state_size=state_size))
-        connect(ports["device_state"], observer.GetInputPort("device_state"))
-        ports["estimate"] = observer.GetOutputPort("human_torque_estimate")
-        observer_torque_in = observer.GetInputPort("torque")
-    cc = scenario.coupling
+
+def _observer_torque(loop: _Loop):
+    """What the observer reads as the motor torque: the applied (saturated) one for the
+    anti-wind-up, else the commanded one."""
+    return loop.applied_torque if loop.scenario.observer.antiwindup else loop.device_torque
+
+
+def add_fused_servo(loop: _Loop) -> None:
+    """The whole discrete half as one :class:`HapticServo`."""
+    s, n, T = loop.scenario, loop.n, loop.period
+    cc, dev = s.coupling, s.device
+    _, est_model, proxy_model = loop.models
     B_vc, K_vc, b_v = cc.matrices(n)
-    walls_cfg = scenario.walls
-    if fused:
-        servo = builder.AddNamedSystem(
-            "servo",
-            HapticServo(
-                cc.kind, est_model, proxy_model, T, B_vc, K_vc, b_v,
-                [Wall.from_config(w, T) for w in walls_cfg], eta=cc.eta,
-                coupling_terms=cc.coupling_terms, q1_0=dev_cfg.q0, proxy_q0=scenario.proxy.q0,
-                proxy_v0=scenario.proxy.v0,
-                observer=((scenario.observer.gain_matrix(n), dev_cfg.damping)
-                          if discrete_observer else None),
-                antiwindup=scenario.observer.antiwindup,
-                use_input_force=cc.human_force == "true" or not discrete_observer,
-                device_state_size=state_size,
-            ),
-        )
-        connect(servo.GetOutputPort("device_torque"), torque_in)
-        connect(ports["device_state"], servo.GetInputPort("device_state"))
-        connect(ports["applied_torque"], servo.GetInputPort("applied_torque"))
-        if cc.human_force == "true":
-            connect(ports["human_torque"], servo.GetInputPort("human_force"))
-        elif not discrete_observer:
-            connect(ports["estimate"], servo.GetInputPort("human_force"))
-        if observer_torque_in is not None:
-            connect(ports["applied_torque"] if scenario.observer.antiwindup
-                    else servo.GetOutputPort("device_torque"), observer_torque_in)
-        servo_state = servo.GetOutputPort("state")
-        if log:
-            # one logger for the whole tick (a logger per signal costs ~2 µs a tick each)
-            signals = [ports["device_state"], servo_state, ports["human_torque"],
-                       servo.GetOutputPort("device_torque"), ports["applied_torque"]]
-            if not discrete_observer:
-                signals.append(ports["estimate"])
-            mux = builder.AddNamedSystem("log_mux", Multiplexer([p.size() for p in signals]))
-            for i, port in enumerate(signals):
-                connect(port, mux.get_input_port(i))
-            LogVectorOutput(mux.get_output_port(), builder, T).set_name("log")
-        return _finish(builder, scenario, {}, servo_state, servo.layout.proxy,
-                       ports["device_state"], state_size, False, meshcat, scene)
-    coupling = builder.AddNamedSystem(
-        "coupling",
-        Coupling(cc.kind, est_model, proxy_model, T, B_vc, K_vc, b_v, eta=cc.eta,
-                 coupling_terms=cc.coupling_terms, q1_0=dev_cfg.q0, num_walls=len(walls_cfg),
-                 device_state_size=state_size),
-    )
-    proxy = builder.AddNamedSystem(
-        "proxy",
-        VirtualProxy(proxy_model, T, scenario.proxy.q0, scenario.proxy.v0, len(walls_cfg)),
-    )
-    connect(coupling.GetOutputPort("device_torque"), torque_in)
-    if scenario.observer.antiwindup:
-        connect(ports["applied_torque"], observer_torque_in)
-    else:
-        connect(coupling.GetOutputPort("device_torque"), observer_torque_in)
-    connect(ports["device_state"], coupling.GetInputPort("device_state"))
-    connect(proxy.GetOutputPort("state"), coupling.GetInputPort("proxy_state"))
+    servo = loop.add("servo", HapticServo(
+        cc.kind, est_model, proxy_model, T, B_vc, K_vc, b_v,
+        [Wall.from_config(w, T) for w in s.walls], eta=cc.eta,
+        coupling_terms=cc.coupling_terms, q1_0=dev.q0, proxy_q0=s.proxy.q0,
+        proxy_v0=s.proxy.v0,
+        observer=(s.observer.gain_matrix(n), dev.damping) if loop.discrete_observer else None,
+        antiwindup=s.observer.antiwindup,
+        use_input_force=cc.human_force == "true" or not loop.discrete_observer,
+        device_state_size=loop.state_size))
+    loop.device_torque = servo.GetOutputPort("device_torque")
+    loop.connect(loop.device_torque, loop.torque_in)
+    loop.connect(loop.device_state, servo.GetInputPort("device_state"))
+    loop.connect(loop.applied_torque, servo.GetInputPort("applied_torque"))
     if cc.human_force == "true":
-        connect(ports["human_torque"], coupling.GetInputPort("human_force"))
+        loop.connect(loop.human_torque, servo.GetInputPort("human_force"))
+    elif not loop.discrete_observer:
+        loop.connect(loop.estimate, servo.GetInputPort("human_force"))
+    if loop.observer_torque_in is not None:
+        loop.connect(_observer_torque(loop), loop.observer_torque_in)
+    loop.proxy_state = servo.GetOutputPort("state")
+    loop.proxy_layout = servo.layout.proxy
+
+
+def add_modular_servo(loop: _Loop) -> None:
+    """The discrete half as its LeafSystems: sampled observer, coupling, proxy, walls."""
+    s, n, T = loop.scenario, loop.n, loop.period
+    cc, dev = s.coupling, s.device
+    _, est_model, proxy_model = loop.models
+    if loop.discrete_observer:
+        observer = loop.add("observer", DiscreteForceObserver(
+            est_model, s.observer.gain_matrix(n), dev.damping, T, state_size=loop.state_size))
+        loop.connect(loop.device_state, observer.GetInputPort("device_state"))
+        loop.estimate = observer.GetOutputPort("human_torque_estimate")
+        loop.observer_torque_in = observer.GetInputPort("torque")
+    B_vc, K_vc, b_v = cc.matrices(n)
+    m = len(s.walls)
+    coupling = loop.add("coupling", Coupling(
+        cc.kind, est_model, proxy_model, T, B_vc, K_vc, b_v, eta=cc.eta,
+        coupling_terms=cc.coupling_terms, q1_0=dev.q0, num_walls=m,
+        device_state_size=loop.state_size))
+    proxy = loop.add("proxy", VirtualProxy(proxy_model, T, s.proxy.q0, s.proxy.v0, m))
+    loop.device_torque = coupling.GetOutputPort("device_torque")
+    loop.connect(loop.device_torque, loop.torque_in)
+    loop.connect(_observer_torque(loop), loop.observer_torque_in)
+    loop.connect(loop.device_state, coupling.GetInputPort("device_state"))
+    loop.connect(proxy.GetOutputPort("state"), coupling.GetInputPort("proxy_state"))
+    force = loop.human_torque if cc.human_force == "true" else loop.estimate
+    loop.connect(force, coupling.GetInputPort("human_force"))
+    loop.connect(coupling.GetOutputPort("proxy_impedance"),
+                 proxy.GetInputPort("coupling_impedance"))
+    if m:
+        walls = loop.add("walls", VirtualWalls([Wall.from_config(w, T) for w in s.walls], n, T))
+        loop.connect(proxy.GetOutputPort("state"), walls.GetInputPort("proxy_state"))
+        loop.connect(walls.GetOutputPort("contacts"), proxy.GetInputPort("contacts"))
+        loop.connect(walls.GetOutputPort("device_pulse"), coupling.GetInputPort("device_pulse"))
     else:
-        connect(ports["estimate"], coupling.GetInputPort("human_force"))
-    connect(coupling.GetOutputPort("proxy_impedance"), proxy.GetInputPort("coupling_impedance"))
-    if walls_cfg:
-        walls = builder.AddNamedSystem(
-            "walls", VirtualWalls([Wall.from_config(w, T) for w in walls_cfg], n, T)
-        )
-        connect(proxy.GetOutputPort("state"), walls.GetInputPort("proxy_state"))
-        connect(walls.GetOutputPort("contacts"), proxy.GetInputPort("contacts"))
-        connect(walls.GetOutputPort("device_pulse"), coupling.GetInputPort("device_pulse"))
-    else:
-        zero = builder.AddNamedSystem("no_pulse", ConstantVectorSource(np.zeros(n)))
-        connect(zero.get_output_port(), coupling.GetInputPort("device_pulse"))
-        none = builder.AddNamedSystem("no_contacts", ConstantVectorSource(np.zeros(0)))
-        connect(none.get_output_port(), proxy.GetInputPort("contacts"))
+        zero = loop.add("no_pulse", ConstantVectorSource(np.zeros(n)))
+        loop.connect(zero.get_output_port(), coupling.GetInputPort("device_pulse"))
+        none = loop.add("no_contacts", ConstantVectorSource(np.zeros(0)))
+        loop.connect(none.get_output_port(), proxy.GetInputPort("contacts"))
+    loop.proxy_state = proxy.GetOutputPort("state")
+    loop.proxy_layout = proxy.layout
+
+
+def add_loggers(loop: _Loop) -> None:
+    """Loggers sampling every period: one per signal of :data:`LOGGED_PORTS` for the modular
+    servo, one multiplexed ``log`` for the fused one (a logger per signal costs ~2 µs a tick
+    each), read back by :func:`vtc_drake.simulate.simulate`."""
+    T = loop.period
+    if loop.servo == "fused":
+        signals = [loop.device_state, loop.proxy_state, loop.human_torque, loop.device_torque,
+                   loop.applied_torque]
+        if not loop.discrete_observer:
+            signals.append(loop.estimate)
+        mux = loop.add("log_mux", Multiplexer([p.size() for p in signals]))
+        for i, port in enumerate(signals):
+            loop.connect(port, mux.get_input_port(i))
+        LogVectorOutput(mux.get_output_port(), loop.builder, T).set_name("log")
+        return
     logged = {
-        "log_device": ports["device_state"],
-        "log_proxy": proxy.GetOutputPort("state"),
-        "log_observer": ports["estimate"],
-        "log_human": ports["human_torque"],
-        "log_command": coupling.GetOutputPort("device_torque"),
-        "log_applied": ports["applied_torque"],
+        "log_device": loop.device_state,
+        "log_proxy": loop.proxy_state,
+        "log_observer": loop.estimate,
+        "log_human": loop.human_torque,
+        "log_command": loop.device_torque,
+        "log_applied": loop.applied_torque,
     }
-    return _finish(builder, scenario, logged, proxy.GetOutputPort("state"), proxy.layout,
-                   ports["device_state"], state_size, log, meshcat, scene)
+    for name, port in logged.items():
+        LogVectorOutput(port, loop.builder, T).set_name(name)
+
+
+def add_visualizer(loop: _Loop, meshcat, scene) -> None:
+    """A ``visualizer`` drawing device, proxy and walls in meshcat as the simulation runs."""
+    from vtc_drake.visualization import ArmScene, LiveVisualizer
+
+    s = loop.scenario
+    if scene is None:
+        scene = ArmScene(
+            meshcat,
+            device_lengths=s.device.arm.draw_lengths(),
+            proxy_lengths=s.proxy.arm.draw_lengths(),
+            walls=[(w.joint, w.position, w.side) for w in s.walls],
+        )
+    vis = loop.add("visualizer", LiveVisualizer(scene, loop.n, loop.state_size,
+                                                loop.proxy_layout))
+    loop.connect(loop.device_state, vis.GetInputPort("device_state"))
+    loop.connect(loop.proxy_state, vis.GetInputPort("proxy_state"))
 
 
 def _compiled_human(builder, scenario, traj, state_size, device_state):
@@ -325,37 +450,6 @@ def _compiled_human(builder, scenario, traj, state_size, device_state):
     builder.Connect(device_state, h_in.get_input_port(1))
     builder.Connect(h_in.get_output_port(), human.get_input_port())
     return human.get_output_port()
-
-
-def _finish(builder, scenario, logged, proxy_state, proxy_layout, device_state, state_size,
-            log, meshcat, scene):
-    """Loggers (one per entry of ``logged``, sampling every period) and the visualizer."""
-    connect = builder.Connect
-    n = scenario.num_joints
-    dev_cfg = scenario.device
-    walls_cfg = scenario.walls
-    if log:
-        for name, port in logged.items():
-            LogVectorOutput(port, builder, scenario.period).set_name(name)
-    if meshcat is not None or scene is not None:
-        from vtc_drake.visualization import ArmScene, LiveVisualizer
-
-        if scene is None:
-            scene = ArmScene(
-                meshcat,
-                device_lengths=dev_cfg.arm.draw_lengths(),
-                proxy_lengths=scenario.proxy.arm.draw_lengths(),
-                walls=[(w.joint, w.position, w.side) for w in walls_cfg],
-            )
-        vis = builder.AddNamedSystem(
-            "visualizer",
-            LiveVisualizer(scene, n, state_size, proxy_layout),
-        )
-        connect(device_state, vis.GetInputPort("device_state"))
-        connect(proxy_state, vis.GetInputPort("proxy_state"))
-    diagram = builder.Build()
-    diagram.set_name(f"haptic_loop[{scenario.name}]")
-    return diagram
 
 
 def initialize_context(diagram, context, scenario: Scenario) -> None:

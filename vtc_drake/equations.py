@@ -107,9 +107,9 @@ def solve(A, B, pivot=True):
     then symmetric positive definite)."""
     n = A.shape[0]
     m = B.shape[1]
-    a = A.copy()
-    b = B.copy()
-    z = 0.0 * a[0, 0] * b[0, 0]
+    z = 0.0 * A[0, 0] * B[0, 0]
+    a = A + zeros2(n, n, z)  # copies, in the scalar type of both
+    b = B + zeros2(n, m, z)
     for c in range(n):
         if pivot:
             p = c
@@ -336,6 +336,52 @@ def expm(A):
     for _ in range(s):
         E = mm(E, E)
     return E
+
+
+# ---------------------------------------------------------------- the planar chain's M(q)
+def chain_terms(W, Tm, Tt, M_I, WD, q):
+    """``(M(q), ∂M/∂q)`` of a planar revolute chain from its constant tables
+    (:class:`~vtc_drake.dynamics.ClosedFormPlanarChain`, which documents them):
+    ``M = Tᵀ (W ∘ cos(θ_j − θ_j')) T + M_I`` and ``∂M/∂q_k = Tᵀ (WD[k] ∘ sin(θ_j − θ_j')) T``,
+    ``θ = cumsum(q)``; for two links the paper's closed form
+    ``M = [[Y1 + 2X c2, Y2 + X c2], [Y2 + X c2, Y3]]``. Float, AutoDiffXd or Expression ``q``.
+    """
+    n = q.shape[0]
+    z = 0.0 * q[0]
+    if n == 2:
+        X = W[0, 1]
+        Y3 = W[1, 1] + M_I[1, 1]
+        Y1 = W[0, 0] + W[1, 1] + M_I[0, 0]
+        c2 = np.cos(q[1])
+        a = -X * np.sin(q[1])
+        M = zeros2(2, 2, z)
+        M[0, 0] = Y1 + 2.0 * X * c2
+        M[0, 1] = Y3 + X * c2
+        M[1, 0] = M[0, 1]
+        M[1, 1] = z + Y3
+        dM = np.zeros((2, 2, 2)) * z
+        dM[1, 0, 0] = 2.0 * a
+        dM[1, 0, 1] = a
+        dM[1, 1, 0] = a
+        return M, dM
+    c = zeros1(n, z)
+    s = zeros1(n, z)
+    th = z
+    for i in range(n):
+        th = th + q[i]
+        c[i] = np.cos(th)
+        s[i] = np.sin(th)
+    G = zeros2(n, n, z)
+    S = zeros2(n, n, z)
+    for j in range(n):
+        for k in range(n):
+            G[j, k] = W[j, k] * (c[j] * c[k] + s[j] * s[k])
+            S[j, k] = s[j] * c[k] - c[j] * s[k]
+    M = mm(mm(Tt, G), Tm) + M_I
+    dM = np.zeros((n, n, n)) * z
+    for k in range(n):
+        dM[k] = mm(mm(Tt, WD[k] * S), Tm)
+    return M, dM
 
 
 # ---------------------------------------------------------------- the proxy: NPMI step

@@ -33,7 +33,6 @@ __all__ = [
     "TREE_COLUMNS",
     "chain_forward_dynamics",
     "chain_tables_terms",
-    "chain_terms",
     "compiled",
     "impl",
     "servo_tick_chains",
@@ -81,44 +80,7 @@ mm, mv, rate_and_coriolis, solve, solve_vec = (compiled.mm, compiled.mv,
 servo_tick = compiled.servo_tick
 
 
-@_jit
-def chain_terms(W, Tm, Tt, M_I, WD, q):
-    """``(M(q), ∂M/∂q)`` of a planar chain from its constant tables
-    (:class:`~vtc_drake.dynamics.ClosedFormPlanarChain`: ``_W, _T, _Tt, _M_I, _WD``)."""
-    n = q.shape[0]
-    if n == 2:
-        # the paper's closed form: M = [[Y1 + 2X c2, Y2 + X c2], [Y2 + X c2, Y3]]
-        X = W[0, 1]
-        Y3 = W[1, 1] + M_I[1, 1]
-        Y1 = W[0, 0] + W[1, 1] + M_I[0, 0]
-        c2 = np.cos(q[1])
-        a = -X * np.sin(q[1])
-        M = np.empty((2, 2))
-        M[0, 0] = Y1 + 2.0 * X * c2
-        M[0, 1] = M[1, 0] = Y3 + X * c2
-        M[1, 1] = Y3
-        dM = np.zeros((2, 2, 2))
-        dM[1, 0, 0] = 2.0 * a
-        dM[1, 0, 1] = dM[1, 1, 0] = a
-        return M, dM
-    c = np.empty(n)
-    s = np.empty(n)
-    th = 0.0
-    for i in range(n):
-        th += q[i]
-        c[i] = np.cos(th)
-        s[i] = np.sin(th)
-    G = np.empty((n, n))
-    S = np.empty((n, n))
-    for j in range(n):
-        for k in range(n):
-            G[j, k] = W[j, k] * (c[j] * c[k] + s[j] * s[k])
-            S[j, k] = s[j] * c[k] - c[j] * s[k]
-    M = mm(mm(Tt, G), Tm) + M_I
-    dM = np.empty((n, n, n))
-    for k in range(n):
-        dM[k] = mm(mm(Tt, WD[k] * S), Tm)
-    return M, dM
+chain_terms = compiled.chain_terms
 
 
 @_jit

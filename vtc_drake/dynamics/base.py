@@ -23,24 +23,27 @@ def is_symbolic(a) -> bool:
     return type(a.flat[0]).__module__.startswith("pydrake.symbolic")
 
 
+def _rate_and_coriolis(dM, v):
+    from vtc_drake import kernels
+
+    dM, v = np.asarray(dM), np.asarray(v)
+    eq = kernels.impl(dM, v)
+    if eq is kernels.compiled:
+        return eq.rate_and_coriolis(np.asarray(dM, float), np.asarray(v, float))
+    return eq.rate_and_coriolis(np.asarray(dM, dtype=object), np.asarray(v, dtype=object))
+
+
 def mass_matrix_rate_from_partials(dM: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """``Ṁ = Σ_k dM[k] v_k`` for ``dM`` of shape (n, n, n) with ``dM[k] = ∂M/∂q_k``."""
-    n = dM.shape[0]
-    # Σ_k v_k dM[k] as one (n,) @ (n, n*n) product; works for float and object arrays.
-    return (v @ dM.reshape(n, n * n)).reshape(n, n)
+    """``Ṁ = Σ_k dM[k] v_k`` for ``dM`` of shape (n, n, n) with ``dM[k] = ∂M/∂q_k``
+    (:func:`vtc_drake.equations.rate_and_coriolis`)."""
+    return _rate_and_coriolis(dM, v)[0]
 
 
 def coriolis_from_partials(dM: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Christoffel-form Coriolis matrix from the mass-matrix partials.
-
-    ``C_ij = Σ_k ½ (∂M_ij/∂q_k + ∂M_ik/∂q_j − ∂M_jk/∂q_i) v_k``.
-
-    With ``P[a, b] = Σ_k dM[a, b, k] v_k`` this is ``C = ½ (Ṁ + Pᵀ − P)``.
-    """
-    n = dM.shape[0]
-    Mdot = (v @ dM.reshape(n, n * n)).reshape(n, n)
-    P = (dM.reshape(n * n, n) @ v).reshape(n, n)
-    return 0.5 * (Mdot + P.T - P)
+    """Christoffel-form Coriolis matrix from the mass-matrix partials,
+    ``C_ij = Σ_k ½ (∂M_ij/∂q_k + ∂M_ik/∂q_j − ∂M_jk/∂q_i) v_k``
+    (:func:`vtc_drake.equations.rate_and_coriolis`)."""
+    return _rate_and_coriolis(dM, v)[1]
 
 
 class ManipulatorModel(abc.ABC):
@@ -98,12 +101,8 @@ class ManipulatorModel(abc.ABC):
         self, q: np.ndarray, v: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(M, Ṁ, C)`` at ``(q, v)``, sharing one evaluation of the partials."""
-        v = np.asarray(v)
-        dM = self.mass_matrix_partials(q)
-        n = dM.shape[0]
-        Mdot = (v @ dM.reshape(n, n * n)).reshape(n, n)
-        P = (dM.reshape(n * n, n) @ v).reshape(n, n)
-        return self.mass_matrix(q), Mdot, 0.5 * (Mdot + P.T - P)
+        Mdot, C = _rate_and_coriolis(self.mass_matrix_partials(q), v)
+        return self.mass_matrix(q), Mdot, C
 
     @staticmethod
     def _check_factor(factor: float) -> float:

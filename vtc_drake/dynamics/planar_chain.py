@@ -14,8 +14,10 @@ and since ``∂θ_j/∂q_k = T[j, k]``,
 
     ∂M/∂q_k = −Tᵀ (W ∘ sin(θ_j − θ_j') ∘ (T[j, k] − T[j', k])) T.
 
-All methods accept float arrays and numpy object arrays of ``AutoDiffXd``; for float input
-with ``n == 2`` a scalar closed form (the paper's ``Y1, Y2, Y3, X``) is used.
+All methods accept float arrays and numpy object arrays of ``AutoDiffXd`` or ``Expression``.
+``M`` and ``∂M/∂q`` come from :func:`vtc_drake.equations.chain_terms` (compiled for floats);
+for two links the derived terms (``Ṁ``, ``C``, ``M⁻¹ w``, ``C q̇``) are the scalar closed forms
+of the paper's ``Y1, Y2, Y3, X``, in any scalar type.
 """
 
 from __future__ import annotations
@@ -179,72 +181,63 @@ class ClosedFormPlanarChain(ManipulatorModel):
             raise ValueError(f"two_link_constants needs n == 2, this chain has n={self.n}")
         return self._Y
 
-    def mass_matrix(self, q: np.ndarray) -> np.ndarray:
+    def _terms(self, q):
+        """``(M, ∂M/∂q)`` by :func:`vtc_drake.equations.chain_terms` (compiled for float q)."""
+        from vtc_drake import kernels
+
         q = np.asarray(q)
         self._check_shape("q", q)
-        if self._Y is not None and _is_float_array(q):
-            Y1, Y2, Y3, X = self._Y
-            c2 = math.cos(q[1])
-            m12 = Y2 + X * c2
-            return np.array([[Y1 + 2.0 * X * c2, m12], [m12, Y3]])
-        c, s = self._trig(q)
-        G = self._W * (np.multiply.outer(c, c) + np.multiply.outer(s, s))
-        return self._Tt @ G @ self._T + self._M_I
+        if _is_float_array(q):
+            return kernels.chain_tables_terms(self.kernel_tables(), q.astype(float))
+        return kernels.impl(q).chain_terms(self._W, self._T, self._Tt, self._M_I, self._WD,
+                                           np.asarray(q, dtype=object))
+
+    def mass_matrix(self, q: np.ndarray) -> np.ndarray:
+        return self._terms(q)[0]
 
     def mass_matrix_partials(self, q: np.ndarray) -> np.ndarray:
+        return self._terms(q)[1]
+
+    # two links: the derived terms in closed form (any scalar type: float, AutoDiffXd,
+    # Expression, which then stays compact), from the paper's Y1, Y2, Y3, X
+    def _two(self, q, v=None):
         q = np.asarray(q)
         self._check_shape("q", q)
-        n = self.n
-        if self._Y is not None and _is_float_array(q):
-            X = self._Y[3]
-            s2 = math.sin(q[1])
-            a = -X * s2
-            return np.array([[[0.0, 0.0], [0.0, 0.0]], [[2.0 * a, a], [a, 0.0]]])
-        c, s = self._trig(q)
-        S = np.multiply.outer(s, c) - np.multiply.outer(c, s)  # sin(θ_j − θ_j')
-        dG = self._WD * S[None, :, :]
-        if n == 1:
-            return dG  # zeros of the right dtype
-        return self._Tt @ dG @ self._T
+        if v is not None:
+            v = np.asarray(v)
+            self._check_shape("v", v)
+        return self._Y, np.cos(q[1]), -self._Y[3] * np.sin(q[1]), v
+
+    @staticmethod
+    def _arr(rows, like):
+        """``rows`` as a float array when ``like`` is a float, else an object array."""
+        return np.array(rows, dtype=float if isinstance(like, (float, np.floating)) else object)
 
     def mass_matrix_rate(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
-        q = np.asarray(q)
-        v = np.asarray(v)
-        self._check_shape("v", v)
-        if self._Y is not None and _is_float_array(q) and _is_float_array(v):
-            self._check_shape("q", q)
-            a = -self._Y[3] * math.sin(q[1]) * v[1]
-            return np.array([[2.0 * a, a], [a, 0.0]])
-        return super().mass_matrix_rate(q, v)
+        if self._Y is None:
+            return super().mass_matrix_rate(q, v)
+        _, _, h, v = self._two(q, v)
+        a = h * v[1]
+        return self._arr([[2.0 * a, a], [a, 0.0 * a]], a)
 
     def coriolis_matrix(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
-        q = np.asarray(q)
-        v = np.asarray(v)
-        self._check_shape("v", v)
-        if self._Y is not None and _is_float_array(q) and _is_float_array(v):
-            self._check_shape("q", q)
-            h = -self._Y[3] * math.sin(q[1])
-            v1 = v[0]
-            v2 = v[1]
-            return np.array([[h * v2, h * (v1 + v2)], [-h * v1, 0.0]])
-        return super().coriolis_matrix(q, v)
+        if self._Y is None:
+            return super().coriolis_matrix(q, v)
+        _, _, h, v = self._two(q, v)
+        return self._arr([[h * v[1], h * (v[0] + v[1])], [-h * v[0], 0.0 * h]], h * v[0])
 
     def solve_mass(self, q: np.ndarray, w: np.ndarray) -> np.ndarray:
-        if self._Y is not None and _is_float_array(q) and _is_float_array(w):
-            Y1, Y2, Y3, X = self._Y
-            c2 = math.cos(q[1])
-            m11 = Y1 + 2.0 * X * c2
-            m12 = Y2 + X * c2
-            det = m11 * Y3 - m12 * m12
-            w0 = w[0]
-            w1 = w[1]
-            return np.array([(Y3 * w0 - m12 * w1) / det, (m11 * w1 - m12 * w0) / det])
-        return super().solve_mass(q, w)
+        if self._Y is None:
+            return super().solve_mass(q, w)
+        (Y1, Y2, Y3, X), c2, _, w = self._two(q, w)
+        m11 = Y1 + 2.0 * X * c2
+        m12 = Y2 + X * c2
+        det = m11 * Y3 - m12 * m12
+        return self._arr([(Y3 * w[0] - m12 * w[1]) / det, (m11 * w[1] - m12 * w[0]) / det],
+                         det * w[0])
 
     def forward_dynamics(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray) -> np.ndarray:
-        q = np.asarray(q)
-        v = np.asarray(v)
-        tau = np.asarray(tau)
+        q, v, tau = np.asarray(q), np.asarray(v), np.asarray(tau)
         if self.n > 2 and _is_float_array(q) and _is_float_array(v) and _is_float_array(tau):
             self._check_shape("q", q)
             self._check_shape("v", v)
@@ -267,38 +260,17 @@ class ClosedFormPlanarChain(ManipulatorModel):
         return tables
 
     def bias(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
-        q = np.asarray(q)
-        v = np.asarray(v)
-        self._check_shape("v", v)
-        if self._Y is not None and _is_float_array(q) and _is_float_array(v):
-            self._check_shape("q", q)
-            h = -self._Y[3] * math.sin(q[1])
-            v1 = v[0]
-            v2 = v[1]
-            return np.array([h * v2 * (2.0 * v1 + v2), -h * v1 * v1])
-        return super().bias(q, v)
+        if self._Y is None:
+            return super().bias(q, v)
+        _, _, h, v = self._two(q, v)
+        return self._arr([h * v[1] * (2.0 * v[0] + v[1]), -h * v[0] * v[0]], h * v[0])
 
     def dynamics_terms(
         self, q: np.ndarray, v: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        q = np.asarray(q)
-        v = np.asarray(v)
-        self._check_shape("v", v)
-        if self._Y is not None and _is_float_array(q) and _is_float_array(v):
-            self._check_shape("q", q)
-            Y1, Y2, Y3, X = self._Y
-            c2 = math.cos(q[1])
-            h = -X * math.sin(q[1])
-            v1 = v[0]
-            v2 = v[1]
-            m12 = Y2 + X * c2
-            a = h * v2
-            return (
-                np.array([[Y1 + 2.0 * X * c2, m12], [m12, Y3]]),
-                np.array([[2.0 * a, a], [a, 0.0]]),
-                np.array([[a, h * (v1 + v2)], [-h * v1, 0.0]]),
-            )
-        return super().dynamics_terms(q, v)
+        if self._Y is None:
+            return super().dynamics_terms(q, v)
+        return self.mass_matrix(q), self.mass_matrix_rate(q, v), self.coriolis_matrix(q, v)
 
     def forward_kinematics(self, q: np.ndarray) -> np.ndarray:
         """Joint positions, shape (n + 1, 2): the base (origin), then each link's distal end."""

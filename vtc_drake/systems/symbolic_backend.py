@@ -20,7 +20,7 @@ articulated-body forward dynamics run in C++.
 from __future__ import annotations
 
 import numpy as np
-from pydrake.symbolic import Expression, MakeVectorVariable, cos, sin
+from pydrake.symbolic import Expression, MakeVectorVariable
 from pydrake.systems.primitives import (
     Integrator,
     MatrixGain,
@@ -55,22 +55,8 @@ def _expr(x):
 
 
 def _forward(model, q, v, w):
-    """``(M(q)^{-1} w, C(q, v) v)`` as compact expressions (closed form for n = 2, where the
-    generic formulas would build needlessly large expression trees that evaluate slowly)."""
-    if model.n == 2:
-        Y1, Y2, Y3, X = model.two_link_constants()
-        c2, s2 = cos(q[1]), sin(q[1])
-        m11, m12 = Y1 + 2.0 * X * c2, Y2 + X * c2
-        h = -X * s2
-        bias = np.array([h * v[1] * (2.0 * v[0] + v[1]), -h * v[0] * v[0]], dtype=object)
-
-        def minv(r):
-            det = m11 * Y3 - m12 * m12
-            return np.array([(Y3 * r[0] - m12 * r[1]) / det, (m11 * r[1] - m12 * r[0]) / det],
-                            dtype=object)
-
-        return minv, bias
-    M = model.mass_matrix(q)
+    """``(w ↦ M(q)^{-1} w, C(q, v) v)`` in expressions: the model's own scalar-generic methods
+    (for two links its closed forms, which keep the expression trees small)."""
     return (lambda r: model.solve_mass(q, r)), model.bias(q, v)
 
 
