@@ -33,7 +33,6 @@ __all__ = [
     "MultibodyManipulator",
     "arm7_urdf",
     "planar_chain_urdf",
-    "tree_terms_generic",
     "write_model_files",
 ]
 
@@ -240,94 +239,6 @@ def _as_float_vector(name: str, x: np.ndarray, n: int) -> np.ndarray:
     return arr.astype(float, copy=False)
 
 
-def _skew(c):
-    z = 0.0 * c[0]
-    return np.array([[z, -c[2], c[1]], [c[2], z, -c[0]], [-c[1], c[0], z]])
-
-
-def _crm(s, m):
-    """``s ×ₘ m`` for motion vectors ``[ω; v]`` (any scalar type)."""
-    return np.concatenate([np.cross(s[:3], m[:3]),
-                           np.cross(s[:3], m[3:]) + np.cross(s[3:], m[:3])])
-
-
-def _crf(s, f):
-    """``s ×_f f``: a motion vector crossing a force ``[n; f]`` (any scalar type)."""
-    return np.concatenate([np.cross(s[:3], f[:3]) + np.cross(s[3:], f[3:]),
-                           np.cross(s[:3], f[3:])])
-
-
-def tree_terms_generic(ti, anc, tf, q):
-    """``(M(q), ∂M/∂q)`` from the tables of :meth:`MultibodyManipulator.kernel_tables` for any
-    scalar type (float, AutoDiffXd, Expression): the same composite-rigid-body formulas as
-    the compiled :func:`vtc_drake.kernels.tree_terms`, in numpy on object arrays. Through it
-    the AutoDiff-converted systems differentiate ``M`` and its partials in ``q`` (what
-    linearising a loop with a ``MultibodyPlant`` arm needs: Drake's AutoDiffXd plant gives
-    first derivatives only)."""
-    q = np.asarray(q)
-    nb, n = ti.shape[0], q.shape[0]
-    RW, pW = [None] * nb, [None] * nb
-    S, row_of = [None] * n, [0] * n
-    IC = [np.zeros((6, 6)) for _ in range(n)]
-    eye = np.eye(3)
-    for i in range(nb):
-        par, typ, vi = (int(x) for x in ti[i])
-        row = tf[i]
-        R_PF, axis = row[0:9].reshape(3, 3), row[12:15]
-        if par < 0:
-            RF, pF = R_PF, row[9:12]
-        else:
-            RF, pF = RW[par] @ R_PF, pW[par] + RW[par] @ row[9:12]
-        a = RF @ axis
-        RM, pM = RF, pF
-        if typ == 1:
-            c, s_ = np.cos(q[vi]), np.sin(q[vi])
-            K = _skew(axis)
-            RM = RF @ (eye + s_ * K + (1.0 - c) * (K @ K))  # Rodrigues
-            S[vi] = np.concatenate([a, np.cross(pF, a)])
-        elif typ == 2:
-            pM = pF + a * q[vi]
-            S[vi] = np.concatenate([0.0 * a, a])
-        if typ > 0:
-            row_of[vi] = i
-        RW[i] = RM @ row[15:24].reshape(3, 3)
-        pW[i] = pM + RM @ row[24:27]
-        m = row[27]
-        if m == 0.0:
-            continue
-        com = pW[i] + RW[i] @ row[28:31]
-        Iw = RW[i] @ row[31:40].reshape(3, 3) @ RW[i].T
-        cx = _skew(com)
-        G = np.block([[Iw + m * (cx @ cx.T), m * cx], [m * cx.T, m * np.eye(3)]])
-        for j in range(n):
-            if anc[i, j]:
-                IC[j] = IC[j] + G
-    M = np.empty((n, n), dtype=object if q.dtype == object else float)
-    dM = np.zeros((n, n, n), dtype=M.dtype)
-    F = [IC[b] @ S[b] for b in range(n)]
-    for b in range(n):
-        for a in range(n):
-            if anc[row_of[b], a]:
-                M[a, b] = M[b, a] = S[a] @ F[b]
-            elif not anc[row_of[a], b]:
-                M[a, b] = M[b, a] = 0.0 * q[0]
-    for k in range(n):
-        rk = row_of[k]
-        for b in range(n):
-            rb = row_of[b]
-            if b != k and anc[rb, k]:  # k ≺ b
-                g = _crf(S[k], F[b])
-                for a in range(n):
-                    if anc[rk, a]:
-                        dM[k, a, b] = dM[k, b, a] = S[a] @ g
-            elif anc[rk, b]:  # b ⪯ k
-                g = _crf(S[k], IC[k] @ S[b]) - IC[k] @ _crm(S[k], S[b])
-                for a in range(n):
-                    if anc[rb, a]:
-                        dM[k, a, b] = dM[k, b, a] = S[a] @ g
-    return M, dM
-
-
 class MultibodyManipulator(ManipulatorModel):
     """Fixed-base serial arm in a continuous ``MultibodyPlant`` with gravity set to zero.
 
@@ -515,11 +426,12 @@ class MultibodyManipulator(ManipulatorModel):
         q = np.asarray(q)
         if q.shape != (self.n,):
             raise ValueError(f"q has shape {q.shape}, expected ({self.n},)")
-        return tree_terms_generic(*self.kernel_tables(), q)
+        ti, anc, tf = self.kernel_tables()
+        return kernels.impl(q).tree_terms(ti, anc, tf, np.asarray(q, dtype=object))
 
     def mass_matrix(self, q: np.ndarray) -> np.ndarray:
         """``CalcMassMatrix`` for float ``q``; for AutoDiffXd/Expression ``q`` (object arrays)
-        the scalar-generic tree formulas (:func:`tree_terms_generic`)."""
+        the scalar-generic tree formulas (:func:`vtc_drake.equations.tree_terms`)."""
         if np.asarray(q).dtype == object:
             return self._generic(q)[0]
         q = _as_float_vector("q", q, self.n)
@@ -528,7 +440,7 @@ class MultibodyManipulator(ManipulatorModel):
 
     def mass_matrix_partials(self, q: np.ndarray) -> np.ndarray:
         """The AutoDiffXd plant's gradient of ``CalcMassMatrix`` for float ``q``; for object
-        ``q`` the scalar-generic closed form (:func:`tree_terms_generic`)."""
+        ``q`` the scalar-generic closed form (:func:`vtc_drake.equations.tree_terms`)."""
         if np.asarray(q).dtype == object:
             return self._generic(q)[1]
         q = _as_float_vector("q", q, self.n)
