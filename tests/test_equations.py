@@ -159,14 +159,20 @@ def test_the_plain_copy_gives_exact_gradients_on_autodiff(case):
                                tick(kernels, x, lambda q: kernels.chain_tables_terms(
                                    chain_.kernel_tables(), q)), rtol=1e-12, atol=1e-14)
     h = 1e-6
-    fd = np.empty_like(G)
+    f = lambda xx: tick(kernels, xx, lambda q: kernels.chain_tables_terms(  # noqa: E731
+        chain_.kernel_tables(), q))
+    f0 = f(x)
+    smooth = 0
     for i in range(len(x)):
         e = np.zeros_like(x)
         e[i] = h
-        f = lambda xx: tick(kernels, xx, lambda q: kernels.chain_tables_terms(  # noqa: E731
-            chain_.kernel_tables(), q))
-        fd[:, i] = (f(x + e) - f(x - e)) / (2 * h)
-    assert np.abs(G - fd).max() < 1e-5 * max(1.0, np.abs(G).max())
+        up, down = (f(x + e) - f0) / h, (f0 - f(x - e)) / h
+        if np.abs(up - down).max() > 1e-3 * max(1.0, np.abs(up).max()):
+            continue  # a switch (engagement, onset, active set) within h: no derivative
+        smooth += 1
+        fd = 0.5 * (up + down)
+        assert np.abs(G[:, i] - fd).max() < 1e-5 * max(1.0, np.abs(G).max()), i
+    assert smooth >= len(x) - 2
 
 
 def test_observer_sample_converges_to_a_constant_torque():

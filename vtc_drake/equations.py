@@ -45,11 +45,15 @@ O_TRANSPARENT, O_COUPLING_TERMS, O_PERIOD, O_ETA, O_OWN_OBSERVER, O_INPUT_FORCE 
 
 # ---------------------------------------------------------------- arrays of the working type
 def zeros1(n, z):
-    """``n`` zeros of the scalar type of ``z``."""
+    """``n`` zeros of the scalar type of ``z`` (compiled: floats, without the product)."""
+    if COMPILED:
+        return np.zeros(n)
     return np.zeros(n) * z
 
 
 def zeros2(n, m, z):
+    if COMPILED:
+        return np.zeros((n, m))
     return np.zeros((n, m)) * z
 
 
@@ -108,8 +112,12 @@ def solve(A, B, pivot=True):
     n = A.shape[0]
     m = B.shape[1]
     z = 0.0 * A[0, 0] * B[0, 0]
-    a = A + zeros2(n, n, z)  # copies, in the scalar type of both
-    b = B + zeros2(n, m, z)
+    if COMPILED:
+        a = A.copy()
+        b = B.copy()
+    else:  # copies in the scalar type of both (one may be float, the other AutoDiff)
+        a = A + zeros2(n, n, z)
+        b = B + zeros2(n, m, z)
     for c in range(n):
         if pivot:
             p = c
