@@ -26,7 +26,7 @@ from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoD
 from scipy.optimize import root
 
 from vtc_drake.diagram import build_diagram
-from vtc_drake.params import ConfigError, HumanConfig, Scenario
+from vtc_drake.params import ConfigError, Scenario, make_human
 
 __all__ = [
     "Equilibrium",
@@ -146,14 +146,16 @@ def constant_human_scenario(
         p = [float(v) for v in np.asarray(push, float).reshape(-1)]
         if len(p) != n:
             raise ConfigError(f"push={p!r} must have {n} entries")
-        human = HumanConfig(kind="force", stiffness=list(s.human.stiffness),
-                            damping=list(s.human.damping), waypoints=[[0.0, *p]])
+        human = make_human("force", waypoints=[[0.0, *p]])
     else:
         qh = [float(v) for v in np.asarray(hand_setpoint, float).reshape(-1)]
         if len(qh) != n:
             raise ConfigError(f"hand_setpoint={qh!r} must have {n} entries")
-        human = HumanConfig(kind="impedance", stiffness=list(s.human.stiffness),
-                            damping=list(s.human.damping), waypoints=[[0.0, *qh]])
+        if s.human.kind != "impedance":
+            raise ConfigError(f"hand_setpoint needs an impedance hand; human is "
+                              f"{type(s.human).__name__}")
+        human = make_human("impedance", stiffness=list(s.human.stiffness),
+                           damping=list(s.human.damping), waypoints=[[0.0, *qh]])
     s = dc.replace(s, human=human, name=f"{scenario.name}[constant human]")
     return s.validate()
 

@@ -431,8 +431,10 @@ def hand_loops(scenario: Scenario, *, eta: float | None = None,
     to an ``(equilibrium, LoopJacobians)`` already found for this scenario (not with ``eta``)."""
     s = scenario
     if eta is not None:
+        from vtc_drake.params import with_coupling
+
         s = copy.deepcopy(scenario)
-        s.coupling.eta = float(eta)
+        s.coupling = with_coupling(s.coupling, "transparent", eta=float(eta))
         s.validate()
     out = []
     known = {} if (known is None or eta is not None) else known

@@ -256,7 +256,9 @@ def analyze(scenario: Scenario, out_dir, *, coupling: str | None = None,
     t_start = time.perf_counter()
     s = copy.deepcopy(scenario)
     if coupling is not None:
-        s.coupling.kind = coupling
+        from vtc_drake.params import coupling_kind, with_coupling
+
+        s.coupling = with_coupling(s.coupling, coupling_kind(coupling))
         s.validate()
     out = Path(out_dir)
     times: dict[str, float] = {}
@@ -318,7 +320,7 @@ def analyze(scenario: Scenario, out_dir, *, coupling: str | None = None,
                 "verified": r.verified, "omega_worst": r.omega_worst,
                 "extra_damping_needed": ci.b_min, "extra_damping_status": ci.status,
                 "extra_damping_verified": ci.verified, "order": H.nstates,
-                "observer_frozen": s.coupling.kind == "pd",
+                "observer_frozen": s.coupling.kind == "transparent",
                 # None (not verified) when the LMI and the sweep do not agree
                 "device_damping_ok": (bool(r.b_min <= min(s.device.damping)) if r.verified
                                       else None),
@@ -428,7 +430,7 @@ def analyze(scenario: Scenario, out_dir, *, coupling: str | None = None,
     rep["times_s"] = times
 
     # ---- verdicts, in words first
-    kind = s.coupling.kind.upper()
+    kind = {"vc": "VC", "transparent": "Transparent"}.get(s.coupling.kind, s.coupling.kind)
     passive = study["passive"] if study["verified"] else None
     sentences = []
     stab = ("stable" if st.stable else "UNSTABLE") + (

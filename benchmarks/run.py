@@ -24,9 +24,18 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from vtc_drake._io import atomic_write_text  # noqa: E402
-from vtc_drake.params import IntegratorConfig  # noqa: E402
 from vtc_drake.scenarios import contact_task, n_joint_contact_task  # noqa: E402
 from vtc_drake.simulate import simulate  # noqa: E402
+
+
+def _tight(accuracy):
+    """A tight-tolerance reference: error-controlled RK5."""
+    from vtc_drake.params import default_simulator_config
+
+    c = default_simulator_config()
+    c.integration_scheme = "runge_kutta5"
+    c.accuracy = accuracy
+    return c
 
 
 def median_time(fn, repeat):
@@ -50,18 +59,18 @@ def bench_contact(kind, repeat, duration, backend="auto"):
         walls.append(res.wall_time)
     tight = contact_task(kind)
     tight.duration = duration
-    tight.integrator = IntegratorConfig(scheme="runge_kutta5", accuracy=1e-12)
+    tight.simulator = _tight(1e-12)
     ref = simulate(tight, backend=backend)  # the same diagram
     err = float(np.abs(res.q_device - ref.q_device).max())
     w = statistics.median(walls)
     return {"backend": backend, "duration_s": duration, "wall_s": w,
             "realtime_factor": duration / w, "wall_s_all": walls,
-            "integrator": f"{s.integrator.scheme}, accuracy {s.integrator.accuracy:g}",
+            "integrator": f"{s.simulator.integration_scheme}, accuracy {s.simulator.accuracy:g}",
             "device_integration_error_rad": err, "reference": "runge_kutta5, accuracy 1e-12"}
 
 
 def _tick_scenario(n):
-    return contact_task("pd") if n == 2 else n_joint_contact_task(n, coupling="pd")
+    return contact_task("transparent") if n == 2 else n_joint_contact_task(n, coupling="transparent")
 
 
 def bench_tick(n, repeat, N=5000):
@@ -141,12 +150,12 @@ def bench_seven(repeat, duration):
         runs = [simulate(s) for _ in range(repeat)]
         walls = [r.wall_time for r in runs]
         tight = n_joint_contact_task(duration=duration, **kw)
-        tight.integrator = IntegratorConfig(scheme="runge_kutta5", accuracy=1e-11)
+        tight.simulator = _tight(1e-11)
         ref = simulate(tight)
         w = statistics.median(walls)
         out[label] = {"duration_s": duration, "wall_s": w, "realtime_factor": duration / w,
                       "wall_s_all": walls,
-                      "integrator": f"{s.integrator.scheme}, accuracy {s.integrator.accuracy:g}",
+                      "integrator": f"{s.simulator.integration_scheme}, accuracy {s.simulator.accuracy:g}",
                       "device_integration_error_rad":
                           float(np.abs(runs[-1].q_device - ref.q_device).max()),
                       "reference": "runge_kutta5, accuracy 1e-11"}
@@ -195,7 +204,7 @@ def bench_multibody(repeat, N=2000):
                 d.CalcTimeDerivatives(ctx, dx)
 
         row = {"derivative_us": median_time(derivs, repeat)[0] / N * 1e6,
-               "integrator": s.integrator.scheme}
+               "integrator": s.simulator.integration_scheme}
         sim = make_simulator(d, s)
         initialize_context(d, sim.get_mutable_context(), s)
         sim.Initialize()
@@ -240,8 +249,8 @@ def bench_analyze_cli(repeat):
     out = {}
     with tempfile.TemporaryDirectory() as tmp:
         cases = {f"contact_task_{k}": ["analyze", "contact-task", "--coupling", k]
-                 for k in ("vc", "pd")}
-        for k in ("vc", "pd"):
+                 for k in ("vc", "transparent")}
+        for k in ("vc", "transparent"):
             for name, s in ((f"planar7_{k}", n_joint_contact_task(7, coupling=k)),
                             (f"arm7_urdf_{k}", n_joint_contact_task(model_file=arm7,
                                                                     coupling=k))):
@@ -310,10 +319,10 @@ def main(argv=None):
     dur = 2.0 if a.quick else 8.0
     if "contact" not in skip:
         gc.collect()
-        res["contact_task"] = {k: bench_contact(k, rep, dur) for k in ("vc", "pd")}
+        res["contact_task"] = {k: bench_contact(k, rep, dur) for k in ("vc", "transparent")}
         print("contact task:", json.dumps(res["contact_task"], indent=1), flush=True)
         res["contact_task_python_backend"] = {
-            k: bench_contact(k, rep, dur, backend="python") for k in ("vc", "pd")}
+            k: bench_contact(k, rep, dur, backend="python") for k in ("vc", "transparent")}
         print("contact task, python backend:",
               json.dumps(res["contact_task_python_backend"], indent=1), flush=True)
     if "tick" not in skip:

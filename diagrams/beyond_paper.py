@@ -27,7 +27,7 @@ SCALES = (0.7, 1.0, 1.3)
 
 def run(out_dir, quick: bool = False) -> dict:
     out = Path(out_dir)
-    runs = {f"estimate × {s:g}": ex.run_scenario(ex.contact_scenario("pd", quick=quick,
+    runs = {f"estimate × {s:g}": ex.run_scenario(ex.contact_scenario("transparent", quick=quick,
                                                                      estimate_scale=s))
             for s in SCALES}
     vc = ex.run_scenario(ex.contact_scenario("vc", quick=quick))

@@ -26,8 +26,10 @@ NAME = "contact_task"
 
 def run(out_dir, quick: bool = False) -> dict:
     out = Path(out_dir)
-    runs = {k.upper(): ex.run_scenario(ex.contact_scenario(k, quick=quick)) for k in ("vc", "pd")}
-    pd_true = ex.run_scenario(ex.contact_scenario("pd", quick=quick, human_force="true"))
+    runs = {label: ex.run_scenario(ex.contact_scenario(k, quick=quick))
+            for label, k in (("VC", "vc"), ("PD", "transparent"))}
+    pd_true = ex.run_scenario(ex.contact_scenario("transparent", quick=quick,
+                                                  human_force="true"))
     figures = ex.save_figures(
         time_series_figure(ex.time_panels(runs, contact=True),
                            title="Contact task: virtual coupling vs. passive decomposition"),

@@ -38,7 +38,8 @@ def _in_contact(r) -> np.ndarray:
 
 def run(out_dir, quick: bool = False) -> dict:
     out = Path(out_dir)
-    runs = {k.upper(): ex.run_scenario(ex.contact_scenario(k, quick=quick)) for k in ("vc", "pd")}
+    runs = {label: ex.run_scenario(ex.contact_scenario(k, quick=quick))
+            for label, k in (("VC", "vc"), ("PD", "transparent"))}
     K_vc = float(runs["VC"].scenario.coupling.matrices(2)[1][0, 0])
     series, measured = [], {"K_vc": K_vc, "expected_vc_slope": 1.0 / K_vc}
     for k, r in runs.items():

@@ -1,4 +1,10 @@
-"""Shared fixtures: simulations are expensive, so each distinct run happens once per session."""
+"""Shared fixtures: simulations are expensive, so each distinct run happens once per session.
+
+The tests are in tiers, one folder each, and every test carries its folder's marker
+(``pytest -m unit`` ...): ``unit`` (oracles: physics identities, closed forms, independent
+methods), ``equivalence`` (every way of building the loop against the reference), ``claims``
+(the paper's claims, each once), ``io`` (files, the command line, reports, figures, browser).
+"""
 
 from __future__ import annotations
 
@@ -10,11 +16,28 @@ from vtc_drake.scenarios import contact_task, saturation
 from vtc_drake.simulate import simulate
 
 
+TIERS = ("unit", "equivalence", "claims", "io")
+
+
+def pytest_collection_modifyitems(config, items):
+    from pathlib import Path
+
+    here = Path(__file__).parent
+    for item in items:
+        try:
+            tier = Path(item.fspath).relative_to(here).parts[0]
+        except ValueError:
+            continue
+        if tier in TIERS:
+            item.add_marker(getattr(pytest.mark, tier))
+
+
 @functools.lru_cache(maxsize=None)
 def contact_run(kind: str, estimate_scale: float = 1.0, human_force: str = "estimated"):
     s = contact_task(kind)
     s.device.inertia_estimate_scale = estimate_scale
-    s.coupling.human_force = human_force
+    if human_force != "estimated":
+        s.coupling.human_force = human_force
     return simulate(s)
 
 
@@ -24,13 +47,32 @@ def saturation_run(antiwindup: bool):
 
 
 @pytest.fixture(scope="session")
+def outputs(tmp_path_factory):
+    """Each ``diagrams/`` script's ``run(out, quick=True)``, once per session (the claims tier
+    checks their numbers, the io tier their files)."""
+    from vtc_drake.reproduce import EXPERIMENTS, load_experiment
+
+    root = tmp_path_factory.mktemp("diagrams")
+    return {name: (root / name, load_experiment(name).run(root / name, quick=True))
+            for name in EXPERIMENTS}
+
+
+def measured(outputs, name):
+    """The JSON a script wrote (its measured numbers)."""
+    import json
+
+    out, _ = outputs[name]
+    return json.loads((out / f"{name}.json").read_text())
+
+
+@pytest.fixture(scope="session")
 def vc_contact():
     return contact_run("vc")
 
 
 @pytest.fixture(scope="session")
 def pd_contact():
-    return contact_run("pd")
+    return contact_run("transparent")
 
 
 # ---------------------------------------------------------------- browser tests

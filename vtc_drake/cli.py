@@ -20,14 +20,20 @@ def _on_off(s: str) -> bool:
 
 
 def _scenario_from_args(args):
-    from vtc_drake.params import ConfigError
+    from vtc_drake.params import ConfigError, apply_overrides, coupling_kind, with_coupling
     from vtc_drake.scenarios import get_scenario
 
     s = get_scenario(args.scenario)
     if args.coupling is not None:
-        s.coupling.kind = args.coupling
+        s.coupling = with_coupling(s.coupling, coupling_kind(args.coupling, "--coupling"))
     if args.eta is not None:
+        if s.coupling.kind != "transparent":
+            raise ConfigError(f"--eta={args.eta!r}: inertia scaling is a parameter of the "
+                              f"transparent coupling, this scenario's is {s.coupling.kind!r} "
+                              "(add --coupling transparent)")
         s.coupling.eta = args.eta
+    if getattr(args, "set", None):
+        s = apply_overrides(s, args.set)
     if args.antiwindup is not None:
         s.observer.antiwindup = args.antiwindup
     if args.observer is not None:
@@ -42,8 +48,15 @@ def _scenario_from_args(args):
 def _add_scenario_args(p):
     p.add_argument("scenario", help="built-in name (contact-task, inertia-scaling, saturation) "
                    "or a YAML file")
-    p.add_argument("--coupling", choices=("vc", "pd"), default=None)
-    p.add_argument("--eta", type=float, default=None, help="inertia scaling (pd coupling)")
+    p.add_argument("--coupling", default=None, metavar="vc|transparent",
+                   help="the standard virtual coupling or the transparent "
+                        "(passive-decomposition) one")
+    p.add_argument("--eta", type=float, default=None,
+                   help="inertia scaling (transparent coupling)")
+    p.add_argument("--set", action="append", default=[], metavar="PATH=VALUE",
+                   help="override a scenario field, e.g. --set coupling.eta=0.8, "
+                        "--set walls[0].position=0.7, --set 'coupling=!TransparentCoupling "
+                        "{eta: 0.8}' (VALUE is YAML; repeatable)")
     p.add_argument("--antiwindup", type=_on_off, default=None, metavar="on|off",
                    help="feed the observer the applied (on) or commanded (off) torque")
     p.add_argument("--observer", choices=("discrete", "continuous"), default=None,
@@ -93,7 +106,7 @@ def cmd_analyze(args) -> int:
 
     s = _scenario_from_args(args)
     out = Path(args.out)
-    result = analyze(s, out, coupling=args.coupling,
+    result = analyze(s, out,
                      progress=lambda msg: print(f"analysing: {msg}", flush=True))
     for line in result.get("verdict_sentences", []):
         print(line)

@@ -20,7 +20,9 @@ from vtc_drake.systems.virtual_wall import VirtualWalls, Wall
 __all__ = [
     "BACKENDS",
     "CONTINUOUS",
+    "COUPLING_PORTS",
     "SERVOS",
+    "make_coupling_system",
     "add_continuous_observer",
     "add_device",
     "add_fused_servo",
@@ -106,8 +108,12 @@ def resolve_choices(scenario: Scenario, backend: str = "python", continuous: str
     allow + fused) unless given."""
     if backend not in BACKENDS:
         raise ConfigError(f"backend={backend!r} must be one of {BACKENDS}")
-    if servo is None:
-        servo = "fused" if backend == "fast" else "modular"
+    custom = scenario.coupling.kind == "custom"
+    if servo is None:  # a coupling of one's own is a LeafSystem: the modular servo
+        servo = "fused" if backend == "fast" and not custom else "modular"
+    if servo == "fused" and custom:
+        raise ConfigError("servo='fused' runs the built-in couplings; a CustomCoupling "
+                          "needs servo='modular'")
     if continuous is None:
         if backend == "python":
             continuous = "reference"
@@ -358,12 +364,9 @@ def add_modular_servo(loop: _Loop) -> None:
         loop.connect(loop.device_state, observer.GetInputPort("device_state"))
         loop.estimate = observer.GetOutputPort("human_torque_estimate")
         loop.observer_torque_in = observer.GetInputPort("torque")
-    B_vc, K_vc, b_v = cc.matrices(n)
     m = len(s.walls)
-    coupling = loop.add("coupling", Coupling(
-        cc.kind, est_model, proxy_model, T, B_vc, K_vc, b_v, eta=cc.eta,
-        coupling_terms=cc.coupling_terms, q1_0=dev.q0, num_walls=m,
-        device_state_size=loop.state_size))
+    coupling = loop.add("coupling", make_coupling_system(
+        s, est_model, proxy_model, device_state_size=loop.state_size))
     proxy = loop.add("proxy", VirtualProxy(proxy_model, T, s.proxy.q0, s.proxy.v0, m))
     loop.device_torque = coupling.GetOutputPort("device_torque")
     loop.connect(loop.device_torque, loop.torque_in)
@@ -386,6 +389,41 @@ def add_modular_servo(loop: _Loop) -> None:
         loop.connect(none.get_output_port(), proxy.GetInputPort("contacts"))
     loop.proxy_state = proxy.GetOutputPort("state")
     loop.proxy_layout = proxy.layout
+
+
+#: the ports a coupling system has (:class:`Coupling`; a ``CustomCoupling``'s system too)
+COUPLING_PORTS = (("input", ("device_state", "proxy_state", "human_force", "device_pulse")),
+                  ("output", ("proxy_impedance", "device_torque")))
+
+
+def make_coupling_system(scenario: Scenario, device_model, proxy_model, *,
+                         device_state_size: int):
+    """The coupling ``LeafSystem`` of ``scenario.coupling``: :class:`Coupling` for the built-in
+    kinds; for a :class:`~vtc_drake.params.CustomCoupling` the system its function returns,
+    called as ``function(config, device_model, proxy_model, period, num_walls,
+    device_state_size)``, checked for the ports of :data:`COUPLING_PORTS`."""
+    cc, n, T = scenario.coupling, scenario.num_joints, scenario.period
+    m = len(scenario.walls)
+    if cc.kind != "custom":
+        B_vc, K_vc, b_v = cc.matrices(n)
+        return Coupling(cc.kind, device_model, proxy_model, T, B_vc, K_vc, b_v, eta=cc.eta,
+                        coupling_terms=cc.coupling_terms, q1_0=scenario.device.q0,
+                        num_walls=m, device_state_size=device_state_size)
+    try:
+        system = cc.factory()(cc, device_model, proxy_model, T, m, device_state_size)
+    except ConfigError:
+        raise
+    except Exception as e:  # noqa: BLE001 - the user's code: say whose and what
+        raise ConfigError(f"coupling.system={cc.system!r} raised {type(e).__name__}: {e}") \
+            from None
+    missing = []
+    for kind, names in COUPLING_PORTS:
+        has = system.HasInputPort if kind == "input" else system.HasOutputPort
+        missing += [f"{kind} {nm!r}" for nm in names if not has(nm)]
+    if missing:
+        raise ConfigError(f"coupling.system={cc.system!r} returned a system without the "
+                          f"coupling's ports: {', '.join(missing)}")
+    return system
 
 
 def add_loggers(loop: _Loop) -> None:

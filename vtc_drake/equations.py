@@ -57,6 +57,12 @@ def zeros2(n, m, z):
     return np.zeros((n, m)) * z
 
 
+def zeros3(n, m, k, z):
+    if COMPILED:
+        return np.zeros((n, m, k))
+    return np.zeros((n, m, k)) * z
+
+
 def identity(n, z):
     out = np.zeros((n, n)) * z
     for i in range(n):
@@ -367,7 +373,7 @@ def chain_terms(W, Tm, Tt, M_I, WD, q):
         M[0, 1] = Y3 + X * c2
         M[1, 0] = M[0, 1]
         M[1, 1] = z + Y3
-        dM = np.zeros((2, 2, 2)) * z
+        dM = zeros3(2, 2, 2, z)
         dM[1, 0, 0] = 2.0 * a
         dM[1, 0, 1] = a
         dM[1, 1, 0] = a
@@ -386,10 +392,23 @@ def chain_terms(W, Tm, Tt, M_I, WD, q):
             G[j, k] = W[j, k] * (c[j] * c[k] + s[j] * s[k])
             S[j, k] = s[j] * c[k] - c[j] * s[k]
     M = mm(mm(Tt, G), Tm) + M_I
-    dM = np.zeros((n, n, n)) * z
+    dM = zeros3(n, n, n, z)
     for k in range(n):
         dM[k] = mm(mm(Tt, WD[k] * S), Tm)
     return M, dM
+
+
+def chain_tables_terms(tables, q):
+    """:func:`chain_terms` from the tables packed as ``[W, T, Tᵀ, M_I, WD[0..n−1]]``
+    (:meth:`~vtc_drake.dynamics.ClosedFormPlanarChain.kernel_tables`)."""
+    return chain_terms(tables[0], tables[1], tables[2], tables[3], tables[4:], q)
+
+
+def chain_forward_dynamics(tables, q, v, tau):
+    """``M(q)⁻¹ (τ − C(q, v) v)`` of a planar chain (the device's forward dynamics)."""
+    M, dM = chain_tables_terms(tables, q)
+    _, C = rate_and_coriolis(dM, v)
+    return solve_vec(M, tau - mv(C, v))
 
 
 # ---------------------------------------------------------------- a kinematic tree's M(q)
@@ -473,9 +492,9 @@ def tree_terms(ti, anc, tf, q):
     nb = ti.shape[0]
     n = q.shape[0]
     z = 0.0 * q[0]
-    RW = np.zeros((nb, 3, 3)) * z
-    pW = np.zeros((nb, 3)) * z
-    S = np.zeros((n, 6)) * z  # joint twists [ω; v at the world origin]
+    RW = zeros3(nb, 3, 3, z)
+    pW = zeros2(nb, 3, z)
+    S = zeros2(n, 6, z)  # joint twists [ω; v at the world origin]
     row_of = np.zeros(n, np.int64)
     RF = zeros2(3, 3, z)
     RM = zeros2(3, 3, z)
@@ -483,7 +502,7 @@ def tree_terms(ti, anc, tf, q):
     RI = zeros2(3, 3, z)
     Iw = zeros2(3, 3, z)
     mcx = zeros2(3, 3, z)  # m [c]×
-    IC = np.zeros((n, 6, 6)) * z
+    IC = zeros3(n, 6, 6, z)
     for i in range(nb):
         par, typ, vi = ti[i, 0], ti[i, 1], ti[i, 2]
         row = tf[i]
@@ -557,7 +576,7 @@ def tree_terms(ti, anc, tf, q):
         for a in range(n):
             if anc[row_of[b], a] == 1:
                 M[a, b] = M[b, a] = _dot6(S[a], F[b])
-    dM = np.zeros((n, n, n)) * z
+    dM = zeros3(n, n, n, z)
     g = zeros1(6, z)
     h = zeros1(6, z)
     t = zeros1(6, z)
@@ -933,6 +952,17 @@ def servo_tick(opts, mats, b_obs, walls, at, x, q1, v1, F_in, tau_applied, M1, d
     x_new[at[S_Q1_PREV] : at[S_Q1_PREV] + n] = x[at[S_Q1] : at[S_Q1] + n]
     x_new[at[S_A] : at[S_A] + n] = a
     return x_new, device_torque(a, K, q_next, q2, pulse)
+
+
+def servo_tick_chains(opts, mats, b_obs, walls, at, chain1, chain2, x, q1, v1, F_in,
+                      tau_applied):
+    """:func:`servo_tick` for a planar-chain device estimate and proxy given by their packed
+    tables (:func:`chain_tables_terms`), the model terms computed in the same call."""
+    n = q1.shape[0]
+    M1, dM1 = chain_tables_terms(chain1, q1)
+    M2, dM2 = chain_tables_terms(chain2, x[at[S_Q] : at[S_Q] + n].copy())
+    return servo_tick(opts, mats, b_obs, walls, at, x, q1, v1, F_in, tau_applied, M1, dM1, M2,
+                      dM2)
 
 
 def device_torque(a, K, q_next, q, pulse):

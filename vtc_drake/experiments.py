@@ -23,7 +23,7 @@ import numpy as np
 
 from vtc_drake._io import atomic_write_text, to_jsonable
 from vtc_drake.figures import Panel, Series, save_figure
-from vtc_drake.params import Scenario
+from vtc_drake.params import ConfigError, Scenario
 from vtc_drake.scenarios import contact_task, inertia_scaling, saturation
 from vtc_drake.simulate import SimulationResult, simulate
 
@@ -78,12 +78,17 @@ QUICK_SATURATION_WAYPOINTS = [
 
 def contact_scenario(coupling: str = "vc", *, quick: bool = False,
                      human_force: str = "estimated", estimate_scale: float = 1.0) -> Scenario:
-    """The contact task (figs 3-4) with ``coupling`` ("vc"/"pd"), shortened when ``quick``."""
+    """The contact task (figs 3-4) with ``coupling`` ("vc"/"transparent"), shortened when
+    ``quick``; ``human_force`` is the transparent coupling's F1 ("estimated"/"true")."""
     s = contact_task(coupling)
     if quick:
         s.human.waypoints = copy.deepcopy(QUICK_CONTACT_WAYPOINTS)
         s = s.replace(duration=4.5)
-    s.coupling.human_force = human_force
+    if s.coupling.kind == "transparent":
+        s.coupling.human_force = human_force
+    elif human_force != "estimated":
+        raise ConfigError(f"human_force={human_force!r}: only the transparent coupling has a "
+                          "human-force feedforward")
     s.device.inertia_estimate_scale = float(estimate_scale)
     return s.validate()
 

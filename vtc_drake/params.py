@@ -10,29 +10,43 @@ entry per joint. The paper's values are in :func:`paper_device_arm`, :func:`pape
 the defaults of :class:`CouplingConfig` / :class:`WallConfig` / :class:`ObserverConfig`.
 """
 
+import copy
 import dataclasses as dc
 import math
 import os
 from pathlib import Path
-from typing import Optional
+from typing import ClassVar, Optional, Union
 
 import numpy as np
+from pydrake.systems.analysis import SimulatorConfig
 
 __all__ = [
     "ConfigError",
     "ArmConfig",
     "DeviceConfig",
     "ProxyConfig",
+    "COUPLING_KINDS",
     "CouplingConfig",
+    "CustomCoupling",
+    "TransparentCoupling",
+    "VirtualCoupling",
+    "coupling_kind",
+    "make_coupling",
+    "with_coupling",
     "ObserverConfig",
     "OnsetConfig",
     "WallConfig",
     "SineConfig",
+    "HUMAN_KINDS",
+    "ForceProfile",
     "HumanConfig",
-    "IntegratorConfig",
+    "ImpedanceHand",
+    "make_human",
+    "default_simulator_config",
     "Scenario",
     "paper_device_arm",
     "paper_proxy_arm",
+    "apply_overrides",
     "load_scenario",
     "save_scenario",
 ]
@@ -239,40 +253,159 @@ class ProxyConfig:
 
 
 @dc.dataclass
-class CouplingConfig:
-    """Device-proxy coupling.
+class _CouplingGains:
+    """The spring-damper of paper eq (1): per-joint lists (diagonal) or n x n matrices,
+    symmetric positive semidefinite. ``B_vc`` and ``K_vc`` couple device and proxy, ``b_v`` is
+    the proxy's own damping."""
 
-    ``kind``: ``"vc"`` standard virtual coupling (paper eq 1) or ``"pd"`` the transparent
-    passive-decomposition coupling (eqs 18-19). Gains are per-joint lists (diagonal) or n x n
-    matrices. ``eta`` scales the apparent inertia of the coordinated device+proxy (pd only).
-    ``coupling_terms`` adds the C_LE/C_EL terms (the paper omits them). ``human_force``: the F1
-    fed to the pd feedforward, ``"estimated"`` (observer) or ``"true"`` (an ideal force sensor).
-    """
-
-    kind: str = "vc"
     B_vc: list[float] = dc.field(default_factory=lambda: [0.001, 0.0008])
     K_vc: list[float] = dc.field(default_factory=lambda: [0.14, 0.12])
     b_v: list[float] = dc.field(default_factory=lambda: [0.0015, 0.0013])
-    eta: float = 1.0
-    coupling_terms: bool = False
-    human_force: str = "estimated"
 
-    def validate(self, path: str, n: int) -> None:
-        if self.kind not in ("vc", "pd"):
-            raise ConfigError(f"{path}.kind={self.kind!r} must be 'vc' or 'pd'")
+    def _validate_gains(self, path: str, n: int) -> None:
         for name in ("B_vc", "K_vc", "b_v"):
             _matrix_or_diag(f"{path}.{name}", getattr(self, name), n, psd=True)
-        _positive(f"{path}.eta", self.eta)
-        if self.human_force not in ("estimated", "true"):
-            raise ConfigError(
-                f"{path}.human_force={self.human_force!r} must be 'estimated' or 'true'"
-            )
 
     def matrices(self, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         return tuple(
             _matrix_or_diag(f"coupling.{k}", getattr(self, k), n, psd=True)
             for k in ("B_vc", "K_vc", "b_v")
         )
+
+
+@dc.dataclass
+class VirtualCoupling(_CouplingGains):
+    """The standard virtual coupling (paper eq 1): a spring-damper between device and proxy.
+    YAML: ``coupling: !VirtualCoupling {K_vc: [...], ...}`` (the default)."""
+
+    kind: ClassVar[str] = "vc"
+
+    # what the transparent coupling has and this one does not: fixed, not configurable
+    @property
+    def eta(self) -> float:
+        return 1.0
+
+    @property
+    def coupling_terms(self) -> bool:
+        return False
+
+    @property
+    def human_force(self) -> str:
+        return "estimated"
+
+    def validate(self, path: str, n: int) -> None:
+        self._validate_gains(path, n)
+
+
+@dc.dataclass
+class TransparentCoupling(_CouplingGains):
+    """The transparent coupling: the passive decomposition of the device-proxy pair (paper
+    eqs 16-19) with the spring-damper of eq (1) on the shape system. YAML:
+    ``coupling: !TransparentCoupling {eta: 0.65, ...}``.
+
+    ``eta`` scales the apparent inertia of the coordinated device+proxy; ``coupling_terms``
+    adds the C_LE/C_EL terms (the paper omits them); ``human_force`` is the F1 fed to the
+    feedforward: ``"estimated"`` (the observer) or ``"true"`` (an ideal force sensor).
+    """
+
+    kind: ClassVar[str] = "transparent"
+    eta: float = 1.0
+    coupling_terms: bool = False
+    human_force: str = "estimated"
+
+    def validate(self, path: str, n: int) -> None:
+        self._validate_gains(path, n)
+        _positive(f"{path}.eta", self.eta)
+        if self.human_force not in ("estimated", "true"):
+            raise ConfigError(
+                f"{path}.human_force={self.human_force!r} must be 'estimated' or 'true'"
+            )
+
+
+@dc.dataclass
+class CustomCoupling(_CouplingGains):
+    """A coupling of your own: ``system`` names a function ``"package.module:function"``
+    called as ``function(config, device_model, proxy_model, period, num_walls,
+    device_state_size)`` that returns a Drake ``LeafSystem`` with the ports of
+    :class:`~vtc_drake.systems.coupling.Coupling` (see ``docs/architecture.md``). The gains
+    and ``parameters`` are passed through in ``config``; the analysis linearises the system
+    by scalar conversion, so make it scalar-convertible (``TemplateSystem``). YAML:
+    ``coupling: !CustomCoupling {system: mypkg.mod:make, parameters: {gain: 2.0}}``."""
+
+    kind: ClassVar[str] = "custom"
+    system: str = ""
+    parameters: dict[str, float] = dc.field(default_factory=dict)
+
+    @property
+    def eta(self) -> float:
+        return 1.0
+
+    @property
+    def coupling_terms(self) -> bool:
+        return False
+
+    @property
+    def human_force(self) -> str:
+        return "estimated"
+
+    def validate(self, path: str, n: int) -> None:
+        self._validate_gains(path, n)
+        if ":" not in self.system:
+            raise ConfigError(f"{path}.system={self.system!r} must be 'package.module:function'")
+        for k, v in self.parameters.items():
+            _finite(f"{path}.parameters.{k}", v)
+
+    def factory(self):
+        """The function ``system`` names (imported)."""
+        import importlib
+
+        mod, _, fn = self.system.partition(":")
+        try:
+            f = getattr(importlib.import_module(mod), fn)
+        except (ImportError, AttributeError) as e:
+            raise ConfigError(f"coupling.system={self.system!r}: {e}") from None
+        if not callable(f):
+            raise ConfigError(f"coupling.system={self.system!r} is not callable")
+        return f
+
+
+#: a coupling config: one of the tagged variants
+CouplingConfig = Union[VirtualCoupling, TransparentCoupling, CustomCoupling]
+#: coupling kinds (``coupling.kind``, the CLI's ``--coupling``) and their configs
+COUPLING_KINDS = {"vc": VirtualCoupling, "transparent": TransparentCoupling,
+                  "custom": CustomCoupling}
+_OLD_KINDS = {"pd": "transparent"}
+
+
+def coupling_kind(kind: str, path: str = "coupling.kind") -> str:
+    """``kind`` checked, with the old spelling named: 'pd' (passive decomposition, which reads
+    as proportional-derivative) is now 'transparent'."""
+    if kind in _OLD_KINDS:
+        raise ConfigError(f"{path}={kind!r} is now {_OLD_KINDS[kind]!r} (the transparent, "
+                          "passive-decomposition coupling; 'pd' reads as proportional-derivative)")
+    if kind not in COUPLING_KINDS:
+        raise ConfigError(f"{path}={kind!r} must be one of {tuple(COUPLING_KINDS)}")
+    return kind
+
+
+def make_coupling(kind: str = "vc", **fields) -> CouplingConfig:
+    """The coupling config of ``kind`` ('vc', 'transparent', 'custom') with ``fields``."""
+    cls = COUPLING_KINDS[coupling_kind(kind)]
+    names = {f.name for f in dc.fields(cls)}
+    bad = sorted(set(fields) - names)
+    if bad:
+        raise ConfigError(f"coupling {kind!r} has no field(s) {bad}")
+    return cls(**fields)
+
+
+def with_coupling(c: CouplingConfig, kind: str, **fields) -> CouplingConfig:
+    """A coupling of ``kind`` with the gains (and, between transparent configs, the other
+    fields) of ``c``, updated by ``fields``."""
+    base = {k: copy.deepcopy(getattr(c, k)) for k in ("B_vc", "K_vc", "b_v")}
+    if kind == c.kind:
+        base = {f.name: copy.deepcopy(getattr(c, f.name)) for f in dc.fields(c)}
+    base.update(fields)
+    return make_coupling(kind, **base)
 
 
 @dc.dataclass
@@ -381,26 +514,14 @@ class SineConfig:
 
 
 @dc.dataclass
-class HumanConfig:
-    """The human operator (the paper used a person; we model one).
+class _HandPath:
+    """What the human does over time: ``waypoints`` (each ``[t, x_0, ..., x_{n-1}]``) joined by
+    minimum-jerk segments (held between equal waypoints), plus an optional ``sine``."""
 
-    ``kind: impedance``: ``F1 = K_h (q_h(t) - q1) - B_h q̇1`` with the intended hand trajectory
-    ``q_h`` through ``waypoints`` (each ``[t, q_0, ..., q_{n-1}]``), joined by minimum-jerk
-    segments (held between equal waypoints), plus an optional ``sine``. ``kind: force``: the
-    waypoints are torques ``[t, F_0, ...]``, i.e. a pure force-profile human.
-    """
-
-    kind: str = "impedance"
-    stiffness: list[float] = dc.field(default_factory=lambda: [0.1, 0.1])
-    damping: list[float] = dc.field(default_factory=lambda: [0.02, 0.02])
     waypoints: list[list[float]] = dc.field(default_factory=lambda: [[0.0, 0.0, 0.0]])
     sine: Optional[SineConfig] = None
 
-    def validate(self, path: str, n: int) -> None:
-        if self.kind not in ("impedance", "force"):
-            raise ConfigError(f"{path}.kind={self.kind!r} must be 'impedance' or 'force'")
-        _vector(f"{path}.stiffness", self.stiffness, n, _nonneg)
-        _vector(f"{path}.damping", self.damping, n, _nonneg)
+    def _validate_path(self, path: str, n: int) -> None:
         if not self.waypoints:
             raise ConfigError(f"{path}.waypoints=[] must have at least one waypoint")
         t_prev = -math.inf
@@ -417,27 +538,77 @@ class HumanConfig:
 
 
 @dc.dataclass
-class IntegratorConfig:
-    """Continuous-time integration of the device and observer (Drake ``IntegratorBase``).
+class ImpedanceHand(_HandPath):
+    """A hand with joint-space impedance (the default human; the paper used a person):
+    ``F1 = K_h (q_h(t) − q1) − B_h q̇1`` with ``stiffness`` K_h and ``damping`` B_h (per
+    joint), the intended hand trajectory ``q_h`` through the waypoints ``[t, q_0, ...]``.
+    YAML: ``human: !ImpedanceHand {...}`` (or untagged)."""
 
-    ``scheme``: a name accepted by ``pydrake.systems.analysis.ResetIntegratorFromFlags``
-    (``runge_kutta3``, ``runge_kutta5``, ``radau3``, ``runge_kutta2`` ...). ``max_step``: 0 means
-    one sampling period. ``accuracy`` is the target accuracy of error-controlled schemes.
-    The default (error-controlled RK3, 1e-4) keeps the device within 1e-6 rad of a
-    tight-tolerance (RK5, 1e-12) run of the contact task (``benchmarks/run.py`` measures it)
-    with about 1.5 steps per period: the human's damping on the light distal joint is a fast
-    pole (≈ 260 rad/s). Fixed-step RK3 at one period is 1e-5 rad (VC) to 3e-3 rad (PD) off.
-    With a continuous observer (``observer.sampling``), use 1e-5.
+    kind: ClassVar[str] = "impedance"
+    stiffness: list[float] = dc.field(default_factory=lambda: [0.1, 0.1])
+    damping: list[float] = dc.field(default_factory=lambda: [0.02, 0.02])
+
+    def validate(self, path: str, n: int) -> None:
+        _vector(f"{path}.stiffness", self.stiffness, n, _nonneg)
+        _vector(f"{path}.damping", self.damping, n, _nonneg)
+        self._validate_path(path, n)
+
+
+@dc.dataclass
+class ForceProfile(_HandPath):
+    """A pure force-profile human: the waypoints are torques ``[t, F_0, ...]``.
+    YAML: ``human: !ForceProfile {waypoints: [...]}``."""
+
+    kind: ClassVar[str] = "force"
+
+    def validate(self, path: str, n: int) -> None:
+        self._validate_path(path, n)
+
+
+#: a human config: one of the tagged variants
+HumanConfig = Union[ImpedanceHand, ForceProfile]
+HUMAN_KINDS = {"impedance": ImpedanceHand, "force": ForceProfile}
+
+
+def make_human(kind: str = "impedance", **fields) -> HumanConfig:
+    """The human config of ``kind`` ('impedance', 'force') with ``fields``."""
+    if kind not in HUMAN_KINDS:
+        raise ConfigError(f"human.kind={kind!r} must be one of {tuple(HUMAN_KINDS)}")
+    cls = HUMAN_KINDS[kind]
+    bad = sorted(set(fields) - {f.name for f in dc.fields(cls)})
+    if bad:
+        raise ConfigError(f"human {kind!r} has no field(s) {bad}")
+    return cls(**fields)
+
+
+def default_simulator_config() -> "SimulatorConfig":
+    """Drake's ``SimulatorConfig`` with our defaults: error-controlled RK3 at accuracy 1e-4,
+    steps of at most one period (1 ms).
+
+    It keeps the device within 1e-6 rad of a tight-tolerance (RK5, 1e-12) run of the contact
+    task (``benchmarks/run.py`` measures it) with about 1.5 steps per period: the human's
+    damping on the light distal joint is a fast pole (≈ 260 rad/s). Fixed-step RK3 at one
+    period (``use_error_control: false``) is 1e-5 rad (VC) to 3e-3 rad (transparent) off.
+    With a continuous observer (``observer.sampling``), use accuracy 1e-5.
     """
+    from pydrake.systems.analysis import SimulatorConfig
 
-    scheme: str = "runge_kutta3"
-    max_step: float = 0.0
-    accuracy: float = 1e-4
-    fixed_step: bool = False
+    return SimulatorConfig(integration_scheme="runge_kutta3", max_step_size=1e-3,
+                           accuracy=1e-4, use_error_control=True)
 
-    def validate(self, path: str) -> None:
-        _nonneg(f"{path}.max_step", self.max_step)
-        _positive(f"{path}.accuracy", self.accuracy)
+
+def _validate_simulator(path: str, c, period: float) -> None:
+    from pydrake.systems.analysis import GetIntegrationSchemes
+
+    if c.integration_scheme not in GetIntegrationSchemes():
+        raise ConfigError(f"{path}.integration_scheme={c.integration_scheme!r} must be one of "
+                          f"{sorted(GetIntegrationSchemes())}")
+    _positive(f"{path}.max_step_size", c.max_step_size)
+    _positive(f"{path}.accuracy", c.accuracy)
+    _nonneg(f"{path}.target_realtime_rate", c.target_realtime_rate)
+    if c.start_time != 0.0:
+        raise ConfigError(f"{path}.start_time={c.start_time!r} must be 0 (runs start at rest "
+                          "at t = 0)")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -453,14 +624,22 @@ class Scenario:
     duration: float = 8.0
     device: DeviceConfig = dc.field(default_factory=DeviceConfig)
     proxy: ProxyConfig = dc.field(default_factory=ProxyConfig)
-    coupling: CouplingConfig = dc.field(default_factory=CouplingConfig)
+    coupling: CouplingConfig = dc.field(default_factory=VirtualCoupling)
     observer: ObserverConfig = dc.field(default_factory=ObserverConfig)
     walls: list[WallConfig] = dc.field(default_factory=list)
-    human: HumanConfig = dc.field(default_factory=HumanConfig)
-    integrator: IntegratorConfig = dc.field(default_factory=IntegratorConfig)
+    human: HumanConfig = dc.field(default_factory=ImpedanceHand)
+    simulator: SimulatorConfig = dc.field(default_factory=default_simulator_config)
 
     def __post_init__(self):
         self.validate()
+
+    def __eq__(self, other) -> bool:
+        """Equal when they write the same YAML (Drake's ``SimulatorConfig`` has no ``==``)."""
+        if not isinstance(other, Scenario):
+            return NotImplemented
+        from pydrake.common.yaml import yaml_dump_typed
+
+        return yaml_dump_typed(self) == yaml_dump_typed(other)
 
     @property
     def num_joints(self) -> int:
@@ -471,13 +650,25 @@ class Scenario:
         return int(round(self.duration / self.period))
 
     def validate(self) -> "Scenario":
-        """Check every field; raise :class:`ConfigError` naming the first bad one."""
-        _positive("period", self.period)
-        _positive("duration", self.duration)
-        if self.duration < self.period:
-            raise ConfigError(f"duration={self.duration!r} must be >= period={self.period!r}")
-        self.device.arm.validate("device.arm")
-        self.proxy.arm.validate("proxy.arm")
+        """Check every field; raise one :class:`ConfigError` that names every bad one (one
+        line each; the arms first, since the others are checked against their joint count)."""
+        errors: list[str] = []
+
+        def check(fn, *args):
+            try:
+                fn(*args)
+            except ConfigError as e:
+                errors.append(str(e))
+
+        check(_positive, "period", self.period)
+        check(_positive, "duration", self.duration)
+        if not errors and self.duration < self.period:
+            errors.append(f"duration={self.duration!r} must be >= period={self.period!r}")
+        arm_errors = len(errors)
+        check(self.device.arm.validate, "device.arm")
+        check(self.proxy.arm.validate, "proxy.arm")
+        if len(errors) > arm_errors:  # the rest is checked against the joint count
+            raise ConfigError("\n".join(errors))
         n = self.device.arm.num_joints
         n2 = self.proxy.arm.num_joints
         if n2 != n:
@@ -485,19 +676,29 @@ class Scenario:
                 f"proxy.arm has {n2} joints but device.arm has {n}: the coupling needs "
                 "kinematically similar device and proxy (same joint count)"
             )
-        self.device.validate("device", n)
+        check(self.device.validate, "device", n)
         if self.device.estimate_arm is not None and self.device.estimate_arm.num_joints != n:
-            raise ConfigError(
+            errors.append(
                 f"device.estimate_arm has {self.device.estimate_arm.num_joints} joints, "
                 f"device.arm has {n}"
             )
-        self.proxy.validate("proxy", n)
-        self.coupling.validate("coupling", n)
-        self.observer.validate("observer", n)
+        check(self.proxy.validate, "proxy", n)
+        if not isinstance(self.coupling, tuple(COUPLING_KINDS.values())):
+            errors.append(f"coupling={self.coupling!r} must be one of "
+                          f"{[c.__name__ for c in COUPLING_KINDS.values()]}")
+        else:
+            check(self.coupling.validate, "coupling", n)
+        check(self.observer.validate, "observer", n)
         for i, w in enumerate(self.walls):
-            w.validate(f"walls[{i}]", n)
-        self.human.validate("human", n)
-        self.integrator.validate("integrator")
+            check(w.validate, f"walls[{i}]", n)
+        if not isinstance(self.human, tuple(HUMAN_KINDS.values())):
+            errors.append(f"human={self.human!r} must be one of "
+                          f"{[c.__name__ for c in HUMAN_KINDS.values()]}")
+        else:
+            check(self.human.validate, "human", n)
+        check(_validate_simulator, "simulator", self.simulator, self.period)
+        if errors:
+            raise ConfigError("\n".join(errors))
         return self
 
     def replace(self, **changes) -> "Scenario":
@@ -505,31 +706,219 @@ class Scenario:
         return dc.replace(self, **changes)
 
 
+def _yaml_tree(text: str, where: str):
+    """The YAML document as plain data (tagged mappings get a ``"!"`` entry with the tag),
+    for the checks ``yaml_load_typed`` does not make: malformed YAML and duplicate keys
+    (both errors naming the line), and the spellings of earlier versions."""
+    import yaml
+
+    class Loader(yaml.SafeLoader):
+        pass
+
+    def mapping(loader, node):
+        loader.flatten_mapping(node)
+        out = {}
+        for kn, vn in node.value:
+            k = loader.construct_object(kn, deep=True)
+            if k in out:
+                raise ConfigError(f"{where}: line {kn.start_mark.line + 1}: key {k!r} appears "
+                                  "twice")
+            out[k] = loader.construct_object(vn, deep=True)
+        return out
+
+    def tagged(loader, suffix, node):
+        if isinstance(node, yaml.MappingNode):
+            d = mapping(loader, node)
+            d["!"] = suffix
+            return d
+        if isinstance(node, yaml.SequenceNode):
+            return loader.construct_sequence(node, deep=True)
+        return loader.construct_scalar(node)
+
+    Loader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, mapping)
+    Loader.add_multi_constructor("!", tagged)
+    try:
+        return yaml.load(text, Loader=Loader)
+    except yaml.YAMLError as e:
+        raise ConfigError(f"{where}: not valid YAML: {' '.join(str(e).split())}") from None
+
+
+def _check_spellings(tree, where: str) -> None:
+    """Name the current spelling for what earlier versions wrote."""
+    if not isinstance(tree, dict):
+        raise ConfigError(f"{where}: a scenario is a mapping of fields, got {type(tree).__name__}")
+    if "integrator" in tree:
+        raise ConfigError(
+            f"{where}: 'integrator:' is now 'simulator:', Drake's SimulatorConfig "
+            "(integration_scheme, max_step_size, accuracy, use_error_control)")
+    h = tree.get("human")
+    if isinstance(h, dict) and "!" not in h and "kind" in h:
+        tag = {"impedance": "ImpedanceHand", "force": "ForceProfile"}.get(h["kind"],
+                                                                           "ImpedanceHand")
+        raise ConfigError(f"{where}: human.kind={h['kind']!r}: humans are tagged now: write "
+                          f"'human: !{tag} {{...}}' without 'kind'")
+    c = tree.get("coupling")
+    if isinstance(c, dict) and "!" not in c and "kind" in c:
+        kind = c["kind"]
+        if kind in _OLD_KINDS:
+            coupling_kind(kind)
+        tag = {"vc": "VirtualCoupling", "transparent": "TransparentCoupling",
+               "custom": "CustomCoupling"}.get(kind, "VirtualCoupling")
+        raise ConfigError(f"{where}: coupling.kind={kind!r}: couplings are tagged now: write "
+                          f"'coupling: !{tag} {{...}}' without 'kind'")
+
+
+def _loaded(text: str, where: str, defaults=None) -> Scenario:
+    from pydrake.common.yaml import yaml_load_typed
+
+    _check_spellings(_yaml_tree(text, where), where)
+    try:
+        if defaults is None:
+            return yaml_load_typed(schema=Scenario, data=text)
+        return yaml_load_typed(schema=Scenario, data=text, defaults=defaults)
+    except ConfigError:
+        raise
+    except (RuntimeError, ValueError, TypeError) as e:  # Drake: unknown keys, type errors
+        raise ConfigError(f"{where}: {' '.join(str(e).split())}") from None
+
+
 def load_scenario(path: str | os.PathLike) -> Scenario:
     """Load a :class:`Scenario` from a YAML file (unknown keys are an error).
 
-    Missing keys take the dataclass defaults (the paper's parameters). A relative
-    ``model_file`` resolves against the YAML file's folder.
+    Missing keys take the dataclass defaults (the paper's parameters). Variants are tagged
+    (``coupling: !TransparentCoupling {...}``). A relative ``model_file`` resolves against the
+    YAML file's folder.
     """
-    from pydrake.common.yaml import yaml_load_typed
-
     p = Path(path)
     if not p.is_file():
         raise ConfigError(f"scenario file {str(path)!r}: no such file")
     try:
-        s = yaml_load_typed(schema=Scenario, filename=str(p))
-    except ConfigError:
-        raise
-    except RuntimeError as e:  # Drake reports unknown keys and type errors as RuntimeError
-        raise ConfigError(f"{p}: {e}") from None
-    except ValueError as e:
-        raise ConfigError(f"{p}: {e}") from None
+        text = p.read_text()
+    except (OSError, UnicodeDecodeError) as e:
+        raise ConfigError(f"scenario file {str(path)!r}: {e}") from None
+    s = _loaded(text, str(p))
     for arm in (s.device.arm, s.proxy.arm, s.device.estimate_arm):
         if arm is not None and arm.model_file and not Path(arm.model_file).is_absolute():
             cand = p.parent / arm.model_file
             if cand.exists():
                 arm.model_file = str(cand)
     return s.validate()
+
+
+def apply_overrides(s: Scenario, items) -> Scenario:
+    """A copy of ``s`` with ``PATH=VALUE`` overrides applied, e.g. ``coupling.eta=0.8``,
+    ``walls[0].position=0.7``, ``human.stiffness=[0.2, 0.1]``; a tagged value switches a
+    variant: ``coupling=!TransparentCoupling {eta: 0.8}`` (its other fields keep the current
+    values where the variants share them). VALUE is YAML. Errors name the override."""
+    import yaml
+    from pydrake.common.yaml import yaml_dump_typed
+
+    s = copy.deepcopy(s)
+    for item in items:
+        path, eq, text = item.partition("=")
+        path, text = path.strip(), text.strip()
+        if not eq or not path:
+            raise ConfigError(f"--set {item!r} must be PATH=VALUE (e.g. coupling.eta=0.8)")
+        if text.startswith("!"):
+            keys = path.split(".")
+            if any("[" in k for k in keys):
+                raise ConfigError(f"--set {item!r}: a tagged value needs a path of field names")
+            if keys == ["coupling"]:  # keep the gains across a switch of variant
+                tree = _yaml_tree(text, f"--set {item!r}")
+                if isinstance(tree, dict) and tree.get("!") in {
+                        c.__name__ for c in COUPLING_KINDS.values()}:
+                    cls = next(c for c in COUPLING_KINDS.values() if c.__name__ == tree["!"])
+                    gains = {k: getattr(s.coupling, k) for k in ("B_vc", "K_vc", "b_v")}
+                    s.coupling = make_coupling(cls.kind, **gains)
+            doc = "".join(f"{'  ' * d}{k}:\n" for d, k in enumerate(keys[:-1]))
+            doc += f"{'  ' * (len(keys) - 1)}{keys[-1]}: {text}\n"
+            s = _loaded(doc, f"--set {item!r}", defaults=s)
+            continue
+        try:
+            value = _yaml_value(text)
+        except yaml.YAMLError as e:
+            raise ConfigError(f"--set {item!r}: not valid YAML: {' '.join(str(e).split())}") \
+                from None
+        obj, tokens = s, _path_tokens(path, item)
+        for tok in tokens[:-1]:
+            obj = _step(obj, tok, item)
+        _assign(obj, tokens[-1], value, item)
+        try:  # the types, as a file's would be checked
+            s = _loaded(yaml_dump_typed(s), f"--set {item!r}")
+        except (ValueError, TypeError, RuntimeError) as e:
+            if isinstance(e, ConfigError):
+                raise
+            raise ConfigError(f"--set {item!r}: {value!r} has the wrong type for {path} "
+                              f"({' '.join(str(e).split())[:120]})") from None
+    return s.validate()
+
+
+def _yaml_value(text: str):
+    """A YAML value, with numbers as YAML 1.2 reads them (PyYAML takes ``1e-5`` for a
+    string)."""
+    import yaml
+
+    value = yaml.safe_load(text) if text else ""
+
+    def num(v):
+        if isinstance(v, str):
+            try:
+                return float(v) if any(c in v for c in ".eEn") else int(v)
+            except ValueError:
+                return v
+        if isinstance(v, list):
+            return [num(x) for x in v]
+        return v
+
+    return num(value)
+
+
+def _path_tokens(path: str, item: str) -> list:
+    import re
+
+    tokens = []
+    for part in path.split("."):
+        m = re.fullmatch(r"([A-Za-z_]\w*)((?:\[\d+\])*)", part)
+        if not m:
+            raise ConfigError(f"--set {item!r}: {part!r} is not a field name (or name[index])")
+        tokens.append(m.group(1))
+        tokens += [int(x) for x in re.findall(r"\[(\d+)\]", m.group(2))]
+    return tokens
+
+
+def _field_names(obj) -> list[str] | None:
+    if dc.is_dataclass(obj):
+        return [f.name for f in dc.fields(obj)]
+    fields = getattr(type(obj), "__fields__", None)  # Drake's bound config structs
+    return [f.name for f in fields] if fields is not None else None
+
+
+def _step(obj, tok, item):
+    if isinstance(tok, int):
+        if not isinstance(obj, list) or not 0 <= tok < len(obj):
+            raise ConfigError(f"--set {item!r}: index [{tok}] is out of range")
+        return obj[tok]
+    names = _field_names(obj)
+    if names is None:
+        raise ConfigError(f"--set {item!r}: cannot look up {tok!r} in a {type(obj).__name__}")
+    if tok not in names:
+        raise ConfigError(f"--set {item!r}: {type(obj).__name__} has no field {tok!r} "
+                          f"(fields: {', '.join(names)})")
+    return getattr(obj, tok)
+
+
+def _assign(obj, tok, value, item):
+    if isinstance(tok, int):
+        _step(obj, tok, item)
+        obj[tok] = value
+        return
+    _step(obj, tok, item)
+    try:
+        setattr(obj, tok, value)
+    except (TypeError, ValueError) as e:  # a Drake config struct checks the type itself
+        want = "a number" if "float" in str(e) else "another type"
+        raise ConfigError(f"--set {item!r}: {value!r} is not a valid "
+                          f"{type(obj).__name__}.{tok} (it takes {want})") from None
 
 
 def save_scenario(s: Scenario, path: str | os.PathLike) -> Path:

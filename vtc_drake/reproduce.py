@@ -300,11 +300,12 @@ def reproduce(out_dir, *, quick: bool = False,
 
     reports = {}
     contact = results["contact_task"]["runs"]
-    todo = [(f"contact task, {k.upper()} coupling", k, r.scenario, k)
-            for k, r in (("vc", contact["VC"]), ("pd", contact["PD"]))]
+    todo = [(f"contact task, {label} coupling", k, r.scenario, k)
+            for label, k, r in (("VC", "vc", contact["VC"]),
+                                ("transparent (PD)", "transparent", contact["PD"]))]
     shaking = next(iter(results["inertia_scaling"]["runs"].values())).scenario
-    todo.append((f"inertia scaling (free space), PD coupling, η = {shaking.coupling.eta:g}",
-                 "pd", shaking, "inertia_scaling"))
+    todo.append((f"inertia scaling (free space), transparent (PD) coupling, "
+                 f"η = {shaking.coupling.eta:g}", "transparent", shaking, "inertia_scaling"))
     for label, kind, scen, sub in todo:
         say(f"analysis: {label}")
         rep = analyze(scen, out / "analysis" / sub, coupling=kind,

@@ -7,7 +7,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator
+from pydrake.systems.analysis import ApplySimulatorConfig, Simulator
 
 from vtc_drake._io import atomic_write_text
 from vtc_drake.diagram import LOGGED_PORTS, build_diagram, initialize_context
@@ -92,23 +92,13 @@ class SimulationResult:
 
 
 def make_simulator(diagram, scenario: Scenario) -> Simulator:
-    """A Simulator with the scenario's integrator settings."""
+    """A Simulator configured by the scenario's ``simulator`` (Drake's ``SimulatorConfig``,
+    applied by ``ApplySimulatorConfig``)."""
     sim = Simulator(diagram)
-    ic = scenario.integrator
-    max_step = ic.max_step if ic.max_step > 0 else scenario.period
     try:
-        integ = ResetIntegratorFromFlags(sim, ic.scheme, max_step)
-    except Exception as e:  # noqa: BLE001 - Drake raises RuntimeError/ValueError here
-        raise ConfigError(f"integrator.scheme={ic.scheme!r}: {e}") from None
-    try:
-        integ.set_target_accuracy(ic.accuracy)
-    except RuntimeError:  # fixed-step schemes (runge_kutta2, semi_explicit_euler) have none
-        pass
-    if hasattr(integ, "set_fixed_step_mode"):
-        try:
-            integ.set_fixed_step_mode(bool(ic.fixed_step))
-        except RuntimeError:  # schemes without error estimation are always fixed-step
-            pass
+        ApplySimulatorConfig(scenario.simulator, sim)
+    except RuntimeError as e:  # an unknown scheme; validate() names it first
+        raise ConfigError(f"simulator: {e}") from None
     return sim
 
 

@@ -10,7 +10,7 @@ from pydrake.systems.scalar_conversion import TemplateSystem
 
 from vtc_drake import kernels
 from vtc_drake.layouts import coupling_layout, proxy_layout
-from vtc_drake.params import ConfigError
+from vtc_drake.params import ConfigError, coupling_kind
 from vtc_drake.systems._common import NO_TIME_DERIVATIVES, as_square, check_n, model_terms
 from vtc_drake.systems.virtual_proxy import impedance_size
 
@@ -27,7 +27,7 @@ def Coupling_(T):
             τ1(t) = −B_vc (ẏ_k − v2,k−1) − K_vc (q1,k − q̄2,k)                 t ∈ [t_k, t_k+1)
             T2,k  = −b_v v2,k − B_vc (v2,k − ẏ_k) − K_vc (q̄2,k − q1,k)
 
-        (the device's −b_d q̇1 is physics, in :class:`HapticDevice`). ``kind="pd"`` adds the
+        (the device's −b_d q̇1 is physics, in :class:`HapticDevice`). ``kind="transparent"`` adds the
         feedforward of the passive decomposition (eqs 16-19), with φ_k = (M̂1 + M2)⁻¹ M2 from
         the *estimated* device model, F1,k the human torque (estimated or true) and F2,k the
         proxy's last wall force::
@@ -80,8 +80,9 @@ def Coupling_(T):
             converter=None,
         ):
             LeafSystem_[T].__init__(self, converter)
-            if kind not in ("vc", "pd"):
-                raise ConfigError(f"coupling kind={kind!r} must be 'vc' or 'pd'")
+            if kind not in ("vc", "transparent"):
+                coupling_kind(kind)  # names the current spelling of an old one
+                raise ConfigError(f"coupling kind={kind!r} must be 'vc' or 'transparent'")
             n = device_model.n
             check_n("proxy model", proxy_model, n)
             if not period > 0:
@@ -117,7 +118,7 @@ def Coupling_(T):
                 self.device_state_input.ticket(),
                 self.proxy_state_input.ticket(),
             }
-            if kind == "pd":
+            if kind == "transparent":
                 tickets.add(self.human_force_input.ticket())
             self._work = self.DeclareCacheEntry(
                 description="coupling work at t_k",
@@ -177,7 +178,7 @@ def Coupling_(T):
             q1 = self.device_state_input.Eval(context)[:n]
             xp = self.proxy_state_input.Eval(context)
             q2 = xp[lay.q]
-            transparent = self.kind == "pd"
+            transparent = self.kind == "transparent"
             if transparent:
                 F1 = self.human_force_input.Eval(context)
                 M1, dM1 = model_terms(self._dev, q1)
@@ -225,4 +226,4 @@ def VirtualCoupling(device_model, proxy_model, period, B_vc, K_vc, b_v, **kw):
 
 def TransparentCoupling(device_model, proxy_model, period, B_vc, K_vc, b_v, *, eta=1.0, **kw):
     """The passive-decomposition coupling (paper eqs 18-19) with inertia scaling ``eta``."""
-    return Coupling("pd", device_model, proxy_model, period, B_vc, K_vc, b_v, eta=eta, **kw)
+    return Coupling("transparent", device_model, proxy_model, period, B_vc, K_vc, b_v, eta=eta, **kw)

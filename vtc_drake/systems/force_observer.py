@@ -18,8 +18,17 @@ __all__ = [
     "ForceObserver",
     "ForceObserver_",
     "chen_two_link_gain",
+    "observer_derivative",
     "sampled_observer_estimate",
 ]
+
+
+def observer_derivative(model, Y, damping, q, v, tau, z):
+    """``ż = L (Ĉ q̇ − τ_model − p − z)`` with ``L w = Y M̂⁻¹ w``, ``p = Y q̇`` and
+    ``τ_model = τ − b̂_d q̇``: the continuous observer's state rate (any scalar type; the
+    compiled continuous half builds its expression from it)."""
+    w = model.bias(q, v) - (tau - damping * v) - Y @ v - z
+    return Y @ model.solve_mass(q, w)
 
 
 def chen_two_link_gain(c: float) -> np.ndarray:
@@ -102,11 +111,8 @@ def ForceObserver_(T):
             z = context.get_continuous_state_vector().CopyToVector()
             x = self.device_state_input.Eval(context)
             q, v = x[:n], x[n : 2 * n]
-            tau = self.torque_input.Eval(context) - self._b * v
-            Y = self._Y
-            # ż = L (Ĉ q̇ − τ − p − z) with L w = Y M̂^{-1} w
-            w = self._model.bias(q, v) - tau - Y @ v - z
-            zdot = Y @ self._model.solve_mass(q, w)
+            zdot = observer_derivative(self._model, self._Y, self._b, q, v,
+                                       self.torque_input.Eval(context), z)
             derivatives.get_mutable_vector().SetFromVector(zdot)
 
     return Impl

@@ -10,10 +10,29 @@ from vtc_drake.layouts import device_layout
 from vtc_drake.params import ConfigError
 from vtc_drake.systems._common import as_vector, clip
 
-__all__ = ["HapticDevice", "HapticDevice_", "ENERGY_STATES"]
+__all__ = ["HapticDevice", "HapticDevice_", "ENERGY_STATES", "device_derivatives",
+           "device_powers"]
 
 #: names of the optional energy-accounting states appended to (q, v)
 ENERGY_STATES = ("human_work", "motor_work", "dissipated")
+
+
+def device_powers(v, tau, f_h, damping):
+    """The powers the device's energy integrals integrate (:data:`ENERGY_STATES`): the human's
+    ``F_hᵀ v``, the motor's ``τᵀ v`` and the damping's ``vᵀ b_d v``. Any scalar type."""
+    return [f_h @ v, tau @ v, v @ (damping * v)]
+
+
+def device_derivatives(model, q, v, tau, f_h, damping, track_energy: bool):
+    """``ẋ`` of the device's state ``[q, v, (energies)]``: ``M(q) v̇ + C(q, v) v = τ − b_d v +
+    F_h`` with ``τ`` the applied (saturated) torque, and :func:`device_powers`. Float,
+    AutoDiffXd (the analysis) or symbolic ``Expression`` (the compiled continuous half,
+    :func:`~vtc_drake.systems.symbolic_backend.device_dynamics_system`)."""
+    vdot = model.forward_dynamics(q, v, tau - damping * v + f_h)
+    out = list(v) + list(vdot)
+    if track_energy:
+        out += device_powers(v, tau, f_h, damping)
+    return out
 
 
 @TemplateSystem.define("HapticDevice_")
@@ -113,14 +132,8 @@ def HapticDevice_(T):
             q, v = x[:n], x[n : 2 * n]
             tau = self.applied_torque_output.Eval(context)
             f_h = self.human_input.Eval(context)
-            model = self._model
-            vdot = model.forward_dynamics(q, v, tau - self._b * v + f_h)
-            if self._track_energy:
-                extra = np.array([f_h @ v, tau @ v, v @ (self._b * v)])
-                xdot = np.concatenate([v, vdot, extra])
-            else:
-                xdot = np.concatenate([v, vdot])
-            derivatives.get_mutable_vector().SetFromVector(xdot)
+            xdot = device_derivatives(self._model, q, v, tau, f_h, self._b, self._track_energy)
+            derivatives.get_mutable_vector().SetFromVector(np.array(xdot, dtype=x.dtype))
 
     return Impl
 

@@ -8,7 +8,7 @@ from pydrake.systems.framework import BasicVector, LeafSystem
 from vtc_drake import kernels
 from vtc_drake.dynamics import ClosedFormPlanarChain
 from vtc_drake.layouts import ServoLayout
-from vtc_drake.params import ConfigError
+from vtc_drake.params import ConfigError, coupling_kind
 from vtc_drake.systems._common import NO_TIME_DERIVATIVES, as_square, as_vector, check_n, float_terms
 from vtc_drake.systems.virtual_wall import check_walls, wall_table
 
@@ -59,8 +59,10 @@ class HapticServo(LeafSystem):
                  observer=None, antiwindup=True, use_input_force=None,
                  device_state_size=None):
         super().__init__()
-        if kind not in ("vc", "pd"):
-            raise ConfigError(f"coupling kind={kind!r} must be 'vc' or 'pd'")
+        if kind not in ("vc", "transparent"):
+            coupling_kind(kind)  # names the current spelling of an old one
+            raise ConfigError(f"coupling kind={kind!r} must be 'vc' or 'transparent' "
+                              "(the fused servo runs the built-in couplings)")
         if not period > 0:
             raise ConfigError(f"period={period!r} must be > 0")
         if not eta > 0:
@@ -85,7 +87,7 @@ class HapticServo(LeafSystem):
             b_obs = as_vector("observer damping", b_obs, n)
         else:
             Y, b_obs = np.zeros((n, n)), np.zeros(n)
-        self._opts = np.array([kind == "pd", bool(coupling_terms), T, float(eta),
+        self._opts = np.array([kind == "transparent", bool(coupling_terms), T, float(eta),
                                self._own_observer, self._use_input_force], dtype=float)
         self._mats = np.ascontiguousarray(np.stack([
             as_square("B_vc", B_vc, n), as_square("K_vc", K_vc, n), as_square("b_v", b_v, n),

@@ -31,6 +31,9 @@ from pydrake.systems.primitives import (
 )
 from pydrake.trajectories import PiecewisePolynomial
 
+from vtc_drake.systems.force_observer import observer_derivative
+from vtc_drake.systems.haptic_device import device_derivatives, device_powers
+
 
 __all__ = [
     "add_multibody_device",
@@ -52,12 +55,6 @@ def supports(model) -> bool:
 
 def _expr(x):
     return np.array([Expression(xi) for xi in x], dtype=object)
-
-
-def _forward(model, q, v, w):
-    """``(w ↦ M(q)^{-1} w, C(q, v) v)`` in expressions: the model's own scalar-generic methods
-    (for two links its closed forms, which keep the expression trees small)."""
-    return (lambda r: model.solve_mass(q, r)), model.bias(q, v)
 
 
 def _quiet(fn):
@@ -86,12 +83,7 @@ def device_dynamics_system(model, damping, *, track_energy=True) -> SymbolicVect
     x = u[: 2 * n + nz]
     q, v = _expr(x[:n]), _expr(x[n : 2 * n])
     tau, f_h = _expr(u[2 * n + nz : 3 * n + nz]), _expr(u[3 * n + nz :])
-    b = np.asarray(damping, float)
-    minv, bias = _forward(model, q, v, None)
-    vdot = minv(tau - b * v + f_h - bias)
-    f = list(v) + list(vdot)
-    if track_energy:
-        f += [f_h @ v, tau @ v, v @ (b * v)]
+    f = device_derivatives(model, q, v, tau, f_h, np.asarray(damping, float), track_energy)
     # Drake asks every leaf for time derivatives and SymbolicVectorSystem refuses without
     # dynamics: one inert state (ẋ = 0, unused) makes it a valid continuous system
     inert = MakeVectorVariable(1, "inert")
@@ -107,11 +99,10 @@ def observer_system(model, gain, damping, device_state_size) -> SymbolicVectorSy
     u = MakeVectorVariable(device_state_size + n, "u")
     q = _expr(u[:n])
     v = _expr(u[n : 2 * n])
-    tau = _expr(u[device_state_size:]) - np.asarray(damping, float) * v
+    tau = _expr(u[device_state_size:])
     Y = np.asarray(gain, float)
     zz = _expr(z)
-    minv, bias = _forward(model, q, v, None)
-    zdot = Y @ minv(bias - tau - Y @ v - zz)
+    zdot = observer_derivative(model, Y, np.asarray(damping, float), q, v, tau, zz)
     return SymbolicVectorSystem(state=z, input=u, dynamics=zdot, output=zz + Y @ v)
 
 
@@ -157,11 +148,9 @@ def device_energy_system(damping, n) -> SymbolicVectorSystem:
     u = MakeVectorVariable(3 * n, "u")  # every variable costs a map entry per evaluation
     v = _expr(u[:n])
     tau, f_h = _expr(u[n : 2 * n]), _expr(u[2 * n :])
-    b = np.asarray(damping, float)
     z = MakeVectorVariable(3, "energy")
-    return SymbolicVectorSystem(state=z, input=u,
-                                dynamics=np.array([f_h @ v, tau @ v, v @ (b * v)]),
-                                output=_expr(z))
+    powers = device_powers(v, tau, f_h, np.asarray(damping, float))
+    return SymbolicVectorSystem(state=z, input=u, dynamics=np.array(powers), output=_expr(z))
 
 
 def add_multibody_device(builder, model, damping, *, track_energy=True):

@@ -1,22 +1,24 @@
-"""Built-in scenarios. Each starts and ends at rest and uses the paper's parameters."""
+"""Built-in scenarios: YAML files in this folder (``contact-task.yaml``,
+``inertia-scaling.yaml``, ``saturation.yaml``), each starting and ending at rest with the
+paper's parameters, and a generator of n-joint contact tasks for bigger devices."""
 
 from __future__ import annotations
 
-import copy
 from pathlib import Path
 
 import numpy as np
 
 from vtc_drake.params import (
     ConfigError,
-    CouplingConfig,
     DeviceConfig,
-    HumanConfig,
-    IntegratorConfig,
     Scenario,
-    SineConfig,
     WallConfig,
+    coupling_kind,
+    default_simulator_config,
     load_scenario,
+    make_coupling,
+    make_human,
+    with_coupling,
 )
 
 __all__ = [
@@ -29,83 +31,52 @@ __all__ = [
     "saturation",
 ]
 
-#: the hand's intended joint-0 trajectory of the contact task: approach, three holds at
-#: different depths (contact torques about 0.1-0.2 N m), release, rest. Wall at 0.75 rad.
-CONTACT_WAYPOINTS = [
-    [0.0, 0.0, 0.0],
-    [0.3, 0.0, 0.0],
-    [1.2, 1.75, 0.0],
-    [2.7, 1.75, 0.0],
-    [3.2, 2.75, 0.0],
-    [4.7, 2.75, 0.0],
-    [5.1, 2.25, 0.0],
-    [6.3, 2.25, 0.0],
-    [7.5, 0.0, 0.0],
-]
+#: the folder of the built-in scenarios' YAML files
+BUILTIN_DIR = Path(__file__).parent
+BUILTIN = {"contact-task": "contact-task.yaml", "inertia-scaling": "inertia-scaling.yaml",
+           "saturation": "saturation.yaml"}
+
+
+def _radau3():
+    c = default_simulator_config()
+    c.integration_scheme = "radau3"
+    return c
+
+
+def _builtin(name: str) -> Scenario:
+    return load_scenario(BUILTIN_DIR / BUILTIN[name])
 
 
 def contact_task(coupling: str = "vc") -> Scenario:
-    """Approach the paper's wall (proxy joint 0 > 0.75 rad), press and hold at three force
-    levels long enough for quasi-static contact, release, come to rest (paper figs 3-4)."""
-    return Scenario(
-        name="contact-task",
-        duration=10.0,
-        coupling=CouplingConfig(kind=coupling),
-        walls=[WallConfig()],
-        human=HumanConfig(waypoints=copy.deepcopy(CONTACT_WAYPOINTS)),
-    )
+    """The built-in ``contact-task`` (``contact-task.yaml``): approach the paper's wall (proxy
+    joint 0 > 0.75 rad), press and hold at three force levels long enough for quasi-static
+    contact, release, come to rest (paper figs 3-4); with ``coupling`` 'vc' or 'transparent'."""
+    s = _builtin("contact-task")
+    if coupling != s.coupling.kind:
+        s.coupling = with_coupling(s.coupling, coupling_kind(coupling, "coupling"))
+    return s.validate()
 
 
 def inertia_scaling(eta: float = 0.65) -> Scenario:
-    """Free-space "shaking" of joint 0 (no contact), pd coupling with inertia scaling eta
-    (paper fig 5)."""
-    return Scenario(
-        name="inertia-scaling",
-        duration=8.0,
-        coupling=CouplingConfig(kind="pd", eta=eta),
-        walls=[],
-        human=HumanConfig(
-            waypoints=[[0.0, 0.0, 0.0]],
-            # 0.5 Hz, 1 rad: well below the lightly damped pd + observer mode near 9-10 rad/s
-            # (MATH.md sec. 7), so the human torque is inertial and the apparent inertia clean
-            sine=SineConfig(amplitude=[1.0, 0.0], frequency=0.5, start=0.5, stop=7.0, ramp=0.5),
-        ),
-    )
+    """The built-in ``inertia-scaling`` (``inertia-scaling.yaml``): free-space "shaking" of
+    joint 0, transparent coupling with inertia scaling ``eta`` (paper fig 5)."""
+    s = _builtin("inertia-scaling")
+    s.coupling.eta = float(eta)
+    return s.validate()
 
 
 def saturation(antiwindup: bool = True) -> Scenario:
-    """A press into the wall whose torque exceeds the device's limit (0.12 N m per joint),
-    held, then released; pd coupling (paper figs 6-7)."""
-    s = Scenario(
-        name="saturation",
-        duration=9.0,
-        device=DeviceConfig(torque_limit=[0.12, 0.12]),
-        coupling=CouplingConfig(kind="pd"),
-        walls=[WallConfig()],
-        human=HumanConfig(
-            waypoints=[
-                [0.0, 0.0, 0.0],
-                [0.3, 0.0, 0.0],
-                [1.3, 2.75, 0.0],
-                [4.5, 2.75, 0.0],
-                [6.0, 0.0, 0.0],
-            ]
-        ),
-    )
-    s.observer.antiwindup = antiwindup
-    return s
-
-
-BUILTIN = {
-    "contact-task": contact_task,
-    "inertia-scaling": inertia_scaling,
-    "saturation": saturation,
-}
+    """The built-in ``saturation`` (``saturation.yaml``): a press whose torque exceeds the
+    device's 0.12 N m limit, held, released; transparent coupling, the observer fed the
+    applied torque (``antiwindup``, fig 7) or the commanded one (fig 6)."""
+    s = _builtin("saturation")
+    s.observer.antiwindup = bool(antiwindup)
+    return s.validate()
 
 
 def builtin_scenario(name: str) -> Scenario:
     try:
-        return BUILTIN[name]()
+        return _builtin(name)
     except KeyError:
         raise ConfigError(
             f"scenario={name!r} is not a built-in scenario ({', '.join(BUILTIN)}) "
@@ -176,13 +147,13 @@ def n_joint_contact_task(n: int = 7, *, model_file: str = "", coupling: str = "v
         device=DeviceConfig(arm=dev_arm, damping=[0.15 * x for x in sc],
                             torque_limit=[float("inf")] * n, q0=list(zeros), v0=list(zeros)),
         proxy=ProxyConfig(arm=prox_arm, q0=list(zeros), v0=list(zeros)),
-        coupling=CouplingConfig(kind=coupling, B_vc=[0.05 * x for x in sc],
+        coupling=make_coupling(coupling, B_vc=[0.05 * x for x in sc],
                                 K_vc=[2.0 * x for x in sc], b_v=[0.05 * x for x in sc]),
         walls=[WallConfig(stiffness=50.0, damping=0.5)],
-        human=HumanConfig(stiffness=[1.0 * x for x in sc], damping=[0.3 * x for x in sc],
-                          waypoints=wp),
+        human=make_human(stiffness=[1.0 * x for x in sc], damping=[0.3 * x for x in sc],
+                         waypoints=wp),
         # uniform impedances on the URDF arm's light wrist are poles near 4e4 rad/s:
         # explicit RK3 needs ~16 steps a period there, implicit Radau3 about one
-        integrator=(IntegratorConfig(scheme="radau3") if model_file and impedances == "uniform"
-                    else IntegratorConfig()),
+        simulator=_radau3() if model_file and impedances == "uniform" else
+        default_simulator_config(),
     )

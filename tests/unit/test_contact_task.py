@@ -1,5 +1,6 @@
-"""Contact transparency: VC's steady error is −τ/K_vc; PD's is ~0, even with a wrong device
-inertia estimate (paper figs 3-4, MATH.md sections 3-4 and 9)."""
+"""The contact task as a run: several force levels, a proxy that stays at the wall and only
+pushes, a start at rest and a settled end, and the proxy's energy balance from the log alone
+(the paper's claims on it are in tests/claims/)."""
 
 from __future__ import annotations
 
@@ -18,40 +19,9 @@ def window_means(r, a, b):
     return r.error[m].mean(axis=0), r.tau_device[m].mean(axis=0), r.contact[m].min()
 
 
-def test_vc_steady_coordination_error_equals_minus_torque_over_stiffness(vc_contact):
-    r = vc_contact
-    for a, b in HOLD_WINDOWS:
-        e, tau, in_contact = window_means(r, a, b)
-        assert in_contact == 1
-        assert abs(tau[0]) > 0.05  # a real press, not free space
-        expected = -tau / K_VC
-        # joint 0 carries the contact torque: within 2%
-        assert e[0] == pytest.approx(expected[0], rel=0.02)
-        # joint 1 is nearly unloaded: the same law, in absolute terms
-        assert abs(e[1] - expected[1]) < 0.02 * abs(expected[0])
-
-
 def test_vc_contact_torques_differ_between_holds(vc_contact):
     taus = [window_means(vc_contact, a, b)[1][0] for a, b in HOLD_WINDOWS]
     assert np.ptp(taus) > 0.02  # several force levels, as the issue asks
-
-
-@pytest.mark.parametrize("scale", [1.0, 0.7, 1.3])
-def test_pd_steady_error_is_below_two_percent_of_vc_at_the_same_force(scale):
-    r = contact_run("pd", estimate_scale=scale)
-    for a, b in HOLD_WINDOWS:
-        e, tau, in_contact = window_means(r, a, b)
-        assert in_contact == 1
-        vc_error_at_this_force = abs(tau[0]) / K_VC[0]
-        assert abs(e[0]) < 0.02 * vc_error_at_this_force, (scale, a, e, tau)
-
-
-def test_pd_with_true_human_force_has_smaller_transient_error_than_with_estimate():
-    est = contact_run("pd")
-    true = contact_run("pd", human_force="true")
-    # the transient window: approach and first press
-    m = (est.t > 0.3) & (est.t < 2.0)
-    assert np.abs(true.error[m, 0]).max() < np.abs(est.error[m, 0]).max()
 
 
 def test_contact_task_proxy_stays_near_the_wall_and_contact_flag_matches(vc_contact, pd_contact):

@@ -133,7 +133,7 @@ def test_unknown_observer_sampling_is_rejected_naming_the_field():
     from vtc_drake.params import ConfigError
     from vtc_drake.scenarios import contact_task
 
-    s = contact_task("pd")
+    s = contact_task("transparent")
     s.observer.sampling = "sometimes"
     with pytest.raises(ConfigError, match="observer.sampling='sometimes'"):
         s.validate()

@@ -19,7 +19,7 @@ from vtc_drake.scenarios import contact_task
 
 @pytest.fixture(scope="module")
 def pd_holds():
-    s = contact_task("pd")
+    s = contact_task("transparent")
     out = {}
     for h in visited_holds(s):
         e = find_equilibrium(s, hand_setpoint=h.hand_setpoint)
@@ -29,7 +29,7 @@ def pd_holds():
 
 
 def test_visited_holds_of_the_contact_task():
-    holds = visited_holds(contact_task("pd"))
+    holds = visited_holds(contact_task("transparent"))
     assert [h.hand_setpoint for h in holds] == [[0.0, 0.0], [1.75, 0.0], [2.75, 0.0], [2.25, 0.0]]
     assert [h.in_contact for h in holds] == [False, True, True, True]
 
@@ -113,7 +113,7 @@ def test_eta_is_a_parameter_and_free_space_ignores_walls_it_does_not_touch():
     from analysis.hand_stability import stability_intervals
     from vtc_drake.scenarios import inertia_scaling
 
-    s = contact_task("pd")
+    s = contact_task("transparent")
     free = visited_holds(s)[:1]
     a = stability_intervals(s, eta=0.65, K_range=(0.0, 2.0))[0]
     b = stiffness_intervals(HandLoop(find_equilibrium(inertia_scaling(0.65),

@@ -13,7 +13,7 @@ from vtc_drake.params import load_scenario
 
 def test_simulate_writes_one_row_per_tick_with_the_documented_columns(tmp_path, capsys):
     out = tmp_path / "run"
-    assert main(["simulate", "contact-task", "--coupling", "pd", "--eta", "0.8",
+    assert main(["simulate", "contact-task", "--coupling", "transparent", "--eta", "0.8",
                  "--antiwindup", "off", "--duration", "0.3", "--out", str(out)]) == 0
     printed = capsys.readouterr().out
     assert str(out / "log.csv") in printed
@@ -28,7 +28,7 @@ def test_simulate_writes_one_row_per_tick_with_the_documented_columns(tmp_path, 
     assert data.shape == (301, len(header))  # ticks k = 0..N, t = kT
     assert np.allclose(data[:, 0], np.arange(301) * 1e-3)
     s = load_scenario(out / "scenario.yaml")
-    assert s.coupling.kind == "pd" and s.coupling.eta == 0.8 and not s.observer.antiwindup
+    assert s.coupling.kind == "transparent" and s.coupling.eta == 0.8 and not s.observer.antiwindup
 
 
 def test_simulate_accepts_a_yaml_scenario(tmp_path):
@@ -60,7 +60,7 @@ def test_observer_and_backend_flags_select_the_model_and_backends_agree(tmp_path
     logs = []
     for backend in ("fast", "python"):
         out = tmp_path / backend
-        assert main(["simulate", "contact-task", "--coupling", "pd", "--observer", "continuous",
+        assert main(["simulate", "contact-task", "--coupling", "transparent", "--observer", "continuous",
                      "--backend", backend, "--duration", "1.2", "--out", str(out)]) == 0
         assert load_scenario(out / "scenario.yaml").observer.sampling == "continuous"
         logs.append(np.loadtxt(out / "log.csv", delimiter=",", skiprows=1))

@@ -8,7 +8,7 @@ import pytest
 from conftest import brute_force_crossover_counts
 
 from vtc_drake.dynamics import planar_chain_urdf
-from vtc_drake.params import ArmConfig, IntegratorConfig, paper_device_arm, paper_proxy_arm
+from vtc_drake.params import ArmConfig, paper_device_arm, paper_proxy_arm
 from vtc_drake.scenarios import contact_task, n_joint_contact_task
 from vtc_drake.simulate import simulate
 
@@ -20,9 +20,9 @@ def test_urdf_device_and_proxy_reproduce_the_closed_form_loop(tmp_path):
         p = tmp_path / f"{name}.urdf"
         p.write_text(planar_chain_urdf(arm.masses, arm.inertias, arm.lengths, name=name))
         files[name] = str(p)
-    closed = contact_task("pd")
+    closed = contact_task("transparent")
     closed.duration = 1.5  # approach and first contact
-    urdf = contact_task("pd")
+    urdf = contact_task("transparent")
     urdf.duration = 1.5
     urdf.device.arm = ArmConfig(model_file=files["device"], lengths=dev.lengths)
     urdf.proxy.arm = ArmConfig(model_file=files["proxy"], lengths=prx.lengths)
@@ -54,9 +54,10 @@ def test_fast_backend_runs_the_device_as_a_multibody_plant_equal_to_the_referenc
     from vtc_drake.diagram import build_diagram
 
     kw = {"model_file": arm} if arm.endswith(".urdf") else {"n": 7}
-    s = n_joint_contact_task(coupling="pd", duration=0.6, **kw)
+    s = n_joint_contact_task(coupling="transparent", duration=0.6, **kw)
     if "n" in kw:  # RK3's error control takes other steps on the other state: tighten it
-        s.integrator = IntegratorConfig(scheme="runge_kutta5", accuracy=1e-10)
+        s.simulator.integration_scheme = "runge_kutta5"
+        s.simulator.accuracy = 1e-10
     d = build_diagram(s, backend="fast")
     assert isinstance(d.GetSubsystemByName("device_plant"), MultibodyPlant)
     a, b = simulate(s, backend="python"), simulate(s, backend="fast")
@@ -103,7 +104,8 @@ def test_inertia_scaled_impedances_keep_eq2_per_joint_and_a_fast_explicit_integr
     np.testing.assert_allclose(b / b[0], M / M[0], rtol=1e-12)
     assert (b > np.asarray(s.coupling.K_vc) * T / 2 + np.asarray(s.coupling.B_vc)).all()
     assert b[0] == u.device.damping[0] and s.coupling.K_vc[0] == u.coupling.K_vc[0]
-    assert s.integrator.scheme == "runge_kutta3" and u.integrator.scheme == "radau3"
+    assert s.simulator.integration_scheme == "runge_kutta3"
+    assert u.simulator.integration_scheme == "radau3"
     rs = simulate(s)
     assert rs.contact.any() and rs.q_device[:, 0].max() > 0.7
     with pytest.raises(ConfigError, match="impedances='mass'"):
@@ -125,7 +127,7 @@ def _urdf_twin(scenario, tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("kind", ["vc", "pd"])
+@pytest.mark.parametrize("kind", ["vc", "transparent"])
 def test_loop_analysis_of_urdf_arms_equals_the_closed_form_chains(kind, tmp_path):
     """The analysis linearises a MultibodyPlant arm through the scalar-generic tree formulas
     (AutoDiffXd through M and ∂M/∂q); the paper's arms as URDF files give the closed-form

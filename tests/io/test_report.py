@@ -25,8 +25,8 @@ def test_analyze_contact_task_writes_html_and_json(tmp_path):
 
 @pytest.mark.slow
 def test_analyze_pd_reports_non_passive_and_every_stable_interval(tmp_path):
-    d = analyze(contact_task("vc"), tmp_path, coupling="pd", robust=False)
-    assert d["coupling"] == "pd"
+    d = analyze(contact_task("vc"), tmp_path, coupling="transparent", robust=False)
+    assert d["coupling"] == "transparent"
     assert d["verdicts"]["human port passive (whole band, converged in N)"] is False
     holds = d["hand_stiffness"]["holds"]
     free = [h for h in holds if not h["in_contact"]]

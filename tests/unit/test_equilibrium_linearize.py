@@ -20,7 +20,7 @@ PUSH = [0.15, 0.0]
 @pytest.fixture(scope="module")
 def eqs():
     out = {}
-    for kind in ("vc", "pd"):
+    for kind in ("vc", "transparent"):
         for scale in (0.7, 1.0, 1.3):
             s = contact_task(kind)
             s.device.inertia_estimate_scale = scale
@@ -28,7 +28,7 @@ def eqs():
     return out
 
 
-@pytest.mark.parametrize("kind", ["vc", "pd"])
+@pytest.mark.parametrize("kind", ["vc", "transparent"])
 @pytest.mark.parametrize("scale", [0.7, 1.0, 1.3])
 def test_equilibrium_is_a_fixed_point_of_the_diagram(eqs, kind, scale):
     e = eqs[(kind, scale)]
@@ -51,7 +51,7 @@ def test_vc_steady_error_is_minus_command_over_K_vc(eqs, scale):
 
 @pytest.mark.parametrize("scale", [0.7, 1.0, 1.3])
 def test_pd_steady_error_vanishes_even_with_a_wrong_inertia_estimate(eqs, scale):
-    e = eqs[("pd", scale)]
+    e = eqs[("transparent", scale)]
     np.testing.assert_allclose(e.error, 0.0, atol=1e-10)
     # and the wall takes the whole push
     np.testing.assert_allclose(e.wall_force, -np.array(PUSH), atol=1e-10)
@@ -64,7 +64,7 @@ def test_impedance_human_contact_equilibrium_balances_wall_and_hand():
     np.testing.assert_allclose(h, -e.wall_force, atol=1e-10)
 
 
-@pytest.mark.parametrize("kind", ["vc", "pd"])
+@pytest.mark.parametrize("kind", ["vc", "transparent"])
 def test_per_system_zoh_model_matches_autodiff_of_the_one_period_map(kind):
     e = find_equilibrium(contact_task(kind), hand_setpoint=[1.75, 0.0])
     sys = linearize_loop(e.scenario, e)
@@ -74,7 +74,7 @@ def test_per_system_zoh_model_matches_autodiff_of_the_one_period_map(kind):
     assert err < 1e-6 * np.max(np.abs(A2))
 
 
-@pytest.mark.parametrize("kind", ["vc", "pd"])
+@pytest.mark.parametrize("kind", ["vc", "transparent"])
 def test_linear_model_predicts_nonlinear_response_to_a_human_torque_step(kind):
     e = find_equilibrium(contact_task(kind), push=PUSH)
     sys = linearize_loop(e.scenario, e)
@@ -94,7 +94,7 @@ def test_linear_model_predicts_nonlinear_response_to_a_human_torque_step(kind):
 
 
 def test_linear_model_predicts_nonlinear_free_response_from_a_perturbed_state():
-    e = find_equilibrium(contact_task("pd"), hand_setpoint=[1.75, 0.0])
+    e = find_equilibrium(contact_task("transparent"), hand_setpoint=[1.75, 0.0])
     J = LoopJacobians(e)
     sys = linearize_loop(e.scenario, e, jacobians=J)
     dx = np.zeros(len(e.x))

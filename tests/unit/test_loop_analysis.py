@@ -18,6 +18,7 @@ from analysis.loop_passivity import (
     robust_stability,
 )
 from analysis.passivity import min_device_damping
+from vtc_drake.params import with_coupling
 from vtc_drake.scenarios import contact_task, inertia_scaling
 
 
@@ -29,7 +30,7 @@ def vc():
 
 @pytest.fixture(scope="module")
 def pd():
-    e = find_equilibrium(contact_task("pd"), hand_setpoint=[1.75, 0.0])
+    e = find_equilibrium(contact_task("transparent"), hand_setpoint=[1.75, 0.0])
     return e, LoopJacobians(e)
 
 
@@ -73,7 +74,7 @@ def test_pd_human_port_is_not_passive(pd):
     assert not q.passive
 
 
-@pytest.mark.parametrize("fix", ["vc", "pd"])
+@pytest.mark.parametrize("fix", ["vc", "transparent"])
 def test_paper_gains_loop_is_stable_with_a_verified_lyapunov_certificate(fix, vc, pd):
     e, J = vc if fix == "vc" else pd
     st = loop_stability(e, jacobians=J, solvers=("CLARABEL",))
@@ -118,7 +119,7 @@ def test_pd_human_stiffness_boundary_in_the_documented_range(boundary):
     assert 5.0 < boundary.frequency_rad_s < 12.0
     # VC stays stable far beyond it
     s = _free_pd(1.0)
-    s.coupling.kind = "vc"
+    s.coupling = with_coupling(s.coupling, "vc")
     e = find_equilibrium(s, hand_setpoint=[0.0, 0.0])
     assert loop_stability(e, disk_method="sweep").stable
 
@@ -157,7 +158,7 @@ def test_pd_environment_lmi_and_sweep_agree_on_min_device_damping():
     from analysis.report import contact_setpoint
     from vtc_drake.scenarios import contact_task
 
-    s = contact_task("pd")
+    s = contact_task("transparent")
     eq = find_equilibrium(s, hand_setpoint=contact_setpoint(s))
     r = min_device_damping(environment_tf(eq), method="both")
     assert r.lmi.status == "optimal" and r.verified
@@ -166,7 +167,7 @@ def test_pd_environment_lmi_and_sweep_agree_on_min_device_damping():
     assert r.b_min > 0.0025
 
 
-@pytest.mark.parametrize("fix", ["vc", "pd"])
+@pytest.mark.parametrize("fix", ["vc", "transparent"])
 def test_passivity_index_dc_limit_is_the_low_frequency_response(fix, vc, pd):
     """The analytic z → 1 limit (Schur split of the impedance's pole at 1) against the lifted
     frequency response evaluated directly just above DC."""
@@ -188,7 +189,7 @@ def test_port_index_convergence_in_N_is_reported_honestly():
     from analysis.loop_passivity import port_passivity_study
 
     for T, converges in ((1e-3, True), (0.5e-3, False)):
-        s = contact_task("pd")
+        s = contact_task("transparent")
         s.period = T
         s.validate()
         e = find_equilibrium(s, hand_setpoint=[2.75, 0.0])
@@ -205,7 +206,7 @@ def test_port_index_convergence_in_N_is_reported_honestly():
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("kind", ["vc", "pd"])
+@pytest.mark.parametrize("kind", ["vc", "transparent"])
 def test_structured_methods_give_the_lmi_answers_on_a_three_joint_chain(kind):
     """The fast path (Lyapunov equations, SLICOT's H-infinity norm) against the LMIs it
     replaced, on a 3-joint chain: the same certificates, disk margins and verdicts."""

@@ -1,7 +1,7 @@
 """The one source of the discrete half (:mod:`vtc_drake.equations`), run plainly and compiled
 (:mod:`vtc_drake.kernels`): both copies give the same floats, the plain copy gives exact
-AutoDiff gradients, the pieces meet their closed forms, and the fused HapticServo reproduces
-the modular diagram on whole runs."""
+AutoDiff gradients, and the pieces meet their closed forms (whole runs of every way of building
+the loop: tests/equivalence/test_matrix.py)."""
 
 from __future__ import annotations
 
@@ -192,57 +192,10 @@ def test_observer_sample_converges_to_a_constant_torque():
                                    atol=1e-15)
 
 
-def fused_cases():
-    pd_true = contact_task("pd")
-    pd_true.coupling.human_force = "true"
-    pd_terms = contact_task("pd")
-    pd_terms.coupling.coupling_terms = True
-    pd_terms.device.inertia_estimate_scale = 0.7
-    pd_cont = contact_task("pd")
-    pd_cont.observer.sampling = "continuous"
-    three = n_joint_contact_task(3, coupling="pd", duration=1.5)
-    three.walls.append(type(three.walls[0])(joint=1, position=-0.01, side=-1))
-    return {
-        "vc": contact_task("vc"),
-        "pd": contact_task("pd"),
-        "pd-true-force": pd_true,
-        "pd-coupling-terms-estimate-0.7": pd_terms,
-        "pd-continuous-observer": pd_cont,
-        "saturation-windup": saturation(False),
-        "saturation-antiwindup": saturation(True),
-        "3-joint-pd-two-walls": three,
-    }
-
-
-@pytest.mark.parametrize("name", list(fused_cases()))
-def test_fused_servo_reproduces_the_modular_discrete_systems(name):
-    """Same continuous half (compiled), discrete half modular (symbolic backend) or fused:
-    the runs agree to rounding, through contact onsets, pulses, saturation and wind-up."""
-    s = fused_cases()[name]
-    s.duration = min(s.duration, 2.5)
-    a = simulate(s, backend="symbolic")
-    b = simulate(s, backend="fast")
-    for key in ("q_device", "q_proxy", "v_proxy", "tau_device", "tau_device_cmd", "tau_proxy",
-                "f_env", "f_human", "f_human_est", "proxy_energy"):
-        x, y = getattr(a, key), getattr(b, key)
-        assert np.abs(x - y).max() <= 1e-9 * max(1.0, np.abs(x).max()), key
-    np.testing.assert_array_equal(a.contact, b.contact)
-    assert a.contact.any() or name.startswith("saturation")
-
-
-def test_fused_servo_for_a_urdf_arm_matches_the_python_reference():
-    s = n_joint_contact_task(model_file="arm7.urdf", duration=0.7)
-    a = simulate(s, backend="python")
-    b = simulate(s, backend="fast")
-    assert np.abs(a.q_device - b.q_device).max() < 1e-8
-    assert np.abs(a.q_proxy - b.q_proxy).max() < 1e-8
-    assert np.abs(a.q_device).max() > 1e-3
-
-
 def test_servo_tick_is_a_pure_function_a_hardware_loop_can_call():
     """Driving HapticServo.tick by hand (as a servo loop would) gives the same torques as the
     diagram's discrete update, and does not touch the system."""
-    s = contact_task("pd")
+    s = contact_task("transparent")
     s.duration = 0.2
     r = simulate(s, backend="fast")
     from vtc_drake.diagram import build_diagram
@@ -263,7 +216,7 @@ def test_servo_rejects_bad_parameters_naming_them():
     with pytest.raises(ConfigError, match="period=0"):
         HapticServo("vc", m, m, 0.0, 1, 1, 1)
     with pytest.raises(ConfigError, match="eta=-1"):
-        HapticServo("pd", m, m, 1e-3, 1, 1, 1, eta=-1.0)
+        HapticServo("transparent", m, m, 1e-3, 1, 1, 1, eta=-1.0)
     with pytest.raises(ConfigError, match=r"walls\[0\].joint=5"):
         HapticServo("vc", m, m, 1e-3, 1, 1, 1, [Wall(joint=5, position=0.0)])
     with pytest.raises(ConfigError, match="B_vc has shape"):

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from vtc_drake.diagram import device_models
-from vtc_drake.params import CouplingConfig, DeviceConfig, HumanConfig, Scenario, WallConfig
+from vtc_drake.params import DeviceConfig, ImpedanceHand, Scenario, VirtualCoupling, WallConfig
 from vtc_drake.simulate import simulate
 
 
@@ -25,12 +25,11 @@ def random_human_run(seed, *, damping, b_v, B_vc, K_vc, duration):
         name=f"random-human-{seed}",
         duration=duration,
         device=DeviceConfig(damping=damping),
-        coupling=CouplingConfig(kind="vc", b_v=b_v, B_vc=B_vc, K_vc=K_vc),
+        coupling=VirtualCoupling(b_v=b_v, B_vc=B_vc, K_vc=K_vc),
         walls=walls,
         # a passive human: an impedance (random stiffness) about random set-points; the
         # energy it puts in is measured exactly as ∫ F_humanᵀ q̇ dt by the device
-        human=HumanConfig(
-            kind="impedance",
+        human=ImpedanceHand(
             stiffness=rng.uniform(0.02, 0.3, 2).tolist(),
             damping=[0.0, 0.0],
             waypoints=waypoints,

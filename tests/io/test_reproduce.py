@@ -21,24 +21,11 @@ K_VC = 0.14  # paper, joint 1 (our joint 0)
 
 
 @pytest.fixture(scope="module")
-def outputs(tmp_path_factory):
-    """Each script's run(out, quick=True), once for the module."""
-    root = tmp_path_factory.mktemp("diagrams")
-    return {name: (root / name, load_experiment(name).run(root / name, quick=True))
-            for name in EXPERIMENTS}
-
-
-@pytest.fixture(scope="module")
 def reproduced(tmp_path_factory, outputs):
     out = tmp_path_factory.mktemp("reproduce")
     lines: list[str] = []
     index = reproduce(out, quick=True, progress=lines.append)
     return out, index, lines
-
-
-def _measured(outputs, name):
-    out, res = outputs[name]
-    return json.loads((out / f"{name}.json").read_text())
 
 
 # ------------------------------------------------------------------ every script
@@ -65,7 +52,7 @@ def test_each_script_runs_from_the_command_line_help(name):
     import subprocess
     import sys
 
-    path = Path(__file__).resolve().parents[1] / "diagrams" / f"{name}.py"
+    path = Path(__file__).resolve().parents[2] / "diagrams" / f"{name}.py"
     res = subprocess.run([sys.executable, str(path), "--help"], capture_output=True, text=True,
                          timeout=120, check=False)
     assert res.returncode == 0, res.stderr
@@ -75,65 +62,11 @@ def test_each_script_runs_from_the_command_line_help(name):
 # ------------------------------------------------------------------ physics of each experiment
 
 
-def test_vc_steady_error_per_contact_torque_is_one_over_K_vc(outputs):
-    m = _measured(outputs, "contact_task")
-    assert set(m) >= {"vc_slope", "pd_slope", "holds", "pd_max_abs_error_estimated_force",
-                      "pd_max_abs_error_true_force"}
-    assert m["vc_slope"] == pytest.approx(1.0 / K_VC, rel=0.05)
-    assert len(m["holds"]["VC"]) >= 2
-
-
-def test_pd_steady_error_is_much_smaller_than_vc_at_any_contact_torque(outputs):
-    m = _measured(outputs, "contact_task")
-    assert abs(m["pd_slope"]) < 0.05 * m["vc_slope"]
-    for h in m["holds"]["PD"]:
-        assert h["torque"] > 0.05 and abs(h["error"]) < 0.05
-
-
-def test_pd_transient_error_is_smaller_with_the_true_human_torque(outputs):
-    m = _measured(outputs, "contact_task")
-    assert m["pd_max_abs_error_true_force"] < m["pd_max_abs_error_estimated_force"]
-
-
-def test_error_vs_torque_scatter_follows_one_over_K_vc_for_vc_only(outputs):
-    m = _measured(outputs, "error_vs_torque")
-    assert m["expected_vc_slope"] == pytest.approx(1.0 / K_VC)
-    assert m["vc_slope_all_samples"] == pytest.approx(1.0 / K_VC, rel=0.1)
-    assert abs(m["pd_slope_all_samples"]) < 0.1 * m["vc_slope_all_samples"]
-    assert m["vc_samples"] > 500 and m["pd_samples"] > 500
-
-
-def test_inertia_scaling_apparent_inertia_is_eta_times_M_L(outputs):
-    m = _measured(outputs, "inertia_scaling")
-    a = m["apparent_inertia"]
-    assert a["0.65"] < a["1"] < a["1.5"]
-    for eta in ("0.65", "1", "1.5"):
-        assert m["ratio_to_expected"][eta] == pytest.approx(1.0, abs=0.15), eta
-        assert m["fits"][eta]["r2"] > 0.8
-    assert m["inertia_ratio_065_to_1"] == pytest.approx(0.65, abs=0.08)
-
-
-def test_observer_winds_up_without_antiwindup_and_proxy_sinks_into_the_wall(outputs):
-    m = _measured(outputs, "saturation")
-    wo, w = m["without"], m["with"]
-    assert wo["peak_estimate"] > 10 * w["peak_estimate"]
-    assert w["peak_estimate"] < 1.5 * w["peak_true_human_torque"]
-    assert wo["max_penetration"] > 3 * w["max_penetration"]
-    assert wo["max_abs_error_after_saturation"] > w["max_abs_error_after_saturation"]
-    assert w["saturated_fraction"] > 0.1  # the experiment does saturate the motor
-
-
-def test_pd_steady_contact_error_stays_small_with_a_wrong_inertia_estimate(outputs):
-    m = _measured(outputs, "beyond_paper")
-    for scale in ("0.7", "1", "1.3"):
-        assert abs(m["pd_slope"][scale]) < 0.05 * m["vc_slope"], scale
-
-
 # ------------------------------------------------------------------ determinism
 
 
 def test_same_scenario_simulated_twice_gives_byte_identical_logs(tmp_path):
-    s = ex.contact_scenario("pd", quick=True).replace(duration=1.0)
+    s = ex.contact_scenario("transparent", quick=True).replace(duration=1.0)
     a = simulate(s).to_csv(tmp_path / "a.csv")
     b = simulate(s).to_csv(tmp_path / "b.csv")
     assert a.read_bytes() == b.read_bytes()
@@ -160,7 +93,7 @@ def test_reproduce_writes_index_linking_every_figure_recording_diagram_and_repor
     for d in diagrams:
         assert f"diagrams/{d.name}" in page
         assert "<svg" in d.read_text()[:2000] and "coupling" in d.read_text()
-    for kind in ("vc", "pd"):
+    for kind in ("vc", "transparent"):
         assert (out / "analysis" / kind / "report.html").is_file()
         assert f"analysis/{kind}/report.html" in page
     assert "claims-table" in page

@@ -24,7 +24,7 @@ def _closed(L):
     return A - B @ np.linalg.solve(np.eye(p) + D, C)  # u = −L u: negative feedback at gain 1
 
 
-@pytest.fixture(scope="module", params=[(k, T, smp) for k in ("vc", "pd")
+@pytest.fixture(scope="module", params=[(k, T, smp) for k in ("vc", "transparent")
                                         for T in (0.5e-3, 1e-3, 2e-3)
                                         for smp in ("discrete", "continuous")],
                 ids=lambda p: f"{p[0]}-T{p[1] * 1e3:g}ms-{p[2]}")

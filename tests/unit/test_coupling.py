@@ -61,7 +61,7 @@ def test_vc_proxy_force_is_paper_eq1_for_any_next_state():
 @pytest.mark.parametrize("terms", [False, True])
 @pytest.mark.parametrize("eta", [1.0, 0.65])
 def test_pd_forces_are_the_decoded_passive_decomposition_control(terms, eta):
-    c, ctx, dev, prx, d = setup("pd", eta=eta, terms=terms, seed=3)
+    c, ctx, dev, prx, d = setup("transparent", eta=eta, terms=terms, seed=3)
     lay, xp, q1, F1 = d["lay"], d["xp"], d["q1"], d["F1"]
     q2, v2_prev, F2 = xp[lay.q], xp[lay.v_rep], xp[lay.f_wall]
     ydot = (q1 - d["q1_prev"]) / T
@@ -110,11 +110,11 @@ def test_pd_with_coupling_terms_keeps_contact_transparency():
     from vtc_drake.scenarios import contact_task
     from vtc_drake.simulate import simulate
 
-    s = contact_task("pd")
+    s = contact_task("transparent")
     s.coupling.coupling_terms = True
     s.duration = 4.8
     r = simulate(s)
-    off = contact_run("pd")
+    off = contact_run("transparent")
     for a, b in [(2.4, 2.7), (4.4, 4.7)]:
         m = (r.t >= a) & (r.t < b)
         e = np.abs(r.error[m, 0]).mean()
