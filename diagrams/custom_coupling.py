@@ -50,8 +50,8 @@ NAME = "custom_coupling"
 
 
 @TemplateSystem.define("ForceScaledCoupling_")
-def ForceScaledCoupling_(T):
-    class Impl(LeafSystem_[T]):
+def ForceScaledCoupling_(ScalarT):
+    class Impl(LeafSystem_[ScalarT]):
         """The virtual coupling (paper eq 1) with the device torque times ``gain``."""
 
         if NO_TIME_DERIVATIVES is not None:
@@ -59,7 +59,7 @@ def ForceScaledCoupling_(T):
 
         def _construct(self, B, K, bv, period, num_walls, device_state_size, gain, q1_0,
                        converter=None):
-            LeafSystem_[T].__init__(self, converter)
+            LeafSystem_[ScalarT].__init__(self, converter)
             n = len(q1_0)
             self._args = (B, K, bv, period, num_walls, device_state_size, gain, q1_0)
             self.B, self.K, self.bv = (np.asarray(x, float) for x in (B, K, bv))
@@ -67,7 +67,7 @@ def ForceScaledCoupling_(T):
             self.layout = coupling_layout(n)
             self._proxy = proxy_layout(n, num_walls)
             x0 = np.concatenate([q1_0, q1_0, np.zeros(n)])
-            self._xd = self.DeclareDiscreteState(BasicVector_[T](x0))
+            self._xd = self.DeclareDiscreteState(BasicVector_[ScalarT](x0))
             self.DeclareVectorInputPort("device_state", device_state_size)
             self.DeclareVectorInputPort("proxy_state", self._proxy.size)
             self.DeclareVectorInputPort("human_force", n)

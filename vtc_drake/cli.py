@@ -84,7 +84,8 @@ def cmd_simulate(args) -> int:
             walls=[(w.joint, w.position, w.side) for w in s.walls],
         )
     r = simulate(s, scene=scene if args.meshcat else None,
-                 realtime_rate=1.0 if args.meshcat else 0.0, backend=args.backend)
+                 realtime_rate=1.0 if args.meshcat else 0.0, backend=args.backend,
+                 continuous=args.continuous, servo=args.servo)
     path = r.to_csv(out / "log.csv")
     save_scenario(s, out / "scenario.yaml")
     print(f"simulated {s.name} ({s.coupling.kind}, {s.duration:g} s, {s.num_ticks} ticks) "
@@ -139,6 +140,10 @@ def build_parser() -> argparse.ArgumentParser:
     ps.add_argument("--backend", choices=("auto", "fast", "symbolic", "python"), default="auto",
                     help="fast (default): compiled continuous half + fused servo; python: the "
                     "reference LeafSystems")
+    ps.add_argument("--continuous", choices=("reference", "compiled", "plant"), default=None,
+                    help="how the continuous half is built (overrides --backend's)")
+    ps.add_argument("--servo", choices=("modular", "fused"), default=None,
+                    help="the discrete half as one system per element or one fused servo")
     ps.add_argument("--meshcat", action="store_true",
                     help="serve the live scene on localhost while simulating (real time)")
     ps.add_argument("--html", default=None, metavar="FILE",

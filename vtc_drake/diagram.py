@@ -152,6 +152,7 @@ class _Loop:
     state_size: int = 0
     models: tuple = ()
     traj: object = None
+    observer_gain: object = None  # Y of the observer
     device_state: object = None  # [q, v, energies]
     plant_state: object = None  # [q, v] of a MultibodyPlant device
     applied_torque: object = None
@@ -171,6 +172,7 @@ class _Loop:
         self.models = device_models(s)
         self.state_size = 2 * self.n + (len(ENERGY_STATES) if self.track_energy else 0)
         self.traj = HandTrajectory(s.human.waypoints, s.human.sine)
+        self.observer_gain = s.observer.gain_matrix(self.n)
 
     @property
     def discrete_observer(self) -> bool:
@@ -298,7 +300,7 @@ def add_continuous_observer(loop: _Loop) -> None:
         return
     s = loop.scenario
     n = loop.n
-    Y = s.observer.gain_matrix(n)
+    Y = loop.observer_gain
     est_model = loop.models[1]
     if loop.continuous == "compiled":
         from vtc_drake.systems import symbolic_backend as sb
@@ -326,19 +328,10 @@ def _observer_torque(loop: _Loop):
 
 def add_fused_servo(loop: _Loop) -> None:
     """The whole discrete half as one :class:`HapticServo`."""
-    s, n, T = loop.scenario, loop.n, loop.period
-    cc, dev = s.coupling, s.device
+    cc = loop.scenario.coupling
     _, est_model, proxy_model = loop.models
-    B_vc, K_vc, b_v = cc.matrices(n)
-    servo = loop.add("servo", HapticServo(
-        cc.kind, est_model, proxy_model, T, B_vc, K_vc, b_v,
-        [Wall.from_config(w, T) for w in s.walls], eta=cc.eta,
-        coupling_terms=cc.coupling_terms, q1_0=dev.q0, proxy_q0=s.proxy.q0,
-        proxy_v0=s.proxy.v0,
-        observer=(s.observer.gain_matrix(n), dev.damping) if loop.discrete_observer else None,
-        antiwindup=s.observer.antiwindup,
-        use_input_force=cc.human_force == "true" or not loop.discrete_observer,
-        device_state_size=loop.state_size))
+    servo = loop.add("servo", HapticServo.from_scenario(
+        loop.scenario, est_model, proxy_model, device_state_size=loop.state_size))
     loop.device_torque = servo.GetOutputPort("device_torque")
     loop.connect(loop.device_torque, loop.torque_in)
     loop.connect(loop.device_state, servo.GetInputPort("device_state"))
@@ -360,7 +353,7 @@ def add_modular_servo(loop: _Loop) -> None:
     _, est_model, proxy_model = loop.models
     if loop.discrete_observer:
         observer = loop.add("observer", DiscreteForceObserver(
-            est_model, s.observer.gain_matrix(n), dev.damping, T, state_size=loop.state_size))
+            est_model, loop.observer_gain, dev.damping, T, state_size=loop.state_size))
         loop.connect(loop.device_state, observer.GetInputPort("device_state"))
         loop.estimate = observer.GetOutputPort("human_torque_estimate")
         loop.observer_torque_in = observer.GetInputPort("torque")

@@ -273,14 +273,9 @@ class _CouplingGains:
         )
 
 
-@dc.dataclass
-class VirtualCoupling(_CouplingGains):
-    """The standard virtual coupling (paper eq 1): a spring-damper between device and proxy.
-    YAML: ``coupling: !VirtualCoupling {K_vc: [...], ...}`` (the default)."""
+class _NotTransparent:
+    """What the transparent coupling has and the others do not: fixed, not configurable."""
 
-    kind: ClassVar[str] = "vc"
-
-    # what the transparent coupling has and this one does not: fixed, not configurable
     @property
     def eta(self) -> float:
         return 1.0
@@ -292,6 +287,14 @@ class VirtualCoupling(_CouplingGains):
     @property
     def human_force(self) -> str:
         return "estimated"
+
+
+@dc.dataclass
+class VirtualCoupling(_NotTransparent, _CouplingGains):
+    """The standard virtual coupling (paper eq 1): a spring-damper between device and proxy.
+    YAML: ``coupling: !VirtualCoupling {K_vc: [...], ...}`` (the default)."""
+
+    kind: ClassVar[str] = "vc"
 
     def validate(self, path: str, n: int) -> None:
         self._validate_gains(path, n)
@@ -323,7 +326,7 @@ class TransparentCoupling(_CouplingGains):
 
 
 @dc.dataclass
-class CustomCoupling(_CouplingGains):
+class CustomCoupling(_NotTransparent, _CouplingGains):
     """A coupling of your own: ``system`` names a function ``"package.module:function"``
     called as ``function(config, device_model, proxy_model, period, num_walls,
     device_state_size)`` that returns a Drake ``LeafSystem`` with the ports of
@@ -335,18 +338,6 @@ class CustomCoupling(_CouplingGains):
     kind: ClassVar[str] = "custom"
     system: str = ""
     parameters: dict[str, float] = dc.field(default_factory=dict)
-
-    @property
-    def eta(self) -> float:
-        return 1.0
-
-    @property
-    def coupling_terms(self) -> bool:
-        return False
-
-    @property
-    def human_force(self) -> str:
-        return "estimated"
 
     def validate(self, path: str, n: int) -> None:
         self._validate_gains(path, n)

@@ -103,16 +103,17 @@ def make_simulator(diagram, scenario: Scenario) -> Simulator:
 
 
 def simulate(scenario: Scenario, *, duration: float | None = None, meshcat=None,
-             realtime_rate: float = 0.0, scene=None, backend: str = "auto") -> SimulationResult:
+             realtime_rate: float = 0.0, scene=None, backend: str = "auto",
+             continuous: str | None = None, servo: str | None = None) -> SimulationResult:
     """Simulate ``scenario`` for ``duration`` (default ``scenario.duration``) seconds.
 
-    ``backend``: ``"fast"`` (the continuous half compiled when the arms allow it, and the
-    discrete half fused into one :class:`~vtc_drake.systems.haptic_servo.HapticServo` running
-    compiled kernels), ``"python"`` (the reference LeafSystems throughout), ``"symbolic"``
-    (the reference discrete systems with the compiled continuous half), or ``"auto"`` (=
-    ``"fast"``). All agree to rounding and integration tolerance
-    (``tests/test_kernels.py``, ``tests/test_symbolic_backend.py``). See
-    :func:`~vtc_drake.diagram.build_diagram`.
+    How the loop is built: ``continuous`` (``"reference"``, ``"compiled"``, ``"plant"``) and
+    ``servo`` (``"modular"``, ``"fused"``), see :func:`~vtc_drake.diagram.build_diagram`;
+    ``backend`` names the usual pairs: ``"fast"`` (= ``"auto"``, the default: the fastest
+    continuous half the arms allow and the fused servo), ``"python"`` (reference + modular:
+    the systems the analysis linearises), ``"symbolic"`` (compiled + modular). Every way
+    agrees with the reference to rounding and integration tolerance
+    (``tests/equivalence/test_matrix.py``).
     """
     if duration is not None:
         if not duration > 0:
@@ -120,7 +121,8 @@ def simulate(scenario: Scenario, *, duration: float | None = None, meshcat=None,
         scenario = dc.replace(scenario, duration=float(duration))
     if backend == "auto":
         backend = "fast"
-    diagram = build_diagram(scenario, meshcat=meshcat, scene=scene, backend=backend)
+    diagram = build_diagram(scenario, meshcat=meshcat, scene=scene, backend=backend,
+                            continuous=continuous, servo=servo)
     sim = make_simulator(diagram, scenario)
     initialize_context(diagram, sim.get_mutable_context(), scenario)
     if realtime_rate > 0:

@@ -18,8 +18,8 @@ __all__ = ["Coupling", "Coupling_", "VirtualCoupling", "TransparentCoupling"]
 
 
 @TemplateSystem.define("Coupling_")
-def Coupling_(T):
-    class Impl(LeafSystem_[T]):
+def Coupling_(ScalarT):
+    class Impl(LeafSystem_[ScalarT]):
         """Hybrid-time coupling between the continuous device and the discrete proxy.
 
         ``kind="vc"`` (paper eq 1), with ``ẏ_k = (q1,k − q1,k−1)/T``::
@@ -79,7 +79,7 @@ def Coupling_(T):
             device_state_size=None,
             converter=None,
         ):
-            LeafSystem_[T].__init__(self, converter)
+            LeafSystem_[ScalarT].__init__(self, converter)
             if kind not in ("vc", "transparent"):
                 coupling_kind(kind)  # names the current spelling of an old one
                 raise ConfigError(f"coupling kind={kind!r} must be 'vc' or 'transparent'")
@@ -105,11 +105,11 @@ def Coupling_(T):
             self._own = self.layout = coupling_layout(n)
             # stand-ins for what the standard coupling does not read (typed as the real ones)
             self._none = (np.zeros(n), np.zeros((n, n)), np.zeros((n, n, n)))
-            self._dss = 2 * n if device_state_size is None else int(device_state_size)
+            self._device_state_size = 2 * n if device_state_size is None else int(device_state_size)
             self._xd = self.DeclareDiscreteState(
-                BasicVector_[T](np.concatenate([self._q1_0, self._q1_0, np.zeros(n)]))
+                BasicVector_[ScalarT](np.concatenate([self._q1_0, self._q1_0, np.zeros(n)]))
             )
-            self.device_state_input = self.DeclareVectorInputPort("device_state", self._dss)
+            self.device_state_input = self.DeclareVectorInputPort("device_state", self._device_state_size)
             self.proxy_state_input = self.DeclareVectorInputPort("proxy_state", self._lay.size)
             self.human_force_input = self.DeclareVectorInputPort("human_force", n)
             self.device_pulse_input = self.DeclareVectorInputPort("device_pulse", n)
@@ -162,7 +162,7 @@ def Coupling_(T):
                 coupling_terms=other.coupling_terms,
                 q1_0=other._q1_0,
                 num_walls=other.num_walls,
-                device_state_size=other._dss,
+                device_state_size=other._device_state_size,
                 converter=converter,
             )
 

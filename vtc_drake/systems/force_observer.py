@@ -37,8 +37,8 @@ def chen_two_link_gain(c: float) -> np.ndarray:
 
 
 @TemplateSystem.define("ForceObserver_")
-def ForceObserver_(T):
-    class Impl(LeafSystem_[T]):
+def ForceObserver_(ScalarT):
+    class Impl(LeafSystem_[ScalarT]):
         """Nonlinear disturbance observer estimating the human torque on the device.
 
         With the device model ``M̂, Ĉ, b̂_d`` (an *estimate*), ``p(q̇) = Y q̇`` and
@@ -65,7 +65,7 @@ def ForceObserver_(T):
         """
 
         def _construct(self, model, gain, damping, *, state_size=None, v0=None, converter=None):
-            LeafSystem_[T].__init__(self, converter)
+            LeafSystem_[ScalarT].__init__(self, converter)
             n = model.n
             self.n = n
             self._model = model
@@ -74,7 +74,7 @@ def ForceObserver_(T):
             self._state_size = 2 * n if state_size is None else int(state_size)
             self._v0 = np.zeros(n) if v0 is None else as_vector("v0", v0, n)
             # z(0) = −p(q̇0) so that the estimate starts at zero
-            self._xc = self.DeclareContinuousState(BasicVector_[T](-self._Y @ self._v0))
+            self._xc = self.DeclareContinuousState(BasicVector_[ScalarT](-self._Y @ self._v0))
             self.layout = Layout("ObserverState", [("z", n, True)])
             self.device_state_input = self.DeclareVectorInputPort("device_state", self._state_size)
             self.torque_input = self.DeclareVectorInputPort("torque", n)
@@ -134,8 +134,8 @@ def sampled_observer_estimate(model, Y, damping, period, x, q, v, tau):
 
 
 @TemplateSystem.define("DiscreteForceObserver_")
-def DiscreteForceObserver_(T):
-    class Impl(LeafSystem_[T]):
+def DiscreteForceObserver_(ScalarT):
+    class Impl(LeafSystem_[ScalarT]):
         """The human-force observer sampled at the servo period, as a haptic servo runs it.
 
         Same design as :class:`ForceObserver` (``L = Y M̂^{-1}``, the estimated model, the
@@ -159,7 +159,7 @@ def DiscreteForceObserver_(T):
             DoCalcTimeDerivatives = NO_TIME_DERIVATIVES
 
         def _construct(self, model, gain, damping, period, *, state_size=None, converter=None):
-            LeafSystem_[T].__init__(self, converter)
+            LeafSystem_[ScalarT].__init__(self, converter)
             if not period > 0:
                 raise ConfigError(f"period={period!r} must be > 0")
             n = model.n

@@ -36,8 +36,8 @@ def device_derivatives(model, q, v, tau, f_h, damping, track_energy: bool):
 
 
 @TemplateSystem.define("HapticDevice_")
-def HapticDevice_(T):
-    class Impl(LeafSystem_[T]):
+def HapticDevice_(ScalarT):
+    class Impl(LeafSystem_[ScalarT]):
         """An n-DOF nonlinear haptic device:
         ``M(q) q̈ + C(q, q̇) q̇ = sat(τ_cmd) − b_d q̇ + F_human``.
 
@@ -69,7 +69,7 @@ def HapticDevice_(T):
             track_energy=True,
             converter=None,
         ):
-            LeafSystem_[T].__init__(self, converter)
+            LeafSystem_[ScalarT].__init__(self, converter)
             n = model.n
             self.n = n
             self._model = model
@@ -87,7 +87,7 @@ def HapticDevice_(T):
             x0 = np.concatenate([self._q0, self._v0, np.zeros(nz)])
             self._x0 = x0
             self.layout = device_layout(n, ENERGY_STATES if track_energy else ())
-            self._xc = self.DeclareContinuousState(BasicVector_[T](x0), n, n, nz)
+            self._xc = self.DeclareContinuousState(BasicVector_[ScalarT](x0), n, n, nz)
             self.torque_input = self.DeclareVectorInputPort("torque", n)
             self.human_input = self.DeclareVectorInputPort("human_torque", n)
             self.state_output = self.DeclareStateOutputPort("state", self._xc)

@@ -74,7 +74,7 @@ class HapticServo(LeafSystem):
         walls = check_walls(walls, n)
         m = len(walls)
         self.walls = walls
-        self._dss = 2 * n if device_state_size is None else int(device_state_size)
+        self._device_state_size = 2 * n if device_state_size is None else int(device_state_size)
         self._antiwindup = bool(antiwindup)
         self._own_observer = observer is not None
         self._use_input_force = (not self._own_observer) if use_input_force is None \
@@ -118,7 +118,7 @@ class HapticServo(LeafSystem):
         tau0 = as_square("K_vc", K_vc, n) @ pq0
         self._xs = self.DeclareDiscreteState(BasicVector(x0))
         self._xt = self.DeclareDiscreteState(BasicVector(tau0))
-        self.device_state_input = self.DeclareVectorInputPort("device_state", self._dss)
+        self.device_state_input = self.DeclareVectorInputPort("device_state", self._device_state_size)
         self.applied_torque_input = self.DeclareVectorInputPort("applied_torque", n)
         self.human_force_input = self.DeclareVectorInputPort("human_force", n)
         self.device_torque_output = self.DeclareStateOutputPort("device_torque", self._xt)
@@ -128,6 +128,26 @@ class HapticServo(LeafSystem):
 
     if NO_TIME_DERIVATIVES is not None:  # see systems._common
         DoCalcTimeDerivatives = NO_TIME_DERIVATIVES
+
+    @classmethod
+    def from_scenario(cls, scenario, device_model, proxy_model, *,
+                      device_state_size: int | None = None) -> "HapticServo":
+        """The servo of ``scenario`` (its coupling, walls, proxy start and, when sampled, its
+        observer), with the estimated device model and the proxy model."""
+        from vtc_drake.systems.virtual_wall import Wall
+
+        s, n, T = scenario, scenario.num_joints, scenario.period
+        cc, dev = s.coupling, s.device
+        sampled = s.observer.sampling == "discrete"
+        B_vc, K_vc, b_v = cc.matrices(n)
+        return cls(cc.kind, device_model, proxy_model, T, B_vc, K_vc, b_v,
+                   [Wall.from_config(w, T) for w in s.walls], eta=cc.eta,
+                   coupling_terms=cc.coupling_terms, q1_0=dev.q0, proxy_q0=s.proxy.q0,
+                   proxy_v0=s.proxy.v0,
+                   observer=(s.observer.gain_matrix(n), dev.damping) if sampled else None,
+                   antiwindup=s.observer.antiwindup,
+                   use_input_force=cc.human_force == "true" or not sampled,
+                   device_state_size=device_state_size)
 
     def tick(self, x, tau_prev, q1, v1, human_force, applied_torque):
         """One servo period as a pure function: from the pre-tick state ``x``

@@ -18,6 +18,7 @@ __all__ = [
     "ImpedanceHuman",
     "ImpedanceHuman_",
     "ForceProfileHuman",
+    "hand_impedance_gain",
     "ForceProfileHuman_",
 ]
 
@@ -75,9 +76,23 @@ def _time_value(context) -> float:
     return float(v()) if callable(v) else float(t)
 
 
+def hand_impedance_gain(stiffness, damping, n: int, device_state_size: int) -> np.ndarray:
+    """``D`` with ``F_h = D [q_h; x] = K_h (q_h − q) − B_h q̇`` for the device state
+    ``x = [q, q̇, ...]``: the impedance hand's law, one matrix for :class:`ImpedanceHuman` and
+    for the compiled hand (a ``MatrixGain``,
+    :func:`~vtc_drake.systems.symbolic_backend.impedance_human_system`)."""
+    K = np.diag(np.asarray(stiffness, float))
+    B = np.diag(np.asarray(damping, float))
+    D = np.zeros((n, n + device_state_size))
+    D[:, :n] = K
+    D[:, n : 2 * n] = -K
+    D[:, 2 * n : 3 * n] = -B
+    return D
+
+
 @TemplateSystem.define("ImpedanceHuman_")
-def ImpedanceHuman_(T):
-    class Impl(LeafSystem_[T]):
+def ImpedanceHuman_(ScalarT):
+    class Impl(LeafSystem_[ScalarT]):
         """A human hand as an impedance: ``F = K_h (q_h(t) − q) − B_h q̇`` on the device.
 
         .. pydrake_system::
@@ -93,7 +108,7 @@ def ImpedanceHuman_(T):
             DoCalcTimeDerivatives = NO_TIME_DERIVATIVES
 
         def _construct(self, stiffness, damping, trajectory, *, state_size=None, converter=None):
-            LeafSystem_[T].__init__(self, converter)
+            LeafSystem_[ScalarT].__init__(self, converter)
             n = trajectory.n
             self.n = n
             self._K = as_vector("human.stiffness", stiffness, n)
@@ -105,6 +120,7 @@ def ImpedanceHuman_(T):
                 )
             self.trajectory = trajectory
             self._state_size = 2 * n if state_size is None else int(state_size)
+            self._D = hand_impedance_gain(self._K, self._B, n, self._state_size)
             self.device_state_input = self.DeclareVectorInputPort("device_state", self._state_size)
             self.human_torque_output = self.DeclareVectorOutputPort(
                 "human_torque",
@@ -132,17 +148,16 @@ def ImpedanceHuman_(T):
             return self._B.copy()
 
         def _calc(self, context, output):
-            n = self.n
             x = self.device_state_input.Eval(context)
             qh = self.trajectory(_time_value(context))
-            output.SetFromVector(self._K * (qh - x[:n]) - self._B * x[n : 2 * n])
+            output.SetFromVector(self._D @ np.concatenate([qh, x]))
 
     return Impl
 
 
 @TemplateSystem.define("ForceProfileHuman_")
-def ForceProfileHuman_(T):
-    class Impl(LeafSystem_[T]):
+def ForceProfileHuman_(ScalarT):
+    class Impl(LeafSystem_[ScalarT]):
         """A human that applies a prescribed torque profile ``F(t)`` whatever the motion.
 
         .. pydrake_system::
@@ -160,7 +175,7 @@ def ForceProfileHuman_(T):
             DoCalcTimeDerivatives = NO_TIME_DERIVATIVES
 
         def _construct(self, profile, *, state_size=None, converter=None):
-            LeafSystem_[T].__init__(self, converter)
+            LeafSystem_[ScalarT].__init__(self, converter)
             self.n = profile.n
             self.trajectory = profile
             self._state_size = 2 * profile.n if state_size is None else int(state_size)

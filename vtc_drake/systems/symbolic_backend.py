@@ -33,6 +33,7 @@ from pydrake.trajectories import PiecewisePolynomial
 
 from vtc_drake.systems.force_observer import observer_derivative
 from vtc_drake.systems.haptic_device import device_derivatives, device_powers
+from vtc_drake.systems.human import hand_impedance_gain
 
 
 __all__ = [
@@ -108,13 +109,8 @@ def observer_system(model, gain, damping, device_state_size) -> SymbolicVectorSy
 
 def impedance_human_system(stiffness, damping, n, device_state_size) -> MatrixGain:
     """Stateless and linear: input ``[q_h (n), device state]``; output ``K (q_h − q) − B q̇``
-    (a ``MatrixGain``)."""
-    K, B = np.diag(np.asarray(stiffness, float)), np.diag(np.asarray(damping, float))
-    D = np.zeros((n, n + device_state_size))
-    D[:, :n] = K
-    D[:, n : 2 * n] = -K
-    D[:, 2 * n : 3 * n] = -B
-    return MatrixGain(D)
+    (a ``MatrixGain`` of :func:`~vtc_drake.systems.human.hand_impedance_gain`)."""
+    return MatrixGain(hand_impedance_gain(stiffness, damping, n, device_state_size))
 
 
 def hand_trajectory_source(trajectory, t_end, dt) -> TrajectorySource:

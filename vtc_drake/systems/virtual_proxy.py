@@ -72,8 +72,8 @@ def npmi_step(model, T, q, nu, f0, D, K, walls=()):
 
 
 @TemplateSystem.define("VirtualProxy_")
-def VirtualProxy_(T):
-    class Impl(LeafSystem_[T]):
+def VirtualProxy_(ScalarT):
+    class Impl(LeafSystem_[ScalarT]):
         """An n-DOF Lagrangian virtual proxy simulated by the NPMI at period ``period``.
 
         Each tick solves one linear system in which the coupling force (an impedance
@@ -97,7 +97,7 @@ def VirtualProxy_(T):
             DoCalcTimeDerivatives = NO_TIME_DERIVATIVES
 
         def _construct(self, model, period, q0=None, v0=None, num_walls=0, converter=None):
-            LeafSystem_[T].__init__(self, converter)
+            LeafSystem_[ScalarT].__init__(self, converter)
             if not period > 0:
                 raise ConfigError(f"period={period!r} must be > 0")
             n = model.n
@@ -114,7 +114,7 @@ def VirtualProxy_(T):
             M0 = model_terms(model, self._q0)[0]
             x0[lay.nu] = kernels.proxy_momentum(np.asarray(M0, float), self._v0)
             x0[lay.v_rep] = self._v0
-            self._xd = self.DeclareDiscreteState(BasicVector_[T](x0))
+            self._xd = self.DeclareDiscreteState(BasicVector_[ScalarT](x0))
             self.impedance_input = self.DeclareVectorInputPort(
                 "coupling_impedance", impedance_size(n)
             )

@@ -68,8 +68,8 @@ def wall_table(walls) -> np.ndarray:
 
 
 @TemplateSystem.define("VirtualWalls_")
-def VirtualWalls_(T):
-    class Impl(LeafSystem_[T]):
+def VirtualWalls_(ScalarT):
+    class Impl(LeafSystem_[ScalarT]):
         """A set of joint-space walls acting on the proxy, with contact-onset handling.
 
         At tick k, wall j is *engaged* for the step k→k+1 when the proxy touches it
@@ -99,7 +99,7 @@ def VirtualWalls_(T):
             DoCalcTimeDerivatives = NO_TIME_DERIVATIVES
 
         def _construct(self, walls, n, period, converter=None):
-            LeafSystem_[T].__init__(self, converter)
+            LeafSystem_[ScalarT].__init__(self, converter)
             walls = check_walls(walls, n)
             if not period > 0:
                 raise ConfigError(f"period={period!r} must be > 0")
@@ -112,7 +112,7 @@ def VirtualWalls_(T):
             self.layout = walls_layout(n, m)
             x0 = np.zeros(self.layout.size)
             x0[self.layout.since] = self._table[:, 8]  # free for long enough: the first contact fires
-            self._xd = self.DeclareDiscreteState(BasicVector_[T](x0))
+            self._xd = self.DeclareDiscreteState(BasicVector_[ScalarT](x0))
             self.proxy_state_input = self.DeclareVectorInputPort(
                 "proxy_state", self._proxy.size
             )
