@@ -19,6 +19,7 @@ import cvxpy as cp
 import numpy as np
 
 __all__ = [
+    "RICCATI_OFFSETS",
     "STATUSES",
     "LmiResult",
     "SolveOutcome",
@@ -420,6 +421,12 @@ def ss_freqresp(
         X = np.linalg.solve(M, np.broadcast_to(Bc, (zk.size,) + B.shape))
         out[k : k + chunk] = np.einsum("ij,kjl->kil", C, X) + D[None]
     return out
+
+
+#: relative offsets above a frequency sweep's value at which a Riccati storage
+#: (:func:`dissipativity_certificate`) is tried, smallest first: the first that checks out on
+#: the inequality bounds the sweep's value from above
+RICCATI_OFFSETS = (1e-6, 3e-6, 1e-5, 3e-5, 1e-4, 3e-4, 1e-3, 3e-3, 1e-2)
 
 
 def dissipativity_certificate(

@@ -37,6 +37,7 @@ from scipy.linalg import matrix_balance
 
 from analysis.equilibrium import Equilibrium, find_equilibrium
 from analysis.lmi import (
+    RICCATI_OFFSETS,
     LmiResult,
     controllable_part,
     dissipativity_certificate,
@@ -342,10 +343,12 @@ def port_passivity_index(
     lmi = None
     if method == "both" and np.isfinite(nu_s):
         # a Riccati storage just above the sweep's index, checked on the KYP inequality: with
-        # the sweep's lower bound it brackets the index in [ν_sweep, ν_sweep + δ]; δ grows
-        # (1e-6, 1e-4, 1e-2 relative) when the supremum sits where the Riccati pencil touches
-        # the unit circle (at DC for the pd coupling in contact)
-        for rel in (1e-6, 1e-4, 1e-2):
+        # the sweep's lower bound it brackets the index in [ν_sweep, ν_sweep + δ]. δ steps up
+        # by half decades from 1e-6 relative: close to the index the Riccati pencil touches the
+        # unit circle (at DC for the transparent coupling in contact) and scipy's DARE either
+        # fails or returns a solution that is not a storage (the check rejects it), and which
+        # offsets work moves with rounding-level changes of the model
+        for rel in RICCATI_OFFSETS:
             nu_c = nu_s + max(rel * abs(nu_s), 1e-12)
             cert = dissipativity_certificate(
                 A, B, nu_c * C.T @ C, 0.5 * C.T + nu_c * C.T @ D,

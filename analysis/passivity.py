@@ -36,6 +36,7 @@ import scipy.linalg
 from scipy.optimize import minimize_scalar
 
 from analysis.lmi import (
+    RICCATI_OFFSETS,
     LmiResult,
     check_discrete,
     controllable_part,
@@ -658,7 +659,7 @@ def min_device_damping(
         if b_sw is not None and np.isfinite(b_sw):
             # a Riccati storage just above the sweep's value, checked on the KYP inequality:
             # with the sweep's lower bound it brackets b_min in [b_sweep, b_sweep (1 + rel)]
-            for rel in (1e-6, 1e-4, min(1e-3, rtol)):
+            for rel in [r for r in RICCATI_OFFSETS if r <= min(1e-3, rtol)] or [rtol]:
                 cert = kyp_certificate_at(H, b_sw + max(rel * abs(b_sw), 1e-15))
                 if cert.verified:
                     cert.info["bracket"] = (float(b_sw), float(cert.value))

@@ -6,7 +6,12 @@ import dataclasses as dc
 
 import numpy as np
 from pydrake.systems.framework import DiagramBuilder
-from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput, Multiplexer
+from pydrake.systems.primitives import (
+    ConstantVectorSource,
+    Demultiplexer,
+    LogVectorOutput,
+    Multiplexer,
+)
 
 from vtc_drake.params import ConfigError, Scenario
 from vtc_drake.systems.coupling import Coupling
@@ -50,6 +55,7 @@ LOGGED_PORTS = {
     "log_human": ("human", "human_torque"),
     "log_command": ("coupling", "device_torque"),
     "log_applied": ("device", "applied_torque"),
+    "log_energy": ("energy", "y0"),
 }
 
 
@@ -149,12 +155,11 @@ class _Loop:
     builder: DiagramBuilder
     n: int = 0
     period: float = 0.0
-    state_size: int = 0
     models: tuple = ()
     traj: object = None
     observer_gain: object = None  # Y of the observer
     device_state: object = None  # [q, v, energies]
-    plant_state: object = None  # [q, v] of a MultibodyPlant device
+    energy: object = None  # the device's energy integrals (ENERGY_STATES)
     applied_torque: object = None
     torque_in: object = None  # where the commanded torque goes
     human_ins: tuple = ()  # the device's inputs of the human torque
@@ -170,7 +175,6 @@ class _Loop:
         self.n = s.num_joints
         self.period = s.period
         self.models = device_models(s)
-        self.state_size = 2 * self.n + (len(ENERGY_STATES) if self.track_energy else 0)
         self.traj = HandTrajectory(s.human.waypoints, s.human.sine)
         self.observer_gain = s.observer.gain_matrix(self.n)
 
@@ -198,8 +202,10 @@ def build_diagram(scenario: Scenario, *, meshcat=None, track_energy: bool = True
       (:mod:`vtc_drake.systems.symbolic_backend`: ``device`` an ``Integrator`` of
       ``device_dynamics``, the hand a ``TrajectorySource`` and a ``MatrixGain``);
       ``"plant"`` the device as a continuous ``MultibodyPlant`` (``device_plant``, with
-      ``device_damping``, ``device_force``, ``device_energy``; ``device`` multiplexes
-      ``[q, v, energies]``) for URDF arms and long chains (:func:`multibody_device_model`).
+      ``device_damping``, ``device_force``) for URDF arms and long chains
+      (:func:`multibody_device_model`). The device state is ``[q, v]`` in every case; with
+      ``track_energy``, the energy integrals are their own system ``energy``
+      (:data:`~vtc_drake.systems.haptic_device.ENERGY_STATES`).
     * ``servo`` (:data:`SERVOS`): ``"modular"`` the discrete systems ``coupling``
       (:class:`Coupling`), ``proxy`` (:class:`VirtualProxy`), ``walls`` (:class:`VirtualWalls`,
       absent without walls) and, when sampled, ``observer`` (:class:`DiscreteForceObserver`);
@@ -218,6 +224,8 @@ def build_diagram(scenario: Scenario, *, meshcat=None, track_energy: bool = True
     loop = _Loop(scenario, continuous, servo, track_energy, DiagramBuilder())
     add_device(loop)
     add_human(loop)
+    if track_energy:
+        add_energy_meter(loop)
     add_continuous_observer(loop)
     if servo == "fused":
         add_fused_servo(loop)
@@ -233,14 +241,14 @@ def build_diagram(scenario: Scenario, *, meshcat=None, track_energy: bool = True
 
 
 def add_device(loop: _Loop) -> None:
-    """The device (continuous), its torque saturation and its state ``[q, v, energies]``."""
+    """The device (continuous), its torque saturation and its state ``[q, v]``."""
     from vtc_drake.systems import symbolic_backend as sb
 
     dev = loop.scenario.device
     true_model = loop.models[0]
     if loop.continuous == "reference":
         device = loop.add("device", HapticDevice(true_model, dev.damping, dev.torque_limit,
-                                                 dev.q0, dev.v0, track_energy=loop.track_energy))
+                                                 dev.q0, dev.v0))
         loop.device_state = device.GetOutputPort("state")
         loop.applied_torque = device.GetOutputPort("applied_torque")
         loop.torque_in = device.GetInputPort("torque")
@@ -251,20 +259,29 @@ def add_device(loop: _Loop) -> None:
     loop.torque_in = sat.get_input_port()
     if loop.continuous == "plant":  # its forward dynamics in C++
         plant_model = _plant_device(true_model, False)
-        loop.device_state, loop.plant_state, tau_ins, loop.human_ins = sb.add_multibody_device(
-            loop.builder, plant_model, dev.damping, track_energy=loop.track_energy)
-        for port in tau_ins:
-            loop.connect(sat.get_output_port(), port)
+        loop.device_state, tau_in, human_in = sb.add_multibody_device(
+            loop.builder, plant_model, dev.damping)
+        loop.connect(sat.get_output_port(), tau_in)
+        loop.human_ins = (human_in,)
         return
-    # compiled: an Integrator holding [q, v, energies] fed by its (stateless) dynamics
-    n, size = loop.n, loop.state_size
-    device = loop.add("device", sb.integrator(size))
-    dev_in = loop.add("device_input", sb.multiplexer([size, n, n]))
+    # compiled: an Integrator holding [q, v] fed by its (stateless) dynamics ẋ = f(x, τ, F_h),
+    # whose one evaluation also gives the powers the energy integrals integrate
+    n = loop.n
+    device = loop.add("device", sb.integrator(2 * n))
+    dev_in = loop.add("device_input", sb.multiplexer([2 * n, n, n]))
     dynamics = loop.add("device_dynamics", sb.device_dynamics_system(
         true_model, dev.damping, track_energy=loop.track_energy))
     loop.connect(device.get_output_port(), dev_in.get_input_port(0))
     loop.connect(dev_in.get_output_port(), dynamics.get_input_port())
-    loop.connect(dynamics.get_output_port(), device.get_input_port())
+    if loop.track_energy:
+        split = loop.add("device_rates", Demultiplexer([2 * n, len(ENERGY_STATES)]))
+        energy = loop.add("energy", sb.integrator(len(ENERGY_STATES)))
+        loop.connect(dynamics.get_output_port(), split.get_input_port(0))
+        loop.connect(split.get_output_port(0), device.get_input_port())
+        loop.connect(split.get_output_port(1), energy.get_input_port())
+        loop.energy = energy.get_output_port()
+    else:
+        loop.connect(dynamics.get_output_port(), device.get_input_port())
     loop.connect(sat.get_output_port(), dev_in.get_input_port(1))
     loop.device_state = device.get_output_port()
     loop.human_ins = (dev_in.get_input_port(2),)
@@ -275,22 +292,28 @@ def add_human(loop: _Loop) -> None:
     evaluated at every derivative)."""
     s, h = loop.scenario, loop.scenario.human
     if loop.continuous == "compiled" or loop.servo == "fused":
-        if loop.plant_state is not None:  # the hand reads q, v only
-            loop.human_torque = _compiled_human(loop.builder, s, loop.traj, 2 * loop.n,
-                                                loop.plant_state)
-        else:
-            loop.human_torque = _compiled_human(loop.builder, s, loop.traj, loop.state_size,
-                                                loop.device_state)
+        loop.human_torque = _compiled_human(loop.builder, s, loop.traj, loop.device_state)
     else:
         if h.kind == "impedance":
-            human = ImpedanceHuman(h.stiffness, h.damping, loop.traj, state_size=loop.state_size)
+            human = ImpedanceHuman(h.stiffness, h.damping, loop.traj)
         else:
-            human = ForceProfileHuman(loop.traj, state_size=loop.state_size)
+            human = ForceProfileHuman(loop.traj)
         human = loop.add("human", human)
         loop.human_torque = human.GetOutputPort("human_torque")
         loop.connect(loop.device_state, human.GetInputPort("device_state"))
     for port in loop.human_ins:
         loop.connect(loop.human_torque, port)
+
+
+def add_energy_meter(loop: _Loop) -> None:
+    """The device's energy integrals (:data:`~vtc_drake.systems.haptic_device.ENERGY_STATES`)
+    as their own system ``energy``; the compiled device's dynamics give them already."""
+    if loop.energy is not None:
+        return
+    from vtc_drake.systems import symbolic_backend as sb
+
+    loop.energy = sb.add_energy_meter(loop.builder, loop.device_state, loop.applied_torque,
+                                      loop.human_torque, loop.scenario.device.damping, loop.n)
 
 
 def add_continuous_observer(loop: _Loop) -> None:
@@ -305,16 +328,16 @@ def add_continuous_observer(loop: _Loop) -> None:
     if loop.continuous == "compiled":
         from vtc_drake.systems import symbolic_backend as sb
 
-        obs_in = loop.add("observer_input", sb.multiplexer([loop.state_size, n]))
+        obs_in = loop.add("observer_input", sb.multiplexer([2 * n, n]))
         observer = loop.add("observer", sb.observer_system(est_model, Y, s.device.damping,
-                                                           loop.state_size))
+                                                           2 * n))
         loop.connect(loop.device_state, obs_in.get_input_port(0))
         loop.connect(obs_in.get_output_port(), observer.get_input_port())
         loop.estimate = observer.get_output_port()
         loop.observer_torque_in = obs_in.get_input_port(1)
         return
     observer = loop.add("observer", ForceObserver(est_model, Y, s.device.damping,
-                                                  state_size=loop.state_size, v0=s.device.v0))
+                                                  v0=s.device.v0))
     loop.estimate = observer.GetOutputPort("human_torque_estimate")
     loop.connect(loop.device_state, observer.GetInputPort("device_state"))
     loop.observer_torque_in = observer.GetInputPort("torque")
@@ -331,7 +354,7 @@ def add_fused_servo(loop: _Loop) -> None:
     cc = loop.scenario.coupling
     _, est_model, proxy_model = loop.models
     servo = loop.add("servo", HapticServo.from_scenario(
-        loop.scenario, est_model, proxy_model, device_state_size=loop.state_size))
+        loop.scenario, est_model, proxy_model))
     loop.device_torque = servo.GetOutputPort("device_torque")
     loop.connect(loop.device_torque, loop.torque_in)
     loop.connect(loop.device_state, servo.GetInputPort("device_state"))
@@ -353,13 +376,13 @@ def add_modular_servo(loop: _Loop) -> None:
     _, est_model, proxy_model = loop.models
     if loop.discrete_observer:
         observer = loop.add("observer", DiscreteForceObserver(
-            est_model, loop.observer_gain, dev.damping, T, state_size=loop.state_size))
+            est_model, loop.observer_gain, dev.damping, T))
         loop.connect(loop.device_state, observer.GetInputPort("device_state"))
         loop.estimate = observer.GetOutputPort("human_torque_estimate")
         loop.observer_torque_in = observer.GetInputPort("torque")
     m = len(s.walls)
     coupling = loop.add("coupling", make_coupling_system(
-        s, est_model, proxy_model, device_state_size=loop.state_size))
+        s, est_model, proxy_model))
     proxy = loop.add("proxy", VirtualProxy(proxy_model, T, s.proxy.q0, s.proxy.v0, m))
     loop.device_torque = coupling.GetOutputPort("device_torque")
     loop.connect(loop.device_torque, loop.torque_in)
@@ -389,21 +412,21 @@ COUPLING_PORTS = (("input", ("device_state", "proxy_state", "human_force", "devi
                   ("output", ("proxy_impedance", "device_torque")))
 
 
-def make_coupling_system(scenario: Scenario, device_model, proxy_model, *,
-                         device_state_size: int):
+def make_coupling_system(scenario: Scenario, device_model, proxy_model):
     """The coupling ``LeafSystem`` of ``scenario.coupling``: :class:`Coupling` for the built-in
     kinds; for a :class:`~vtc_drake.params.CustomCoupling` the system its function returns,
     called as ``function(config, device_model, proxy_model, period, num_walls,
-    device_state_size)``, checked for the ports of :data:`COUPLING_PORTS`."""
+    device_state_size)`` (the device state is ``[q, v]``: ``2 n``), checked for the ports of
+    :data:`COUPLING_PORTS`."""
     cc, n, T = scenario.coupling, scenario.num_joints, scenario.period
     m = len(scenario.walls)
     if cc.kind != "custom":
         B_vc, K_vc, b_v = cc.matrices(n)
         return Coupling(cc.kind, device_model, proxy_model, T, B_vc, K_vc, b_v, eta=cc.eta,
                         coupling_terms=cc.coupling_terms, q1_0=scenario.device.q0,
-                        num_walls=m, device_state_size=device_state_size)
+                        num_walls=m)
     try:
-        system = cc.factory()(cc, device_model, proxy_model, T, m, device_state_size)
+        system = cc.factory()(cc, device_model, proxy_model, T, m, 2 * n)
     except ConfigError:
         raise
     except Exception as e:  # noqa: BLE001 - the user's code: say whose and what
@@ -429,6 +452,8 @@ def add_loggers(loop: _Loop) -> None:
                    loop.applied_torque]
         if not loop.discrete_observer:
             signals.append(loop.estimate)
+        if loop.energy is not None:
+            signals.append(loop.energy)
         mux = loop.add("log_mux", Multiplexer([p.size() for p in signals]))
         for i, port in enumerate(signals):
             loop.connect(port, mux.get_input_port(i))
@@ -442,6 +467,8 @@ def add_loggers(loop: _Loop) -> None:
         "log_command": loop.device_torque,
         "log_applied": loop.applied_torque,
     }
+    if loop.energy is not None:
+        logged["log_energy"] = loop.energy
     for name, port in logged.items():
         LogVectorOutput(port, loop.builder, T).set_name(name)
 
@@ -458,13 +485,13 @@ def add_visualizer(loop: _Loop, meshcat, scene) -> None:
             proxy_lengths=s.proxy.arm.draw_lengths(),
             walls=[(w.joint, w.position, w.side) for w in s.walls],
         )
-    vis = loop.add("visualizer", LiveVisualizer(scene, loop.n, loop.state_size,
+    vis = loop.add("visualizer", LiveVisualizer(scene, loop.n, 2 * loop.n,
                                                 loop.proxy_layout))
     loop.connect(loop.device_state, vis.GetInputPort("device_state"))
     loop.connect(loop.proxy_state, vis.GetInputPort("proxy_state"))
 
 
-def _compiled_human(builder, scenario, traj, state_size, device_state):
+def _compiled_human(builder, scenario, traj, device_state):
     """The human as Drake primitives (``TrajectorySource`` + ``MatrixGain``); returns its
     torque port."""
     from vtc_drake.systems import symbolic_backend as sb
@@ -474,9 +501,9 @@ def _compiled_human(builder, scenario, traj, state_size, device_state):
     if h.kind != "impedance":
         return builder.AddNamedSystem("human", src).get_output_port()
     hand = builder.AddNamedSystem("hand_trajectory", src)
-    h_in = builder.AddNamedSystem("human_input", sb.multiplexer([n, state_size]))
+    h_in = builder.AddNamedSystem("human_input", sb.multiplexer([n, 2 * n]))
     human = builder.AddNamedSystem(
-        "human", sb.impedance_human_system(h.stiffness, h.damping, n, state_size))
+        "human", sb.impedance_human_system(h.stiffness, h.damping, n, 2 * n))
     builder.Connect(hand.get_output_port(), h_in.get_input_port(0))
     builder.Connect(device_state, h_in.get_input_port(1))
     builder.Connect(h_in.get_output_port(), human.get_input_port())
@@ -484,28 +511,24 @@ def _compiled_human(builder, scenario, traj, state_size, device_state):
 
 
 def initialize_context(diagram, context, scenario: Scenario) -> None:
-    """Set the initial continuous states that compiled (symbolic-backend) subsystems cannot
-    declare themselves: the device's ``[q0, v0, 0...]`` and the observer's ``z0 = −Y v0``.
-    A no-op for the Python backend, whose systems declare their own initial state."""
-    device = diagram.GetSubsystemByName("device")
-    if isinstance(device, HapticDevice):
-        return
+    """Set the initial continuous states that compiled or plant subsystems cannot declare
+    themselves: the device's ``[q0, v0]``, the energy integrals' zeros and the observer's
+    ``z0 = −Y v0``. A no-op for the reference systems, which declare their own."""
     n = scenario.num_joints
     dev = scenario.device
     if diagram.HasSubsystemNamed("device_plant"):
         plant = diagram.GetSubsystemByName("device_plant")
         pctx = plant.GetMyMutableContextFromRoot(context)
         plant.SetPositionsAndVelocities(pctx, np.concatenate([dev.q0, dev.v0]))
-        if diagram.HasSubsystemNamed("device_energy"):
-            ectx = diagram.GetSubsystemByName("device_energy").GetMyMutableContextFromRoot(
-                context)
-            ectx.SetContinuousState(np.zeros(ectx.num_continuous_states()))
     else:
-        dctx = device.GetMyMutableContextFromRoot(context)
-        x0 = np.zeros(dctx.num_continuous_states())
-        x0[:n] = dev.q0
-        x0[n : 2 * n] = dev.v0
-        dctx.SetContinuousState(x0)
+        device = diagram.GetSubsystemByName("device")
+        if isinstance(device, HapticDevice):
+            return
+        device.GetMyMutableContextFromRoot(context).SetContinuousState(
+            np.concatenate([dev.q0, dev.v0]))
+    if diagram.HasSubsystemNamed("energy"):
+        ectx = diagram.GetSubsystemByName("energy").GetMyMutableContextFromRoot(context)
+        ectx.SetContinuousState(np.zeros(ectx.num_continuous_states()))
     if diagram.HasSubsystemNamed("observer"):
         octx = diagram.GetSubsystemByName("observer").GetMyMutableContextFromRoot(context)
         if octx.num_continuous_states():

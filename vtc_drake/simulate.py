@@ -139,20 +139,25 @@ def simulate(scenario: Scenario, *, duration: float | None = None, meshcat=None,
 def _collect(diagram, context, scenario, N, wall) -> SimulationResult:
     n = scenario.num_joints
     logs = {}
+    from vtc_drake.systems.haptic_device import ENERGY_STATES
+
+    tracked = diagram.HasSubsystemNamed("energy")
     if diagram.HasSubsystemNamed("servo"):
-        # the fused servo: one log [device state, servo state, human, command, applied(, d̂)]
+        # the fused servo: one log [device state, servo state, human, command, applied,
+        # (a continuous observer's d̂), (energies)] (diagram.add_loggers)
         servo = diagram.GetSubsystemByName("servo")
         data = diagram.GetSubsystemByName("log").FindLog(context).data().T
-        ss = diagram.GetSubsystemByName("device").get_output_port(0).size()
-        S = servo.layout.size
+        ss, S, ne = 2 * n, servo.layout.size, len(ENERGY_STATES) if tracked else 0
         o = ss + S
         logs["log_device"] = data[:, :ss]
         logs["log_proxy"] = data[:, ss:o]
         logs["log_human"] = data[:, o : o + n]
         logs["log_command"] = data[:, o + n : o + 2 * n]
         logs["log_applied"] = data[:, o + 2 * n : o + 3 * n]
-        if data.shape[1] > o + 3 * n:
-            logs["log_observer"] = data[:, o + 3 * n :]
+        if ne:
+            logs["log_energy"] = data[:, data.shape[1] - ne :]
+        if data.shape[1] > o + 3 * n + ne:
+            logs["log_observer"] = data[:, o + 3 * n : o + 4 * n]
         else:
             # the servo's own observer: d̂_k is in the state after tick k, logged at t_{k+1}
             d_hat = servo.layout.observer.d_hat.start
@@ -160,7 +165,8 @@ def _collect(diagram, context, scenario, N, wall) -> SimulationResult:
         lay = servo.layout.proxy
     else:
         for name in LOGGED_PORTS:
-            logs[name] = diagram.GetSubsystemByName(name).FindLog(context).data().T.copy()
+            if diagram.HasSubsystemNamed(name):
+                logs[name] = diagram.GetSubsystemByName(name).FindLog(context).data().T.copy()
         lay = proxy_layout(n, len(scenario.walls))
     for name, d in logs.items():
         need = N + 1 if name == "log_observer" else N + 2
@@ -171,11 +177,9 @@ def _collect(diagram, context, scenario, N, wall) -> SimulationResult:
     nu = prx[: N + 1, lay.nu]
     lam = prx[1 : N + 2, lay.lam]
     energy = {}
-    if dev.shape[1] > 2 * n:
-        from vtc_drake.systems.haptic_device import ENERGY_STATES
-
+    if "log_energy" in logs:
         for i, name in enumerate(ENERGY_STATES):
-            energy[name] = dev[: N + 1, 2 * n + i]
+            energy[name] = logs["log_energy"][: N + 1, i]
     T = scenario.period
     return SimulationResult(
         scenario=scenario,

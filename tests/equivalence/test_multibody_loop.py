@@ -86,8 +86,8 @@ def test_multibody_device_without_energy_tracking_has_the_bare_state():
 
     s = n_joint_contact_task(model_file="arm7.urdf", duration=0.1)
     d = build_diagram(s, backend="fast", track_energy=False)
-    assert not d.HasSubsystemNamed("device_energy")
-    assert d.GetSubsystemByName("device").get_output_port(0).size() == 14
+    assert not d.HasSubsystemNamed("energy")
+    assert d.GetSubsystemByName("device_plant").get_state_output_port().size() == 14
 
 
 def test_inertia_scaled_impedances_keep_eq2_per_joint_and_a_fast_explicit_integrator():

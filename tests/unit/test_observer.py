@@ -24,7 +24,7 @@ def observer_loop(model, Y, F, damping, t_end, dt_log=1e-3, sampling="continuous
     (the continuous observer, or the sampled one at period ``dt_log``)."""
     n = model.n
     b = DiagramBuilder()
-    dev = b.AddSystem(HapticDevice(model, damping, track_energy=False))
+    dev = b.AddSystem(HapticDevice(model, damping))
     if sampling == "continuous":
         obs = b.AddSystem(ForceObserver(model, Y, damping, state_size=2 * n))
     else:

@@ -23,16 +23,13 @@ def device_powers(v, tau, f_h, damping):
     return [f_h @ v, tau @ v, v @ (damping * v)]
 
 
-def device_derivatives(model, q, v, tau, f_h, damping, track_energy: bool):
-    """``ẋ`` of the device's state ``[q, v, (energies)]``: ``M(q) v̇ + C(q, v) v = τ − b_d v +
-    F_h`` with ``τ`` the applied (saturated) torque, and :func:`device_powers`. Float,
-    AutoDiffXd (the analysis) or symbolic ``Expression`` (the compiled continuous half,
+def device_derivatives(model, q, v, tau, f_h, damping):
+    """``ẋ`` of the device's state ``[q, v]``: ``M(q) v̇ + C(q, v) v = τ − b_d v + F_h`` with
+    ``τ`` the applied (saturated) torque. Float, AutoDiffXd (the analysis) or symbolic
+    ``Expression`` (the compiled continuous half,
     :func:`~vtc_drake.systems.symbolic_backend.device_dynamics_system`)."""
     vdot = model.forward_dynamics(q, v, tau - damping * v + f_h)
-    out = list(v) + list(vdot)
-    if track_energy:
-        out += device_powers(v, tau, f_h, damping)
-    return out
+    return list(v) + list(vdot)
 
 
 @TemplateSystem.define("HapticDevice_")
@@ -54,8 +51,8 @@ def HapticDevice_(ScalarT):
         ``torque`` is the commanded motor torque (held by the coupling between ticks);
         ``applied_torque`` is ``sat(torque)`` (per-joint limit ``torque_limit``), without the
         physical damping ``b_d``, which is physics, never commanded. ``state`` is the
-        continuous state ``[q, q̇]`` followed, when ``track_energy``, by three integrals:
-        ``∫ F_humanᵀ q̇ dt``, ``∫ sat(τ)ᵀ q̇ dt`` and ``∫ q̇ᵀ b_d q̇ dt`` (energy accounting).
+        continuous state ``[q, q̇]``. The energy integrals are their own system (the diagram's
+        ``energy``, :func:`~vtc_drake.systems.symbolic_backend.device_energy_system`).
         """
 
         def _construct(
@@ -66,7 +63,6 @@ def HapticDevice_(ScalarT):
             q0=None,
             v0=None,
             *,
-            track_energy=True,
             converter=None,
         ):
             LeafSystem_[ScalarT].__init__(self, converter)
@@ -82,12 +78,10 @@ def HapticDevice_(ScalarT):
                 raise ConfigError(f"torque_limit={self._lim.tolist()!r} must be > 0")
             self._q0 = np.zeros(n) if q0 is None else as_vector("q0", q0, n)
             self._v0 = np.zeros(n) if v0 is None else as_vector("v0", v0, n)
-            self._track_energy = bool(track_energy)
-            nz = len(ENERGY_STATES) if track_energy else 0
-            x0 = np.concatenate([self._q0, self._v0, np.zeros(nz)])
+            x0 = np.concatenate([self._q0, self._v0])
             self._x0 = x0
-            self.layout = device_layout(n, ENERGY_STATES if track_energy else ())
-            self._xc = self.DeclareContinuousState(BasicVector_[ScalarT](x0), n, n, nz)
+            self.layout = device_layout(n)
+            self._xc = self.DeclareContinuousState(BasicVector_[ScalarT](x0), n, n, 0)
             self.torque_input = self.DeclareVectorInputPort("torque", n)
             self.human_input = self.DeclareVectorInputPort("human_torque", n)
             self.state_output = self.DeclareStateOutputPort("state", self._xc)
@@ -106,7 +100,6 @@ def HapticDevice_(ScalarT):
                 other._lim,
                 other._q0,
                 other._v0,
-                track_energy=other._track_energy,
                 converter=converter,
             )
 
@@ -132,7 +125,7 @@ def HapticDevice_(ScalarT):
             q, v = x[:n], x[n : 2 * n]
             tau = self.applied_torque_output.Eval(context)
             f_h = self.human_input.Eval(context)
-            xdot = device_derivatives(self._model, q, v, tau, f_h, self._b, self._track_energy)
+            xdot = device_derivatives(self._model, q, v, tau, f_h, self._b)
             derivatives.get_mutable_vector().SetFromVector(np.array(xdot, dtype=x.dtype))
 
     return Impl

@@ -37,6 +37,7 @@ from vtc_drake.systems.human import hand_impedance_gain
 
 
 __all__ = [
+    "add_energy_meter",
     "add_multibody_device",
     "device_dynamics_system",
     "device_energy_system",
@@ -73,18 +74,21 @@ def _quiet(fn):
 
 @_quiet
 def device_dynamics_system(model, damping, *, track_energy=True) -> SymbolicVectorSystem:
-    """Stateless: input ``[x, τ_applied (n), F_human (n)]`` with ``x`` the device state
-    ``[q, v, (energies)]``; output ``ẋ`` (the equations of :class:`HapticDevice`). Feeding it
-    back into an ``Integrator`` (the ``device``, whose output is its state) costs one symbolic
-    evaluation per derivative instead of two: a ``SymbolicVectorSystem``'s state output is
-    itself a symbolic evaluation."""
+    """Stateless: input ``[x, τ_applied (n), F_human (n)]`` with ``x = [q, v]`` the device
+    state; output ``ẋ`` (:func:`~vtc_drake.systems.haptic_device.device_derivatives`, the
+    equations of :class:`HapticDevice`) followed, with ``track_energy``, by the three powers
+    the energy integrals integrate (:func:`~vtc_drake.systems.haptic_device.device_powers`).
+    Feeding ``ẋ`` back into an ``Integrator`` (the ``device``, whose output is its state) costs
+    one symbolic evaluation per derivative instead of two: a ``SymbolicVectorSystem``'s state
+    output is itself a symbolic evaluation; the powers ride on the same evaluation."""
     n = model.n
-    nz = 3 if track_energy else 0
-    u = MakeVectorVariable(2 * n + nz + 2 * n, "u")
-    x = u[: 2 * n + nz]
-    q, v = _expr(x[:n]), _expr(x[n : 2 * n])
-    tau, f_h = _expr(u[2 * n + nz : 3 * n + nz]), _expr(u[3 * n + nz :])
-    f = device_derivatives(model, q, v, tau, f_h, np.asarray(damping, float), track_energy)
+    u = MakeVectorVariable(4 * n, "u")
+    q, v = _expr(u[:n]), _expr(u[n : 2 * n])
+    tau, f_h = _expr(u[2 * n : 3 * n]), _expr(u[3 * n :])
+    b = np.asarray(damping, float)
+    f = device_derivatives(model, q, v, tau, f_h, b)
+    if track_energy:
+        f += device_powers(v, tau, f_h, b)
     # Drake asks every leaf for time derivatives and SymbolicVectorSystem refuses without
     # dynamics: one inert state (ẋ = 0, unused) makes it a valid continuous system
     inert = MakeVectorVariable(1, "inert")
@@ -137,8 +141,8 @@ def multiplexer(sizes) -> Multiplexer:
 
 @_quiet
 def device_energy_system(damping, n) -> SymbolicVectorSystem:
-    """State: the energies ``[∫ F_humanᵀ v, ∫ τᵀ v, ∫ vᵀ b_d v]`` (what :class:`HapticDevice`
-    integrates); input ``[v, τ_applied (n), F_human (n)]``; output the state. Nothing in
+    """State: the energies ``[∫ F_humanᵀ v, ∫ τᵀ v, ∫ vᵀ b_d v]`` (the device's energy
+    accounting, :data:`~vtc_drake.systems.haptic_device.ENERGY_STATES`); input ``[v, τ_applied (n), F_human (n)]``; output the state. Nothing in
     the loop's dynamics reads the output, so a derivative evaluation costs one symbolic
     evaluation of the three powers, and the output is evaluated only when logged."""
     u = MakeVectorVariable(3 * n, "u")  # every variable costs a map entry per evaluation
@@ -149,19 +153,16 @@ def device_energy_system(damping, n) -> SymbolicVectorSystem:
     return SymbolicVectorSystem(state=z, input=u, dynamics=np.array(powers), output=_expr(z))
 
 
-def add_multibody_device(builder, model, damping, *, track_energy=True):
+def add_multibody_device(builder, model, damping):
     """The device as a continuous ``MultibodyPlant`` (``device_plant``, from
     ``model.new_plant()``), its forward dynamics in C++: the generalized force
     ``τ_applied + F_human − b_d v`` is an ``Adder`` (``device_force``) of the two inputs and a
-    ``MatrixGain`` (``device_damping``) of the plant's state; with ``track_energy``,
-    ``device_energy`` (:func:`device_energy_system`) integrates the powers. ``device``
-    multiplexes ``[q, v, (energies)]``, the state vector of :class:`HapticDevice`.
+    ``MatrixGain`` (``device_damping``) of the plant's state ``[q, v]`` (the state vector of
+    :class:`HapticDevice`).
 
-    Returns ``(state port, plant state port [q, v], applied-torque inputs, human-torque
-    inputs)``: connect the applied (saturated) torque to each of the first inputs and the
-    human's torque to each of the second (a hand model should read the plant's state, which
-    does not evaluate the energies). The model must be unscaled (a plant's default parameters
-    are); :func:`vtc_drake.diagram.initialize_context` sets the initial state."""
+    Returns ``(state port, applied-torque input, human-torque input)``. The model must be
+    unscaled (a plant's default parameters are); :func:`vtc_drake.diagram.initialize_context`
+    sets the initial state."""
     from pydrake.systems.primitives import Adder
 
     from vtc_drake.params import ConfigError
@@ -180,22 +181,21 @@ def add_multibody_device(builder, model, damping, *, track_energy=True):
     builder.Connect(x, damp.get_input_port())
     builder.Connect(damp.get_output_port(), force.get_input_port(2))
     builder.Connect(force.get_output_port(), plant.get_applied_generalized_force_input_port())
-    tau_in, human_in = [force.get_input_port(0)], [force.get_input_port(1)]
-    if not track_energy:
-        state = builder.AddNamedSystem("device", multiplexer([2 * n]))
-        builder.Connect(x, state.get_input_port(0))
-        return state.get_output_port(), x, tuple(tau_in), tuple(human_in)
-    energy = builder.AddNamedSystem("device_energy", device_energy_system(b, n))
-    energy_in = builder.AddNamedSystem("device_energy_input", multiplexer([n, n, n]))
+    return x, force.get_input_port(0), force.get_input_port(1)
+
+
+def add_energy_meter(builder, device_state, applied_torque, human_torque, damping, n):
+    """The device's energy integrals as their own system (``energy``,
+    :func:`device_energy_system`), fed the device's velocity (``device_velocity``, a
+    ``MatrixGain`` of ``[q, v]``), the applied torque and the human's; returns its output."""
+    energy = builder.AddNamedSystem("energy", device_energy_system(damping, n))
+    energy_in = builder.AddNamedSystem("energy_input", multiplexer([n, n, n]))
     pick_v = np.zeros((n, 2 * n))
     pick_v[:, n:] = np.eye(n)
     velocity = builder.AddNamedSystem("device_velocity", MatrixGain(pick_v))
-    builder.Connect(x, velocity.get_input_port())
+    builder.Connect(device_state, velocity.get_input_port())
     builder.Connect(velocity.get_output_port(), energy_in.get_input_port(0))
+    builder.Connect(applied_torque, energy_in.get_input_port(1))
+    builder.Connect(human_torque, energy_in.get_input_port(2))
     builder.Connect(energy_in.get_output_port(), energy.get_input_port())
-    state = builder.AddNamedSystem("device", multiplexer([2 * n, 3]))
-    builder.Connect(x, state.get_input_port(0))
-    builder.Connect(energy.get_output_port(), state.get_input_port(1))
-    tau_in.append(energy_in.get_input_port(1))
-    human_in.append(energy_in.get_input_port(2))
-    return state.get_output_port(), x, tuple(tau_in), tuple(human_in)
+    return energy.get_output_port()
