@@ -36,8 +36,6 @@ COMPILED = False
 #: columns of a wall row: joint, side, g0 = side·position, stiffness, damping, onset (0/1),
 #: pulse gain, pulse ticks, refractory ticks
 W_JOINT, W_SIDE, W_G0, W_K, W_B, W_ONSET, W_PULSE_GAIN, W_PULSE_TICKS, W_REFRACTORY = range(9)
-#: entries of the servo's option vector
-O_TRANSPARENT, O_COUPLING_TERMS, O_PERIOD, O_ETA, O_OWN_OBSERVER, O_INPUT_FORCE = range(6)
 #: entries of the servo's offset vector (starts of the state fields, see vtc_drake.layouts)
 (S_Q1, S_Q1_PREV, S_A, S_Q, S_NU, S_Q_PREV, S_V_REP, S_TAU, S_F_ENV, S_F_WALL, S_LAM,
  S_SINCE, S_PULSE, S_PULSE_LEFT, S_D_HAT, S_OQ, S_OP, S_OC, S_PRIMED, S_SIZE) = range(20)
@@ -896,20 +894,23 @@ def servo_tick(opts, mats, b_obs, walls, at, x, q1, v1, F_in, tau_applied, M1, d
     engagement, NPMI step, wall and coupling state, and the device torque held over
     ``[t_k, t_k+1)``.
 
-    ``opts``: the ``O_*`` entries; ``mats = [B_vc, K_vc, b_v, Y]``; ``b_obs`` the observer's
+    ``opts``: a one-element record array of :data:`vtc_drake.layouts.SERVO_OPTIONS`
+    (``transparent``, ``coupling_terms``, ``period``, ``eta``, ``own_observer``,
+    ``input_force``); ``mats = [B_vc, K_vc, b_v, Y]``; ``b_obs`` the observer's
     damping; ``walls`` one row per wall (``W_*``); ``at`` the start of every state field
     (``S_*``, from :class:`~vtc_drake.layouts.ServoLayout`); ``x`` the pre-tick state;
-    ``F_in`` the human force the coupling uses when ``opts[O_INPUT_FORCE]`` (else the servo's
+    ``F_in`` the human force the coupling uses when ``input_force`` (else the servo's
     own observer estimate); ``tau_applied`` the torque applied over the last period;
     ``M1, dM1`` the estimated device model at ``q1``, ``M2, dM2`` the proxy's at its ``q``.
     Returns ``(x_new, device_torque)``.
     """
     n = q1.shape[0]
-    T = opts[O_PERIOD]
+    o = opts[0]
+    T = o["period"]
     B = mats[0]
     K = mats[1]
     x_new = x.copy()
-    if opts[O_OWN_OBSERVER] > 0.5:
+    if o["own_observer"]:
         est, p, c = observer_sample(
             mats[3], b_obs, T, x[at[S_D_HAT] : at[S_D_HAT] + n], x[at[S_OQ] : at[S_OQ] + n],
             x[at[S_OP] : at[S_OP] + n], x[at[S_OC] : at[S_OC] + n], x[at[S_PRIMED]],
@@ -921,12 +922,11 @@ def servo_tick(opts, mats, b_obs, walls, at, x, q1, v1, F_in, tau_applied, M1, d
         x_new[at[S_PRIMED]] = 1.0
     else:
         est = np.zeros(n)
-    F1 = F_in.copy() if opts[O_INPUT_FORCE] > 0.5 else est
+    F1 = F_in.copy() if o["input_force"] else est
     q2 = x[at[S_Q] : at[S_Q] + n].copy()
     v2_prev = x[at[S_V_REP] : at[S_V_REP] + n].copy()
     f0, D, a = coupling_work(
-        opts[O_TRANSPARENT] > 0.5, opts[O_COUPLING_TERMS] > 0.5, T, B, K, mats[2],
-        opts[O_ETA], q1, x[at[S_Q1] : at[S_Q1] + n].copy(), q2, v2_prev, F1,
+        o["transparent"], o["coupling_terms"], T, B, K, mats[2], o["eta"], q1, x[at[S_Q1] : at[S_Q1] + n].copy(), q2, v2_prev, F1,
         x[at[S_F_WALL] : at[S_F_WALL] + n].copy(), M1, dM1, M2, dM2)
     m = walls.shape[0]
     J, engaged, onset, vin = walls_engage(walls, n, T, q2, v2_prev,

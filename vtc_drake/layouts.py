@@ -23,6 +23,8 @@ __all__ = [
     "servo_layout",
     "walls_layout",
     "SERVO_FIELDS",
+    "SERVO_OPTIONS",
+    "servo_options",
 ]
 
 
@@ -118,6 +120,26 @@ def observer_layout(n: int) -> Layout:
     ``q``, momentum ``p = M̂ q̇`` and ``c = Ĉᵀ q̇``, and ``primed`` (1 after the first sample)."""
     return Layout("ObserverState", [("d_hat", n, True), ("q", n, True), ("p", n, True),
                                     ("c", n, True), ("primed", 1, False)])
+
+
+#: the fused servo's options, a typed record the compiled tick reads by name
+#: (``opts[0]["period"]``; a one-element record array costs ~0.2 µs a call to pass where a
+#: namedtuple costs ~1.3 µs)
+SERVO_OPTIONS = np.dtype([("transparent", np.bool_), ("coupling_terms", np.bool_),
+                          ("period", np.float64), ("eta", np.float64),
+                          ("own_observer", np.bool_), ("input_force", np.bool_)])
+
+
+def servo_options(**fields) -> np.ndarray:
+    """A one-element record array of :data:`SERVO_OPTIONS` (every field given)."""
+    missing = set(SERVO_OPTIONS.names) - set(fields)
+    extra = set(fields) - set(SERVO_OPTIONS.names)
+    if missing or extra:
+        raise ValueError(f"servo options: missing {sorted(missing)}, unknown {sorted(extra)}")
+    rec = np.zeros(1, dtype=SERVO_OPTIONS)
+    for k, v in fields.items():
+        rec[0][k] = v
+    return rec
 
 
 #: the servo's fields in the order of the ``S_*`` constants of :mod:`vtc_drake.equations`

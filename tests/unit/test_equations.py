@@ -13,7 +13,7 @@ from scipy.linalg import solve_sylvester, sqrtm
 
 from vtc_drake import equations, kernels
 from vtc_drake.dynamics import ClosedFormPlanarChain
-from vtc_drake.layouts import ServoLayout, observer_layout
+from vtc_drake.layouts import ServoLayout, observer_layout, servo_options
 from vtc_drake.params import ConfigError
 from vtc_drake.scenarios import contact_task, n_joint_contact_task, saturation
 from vtc_drake.simulate import simulate
@@ -109,7 +109,8 @@ def _servo_inputs(n, case, transparent, observer):
     x[lay.walls.since] = RNG.integers(0, 4, walls.shape[0])
     x[lay.walls.index("pulse_left")] = 1.0
     x[lay.observer.index("primed")] = 1.0
-    opts = np.array([transparent, transparent, 1e-3, 0.7, observer, not observer], float)
+    opts = servo_options(transparent=transparent, coupling_terms=transparent, period=1e-3,
+                         eta=0.7, own_observer=observer, input_force=not observer)
     mats = np.stack([np.diag(RNG.uniform(1e-3, 2e-3, n)), np.diag(RNG.uniform(0.1, 0.2, n)),
                      np.diag(RNG.uniform(1e-3, 2e-3, n)), 0.03 * np.tril(np.ones((n, n)))])
     M1, dM1 = kernels.chain_tables_terms(chain_.kernel_tables(), q1)

@@ -7,7 +7,7 @@ from pydrake.systems.framework import BasicVector, LeafSystem
 
 from vtc_drake import kernels
 from vtc_drake.dynamics import ClosedFormPlanarChain
-from vtc_drake.layouts import ServoLayout
+from vtc_drake.layouts import ServoLayout, servo_options
 from vtc_drake.params import ConfigError, coupling_kind
 from vtc_drake.systems._common import NO_TIME_DERIVATIVES, as_square, as_vector, check_n, float_terms
 from vtc_drake.systems.virtual_wall import check_walls, wall_table
@@ -87,8 +87,10 @@ class HapticServo(LeafSystem):
             b_obs = as_vector("observer damping", b_obs, n)
         else:
             Y, b_obs = np.zeros((n, n)), np.zeros(n)
-        self._opts = np.array([kind == "transparent", bool(coupling_terms), T, float(eta),
-                               self._own_observer, self._use_input_force], dtype=float)
+        self._opts = servo_options(transparent=kind == "transparent",
+                                   coupling_terms=bool(coupling_terms), period=T,
+                                   eta=float(eta), own_observer=self._own_observer,
+                                   input_force=self._use_input_force)
         self._mats = np.ascontiguousarray(np.stack([
             as_square("B_vc", B_vc, n), as_square("K_vc", K_vc, n), as_square("b_v", b_v, n),
             Y]))
