@@ -41,6 +41,10 @@ W_JOINT, W_SIDE, W_G0, W_K, W_B, W_ONSET, W_PULSE_GAIN, W_PULSE_TICKS, W_REFRACT
  S_SINCE, S_PULSE, S_PULSE_LEFT, S_D_HAT, S_OQ, S_OP, S_OC, S_PRIMED, S_SIZE) = range(20)
 
 
+#: fault codes of the checked servo tick (:func:`servo_tick_chains_checked`)
+FAULT_NONE, FAULT_INPUT, FAULT_OUTPUT, FAULT_SHAPE = range(4)
+
+
 # ---------------------------------------------------------------- arrays of the working type
 def zeros1(n, z):
     """``n`` zeros of the scalar type of ``z`` (compiled: floats, without the product)."""
@@ -963,6 +967,52 @@ def servo_tick_chains(opts, mats, b_obs, walls, at, chain1, chain2, x, q1, v1, F
     M2, dM2 = chain_tables_terms(chain2, x[at[S_Q] : at[S_Q] + n].copy())
     return servo_tick(opts, mats, b_obs, walls, at, x, q1, v1, F_in, tau_applied, M1, dM1, M2,
                       dM2)
+
+
+def _all_finite(x):
+    for i in range(x.shape[0]):
+        if not np.isfinite(x[i]):
+            return False
+    return True
+
+
+def servo_check_inputs(n, size, x, q1, v1, F_in, tau_applied):
+    """:data:`FAULT_SHAPE` when a sample or the state has the wrong length, :data:`FAULT_INPUT`
+    when a sample (encoder position or velocity, human force, applied torque) or the state is
+    not finite, else :data:`FAULT_NONE`: checked before any arithmetic (a compiled loop does
+    not check bounds)."""
+    if (x.shape[0] != size or q1.shape[0] != n or v1.shape[0] != n or F_in.shape[0] != n
+            or tau_applied.shape[0] != n):
+        return FAULT_SHAPE
+    if not (_all_finite(q1) and _all_finite(v1) and _all_finite(F_in)
+            and _all_finite(tau_applied) and _all_finite(x)):
+        return FAULT_INPUT
+    return FAULT_NONE
+
+
+def servo_check_outputs(x_new, tau):
+    """:data:`FAULT_OUTPUT` when the new state or the torque is not finite."""
+    if not (_all_finite(x_new) and _all_finite(tau)):
+        return FAULT_OUTPUT
+    return FAULT_NONE
+
+
+def servo_tick_chains_checked(opts, mats, b_obs, walls, at, chain1, chain2, x, q1, v1, F_in,
+                              tau_applied):
+    """:func:`servo_tick_chains` that fails safe: ``(x_new, torque, fault)``. With a bad
+    sample or state (:func:`servo_check_inputs`), or a non-finite result
+    (:func:`servo_check_outputs`), the state is held, the torque is zero and ``fault`` says
+    which; a non-finite torque never leaves the tick."""
+    n = mats.shape[1]
+    f = servo_check_inputs(n, at[S_SIZE], x, q1, v1, F_in, tau_applied)
+    if f != FAULT_NONE:
+        return x.copy(), np.zeros(n), f
+    x_new, tau = servo_tick_chains(opts, mats, b_obs, walls, at, chain1, chain2, x, q1, v1,
+                                   F_in, tau_applied)
+    f = servo_check_outputs(x_new, tau)
+    if f != FAULT_NONE:
+        return x.copy(), np.zeros(n), f
+    return x_new, tau, f
 
 
 def device_torque(a, K, q_next, q, pulse):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+from numba.core.errors import TypingError as NumbaTypingError
 from pydrake.systems.framework import BasicVector, LeafSystem
 
 from vtc_drake import kernels
@@ -12,7 +13,16 @@ from vtc_drake.params import ConfigError, coupling_kind
 from vtc_drake.systems._common import NO_TIME_DERIVATIVES, as_square, as_vector, check_n, float_terms
 from vtc_drake.systems.virtual_wall import check_walls, wall_table
 
-__all__ = ["HapticServo", "chain_tables"]
+__all__ = ["FAULTS", "HapticServo", "ServoFault", "chain_tables"]
+
+#: what each fault code of :meth:`HapticServo.tick_checked` means (0: none)
+FAULTS = {kernels.FAULT_INPUT: "a non-finite sample or state",
+          kernels.FAULT_OUTPUT: "a non-finite result",
+          kernels.FAULT_SHAPE: "a sample of the wrong length"}
+
+
+class ServoFault(RuntimeError):
+    """A servo tick that failed safe (zero torque), raised by ``tick(..., strict=True)``."""
 
 
 def chain_tables(model) -> np.ndarray | None:
@@ -45,6 +55,11 @@ class HapticServo(LeafSystem):
         output_ports:
         - device_torque
         - state
+        - fault
+
+    ``fault`` latches the first fault code of a tick (:data:`FAULTS`; 0: none): a non-finite
+    sample or state, or a non-finite result, gives zero torque and holds the state
+    (:meth:`tick_checked`), so a non-finite torque never reaches the motors.
 
     ``observer = (Y, b̂_d)`` gives the servo its own sampled observer (estimated device model).
     ``applied_torque`` feeds it (anti-wind-up; otherwise it reads the commanded torque, its own
@@ -123,8 +138,10 @@ class HapticServo(LeafSystem):
         self.device_state_input = self.DeclareVectorInputPort("device_state", self._device_state_size)
         self.applied_torque_input = self.DeclareVectorInputPort("applied_torque", n)
         self.human_force_input = self.DeclareVectorInputPort("human_force", n)
+        self._xf = self.DeclareDiscreteState(BasicVector(np.zeros(1)))
         self.device_torque_output = self.DeclareStateOutputPort("device_torque", self._xt)
         self.state_output = self.DeclareStateOutputPort("state", self._xs)
+        self.fault_output = self.DeclareStateOutputPort("fault", self._xf)
         self.DeclarePeriodicDiscreteUpdateEvent(period_sec=T, offset_sec=0.0,
                                                 update=self._update)
 
@@ -151,19 +168,50 @@ class HapticServo(LeafSystem):
                    use_input_force=cc.human_force == "true" or not sampled,
                    device_state_size=device_state_size)
 
-    def tick(self, x, tau_prev, q1, v1, human_force, applied_torque):
-        """One servo period as a pure function: from the pre-tick state ``x``
-        (:class:`~vtc_drake.layouts.ServoLayout`), the torque held over the last period and the samples at
-        t_k, the new state and the torque to hold until the next tick."""
+    def tick_checked(self, x, tau_prev, q1, v1, human_force, applied_torque):
+        """One servo period as a pure function that fails safe: ``(x_new, torque, fault)``
+        from the pre-tick state ``x`` (:class:`~vtc_drake.layouts.ServoLayout`), the torque
+        held over the last period and the samples at t_k. ``fault`` is 0, or one of
+        :data:`FAULTS` (then the state is held and the torque is zero): a non-finite sample or
+        state, a non-finite result, or a sample of the wrong length."""
         tau_obs = applied_torque if self._antiwindup else tau_prev
         if self._chain1 is not None and self._chain2 is not None:
-            return kernels.servo_tick_chains(self._opts, self._mats, self._b_obs, self._walls,
-                                             self._at, self._chain1, self._chain2, x, q1, v1,
-                                             human_force, tau_obs)
-        M1, dM1 = self._terms1(q1)
-        M2, dM2 = self._terms2(x[self.layout.proxy.q])
-        return kernels.servo_tick(self._opts, self._mats, self._b_obs, self._walls, self._at,
-                                  x, q1, v1, human_force, tau_obs, M1, dM1, M2, dM2)
+            return kernels.servo_tick_chains_checked(
+                self._opts, self._mats, self._b_obs, self._walls, self._at, self._chain1,
+                self._chain2, x, q1, v1, human_force, tau_obs)
+        n = self.n
+        f = kernels.servo_check_inputs(n, self.layout.size, x, q1, v1, human_force, tau_obs)
+        if f == kernels.FAULT_NONE:
+            M1, dM1 = self._terms1(q1)
+            M2, dM2 = self._terms2(x[self.layout.proxy.q])
+            x_new, tau = kernels.servo_tick(self._opts, self._mats, self._b_obs, self._walls,
+                                            self._at, x, q1, v1, human_force, tau_obs, M1, dM1,
+                                            M2, dM2)
+            f = kernels.servo_check_outputs(x_new, tau)
+            if f == kernels.FAULT_NONE:
+                return x_new, tau, f
+        return np.array(x, float, copy=True), np.zeros(n), f
+
+    def tick(self, x, tau_prev, q1, v1, human_force, applied_torque, *, strict=False):
+        """:meth:`tick_checked` without the fault code: ``(x_new, torque)``, the torque zero
+        and the state held on a fault; with ``strict``, a fault raises :class:`ServoFault`. A
+        sample of the wrong length always raises (a :class:`~vtc_drake.params.ConfigError`
+        naming it)."""
+        args = (x, tau_prev, q1, v1, human_force, applied_torque)
+        try:  # arrays go straight to the compiled code
+            x_new, tau, f = self.tick_checked(*args)
+        except NumbaTypingError:  # lists, scalars: as float arrays
+            args = tuple(np.asarray(a, float) for a in args)
+            x_new, tau, f = self.tick_checked(*args)
+        if f == kernels.FAULT_SHAPE:
+            names = ("x", "tau_prev", "q1", "v1", "human_force", "applied_torque")
+            sizes = (self.layout.size,) + (self.n,) * 5
+            bad = [f"{nm} has shape {np.shape(a)}, expected ({k},)"
+                   for nm, a, k in zip(names, args, sizes) if np.shape(a) != (k,)]
+            raise ConfigError("HapticServo.tick: " + "; ".join(bad))
+        if f and strict:
+            raise ServoFault(f"HapticServo.tick: {FAULTS[f]}: zero torque, state held")
+        return x_new, tau
 
     def _update(self, context, discrete_state):
         n = self.n
@@ -174,6 +222,10 @@ class HapticServo(LeafSystem):
             applied = self.applied_torque_input.Eval(context)
         else:
             applied = self._zero
-        xs, tau = self.tick(xd.value(0), xd.value(1), x[:n], x[n : 2 * n], F, applied)
+        xs, tau, f = self.tick_checked(xd.value(0), xd.value(1), x[:n], x[n : 2 * n], F,
+                                       applied)
         discrete_state.set_value(0, xs)
         discrete_state.set_value(1, tau)
+        if f:  # latched: the first fault stays readable on the `fault` port
+            if not xd.value(2)[0]:
+                discrete_state.set_value(2, np.array([float(f)]))
