@@ -4,6 +4,8 @@ exception when asked); a sample of the wrong length is an error naming it."""
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import pytest
 
@@ -16,9 +18,16 @@ CASES = {"2-joint chain": lambda: contact_task("transparent"),
          "7-joint URDF arm": lambda: n_joint_contact_task(model_file="arm7.urdf")}
 
 
+@functools.lru_cache(maxsize=None)
+def _servo(case):
+    d = build_diagram(CASES[case](), backend="fast", log=False)
+    return d, d.GetSubsystemByName("servo")
+
+
 def servo_and_state(case):
-    s = CASES[case]()
-    servo = build_diagram(s, backend="fast", log=False).GetSubsystemByName("servo")
+    """The case's servo (built once; ``tick_checked`` is a pure function of its arguments)
+    and its initial state and torque."""
+    _, servo = _servo(case)
     ctx = servo.CreateDefaultContext()
     return servo, ctx.get_discrete_state(0).CopyToVector(), ctx.get_discrete_state(1).CopyToVector()
 
@@ -64,10 +73,14 @@ def test_a_sample_of_the_wrong_length_is_an_error_naming_it(where, shape):
     args = {"x": x, "tau_prev": tau, "q1": np.zeros(n), "v1": np.zeros(n),
             "human_force": np.zeros(n), "applied_torque": np.zeros(n)}
     args[where] = np.zeros(shape)
+    antiwindup = servo._antiwindup
     if where == "tau_prev":  # read only without anti-wind-up: the observer gets the applied one
         servo._antiwindup = False
-    with pytest.raises(ConfigError, match=rf"{where} has shape \({shape},\), expected"):
-        servo.tick(*args.values())
+    try:
+        with pytest.raises(ConfigError, match=rf"{where} has shape \({shape},\), expected"):
+            servo.tick(*args.values())
+    finally:
+        servo._antiwindup = antiwindup
 
 
 def test_the_diagram_latches_the_fault_on_its_port_and_never_sends_a_non_finite_torque():
