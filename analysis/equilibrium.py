@@ -334,6 +334,7 @@ def find_equilibrium(
     settle: float = 0.3,
     tol: float = 1e-10,
     start: Sequence[float] | None = None,
+    deadline: float | None = None,
 ) -> Equilibrium:
     """The contact (or free) equilibrium of ``scenario`` under a constant human.
 
@@ -350,6 +351,13 @@ def find_equilibrium(
         default at the hand set-point or at the wall it lies behind).
     tol : float
         Convergence: both residuals ``max |ẋ_c|`` and ``max |x_d⁺ − x_d|`` below ``tol``.
+    deadline : float, optional
+        A ``time.perf_counter()`` value the settling simulation may not run past.
+
+    The settling simulation is guarded (:mod:`vtc_drake.guard`): when the loop runs away (an
+    unstable equilibrium), Newton starts from the initial state instead, and ``info`` says
+    why (``settle_stopped``); an unstable equilibrium is still an equilibrium, and the linear
+    analysis then reports its growing modes.
 
     Returns
     -------
@@ -368,10 +376,18 @@ def find_equilibrium(
     s0.validate()
     d0 = build_diagram(s0, track_energy=False, log=False)
     sm = LoopStateMap(d0, s0)
+    from vtc_drake.guard import SimulationDiverged, SimulationTimedOut, advance, configure_integrator
+
     sim = Simulator(d0)
+    configure_integrator(sim, s0)
+    x_init = sm.get(sim.get_context())
     sim.Initialize()
-    sim.AdvanceTo(settle)
-    x_start = sm.get(sim.get_context())
+    stopped = None
+    try:
+        advance(sim, d0, s0, settle, deadline=deadline)
+        x_start = sm.get(sim.get_context())
+    except (SimulationDiverged, SimulationTimedOut) as e:
+        stopped, x_start = str(e), x_init
     # the equilibrium belongs to s (same structure; q0 only sets the initial state)
     d = build_diagram(s, track_energy=False, log=False)
     sm = LoopStateMap(d, s)
@@ -389,6 +405,12 @@ def find_equilibrium(
         x = x + dx
         it += 1
     rc, rd = equilibrium_residual(d, sm, x)
+    # the residual cannot go below the rounding of x through the Jacobian: a stiff loop (large
+    # gains over small inertias) gets that floor as its tolerance (reported in info)
+    _, J = res.value_and_jacobian(x)
+    floor = np.finfo(float).eps * float(np.max(np.sum(np.abs(J), axis=1))) * max(
+        1.0, float(np.max(np.abs(x))))
+    tol_used = max(tol, floor)
     return Equilibrium(
         scenario=s,
         x=x,
@@ -396,9 +418,10 @@ def find_equilibrium(
         residual_continuous=rc,
         residual_discrete=rd,
         iterations=it,
-        converged=bool(rc < tol and rd < tol),
+        converged=bool(rc < tol_used and rd < tol_used),
         push=None if push is None else np.asarray(push, float),
         hand_setpoint=None if hand_setpoint is None else np.asarray(hand_setpoint, float),
-        info={"root_message": str(sol.message), "settle_s": settle,
+        info={"root_message": str(sol.message), "settle_s": settle, "settle_stopped": stopped,
+              "tolerance": tol_used, "rounding_floor": floor,
               "start_residual": float(np.max(np.abs(res.value(x_start))))},
     )

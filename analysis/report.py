@@ -234,9 +234,53 @@ def _margin_flags(lp: dict, dk: dict, T: float) -> dict:
     }
 
 
+class _OverBudget(Exception):
+    pass
+
+
+def _not_verified(out: Path, rep: dict, error: str) -> dict:
+    """A report that says why nothing (more) is verified."""
+    rep["error"] = error
+    rep.setdefault("verdicts", {})
+    data = _jsonable(rep)
+    atomic_write_text(out / "report.json", json.dumps(data, indent=1))
+    atomic_write_text(out / "report.html", "<!doctype html><html><head><meta charset='utf-8'>"
+                      f"<title>Analysis: not verified</title></head><body><h1>Not verified"
+                      f"</h1><p>{html.escape(error)}</p></body></html>")
+    return data
+
+
 def analyze(scenario: Scenario, out_dir, *, coupling: str | None = None,
             robust: bool = True, boundary: bool = True, progress=None,
-            K_range: tuple[float, float] = (0.0, 20.0)) -> dict:
+            K_range: tuple[float, float] = (0.0, 20.0),
+            budget_s: float | None = None) -> dict:
+    """:func:`_analyze` (below) within ``budget_s`` wall-clock seconds: when a step starts
+    past the budget, the report says which steps ran and that the rest is not verified."""
+    t0 = time.perf_counter()
+    done: list[str] = []
+
+    def say(msg: str) -> None:
+        if budget_s is not None and time.perf_counter() - t0 > budget_s:
+            raise _OverBudget(msg)
+        done.append(msg)
+        if progress is not None:
+            progress(msg)
+
+    try:
+        return _analyze(scenario, out_dir, coupling=coupling, robust=robust, boundary=boundary,
+                        progress=say, K_range=K_range,
+                        deadline=None if budget_s is None else t0 + budget_s)
+    except _OverBudget as e:
+        return _not_verified(Path(out_dir), {"scenario": scenario.name,
+                                             "coupling": scenario.coupling.kind,
+                                             "steps_done": done},
+                             f"the {budget_s:g} s budget ran out before '{e}' "
+                             f"({len(done)} steps done; pass a larger budget)")
+
+
+def _analyze(scenario: Scenario, out_dir, *, coupling: str | None = None,
+             robust: bool = True, boundary: bool = True, progress=None,
+             K_range: tuple[float, float] = (0.0, 20.0), deadline=None) -> dict:
     """Analyse ``scenario`` at its contact equilibrium; write ``report.html`` and ``report.json``.
 
     Steps: the equilibrium with the hand held at :func:`contact_setpoint`; the exact
@@ -271,7 +315,7 @@ def analyze(scenario: Scenario, out_dir, *, coupling: str | None = None,
     say("equilibrium and the sampled-data model")
     t0 = time.perf_counter()
     qh = contact_setpoint(s)
-    eq = find_equilibrium(s, hand_setpoint=qh)
+    eq = find_equilibrium(s, hand_setpoint=qh, deadline=deadline)
     rep["equilibrium"] = eq.as_dict()
     J = LoopJacobians(eq)
     times["equilibrium_and_model"] = time.perf_counter() - t0
@@ -279,13 +323,10 @@ def analyze(scenario: Scenario, out_dir, *, coupling: str | None = None,
         rep["error"] = (f"the equilibrium with the hand at {qh} did not converge (residuals "
                         f"{eq.residual_continuous:.3g}, {eq.residual_discrete:.3g}): no linear "
                         "analysis is reported")
+        if eq.info.get("settle_stopped"):
+            rep["error"] += f"; the settling simulation stopped: {eq.info['settle_stopped']}"
         rep["verdicts"] = {"equilibrium converged": False}
-        data = _jsonable(rep)
-        atomic_write_text(out / "report.json", json.dumps(data, indent=1))
-        atomic_write_text(out / "report.html", "<!doctype html><html><head><meta charset='utf-8'>"
-                          f"<title>Analysis: not verified</title></head><body><h1>Not verified"
-                          f"</h1><p>{html.escape(rep['error'])}</p></body></html>")
-        return data
+        return _not_verified(out, rep, rep["error"])
 
     say("stability: spectral radius, Lyapunov LMI, loop and disk margins")
     t0 = time.perf_counter()

@@ -7,6 +7,8 @@ import dataclasses as dc
 import sys
 from pathlib import Path
 
+import numpy as np
+
 __all__ = ["main"]
 
 
@@ -64,68 +66,116 @@ def _add_scenario_args(p):
     p.add_argument("--duration", type=float, default=None, metavar="S")
 
 
+#: exit codes: 0 done; 1 an internal error (a bug); 2 bad input (a field, a flag, an output
+#: path); 3 the loop diverged or a run did not finish in its budget; 4 writing the outputs
+#: failed (disk full, ...); 130 interrupted (Ctrl-C)
+EXIT_OK, EXIT_BUG, EXIT_INPUT, EXIT_UNSTABLE, EXIT_WRITE, EXIT_INTERRUPTED = 0, 1, 2, 3, 4, 130
+
+
+def _stopped_exit(stop) -> int:
+    return EXIT_INTERRUPTED if stop.status == "interrupted" else EXIT_UNSTABLE
+
+
 def cmd_simulate(args) -> int:
-    from vtc_drake.params import save_scenario
-    from vtc_drake.simulate import simulate
+    from vtc_drake._io import OutputFolder, check_output_file
+    from vtc_drake.guard import SimulationStopped
+    from vtc_drake.params import ConfigError, save_scenario, scenario_warnings
+    from vtc_drake.simulate import check_size, simulate
 
     s = _scenario_from_args(args)
-    out = Path(args.out)
-    scene = meshcat = None
-    if args.meshcat or args.html:
-        from vtc_drake.visualization import ArmScene, start_meshcat
+    log = not args.no_log
+    check_size(s, log=log, where="--duration")
+    for w in scenario_warnings(s):
+        print(f"vtc: warning: {w}", file=sys.stderr)
+    html = check_output_file(args.html, "--html") if args.html else None
+    if html is not None and not log:
+        raise ConfigError("--html needs the log: drop --no-log")
+    with OutputFolder(args.out) as folder:
+        scene = meshcat = None
+        if args.meshcat or html:
+            from vtc_drake.visualization import ArmScene, start_meshcat
 
-        meshcat = start_meshcat()
-        if args.meshcat:
-            print(f"meshcat: {meshcat.web_url()}", flush=True)
-        scene = ArmScene(
-            meshcat,
-            device_lengths=s.device.arm.draw_lengths(),
-            proxy_lengths=s.proxy.arm.draw_lengths(),
-            walls=[(w.joint, w.position, w.side) for w in s.walls],
-        )
-    r = simulate(s, scene=scene if args.meshcat else None,
-                 realtime_rate=1.0 if args.meshcat else 0.0, backend=args.backend,
-                 continuous=args.continuous, servo=args.servo)
-    path = r.to_csv(out / "log.csv")
-    save_scenario(s, out / "scenario.yaml")
+            meshcat = start_meshcat()
+            if args.meshcat:
+                print(f"meshcat: {meshcat.web_url()}", flush=True)
+            scene = ArmScene(
+                meshcat,
+                device_lengths=s.device.arm.draw_lengths(),
+                proxy_lengths=s.proxy.arm.draw_lengths(),
+                walls=[(w.joint, w.position, w.side) for w in s.walls],
+            )
+        stop = None
+        try:
+            r = simulate(s, scene=scene if args.meshcat else None,
+                         realtime_rate=1.0 if args.meshcat else 0.0, backend=args.backend,
+                         continuous=args.continuous, servo=args.servo, log=log)
+        except SimulationStopped as e:
+            stop, r = e, e.result
+        info = {"command": "simulate", "scenario": s.name, "coupling": s.coupling.kind,
+                "duration_s": s.duration, "ticks_logged": len(r.t), "final": r.final}
+        name = "log.csv" if stop is None else "log.partial.csv"
+        if log:
+            r.to_csv(folder.file(name))
+        save_scenario(s, folder.file("scenario.yaml"))
+        if stop is not None:
+            folder.commit(status=stop.status, reason=str(stop), stopped_at_s=stop.time, **info)
+            print(f"vtc: error: {stop}", file=sys.stderr)
+            if log:
+                print(f"vtc: the {len(r.t)} ticks before it are in {folder.path / name} "
+                      f"(partial; {folder.path / 'run.json'} says why)", file=sys.stderr)
+            return _stopped_exit(stop)
+        folder.commit(**info)
     print(f"simulated {s.name} ({s.coupling.kind}, {s.duration:g} s, {s.num_ticks} ticks) "
           f"in {r.wall_time:.2f} s wall")
-    print(f"wrote {path}")
-    print(f"wrote {out / 'scenario.yaml'}")
-    if args.html:
+    if log:
+        print(f"wrote {folder.path / 'log.csv'}")
+    else:
+        print("final state: " + ", ".join(f"{k} = {np.round(v, 6).tolist()}"
+                                          for k, v in r.final.items()))
+    print(f"wrote {folder.path / 'scenario.yaml'}")
+    if html is not None:
         from vtc_drake.visualization import record_result_html
 
-        html = record_result_html(r, args.html, meshcat=meshcat, scene=scene)
-        print(f"wrote {html}")
+        out = record_result_html(r, html, meshcat=meshcat, scene=scene)
+        print(f"wrote {out}")
     if args.meshcat and sys.stdin.isatty():
         input("meshcat is still serving the last frame; press Enter to quit ")
-    return 0
+    return EXIT_OK
 
 
 def cmd_analyze(args) -> int:
     from analysis.report import analyze
+    from vtc_drake._io import OutputFolder
+    from vtc_drake.params import scenario_warnings
 
     s = _scenario_from_args(args)
-    out = Path(args.out)
-    result = analyze(s, out,
-                     progress=lambda msg: print(f"analysing: {msg}", flush=True))
+    for w in scenario_warnings(s):
+        print(f"vtc: warning: {w}", file=sys.stderr)
+    with OutputFolder(args.out) as folder:
+        result = analyze(s, folder.tmp, budget_s=args.budget,
+                         progress=lambda msg: print(f"analysing: {msg}", flush=True))
+        status = "complete" if "error" not in result else "not verified"
+        folder.commit(status=status, command="analyze", scenario=s.name,
+                      coupling=s.coupling.kind)
     for line in result.get("verdict_sentences", []):
         print(line)
-    for key in ("report_html", "report_json"):
-        if key in result:
-            print(f"wrote {result[key]}")
-    if "report_html" not in result:
-        print(f"wrote {out / 'report.html'}")
-        print(f"wrote {out / 'report.json'}")
-    return 0
+    print(f"wrote {folder.path / 'report.html'}")
+    print(f"wrote {folder.path / 'report.json'}")
+    if "error" in result:
+        print(f"vtc: not verified: {result['error']}", file=sys.stderr)
+        return EXIT_UNSTABLE
+    return EXIT_OK
 
 
 def cmd_reproduce(args) -> int:
+    from vtc_drake._io import OutputFolder
     from vtc_drake.reproduce import reproduce
 
-    index = reproduce(Path(args.out), quick=args.quick)
-    print(f"wrote {index}")
-    return 0
+    with OutputFolder(args.out) as folder:
+        index = reproduce(folder.tmp, quick=args.quick)
+        folder.commit(command="reproduce", quick=bool(args.quick))
+    print(f"wrote {folder.final(index)}")
+    return EXIT_OK
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -148,10 +198,16 @@ def build_parser() -> argparse.ArgumentParser:
                     help="serve the live scene on localhost while simulating (real time)")
     ps.add_argument("--html", default=None, metavar="FILE",
                     help="save a self-contained meshcat recording that replays offline")
+    ps.add_argument("--no-log", action="store_true",
+                    help="keep no per-tick log (for runs longer than the log holds: "
+                    "DIR/run.json keeps the final state)")
     ps.set_defaults(func=cmd_simulate)
     pa = sub.add_parser("analyze", help="passivity/stability report: DIR/report.html, .json")
     _add_scenario_args(pa)
     pa.add_argument("--out", default="out/analyze", metavar="DIR")
+    pa.add_argument("--budget", type=float, default=600.0, metavar="S",
+                    help="wall-clock seconds the analysis may take; past it, what is left "
+                    "is reported as not verified (default 600)")
     pa.set_defaults(func=cmd_analyze)
     pr = sub.add_parser("reproduce", help="run every experiment of the paper: DIR/index.html")
     pr.add_argument("--out", default="out/reproduce", metavar="DIR")
@@ -162,15 +218,36 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
+    import os
+
+    from vtc_drake._io import OutputError
     from vtc_drake.params import ConfigError
 
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
         return args.func(args)
-    except ConfigError as e:
+    except (ConfigError, OutputError) as e:
         print(f"vtc: error: {e}", file=sys.stderr)
-        return 2
+        return EXIT_INPUT
+    except KeyboardInterrupt:
+        print("vtc: interrupted (Ctrl-C); nothing was written", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except OSError as e:
+        where = f" {e.filename}" if e.filename else ""
+        print(f"vtc: error: cannot write{where}: {e.strerror or e}; nothing was written",
+              file=sys.stderr)
+        return EXIT_WRITE
+    except MemoryError:
+        print("vtc: error: out of memory (shorten --duration, or use --no-log); nothing was "
+              "written", file=sys.stderr)
+        return EXIT_WRITE
+    except Exception as e:  # a bug: one line, the traceback on request
+        if os.environ.get("VTC_TRACEBACK"):
+            raise
+        print(f"vtc: internal error: {type(e).__name__}: {e} (a bug; VTC_TRACEBACK=1 shows "
+              "where)", file=sys.stderr)
+        return EXIT_BUG
 
 
 if __name__ == "__main__":  # pragma: no cover

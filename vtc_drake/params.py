@@ -49,6 +49,7 @@ __all__ = [
     "apply_overrides",
     "load_scenario",
     "save_scenario",
+    "scenario_warnings",
 ]
 
 
@@ -695,6 +696,54 @@ class Scenario:
     def replace(self, **changes) -> "Scenario":
         """A validated copy with top-level fields replaced (nested: pass a new dataclass)."""
         return dc.replace(self, **changes)
+
+
+def scenario_warnings(s: Scenario) -> list[str]:
+    """Where the physics is at risk, or an option does nothing: one line each.
+
+    * the paper's eq (2) (passivity of the standard coupling's spring and damper against the
+      device damping b_d and the proxy damping b_v), per joint, and Colgate's condition of the
+      coupling as an environment (``b_d ≥ K_vc T/2 + B_vc``) when even that fails;
+    * observer settings changed from their defaults that the loop never reads (the standard
+      coupling, or the transparent one fed the true human force, only log the estimate);
+    * a device inertia estimate for the standard coupling (only the observer uses it).
+    """
+    from analysis.passivity import vc_passivity_margins
+
+    out = []
+    n, T = s.num_joints, s.period
+    c = s.coupling
+    B, K, bv = (np.diag(m) if np.ndim(m) == 2 else m for m in c.matrices(n))
+    offdiag = any(np.ndim(m) == 2 and np.any(m - np.diag(np.diag(m))) for m in c.matrices(n))
+    if not offdiag:
+        m = vc_passivity_margins(s.device.damping, B, K, bv, T)
+        for j in range(n):
+            if not m.device_ok[j]:
+                need = s.device.damping[j] - m.device_margin[j]
+                colgate = K[j] * T / 2 + B[j]
+                tail = ("" if s.device.damping[j] >= colgate else
+                        f"; Colgate's b_d >= K_vc T/2 + B_vc = {colgate:.3g} fails too")
+                out.append(f"eq (2) fails on joint {j}: device.damping[{j}] = "
+                           f"{s.device.damping[j]:.3g} < 2 B_vc + K_vc T = {need:.3g} N m s "
+                           f"(the coupling is not guaranteed passive{tail})")
+            if not m.proxy_ok[j]:
+                need = bv[j] - m.proxy_margin[j]
+                out.append(f"eq (2) fails on joint {j}: coupling.b_v[{j}] = {bv[j]:.3g} < "
+                           f"K_vc T/2 = {need:.3g} N m s (the proxy side is not guaranteed "
+                           "passive)")
+    if c.kind == "vc" or (c.kind == "transparent" and c.human_force == "true"):
+        why = ("the standard coupling" if c.kind == "vc"
+               else "the transparent coupling fed the true human force")
+        d = ObserverConfig()
+        changed = [f for f in ("c", "gain", "antiwindup")
+                   if getattr(s.observer, f) != getattr(d, f)]
+        if changed:
+            out.append(f"observer.{', observer.'.join(changed)} has no effect on the loop: "
+                       f"{why} does not use the force estimate (it is only logged)")
+        if c.kind == "vc" and s.device.inertia_estimate_scale != 1.0:
+            out.append("device.inertia_estimate_scale has no effect on the loop: the standard "
+                       "coupling does not use the device model (only the logged observer does)")
+    return out
 
 
 def _yaml_tree(text: str, where: str):

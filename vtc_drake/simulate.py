@@ -10,11 +10,33 @@ import numpy as np
 from pydrake.systems.analysis import ApplySimulatorConfig, Simulator
 
 from vtc_drake._io import atomic_write_text
+from vtc_drake.guard import SimulationStopped, advance, configure_integrator
 from vtc_drake.diagram import LOGGED_PORTS, build_diagram, initialize_context
 from vtc_drake.params import ConfigError, Scenario
 from vtc_drake.layouts import proxy_layout
 
-__all__ = ["SimulationResult", "simulate", "make_simulator", "CSV_COLUMNS"]
+__all__ = ["SimulationResult", "simulate", "make_simulator", "check_size", "CSV_COLUMNS",
+           "MAX_LOG_TICKS", "MAX_TICKS"]
+
+#: the most ticks a logged run keeps (each costs ~0.5 kB in memory and ~0.8 kB of CSV)
+MAX_LOG_TICKS = 500_000
+#: the most ticks any run may take (~ an hour of wall time at ~100 µs a tick)
+MAX_TICKS = 50_000_000
+
+
+def check_size(scenario: Scenario, *, log: bool = True, where: str = "duration") -> None:
+    """A :class:`ConfigError` before any work when ``duration/period`` is more ticks than the
+    log (:data:`MAX_LOG_TICKS`) or a run (:data:`MAX_TICKS`) holds."""
+    N = scenario.duration / scenario.period
+    if log and N > MAX_LOG_TICKS:
+        raise ConfigError(
+            f"{where}={scenario.duration:g} s at period={scenario.period:g} s is {N:.3g} ticks; "
+            f"the log holds at most {MAX_LOG_TICKS} (shorten it, or run without the log: "
+            "--no-log, simulate(log=False))")
+    if N > MAX_TICKS:
+        raise ConfigError(
+            f"{where}={scenario.duration:g} s at period={scenario.period:g} s is {N:.3g} ticks; "
+            f"a run takes at most {MAX_TICKS} (shorten it or lengthen the period)")
 
 #: per-joint columns of the CSV log, in order (then proxy_energy, contact)
 CSV_COLUMNS = (
@@ -41,7 +63,9 @@ class SimulationResult:
     T2,k; ``f_env`` every environment force on the proxy over step k→k+1 (onset impulse as its
     equivalent force); ``proxy_energy`` (N+1,) the kinetic energy κ_k; ``contact`` (N+1,) 1
     while any wall is touched over step k→k+1. ``energy`` holds the device's energy integrals
-    (``human_work``, ``motor_work``, ``dissipated``) at t_k when tracked.
+    (``human_work``, ``motor_work``, ``dissipated``) at t_k when tracked. ``status`` is
+    ``"complete"`` or, for the partial result of a stopped run, why it stopped
+    (``stop_reason`` the message).
     """
 
     scenario: Scenario
@@ -61,6 +85,11 @@ class SimulationResult:
     wall_force: np.ndarray
     energy: dict
     wall_time: float = 0.0
+    #: "complete", or why the run stopped early ("diverged", "interrupted", "timed out")
+    status: str = "complete"
+    stop_reason: str = ""
+    #: the state where the run ended (``t``, device/proxy position and velocity, ...)
+    final: dict = dc.field(default_factory=dict)
 
     @property
     def n(self) -> int:
@@ -82,6 +111,18 @@ class SimulationResult:
         parts += [self.proxy_energy[:, None], self.contact[:, None]]
         return np.hstack(parts)
 
+    def finite_rows(self) -> "SimulationResult":
+        """The leading ticks whose every logged quantity is finite (a diverged run's partial
+        log ends where the first non-finite value would be)."""
+        bad = ~np.isfinite(self.table()).all(axis=1)
+        if not bad.any():
+            return self
+        k = int(np.argmax(bad))
+        cut = {f.name: getattr(self, f.name)[:k] for f in dc.fields(self)
+               if isinstance(getattr(self, f.name), np.ndarray)}
+        cut["energy"] = {key: v[:k] for key, v in self.energy.items()}
+        return dc.replace(self, **cut)
+
     def to_csv(self, path) -> Path:
         """Write the log (header + one row per tick), atomically."""
         rows = self.table()
@@ -99,12 +140,14 @@ def make_simulator(diagram, scenario: Scenario) -> Simulator:
         ApplySimulatorConfig(scenario.simulator, sim)
     except RuntimeError as e:  # an unknown scheme; validate() names it first
         raise ConfigError(f"simulator: {e}") from None
+    configure_integrator(sim, scenario)
     return sim
 
 
 def simulate(scenario: Scenario, *, duration: float | None = None, meshcat=None,
              realtime_rate: float = 0.0, scene=None, backend: str = "auto",
-             continuous: str | None = None, servo: str | None = None) -> SimulationResult:
+             continuous: str | None = None, servo: str | None = None,
+             log: bool = True) -> SimulationResult:
     """Simulate ``scenario`` for ``duration`` (default ``scenario.duration``) seconds.
 
     How the loop is built: ``continuous`` (``"reference"``, ``"compiled"``, ``"plant"``) and
@@ -114,15 +157,23 @@ def simulate(scenario: Scenario, *, duration: float | None = None, meshcat=None,
     the systems the analysis linearises), ``"symbolic"`` (compiled + modular). Every way
     agrees with the reference to rounding and integration tolerance
     (``tests/equivalence/test_matrix.py``).
+
+    The run is guarded (:mod:`vtc_drake.guard`): a loop that runs away raises
+    :class:`~vtc_drake.guard.SimulationDiverged` and a Ctrl-C
+    :class:`~vtc_drake.guard.SimulationInterrupted`, each carrying the ticks logged before it
+    as a partial result (``.result``, ``status`` not ``"complete"``). ``log=False`` keeps no
+    per-tick log (the result has no rows; ``final`` holds the last state): for runs longer
+    than :data:`MAX_LOG_TICKS`.
     """
     if duration is not None:
         if not duration > 0:
             raise ConfigError(f"duration={duration!r} must be > 0")
         scenario = dc.replace(scenario, duration=float(duration))
+    check_size(scenario, log=log)
     if backend == "auto":
         backend = "fast"
     diagram = build_diagram(scenario, meshcat=meshcat, scene=scene, backend=backend,
-                            continuous=continuous, servo=servo)
+                            continuous=continuous, servo=servo, log=log)
     sim = make_simulator(diagram, scenario)
     initialize_context(diagram, sim.get_mutable_context(), scenario)
     if realtime_rate > 0:
@@ -131,13 +182,37 @@ def simulate(scenario: Scenario, *, duration: float | None = None, meshcat=None,
     N = scenario.num_ticks
     t0 = time.perf_counter()
     sim.Initialize()
-    sim.AdvanceTo((N + 1) * T)
+    try:
+        advance(sim, diagram, scenario, (N + 1) * T)
+    except SimulationStopped as stop:
+        stop.result = _collect(diagram, sim.get_context(), scenario, N,
+                               time.perf_counter() - t0, stopped=stop, log=log).finite_rows()
+        raise
     wall = time.perf_counter() - t0
-    return _collect(diagram, sim.get_context(), scenario, N, wall)
+    return _collect(diagram, sim.get_context(), scenario, N, wall, log=log)
 
 
-def _collect(diagram, context, scenario, N, wall) -> SimulationResult:
+def _final_state(diagram, context, scenario) -> dict:
+    from vtc_drake.guard import Watch
+
+    got = {"t": float(context.get_time())}
+    for _, quantity, _, values, _ in Watch(diagram, scenario).read(context):
+        got[quantity.replace(" ", "_").replace("-", "_")] = np.asarray(values, float).tolist()
+    return got
+
+
+def _collect(diagram, context, scenario, N, wall, stopped=None, log=True) -> SimulationResult:
+    """The result of ticks 0..N from the loggers; for a run ``stopped`` early, of every tick
+    whose row is complete (its post-tick quantities logged), marked with the stop. Without
+    the log (``log=False``): no rows, the final state only."""
     n = scenario.num_joints
+    final = _final_state(diagram, context, scenario)
+    if not log:
+        z, z1 = np.zeros((0, n)), np.zeros(0)
+        return SimulationResult(
+            scenario, z1, *([z] * 10), z1, np.zeros(0, int), z,
+            {}, wall, "complete" if stopped is None else stopped.status,
+            "" if stopped is None else str(stopped), final)
     logs = {}
     from vtc_drake.systems.haptic_device import ENERGY_STATES
 
@@ -168,6 +243,9 @@ def _collect(diagram, context, scenario, N, wall) -> SimulationResult:
             if diagram.HasSubsystemNamed(name):
                 logs[name] = diagram.GetSubsystemByName(name).FindLog(context).data().T.copy()
         lay = proxy_layout(n, len(scenario.walls))
+    if stopped is not None:  # the ticks whose every quantity was logged
+        N = max(min(d.shape[0] - (1 if name == "log_observer" else 2)
+                    for name, d in logs.items()), -1)
     for name, d in logs.items():
         need = N + 1 if name == "log_observer" else N + 2
         if d.shape[0] < need:
@@ -199,4 +277,7 @@ def _collect(diagram, context, scenario, N, wall) -> SimulationResult:
         wall_force=prx[1 : N + 2, lay.f_wall],
         energy=energy,
         wall_time=wall,
+        status="complete" if stopped is None else stopped.status,
+        stop_reason="" if stopped is None else str(stopped),
+        final=final,
     )

@@ -60,12 +60,17 @@ def as_square(name: str, x, n: int) -> np.ndarray:
 
 
 def clip(x: np.ndarray, lim: np.ndarray) -> np.ndarray:
-    """Per-joint saturation to [-lim, lim]; works for float and AutoDiffXd arrays."""
+    """Per-joint saturation to [-lim, lim]; works for float and AutoDiffXd arrays. A NaN
+    command gives zero torque (an amplifier refuses it; the divergence guard then reports
+    where it came from)."""
     if x.dtype != object:
-        return np.clip(x, -lim, lim)
+        out = np.clip(x, -lim, lim)
+        return out if not np.isnan(out).any() else np.where(np.isnan(out), 0.0, out)
     out = x.copy()
     for i in range(len(x)):
-        if x[i] > lim[i]:
+        if (x[i] == x[i]) is False:  # a NaN AutoDiffXd (an Expression compares symbolically)
+            out[i] = 0.0 * lim[i]
+        elif x[i] > lim[i]:
             out[i] = x[i] * 0.0 + lim[i]
         elif x[i] < -lim[i]:
             out[i] = x[i] * 0.0 - lim[i]

@@ -211,6 +211,8 @@ def Coupling_(ScalarT):
             xp = self.proxy_state_input.Eval(context)
             q_bar = 0.5 * (xp[lay.q] + xp[lay.q_prev])
             tau = xd[2 * n :] + self.K_vc @ q_bar + self.device_pulse_input.Eval(context)
+            if tau.dtype != object and not np.isfinite(tau).all():
+                tau = np.zeros(n)  # fail safe, as the fused servo (the guard reports why)
             output.SetFromVector(tau)
 
     return Impl

@@ -1,0 +1,322 @@
+"""The divergence guard: a simulation stops, within a bounded time, when the loop runs away.
+
+:func:`advance` replaces ``Simulator.AdvanceTo``. It advances in chunks of
+:data:`CHUNK_TICKS` servo periods and, after each chunk, reads the loop's named quantities
+(:class:`Watch`): the device's and the proxy's position and velocity, the coupling force, and
+the fused servo's fault flag. It stops the run with :class:`SimulationDiverged` when
+
+* a state or a watched quantity is not finite,
+* a velocity exceeds one turn per servo period (``2π/T`` rad/s: beyond it the sampled loop
+  no longer sees the motion it controls),
+* the servo latched a fault (a non-finite sample or result; its torque is then zero), or
+* the error-controlled integrator would need a step below ``T·`` :data:`MIN_STEP_FRACTION`
+  (an unstable or runaway continuous half; legitimate runs of the built-in scenarios never
+  adapt below ``T/10``).
+
+The step bound makes every chunk finite in work, so a diverging run ends in about the time
+of one chunk at the smallest step; the state bounds make it end soon after the growth
+starts. A Ctrl-C (SIGINT) during :func:`advance` is noted and ends the run at the next chunk
+boundary with :class:`SimulationInterrupted` (a second Ctrl-C interrupts at once).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import signal
+import threading
+
+import numpy as np
+
+__all__ = [
+    "CHUNK_TICKS",
+    "MIN_STEP_FRACTION",
+    "SimulationDiverged",
+    "SimulationInterrupted",
+    "SimulationStopped",
+    "SimulationTimedOut",
+    "Watch",
+    "advance",
+    "configure_integrator",
+    "coupling_summary",
+]
+
+#: servo periods between two checks of the watched quantities
+CHUNK_TICKS = 50
+#: the smallest integrator step allowed, as a fraction of the servo period
+MIN_STEP_FRACTION = 1e-3
+
+
+class SimulationStopped(RuntimeError):
+    """A simulation ended before its duration. ``time`` is where it stopped; ``result`` the
+    partial :class:`~vtc_drake.simulate.SimulationResult` (every tick logged before ``time``)
+    when the caller collected one, else ``None``."""
+
+    status = "stopped"
+
+    def __init__(self, message: str, time: float):
+        super().__init__(message)
+        self.time = float(time)
+        self.result = None
+
+
+class SimulationDiverged(SimulationStopped):
+    """The loop ran away: ``quantity`` (e.g. ``"proxy velocity"``) of ``system`` reached
+    ``value`` (``joint``) at ``time``."""
+
+    status = "diverged"
+
+    def __init__(self, message: str, time: float, *, system: str = "", quantity: str = "",
+                 value: float = math.nan, joint: int | None = None):
+        super().__init__(message, time)
+        self.system, self.quantity, self.value, self.joint = system, quantity, value, joint
+
+
+class SimulationTimedOut(SimulationStopped):
+    """The wall-clock budget given to :func:`advance` ran out."""
+
+    status = "timed out"
+
+
+class SimulationInterrupted(SimulationStopped):
+    """Ctrl-C (SIGINT) during the run."""
+
+    status = "interrupted"
+
+
+def coupling_summary(scenario) -> str:
+    """``coupling vc, K_vc = [0.14, 0.12], B_vc = [...]`` (what a diverged run is told)."""
+    c = scenario.coupling
+
+    def fmt(x):
+        a = np.asarray(x, float)
+        if not a.ndim:
+            return f"{float(a):.4g}"
+        return "[" + ", ".join(f"{v:.4g}" for v in a.ravel()) + "]"
+
+    parts = [f"coupling {c.kind}"]
+    for k in ("K_vc", "B_vc"):
+        parts.append(f"{k} = {fmt(getattr(c, k))}")
+    if c.kind == "transparent":
+        parts.append(f"eta = {c.eta:g}")
+    parts.append(f"T = {scenario.period:g} s")
+    return ", ".join(parts)
+
+
+class Watch:
+    """The loop's named quantities in a context of a diagram built by
+    :func:`~vtc_drake.diagram.build_diagram`: ``read(context)`` gives
+    ``[(system, quantity, unit, values, bound), ...]`` (``bound`` the largest magnitude that is
+    not divergence, ``inf`` for none)."""
+
+    def __init__(self, diagram, scenario):
+        from vtc_drake.layouts import proxy_layout
+
+        self.diagram, self.scenario = diagram, scenario
+        n = self.n = scenario.num_joints
+        self.v_max = 2.0 * math.pi / scenario.period
+        if diagram.HasSubsystemNamed("device_plant"):
+            plant = diagram.GetSubsystemByName("device_plant")
+            self._device = lambda ctx: plant.GetPositionsAndVelocities(
+                plant.GetMyContextFromRoot(ctx))
+        else:
+            dev = diagram.GetSubsystemByName("device")
+            self._device = lambda ctx: dev.GetMyContextFromRoot(
+                ctx).get_continuous_state_vector().CopyToVector()[: 2 * n]
+        self._fault = None
+        self._estimate = None
+        if diagram.HasSubsystemNamed("observer"):
+            obs = diagram.GetSubsystemByName("observer")
+            est = obs.GetOutputPort("human_torque_estimate")
+            self._estimate = lambda ctx: est.Eval(obs.GetMyContextFromRoot(ctx))
+        if diagram.HasSubsystemNamed("servo"):
+            servo = diagram.GetSubsystemByName("servo")
+            lay = servo.layout.proxy
+            port = servo.GetOutputPort("state")
+            fault = servo.GetOutputPort("fault")
+            self._proxy = lambda ctx: port.Eval(servo.GetMyContextFromRoot(ctx))
+            self._fault = lambda ctx: int(fault.Eval(servo.GetMyContextFromRoot(ctx))[0])
+            if servo.layout.observer.size and self._estimate is None:
+                d_hat = slice(servo.layout.observer.d_hat.start, servo.layout.observer.d_hat.stop)
+                self._estimate = lambda ctx: port.Eval(servo.GetMyContextFromRoot(ctx))[d_hat]
+        else:
+            proxy = diagram.GetSubsystemByName("proxy")
+            lay = proxy_layout(n, len(scenario.walls))
+            port = proxy.GetOutputPort("state")
+            self._proxy = lambda ctx: port.Eval(proxy.GetMyContextFromRoot(ctx))
+        self._lay = lay
+
+    def read(self, context):
+        n, inf, lay = self.n, math.inf, self._lay
+        x1 = np.asarray(self._device(context), float)
+        x2 = np.asarray(self._proxy(context), float)
+        # the observer first: a runaway estimate is the cause of what follows it
+        est = [] if self._estimate is None else [
+            ("observer", "human-force estimate", "N m", np.asarray(self._estimate(context), float),
+             inf)]
+        return est + [("device", "device position", "rad", x1[:n], inf),
+                ("device", "device velocity", "rad/s", x1[n : 2 * n], self.v_max),
+                ("proxy", "proxy position", "rad", x2[lay.q], inf),
+                ("proxy", "proxy velocity", "rad/s", x2[lay.v_rep], self.v_max),
+                ("coupling", "coupling force", "N m", x2[lay.tau], inf)]
+
+    def fault(self, context) -> int:
+        return 0 if self._fault is None else self._fault(context)
+
+    def worst(self, context):
+        """The watched quantity nearest to (or past) its bound, as ``(ratio, entry, joint)``;
+        a non-finite one ranks first."""
+        best = (-1.0, None, None)
+        for entry in self.read(context):
+            vals = entry[3]
+            for j, v in enumerate(vals):
+                r = math.inf if not math.isfinite(v) else (
+                    abs(v) / entry[4] if math.isfinite(entry[4]) else 0.0)
+                if r > best[0]:
+                    best = (r, entry, j)
+        return best
+
+    def check(self, context) -> "SimulationDiverged | None":
+        """``None``, or the divergence seen in ``context``."""
+        state_ok = _state_finite(context)
+        ratio, entry, j = self.worst(context)
+        fault = self.fault(context)
+        if state_ok and ratio <= 1.0 and fault == 0:
+            return None
+        t = context.get_time()
+        if fault:
+            from vtc_drake.systems.haptic_servo import FAULTS
+
+            what = f"the servo faulted ({FAULTS.get(fault, fault)}; its torque is zero)"
+            if entry is not None and ratio > 0.01:  # what had grown by then
+                what += f", {entry[1]} (joint {j}) {entry[3][j]:.3g} {entry[2]},"
+            return self._diverged(f"{what} by t = {t:.6g} s", t, "servo", "fault", fault, None)
+        if entry is None or ratio <= 1.0:  # a state outside the watched quantities
+            return self._diverged(f"a non-finite state of {_nonfinite_system(self.diagram, context)} "
+                                  f"at t = {t:.6g} s", t, "", "state", math.nan, None)
+        system, quantity, unit, vals, bound = entry
+        v = vals[j]
+        if not math.isfinite(v):
+            what = f"{quantity} (joint {j}) is {v}"
+        else:
+            what = (f"{quantity} (joint {j}) {v:.3g} {unit} exceeds {bound:.3g} {unit} "
+                    "(a turn per servo period)")
+        return self._diverged(f"{what} at t = {t:.6g} s", t, system, quantity, float(v), j)
+
+    def _diverged(self, what, t, system, quantity, value, joint):
+        return SimulationDiverged(f"unstable: {what} ({coupling_summary(self.scenario)})", t,
+                                  system=system, quantity=quantity, value=value, joint=joint)
+
+    def describe_collapse(self, context, error: Exception) -> SimulationDiverged:
+        """The divergence behind an integrator's step collapse (or another failure of the
+        arithmetic): what had run away by then."""
+        t = context.get_time()
+        ratio, entry, j = self.worst(context)
+        h = self.scenario.period * MIN_STEP_FRACTION
+        if entry is not None and ratio > 0:
+            system, quantity, unit, vals, _ = entry
+            state = f"; {quantity} (joint {j}) was {vals[j]:.3g} {unit}"
+        else:
+            system, quantity, state = "device", "integrator step", ""
+        return self._diverged(f"the integrator's step collapsed below {h:.3g} s at t = {t:.6g} s"
+                              f"{state}", t, system, quantity,
+                              float(vals[j]) if entry is not None else math.nan, j)
+
+
+def _state_finite(context) -> bool:
+    if not np.isfinite(context.get_continuous_state_vector().CopyToVector()).all():
+        return False
+    for i in range(context.num_discrete_state_groups()):
+        if not np.isfinite(context.get_discrete_state(i).get_value()).all():
+            return False
+    return True
+
+
+def _nonfinite_system(diagram, context) -> str:
+    for sys in diagram.GetSystems():
+        ctx = sys.GetMyContextFromRoot(context)
+        if not _state_finite(ctx):
+            return sys.get_name()
+    return "the diagram"
+
+
+def configure_integrator(sim, scenario) -> None:
+    """An error-controlled integrator may not adapt its step below ``T·MIN_STEP_FRACTION``; it
+    throws instead (which :func:`advance` reports as divergence)."""
+    integ = sim.get_mutable_integrator()
+    if not integ.get_fixed_step_mode():
+        integ.set_requested_minimum_step_size(scenario.period * MIN_STEP_FRACTION)
+        integ.set_throw_on_minimum_step_size_violation(True)
+
+
+class _SigintFlag:
+    """While active in the main thread: the first SIGINT sets ``raised``, a second one raises
+    ``KeyboardInterrupt`` at once."""
+
+    def __init__(self):
+        self.raised = False
+        self._old = None
+
+    def _handler(self, signum, frame):
+        if self.raised:
+            raise KeyboardInterrupt
+        self.raised = True
+
+    def __enter__(self):
+        if (threading.current_thread() is threading.main_thread()
+                and signal.getsignal(signal.SIGINT) is signal.default_int_handler):
+            self._old = signal.signal(signal.SIGINT, self._handler)
+        return self
+
+    def __exit__(self, *exc):
+        if self._old is not None:
+            signal.signal(signal.SIGINT, self._old)
+        return False
+
+
+def advance(sim, diagram, scenario, t_end: float, *, watch: Watch | None = None,
+            chunk_ticks: int = CHUNK_TICKS, deadline: float | None = None) -> None:
+    """``sim.AdvanceTo(t_end)`` under the guard (module docstring). Raises
+    :class:`SimulationDiverged` or :class:`SimulationInterrupted`; the simulator is left at
+    the time it stopped. ``deadline`` (a ``time.perf_counter()`` value) stops the run with
+    :class:`SimulationTimedOut` when the wall clock passes it (an analysis bounding its work).
+    """
+    import time as _time
+
+    watch = watch or Watch(diagram, scenario)
+    ctx = sim.get_context()
+    h = chunk_ticks * scenario.period
+    with _SigintFlag() as flag:
+        t = ctx.get_time()
+        while t < t_end:
+            t = min(t + h, t_end)
+            try:
+                sim.AdvanceTo(t)
+            except KeyboardInterrupt:
+                raise SimulationInterrupted(
+                    f"interrupted at t = {ctx.get_time():.6g} s", ctx.get_time()) from None
+            except (RuntimeError, ValueError, ArithmeticError, np.linalg.LinAlgError) as e:
+                bad = watch.check(ctx)
+                msg = str(e)
+                if bad is not None:
+                    raise bad from None
+                if "minimum allowed" in msg or "step smaller" in msg:
+                    raise watch.describe_collapse(ctx, e) from None
+                raise
+            bad = watch.check(ctx)
+            if bad is not None:
+                raise bad
+            if flag.raised:
+                raise SimulationInterrupted(f"interrupted at t = {ctx.get_time():.6g} s",
+                                            ctx.get_time())
+            if deadline is not None and _time.perf_counter() > deadline:
+                raise SimulationTimedOut(
+                    f"did not finish: the wall-clock budget ran out at t = {ctx.get_time():.6g} s"
+                    f" ({coupling_summary(scenario)})", ctx.get_time())
+
+
+@contextlib.contextmanager
+def sigint_noted():
+    """A block during which the first Ctrl-C is only noted (yields the flag)."""
+    with _SigintFlag() as flag:
+        yield flag
