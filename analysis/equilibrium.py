@@ -156,7 +156,11 @@ def constant_human_scenario(
                               f"{type(s.human).__name__}")
         human = make_human("impedance", stiffness=list(s.human.stiffness),
                            damping=list(s.human.damping), waypoints=[[0.0, *qh]])
-    s = dc.replace(s, human=human, name=f"{scenario.name}[constant human]")
+    from vtc_drake.params import DeviceFaults
+
+    # the ideal loop: quantisation, noise and dropped ticks have no smooth equilibrium
+    s = dc.replace(s, human=human, name=f"{scenario.name}[constant human]",
+                   faults=DeviceFaults())
     return s.validate()
 
 

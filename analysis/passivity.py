@@ -57,6 +57,7 @@ __all__ = [
     "min_device_damping_lmi",
     "min_device_damping_sweep",
     "vc_passivity_margins",
+    "max_rate_jitter",
 ]
 
 
@@ -161,6 +162,33 @@ def vc_passivity_margins(
         T=float(T),
         T_prev=float(T_prev),
     )
+
+
+def max_rate_jitter(b_d: Any, B_vc: Any, K_vc: Any, b_v: Any, T: float) -> float:
+    """The largest ``j`` for which eq (2) holds at every rate with ``T_k ∈ [T(1−j), T(1+j)]``
+    (Lee's variable-rate extension of Colgate's condition, the paper's ref [15]).
+
+    Both of eq (2)'s right-hand sides grow with ``T_k`` and with ``T_k/T_{k−1}``, so the worst
+    pair is ``T_k = T(1+j)`` after ``T_{k−1} = T(1−j)``, and the worst margin falls
+    monotonically in ``j``: one crossing, found by bisection to 1e-12. Returns ``0.0`` when eq
+    (2) fails at the constant rate already, and ``1.0`` (any jitter below a full period)
+    when it holds for every ``j < 1``.
+    """
+
+    def worst(j: float) -> float:
+        m = vc_passivity_margins(b_d, B_vc, K_vc, b_v, T * (1 + j), T * (1 - j))
+        return float(min(np.min(m.device_margin), np.min(m.proxy_margin)))
+
+    if worst(0.0) < 0:
+        return 0.0
+    hi = 1.0 - 1e-12
+    if worst(hi) >= 0:
+        return 1.0
+    lo = 0.0
+    while hi - lo > 1e-12:
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if worst(mid) >= 0 else (lo, mid)
+    return lo
 
 
 # ---------------------------------------------------------------------------------------------

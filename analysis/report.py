@@ -299,6 +299,10 @@ def _analyze(scenario: Scenario, out_dir, *, coupling: str | None = None,
     say = progress or (lambda msg: None)
     t_start = time.perf_counter()
     s = copy.deepcopy(scenario)
+    from vtc_drake.params import DeviceFaults
+
+    faults_ignored = s.faults.any
+    s.faults = DeviceFaults()  # quantisation, noise, drops are not smooth: analysed without
     if coupling is not None:
         from vtc_drake.params import coupling_kind, with_coupling
 
@@ -311,6 +315,9 @@ def _analyze(scenario: Scenario, out_dir, *, coupling: str | None = None,
                            "joint_numbering": "joints are numbered from 0 (joint 0 = the "
                            "shoulder) in every table, figure, CSV column and YAML field",
                            "thresholds": THRESHOLDS}
+    if faults_ignored:
+        rep["faults_note"] = ("the scenario's device faults (quantisation, noise, delay, dropped "
+                              "ticks) are not in this analysis: it is of the ideal loop")
 
     say("equilibrium and the sampled-data model")
     t0 = time.perf_counter()
@@ -346,6 +353,20 @@ def _analyze(scenario: Scenario, out_dir, *, coupling: str | None = None,
         "eigenvalues": [[float(z.real), float(z.imag)] for z in st.eigenvalues],
     }
     times["stability"] = time.perf_counter() - t0
+
+    # eq (2) at the servo rate and over variable rates (Lee's condition, ref [15])
+    from analysis.passivity import max_rate_jitter, vc_passivity_margins
+
+    c = s.coupling
+    B, K, bv = (np.diag(m) for m in c.matrices(s.num_joints))
+    m2 = vc_passivity_margins(s.device.damping, B, K, bv, s.period)
+    rep["eq2"] = {
+        "device_margin": m2.device_margin, "proxy_margin": m2.proxy_margin,
+        "holds": m2.passive,
+        "max_rate_jitter": max_rate_jitter(s.device.damping, B, K, bv, s.period),
+        "note": "the paper's eq (2) for the coupling's spring and damper (the diagonal of "
+                "B_vc, K_vc, b_v); max_rate_jitter is the largest j for which it holds at "
+                "every servo period T_k in [T(1-j), T(1+j)] (Lee's variable-rate condition)"}
 
     say("passivity: Colgate's b_min through the coupling")
     t0 = time.perf_counter()

@@ -120,6 +120,10 @@ def resolve_choices(scenario: Scenario, backend: str = "python", continuous: str
     if servo == "fused" and custom:
         raise ConfigError("servo='fused' runs the built-in couplings; a CustomCoupling "
                           "needs servo='modular'")
+    if scenario.faults.dropped_ticks > 0 and servo != "fused":
+        raise ConfigError(f"faults.dropped_ticks={scenario.faults.dropped_ticks!r} runs in the "
+                          "fused servo (servo='fused', the default backend); this loop's servo "
+                          f"is {servo!r}" + (" (a CustomCoupling)" if custom else ""))
     if continuous is None:
         if backend == "python":
             continuous = "reference"
@@ -167,6 +171,7 @@ class _Loop:
     estimate: object = None  # a continuous observer's estimate
     observer_torque_in: object = None
     device_torque: object = None  # the commanded torque (the servo's output)
+    device_state_measured: object = None  # what the servo samples (add_sensors)
     proxy_state: object = None
     proxy_layout: object = None
 
@@ -227,10 +232,12 @@ def build_diagram(scenario: Scenario, *, meshcat=None, track_energy: bool = True
     if track_energy:
         add_energy_meter(loop)
     add_continuous_observer(loop)
+    add_sensors(loop)
     if servo == "fused":
         add_fused_servo(loop)
     else:
         add_modular_servo(loop)
+    add_torque_delay(loop)
     if log:
         add_loggers(loop)
     if meshcat is not None or scene is not None:
@@ -356,8 +363,7 @@ def add_fused_servo(loop: _Loop) -> None:
     servo = loop.add("servo", HapticServo.from_scenario(
         loop.scenario, est_model, proxy_model))
     loop.device_torque = servo.GetOutputPort("device_torque")
-    loop.connect(loop.device_torque, loop.torque_in)
-    loop.connect(loop.device_state, servo.GetInputPort("device_state"))
+    loop.connect(loop.device_state_measured, servo.GetInputPort("device_state"))
     loop.connect(loop.applied_torque, servo.GetInputPort("applied_torque"))
     if cc.human_force == "true":
         loop.connect(loop.human_torque, servo.GetInputPort("human_force"))
@@ -369,6 +375,40 @@ def add_fused_servo(loop: _Loop) -> None:
     loop.proxy_layout = servo.layout.proxy
 
 
+def add_sensors(loop: _Loop) -> None:
+    """What the discrete half samples: the device state, or with encoder quantisation or
+    velocity noise (:class:`~vtc_drake.params.DeviceFaults`) a ``sensors`` system
+    (:class:`~vtc_drake.systems.device_faults.DeviceSensors`)."""
+    f = loop.scenario.faults
+    loop.device_state_measured = loop.device_state
+    if not f.sensing:
+        return
+    from vtc_drake.systems.device_faults import DeviceSensors, fault_draws
+
+    noise, _ = fault_draws(f, loop.n, loop.scenario.num_ticks + 2)
+    sensors = loop.add("sensors", DeviceSensors(loop.n, loop.period, f.encoder_counts, noise))
+    loop.connect(loop.device_state, sensors.GetInputPort("device_state"))
+    loop.device_state_measured = sensors.GetOutputPort("measured_state")
+
+
+def add_torque_delay(loop: _Loop) -> None:
+    """The commanded torque to the motors, ``faults.torque_delay`` ticks late (a Drake
+    ``ZeroOrderHold`` or ``DiscreteTimeDelay`` named ``torque_delay``) when set; zero torque
+    until the first command arrives."""
+    d = loop.scenario.faults.torque_delay
+    if not d:
+        loop.connect(loop.device_torque, loop.torque_in)
+        return
+    from pydrake.systems.primitives import DiscreteTimeDelay, ZeroOrderHold
+
+    # a periodic sample at t_k reads the servo's output before its tick-k update, which is
+    # already one tick: a hold for one tick, a delay line of d − 1 samples for more
+    delay = loop.add("torque_delay", ZeroOrderHold(loop.period, loop.n) if d == 1 else
+                     DiscreteTimeDelay(loop.period, int(d) - 1, loop.n))
+    loop.connect(loop.device_torque, delay.get_input_port())
+    loop.connect(delay.get_output_port(), loop.torque_in)
+
+
 def add_modular_servo(loop: _Loop) -> None:
     """The discrete half as its LeafSystems: sampled observer, coupling, proxy, walls."""
     s, n, T = loop.scenario, loop.n, loop.period
@@ -377,7 +417,7 @@ def add_modular_servo(loop: _Loop) -> None:
     if loop.discrete_observer:
         observer = loop.add("observer", DiscreteForceObserver(
             est_model, loop.observer_gain, dev.damping, T))
-        loop.connect(loop.device_state, observer.GetInputPort("device_state"))
+        loop.connect(loop.device_state_measured, observer.GetInputPort("device_state"))
         loop.estimate = observer.GetOutputPort("human_torque_estimate")
         loop.observer_torque_in = observer.GetInputPort("torque")
     m = len(s.walls)
@@ -385,9 +425,8 @@ def add_modular_servo(loop: _Loop) -> None:
         s, est_model, proxy_model))
     proxy = loop.add("proxy", VirtualProxy(proxy_model, T, s.proxy.q0, s.proxy.v0, m))
     loop.device_torque = coupling.GetOutputPort("device_torque")
-    loop.connect(loop.device_torque, loop.torque_in)
     loop.connect(_observer_torque(loop), loop.observer_torque_in)
-    loop.connect(loop.device_state, coupling.GetInputPort("device_state"))
+    loop.connect(loop.device_state_measured, coupling.GetInputPort("device_state"))
     loop.connect(proxy.GetOutputPort("state"), coupling.GetInputPort("proxy_state"))
     force = loop.human_torque if cc.human_force == "true" else loop.estimate
     loop.connect(force, coupling.GetInputPort("human_force"))

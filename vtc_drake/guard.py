@@ -127,7 +127,8 @@ class Watch:
         self._estimate = None
         if diagram.HasSubsystemNamed("observer"):
             obs = diagram.GetSubsystemByName("observer")
-            est = obs.GetOutputPort("human_torque_estimate")
+            est = (obs.GetOutputPort("human_torque_estimate")
+                   if obs.HasOutputPort("human_torque_estimate") else obs.get_output_port(0))
             self._estimate = lambda ctx: est.Eval(obs.GetMyContextFromRoot(ctx))
         if diagram.HasSubsystemNamed("servo"):
             servo = diagram.GetSubsystemByName("servo")

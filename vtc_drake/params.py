@@ -50,6 +50,7 @@ __all__ = [
     "load_scenario",
     "save_scenario",
     "scenario_warnings",
+    "DeviceFaults",
 ]
 
 
@@ -604,6 +605,52 @@ def _validate_simulator(path: str, c, period: float) -> None:
 
 
 # ---------------------------------------------------------------------------------------------
+# faults a real device has
+
+
+@dc.dataclass
+class DeviceFaults:
+    """What a real device does to the servo's samples and commands (every fault off by
+    default).
+
+    ``encoder_counts``: counts per revolution of each joint's encoder (0: exact positions);
+    the servo samples ``q`` rounded to ``2π/encoder_counts``. ``velocity_noise``: the standard
+    deviation (rad/s) of white noise on each sampled velocity (the observer reads it).
+    ``torque_delay``: ticks between computing a torque command and the motor applying it.
+    ``dropped_ticks``: the probability that a tick is missed (the servo does not run; its
+    torque and the proxy are held until the next tick); the fused servo runs it. ``seed``
+    draws the noise and the dropped ticks. The devices' continuous physics, the human and the
+    log see the true state.
+    """
+
+    encoder_counts: int = 0
+    velocity_noise: float = 0.0
+    torque_delay: int = 0
+    dropped_ticks: float = 0.0
+    seed: int = 0
+
+    def validate(self, path: str) -> None:
+        for name in ("encoder_counts", "torque_delay", "seed"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0:
+                raise ConfigError(f"{path}.{name}={v!r} must be a whole number >= 0")
+        if self.torque_delay > 1000:
+            raise ConfigError(f"{path}.torque_delay={self.torque_delay!r} must be <= 1000 ticks")
+        _nonneg(f"{path}.velocity_noise", self.velocity_noise)
+        d = _finite(f"{path}.dropped_ticks", self.dropped_ticks)
+        if not 0.0 <= d < 1.0:
+            raise ConfigError(f"{path}.dropped_ticks={self.dropped_ticks!r} must be in [0, 1)")
+
+    @property
+    def sensing(self) -> bool:
+        return self.encoder_counts > 0 or self.velocity_noise > 0
+
+    @property
+    def any(self) -> bool:
+        return self.sensing or self.torque_delay > 0 or self.dropped_ticks > 0
+
+
+# ---------------------------------------------------------------------------------------------
 # the scenario
 
 
@@ -621,6 +668,7 @@ class Scenario:
     walls: list[WallConfig] = dc.field(default_factory=list)
     human: HumanConfig = dc.field(default_factory=ImpedanceHand)
     simulator: SimulatorConfig = dc.field(default_factory=default_simulator_config)
+    faults: DeviceFaults = dc.field(default_factory=DeviceFaults)
 
     def __post_init__(self):
         self.validate()
@@ -689,6 +737,10 @@ class Scenario:
         else:
             check(self.human.validate, "human", n)
         check(_validate_simulator, "simulator", self.simulator, self.period)
+        if not isinstance(self.faults, DeviceFaults):
+            errors.append(f"faults={self.faults!r} must be a mapping of DeviceFaults fields")
+        else:
+            check(self.faults.validate, "faults")
         if errors:
             raise ConfigError("\n".join(errors))
         return self

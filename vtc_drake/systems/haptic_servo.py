@@ -72,8 +72,10 @@ class HapticServo(LeafSystem):
     def __init__(self, kind, device_model, proxy_model, period, B_vc, K_vc, b_v, walls=(), *,
                  eta=1.0, coupling_terms=False, q1_0=None, proxy_q0=None, proxy_v0=None,
                  observer=None, antiwindup=True, use_input_force=None,
-                 device_state_size=None):
+                 device_state_size=None, dropped=None):
         super().__init__()
+        #: ticks that are missed (a bool per tick k; None: none): the update does nothing
+        self.dropped = None if dropped is None else np.asarray(dropped, bool)
         if kind not in ("vc", "transparent"):
             coupling_kind(kind)  # names the current spelling of an old one
             raise ConfigError(f"coupling kind={kind!r} must be 'vc' or 'transparent' "
@@ -159,6 +161,11 @@ class HapticServo(LeafSystem):
         cc, dev = s.coupling, s.device
         sampled = s.observer.sampling == "discrete"
         B_vc, K_vc, b_v = cc.matrices(n)
+        dropped = None
+        if s.faults.dropped_ticks > 0:
+            from vtc_drake.systems.device_faults import fault_draws
+
+            dropped = fault_draws(s.faults, n, s.num_ticks + 2)[1]
         return cls(cc.kind, device_model, proxy_model, T, B_vc, K_vc, b_v,
                    [Wall.from_config(w, T) for w in s.walls], eta=cc.eta,
                    coupling_terms=cc.coupling_terms, q1_0=dev.q0, proxy_q0=s.proxy.q0,
@@ -166,7 +173,7 @@ class HapticServo(LeafSystem):
                    observer=(s.observer.gain_matrix(n), dev.damping) if sampled else None,
                    antiwindup=s.observer.antiwindup,
                    use_input_force=cc.human_force == "true" or not sampled,
-                   device_state_size=device_state_size)
+                   device_state_size=device_state_size, dropped=dropped)
 
     def tick_checked(self, x, tau_prev, q1, v1, human_force, applied_torque):
         """One servo period as a pure function that fails safe: ``(x_new, torque, fault)``
@@ -214,6 +221,10 @@ class HapticServo(LeafSystem):
         return x_new, tau
 
     def _update(self, context, discrete_state):
+        if self.dropped is not None:  # a missed tick: nothing runs, the torque is held
+            k = int(round(context.get_time() / self.period))
+            if k < len(self.dropped) and self.dropped[k]:
+                return
         n = self.n
         xd = context.get_discrete_state()
         x = self.device_state_input.Eval(context)
