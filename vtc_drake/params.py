@@ -471,7 +471,10 @@ class WallConfig:
     onset: OnsetConfig = dc.field(default_factory=OnsetConfig)
 
     def validate(self, path: str, n: int) -> None:
-        if not isinstance(self.joint, int) or not 0 <= self.joint < n:
+        if isinstance(self.joint, np.integer):  # a numpy index is an index
+            self.joint = int(self.joint)
+        if isinstance(self.joint, bool) or not isinstance(self.joint, int) or \
+                not 0 <= self.joint < n:
             raise ConfigError(f"{path}.joint={self.joint!r} must be a joint index in [0, {n})")
         _finite(f"{path}.position", self.position)
         if self.side not in (1, -1):
@@ -860,10 +863,69 @@ def _check_spellings(tree, where: str) -> None:
                           f"'coupling: !{tag} {{...}}' without 'kind'")
 
 
+def _check_types(node, tp, path: str, errors: list) -> None:
+    """Each value of the YAML tree against the dataclass field's type, named by its path
+    (``yaml_load_typed``'s own messages name neither the field nor the file's line)."""
+    import typing
+
+    def bad(what):
+        errors.append(f"{path}={node!r} must be {what}")
+
+    origin, args = typing.get_origin(tp), typing.get_args(tp)
+    number = isinstance(node, (int, float)) and not isinstance(node, bool)
+    if tp is float:
+        if not number:
+            bad("a number")
+    elif tp is int:
+        if not (isinstance(node, int) and not isinstance(node, bool)):
+            bad("a whole number")
+    elif tp is bool:
+        if not isinstance(node, bool):
+            bad("true or false")
+    elif tp is str:
+        if not isinstance(node, str):
+            bad("a string")
+    elif origin is list:
+        if not isinstance(node, list):
+            bad("a list" + (" (one entry per joint)" if args and args[0] is float else ""))
+            return
+        for i, item in enumerate(node):
+            if args and args[0] is float and isinstance(item, list) and path.split(".")[-1] in (
+                    "B_vc", "K_vc", "b_v"):
+                errors.append(f"{path}: the matrix form is accepted from Python and --set "
+                              "(e.g. --set 'coupling.K_vc=[[0.14, 0], [0, 0.12]]'), not in a "
+                              "YAML file yet: give the per-joint diagonal here")
+                return
+            _check_types(item, args[0] if args else typing.Any, f"{path}[{i}]", errors)
+    elif origin is typing.Union:
+        if node is None and type(None) in args:
+            return
+        classes = [a for a in args if dc.is_dataclass(a)]
+        if isinstance(node, dict) and "!" in node:
+            named = [c for c in classes if c.__name__ == node["!"]]
+            if named:
+                _check_types(node, named[0], path, errors)
+        elif len(classes) == 1:
+            _check_types(node, classes[0], path, errors)
+    elif dc.is_dataclass(tp):
+        if not isinstance(node, dict):
+            bad("a mapping of fields")
+            return
+        hints = typing.get_type_hints(tp)
+        for k, v in node.items():
+            if k != "!" and k in hints:
+                _check_types(v, hints[k], f"{path}.{k}" if path else str(k), errors)
+
+
 def _loaded(text: str, where: str, defaults=None) -> Scenario:
     from pydrake.common.yaml import yaml_load_typed
 
-    _check_spellings(_yaml_tree(text, where), where)
+    tree = _yaml_tree(text, where)
+    _check_spellings(tree, where)
+    errors: list[str] = []
+    _check_types(tree, Scenario, "", errors)
+    if errors:
+        raise ConfigError("\n".join(f"{where}: {e}" for e in errors))
     try:
         if defaults is None:
             return yaml_load_typed(schema=Scenario, data=text)

@@ -166,6 +166,9 @@ def simulate(scenario: Scenario, *, duration: float | None = None, meshcat=None,
     than :data:`MAX_LOG_TICKS`.
     """
     if duration is not None:
+        from vtc_drake.params import _finite
+
+        duration = _finite("duration", duration)
         if not duration > 0:
             raise ConfigError(f"duration={duration!r} must be > 0")
         scenario = dc.replace(scenario, duration=float(duration))

@@ -287,15 +287,18 @@ class MultibodyManipulator(ManipulatorModel):
                 f"num_positions={plant.num_positions()} != num_velocities="
                 f"{plant.num_velocities()}: only revolute/prismatic joints are supported"
             )
+        from vtc_drake.params import ConfigError
+
+        where = str(self.source_path) if self.source_path is not None else "the model text"
         for j in range(plant.num_joints()):
             joint = plant.get_joint(JointIndex(j))
             if joint.num_velocities() > 0 and joint.type_name() not in _ALLOWED_JOINTS:
-                raise ValueError(
-                    f"joint {joint.name()!r} has type {joint.type_name()!r}: only "
+                raise ConfigError(
+                    f"{where}: joint {joint.name()!r} has type {joint.type_name()!r}: only "
                     f"{_ALLOWED_JOINTS} joints are supported"
                 )
         if plant.num_velocities() < 1:
-            raise ValueError("the model has no revolute/prismatic joints (n = 0)")
+            raise ConfigError(f"{where}: the model has no revolute/prismatic joints (n = 0)")
 
         self.n = plant.num_velocities()
         self.plant = plant
@@ -308,10 +311,17 @@ class MultibodyManipulator(ManipulatorModel):
     def _parse(self, zero_damping: bool = False) -> MultibodyPlant:
         plant = MultibodyPlant(time_step=0.0)
         parser = Parser(plant)
-        if self.source_path is not None:
-            models = parser.AddModels(str(self.source_path))
-        else:
-            models = parser.AddModelsFromString(self._text, self._text_ext)
+        try:
+            if self.source_path is not None:
+                models = parser.AddModels(str(self.source_path))
+            else:
+                models = parser.AddModelsFromString(self._text, self._text_ext)
+        except RuntimeError as e:  # Drake's parser names the file and the line
+            from vtc_drake.params import ConfigError
+
+            where = str(self.source_path) if self.source_path is not None else "the model text"
+            msg = " ".join(str(e).split())
+            raise ConfigError(msg if where in msg else f"{where}: {msg}") from None
         plant.mutable_gravity_field().set_gravity_vector(np.zeros(3))
         self._weld_base(plant, models, self._base_link)
         if zero_damping:
