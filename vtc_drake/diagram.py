@@ -28,6 +28,7 @@ __all__ = [
     "COUPLING_PORTS",
     "SERVOS",
     "make_coupling_system",
+    "tick_schedule",
     "add_continuous_observer",
     "add_device",
     "add_fused_servo",
@@ -107,7 +108,8 @@ SERVOS = ("modular", "fused")
 
 
 def resolve_choices(scenario: Scenario, backend: str = "python", continuous: str | None = None,
-                    servo: str | None = None) -> tuple[str, str]:
+                    servo: str | None = None, *,
+                    variable_rate: bool = False) -> tuple[str, str]:
     """``(continuous, servo)`` for a scenario: the two independent choices of
     :func:`build_diagram`, from ``backend`` (``"python"`` = reference + modular,
     ``"symbolic"`` = compiled + modular, ``"fast"`` = the fastest continuous half the arms
@@ -115,11 +117,21 @@ def resolve_choices(scenario: Scenario, backend: str = "python", continuous: str
     if backend not in BACKENDS:
         raise ConfigError(f"backend={backend!r} must be one of {BACKENDS}")
     custom = scenario.coupling.kind == "custom"
-    if servo is None:  # a coupling of one's own is a LeafSystem: the modular servo
+    if servo is None and not variable_rate:  # a coupling of one's own: the modular servo
         servo = "fused" if backend == "fast" and not custom else "modular"
     if servo == "fused" and custom:
         raise ConfigError("servo='fused' runs the built-in couplings; a CustomCoupling "
                           "needs servo='modular'")
+    if variable_rate and servo is None:
+        servo = "fused" if not custom else "modular"
+    if variable_rate and servo != "fused":
+        raise ConfigError("a variable servo rate (faults.period_jitter, tick_times) runs in "
+                          f"the fused servo (servo='fused'); this loop's servo is {servo!r}"
+                          + (" (a CustomCoupling)" if custom else ""))
+    if variable_rate and scenario.faults.torque_delay:
+        raise ConfigError(f"faults.torque_delay={scenario.faults.torque_delay!r} with a "
+                          "variable servo rate is not supported (the delay line samples at "
+                          "the constant period)")
     if scenario.faults.dropped_ticks > 0 and servo != "fused":
         raise ConfigError(f"faults.dropped_ticks={scenario.faults.dropped_ticks!r} runs in the "
                           "fused servo (servo='fused', the default backend); this loop's servo "
@@ -172,6 +184,7 @@ class _Loop:
     observer_torque_in: object = None
     device_torque: object = None  # the commanded torque (the servo's output)
     device_state_measured: object = None  # what the servo samples (add_sensors)
+    tick_times: object = None  # a variable rate's tick times (None: every period)
     proxy_state: object = None
     proxy_layout: object = None
 
@@ -194,9 +207,29 @@ class _Loop:
         self.builder.Connect(a, b)
 
 
+def tick_schedule(scenario: Scenario, tick_times=None):
+    """The tick times of a variable-rate loop: ``tick_times`` as given (checked), or drawn
+    from ``faults.period_jitter``; ``None`` for the constant rate. The times start at 0,
+    increase, and end with the first tick past ``duration``."""
+    if tick_times is None:
+        j = scenario.faults.period_jitter
+        if not j:
+            return None
+        from vtc_drake.systems.device_faults import jittered_tick_times
+
+        return jittered_tick_times(scenario.period, scenario.duration, j, scenario.faults.seed)
+    t = np.asarray(tick_times, float).reshape(-1)
+    if len(t) < 2 or not np.isfinite(t).all() or t[0] != 0.0 or not (np.diff(t) > 0).all():
+        raise ConfigError(f"tick_times (length {len(t)}) must start at 0 and increase")
+    if t[-1] <= scenario.duration:
+        raise ConfigError(f"tick_times end at {t[-1]:g} s: they must reach past "
+                          f"duration={scenario.duration:g} s")
+    return t
+
+
 def build_diagram(scenario: Scenario, *, meshcat=None, track_energy: bool = True,
                   log: bool = True, scene=None, backend: str = "python",
-                  continuous: str | None = None, servo: str | None = None):
+                  continuous: str | None = None, servo: str | None = None, tick_times=None):
     """Build the sampled-data haptic loop of ``scenario`` as a Drake ``Diagram``.
 
     Two independent choices (:func:`resolve_choices`; ``backend`` names common pairs):
@@ -225,8 +258,11 @@ def build_diagram(scenario: Scenario, *, meshcat=None, track_energy: bool = True
     (``simulate`` does).
     """
     scenario.validate()
-    continuous, servo = resolve_choices(scenario, backend, continuous, servo)
+    schedule = tick_schedule(scenario, tick_times)
+    continuous, servo = resolve_choices(scenario, backend, continuous, servo,
+                                        variable_rate=schedule is not None)
     loop = _Loop(scenario, continuous, servo, track_energy, DiagramBuilder())
+    loop.tick_times = schedule
     add_device(loop)
     add_human(loop)
     if track_energy:
@@ -361,7 +397,7 @@ def add_fused_servo(loop: _Loop) -> None:
     cc = loop.scenario.coupling
     _, est_model, proxy_model = loop.models
     servo = loop.add("servo", HapticServo.from_scenario(
-        loop.scenario, est_model, proxy_model))
+        loop.scenario, est_model, proxy_model, tick_times=loop.tick_times))
     loop.device_torque = servo.GetOutputPort("device_torque")
     loop.connect(loop.device_state_measured, servo.GetInputPort("device_state"))
     loop.connect(loop.applied_torque, servo.GetInputPort("applied_torque"))
@@ -496,7 +532,13 @@ def add_loggers(loop: _Loop) -> None:
         mux = loop.add("log_mux", Multiplexer([p.size() for p in signals]))
         for i, port in enumerate(signals):
             loop.connect(port, mux.get_input_port(i))
-        LogVectorOutput(mux.get_output_port(), loop.builder, T).set_name("log")
+        if loop.tick_times is None:
+            LogVectorOutput(mux.get_output_port(), loop.builder, T).set_name("log")
+        else:  # sampled at each tick by the scheduled advance (guard.advance)
+            from pydrake.systems.framework import TriggerType
+
+            LogVectorOutput(mux.get_output_port(), loop.builder,
+                            {TriggerType.kForced}).set_name("log")
         return
     logged = {
         "log_device": loop.device_state,

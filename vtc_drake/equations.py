@@ -899,7 +899,9 @@ def servo_tick(opts, mats, b_obs, walls, at, x, q1, v1, F_in, tau_applied, M1, d
     ``[t_k, t_k+1)``.
 
     ``opts``: a one-element record array of :data:`vtc_drake.layouts.SERVO_OPTIONS`
-    (``transparent``, ``coupling_terms``, ``period``, ``eta``, ``own_observer``,
+    (``transparent``, ``coupling_terms``, ``period`` T_k, ``period_prev`` T_{k−1} (a variable
+    rate, paper eq 1: the device velocity ``(q1,k − q1,k−1)/T_{k−1}`` and the observer's
+    sample span the last period, the proxy steps over the next), ``eta``, ``own_observer``,
     ``input_force``); ``mats = [B_vc, K_vc, b_v, Y]``; ``b_obs`` the observer's
     damping; ``walls`` one row per wall (``W_*``); ``at`` the start of every state field
     (``S_*``, from :class:`~vtc_drake.layouts.ServoLayout`); ``x`` the pre-tick state;
@@ -910,13 +912,14 @@ def servo_tick(opts, mats, b_obs, walls, at, x, q1, v1, F_in, tau_applied, M1, d
     """
     n = q1.shape[0]
     o = opts[0]
-    T = o["period"]
+    T = o["period"]  # T_k: the step the proxy takes now
+    Tp = o["period_prev"]  # T_{k−1}: what the device velocity and the observer's sample span
     B = mats[0]
     K = mats[1]
     x_new = x.copy()
     if o["own_observer"]:
         est, p, c = observer_sample(
-            mats[3], b_obs, T, x[at[S_D_HAT] : at[S_D_HAT] + n], x[at[S_OQ] : at[S_OQ] + n],
+            mats[3], b_obs, Tp, x[at[S_D_HAT] : at[S_D_HAT] + n], x[at[S_OQ] : at[S_OQ] + n],
             x[at[S_OP] : at[S_OP] + n], x[at[S_OC] : at[S_OC] + n], x[at[S_PRIMED]],
             q1, v1, tau_applied, M1, dM1)
         x_new[at[S_D_HAT] : at[S_D_HAT] + n] = est
@@ -930,7 +933,7 @@ def servo_tick(opts, mats, b_obs, walls, at, x, q1, v1, F_in, tau_applied, M1, d
     q2 = x[at[S_Q] : at[S_Q] + n].copy()
     v2_prev = x[at[S_V_REP] : at[S_V_REP] + n].copy()
     f0, D, a = coupling_work(
-        o["transparent"], o["coupling_terms"], T, B, K, mats[2], o["eta"], q1, x[at[S_Q1] : at[S_Q1] + n].copy(), q2, v2_prev, F1,
+        o["transparent"], o["coupling_terms"], Tp, B, K, mats[2], o["eta"], q1, x[at[S_Q1] : at[S_Q1] + n].copy(), q2, v2_prev, F1,
         x[at[S_F_WALL] : at[S_F_WALL] + n].copy(), M1, dM1, M2, dM2)
     m = walls.shape[0]
     J, engaged, onset, vin = walls_engage(walls, n, T, q2, v2_prev,

@@ -37,6 +37,8 @@ __all__ = [
     "SimulationTimedOut",
     "Watch",
     "advance",
+    "advance_scheduled",
+    "scheduled_servo",
     "configure_integrator",
     "coupling_summary",
 ]
@@ -92,11 +94,15 @@ def coupling_summary(scenario) -> str:
         a = np.asarray(x, float)
         if not a.ndim:
             return f"{float(a):.4g}"
-        return "[" + ", ".join(f"{v:.4g}" for v in a.ravel()) + "]"
+        if a.ndim == 2:
+            return "[" + ", ".join(fmt(r) for r in a) + "]"
+        return "[" + ", ".join(f"{v:.4g}" for v in a) + "]"
 
     parts = [f"coupling {c.kind}"]
-    for k in ("K_vc", "B_vc"):
-        parts.append(f"{k} = {fmt(getattr(c, k))}")
+    B, K, _ = c.matrices(scenario.num_joints)
+    for k, m in (("K_vc", K), ("B_vc", B)):
+        diagonal = not np.any(m - np.diag(np.diag(m)))
+        parts.append(f"{k} = {fmt(np.diag(m) if diagonal else m.tolist())}")
     if c.kind == "transparent":
         parts.append(f"eta = {c.eta:g}")
     parts.append(f"T = {scenario.period:g} s")
@@ -314,6 +320,64 @@ def advance(sim, diagram, scenario, t_end: float, *, watch: Watch | None = None,
                 raise SimulationTimedOut(
                     f"did not finish: the wall-clock budget ran out at t = {ctx.get_time():.6g} s"
                     f" ({coupling_summary(scenario)})", ctx.get_time())
+
+
+def scheduled_servo(diagram):
+    """The fused servo of a variable-rate diagram (its ``tick_times`` set), else ``None``."""
+    if diagram.HasSubsystemNamed("servo"):
+        servo = diagram.GetSubsystemByName("servo")
+        if getattr(servo, "tick_times", None) is not None:
+            return servo
+    return None
+
+
+def advance_scheduled(sim, diagram, scenario, *, watch: Watch | None = None,
+                      chunk_ticks: int = CHUNK_TICKS) -> None:
+    """Run a variable-rate loop through its tick times (:func:`scheduled_servo`): at each
+    t_k, integrate to it, log (the loggers' forced publish: the pre-tick row) and tick (the
+    servo's forced discrete update); at the time past the last tick, log once more. The same
+    order as the periodic events of a constant rate, and the same guard as :func:`advance`.
+    """
+    servo = scheduled_servo(diagram)
+    times = servo.tick_times
+    watch = watch or Watch(diagram, scenario)
+    ctx = sim.get_mutable_context()
+    from pydrake.systems.primitives import VectorLogSink
+
+    loggers = [s for s in diagram.GetSystems() if isinstance(s, VectorLogSink)]
+    sctx = servo.GetMyMutableContextFromRoot(ctx)
+    values = servo.AllocateDiscreteVariables()
+
+    def log():
+        for lg in loggers:
+            lg.ForcedPublish(lg.GetMyContextFromRoot(ctx))
+
+    with _SigintFlag() as flag:
+        for k, t in enumerate(times):
+            try:
+                sim.AdvanceTo(t)
+                log()
+                if k + 1 == len(times):
+                    break
+                servo.CalcForcedDiscreteVariableUpdate(sctx, values)
+                sctx.SetDiscreteState(values)
+            except KeyboardInterrupt:
+                raise SimulationInterrupted(
+                    f"interrupted at t = {ctx.get_time():.6g} s", ctx.get_time()) from None
+            except (RuntimeError, ValueError, ArithmeticError, np.linalg.LinAlgError) as e:
+                bad = watch.check(ctx)
+                if bad is not None:
+                    raise bad from None
+                if "minimum allowed" in str(e) or "step smaller" in str(e):
+                    raise watch.describe_collapse(ctx, e) from None
+                raise
+            if k % chunk_ticks == 0:
+                bad = watch.check(ctx)
+                if bad is not None:
+                    raise bad
+                if flag.raised:
+                    raise SimulationInterrupted(f"interrupted at t = {ctx.get_time():.6g} s",
+                                                ctx.get_time())
 
 
 @contextlib.contextmanager

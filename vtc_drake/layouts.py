@@ -125,13 +125,19 @@ def observer_layout(n: int) -> Layout:
 #: the fused servo's options, a typed record the compiled tick reads by name
 #: (``opts[0]["period"]``; a one-element record array costs ~0.2 µs a call to pass where a
 #: namedtuple costs ~1.3 µs)
+#: ``period`` is the step about to be taken (T_k), ``period_prev`` the last one (T_{k−1}, what
+#: the device velocity and the observer's sample span); equal at a constant rate
 SERVO_OPTIONS = np.dtype([("transparent", np.bool_), ("coupling_terms", np.bool_),
-                          ("period", np.float64), ("eta", np.float64),
+                          ("period", np.float64), ("period_prev", np.float64),
+                          ("eta", np.float64),
                           ("own_observer", np.bool_), ("input_force", np.bool_)])
 
 
 def servo_options(**fields) -> np.ndarray:
-    """A one-element record array of :data:`SERVO_OPTIONS` (every field given)."""
+    """A one-element record array of :data:`SERVO_OPTIONS` (every field given;
+    ``period_prev`` defaults to ``period``)."""
+    if "period" in fields:
+        fields.setdefault("period_prev", fields["period"])
     missing = set(SERVO_OPTIONS.names) - set(fields)
     extra = set(fields) - set(SERVO_OPTIONS.names)
     if missing or extra:

@@ -51,6 +51,7 @@ __all__ = [
     "save_scenario",
     "scenario_warnings",
     "DeviceFaults",
+    "GainMatrix",
 ]
 
 
@@ -94,8 +95,39 @@ def _vector(path: str, xs, n: int | None = None, check=_finite) -> list[float]:
     return [check(f"{path}[{i}]", x) for i, x in enumerate(xs)]
 
 
+@dc.dataclass
+class GainMatrix:
+    """A full n x n gain, where a per-joint list means the diagonal:
+    ``K_vc: !GainMatrix {rows: [[0.14, 0.01], [0.01, 0.12]]}`` (from Python a nested list or
+    an array works too; it is stored as this)."""
+
+    rows: list[list[float]] = dc.field(default_factory=list)
+
+
+#: a gain of the coupling: per-joint values (the diagonal) or a :class:`GainMatrix`
+Gain = Union[list[float], GainMatrix]
+
+
+def _as_gain(x):
+    """A gain in its stored form: a nested list or a 2-D array becomes a :class:`GainMatrix`,
+    an array a list."""
+    if isinstance(x, np.ndarray):
+        x = x.tolist()
+    if isinstance(x, (list, tuple)) and x and all(isinstance(r, (list, tuple, np.ndarray))
+                                                   for r in x):
+        return GainMatrix(rows=[[float(v) for v in r] for r in x])
+    return x
+
+
 def _matrix_or_diag(path: str, xs, n: int, *, psd: bool) -> np.ndarray:
-    """A gain given as a per-joint list (diagonal) or as an n x n nested list."""
+    """A gain given as a per-joint list (diagonal), as a :class:`GainMatrix` or as an n x n
+    nested list."""
+    if isinstance(xs, GainMatrix):
+        xs = xs.rows
+    if isinstance(xs, np.ndarray):
+        xs = xs.tolist()
+    if not isinstance(xs, (list, tuple)):
+        raise ConfigError(f"{path}={xs!r} must be {n} numbers (diagonal) or a {n}x{n} matrix")
     if len(xs) == n and all(not hasattr(x, "__len__") for x in xs):
         d = _vector(path, xs, n, _nonneg if psd else _finite)
         return np.diag(d)
@@ -260,12 +292,13 @@ class _CouplingGains:
     symmetric positive semidefinite. ``B_vc`` and ``K_vc`` couple device and proxy, ``b_v`` is
     the proxy's own damping."""
 
-    B_vc: list[float] = dc.field(default_factory=lambda: [0.001, 0.0008])
-    K_vc: list[float] = dc.field(default_factory=lambda: [0.14, 0.12])
-    b_v: list[float] = dc.field(default_factory=lambda: [0.0015, 0.0013])
+    B_vc: Gain = dc.field(default_factory=lambda: [0.001, 0.0008])
+    K_vc: Gain = dc.field(default_factory=lambda: [0.14, 0.12])
+    b_v: Gain = dc.field(default_factory=lambda: [0.0015, 0.0013])
 
     def _validate_gains(self, path: str, n: int) -> None:
         for name in ("B_vc", "K_vc", "b_v"):
+            setattr(self, name, _as_gain(getattr(self, name)))
             _matrix_or_diag(f"{path}.{name}", getattr(self, name), n, psd=True)
 
     def matrices(self, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -621,8 +654,12 @@ class DeviceFaults:
     deviation (rad/s) of white noise on each sampled velocity (the observer reads it).
     ``torque_delay``: ticks between computing a torque command and the motor applying it.
     ``dropped_ticks``: the probability that a tick is missed (the servo does not run; its
-    torque and the proxy are held until the next tick); the fused servo runs it. ``seed``
-    draws the noise and the dropped ticks. The devices' continuous physics, the human and the
+    torque and the proxy are held until the next tick); the fused servo runs it.
+    ``period_jitter``: a variable servo rate, each period ``T_k = T (1 + u_k)`` with ``u_k``
+    uniform in ``[−j, j]`` (the servo knows its clock: the proxy steps ``T_k``, the device
+    velocity and the observer span ``T_{k−1}``; paper eq 1 at a variable rate, checked by
+    Lee's condition, :func:`analysis.passivity.max_rate_jitter`); the fused servo runs it.
+    ``seed`` draws the noise, the dropped ticks and the periods. The devices' continuous physics, the human and the
     log see the true state.
     """
 
@@ -630,6 +667,7 @@ class DeviceFaults:
     velocity_noise: float = 0.0
     torque_delay: int = 0
     dropped_ticks: float = 0.0
+    period_jitter: float = 0.0
     seed: int = 0
 
     def validate(self, path: str) -> None:
@@ -643,6 +681,9 @@ class DeviceFaults:
         d = _finite(f"{path}.dropped_ticks", self.dropped_ticks)
         if not 0.0 <= d < 1.0:
             raise ConfigError(f"{path}.dropped_ticks={self.dropped_ticks!r} must be in [0, 1)")
+        j = _finite(f"{path}.period_jitter", self.period_jitter)
+        if not 0.0 <= j < 1.0:
+            raise ConfigError(f"{path}.period_jitter={self.period_jitter!r} must be in [0, 1)")
 
     @property
     def sensing(self) -> bool:
@@ -650,7 +691,8 @@ class DeviceFaults:
 
     @property
     def any(self) -> bool:
-        return self.sensing or self.torque_delay > 0 or self.dropped_ticks > 0
+        return (self.sensing or self.torque_delay > 0 or self.dropped_ticks > 0
+                or self.period_jitter > 0)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -892,16 +934,18 @@ def _check_types(node, tp, path: str, errors: list) -> None:
         for i, item in enumerate(node):
             if args and args[0] is float and isinstance(item, list) and path.split(".")[-1] in (
                     "B_vc", "K_vc", "b_v"):
-                errors.append(f"{path}: the matrix form is accepted from Python and --set "
-                              "(e.g. --set 'coupling.K_vc=[[0.14, 0], [0, 0.12]]'), not in a "
-                              "YAML file yet: give the per-joint diagonal here")
+                errors.append(f"{path}: a full matrix is written '!GainMatrix {{rows: "
+                              f"{node}}}' (a plain list is the per-joint diagonal)")
                 return
             _check_types(item, args[0] if args else typing.Any, f"{path}[{i}]", errors)
     elif origin is typing.Union:
         if node is None and type(None) in args:
             return
         classes = [a for a in args if dc.is_dataclass(a)]
-        if isinstance(node, dict) and "!" in node:
+        lists = [a for a in args if typing.get_origin(a) is list]
+        if isinstance(node, list) and lists:
+            _check_types(node, lists[0], path, errors)
+        elif isinstance(node, dict) and "!" in node:
             named = [c for c in classes if c.__name__ == node["!"]]
             if named:
                 _check_types(node, named[0], path, errors)
@@ -936,6 +980,11 @@ def _loaded(text: str, where: str, defaults=None) -> Scenario:
         raise ConfigError(f"{where}: {' '.join(str(e).split())}") from None
 
 
+#: the largest scenario file read (a scenario is a page of YAML; a long hand trajectory a few
+#: hundred kB)
+MAX_SCENARIO_BYTES = 10 * 10**6
+
+
 def load_scenario(path: str | os.PathLike) -> Scenario:
     """Load a :class:`Scenario` from a YAML file (unknown keys are an error).
 
@@ -944,8 +993,16 @@ def load_scenario(path: str | os.PathLike) -> Scenario:
     YAML file's folder.
     """
     p = Path(path)
-    if not p.is_file():
+    if p.is_dir():
+        raise ConfigError(f"scenario file {str(path)!r} is a folder, not a YAML file")
+    if not p.exists():
         raise ConfigError(f"scenario file {str(path)!r}: no such file")
+    if not p.is_file():
+        raise ConfigError(f"scenario file {str(path)!r} is not a regular file (a device or a "
+                          "pipe)")
+    if p.stat().st_size > MAX_SCENARIO_BYTES:
+        raise ConfigError(f"scenario file {str(path)!r} is {p.stat().st_size / 1e6:.1f} MB; "
+                          f"a scenario is at most {MAX_SCENARIO_BYTES // 10**6} MB of YAML")
     try:
         text = p.read_text()
     except (OSError, UnicodeDecodeError) as e:
@@ -1067,6 +1124,8 @@ def _assign(obj, tok, value, item):
         obj[tok] = value
         return
     _step(obj, tok, item)
+    if isinstance(obj, _CouplingGains) and tok in ("B_vc", "K_vc", "b_v"):
+        value = _as_gain(value)  # a nested list is the matrix form
     try:
         setattr(obj, tok, value)
     except (TypeError, ValueError) as e:  # a Drake config struct checks the type itself

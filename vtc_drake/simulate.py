@@ -10,7 +10,8 @@ import numpy as np
 from pydrake.systems.analysis import ApplySimulatorConfig, Simulator
 
 from vtc_drake._io import atomic_write_text
-from vtc_drake.guard import SimulationStopped, advance, configure_integrator
+from vtc_drake.guard import (SimulationStopped, advance, advance_scheduled,
+                             configure_integrator, scheduled_servo)
 from vtc_drake.diagram import LOGGED_PORTS, build_diagram, initialize_context
 from vtc_drake.params import ConfigError, Scenario
 from vtc_drake.layouts import proxy_layout
@@ -147,7 +148,7 @@ def make_simulator(diagram, scenario: Scenario) -> Simulator:
 def simulate(scenario: Scenario, *, duration: float | None = None, meshcat=None,
              realtime_rate: float = 0.0, scene=None, backend: str = "auto",
              continuous: str | None = None, servo: str | None = None,
-             log: bool = True) -> SimulationResult:
+             log: bool = True, tick_times=None) -> SimulationResult:
     """Simulate ``scenario`` for ``duration`` (default ``scenario.duration``) seconds.
 
     How the loop is built: ``continuous`` (``"reference"``, ``"compiled"``, ``"plant"``) and
@@ -163,7 +164,9 @@ def simulate(scenario: Scenario, *, duration: float | None = None, meshcat=None,
     :class:`~vtc_drake.guard.SimulationInterrupted`, each carrying the ticks logged before it
     as a partial result (``.result``, ``status`` not ``"complete"``). ``log=False`` keeps no
     per-tick log (the result has no rows; ``final`` holds the last state): for runs longer
-    than :data:`MAX_LOG_TICKS`.
+    than :data:`MAX_LOG_TICKS`. ``tick_times`` runs the servo at those times (a variable
+    rate: a hardware log's, say; ``faults.period_jitter`` draws them), the rows then at the
+    ticks (``t``).
     """
     if duration is not None:
         from vtc_drake.params import _finite
@@ -176,7 +179,8 @@ def simulate(scenario: Scenario, *, duration: float | None = None, meshcat=None,
     if backend == "auto":
         backend = "fast"
     diagram = build_diagram(scenario, meshcat=meshcat, scene=scene, backend=backend,
-                            continuous=continuous, servo=servo, log=log)
+                            continuous=continuous, servo=servo, log=log, tick_times=tick_times)
+    scheduled = scheduled_servo(diagram)
     sim = make_simulator(diagram, scenario)
     initialize_context(diagram, sim.get_mutable_context(), scenario)
     if realtime_rate > 0:
@@ -185,8 +189,13 @@ def simulate(scenario: Scenario, *, duration: float | None = None, meshcat=None,
     N = scenario.num_ticks
     t0 = time.perf_counter()
     sim.Initialize()
+    if scheduled is not None:
+        N = len(scheduled.tick_times) - 2
     try:
-        advance(sim, diagram, scenario, (N + 1) * T)
+        if scheduled is None:
+            advance(sim, diagram, scenario, (N + 1) * T)
+        else:
+            advance_scheduled(sim, diagram, scenario)
     except SimulationStopped as stop:
         stop.result = _collect(diagram, sim.get_context(), scenario, N,
                                time.perf_counter() - t0, stopped=stop, log=log).finite_rows()
@@ -262,9 +271,11 @@ def _collect(diagram, context, scenario, N, wall, stopped=None, log=True) -> Sim
         for i, name in enumerate(ENERGY_STATES):
             energy[name] = logs["log_energy"][: N + 1, i]
     T = scenario.period
+    servo = diagram.GetSubsystemByName("servo") if diagram.HasSubsystemNamed("servo") else None
+    times = getattr(servo, "tick_times", None)
     return SimulationResult(
         scenario=scenario,
-        t=np.arange(N + 1) * T,
+        t=np.arange(N + 1) * T if times is None else np.array(times[: N + 1]),
         q_device=dev[: N + 1, :n],
         qd_device=dev[: N + 1, n : 2 * n],
         q_proxy=prx[: N + 1, lay.q],

@@ -77,8 +77,19 @@ YAML_CASES = [
     ("coupling-negative-K", "coupling: !VirtualCoupling {K_vc: [-1, 0.1]}\n", ["K_vc"]),
     ("coupling-nan-B", "coupling: !VirtualCoupling {B_vc: [.nan, 0.1]}\n", ["B_vc"]),
     ("coupling-short-b_v", "coupling: !VirtualCoupling {b_v: [0.1]}\n", ["b_v"]),
-    ("coupling-matrix-in-yaml",  # the matrix form is for the Python API and --set
-     "coupling: !VirtualCoupling {K_vc: [[0.1, 0.05], [0.0, 0.1]]}\n", ["K_vc"]),
+    ("coupling-matrix-untagged",
+     "coupling: !VirtualCoupling {K_vc: [[0.1, 0.05], [0.05, 0.1]]}\n", ["K_vc", "!GainMatrix"]),
+    ("coupling-matrix-asymmetric",
+     "coupling: !VirtualCoupling {K_vc: !GainMatrix {rows: [[0.1, 0.05], [0.0, 0.1]]}}\n",
+     ["K_vc", "symmetric"]),
+    ("coupling-matrix-indefinite",
+     "coupling: !VirtualCoupling {B_vc: !GainMatrix {rows: [[0.1, 0.5], [0.5, 0.1]]}}\n",
+     ["B_vc", "semidefinite"]),
+    ("coupling-matrix-shape",
+     "coupling: !VirtualCoupling {b_v: !GainMatrix {rows: [[0.1, 0.0, 0.0]]}}\n", ["b_v"]),
+    ("coupling-matrix-nan",
+     "coupling: !VirtualCoupling {K_vc: !GainMatrix {rows: [[.nan, 0], [0, 0.1]]}}\n",
+     ["K_vc"]),
     ("transparent-eta-zero", "coupling: !TransparentCoupling {eta: 0}\n", ["eta"]),
     ("transparent-eta-negative", "coupling: !TransparentCoupling {eta: -0.5}\n", ["eta"]),
     ("transparent-human-force", "coupling: !TransparentCoupling {human_force: guessed}\n",
@@ -145,15 +156,41 @@ def test_bad_urdf_names_the_file_and_the_problem(tmp_path, capsys):
     _nothing_left(tmp_path, tmp_path / "o")
 
 
-@pytest.mark.parametrize("where", ["dir", "devnull", "missing", "empty"])
+@pytest.mark.parametrize("where", ["dir", "devnull", "devzero", "missing", "empty", "huge",
+                                   "binary"])
 def test_a_scenario_that_is_not_a_yaml_file_is_named(tmp_path, capsys, where):
-    path = {"dir": tmp_path, "devnull": Path("/dev/null"), "missing": tmp_path / "no.yaml",
-            "empty": tmp_path / "empty.yaml"}[where]
+    path = {"dir": tmp_path, "devnull": Path("/dev/null"), "devzero": Path("/dev/zero"),
+            "missing": tmp_path / "no.yaml", "empty": tmp_path / "empty.yaml",
+            "huge": tmp_path / "huge.yaml", "binary": tmp_path / "bin.yaml"}[where]
     if where == "empty":
         path.write_text("")
+    elif where == "huge":
+        with open(path, "w") as f:
+            f.write("# padding\n" * 1_200_000)
+    elif where == "binary":
+        path.write_bytes(bytes(range(256)) * 10)
     code, _, err = _run(["simulate", path, "--out", tmp_path / "o"], capsys)
     assert code == EXIT_INPUT
     assert str(path) in _one_error_line(err) or path.name in err
+
+
+def test_matrix_gains_are_accepted_as_documented_and_round_trip(tmp_path, capsys):
+    """A full gain matrix in YAML (!GainMatrix) and on the command line (a nested list): the
+    run's scenario.yaml holds it and loads back to the same scenario."""
+    from vtc_drake.params import load_scenario
+
+    p = tmp_path / "m.yaml"
+    p.write_text("duration: 0.05\ncoupling: !VirtualCoupling\n  K_vc: !GainMatrix {rows: "
+                 "[[0.14, 0.01], [0.01, 0.12]]}\n")
+    assert _run(["simulate", p, "--out", tmp_path / "a"], capsys)[0] == 0
+    a = load_scenario(tmp_path / "a" / "scenario.yaml")
+    assert np.allclose(a.coupling.matrices(2)[1], [[0.14, 0.01], [0.01, 0.12]])
+    code, _, err = _run(["simulate", "contact-task", "--duration", "0.05", "--set",
+                         "coupling.K_vc=[[0.14, 0.01], [0.01, 0.12]]", "--out", tmp_path / "b"],
+                        capsys)
+    assert code == 0, err
+    b = load_scenario(tmp_path / "b" / "scenario.yaml")
+    assert np.array_equal(a.coupling.matrices(2)[1], b.coupling.matrices(2)[1])
 
 
 # ------------------------------------------------------------------ command-line flags

@@ -10,7 +10,7 @@ from vtc_drake.params import DeviceConfig, ImpedanceHand, Scenario, VirtualCoupl
 from vtc_drake.simulate import simulate
 
 
-def random_human_run(seed, *, damping, b_v, B_vc, K_vc, duration):
+def random_human_run(seed, *, damping, b_v, B_vc, K_vc, duration, faults=None):
     rng = np.random.default_rng(seed)
     # start at rest; a new random hand set-point every 0.4 s (smooth minimum-jerk moves)
     times = np.arange(0.4, duration, 0.4)
@@ -35,7 +35,9 @@ def random_human_run(seed, *, damping, b_v, B_vc, K_vc, duration):
             waypoints=waypoints,
         ),
     )
-    r = simulate(s)
+    if faults is not None:
+        s.faults = faults
+    r = simulate(s.validate())
     dev, _, _ = device_models(s)
     kin = np.array([0.5 * v @ dev.mass_matrix(q) @ v for q, v in zip(r.q_device, r.qd_device)])
     e = r.error

@@ -72,8 +72,11 @@ class HapticServo(LeafSystem):
     def __init__(self, kind, device_model, proxy_model, period, B_vc, K_vc, b_v, walls=(), *,
                  eta=1.0, coupling_terms=False, q1_0=None, proxy_q0=None, proxy_v0=None,
                  observer=None, antiwindup=True, use_input_force=None,
-                 device_state_size=None, dropped=None):
+                 device_state_size=None, dropped=None, tick_times=None):
         super().__init__()
+        #: the tick times t_k of a variable rate (None: every ``period``); the update is then a
+        #: forced event, which :func:`vtc_drake.guard.advance` fires at each t_k
+        self.tick_times = None if tick_times is None else np.asarray(tick_times, float)
         #: ticks that are missed (a bool per tick k; None: none): the update does nothing
         self.dropped = None if dropped is None else np.asarray(dropped, bool)
         if kind not in ("vc", "transparent"):
@@ -144,15 +147,19 @@ class HapticServo(LeafSystem):
         self.device_torque_output = self.DeclareStateOutputPort("device_torque", self._xt)
         self.state_output = self.DeclareStateOutputPort("state", self._xs)
         self.fault_output = self.DeclareStateOutputPort("fault", self._xf)
-        self.DeclarePeriodicDiscreteUpdateEvent(period_sec=T, offset_sec=0.0,
-                                                update=self._update)
+        if self.tick_times is None:
+            self.DeclarePeriodicDiscreteUpdateEvent(period_sec=T, offset_sec=0.0,
+                                                    update=self._update)
+        else:
+            self.DeclareForcedDiscreteUpdateEvent(self._update)
 
     if NO_TIME_DERIVATIVES is not None:  # see systems._common
         DoCalcTimeDerivatives = NO_TIME_DERIVATIVES
 
     @classmethod
     def from_scenario(cls, scenario, device_model, proxy_model, *,
-                      device_state_size: int | None = None) -> "HapticServo":
+                      device_state_size: int | None = None,
+                      tick_times=None) -> "HapticServo":
         """The servo of ``scenario`` (its coupling, walls, proxy start and, when sampled, its
         observer), with the estimated device model and the proxy model."""
         from vtc_drake.systems.virtual_wall import Wall
@@ -173,25 +180,31 @@ class HapticServo(LeafSystem):
                    observer=(s.observer.gain_matrix(n), dev.damping) if sampled else None,
                    antiwindup=s.observer.antiwindup,
                    use_input_force=cc.human_force == "true" or not sampled,
-                   device_state_size=device_state_size, dropped=dropped)
+                   device_state_size=device_state_size, dropped=dropped,
+                   tick_times=tick_times)
 
-    def tick_checked(self, x, tau_prev, q1, v1, human_force, applied_torque):
+    def tick_checked(self, x, tau_prev, q1, v1, human_force, applied_torque, *, periods=None):
         """One servo period as a pure function that fails safe: ``(x_new, torque, fault)``
         from the pre-tick state ``x`` (:class:`~vtc_drake.layouts.ServoLayout`), the torque
         held over the last period and the samples at t_k. ``fault`` is 0, or one of
         :data:`FAULTS` (then the state is held and the torque is zero): a non-finite sample or
-        state, a non-finite result, or a sample of the wrong length."""
+        state, a non-finite result, or a sample of the wrong length. ``periods`` ``(T_k,
+        T_{k−1})`` for a variable rate (default: ``period`` both)."""
         tau_obs = applied_torque if self._antiwindup else tau_prev
+        opts = self._opts
+        if periods is not None:
+            opts = opts.copy()
+            opts[0]["period"], opts[0]["period_prev"] = periods
         if self._chain1 is not None and self._chain2 is not None:
             return kernels.servo_tick_chains_checked(
-                self._opts, self._mats, self._b_obs, self._walls, self._at, self._chain1,
+                opts, self._mats, self._b_obs, self._walls, self._at, self._chain1,
                 self._chain2, x, q1, v1, human_force, tau_obs)
         n = self.n
         f = kernels.servo_check_inputs(n, self.layout.size, x, q1, v1, human_force, tau_obs)
         if f == kernels.FAULT_NONE:
             M1, dM1 = self._terms1(q1)
             M2, dM2 = self._terms2(x[self.layout.proxy.q])
-            x_new, tau = kernels.servo_tick(self._opts, self._mats, self._b_obs, self._walls,
+            x_new, tau = kernels.servo_tick(opts, self._mats, self._b_obs, self._walls,
                                             self._at, x, q1, v1, human_force, tau_obs, M1, dM1,
                                             M2, dM2)
             f = kernels.servo_check_outputs(x_new, tau)
@@ -220,11 +233,28 @@ class HapticServo(LeafSystem):
             raise ServoFault(f"HapticServo.tick: {FAULTS[f]}: zero torque, state held")
         return x_new, tau
 
+    def tick_index(self, t: float) -> int:
+        """The tick k whose time is ``t``."""
+        if self.tick_times is None:
+            return int(round(t / self.period))
+        return int(np.argmin(np.abs(self.tick_times - t)))
+
+    def periods(self, k: int) -> tuple[float, float]:
+        """``(T_k, T_{k−1})`` of tick k (``period`` both, at a constant rate; T_{−1} = T_0)."""
+        if self.tick_times is None:
+            return self.period, self.period
+        tt = self.tick_times
+        Tk = tt[k + 1] - tt[k] if k + 1 < len(tt) else self.period
+        Tp = tt[k] - tt[k - 1] if k >= 1 else Tk
+        return float(Tk), float(Tp)
+
     def _update(self, context, discrete_state):
+        k = self.tick_index(context.get_time()) if (
+            self.dropped is not None or self.tick_times is not None) else 0
         if self.dropped is not None:  # a missed tick: nothing runs, the torque is held
-            k = int(round(context.get_time() / self.period))
             if k < len(self.dropped) and self.dropped[k]:
                 return
+        periods = self.periods(k) if self.tick_times is not None else None
         n = self.n
         xd = context.get_discrete_state()
         x = self.device_state_input.Eval(context)
@@ -234,7 +264,7 @@ class HapticServo(LeafSystem):
         else:
             applied = self._zero
         xs, tau, f = self.tick_checked(xd.value(0), xd.value(1), x[:n], x[n : 2 * n], F,
-                                       applied)
+                                       applied, periods=periods)
         discrete_state.set_value(0, xs)
         discrete_state.set_value(1, tau)
         if f:  # latched: the first fault stays readable on the `fault` port
