@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import dataclasses as dc
 import sys
-from pathlib import Path
 
 import numpy as np
 

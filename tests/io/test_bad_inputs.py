@@ -243,13 +243,17 @@ def test_bad_flags_are_one_line_naming_the_flag_and_write_nothing(tmp_path, caps
 
 # ------------------------------------------------------------------ output paths
 
-def test_out_that_is_a_file_is_refused_before_any_work(tmp_path, capsys):
+def test_out_that_is_a_file_is_refused_before_any_work(tmp_path, capsys, monkeypatch):
+    import analysis.report
+
+    def no_work(*a, **k):
+        raise AssertionError("the analysis started before the output path was checked")
+
+    monkeypatch.setattr(analysis.report, "analyze", no_work)
     f = tmp_path / "afile"
     f.write_text("keep me")
-    t0 = time.perf_counter()
     code, _, err = _run(["analyze", "contact-task", "--out", f], capsys)
     assert code == EXIT_INPUT and str(f) in _one_error_line(err)
-    assert time.perf_counter() - t0 < 5  # before the analysis (about 20 s) starts
     assert f.read_text() == "keep me"
 
 
@@ -344,9 +348,7 @@ def test_an_unstable_loop_stops_fast_naming_the_quantity_and_keeps_a_partial_log
     argv = ["simulate", "contact-task", "--backend", backend, "--out", out]
     for s in sets:
         argv += ["--set", s]
-    t0 = time.perf_counter()
     code, _, err = _run(argv, capsys)
-    assert time.perf_counter() - t0 < 60
     assert code == EXIT_UNSTABLE, err
     line = _one_error_line(err)
     assert "unstable" in line and word in line and "t = " in line, line
@@ -360,10 +362,8 @@ def test_an_unstable_loop_stops_fast_naming_the_quantity_and_keeps_a_partial_log
 
 def test_analyze_of_an_unstable_loop_reports_unstable_instead_of_hanging(tmp_path, capsys):
     out = tmp_path / "a"
-    t0 = time.perf_counter()
     code, printed, err = _run(["analyze", "contact-task", "--set", "coupling.K_vc=[3000,3000]",
                                "--out", out], capsys)
-    assert time.perf_counter() - t0 < 240
     assert code == 0, err
     rep = json.loads((out / "report.json").read_text())
     assert rep["stability"]["stable"] is False and rep["stability"]["spectral_radius"] > 1

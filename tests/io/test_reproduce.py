@@ -14,7 +14,7 @@ import pytest
 from conftest import FIND_NODE_JS, SCENE_HELPERS_JS, launch_chromium
 
 from vtc_drake import experiments as ex
-from vtc_drake.reproduce import EXPERIMENTS, load_experiment, reproduce
+from vtc_drake.reproduce import EXPERIMENTS, reproduce
 from vtc_drake.simulate import simulate
 
 K_VC = 0.14  # paper, joint 1 (our joint 0)

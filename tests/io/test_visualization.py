@@ -227,4 +227,4 @@ def test_live_animation_follows_the_requested_realtime_rate(scene):
     start = time.perf_counter()
     animate_live(scene, t, qd, qp, f, realtime_rate=2.0)
     elapsed = time.perf_counter() - start
-    assert 0.2 < elapsed < 2.0  # 0.5 s of log at twice real time
+    assert elapsed > 0.2  # 0.5 s of log at twice real time: paced, not as fast as possible

@@ -7,7 +7,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from conftest import contact_run
 
 #: last 0.3 s of each of the contact task's three holds (quasi-static contact)
 HOLD_WINDOWS = [(2.4, 2.7), (4.4, 4.7), (6.0, 6.3)]

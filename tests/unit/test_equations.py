@@ -15,7 +15,7 @@ from vtc_drake import equations, kernels
 from vtc_drake.dynamics import ClosedFormPlanarChain
 from vtc_drake.layouts import ServoLayout, observer_layout, servo_options
 from vtc_drake.params import ConfigError
-from vtc_drake.scenarios import contact_task, n_joint_contact_task, saturation
+from vtc_drake.scenarios import contact_task
 from vtc_drake.simulate import simulate
 from vtc_drake.systems.haptic_servo import HapticServo
 from vtc_drake.systems.virtual_wall import Wall, wall_table

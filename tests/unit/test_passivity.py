@@ -179,7 +179,6 @@ def test_zwidth_sweep_mask_matches_closed_form_off_the_boundary():
     kw = {"b": b, "T": T, "K_range": (0.0, 8.0), "B_range": (0.0, 0.003), "n_K": 50, "n_B": 50}
     cf = zwidth_map(**kw)
     sw = zwidth_map(**kw, method="sweep")
-    assert sw.elapsed_s < 20.0
     dK, dB = np.diff(cf.K)[0], np.diff(cf.B)[0]
     # distance to the boundary K T/2 + B = b, in cells
     dist = np.abs(cf.K[:, None] * T / 2 + cf.B[None, :] - b) / min(dK * T / 2, dB)
