@@ -514,6 +514,9 @@ class WallConfig:
             raise ConfigError(f"{path}.side={self.side!r} must be +1 or -1")
         _nonneg(f"{path}.stiffness", self.stiffness)
         _nonneg(f"{path}.damping", self.damping)
+        if not isinstance(self.onset, OnsetConfig):
+            raise ConfigError(f"{path}.onset={self.onset!r} must be an OnsetConfig (YAML: a "
+                              "mapping {enabled: ..., ...})")
         self.onset.validate(f"{path}.onset")
 
 
@@ -551,6 +554,11 @@ class _HandPath:
     sine: Optional[SineConfig] = None
 
     def _validate_path(self, path: str, n: int) -> None:
+        if isinstance(self.waypoints, np.ndarray):  # an array of rows is a list of rows
+            self.waypoints = self.waypoints.tolist()
+        if not isinstance(self.waypoints, (list, tuple)):
+            raise ConfigError(f"{path}.waypoints={self.waypoints!r} must be a list of "
+                              f"[t, q_0, ..., q_{n - 1}] rows")
         if not self.waypoints:
             raise ConfigError(f"{path}.waypoints=[] must have at least one waypoint")
         t_prev = -math.inf
@@ -745,8 +753,22 @@ class Scenario:
             except ConfigError as e:
                 errors.append(str(e))
 
-        check(_positive, "period", self.period)
-        check(_positive, "duration", self.duration)
+        for name, cls in (("device", DeviceConfig), ("proxy", ProxyConfig),
+                          ("observer", ObserverConfig), ("faults", DeviceFaults)):
+            if not isinstance(getattr(self, name), cls):
+                errors.append(f"{name}={getattr(self, name)!r} must be a {cls.__name__} "
+                              "(YAML: a mapping of its fields)")
+        if not isinstance(self.walls, list) or not all(
+                isinstance(w, WallConfig) for w in self.walls):
+            errors.append(f"walls={self.walls!r} must be a list of WallConfig (YAML: a list of "
+                          "mappings)")
+        if errors:  # the rest reads these
+            raise ConfigError("\n".join(errors))
+        for name in ("period", "duration"):  # a number given as a string is that number
+            try:
+                setattr(self, name, _positive(name, getattr(self, name)))
+            except ConfigError as e:
+                errors.append(str(e))
         if not errors and self.duration < self.period:
             errors.append(f"duration={self.duration!r} must be >= period={self.period!r}")
         arm_errors = len(errors)
@@ -782,10 +804,7 @@ class Scenario:
         else:
             check(self.human.validate, "human", n)
         check(_validate_simulator, "simulator", self.simulator, self.period)
-        if not isinstance(self.faults, DeviceFaults):
-            errors.append(f"faults={self.faults!r} must be a mapping of DeviceFaults fields")
-        else:
-            check(self.faults.validate, "faults")
+        check(self.faults.validate, "faults")
         if errors:
             raise ConfigError("\n".join(errors))
         return self
@@ -915,6 +934,12 @@ def _check_types(node, tp, path: str, errors: list) -> None:
 
     origin, args = typing.get_origin(tp), typing.get_args(tp)
     number = isinstance(node, (int, float)) and not isinstance(node, bool)
+    if isinstance(node, str):  # YAML 1.1 reads 1e-9 (no dot) as a string; Drake takes it
+        try:
+            float(node)
+            number = True
+        except ValueError:
+            pass
     if tp is float:
         if not number:
             bad("a number")

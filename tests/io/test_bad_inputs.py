@@ -428,6 +428,43 @@ def test_api_type_errors_are_config_errors_naming_the_field():
     Scenario(walls=[w])
 
 
+@pytest.mark.parametrize("make,field", [
+    (lambda m: m.Scenario(walls=[m.WallConfig(onset=None)]), "walls[0].onset"),
+    (lambda m: m.Scenario(walls=None), "walls"),
+    (lambda m: m.Scenario(walls=[{"position": 0.5}]), "walls"),
+    (lambda m: m.Scenario(device=None), "device"),
+    (lambda m: m.Scenario(observer="fast"), "observer"),
+    (lambda m: m.Scenario(faults=None), "faults"),
+    (lambda m: m.Scenario(period="abc"), "period"),
+    (lambda m: m.Scenario(duration=None), "duration"),
+    (lambda m: m.Scenario(human=None), "human"),
+    (lambda m: m.Scenario(coupling={"K_vc": [1, 1]}), "coupling"),
+    (lambda m: m.Scenario(device=m.DeviceConfig(damping="abc")), "device.damping"),
+    (lambda m: m.Scenario(human=m.ImpedanceHand(waypoints=5)), "human.waypoints"),
+    (lambda m: m.Scenario(faults=m.DeviceFaults(encoder_counts=2.5)), "faults.encoder_counts"),
+    (lambda m: m.Scenario(coupling=m.VirtualCoupling(K_vc=np.ones((3, 3)))), "coupling.K_vc"),
+], ids=["onset-none", "walls-none", "walls-dicts", "device-none", "observer-str",
+        "faults-none", "period-str", "duration-none", "human-none", "coupling-dict",
+        "damping-str", "waypoints-int", "counts-float", "gain-wrong-shape"])
+def test_api_wrong_types_are_config_errors_naming_the_field(make, field):
+    import vtc_drake.params as m
+
+    with pytest.raises(m.ConfigError) as e:
+        make(m)
+    assert str(e.value).startswith(field), str(e.value)
+
+
+def test_api_numpy_values_are_what_they_hold():
+    import vtc_drake.params as m
+
+    s = m.Scenario(period="1e-3", human=m.ImpedanceHand(
+        waypoints=np.array([[0.0, 0, 0], [1.0, 1, 0]])),
+        coupling=m.VirtualCoupling(K_vc=np.diag([0.14, 0.12])),
+        faults=m.DeviceFaults(encoder_counts=np.int64(1024)))
+    assert s.period == 1e-3 and s.human.waypoints == [[0.0, 0, 0], [1.0, 1, 0]]
+    assert np.array_equal(s.coupling.matrices(2)[1], np.diag([0.14, 0.12]))
+
+
 def test_api_size_check_and_unlogged_runs():
     from vtc_drake.params import ConfigError
     from vtc_drake.scenarios import contact_task
