@@ -499,13 +499,23 @@ def loop_stability(
     :func:`~analysis.stability.loop_margins` and :func:`~analysis.stability.disk_margin`; all
     joints at once for :func:`~analysis.stability.multiloop_disk_margin`.
     The Lyapunov LMI is solved on the minimal realisation of the closed loop (the spectral
-    radius is from the full model minus inert states and agrees with it).
+    radius is from the full model minus inert states and agrees with it), unless the full
+    model has an unstable mode the minimal one lacks: then both are of the full model.
     """
     J = jacobians or LoopJacobians(equilibrium)
     full = _closed_loop(equilibrium, J)
     cl = minimal_realization(full)
     A = np.asarray(cl.A, float)
-    rho = spectral_radius(A)
+    # an unstable mode is instability whether or not the human port and the outputs see it
+    # (the minimal realisation drops modes it cannot see, and with modes growing by 1e13 per
+    # tick its balancing can drop everything): the full loop's spectral radius bounds it
+    A_full = np.asarray(full.A, float)
+    rho_full = float(np.max(np.abs(np.linalg.eigvals(A_full)))) if A_full.size else 0.0
+    rho_min = spectral_radius(A) if A.size else 0.0
+    hidden = rho_full > 1.0 + 1e-6 and rho_full > rho_min * (1.0 + 1e-6) + 1e-12
+    if hidden or not A.size:
+        A = A_full
+    rho = spectral_radius(A) if A.size else 0.0
     lyap = lyapunov_certificate(A, solvers=solvers)
     n = J.n
     margins, loops = [], []

@@ -168,7 +168,9 @@ class OutputFolder:
     """
 
     def __init__(self, path: Path | str, what: str = "--out"):
-        self.path = Path(path)
+        self.shown = Path(path)
+        # a symlink to a folder: the run replaces the folder it points to
+        self.path = Path(os.path.realpath(path)) if Path(path).is_symlink() else Path(path)
         self.what = what
         p = self.path
         if p.exists() and not p.is_dir():
@@ -182,6 +184,12 @@ class OutputFolder:
             if entries and not _is_run(p):
                 raise OutputError(f"{what}={str(p)!r} holds files that are not a vtc run's (no "
                                   f"{MANIFEST}); give an empty or new folder")
+            foreign = _foreign_files(p) if entries else []
+            if foreign:
+                shown = ", ".join(foreign[:3]) + (" ..." if len(foreign) > 3 else "")
+                raise OutputError(f"{what}={str(p)!r} holds {shown}, not part of the run there "
+                                  "(a new run replaces the whole folder): move it, or give "
+                                  "another folder")
         try:
             p.parent.mkdir(parents=True, exist_ok=True)
             clean_stale(p.parent)
@@ -232,6 +240,25 @@ class OutputFolder:
         if exc_type is not None:
             self.discard()
         return False
+
+
+def _foreign_files(p: Path) -> list[str]:
+    """The files in a previous run's folder that its manifest does not list (with no manifest:
+    that no vtc command writes)."""
+    import json
+
+    have = sorted(str(f.relative_to(p)) for f in p.rglob("*")
+                  if f.is_file() and not any(TMP_TAG in part for part in f.parts))
+    try:
+        listed = set(json.loads((p / MANIFEST).read_text())["files"]) | {MANIFEST}
+    except (OSError, ValueError, KeyError, TypeError):
+        return [f for f in have if "/" not in f and f not in KNOWN_FILES]
+    return [f for f in have if f not in listed]
+
+
+#: the files a vtc command writes at the top of its folder (before manifests)
+KNOWN_FILES = {"log.csv", "log.partial.csv", "scenario.yaml", "report.json", "report.html",
+               "index.html", "claims.json", MANIFEST}
 
 
 def _is_run(p: Path) -> bool:

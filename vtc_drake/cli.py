@@ -25,6 +25,13 @@ def _scenario_from_args(args):
     from vtc_drake.scenarios import get_scenario
 
     s = get_scenario(args.scenario)
+    # a flag and a --set of the same field: which one was meant is not ours to guess
+    set_paths = {item.partition("=")[0].strip() for item in (getattr(args, "set", None) or [])}
+    for flag, path in (("--eta", "coupling.eta"), ("--duration", "duration"),
+                       ("--antiwindup", "observer.antiwindup"),
+                       ("--observer", "observer.sampling"), ("--coupling", "coupling")):
+        if getattr(args, flag[2:]) is not None and path in set_paths:
+            raise ConfigError(f"{flag} and --set {path}=... both set {path}: give one")
     if args.coupling is not None:
         s.coupling = with_coupling(s.coupling, coupling_kind(args.coupling, "--coupling"))
     if args.eta is not None:
@@ -71,6 +78,10 @@ def _add_scenario_args(p):
 EXIT_OK, EXIT_BUG, EXIT_INPUT, EXIT_UNSTABLE, EXIT_WRITE, EXIT_INTERRUPTED = 0, 1, 2, 3, 4, 130
 
 
+#: what a simulate run writes into its folder
+RUN_FILES = ("log.csv", "log.partial.csv", "scenario.yaml", "run.json")
+
+
 def _stopped_exit(stop) -> int:
     return EXIT_INTERRUPTED if stop.status == "interrupted" else EXIT_UNSTABLE
 
@@ -90,6 +101,12 @@ def cmd_simulate(args) -> int:
     if html is not None and not log:
         raise ConfigError("--html needs the log: drop --no-log")
     with OutputFolder(args.out) as folder:
+        if html is not None and html.resolve().parent == folder.path.resolve():
+            # inside the run's folder: part of the run, written before the commit
+            if html.name in RUN_FILES:
+                raise ConfigError(f"--html={str(html)!r} would overwrite the run's "
+                                  f"{html.name}: give another name")
+            html = folder.file(html.name)
         scene = meshcat = None
         if args.meshcat or html:
             from vtc_drake.visualization import ArmScene, start_meshcat
@@ -116,6 +133,14 @@ def cmd_simulate(args) -> int:
         if log:
             r.to_csv(folder.file(name))
         save_scenario(s, folder.file("scenario.yaml"))
+        if html is not None and folder.tmp in html.parents and stop is None:
+            from vtc_drake.visualization import record_result_html
+
+            record_result_html(r, html, meshcat=meshcat, scene=scene)
+            html = folder.final(html)
+            recorded = True
+        else:
+            recorded = False
         if stop is not None:
             folder.commit(status=stop.status, reason=str(stop), stopped_at_s=stop.time, **info)
             print(f"vtc: error: {stop}", file=sys.stderr)
@@ -135,7 +160,7 @@ def cmd_simulate(args) -> int:
     if html is not None:
         from vtc_drake.visualization import record_result_html
 
-        out = record_result_html(r, html, meshcat=meshcat, scene=scene)
+        out = html if recorded else record_result_html(r, html, meshcat=meshcat, scene=scene)
         print(f"wrote {out}")
     if args.meshcat and sys.stdin.isatty():
         input("meshcat is still serving the last frame; press Enter to quit ")
@@ -145,11 +170,13 @@ def cmd_simulate(args) -> int:
 def cmd_analyze(args) -> int:
     from analysis.report import analyze
     from vtc_drake._io import OutputFolder
-    from vtc_drake.params import scenario_warnings
+    from vtc_drake.params import ConfigError, scenario_warnings
 
     s = _scenario_from_args(args)
     for w in scenario_warnings(s):
         print(f"vtc: warning: {w}", file=sys.stderr)
+    if not (args.budget > 0 and np.isfinite(args.budget)):
+        raise ConfigError(f"--budget={args.budget!r} must be a number of seconds > 0")
     with OutputFolder(args.out) as folder:
         result = analyze(s, folder.tmp, budget_s=args.budget,
                          progress=lambda msg: print(f"analysing: {msg}", flush=True))
@@ -222,8 +249,20 @@ def main(argv=None) -> int:
     from vtc_drake._io import OutputError
     from vtc_drake.params import ConfigError
 
+    import signal
+
     parser = build_parser()
     args = parser.parse_args(argv)
+    for name in ("out", "html"):
+        if getattr(args, name, None) == "":
+            print(f"vtc: error: --{name}='' is empty: give a path", file=sys.stderr)
+            return EXIT_INPUT
+
+    old_term = None
+    try:
+        old_term = signal.signal(signal.SIGTERM, lambda n, f: _raise_interrupt(n, f))
+    except ValueError:  # not the main thread
+        pass
     try:
         return args.func(args)
     except (ConfigError, OutputError) as e:
@@ -247,6 +286,21 @@ def main(argv=None) -> int:
         print(f"vtc: internal error: {type(e).__name__}: {e} (a bug; VTC_TRACEBACK=1 shows "
               "where)", file=sys.stderr)
         return EXIT_BUG
+    finally:
+        if old_term is not None:
+            signal.signal(signal.SIGTERM, old_term)
+
+
+def _raise_interrupt(signum, frame):
+    """SIGTERM as SIGINT: the guard's handler if a run is going (it stops at its next check),
+    else a KeyboardInterrupt."""
+    import signal
+
+    handler = signal.getsignal(signal.SIGINT)
+    if callable(handler):
+        handler(signum, frame)
+    else:
+        raise KeyboardInterrupt
 
 
 if __name__ == "__main__":  # pragma: no cover

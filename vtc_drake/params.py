@@ -63,7 +63,21 @@ class ConfigError(ValueError):
 # validation helpers
 
 
+def _collect_errors(*checks) -> None:
+    """Run every check; raise one :class:`ConfigError` with all their messages."""
+    errors = []
+    for check in checks:
+        try:
+            check()
+        except ConfigError as e:
+            errors.append(str(e))
+    if errors:
+        raise ConfigError("\n".join(errors))
+
+
 def _finite(path: str, x) -> float:
+    if isinstance(x, (bool, np.bool_)):
+        raise ConfigError(f"{path}={x!r} must be a number, not true/false")
     try:
         v = float(x)
     except (TypeError, ValueError):
@@ -88,6 +102,8 @@ def _nonneg(path: str, x) -> float:
 
 
 def _vector(path: str, xs, n: int | None = None, check=_finite) -> list[float]:
+    if isinstance(xs, np.ndarray):
+        xs = xs.tolist()
     if isinstance(xs, (str, bytes)) or not hasattr(xs, "__len__"):
         raise ConfigError(f"{path}={xs!r} must be a list of numbers")
     if n is not None and len(xs) != n:
@@ -164,19 +180,34 @@ class ArmConfig:
     model_file: str = ""
 
     def validate(self, path: str) -> None:
+        if not isinstance(self.model_file, str):
+            raise ConfigError(f"{path}.model_file={self.model_file!r} must be a path (a string)")
+        for name in ("masses", "inertias", "lengths", "coms"):  # arrays are lists
+            v = getattr(self, name)
+            if isinstance(v, np.ndarray):
+                setattr(self, name, v.tolist())
+            elif not isinstance(v, (list, tuple)):
+                raise ConfigError(f"{path}.{name}={v!r} must be a list of numbers (one per "
+                                  "link)")
         if self.model_file:
             return
         n = len(self.masses)
         if n < 1:
             raise ConfigError(f"{path}.masses={self.masses!r} must list at least one link")
-        _vector(f"{path}.masses", self.masses, n, _positive)
-        _vector(f"{path}.inertias", self.inertias, n, _nonneg)
-        _vector(f"{path}.lengths", self.lengths, n, _positive)
+        _collect_errors(
+            lambda: _vector(f"{path}.masses", self.masses, n, _positive),
+            lambda: _vector(f"{path}.inertias", self.inertias, n, _nonneg),
+            lambda: _vector(f"{path}.lengths", self.lengths, n, _positive))
         if self.coms:
             _vector(f"{path}.coms", self.coms, n, _nonneg)
             for i, (c, l) in enumerate(zip(self.coms, self.lengths)):
                 if c > l:
                     raise ConfigError(f"{path}.coms[{i}]={c!r} must be <= lengths[{i}]={l!r}")
+        lam = np.linalg.eigvalsh(self.build().mass_matrix(np.zeros(n)))
+        if not lam[0] > 1e-12 * lam[-1] or not lam[0] > 1e-15:
+            raise ConfigError(f"{path}: the mass matrix is singular to working precision "
+                              f"(eigenvalues {lam[0]:.3g} .. {lam[-1]:.3g} kg m^2 at q = 0): "
+                              "give the links real masses and inertias")
 
     @property
     def num_joints(self) -> int:
@@ -252,12 +283,16 @@ class DeviceConfig:
     estimate_arm: Optional[ArmConfig] = None
 
     def validate(self, path: str, n: int) -> None:
+        if not isinstance(self.arm, ArmConfig):
+            raise ConfigError(f"{path}.arm={self.arm!r} must be an ArmConfig")
         self.arm.validate(f"{path}.arm")
-        _vector(f"{path}.damping", self.damping, n, _nonneg)
-        _vector(f"{path}.torque_limit", self.torque_limit, n, _lim)
-        _vector(f"{path}.q0", self.q0, n)
-        _vector(f"{path}.v0", self.v0, n)
-        _positive(f"{path}.inertia_estimate_scale", self.inertia_estimate_scale)
+        _collect_errors(
+            lambda: _vector(f"{path}.damping", self.damping, n, _nonneg),
+            lambda: _vector(f"{path}.torque_limit", self.torque_limit, n, _lim),
+            lambda: _vector(f"{path}.q0", self.q0, n),
+            lambda: _vector(f"{path}.v0", self.v0, n),
+            lambda: _positive(f"{path}.inertia_estimate_scale", self.inertia_estimate_scale))
+        self.inertia_estimate_scale = float(self.inertia_estimate_scale)
         if self.estimate_arm is not None:
             self.estimate_arm.validate(f"{path}.estimate_arm")
 
@@ -353,7 +388,10 @@ class TransparentCoupling(_CouplingGains):
 
     def validate(self, path: str, n: int) -> None:
         self._validate_gains(path, n)
-        _positive(f"{path}.eta", self.eta)
+        self.eta = _positive(f"{path}.eta", self.eta)
+        if not isinstance(self.coupling_terms, (bool, np.bool_)):
+            raise ConfigError(f"{path}.coupling_terms={self.coupling_terms!r} must be true or "
+                              "false")
         if self.human_force not in ("estimated", "true"):
             raise ConfigError(
                 f"{path}.human_force={self.human_force!r} must be 'estimated' or 'true'"
@@ -868,7 +906,9 @@ def _yaml_tree(text: str, where: str):
     (both errors naming the line), and the spellings of earlier versions."""
     import yaml
 
-    class Loader(yaml.SafeLoader):
+    base = getattr(yaml, "CSafeLoader", yaml.SafeLoader)  # libyaml's parser when installed
+
+    class Loader(base):
         pass
 
     def mapping(loader, node):
@@ -894,9 +934,40 @@ def _yaml_tree(text: str, where: str):
     Loader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, mapping)
     Loader.add_multi_constructor("!", tagged)
     try:
+        _check_expansion(yaml.compose(text, Loader=base), where)
         return yaml.load(text, Loader=Loader)
     except yaml.YAMLError as e:
         raise ConfigError(f"{where}: not valid YAML: {' '.join(str(e).split())}") from None
+
+
+#: the most values a scenario's YAML may expand to (aliases repeat what they name)
+MAX_YAML_NODES = 1_000_000
+
+
+def _check_expansion(root, where: str) -> None:
+    """Refuse a document whose aliases expand it past :data:`MAX_YAML_NODES` values (a
+    "billion laughs" file is a few kB that expands to gigabytes)."""
+    import yaml
+
+    size: dict[int, int] = {}
+
+    def count(node) -> int:
+        k = id(node)
+        if k in size:
+            return size[k]
+        size[k] = 1  # a cycle counts once
+        if isinstance(node, yaml.SequenceNode):
+            total = 1 + sum(count(c) for c in node.value)
+        elif isinstance(node, yaml.MappingNode):
+            total = 1 + sum(count(a) + count(b) for a, b in node.value)
+        else:
+            total = 1
+        size[k] = total
+        return total
+
+    if root is not None and count(root) > MAX_YAML_NODES:
+        raise ConfigError(f"{where}: its aliases expand to {count(root):.3g} values (more than "
+                          f"{MAX_YAML_NODES}): not a scenario")
 
 
 def _check_spellings(tree, where: str) -> None:
@@ -1005,9 +1076,9 @@ def _loaded(text: str, where: str, defaults=None) -> Scenario:
         raise ConfigError(f"{where}: {' '.join(str(e).split())}") from None
 
 
-#: the largest scenario file read (a scenario is a page of YAML; a long hand trajectory a few
-#: hundred kB)
-MAX_SCENARIO_BYTES = 10 * 10**6
+#: the largest scenario file read: a scenario is a page of YAML; 512 kB hold a hand trajectory
+#: of about 20 000 waypoints, which Drake's YAML reader (pure Python) takes ~10 s to read
+MAX_SCENARIO_BYTES = 512 * 1024
 
 
 def load_scenario(path: str | os.PathLike) -> Scenario:
@@ -1017,6 +1088,8 @@ def load_scenario(path: str | os.PathLike) -> Scenario:
     (``coupling: !TransparentCoupling {...}``). A relative ``model_file`` resolves against the
     YAML file's folder.
     """
+    if not isinstance(path, (str, os.PathLike)):
+        raise ConfigError(f"scenario file {path!r} must be a path")
     p = Path(path)
     if p.is_dir():
         raise ConfigError(f"scenario file {str(path)!r} is a folder, not a YAML file")
@@ -1026,8 +1099,8 @@ def load_scenario(path: str | os.PathLike) -> Scenario:
         raise ConfigError(f"scenario file {str(path)!r} is not a regular file (a device or a "
                           "pipe)")
     if p.stat().st_size > MAX_SCENARIO_BYTES:
-        raise ConfigError(f"scenario file {str(path)!r} is {p.stat().st_size / 1e6:.1f} MB; "
-                          f"a scenario is at most {MAX_SCENARIO_BYTES // 10**6} MB of YAML")
+        raise ConfigError(f"scenario file {str(path)!r} is {p.stat().st_size / 1024:.0f} kB; "
+                          f"a scenario is at most {MAX_SCENARIO_BYTES // 1024} kB of YAML")
     try:
         text = p.read_text()
     except (OSError, UnicodeDecodeError) as e:
@@ -1046,6 +1119,10 @@ def apply_overrides(s: Scenario, items) -> Scenario:
     ``walls[0].position=0.7``, ``human.stiffness=[0.2, 0.1]``; a tagged value switches a
     variant: ``coupling=!TransparentCoupling {eta: 0.8}`` (its other fields keep the current
     values where the variants share them). VALUE is YAML. Errors name the override."""
+    if isinstance(items, str):  # one override
+        items = [items]
+    if not isinstance(s, Scenario):
+        raise ConfigError(f"apply_overrides: {s!r} is not a Scenario")
     import yaml
     from pydrake.common.yaml import yaml_dump_typed
 
@@ -1081,7 +1158,7 @@ def apply_overrides(s: Scenario, items) -> Scenario:
         _assign(obj, tokens[-1], value, item)
         try:  # the types, as a file's would be checked
             s = _loaded(yaml_dump_typed(s), f"--set {item!r}")
-        except (ValueError, TypeError, RuntimeError) as e:
+        except (ValueError, TypeError, RuntimeError, AttributeError) as e:
             if isinstance(e, ConfigError):
                 raise
             raise ConfigError(f"--set {item!r}: {value!r} has the wrong type for {path} "
@@ -1151,6 +1228,15 @@ def _assign(obj, tok, value, item):
     _step(obj, tok, item)
     if isinstance(obj, _CouplingGains) and tok in ("B_vc", "K_vc", "b_v"):
         value = _as_gain(value)  # a nested list is the matrix form
+    if dc.is_dataclass(obj) and not isinstance(value, GainMatrix):
+        import typing
+
+        hint = typing.get_type_hints(type(obj)).get(tok)
+        errors: list[str] = []
+        if hint is not None:
+            _check_types(value, hint, tok, errors)
+        if errors:
+            raise ConfigError(f"--set {item!r}: {errors[0]}")
     try:
         setattr(obj, tok, value)
     except (TypeError, ValueError) as e:  # a Drake config struct checks the type itself

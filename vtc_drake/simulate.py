@@ -168,6 +168,9 @@ def simulate(scenario: Scenario, *, duration: float | None = None, meshcat=None,
     rate: a hardware log's, say; ``faults.period_jitter`` draws them), the rows then at the
     ticks (``t``).
     """
+    if not isinstance(scenario, Scenario):
+        raise ConfigError(f"simulate: scenario={scenario!r} must be a Scenario (a built-in one: "
+                          "vtc_drake.scenarios.get_scenario(name))")
     if duration is not None:
         from vtc_drake.params import _finite
 

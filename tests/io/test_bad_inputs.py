@@ -121,6 +121,9 @@ YAML_CASES = [
     ("faults-delay-negative", "faults: {torque_delay: -2}\n", ["faults.torque_delay"]),
     ("faults-dropped-one", "faults: {dropped_ticks: 1.0}\n", ["faults.dropped_ticks"]),
     ("faults-unknown", "faults: {jitter: 0.1}\n", ["jitter"]),
+    ("alias-bomb", "a: &a [1, 1, 1, 1, 1, 1, 1, 1, 1, 1]\n" + "".join(
+        f"{x}: &{x} [{', '.join(['*' + p] * 10)}]\n" for p, x in zip("abcde", "bcdef")),
+     ["aliases expand"]),
     ("top-level-list", "- 1\n- 2\n", []),
     ("top-level-scalar", "42\n", []),
     ("urdf-missing", "device: {arm: {model_file: nowhere.urdf}}\n", ["nowhere.urdf"]),
@@ -166,7 +169,7 @@ def test_a_scenario_that_is_not_a_yaml_file_is_named(tmp_path, capsys, where):
         path.write_text("")
     elif where == "huge":
         with open(path, "w") as f:
-            f.write("# padding\n" * 1_200_000)
+            f.write("# padding\n" * 60_000)
     elif where == "binary":
         path.write_bytes(bytes(range(256)) * 10)
     code, _, err = _run(["simulate", path, "--out", tmp_path / "o"], capsys)
@@ -222,6 +225,17 @@ FLAG_CASES = [
     ("fused-custom", ["--set", "coupling=!CustomCoupling {system: 'diagrams.custom_coupling:make'}",
                       "--servo", "fused"], "fused"),
     ("html-no-log", ["--html", "{tmp}/r.html", "--no-log"], "--html"),
+    ("html-overwrites-run-file", ["--html", "{tmp}/out/scenario.yaml"], "scenario.yaml"),
+    ("eta-and-set-eta", ["--coupling", "transparent", "--eta", "0.5", "--set",
+                         "coupling.eta=0.9"], "both set coupling.eta"),
+    ("duration-and-set-duration", ["--duration", "1", "--set", "duration=2"],
+     "both set duration"),
+    ("out-empty", ["--out", ""], "--out=''"),
+    ("set-wall-scalar", ["--set", "walls[0]=5"], "walls"),
+    ("set-faults-jitter-range", ["--set", "faults.period_jitter=1.5"], "faults.period_jitter"),
+    ("set-jitter-with-delay", ["--set", "faults.period_jitter=0.1", "--set",
+                               "faults.torque_delay=1"], "torque_delay"),
+    ("set-bool-for-number", ["--set", "duration=true"], "duration"),
 ]
 
 
@@ -230,7 +244,8 @@ FLAG_CASES = [
 def test_bad_flags_are_one_line_naming_the_flag_and_write_nothing(tmp_path, capsys, flags, word):
     out = tmp_path / "out"
     argv = ["simulate", "nope" if flags is None else "contact-task"]
-    argv += [f.replace("{tmp}", str(tmp_path)) for f in (flags or [])] + ["--out", out]
+    flags = [f.replace("{tmp}", str(tmp_path)) for f in (flags or [])]
+    argv += flags + ([] if "--out" in flags else ["--out", out])
     try:
         code, _, err = _run(argv, capsys)
     except SystemExit as e:  # argparse's own errors: usage + one line, exit 2
@@ -372,9 +387,17 @@ def test_analyze_of_an_unstable_loop_reports_unstable_instead_of_hanging(tmp_pat
     assert json.loads((out / "run.json").read_text())["status"] == "complete"
 
 
+@pytest.mark.parametrize("budget", ["0", "-1", "nan", "inf"])
+def test_analyze_budget_must_be_positive_seconds(tmp_path, capsys, budget):
+    code, _, err = _run(["analyze", "contact-task", "--budget", budget, "--out", tmp_path / "a"],
+                        capsys)
+    assert code == EXIT_INPUT and "--budget" in _one_error_line(err)
+    _nothing_left(tmp_path, tmp_path / "a")
+
+
 def test_analyze_budget_bounds_the_work_and_says_not_verified(tmp_path, capsys):
     out = tmp_path / "a"
-    code, _, err = _run(["analyze", "contact-task", "--budget", "0", "--out", out], capsys)
+    code, _, err = _run(["analyze", "contact-task", "--budget", "0.001", "--out", out], capsys)
     assert code == EXIT_UNSTABLE
     assert "not verified" in err and "budget" in err
     rep = json.loads((out / "report.json").read_text())

@@ -202,7 +202,7 @@ def test_overrides_set_fields_switch_variants_and_name_bad_paths():
     assert t.coupling.K_vc == [0.2, 0.1]  # the gains carried over
     for bad, msg in [("coupling.eta=0.8", "VirtualCoupling has no field 'eta'"),
                      ("walls[3].position=1", r"index \[3\] is out of range"),
-                     ("period=abc", "wrong type for period"),
+                     ("period=abc", "period=.abc. must be a number"),
                      ("period=-1", "period=-1.0 must be > 0"),
                      ("coupling", "must be PATH=VALUE")]:
         with pytest.raises(ConfigError, match=msg):

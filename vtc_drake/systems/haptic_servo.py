@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import numpy as np
-from numba.core.errors import TypingError as NumbaTypingError
 from pydrake.systems.framework import BasicVector, LeafSystem
 
 from vtc_drake import kernels
@@ -217,18 +216,23 @@ class HapticServo(LeafSystem):
         and the state held on a fault; with ``strict``, a fault raises :class:`ServoFault`. A
         sample of the wrong length always raises (a :class:`~vtc_drake.params.ConfigError`
         naming it)."""
-        args = (x, tau_prev, q1, v1, human_force, applied_torque)
-        try:  # arrays go straight to the compiled code
-            x_new, tau, f = self.tick_checked(*args)
-        except NumbaTypingError:  # lists, scalars: as float arrays
-            args = tuple(np.asarray(a, float) for a in args)
-            x_new, tau, f = self.tick_checked(*args)
-        if f == kernels.FAULT_SHAPE:
-            names = ("x", "tau_prev", "q1", "v1", "human_force", "applied_torque")
-            sizes = (self.layout.size,) + (self.n,) * 5
-            bad = [f"{nm} has shape {np.shape(a)}, expected ({k},)"
-                   for nm, a, k in zip(names, args, sizes) if np.shape(a) != (k,)]
+        names = ("x", "tau_prev", "q1", "v1", "human_force", "applied_torque")
+        sizes = (self.layout.size,) + (self.n,) * 5
+        raw = (x, tau_prev, q1, v1, human_force, applied_torque)
+        args = []
+        for nm, a in zip(names, raw):
+            if not (isinstance(a, np.ndarray) and a.dtype == np.float64):
+                # lists, float32, ints: as float64 (a new numba type would compile for ~30 s)
+                try:
+                    a = np.asarray(a, dtype=np.float64)
+                except (TypeError, ValueError):
+                    raise ConfigError(f"HapticServo.tick: {nm}={a!r} must be numbers") from None
+            args.append(a)
+        bad = [f"{nm} has shape {a.shape}, expected ({k},)"
+               for nm, a, k in zip(names, args, sizes) if a.shape != (k,)]
+        if bad:
             raise ConfigError("HapticServo.tick: " + "; ".join(bad))
+        x_new, tau, f = self.tick_checked(*args)
         if f and strict:
             raise ServoFault(f"HapticServo.tick: {FAULTS[f]}: zero torque, state held")
         return x_new, tau
