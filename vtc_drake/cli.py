@@ -178,7 +178,8 @@ def cmd_analyze(args) -> int:
     if not (args.budget > 0 and np.isfinite(args.budget)):
         raise ConfigError(f"--budget={args.budget!r} must be a number of seconds > 0")
     with OutputFolder(args.out) as folder:
-        result = analyze(s, folder.tmp, budget_s=args.budget,
+        result = analyze(s, folder.tmp, budget_s=args.budget, robust=not args.quick,
+                         boundary=not args.quick,
                          progress=lambda msg: print(f"analysing: {msg}", flush=True))
         status = "complete" if "error" not in result else "not verified"
         folder.commit(status=status, command="analyze", scenario=s.name,
@@ -234,6 +235,9 @@ def build_parser() -> argparse.ArgumentParser:
     pa.add_argument("--budget", type=float, default=600.0, metavar="S",
                     help="wall-clock seconds the analysis may take; past it, what is left "
                     "is reported as not verified (default 600)")
+    pa.add_argument("--quick", action="store_true",
+                    help="a first look: skip the sampled robust grid and the hand-stiffness "
+                    "intervals")
     pa.set_defaults(func=cmd_analyze)
     pr = sub.add_parser("reproduce", help="run every experiment of the paper: DIR/index.html")
     pr.add_argument("--out", default="out/reproduce", metavar="DIR")

@@ -377,8 +377,8 @@ def test_an_unstable_loop_stops_fast_naming_the_quantity_and_keeps_a_partial_log
 
 def test_analyze_of_an_unstable_loop_reports_unstable_instead_of_hanging(tmp_path, capsys):
     out = tmp_path / "a"
-    code, printed, err = _run(["analyze", "contact-task", "--set", "coupling.K_vc=[3000,3000]",
-                               "--out", out], capsys)
+    code, printed, err = _run(["analyze", "contact-task", "--quick", "--set",
+                               "coupling.K_vc=[3000,3000]", "--out", out], capsys)
     assert code == 0, err
     rep = json.loads((out / "report.json").read_text())
     assert rep["stability"]["stable"] is False and rep["stability"]["spectral_radius"] > 1
@@ -527,12 +527,13 @@ def _start(args, tmp_path):
 
 
 @pytest.mark.slow
-def test_ctrl_c_ends_with_one_line_and_a_log_marked_partial(tmp_path):
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_ctrl_c_ends_with_one_line_and_a_log_marked_partial(tmp_path, sig):
     out = tmp_path / "run"
     p = _start(["simulate", "contact-task", "--backend", "python", "--duration", "300",
                 "--out", out], tmp_path)
     time.sleep(12)  # past the imports, into the run
-    p.send_signal(signal.SIGINT)
+    p.send_signal(sig)
     _, err = p.communicate(timeout=60)
     assert p.returncode == 130, err
     assert "Traceback" not in err and "KeyboardInterrupt" not in err
