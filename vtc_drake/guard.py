@@ -281,6 +281,34 @@ class _SigintFlag:
         return False
 
 
+@contextlib.contextmanager
+def _stops(watch: Watch, ctx):
+    """What the simulator raises, as the stop it means: a Ctrl-C that got through (a second
+    one), or a failure of the arithmetic or the integrator behind which the loop ran away."""
+    try:
+        yield
+    except KeyboardInterrupt:
+        raise SimulationInterrupted(
+            f"interrupted at t = {ctx.get_time():.6g} s", ctx.get_time()) from None
+    except (RuntimeError, ValueError, ArithmeticError, np.linalg.LinAlgError) as e:
+        bad = watch.check(ctx)
+        if bad is not None:
+            raise bad from None
+        if "minimum allowed" in str(e) or "step smaller" in str(e):
+            raise watch.describe_collapse(ctx, e) from None
+        raise
+
+
+def _check(watch: Watch, ctx, flag) -> None:
+    """Between chunks: the watched quantities, then a noted Ctrl-C."""
+    bad = watch.check(ctx)
+    if bad is not None:
+        raise bad
+    if flag.raised:
+        raise SimulationInterrupted(f"interrupted at t = {ctx.get_time():.6g} s",
+                                    ctx.get_time())
+
+
 def advance(sim, diagram, scenario, t_end: float, *, watch: Watch | None = None,
             chunk_ticks: int = CHUNK_TICKS, deadline: float | None = None) -> None:
     """``sim.AdvanceTo(t_end)`` under the guard (module docstring). Raises
@@ -297,25 +325,9 @@ def advance(sim, diagram, scenario, t_end: float, *, watch: Watch | None = None,
         t = ctx.get_time()
         while t < t_end:
             t = min(t + h, t_end)
-            try:
+            with _stops(watch, ctx):
                 sim.AdvanceTo(t)
-            except KeyboardInterrupt:
-                raise SimulationInterrupted(
-                    f"interrupted at t = {ctx.get_time():.6g} s", ctx.get_time()) from None
-            except (RuntimeError, ValueError, ArithmeticError, np.linalg.LinAlgError) as e:
-                bad = watch.check(ctx)
-                msg = str(e)
-                if bad is not None:
-                    raise bad from None
-                if "minimum allowed" in msg or "step smaller" in msg:
-                    raise watch.describe_collapse(ctx, e) from None
-                raise
-            bad = watch.check(ctx)
-            if bad is not None:
-                raise bad
-            if flag.raised:
-                raise SimulationInterrupted(f"interrupted at t = {ctx.get_time():.6g} s",
-                                            ctx.get_time())
+            _check(watch, ctx, flag)
             if deadline is not None and _time.perf_counter() > deadline:
                 raise SimulationTimedOut(
                     f"did not finish: the wall-clock budget ran out at t = {ctx.get_time():.6g} s"
@@ -354,34 +366,12 @@ def advance_scheduled(sim, diagram, scenario, *, watch: Watch | None = None,
 
     with _SigintFlag() as flag:
         for k, t in enumerate(times):
-            try:
+            with _stops(watch, ctx):
                 sim.AdvanceTo(t)
                 log()
                 if k + 1 == len(times):
                     break
                 servo.CalcForcedDiscreteVariableUpdate(sctx, values)
                 sctx.SetDiscreteState(values)
-            except KeyboardInterrupt:
-                raise SimulationInterrupted(
-                    f"interrupted at t = {ctx.get_time():.6g} s", ctx.get_time()) from None
-            except (RuntimeError, ValueError, ArithmeticError, np.linalg.LinAlgError) as e:
-                bad = watch.check(ctx)
-                if bad is not None:
-                    raise bad from None
-                if "minimum allowed" in str(e) or "step smaller" in str(e):
-                    raise watch.describe_collapse(ctx, e) from None
-                raise
             if k % chunk_ticks == 0:
-                bad = watch.check(ctx)
-                if bad is not None:
-                    raise bad
-                if flag.raised:
-                    raise SimulationInterrupted(f"interrupted at t = {ctx.get_time():.6g} s",
-                                                ctx.get_time())
-
-
-@contextlib.contextmanager
-def sigint_noted():
-    """A block during which the first Ctrl-C is only noted (yields the flag)."""
-    with _SigintFlag() as flag:
-        yield flag
+                _check(watch, ctx, flag)
