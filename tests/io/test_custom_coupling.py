@@ -50,7 +50,7 @@ def test_custom_coupling_is_analysed_by_vtc_analyze_like_the_builtin_one(tmp_pat
     reports = {}
     for name, s in (("builtin", contact_task("vc")), ("custom", custom(1.0, duration=10.0))):
         path = save_scenario(s, tmp_path / f"{name}.yaml")
-        assert main(["analyze", str(path), "--out", str(tmp_path / name)]) == 0
+        assert main(["analyze", str(path), "--quick", "--out", str(tmp_path / name)]) == 0
         reports[name] = json.loads((tmp_path / name / "report.json").read_text())
     a, b = reports["custom"]["stability"], reports["builtin"]["stability"]
     assert a["stable"] and b["stable"]

@@ -4,6 +4,7 @@ torque of a dropped tick); Lee's variable-rate condition against its closed form
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -17,6 +18,11 @@ from vtc_drake.simulate import simulate
 def _run(sets, duration=2.0, backend="fast", kind="vc"):
     return simulate(apply_overrides(contact_task(kind), sets), duration=duration,
                     backend=backend)
+
+
+@functools.lru_cache(maxsize=None)
+def _ideal(kind):
+    return _run([], kind=kind)
 
 
 @pytest.mark.parametrize("sets", [
@@ -35,7 +41,7 @@ def _run(sets, duration=2.0, backend="fast", kind="vc"):
 @pytest.mark.parametrize("kind", ["vc", "transparent"])
 def test_the_contact_task_survives_each_fault_bounded_and_finite(sets, kind):
     r = _run(sets, kind=kind)
-    ideal = _run([], kind=kind)
+    ideal = _ideal(kind)
     assert r.status == "complete" and np.isfinite(r.table()).all()
     # bounded: the faulty run stays near the ideal one (the hand drives both the same way;
     # compared at the same times: a variable rate's rows are at its own ticks)
