@@ -88,7 +88,7 @@ def _stopped_exit(stop) -> int:
 
 def cmd_simulate(args) -> int:
     from vtc_drake._io import OutputFolder, check_output_file
-    from vtc_drake.guard import SimulationStopped
+    from vtc_drake.guard import SimulationStopped, interrupts_noted
     from vtc_drake.params import ConfigError, save_scenario, scenario_warnings
     from vtc_drake.simulate import check_size, simulate
 
@@ -100,7 +100,7 @@ def cmd_simulate(args) -> int:
     html = check_output_file(args.html, "--html") if args.html else None
     if html is not None and not log:
         raise ConfigError("--html needs the log: drop --no-log")
-    with OutputFolder(args.out) as folder:
+    with OutputFolder(args.out) as folder, interrupts_noted():
         if html is not None and html.resolve().parent == folder.path.resolve():
             # inside the run's folder: part of the run, written before the commit
             if html.name in RUN_FILES:
@@ -121,6 +121,8 @@ def cmd_simulate(args) -> int:
                 walls=[(w.joint, w.position, w.side) for w in s.walls],
             )
         stop = None
+        print(f"simulating {s.name} ({s.coupling.kind}, {s.duration:g} s, {s.num_ticks} "
+              "ticks; Ctrl-C stops it and keeps the log so far)", flush=True)
         try:
             r = simulate(s, scene=scene if args.meshcat else None,
                          realtime_rate=1.0 if args.meshcat else 0.0, backend=args.backend,

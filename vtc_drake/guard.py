@@ -41,6 +41,7 @@ __all__ = [
     "scheduled_servo",
     "configure_integrator",
     "coupling_summary",
+    "interrupts_noted",
 ]
 
 #: servo periods between two checks of the watched quantities
@@ -258,11 +259,16 @@ def configure_integrator(sim, scenario) -> None:
 
 class _SigintFlag:
     """While active in the main thread: the first SIGINT sets ``raised``, a second one raises
-    ``KeyboardInterrupt`` at once."""
+    ``KeyboardInterrupt`` at once. Nested blocks share the outermost flag (the CLI holds one
+    over a whole command, so a Ctrl-C while the diagram is built stops the run at its first
+    check)."""
+
+    active: "_SigintFlag | None" = None
 
     def __init__(self):
         self.raised = False
         self._old = None
+        self._outer = None
 
     def _handler(self, signum, frame):
         if self.raised:
@@ -270,15 +276,26 @@ class _SigintFlag:
         self.raised = True
 
     def __enter__(self):
+        if _SigintFlag.active is not None:
+            self._outer = _SigintFlag.active
+            return self._outer
         if (threading.current_thread() is threading.main_thread()
                 and signal.getsignal(signal.SIGINT) is signal.default_int_handler):
             self._old = signal.signal(signal.SIGINT, self._handler)
+            _SigintFlag.active = self
         return self
 
     def __exit__(self, *exc):
-        if self._old is not None:
+        if self._outer is None and self._old is not None:
             signal.signal(signal.SIGINT, self._old)
+            _SigintFlag.active = None
         return False
+
+
+def interrupts_noted():
+    """A block (the CLI's whole command) in which a first Ctrl-C is noted, not raised: the
+    run under way stops at its next check (:class:`SimulationInterrupted`)."""
+    return _SigintFlag()
 
 
 @contextlib.contextmanager

@@ -520,10 +520,16 @@ def test_api_divergence_carries_the_partial_result():
 # ------------------------------------------------------------------ signals
 
 def _start(args, tmp_path):
+    """The command, once it has said it is simulating (imports and compilation can take a
+    minute on a loaded machine), then two seconds more."""
     env = dict(os.environ, PYTHONUNBUFFERED="1")
-    return subprocess.Popen([sys.executable, "-m", "vtc_drake.cli", *map(str, args)],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
-                            cwd=tmp_path)
+    p = subprocess.Popen([sys.executable, "-m", "vtc_drake.cli", *map(str, args)],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
+                         cwd=tmp_path)
+    line = p.stdout.readline()
+    assert line.startswith("simulating"), line + p.stderr.read()
+    time.sleep(2)
+    return p
 
 
 @pytest.mark.slow
@@ -532,7 +538,6 @@ def test_ctrl_c_ends_with_one_line_and_a_log_marked_partial(tmp_path, sig):
     out = tmp_path / "run"
     p = _start(["simulate", "contact-task", "--backend", "python", "--duration", "300",
                 "--out", out], tmp_path)
-    time.sleep(12)  # past the imports, into the run
     p.send_signal(sig)
     _, err = p.communicate(timeout=60)
     assert p.returncode == 130, err
@@ -548,7 +553,6 @@ def test_ctrl_c_ends_with_one_line_and_a_log_marked_partial(tmp_path, sig):
 def test_sigkill_leaves_no_mixed_folder_and_the_next_run_cleans_up(tmp_path):
     out = tmp_path / "run"
     p = _start(["simulate", "contact-task", "--duration", "300", "--out", out], tmp_path)
-    time.sleep(10)
     p.kill()
     p.communicate(timeout=30)
     assert not out.exists()  # never half a run where the run should be
