@@ -120,8 +120,9 @@ def atomic_write_text(path: Path | str, text: str) -> Path:
 
 def to_jsonable(x, *, nonfinite: str = "string"):
     """Plain-JSON form of nested results: dicts, lists, numpy arrays and scalars, complex
-    numbers (``[re, im]``), dataclasses and paths. Non-finite floats become ``"inf"``/``"nan"``
-    strings (``nonfinite="string"``, so an infinite bound stays readable) or ``null``."""
+    numbers (``[re, im]``), dataclasses and paths. NaN (a value that is not defined: no
+    crossover, no certificate) becomes ``null``; ±inf becomes ``"inf"``/``"-inf"``
+    (``nonfinite="string"``, so an infinite bound stays readable) or ``null``."""
     import dataclasses as dc
     import math
 
@@ -142,7 +143,7 @@ def to_jsonable(x, *, nonfinite: str = "string"):
         v = float(x)
         if math.isfinite(v):
             return v
-        return str(v) if nonfinite == "string" else None
+        return str(v) if nonfinite == "string" and not math.isnan(v) else None
     if isinstance(x, np.integer):
         return int(x)
     if isinstance(x, Path):

@@ -493,7 +493,9 @@ class ObserverConfig:
     sampling: str = "discrete"
 
     def validate(self, path: str, n: int) -> None:
-        _positive(f"{path}.c", self.c)
+        if isinstance(self.gain, np.ndarray):  # an array is its rows
+            self.gain = self.gain.tolist()
+        self.c = _positive(f"{path}.c", self.c)
         if self.sampling not in ("continuous", "discrete"):
             raise ConfigError(
                 f"{path}.sampling={self.sampling!r} must be 'continuous' or 'discrete'")
@@ -501,7 +503,7 @@ class ObserverConfig:
             _matrix_or_diag(f"{path}.gain", self.gain, n, psd=False)
 
     def gain_matrix(self, n: int) -> np.ndarray:
-        if self.gain:
+        if len(self.gain):
             return _matrix_or_diag("observer.gain", self.gain, n, psd=False)
         if n == 2:
             return self.c * np.array([[1.0, 0.0], [1.0, 1.0]])

@@ -21,8 +21,9 @@ __all__ = ["SimulationResult", "simulate", "make_simulator", "check_size", "CSV_
 
 #: the most ticks a logged run keeps (each costs ~0.5 kB in memory and ~0.8 kB of CSV)
 MAX_LOG_TICKS = 500_000
-#: the most ticks any run may take (~ an hour of wall time at ~100 µs a tick)
-MAX_TICKS = 50_000_000
+#: the most ticks any run may take (about 10 minutes at the fast backend's ~20 000 ticks/s; a
+#: longer run is a sweep of shorter ones)
+MAX_TICKS = 10_000_000
 
 
 def check_size(scenario: Scenario, *, log: bool = True, where: str = "duration") -> None:

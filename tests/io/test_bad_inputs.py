@@ -380,7 +380,9 @@ def test_analyze_of_an_unstable_loop_reports_unstable_instead_of_hanging(tmp_pat
     code, printed, err = _run(["analyze", "contact-task", "--quick", "--set",
                                "coupling.K_vc=[3000,3000]", "--out", out], capsys)
     assert code == 0, err
-    rep = json.loads((out / "report.json").read_text())
+    text = (out / "report.json").read_text()
+    assert "nan" not in text.lower()  # an undefined value is null
+    rep = json.loads(text)
     assert rep["stability"]["stable"] is False and rep["stability"]["spectral_radius"] > 1
     assert "UNSTABLE" in printed
     assert "eq (2) fails" in err  # warned before the work
@@ -466,9 +468,11 @@ def test_api_type_errors_are_config_errors_naming_the_field():
     (lambda m: m.Scenario(human=m.ImpedanceHand(waypoints=5)), "human.waypoints"),
     (lambda m: m.Scenario(faults=m.DeviceFaults(encoder_counts=2.5)), "faults.encoder_counts"),
     (lambda m: m.Scenario(coupling=m.VirtualCoupling(K_vc=np.ones((3, 3)))), "coupling.K_vc"),
+    (lambda m: __import__("vtc_drake.scenarios").scenarios.inertia_scaling(eta="abc"),
+     "coupling.eta"),
 ], ids=["onset-none", "walls-none", "walls-dicts", "device-none", "observer-str",
         "faults-none", "period-str", "duration-none", "human-none", "coupling-dict",
-        "damping-str", "waypoints-int", "counts-float", "gain-wrong-shape"])
+        "damping-str", "waypoints-int", "counts-float", "gain-wrong-shape", "eta-str"])
 def test_api_wrong_types_are_config_errors_naming_the_field(make, field):
     import vtc_drake.params as m
 
@@ -477,15 +481,37 @@ def test_api_wrong_types_are_config_errors_naming_the_field(make, field):
     assert str(e.value).startswith(field), str(e.value)
 
 
+def test_the_servo_tick_fails_safe_on_samples_that_are_not_vectors():
+    from vtc_drake.diagram import build_diagram
+    from vtc_drake.scenarios import contact_task
+    from vtc_drake.params import ConfigError
+
+    servo = build_diagram(contact_task("vc"), backend="fast").GetSubsystemByName("servo")
+    ctx = servo.CreateDefaultContext()
+    x, tau = ctx.get_discrete_state(0).CopyToVector(), ctx.get_discrete_state(1).CopyToVector()
+    z = [0.0, 0.0]
+    x1, t1, f = servo.tick_checked(list(x), list(tau), [0.1, 0.0], z, z, z)  # lists work
+    assert f == 0 and np.isfinite(t1).all()
+    for bad in (None, "ab", [[0.1, 0.0]], 0.1):
+        _, t2, f = servo.tick_checked(x, tau, bad, z, z, z)
+        assert f != 0 and not t2.any()
+        with pytest.raises(ConfigError, match="q1"):
+            servo.tick(x, tau, bad, z, z, z)
+    _, t3, f = servo.tick_checked(x, tau, np.array([0.1, 0.0], np.float32), z, z, z)
+    assert f == 0 and np.allclose(t3, t1)
+
+
 def test_api_numpy_values_are_what_they_hold():
     import vtc_drake.params as m
 
     s = m.Scenario(period="1e-3", human=m.ImpedanceHand(
         waypoints=np.array([[0.0, 0, 0], [1.0, 1, 0]])),
         coupling=m.VirtualCoupling(K_vc=np.diag([0.14, 0.12])),
-        faults=m.DeviceFaults(encoder_counts=np.int64(1024)))
+        faults=m.DeviceFaults(encoder_counts=np.int64(1024)),
+        observer=m.ObserverConfig(gain=0.035 * np.eye(2)))
     assert s.period == 1e-3 and s.human.waypoints == [[0.0, 0, 0], [1.0, 1, 0]]
     assert np.array_equal(s.coupling.matrices(2)[1], np.diag([0.14, 0.12]))
+    assert np.array_equal(s.observer.gain_matrix(2), 0.035 * np.eye(2))
 
 
 def test_api_size_check_and_unlogged_runs():

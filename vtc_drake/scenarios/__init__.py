@@ -61,7 +61,7 @@ def inertia_scaling(eta: float = 0.65) -> Scenario:
     """The built-in ``inertia-scaling`` (``inertia-scaling.yaml``): free-space "shaking" of
     joint 0, transparent coupling with inertia scaling ``eta`` (paper fig 5)."""
     s = _builtin("inertia-scaling")
-    s.coupling.eta = float(eta)
+    s.coupling.eta = eta  # validate() checks it and names it
     return s.validate()
 
 

@@ -30,6 +30,16 @@ def chain_tables(model) -> np.ndarray | None:
     return model.kernel_tables() if isinstance(model, ClosedFormPlanarChain) else None
 
 
+def _as_samples(a):
+    """A sample as a 1-D float64 array (lists, ints, float32), or ``None`` when it cannot be
+    one (the tick then reports :data:`~vtc_drake.kernels.FAULT_SHAPE`)."""
+    try:
+        a = np.asarray(a, dtype=np.float64)
+    except (TypeError, ValueError):
+        return None
+    return a if a.ndim == 1 else None
+
+
 class HapticServo(LeafSystem):
     """Coupling, virtual proxy (NPMI), virtual walls and (optionally) the sampled human-force
     observer fused into one discrete update at the servo period: one Python callback per tick
@@ -189,6 +199,12 @@ class HapticServo(LeafSystem):
         :data:`FAULTS` (then the state is held and the torque is zero): a non-finite sample or
         state, a non-finite result, or a sample of the wrong length. ``periods`` ``(T_k,
         T_{k−1})`` for a variable rate (default: ``period`` both)."""
+        x, tau_prev, q1, v1, human_force, applied_torque = (
+            a if isinstance(a, np.ndarray) and a.dtype == np.float64 and a.ndim == 1
+            else _as_samples(a) for a in (x, tau_prev, q1, v1, human_force, applied_torque))
+        if any(a is None for a in (x, tau_prev, q1, v1, human_force, applied_torque)):
+            return (np.asarray(x if x is not None else [], float), np.zeros(self.n),
+                    kernels.FAULT_SHAPE)
         tau_obs = applied_torque if self._antiwindup else tau_prev
         opts = self._opts
         if periods is not None:
