@@ -549,9 +549,13 @@ def _start(args, tmp_path):
     """The command, once it has said it is simulating (imports and compilation can take a
     minute on a loaded machine), then two seconds more."""
     env = dict(os.environ, PYTHONUNBUFFERED="1")
+
+    def as_from_a_terminal():  # a background job (CI) inherits SIGINT ignored; a shell's not
+        signal.signal(signal.SIGINT, signal.SIG_DFL)
+
     p = subprocess.Popen([sys.executable, "-m", "vtc_drake.cli", *map(str, args)],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
-                         cwd=tmp_path)
+                         cwd=tmp_path, preexec_fn=as_from_a_terminal)
     line = p.stdout.readline()
     assert line.startswith("simulating"), line + p.stderr.read()
     time.sleep(2)
