@@ -199,12 +199,17 @@ class HapticServo(LeafSystem):
         :data:`FAULTS` (then the state is held and the torque is zero): a non-finite sample or
         state, a non-finite result, or a sample of the wrong length. ``periods`` ``(T_k,
         T_{k−1})`` for a variable rate (default: ``period`` both)."""
-        x, tau_prev, q1, v1, human_force, applied_torque = (
-            a if isinstance(a, np.ndarray) and a.dtype == np.float64 and a.ndim == 1
-            else _as_samples(a) for a in (x, tau_prev, q1, v1, human_force, applied_torque))
-        if any(a is None for a in (x, tau_prev, q1, v1, human_force, applied_torque)):
-            return (np.asarray(x if x is not None else [], float), np.zeros(self.n),
-                    kernels.FAULT_SHAPE)
+        args = tuple(a if isinstance(a, np.ndarray) and a.dtype == np.float64 and a.ndim == 1
+                     else _as_samples(a)
+                     for a in (x, tau_prev, q1, v1, human_force, applied_torque))
+        if any(a is None for a in args):
+            return (np.asarray(args[0] if args[0] is not None else [], float),
+                    np.zeros(self.n), kernels.FAULT_SHAPE)
+        return self._tick(*args, periods=periods)
+
+    def _tick(self, x, tau_prev, q1, v1, human_force, applied_torque, *, periods=None):
+        """:meth:`tick_checked` on float64 vectors (what the diagram's update passes: no
+        conversion on the per-tick path)."""
         tau_obs = applied_torque if self._antiwindup else tau_prev
         opts = self._opts
         if periods is not None:
@@ -248,7 +253,7 @@ class HapticServo(LeafSystem):
                for nm, a, k in zip(names, args, sizes) if a.shape != (k,)]
         if bad:
             raise ConfigError("HapticServo.tick: " + "; ".join(bad))
-        x_new, tau, f = self.tick_checked(*args)
+        x_new, tau, f = self._tick(*args)
         if f and strict:
             raise ServoFault(f"HapticServo.tick: {FAULTS[f]}: zero torque, state held")
         return x_new, tau
@@ -257,7 +262,9 @@ class HapticServo(LeafSystem):
         """The tick k whose time is ``t``."""
         if self.tick_times is None:
             return int(round(t / self.period))
-        return int(np.argmin(np.abs(self.tick_times - t)))
+        tt = self.tick_times  # increasing: the nearest of the two around t
+        i = int(np.searchsorted(tt, t))
+        return i if i == 0 or (i < len(tt) and tt[i] - t < t - tt[i - 1]) else i - 1
 
     def periods(self, k: int) -> tuple[float, float]:
         """``(T_k, T_{k−1})`` of tick k (``period`` both, at a constant rate; T_{−1} = T_0)."""
@@ -283,7 +290,7 @@ class HapticServo(LeafSystem):
             applied = self.applied_torque_input.Eval(context)
         else:
             applied = self._zero
-        xs, tau, f = self.tick_checked(xd.value(0), xd.value(1), x[:n], x[n : 2 * n], F,
+        xs, tau, f = self._tick(xd.value(0), xd.value(1), x[:n], x[n : 2 * n], F,
                                        applied, periods=periods)
         discrete_state.set_value(0, xs)
         discrete_state.set_value(1, tau)
