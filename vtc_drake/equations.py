@@ -33,9 +33,11 @@ import numpy as np
 COMPILED = False
 
 # ---- index constants of the packed tables (mirrored in vtc_drake.layouts, which checks them)
-#: columns of a wall row: joint, side, g0 = side·position, stiffness, damping, onset (0/1),
-#: pulse gain, pulse ticks, refractory ticks
-W_JOINT, W_SIDE, W_G0, W_K, W_B, W_ONSET, W_PULSE_GAIN, W_PULSE_TICKS, W_REFRACTORY = range(9)
+#: columns of a contact row (a joint-space wall, or a geometric contact linearised at q_k): the
+#: gap offset g0 (the gap is ``g(q) = J q − g0``, > 0 inside), stiffness, damping, onset (0/1),
+#: pulse gain, pulse ticks, refractory ticks, then the gap's gradient ``J`` (n columns from
+#: ``W_J``). A joint wall has ``J = side · e_joint`` and ``g0 = side · position``.
+W_G0, W_K, W_B, W_ONSET, W_PULSE_GAIN, W_PULSE_TICKS, W_REFRACTORY, W_J = range(8)
 #: entries of the servo's offset vector (starts of the state fields, see vtc_drake.layouts)
 (S_Q1, S_Q1_PREV, S_A, S_Q, S_NU, S_Q_PREV, S_V_REP, S_TAU, S_F_ENV, S_F_WALL, S_LAM,
  S_SINCE, S_PULSE, S_PULSE_LEFT, S_D_HAT, S_OQ, S_OP, S_OC, S_PRIMED, S_SIZE) = range(20)
@@ -791,12 +793,13 @@ def coupling_work(transparent, coupling_terms, T, B, K, bv, eta, q1, q1_prev, q2
 
 # ---------------------------------------------------------------- the walls
 def walls_engage(walls, n, T, q, v_prev, since):
-    """Each wall's state at tick k (one row of ``walls`` per wall, columns ``W_*``).
+    """Each contact row's state at tick k (one row of ``walls`` per wall or contact, columns
+    ``W_*``).
 
-    Wall ``j`` is *engaged* for the step k→k+1 when the proxy touches it (``g(q_k) ≥ 0``) or
+    Row ``j`` is *engaged* for the step k→k+1 when the proxy touches it (``g(q_k) ≥ 0``) or
     would cross it on its last velocity (``g(q_k) + T J v_{k−1} > 0``); its *onset* is the
-    first engaged tick after the wall was free for its refractory time (``since``: ticks since
-    each wall was last engaged). Returns ``(J, engaged, onset, v_in)``, ``v_in = J v_{k−1}``
+    first engaged tick after the row was free for its refractory time (``since``: ticks since
+    each row was last engaged). Returns ``(J, engaged, onset, v_in)``, ``v_in = J v_{k−1}``
     the approach velocity.
     """
     m = walls.shape[0]
@@ -805,11 +808,12 @@ def walls_engage(walls, n, T, q, v_prev, since):
     onset = np.zeros(m, dtype=np.bool_)
     vin = zeros1(m, 0.0 * q[0] * v_prev[0])
     for j in range(m):
-        joint = int(walls[j, W_JOINT])
-        side = walls[j, W_SIDE]
-        J[j, joint] = side
-        g = side * q[joint] - walls[j, W_G0]
-        Jv = side * v_prev[joint]
+        g = 0.0 * q[0] - walls[j, W_G0]
+        Jv = 0.0 * v_prev[0]
+        for i in range(n):
+            J[j, i] = walls[j, W_J + i]
+            g = g + walls[j, W_J + i] * q[i]
+            Jv = Jv + walls[j, W_J + i] * v_prev[i]
         engaged[j] = g >= 0.0 or g + T * Jv > 0.0
         onset[j] = engaged[j] and walls[j, W_ONSET] > 0.5 and since[j] >= walls[j, W_REFRACTORY]
         vin[j] = Jv
@@ -822,8 +826,8 @@ def walls_advance(walls, n, since, pulse, left, engaged, onset, vin):
     ``since`` counts the ticks since each wall was last engaged, up to its refractory time
     (only ``since ≥ refractory`` is read, so a free wall is a fixed point). An onset with
     approach velocity ``v_in > 0`` fires the device pulse ``−side · pulse_gain · v_in`` on the
-    wall's joint for ``pulse_ticks`` ticks (``left``); the pulse ends early when every wall is
-    free again.
+    wall's joint for ``pulse_ticks`` ticks (``left``), in general ``−pulse_gain · v_in · Jᵀ``
+    (the row's gap gradient); the pulse ends early when every wall is free again.
     """
     m = walls.shape[0]
     z = 0.0 * pulse[0] * left
@@ -846,9 +850,8 @@ def walls_advance(walls, n, since, pulse, left, engaged, onset, vin):
                 for i in range(n):
                     pulse_new[i] = z
                 fired = True
-            joint = int(walls[j, W_JOINT])
-            pulse_new[joint] = (pulse_new[joint]
-                                - walls[j, W_SIDE] * walls[j, W_PULSE_GAIN] * vin[j])
+            for i in range(n):
+                pulse_new[i] = pulse_new[i] - walls[j, W_J + i] * walls[j, W_PULSE_GAIN] * vin[j]
             if walls[j, W_PULSE_TICKS] > most:
                 most = walls[j, W_PULSE_TICKS]
     if fired:

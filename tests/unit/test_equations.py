@@ -96,7 +96,7 @@ def _wall_rows(n, case, q):
     if case == "two" and n > 1:
         walls.append(Wall(joint=1, position=q[1] + 1e-3, side=-1, onset=True, pulse_gain=0.2,
                           pulse_ticks=2))
-    return wall_table(walls)
+    return wall_table(walls, n)
 
 
 def _servo_inputs(n, case, transparent, observer):

@@ -124,7 +124,7 @@ class HapticServo(LeafSystem):
             as_square("B_vc", B_vc, n), as_square("K_vc", K_vc, n), as_square("b_v", b_v, n),
             Y]))
         self._b_obs = np.ascontiguousarray(b_obs, dtype=float)
-        self._walls = wall_table(walls)
+        self._walls = wall_table(walls, n)
         self._zero = np.zeros(n)
         self._chain1 = chain_tables(device_model)
         self._chain2 = chain_tables(proxy_model)

@@ -59,12 +59,16 @@ def check_walls(walls, n: int) -> tuple:
     return walls
 
 
-def wall_table(walls) -> np.ndarray:
+def wall_table(walls, n: int) -> np.ndarray:
     """The walls as the float table of :func:`vtc_drake.equations.walls_engage` (one row per
     wall; columns ``W_*`` of :mod:`vtc_drake.equations`)."""
-    rows = [[w.joint, w.side, w.side * w.position, w.stiffness, w.damping, float(w.onset),
-             w.pulse_gain, w.pulse_ticks, max(1, w.pulse_ticks)] for w in walls]
-    return np.ascontiguousarray(np.array(rows, dtype=float).reshape(len(rows), 9))
+    walls = tuple(walls)
+    table = np.zeros((len(walls), kernels.W_J + n))
+    for j, w in enumerate(walls):
+        table[j, : kernels.W_J] = [w.side * w.position, w.stiffness, w.damping, float(w.onset),
+                                   w.pulse_gain, w.pulse_ticks, max(1, w.pulse_ticks)]
+        table[j, kernels.W_J + w.joint] = w.side
+    return np.ascontiguousarray(table)
 
 
 @TemplateSystem.define("VirtualWalls_")
@@ -107,11 +111,11 @@ def VirtualWalls_(ScalarT):
             self.n = n
             self.period = float(period)
             m = len(walls)
-            self._table = wall_table(walls)
+            self._table = wall_table(walls, n)
             self._proxy = proxy_layout(n, m)
             self.layout = walls_layout(n, m)
             x0 = np.zeros(self.layout.size)
-            x0[self.layout.since] = self._table[:, 8]  # free for long enough: the first contact fires
+            x0[self.layout.since] = self._table[:, kernels.W_REFRACTORY]  # free for long enough: the first contact fires
             self._xd = self.DeclareDiscreteState(BasicVector_[ScalarT](x0))
             self.proxy_state_input = self.DeclareVectorInputPort(
                 "proxy_state", self._proxy.size
@@ -149,7 +153,7 @@ def VirtualWalls_(ScalarT):
                 return
             _, (J, engaged, onset, _) = self._engagement(context)
             t = self._table
-            rows = np.column_stack([J, t[:, 2], t[:, 3], t[:, 4], engaged.astype(float),
+            rows = np.column_stack([J, t[:, kernels.W_G0], t[:, kernels.W_K], t[:, kernels.W_B], engaged.astype(float),
                                     onset.astype(float)])
             output.SetFromVector(rows.reshape(-1))
 
