@@ -58,7 +58,7 @@ class LoopStateMap:
 
     def __init__(self, diagram, scenario: Scenario):
         n = scenario.num_joints
-        m = len(scenario.walls)
+        m = scenario.num_contact_rows
         ctx = diagram.CreateDefaultContext()
         self.nc = ctx.num_continuous_states()
         self.names: list[str] = []

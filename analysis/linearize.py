@@ -229,7 +229,7 @@ class LoopJacobians:
 
     def _select(self, outputs: Sequence[str]) -> tuple[np.ndarray, list[str]]:
         n = self.n
-        lay = proxy_layout(n, len(self.scenario.walls))
+        lay = proxy_layout(n, self.scenario.num_contact_rows)
         rows, names = [], []
         for nm in outputs:
             if nm == "coordination_error":

@@ -187,11 +187,15 @@ class _Loop:
     tick_times: object = None  # a variable rate's tick times (None: every period)
     proxy_state: object = None
     proxy_layout: object = None
+    geometry: object = None  # the objects' contacts (vtc_drake.geometry.ProxyGeometry)
 
     def __post_init__(self):
+        from vtc_drake.geometry import scenario_geometry
+
         s = self.scenario
         self.n = s.num_joints
         self.period = s.period
+        self.geometry = scenario_geometry(s)
         self.models = device_models(s)
         self.traj = HandTrajectory(s.human.waypoints, s.human.sine)
         self.observer_gain = s.observer.gain_matrix(self.n)
@@ -397,7 +401,8 @@ def add_fused_servo(loop: _Loop) -> None:
     cc = loop.scenario.coupling
     _, est_model, proxy_model = loop.models
     servo = loop.add("servo", HapticServo.from_scenario(
-        loop.scenario, est_model, proxy_model, tick_times=loop.tick_times))
+        loop.scenario, est_model, proxy_model, tick_times=loop.tick_times,
+        geometry=loop.geometry))
     loop.device_torque = servo.GetOutputPort("device_torque")
     loop.connect(loop.device_state_measured, servo.GetInputPort("device_state"))
     loop.connect(loop.applied_torque, servo.GetInputPort("applied_torque"))
@@ -456,7 +461,7 @@ def add_modular_servo(loop: _Loop) -> None:
         loop.connect(loop.device_state_measured, observer.GetInputPort("device_state"))
         loop.estimate = observer.GetOutputPort("human_torque_estimate")
         loop.observer_torque_in = observer.GetInputPort("torque")
-    m = len(s.walls)
+    m = s.num_contact_rows
     coupling = loop.add("coupling", make_coupling_system(
         s, est_model, proxy_model))
     proxy = loop.add("proxy", VirtualProxy(proxy_model, T, s.proxy.q0, s.proxy.v0, m))
@@ -469,7 +474,8 @@ def add_modular_servo(loop: _Loop) -> None:
     loop.connect(coupling.GetOutputPort("proxy_impedance"),
                  proxy.GetInputPort("coupling_impedance"))
     if m:
-        walls = loop.add("walls", VirtualWalls([Wall.from_config(w, T) for w in s.walls], n, T))
+        walls = loop.add("walls", VirtualWalls([Wall.from_config(w, T) for w in s.walls], n, T,
+                                               loop.geometry))
         loop.connect(proxy.GetOutputPort("state"), walls.GetInputPort("proxy_state"))
         loop.connect(walls.GetOutputPort("contacts"), proxy.GetInputPort("contacts"))
         loop.connect(walls.GetOutputPort("device_pulse"), coupling.GetInputPort("device_pulse"))
@@ -494,7 +500,7 @@ def make_coupling_system(scenario: Scenario, device_model, proxy_model):
     device_state_size)`` (the device state is ``[q, v]``: ``2 n``), checked for the ports of
     :data:`COUPLING_PORTS`."""
     cc, n, T = scenario.coupling, scenario.num_joints, scenario.period
-    m = len(scenario.walls)
+    m = scenario.num_contact_rows
     if cc.kind != "custom":
         B_vc, K_vc, b_v = cc.matrices(n)
         return Coupling(cc.kind, device_model, proxy_model, T, B_vc, K_vc, b_v, eta=cc.eta,

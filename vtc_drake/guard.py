@@ -149,7 +149,7 @@ class Watch:
                 self._estimate = lambda ctx: port.Eval(servo.GetMyContextFromRoot(ctx))[d_hat]
         else:
             proxy = diagram.GetSubsystemByName("proxy")
-            lay = proxy_layout(n, len(scenario.walls))
+            lay = proxy_layout(n, scenario.num_contact_rows)
             port = proxy.GetOutputPort("state")
             self._proxy = lambda ctx: port.Eval(proxy.GetMyContextFromRoot(ctx))
         self._lay = lay

@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import ClassVar, Optional, Union
 
 import numpy as np
+from pydrake.common.schema import Transform
 from pydrake.systems.analysis import SimulatorConfig
 
 __all__ = [
@@ -36,6 +37,14 @@ __all__ = [
     "ObserverConfig",
     "OnsetConfig",
     "WallConfig",
+    "OBJECT_KINDS",
+    "ObjectConfig",
+    "HalfSpace",
+    "Box",
+    "Sphere",
+    "Cylinder",
+    "Capsule",
+    "Mesh",
     "SineConfig",
     "HUMAN_KINDS",
     "ForceProfile",
@@ -314,11 +323,22 @@ class ProxyConfig:
     arm: ArmConfig = dc.field(default_factory=paper_proxy_arm)
     q0: list[float] = dc.field(default_factory=lambda: [0.0, 0.0])
     v0: list[float] = dc.field(default_factory=lambda: [0.0, 0.0])
+    #: the radius [m] of the capsule along each link of a planar chain, its collision geometry
+    #: with ``objects`` (a URDF/SDFormat proxy uses its own collision elements)
+    link_radius: float = 0.03
+    #: how far [m] from an object a link's contact is looked for at each tick (it must cover
+    #: what a link moves in one period, so that a contact is caught in the step it begins)
+    contact_margin: float = 0.05
 
     def validate(self, path: str, n: int) -> None:
         self.arm.validate(f"{path}.arm")
-        _vector(f"{path}.q0", self.q0, n)
-        _vector(f"{path}.v0", self.v0, n)
+        _collect_errors(
+            lambda: _vector(f"{path}.q0", self.q0, n),
+            lambda: _vector(f"{path}.v0", self.v0, n),
+            lambda: _positive(f"{path}.link_radius", self.link_radius),
+            lambda: _positive(f"{path}.contact_margin", self.contact_margin))
+        self.link_radius = float(self.link_radius)
+        self.contact_margin = float(self.contact_margin)
 
 
 @dc.dataclass
@@ -560,6 +580,156 @@ class WallConfig:
         self.onset.validate(f"{path}.onset")
 
 
+# ---------------------------------------------------------------------------------------------
+# the environment's objects (geometry in the proxy's world; vtc_drake.geometry builds them in
+# Drake's SceneGraph)
+#: the object classes by YAML tag (``objects: [!Box {...}, ...]``)
+OBJECT_KINDS: dict = {}
+
+
+def _pose_rigid(path: str, pose):
+    """The pose as a ``RigidTransform`` (a random pose is refused: a scenario is one run)."""
+    if not isinstance(pose, Transform):
+        raise ConfigError(f"{path}={pose!r} must be a pose (YAML: {{translation: [x, y, z], "
+                          "rotation: !Rpy {deg: [r, p, y]}}})")
+    if pose.base_frame not in (None, "", "world"):
+        raise ConfigError(f"{path}.base_frame={pose.base_frame!r}: objects are posed in the "
+                          "world frame (leave base_frame out)")
+    try:
+        X = pose.GetDeterministicValue()
+    except Exception as e:  # a Gaussian/uniform pose, or a bad rotation
+        raise ConfigError(f"{path}: {' '.join(str(e).split())} (an object's pose must be "
+                          "one fixed value)") from None
+    if not np.all(np.isfinite(X.GetAsMatrix4())):
+        raise ConfigError(f"{path}={pose!r} must be finite")
+    return X
+
+
+@dc.dataclass
+class _EnvObject:
+    """An object fixed in the proxy's world, touched by any part of the proxy's links.
+
+    ``pose`` is the object's frame in the world (Drake's ``Transform`` schema:
+    ``{translation: [x, y, z], rotation: !Rpy {deg: [r, p, y]}}``). The contact law is a
+    penalty at the deepest point of each (object, link) pair, with the parameters named as in
+    Drake's ``ProximityProperties`` (group ``material``): the normal force is
+    ``k d (1 + c ḋ)`` with ``k = point_contact_stiffness`` [N/m], ``c =
+    hunt_crossley_dissipation`` [s/m] and ``d`` the penetration depth, and it only pushes.
+    ``onset``: the inelastic impulse along the normal when contact begins, and the device pulse
+    ``−pulse_gain · ḋ · Jᵀ`` (``pulse_gain`` in N s/m here, the gap rate ``ḋ`` in m/s).
+    """
+
+    name: str = ""
+    pose: Transform = dc.field(default_factory=Transform)
+    point_contact_stiffness: float = 20.0
+    hunt_crossley_dissipation: float = 0.0
+    onset: OnsetConfig = dc.field(default_factory=OnsetConfig)
+
+    def validate(self, path: str) -> None:
+        if not isinstance(self.name, str):
+            raise ConfigError(f"{path}.name={self.name!r} must be a string")
+        _collect_errors(
+            lambda: _pose_rigid(f"{path}.pose", self.pose),
+            lambda: _nonneg(f"{path}.point_contact_stiffness", self.point_contact_stiffness),
+            lambda: _nonneg(f"{path}.hunt_crossley_dissipation",
+                            self.hunt_crossley_dissipation),
+            lambda: self._check_shape(path),
+            lambda: (self.onset.validate(f"{path}.onset") if isinstance(self.onset, OnsetConfig)
+                     else _raise(f"{path}.onset={self.onset!r} must be an OnsetConfig (YAML: a "
+                                 "mapping {enabled: ..., ...})")))
+        self.point_contact_stiffness = float(self.point_contact_stiffness)
+        self.hunt_crossley_dissipation = float(self.hunt_crossley_dissipation)
+
+    def _check_shape(self, path: str) -> None:
+        pass
+
+    @property
+    def rigid_pose(self):
+        return _pose_rigid("pose", self.pose)
+
+
+def _raise(msg):
+    raise ConfigError(msg)
+
+
+@dc.dataclass
+class HalfSpace(_EnvObject):
+    """A Cartesian wall: the half-space ``z ≤ 0`` of its pose (Drake's convention), so its
+    outward normal is the pose's z axis."""
+
+    kind: ClassVar[str] = "half_space"
+
+
+@dc.dataclass
+class Box(_EnvObject):
+    """A box of edge lengths ``size`` [m] centred on its pose."""
+
+    kind: ClassVar[str] = "box"
+    size: list[float] = dc.field(default_factory=lambda: [0.2, 0.2, 0.2])
+
+    def _check_shape(self, path):
+        self.size = _vector(f"{path}.size", self.size, 3, _positive)
+
+
+@dc.dataclass
+class Sphere(_EnvObject):
+    kind: ClassVar[str] = "sphere"
+    radius: float = 0.1
+
+    def _check_shape(self, path):
+        self.radius = _positive(f"{path}.radius", self.radius)
+
+
+@dc.dataclass
+class Cylinder(_EnvObject):
+    """A cylinder along its pose's z axis."""
+
+    kind: ClassVar[str] = "cylinder"
+    radius: float = 0.1
+    length: float = 0.2
+
+    def _check_shape(self, path):
+        self.radius = _positive(f"{path}.radius", self.radius)
+        self.length = _positive(f"{path}.length", self.length)
+
+
+@dc.dataclass
+class Capsule(_EnvObject):
+    """A capsule along its pose's z axis (``length`` between the centres of its end caps)."""
+
+    kind: ClassVar[str] = "capsule"
+    radius: float = 0.1
+    length: float = 0.2
+
+    def _check_shape(self, path):
+        self.radius = _positive(f"{path}.radius", self.radius)
+        self.length = _positive(f"{path}.length", self.length)
+
+
+@dc.dataclass
+class Mesh(_EnvObject):
+    """The convex hull of an OBJ mesh (``file``, relative paths resolve against the YAML
+    file's folder), scaled by ``scale``."""
+
+    kind: ClassVar[str] = "mesh"
+    file: str = ""
+    scale: float = 1.0
+
+    def _check_shape(self, path):
+        if not isinstance(self.file, str) or not self.file:
+            raise ConfigError(f"{path}.file={self.file!r} must name an OBJ file")
+        p = Path(os.path.expandvars(os.path.expanduser(self.file)))
+        if not p.is_file():
+            raise ConfigError(f"{path}.file={self.file!r}: no such file")
+        if p.suffix.lower() != ".obj":
+            raise ConfigError(f"{path}.file={self.file!r} must be an OBJ file (.obj)")
+        self.scale = _positive(f"{path}.scale", self.scale)
+
+
+ObjectConfig = Union[HalfSpace, Box, Sphere, Cylinder, Capsule, Mesh]
+OBJECT_KINDS.update({c.kind: c for c in (HalfSpace, Box, Sphere, Cylinder, Capsule, Mesh)})
+
+
 @dc.dataclass
 class SineConfig:
     """A sinusoid added to the hand's intended trajectory (``kind: impedance``) or force profile:
@@ -759,6 +929,8 @@ class Scenario:
     coupling: CouplingConfig = dc.field(default_factory=VirtualCoupling)
     observer: ObserverConfig = dc.field(default_factory=ObserverConfig)
     walls: list[WallConfig] = dc.field(default_factory=list)
+    #: objects in the proxy's world (:data:`ObjectConfig`), touched by any part of its links
+    objects: list[ObjectConfig] = dc.field(default_factory=list)
     human: HumanConfig = dc.field(default_factory=ImpedanceHand)
     simulator: SimulatorConfig = dc.field(default_factory=default_simulator_config)
     faults: DeviceFaults = dc.field(default_factory=DeviceFaults)
@@ -777,6 +949,16 @@ class Scenario:
     @property
     def num_joints(self) -> int:
         return self.device.arm.num_joints
+
+    @property
+    def num_contact_rows(self) -> int:
+        """The proxy's contact rows: one per wall, then one per (object, link geometry) pair
+        (:mod:`vtc_drake.geometry`)."""
+        if not self.objects:
+            return len(self.walls)
+        from vtc_drake.geometry import num_link_geometries
+
+        return len(self.walls) + len(self.objects) * num_link_geometries(self.proxy.arm)
 
     @property
     def num_ticks(self) -> int:
@@ -838,6 +1020,16 @@ class Scenario:
         check(self.observer.validate, "observer", n)
         for i, w in enumerate(self.walls):
             check(w.validate, f"walls[{i}]", n)
+        if not isinstance(self.objects, list):
+            errors.append(f"objects={self.objects!r} must be a list of objects (YAML: a list of "
+                          f"tagged mappings, one of {[c.__name__ for c in OBJECT_KINDS.values()]})")
+        else:
+            for i, o in enumerate(self.objects):
+                if not isinstance(o, tuple(OBJECT_KINDS.values())):
+                    errors.append(f"objects[{i}]={o!r} must be one of "
+                                  f"{[c.__name__ for c in OBJECT_KINDS.values()]}")
+                else:
+                    check(o.validate, f"objects[{i}]")
         if not isinstance(self.human, tuple(HUMAN_KINDS.values())):
             errors.append(f"human={self.human!r} must be one of "
                           f"{[c.__name__ for c in HUMAN_KINDS.values()]}")
@@ -847,6 +1039,10 @@ class Scenario:
         check(self.faults.validate, "faults")
         if errors:
             raise ConfigError("\n".join(errors))
+        if self.objects:  # the geometry itself: every link's collision shape, and the start
+            from vtc_drake.geometry import check_scenario_geometry
+
+            check_scenario_geometry(self)
         return self
 
     def replace(self, **changes) -> "Scenario":
@@ -1047,6 +1243,9 @@ def _check_types(node, tp, path: str, errors: list) -> None:
             named = [c for c in classes if c.__name__ == node["!"]]
             if named:
                 _check_types(node, named[0], path, errors)
+            elif classes:
+                errors.append(f"{path}: !{node['!']} is not one of "
+                              f"{', '.join('!' + c.__name__ for c in classes)}")
         elif len(classes) == 1:
             _check_types(node, classes[0], path, errors)
     elif dc.is_dataclass(tp):
@@ -1108,6 +1307,11 @@ def load_scenario(path: str | os.PathLike) -> Scenario:
     except (OSError, UnicodeDecodeError) as e:
         raise ConfigError(f"scenario file {str(path)!r}: {e}") from None
     s = _loaded(text, str(p))
+    for o in s.objects:
+        if isinstance(o, Mesh) and o.file and not Path(o.file).is_absolute():
+            cand = p.parent / o.file
+            if cand.exists():
+                o.file = str(cand)
     for arm in (s.device.arm, s.proxy.arm, s.device.estimate_arm):
         if arm is not None and arm.model_file and not Path(arm.model_file).is_absolute():
             cand = p.parent / arm.model_file

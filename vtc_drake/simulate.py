@@ -258,7 +258,7 @@ def _collect(diagram, context, scenario, N, wall, stopped=None, log=True) -> Sim
         for name in LOGGED_PORTS:
             if diagram.HasSubsystemNamed(name):
                 logs[name] = diagram.GetSubsystemByName(name).FindLog(context).data().T.copy()
-        lay = proxy_layout(n, len(scenario.walls))
+        lay = proxy_layout(n, scenario.num_contact_rows)
     if stopped is not None:  # the ticks whose every quantity was logged
         N = max(min(d.shape[0] - (1 if name == "log_observer" else 2)
                     for name, d in logs.items()), -1)

@@ -143,8 +143,9 @@ PLANAR7_PARAMETERS = {
 def arm7_urdf() -> str:
     """URDF text of a non-planar 7-joint serial arm (joints alternate about z and y).
 
-    Each link is a solid cylinder along its local z axis (length ``l``, radius ``a``), its
-    centre of mass slightly off the axis so that the z joints carry inertia of both kinds.
+    Each link is a solid cylinder along its local z axis (length ``l``, radius ``a``; its
+    collision geometry the capsule of the same axis and radius), its centre of mass slightly
+    off the axis so that the z joints carry inertia of both kinds.
     Inertias are those of the solid cylinder about its centre of mass, so they are positive
     definite and satisfy the triangle inequality.
     """
@@ -199,6 +200,10 @@ def arm7_urdf() -> str:
             f'      <origin xyz="0 0 {_f(0.5 * ln)}" rpy="0 0 0"/>',
             f'      <geometry><cylinder radius="{_f(a)}" length="{_f(ln)}"/></geometry>',
             "    </visual>",
+            "    <collision>",  # a capsule from joint to joint (objects touch any link)
+            f'      <origin xyz="0 0 {_f(0.5 * ln)}" rpy="0 0 0"/>',
+            f'      <geometry><capsule radius="{_f(a)}" length="{_f(ln)}"/></geometry>',
+            "    </collision>",
             "  </link>",
         ]
         z = 0.0 if i == 0 else lengths[i - 1]

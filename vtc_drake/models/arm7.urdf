@@ -22,6 +22,10 @@
       <origin xyz="0 0 0.15" rpy="0 0 0"/>
       <geometry><cylinder radius="0.04" length="0.3"/></geometry>
     </visual>
+    <collision>
+      <origin xyz="0 0 0.15" rpy="0 0 0"/>
+      <geometry><capsule radius="0.04" length="0.3"/></geometry>
+    </collision>
   </link>
   <joint name="joint1" type="continuous">
     <parent link="base"/>
@@ -39,6 +43,10 @@
       <origin xyz="0 0 0.14" rpy="0 0 0"/>
       <geometry><cylinder radius="0.035" length="0.28"/></geometry>
     </visual>
+    <collision>
+      <origin xyz="0 0 0.14" rpy="0 0 0"/>
+      <geometry><capsule radius="0.035" length="0.28"/></geometry>
+    </collision>
   </link>
   <joint name="joint2" type="continuous">
     <parent link="link1"/>
@@ -56,6 +64,10 @@
       <origin xyz="0 0 0.125" rpy="0 0 0"/>
       <geometry><cylinder radius="0.03" length="0.25"/></geometry>
     </visual>
+    <collision>
+      <origin xyz="0 0 0.125" rpy="0 0 0"/>
+      <geometry><capsule radius="0.03" length="0.25"/></geometry>
+    </collision>
   </link>
   <joint name="joint3" type="continuous">
     <parent link="link2"/>
@@ -73,6 +85,10 @@
       <origin xyz="0 0 0.11" rpy="0 0 0"/>
       <geometry><cylinder radius="0.03" length="0.22"/></geometry>
     </visual>
+    <collision>
+      <origin xyz="0 0 0.11" rpy="0 0 0"/>
+      <geometry><capsule radius="0.03" length="0.22"/></geometry>
+    </collision>
   </link>
   <joint name="joint4" type="continuous">
     <parent link="link3"/>
@@ -90,6 +106,10 @@
       <origin xyz="0 0 0.09" rpy="0 0 0"/>
       <geometry><cylinder radius="0.025" length="0.18"/></geometry>
     </visual>
+    <collision>
+      <origin xyz="0 0 0.09" rpy="0 0 0"/>
+      <geometry><capsule radius="0.025" length="0.18"/></geometry>
+    </collision>
   </link>
   <joint name="joint5" type="continuous">
     <parent link="link4"/>
@@ -107,6 +127,10 @@
       <origin xyz="0 0 0.07" rpy="0 0 0"/>
       <geometry><cylinder radius="0.02" length="0.14"/></geometry>
     </visual>
+    <collision>
+      <origin xyz="0 0 0.07" rpy="0 0 0"/>
+      <geometry><capsule radius="0.02" length="0.14"/></geometry>
+    </collision>
   </link>
   <joint name="joint6" type="continuous">
     <parent link="link5"/>
@@ -124,6 +148,10 @@
       <origin xyz="0 0 0.05" rpy="0 0 0"/>
       <geometry><cylinder radius="0.015" length="0.1"/></geometry>
     </visual>
+    <collision>
+      <origin xyz="0 0 0.05" rpy="0 0 0"/>
+      <geometry><capsule radius="0.015" length="0.1"/></geometry>
+    </collision>
   </link>
   <joint name="joint7" type="continuous">
     <parent link="link6"/>

@@ -34,7 +34,8 @@ __all__ = [
 #: the folder of the built-in scenarios' YAML files
 BUILTIN_DIR = Path(__file__).parent
 BUILTIN = {"contact-task": "contact-task.yaml", "inertia-scaling": "inertia-scaling.yaml",
-           "saturation": "saturation.yaml"}
+           "saturation": "saturation.yaml", "tip-wall": "tip-wall.yaml",
+           "elbow-contact": "elbow-contact.yaml", "cluttered-7dof": "cluttered-7dof.yaml"}
 
 
 def _radau3():

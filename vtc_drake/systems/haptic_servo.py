@@ -81,8 +81,11 @@ class HapticServo(LeafSystem):
     def __init__(self, kind, device_model, proxy_model, period, B_vc, K_vc, b_v, walls=(), *,
                  eta=1.0, coupling_terms=False, q1_0=None, proxy_q0=None, proxy_v0=None,
                  observer=None, antiwindup=True, use_input_force=None,
-                 device_state_size=None, dropped=None, tick_times=None):
+                 device_state_size=None, dropped=None, tick_times=None, geometry=None):
         super().__init__()
+        #: the objects' contacts (:class:`~vtc_drake.geometry.ProxyGeometry`), or None: their
+        #: rows follow the walls', queried at the proxy's q_k every tick
+        self.geometry = geometry
         #: the tick times t_k of a variable rate (None: every ``period``); the update is then a
         #: forced event, which :func:`vtc_drake.guard.advance` fires at each t_k
         self.tick_times = None if tick_times is None else np.asarray(tick_times, float)
@@ -101,7 +104,9 @@ class HapticServo(LeafSystem):
         self.n, self.kind, self.period = n, kind, float(period)
         T = self.period
         walls = check_walls(walls, n)
-        m = len(walls)
+        if geometry is not None and geometry.n != n:
+            raise ConfigError(f"the geometry's proxy has {geometry.n} joints, not {n}")
+        m = len(walls) + (0 if geometry is None else geometry.num_rows)
         self.walls = walls
         self._device_state_size = 2 * n if device_state_size is None else int(device_state_size)
         self._antiwindup = bool(antiwindup)
@@ -144,7 +149,7 @@ class HapticServo(LeafSystem):
         x0[px.q_prev] = pq0
         x0[px.nu] = kernels.proxy_momentum(self._terms2(pq0)[0], pv0)
         x0[px.v_rep] = pv0
-        x0[lay.walls.since] = self._walls[:, kernels.W_REFRACTORY]
+        x0[lay.walls.since] = self._rows(None)[:, kernels.W_REFRACTORY]
         # the torque before the first tick: what the modular coupling outputs (a = 0, q̄ = q0)
         tau0 = as_square("K_vc", K_vc, n) @ pq0
         self._xs = self.DeclareDiscreteState(BasicVector(x0))
@@ -168,12 +173,15 @@ class HapticServo(LeafSystem):
     @classmethod
     def from_scenario(cls, scenario, device_model, proxy_model, *,
                       device_state_size: int | None = None,
-                      tick_times=None) -> "HapticServo":
+                      tick_times=None, geometry=None) -> "HapticServo":
         """The servo of ``scenario`` (its coupling, walls, proxy start and, when sampled, its
         observer), with the estimated device model and the proxy model."""
+        from vtc_drake.geometry import scenario_geometry
         from vtc_drake.systems.virtual_wall import Wall
 
         s, n, T = scenario, scenario.num_joints, scenario.period
+        if geometry is None:
+            geometry = scenario_geometry(s)
         cc, dev = s.coupling, s.device
         sampled = s.observer.sampling == "discrete"
         B_vc, K_vc, b_v = cc.matrices(n)
@@ -190,7 +198,7 @@ class HapticServo(LeafSystem):
                    antiwindup=s.observer.antiwindup,
                    use_input_force=cc.human_force == "true" or not sampled,
                    device_state_size=device_state_size, dropped=dropped,
-                   tick_times=tick_times)
+                   tick_times=tick_times, geometry=geometry)
 
     def tick_checked(self, x, tau_prev, q1, v1, human_force, applied_torque, *, periods=None):
         """One servo period as a pure function that fails safe: ``(x_new, torque, fault)``
@@ -207,24 +215,38 @@ class HapticServo(LeafSystem):
                     np.zeros(self.n), kernels.FAULT_SHAPE)
         return self._tick(*args, periods=periods)
 
+    def _rows(self, q):
+        """The contact rows of this tick: the walls', then the objects' at the proxy's ``q``
+        (inert when ``q`` is None or not finite: the tick's own check then faults)."""
+        g = self.geometry
+        if g is None:
+            return self._walls
+        if q is None or not np.all(np.isfinite(q)):
+            return np.vstack((self._walls, g.inert_rows()))
+        return np.vstack((self._walls, g.rows(q)))
+
     def _tick(self, x, tau_prev, q1, v1, human_force, applied_torque, *, periods=None):
         """:meth:`tick_checked` on float64 vectors (what the diagram's update passes: no
         conversion on the per-tick path)."""
         tau_obs = applied_torque if self._antiwindup else tau_prev
+        walls = self._walls
+        if self.geometry is not None:
+            lay = self.layout
+            walls = self._rows(x[lay.proxy.q] if x.shape == (lay.size,) else None)
         opts = self._opts
         if periods is not None:
             opts = opts.copy()
             opts[0]["period"], opts[0]["period_prev"] = periods
         if self._chain1 is not None and self._chain2 is not None:
             return kernels.servo_tick_chains_checked(
-                opts, self._mats, self._b_obs, self._walls, self._at, self._chain1,
+                opts, self._mats, self._b_obs, walls, self._at, self._chain1,
                 self._chain2, x, q1, v1, human_force, tau_obs)
         n = self.n
         f = kernels.servo_check_inputs(n, self.layout.size, x, q1, v1, human_force, tau_obs)
         if f == kernels.FAULT_NONE:
             M1, dM1 = self._terms1(q1)
             M2, dM2 = self._terms2(x[self.layout.proxy.q])
-            x_new, tau = kernels.servo_tick(opts, self._mats, self._b_obs, self._walls,
+            x_new, tau = kernels.servo_tick(opts, self._mats, self._b_obs, walls,
                                             self._at, x, q1, v1, human_force, tau_obs, M1, dM1,
                                             M2, dM2)
             f = kernels.servo_check_outputs(x_new, tau)

@@ -74,7 +74,9 @@ def wall_table(walls, n: int) -> np.ndarray:
 @TemplateSystem.define("VirtualWalls_")
 def VirtualWalls_(ScalarT):
     class Impl(LeafSystem_[ScalarT]):
-        """A set of joint-space walls acting on the proxy, with contact-onset handling.
+        """The proxy's environment: joint-space walls and, with ``geometry``, the contacts
+        of its links with the objects (:class:`~vtc_drake.geometry.ProxyGeometry`, one row
+        per (object, link) pair after the walls), with contact-onset handling.
 
         At tick k, wall j is *engaged* for the step k→k+1 when the proxy touches it
         (``depth(q_k) ≥ 0``) or would cross it on its current velocity
@@ -102,27 +104,33 @@ def VirtualWalls_(ScalarT):
         if NO_TIME_DERIVATIVES is not None:  # no continuous state (systems._common)
             DoCalcTimeDerivatives = NO_TIME_DERIVATIVES
 
-        def _construct(self, walls, n, period, converter=None):
+        def _construct(self, walls, n, period, geometry=None, converter=None):
             LeafSystem_[ScalarT].__init__(self, converter)
             walls = check_walls(walls, n)
             if not period > 0:
                 raise ConfigError(f"period={period!r} must be > 0")
+            if geometry is not None and geometry.n != n:
+                raise ConfigError(f"the geometry's proxy has {geometry.n} joints, not {n}")
             self.walls = walls
             self.n = n
             self.period = float(period)
-            m = len(walls)
+            #: the objects' contacts (:class:`~vtc_drake.geometry.ProxyGeometry`), or None
+            self.geometry = geometry
             self._table = wall_table(walls, n)
+            m = len(walls) + (0 if geometry is None else geometry.num_rows)
+            self.num_rows = m
             self._proxy = proxy_layout(n, m)
             self.layout = walls_layout(n, m)
             x0 = np.zeros(self.layout.size)
-            x0[self.layout.since] = self._table[:, kernels.W_REFRACTORY]  # free for long enough: the first contact fires
+            # free for long enough: the first contact fires
+            x0[self.layout.since] = self._rows(None)[:, kernels.W_REFRACTORY]
             self._xd = self.DeclareDiscreteState(BasicVector_[ScalarT](x0))
             self.proxy_state_input = self.DeclareVectorInputPort(
                 "proxy_state", self._proxy.size
             )
             self.contacts_output = self.DeclareVectorOutputPort(
                 "contacts",
-                m * contact_row_size(n),
+                self.num_rows * contact_row_size(n),
                 self._calc_contacts,
                 prerequisites_of_calc={self.xd_ticket(), self.proxy_state_input.ticket()},
             )
@@ -137,22 +145,35 @@ def VirtualWalls_(ScalarT):
             )
 
         def _construct_copy(self, other, converter=None):
-            Impl._construct(self, other.walls, other.n, other.period, converter=converter)
+            Impl._construct(self, other.walls, other.n, other.period, other.geometry,
+                            converter=converter)
+
+        def _rows(self, q):
+            """The contact rows at the proxy's ``q``: the walls', then the objects' (their
+            gaps linearised at the value of ``q``; with AutoDiff ``q`` the gap's gradient is
+            the row's ``J``)."""
+            if self.geometry is None:
+                return self._table
+            qf = None if q is None else np.array(
+                [a.value() if hasattr(a, "value") else a for a in q], dtype=float)
+            if qf is None or not np.all(np.isfinite(qf)):  # no query: inert rows
+                return np.vstack((self._table, self.geometry.inert_rows()))
+            return np.vstack((self._table, self.geometry.rows(qf)))
 
         def _engagement(self, context):
-            """``(J, engaged, onset, v_in)`` at this tick (:func:`~vtc_drake.equations.walls_engage`)."""
+            """``(rows, (J, engaged, onset, v_in))`` at this tick
+            (:func:`~vtc_drake.equations.walls_engage`)."""
             x = self.proxy_state_input.Eval(context)
             xw = context.get_discrete_state(self._xd).CopyToVector()
             eq = kernels.impl(x, xw)
-            return eq, eq.walls_engage(self._table, self.n, self.period, x[self._proxy.q],
-                                       x[self._proxy.v_rep], xw[self.layout.since])
+            rows = self._rows(x[self._proxy.q])
+            return eq, rows, eq.walls_engage(rows, self.n, self.period, x[self._proxy.q],
+                                             x[self._proxy.v_rep], xw[self.layout.since])
 
         def _calc_contacts(self, context, output):
-            m = len(self.walls)
-            if not m:
+            if not self.num_rows:
                 return
-            _, (J, engaged, onset, _) = self._engagement(context)
-            t = self._table
+            _, t, (J, engaged, onset, _) = self._engagement(context)
             rows = np.column_stack([J, t[:, kernels.W_G0], t[:, kernels.W_K], t[:, kernels.W_B], engaged.astype(float),
                                     onset.astype(float)])
             output.SetFromVector(rows.reshape(-1))
@@ -164,8 +185,8 @@ def VirtualWalls_(ScalarT):
         def _update(self, context, discrete_state):
             lay = self.layout
             x = context.get_discrete_state(self._xd).CopyToVector()
-            eq, (_, engaged, onset, vin) = self._engagement(context)
-            since, pulse, left = eq.walls_advance(self._table, self.n, x[lay.since],
+            eq, rows, (_, engaged, onset, vin) = self._engagement(context)
+            since, pulse, left = eq.walls_advance(rows, self.n, x[lay.since],
                                                   x[lay.pulse], x[lay.index("pulse_left")],
                                                   engaged, onset, vin)
             discrete_state.get_mutable_vector(self._xd).SetFromVector(
