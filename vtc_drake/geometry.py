@@ -23,9 +23,15 @@ The NPMI step then takes the row like a joint-space wall: implicitly, only while
 with the onset impulse along the normal. A pair farther than the margin is the inert row
 ``J = 0, g0 = 1`` (never engaged), so the table has a fixed size: one row per pair.
 
-SceneGraph has no signed distance between a half-space and a capsule (or a box or cylinder), so
-a half-space is registered as a cube of edge :data:`HALF_SPACE_SIZE` whose face is the plane
-(FCL's GJK/EPA on it is accurate to ~2e-7 m; a sphere's distance to it is exact).
+SceneGraph has no signed distance between a half-space and a capsule, box or cylinder (it has
+their penetration, ``ComputePointPairPenetration``, but a contact must be seen before it
+begins). A half-space is registered in SceneGraph as what it is (drawn, and filtered out of the
+distance query), and its pairs are evaluated from SceneGraph's pose of each link geometry by the
+shape's support point: the signed distance of a convex shape ``G`` to the plane ``u·x = c`` is
+``min_{x ∈ G} u·x − c``, attained at a cap centre minus the radius (capsule), a rim point
+(cylinder), a corner (box) or the centre minus the radius (sphere). This is exact; the tests
+check it against SceneGraph's penetration query. (A cube standing in for the half-space would
+put FCL's GJK/EPA on a 100 m shape: 1e-3 m off at 0.2 m.)
 """
 
 from __future__ import annotations
@@ -41,6 +47,7 @@ from pydrake.geometry import (
     Convex as _Convex,
     Cylinder as _Cylinder,
     GeometrySet,
+    HalfSpace as _HalfSpace,
     ProximityProperties,
     Sphere as _Sphere,
 )
@@ -53,11 +60,8 @@ from pydrake.systems.framework import DiagramBuilder
 from vtc_drake import kernels
 from vtc_drake.params import ConfigError, HalfSpace, Box, Sphere, Cylinder, Capsule, Mesh
 
-__all__ = ["HALF_SPACE_SIZE", "Contact", "ProxyGeometry", "check_scenario_geometry",
-           "scenario_geometry"]
-
-#: the edge [m] of the cube that stands for a half-space in SceneGraph
-HALF_SPACE_SIZE = 100.0
+__all__ = ["Contact", "ProxyGeometry", "check_scenario_geometry", "environment_log",
+           "num_link_geometries", "scenario_geometry"]
 
 
 @dc.dataclass(frozen=True)
@@ -77,8 +81,7 @@ class Contact:
 
 def _shape(o):
     if isinstance(o, HalfSpace):
-        return _Box(HALF_SPACE_SIZE, HALF_SPACE_SIZE, HALF_SPACE_SIZE), RigidTransform(
-            [0.0, 0.0, -0.5 * HALF_SPACE_SIZE])
+        return _HalfSpace(), RigidTransform()
     if isinstance(o, Box):
         return _Box(*o.size), RigidTransform()
     if isinstance(o, Sphere):
@@ -91,6 +94,38 @@ def _shape(o):
         return _Convex(o.file, o.scale), RigidTransform()
     raise ConfigError(f"object {o!r} is not one of HalfSpace, Box, Sphere, Cylinder, Capsule, "
                       "Mesh")
+
+
+def _support(kind, dims, u):
+    """The point of a convex shape (in its own frame) lowest along the unit ``u`` (same
+    frame), and its height ``u·p``: capsule/cylinder along z, box centred."""
+    if kind == "sphere":
+        p = -dims[0] * u
+    elif kind == "capsule":
+        p = np.array([0.0, 0.0, -0.5 * dims[1] if u[2] > 0 else 0.5 * dims[1]]) - dims[0] * u
+    elif kind == "cylinder":
+        r, half = dims[0], 0.5 * dims[1]
+        radial = np.array([u[0], u[1], 0.0])
+        nr = np.linalg.norm(radial)
+        p = np.array([0.0, 0.0, -half if u[2] > 0 else half])
+        if nr > 0.0:
+            p = p - r * radial / nr
+    else:  # box
+        p = -0.5 * np.asarray(dims) * np.sign(u)
+    return p, float(u @ p)
+
+
+def _link_shape(shape, where):
+    """``(kind, dims)`` of a link's collision shape for the half-space pairs."""
+    if isinstance(shape, _Sphere):
+        return "sphere", (shape.radius(),)
+    if isinstance(shape, _Capsule):
+        return "capsule", (shape.radius(), shape.length())
+    if isinstance(shape, _Cylinder):
+        return "cylinder", (shape.radius(), shape.length())
+    if isinstance(shape, _Box):
+        return "box", (shape.width(), shape.depth(), shape.height())
+    return None, ()
 
 
 def object_label(i: int, o) -> str:
@@ -164,9 +199,26 @@ class ProxyGeometry:
         for g in links:  # each link geometry's fixed pose in its body's frame
             X = inspector.GetPoseInFrame(g)
             self._X_BG.append((X.rotation().matrix(), X.translation()))
-        # links never collide with each other (only with the objects)
-        sg.collision_filter_manager(self._sgc).Apply(
-            CollisionFilterDeclaration().ExcludeWithin(GeometrySet(links)))
+        # links never collide with each other (only with the objects); half-spaces are not in
+        # the distance query (SceneGraph has no capsule/box/cylinder pair with them)
+        cfm = sg.collision_filter_manager(self._sgc)
+        cfm.Apply(CollisionFilterDeclaration().ExcludeWithin(GeometrySet(links)))
+        self._planes = []  # (object index, outward normal u, offset c: u·x = c on the plane)
+        for i, o in enumerate(self.objects):
+            if isinstance(o, HalfSpace):
+                cfm.Apply(CollisionFilterDeclaration().ExcludeBetween(
+                    GeometrySet(self._object_ids[i]), GeometrySet(links)))
+                X = o.rigid_pose
+                u = X.rotation().matrix()[:, 2].copy()
+                self._planes.append((i, u, float(u @ X.translation())))
+        self._link_shapes = [_link_shape(inspector.GetShape(g), g) for g in links]
+        if self._planes:
+            for g, (kind, _) in zip(links, self._link_shapes):
+                if kind is None:
+                    raise ConfigError(
+                        f"the proxy's collision geometry {inspector.GetName(g)!r} is a "
+                        f"{type(inspector.GetShape(g)).__name__}: against a half-space only "
+                        "spheres, capsules, cylinders and boxes are supported")
         self.n = plant.num_velocities()
         self._link_body = {g: plant.GetBodyFromFrameId(inspector.GetFrameId(g)) for g in links}
         self._bodies_of_links = {}
@@ -216,6 +268,16 @@ class ProxyGeometry:
                 continue
             R, p = X_BG[li]
             hits.append((oi * self._num_links + li, -r.distance, n_out, R @ p_G + p, li))
+        for oi, u, c in self._planes:  # the half-spaces: the support point of each link shape
+            for li, g in enumerate(self._link_ids):
+                X_WG = qo.GetPoseInWorld(g)
+                R_WG = X_WG.rotation().matrix()
+                kind, dims = self._link_shapes[li]
+                p_G, h = _support(kind, dims, R_WG.T @ u)
+                phi = h + u @ X_WG.translation() - c
+                if phi < self.margin:
+                    R, p = X_BG[li]
+                    hits.append((oi * self._num_links + li, -phi, u, R @ p_G + p, li))
         found = []
         for body, lis in self._bodies_of_links.items():
             mine = [h for h in hits if h[4] in lis]
@@ -255,6 +317,50 @@ class ProxyGeometry:
     def pair_label(self, pair: int) -> str:
         oi, li = self.pairs[pair]
         return f"{object_label(oi, self.objects[oi])}/{self.link_names[li]}"
+
+
+def environment_log(s, q_proxy, lam) -> tuple[dict, np.ndarray]:
+    """What the log records of the environment, tick by tick, from the proxy's positions
+    ``q_proxy`` (N+1, n) and each contact row's normal force ``lam`` (N+1, rows) over step
+    k→k+1: ``(objects, env_energy)``.
+
+    ``objects[label]`` has ``force`` (N+1, 3), the object's force on the proxy in the world
+    frame (each touching link's ``λ n``, the normal found at ``q_k``), ``depth`` (N+1,), the
+    deepest penetration of any link at ``q_k`` (negative: the distance, down to
+    ``−contact_margin`` when no link is nearer), and ``link`` (N+1,), the link carrying the
+    largest force (its index in :attr:`ProxyGeometry.link_names`, −1 when none pushes).
+    ``env_energy`` (N+1,) is the springs' energy at ``q_k``: ``½ K g²`` of every penetrated
+    wall and ``½ k d²`` of every penetrated (object, link) pair.
+    """
+    g = scenario_geometry(s)
+    N1 = q_proxy.shape[0]
+    nw = len(s.walls)
+    energy = np.zeros(N1)
+    for w in s.walls:
+        depth = np.maximum(w.side * (q_proxy[:, w.joint] - w.position), 0.0)
+        energy += 0.5 * w.stiffness * depth**2
+    if g is None:
+        return {}, energy
+    no = len(g.objects)
+    force = np.zeros((no, N1, 3))
+    deep = np.full((no, N1), -g.margin)
+    link = np.full((no, N1), -1, dtype=int)
+    best = np.zeros((no, N1))
+    for k in range(N1):
+        if not np.all(np.isfinite(q_proxy[k])):
+            continue
+        for c in g.contacts(q_proxy[k]):
+            lk = float(lam[k, nw + c.pair]) if k < lam.shape[0] else 0.0
+            force[c.obj, k] += lk * c.normal
+            deep[c.obj, k] = max(deep[c.obj, k], c.depth)
+            if c.depth > 0:
+                energy[k] += 0.5 * g.objects[c.obj].point_contact_stiffness * c.depth**2
+            if lk > best[c.obj, k]:
+                best[c.obj, k] = lk
+                link[c.obj, k] = g.pairs[c.pair][1]
+    objects = {object_label(i, o): {"force": force[i], "depth": deep[i], "link": link[i]}
+               for i, o in enumerate(g.objects)}
+    return objects, energy
 
 
 def num_link_geometries(arm) -> int:

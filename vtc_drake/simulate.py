@@ -92,6 +92,14 @@ class SimulationResult:
     stop_reason: str = ""
     #: the state where the run ended (``t``, device/proxy position and velocity, ...)
     final: dict = dc.field(default_factory=dict)
+    #: (N+1, rows) each contact row's normal force over step k→k+1 (walls, then the
+    #: (object, link) pairs of :mod:`vtc_drake.geometry`)
+    contact_force: np.ndarray | None = None
+    #: with ``objects``: per object its force on the proxy (world frame), deepest
+    #: penetration and the link touched (:func:`vtc_drake.geometry.environment_log`)
+    objects: dict = dc.field(default_factory=dict)
+    #: with ``objects``: (N+1,) the environment's spring energy at q_k (walls and objects)
+    env_energy: np.ndarray | None = None
 
     @property
     def n(self) -> int:
@@ -106,11 +114,20 @@ class SimulationResult:
         cols = ["t"]
         for name in CSV_COLUMNS:
             cols += [f"{name}_{i}" for i in range(self.n)]
-        return cols + ["proxy_energy", "contact"]
+        cols += ["proxy_energy", "contact"]
+        if self.objects:  # the environment's columns (with objects)
+            cols.append("env_energy")
+            for label in self.objects:
+                cols += [f"{label}_{c}" for c in ("fx", "fy", "fz", "depth", "link")]
+        return cols
 
     def table(self) -> np.ndarray:
         parts = [self.t[:, None]] + [getattr(self, c) for c in CSV_COLUMNS]
         parts += [self.proxy_energy[:, None], self.contact[:, None]]
+        if self.objects:
+            parts.append(self.env_energy[:, None])
+            for o in self.objects.values():
+                parts += [o["force"], o["depth"][:, None], o["link"][:, None]]
         return np.hstack(parts)
 
     def finite_rows(self) -> "SimulationResult":
@@ -123,13 +140,20 @@ class SimulationResult:
         cut = {f.name: getattr(self, f.name)[:k] for f in dc.fields(self)
                if isinstance(getattr(self, f.name), np.ndarray)}
         cut["energy"] = {key: v[:k] for key, v in self.energy.items()}
+        cut["objects"] = {label: {key: v[:k] for key, v in o.items()}
+                          for label, o in self.objects.items()}
         return dc.replace(self, **cut)
 
     def to_csv(self, path) -> Path:
         """Write the log (header + one row per tick), atomically."""
         rows = self.table()
         lines = [",".join(self.columns())]
-        fmt = ",".join(["%.17g"] * (rows.shape[1] - 1) + ["%d"])
+        kinds = ["%.17g"] * rows.shape[1]
+        kinds[self.columns().index("contact")] = "%d"
+        for i, c in enumerate(self.columns()):
+            if self.objects and c.endswith("_link"):
+                kinds[i] = "%d"
+        fmt = ",".join(kinds)
         lines += [fmt % tuple(r) for r in rows]
         return atomic_write_text(Path(path), "\n".join(lines) + "\n")
 
@@ -298,4 +322,15 @@ def _collect(diagram, context, scenario, N, wall, stopped=None, log=True) -> Sim
         status="complete" if stopped is None else stopped.status,
         stop_reason="" if stopped is None else str(stopped),
         final=final,
+        contact_force=lam,
+        **_environment(scenario, prx[: N + 1, lay.q], lam),
     )
+
+
+def _environment(scenario, q_proxy, lam) -> dict:
+    if not scenario.objects:
+        return {}
+    from vtc_drake.geometry import environment_log
+
+    objects, energy = environment_log(scenario, q_proxy, lam)
+    return {"objects": objects, "env_energy": energy}
