@@ -1,0 +1,226 @@
+"""Geometric contact in the whole loop (issue 14): a Cartesian wall against the joint-space
+wall it equals, the elbow case against its closed form, the modular systems against the fused
+servo, and the energy checks of the loop among objects, from the log."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from pydrake.common.schema import Transform
+from pydrake.math import RigidTransform, RollPitchYaw
+
+from vtc_drake.diagram import device_models
+from vtc_drake.params import (
+    ArmConfig,
+    DeviceConfig,
+    HalfSpace,
+    ImpedanceHand,
+    OnsetConfig,
+    ProxyConfig,
+    Scenario,
+    Sphere,
+    VirtualCoupling,
+    WallConfig,
+    with_coupling,
+)
+from vtc_drake.scenarios import get_scenario
+from vtc_drake.simulate import simulate
+
+GANTRY = """<?xml version="1.0"?>
+<robot name="gantry">
+  <link name="world"/>
+  <link name="carriage">
+    <inertial><mass value="0.05"/><inertia ixx="1e-5" ixy="0" ixz="0" iyy="1e-5" iyz="0"
+      izz="1e-5"/></inertial>
+  </link>
+  <link name="tool">
+    <inertial><mass value="0.03"/><inertia ixx="1e-5" ixy="0" ixz="0" iyy="1e-5" iyz="0"
+      izz="1e-5"/></inertial>
+    <collision><geometry><sphere radius="0.05"/></geometry></collision>
+  </link>
+  <joint name="x" type="prismatic"><parent link="world"/><child link="carriage"/>
+    <axis xyz="1 0 0"/><limit lower="-10" upper="10" effort="100" velocity="100"/></joint>
+  <joint name="y" type="prismatic"><parent link="carriage"/><child link="tool"/>
+    <axis xyz="0 1 0"/><limit lower="-10" upper="10" effort="100" velocity="100"/></joint>
+</robot>
+"""
+
+
+def gantry_scenario(tmp_path, environment: str, coupling: str = "vc") -> Scenario:
+    """A 2-axis Cartesian gantry (prismatic x, y; a sphere tool) pushed in x into a wall at
+    x = 0.3: the joint-space wall ``q_0 > 0.3`` or the half-space ``x ≥ 0.35`` whose face the
+    tool's sphere (radius 0.05) meets at the same q_0."""
+    urdf = tmp_path / "gantry.urdf"
+    urdf.write_text(GANTRY)
+    on = OnsetConfig(enabled=True, pulse_gain=0.02, pulse_duration=0.01)
+    s = Scenario(
+        name=f"gantry-{environment}",
+        duration=2.5,
+        device=DeviceConfig(arm=ArmConfig(model_file=str(urdf)), damping=[0.05, 0.05]),
+        proxy=ProxyConfig(arm=ArmConfig(model_file=str(urdf))),
+        coupling=VirtualCoupling(B_vc=[0.02, 0.02], K_vc=[2.0, 2.0], b_v=[0.02, 0.02]),
+        human=ImpedanceHand(stiffness=[1.0, 1.0], damping=[0.2, 0.2],
+                            waypoints=[[0.0, 0.0, 0.0], [0.3, 0.0, 0.0], [1.0, 0.5, 0.1],
+                                       [1.8, 0.5, -0.1], [2.4, 0.0, 0.0]]),
+    )
+    if environment == "joint":
+        s.walls = [WallConfig(joint=0, position=0.3, side=1, stiffness=40.0, damping=0.0,
+                              onset=on)]
+    else:  # the half-space of the frame whose z is −x: x ≥ 0.35
+        X = RigidTransform(RollPitchYaw(0.0, -0.5 * np.pi, 0.0), [0.35, 0.0, 0.0])
+        s.objects = [HalfSpace(name="wall", pose=Transform(X), point_contact_stiffness=40.0,
+                               hunt_crossley_dissipation=0.0, onset=on)]
+    if coupling != "vc":
+        s.coupling = with_coupling(s.coupling, coupling)
+    return s.validate()
+
+
+@pytest.mark.parametrize("coupling", ["vc", "transparent"])
+def test_a_cartesian_wall_along_a_joint_reproduces_the_joint_space_wall(tmp_path, coupling):
+    """The half-space's normal is along prismatic joint 0's motion, so its contact row is the
+    joint wall's row (J = e_0, the same gap): the two runs agree to rounding, onset impulse
+    and device pulse included."""
+    a = simulate(gantry_scenario(tmp_path, "joint", coupling))
+    b = simulate(gantry_scenario(tmp_path, "cartesian", coupling))
+    assert a.contact.mean() > 0.2  # really in contact
+    np.testing.assert_array_equal(a.contact, b.contact)
+    np.testing.assert_allclose(b.q_proxy, a.q_proxy, atol=1e-9)
+    np.testing.assert_allclose(b.q_device, a.q_device, atol=1e-9)
+    np.testing.assert_allclose(b.f_env, a.f_env, atol=1e-9)
+    np.testing.assert_allclose(b.objects["wall"]["force"][:, 0], b.f_env[:, 0], atol=1e-9)
+
+
+def _hold(r, t0, t1):
+    i = (r.t >= t0) & (r.t <= t1)
+    return i
+
+
+def test_elbow_contact_acts_on_link_1_only_and_its_steady_error_matches_the_closed_form():
+    """The obstacle touches link 1 only: the contact force loads joint 0 alone (exactly), the
+    tip (link 2) never touches, and at the holds VC's error is the contact torque over the
+    coupling stiffness, the torque being the normal force times the closed-form lever of the
+    sphere's centre about joint 0, ``ρ cos(θ − q_0)``; the transparent coupling's error is
+    ≈ 0."""
+    s = get_scenario("elbow-contact")
+    sphere = s.objects[0]
+    c = np.asarray(sphere.pose.translation)
+    rho, theta = np.hypot(c[0], c[1]), np.arctan2(c[1], c[0])
+    K0 = s.coupling.K_vc[0]
+    r = simulate(s)
+    assert np.all(r.f_env[:, 1] == 0.0)
+    lam = r.contact_force  # rows: (obstacle, link1), (obstacle, link2)
+    assert lam[:, 1].max() == 0.0 and lam[:, 0].max() > 0.0
+    touched = r.objects["obstacle"]["link"]
+    assert set(np.unique(touched)) <= {-1, 0}
+    errors = {}
+    for t0, t1 in [(2.0, 2.5), (3.7, 4.2)]:
+        i = _hold(r, t0, t1)
+        lever = rho * np.cos(theta - r.q_proxy[i, 0])
+        tau = lam[i, 0] * lever
+        np.testing.assert_allclose(-r.f_env[i, 0], tau, rtol=1e-9)
+        e = r.error[i, 0]
+        np.testing.assert_allclose(e.mean(), tau.mean() / K0, rtol=0.02)
+        errors[t0] = abs(e.mean())
+    sp = s.replace(coupling=with_coupling(s.coupling, "transparent"))
+    rp = simulate(sp)
+    for t0, t1 in [(2.0, 2.5), (3.7, 4.2)]:
+        i = _hold(rp, t0, t1)
+        assert rp.contact[i].all()
+        assert abs(rp.error[i, 0].mean()) < 0.05 * errors[t0]
+
+
+@pytest.mark.parametrize("name", ["tip-wall", "elbow-contact"])
+def test_the_modular_systems_and_the_fused_servo_compute_the_same_contacts(name):
+    s = get_scenario(name)
+    s.duration = 2.0
+    a = simulate(s, backend="python")  # the modular LeafSystems
+    b = simulate(s)  # the fused servo
+    assert a.contact.mean() > 0.2
+    np.testing.assert_allclose(b.q_proxy, a.q_proxy, atol=1e-9)
+    np.testing.assert_allclose(b.f_env, a.f_env, atol=1e-9)
+    np.testing.assert_allclose(b.contact_force, a.contact_force, atol=1e-9)
+
+
+@pytest.mark.parametrize("name", ["tip-wall", "cluttered-7dof"])
+def test_the_proxy_energy_balance_holds_from_the_log_among_objects(name):
+    """The NPMI's identity ``Σ Δq_kᵀ (T2,k + F2,k) = κ_N − κ_0`` from the logged columns alone,
+    with the contacts of the built-in geometric scenarios (two objects touched by different
+    links in the 7-joint one)."""
+    s = get_scenario(name)
+    if name == "cluttered-7dof":
+        s.duration = 4.5
+    r = simulate(s)
+    dq = np.diff(r.q_proxy, axis=0)
+    work = np.einsum("ki,ki->k", dq, (r.tau_proxy + r.f_env)[:-1])
+    dk = r.proxy_energy[-1] - r.proxy_energy[0]
+    assert abs(work.sum() - dk) <= 1e-9 * max(1.0, np.abs(work).sum())
+    if name == "cluttered-7dof":  # link 3 on the shelf and the tip on the ball, at once
+        i = _hold(r, 3.0, 4.4)  # the heavy arm reaches them at ~2.6 s
+        shelf, ball = r.objects["shelf"], r.objects["ball"]
+        assert (np.linalg.norm(shelf["force"][i], axis=1) > 0).all()
+        assert (np.linalg.norm(ball["force"][i], axis=1) > 0).all()
+        assert set(np.unique(shelf["link"][i])) == {2}  # link3
+        assert set(np.unique(ball["link"][i])) == {6}  # link7, the tip
+        assert np.linalg.norm(r.objects["post"]["force"], axis=1).max() == 0.0
+
+
+def _random_hand_among_objects(duration, **gains):
+    """A random passive hand moving the paper's 2-link arm among three objects: ``(result,
+    dissipated, stored)``, the energy the loop has dissipated so far being what the hand put
+    in minus what is stored (device and proxy kinetic energy, the coupling spring and the
+    environment's springs, from the log)."""
+    rng = np.random.default_rng(11)
+    times = np.arange(0.4, duration, 0.4)
+    waypoints = [[0.0, 0.0, 0.0]] + [[float(t), *rng.uniform(-1.2, 1.2, 2).tolist()]
+                                     for t in times]
+
+    def pose(xyz, rpy=(0.0, 0.0, 0.0)):
+        return Transform(RigidTransform(RollPitchYaw(np.deg2rad(rpy)), list(xyz)))
+
+    on = OnsetConfig(pulse_gain=0.005)
+    s = Scenario(
+        name="random-hand-among-objects",
+        duration=duration,
+        device=DeviceConfig(damping=gains["damping"]),
+        coupling=VirtualCoupling(b_v=gains["b_v"], B_vc=gains["B_vc"], K_vc=gains["K_vc"]),
+        objects=[
+            Sphere(name="near", radius=0.1, pose=pose([0.6312, 0.3045, 0.0]), onset=on),
+            Sphere(name="below", radius=0.15, pose=pose([1.2, -1.2, 0.0]), onset=on),
+            HalfSpace(name="ceiling", pose=pose([0.0, 1.6, 0.0], (90.0, 0.0, -20.0)),
+                      point_contact_stiffness=4.0, onset=on),
+        ],
+        human=ImpedanceHand(stiffness=rng.uniform(0.02, 0.3, 2).tolist(), damping=[0.0, 0.0],
+                            waypoints=waypoints),
+    ).validate()
+    r = simulate(s)
+    dev, _, _ = device_models(s)
+    kin = np.array([0.5 * v @ dev.mass_matrix(q) @ v for q, v in zip(r.q_device, r.qd_device)])
+    e = r.error
+    spring = 0.5 * np.einsum("ki,ij,kj->k", e, np.diag(gains["K_vc"]), e)
+    stored = kin + r.proxy_energy + spring + r.env_energy
+    return r, r.energy["human_work"] - stored, stored
+
+
+def test_vc_meeting_eq2_never_creates_energy_among_objects():
+    """VC with the paper's passive gains (eq (2)), a random passive hand and three objects
+    (the tip and the elbow both hit them): the dissipated energy never goes below zero,
+    beyond the sampled-data rounding."""
+    from analysis.passivity import vc_passivity_margins
+
+    gains = dict(damping=[0.0025, 0.002], b_v=[0.0015, 0.0013], B_vc=[0.001, 0.0008],
+                 K_vc=[0.14, 0.12])
+    assert vc_passivity_margins(gains["damping"], gains["B_vc"], gains["K_vc"], gains["b_v"],
+                                1e-3).passive
+    r, dissipated, stored = _random_hand_among_objects(10.0, **gains)
+    touched = {k for k, o in r.objects.items() if np.linalg.norm(o["force"], axis=1).max() > 0}
+    assert len(touched) >= 2, touched
+    assert r.contact.mean() > 0.05
+    assert dissipated.min() > -1e-6 * stored.max()
+
+
+def test_the_same_check_among_objects_catches_vc_violating_eq2():
+    """No damping anywhere violates eq (2): the sampled coupling creates energy, and the same
+    ledger sees it."""
+    gains = dict(damping=[0.0, 0.0], b_v=[0.0, 0.0], B_vc=[0.0, 0.0], K_vc=[0.14, 0.12])
+    r, dissipated, stored = _random_hand_among_objects(2.0, **gains)
+    assert dissipated.min() < -1e-3 * stored.max()
