@@ -572,8 +572,14 @@ def add_visualizer(loop: _Loop, meshcat, scene) -> None:
             proxy_lengths=s.proxy.arm.draw_lengths(),
             walls=[(w.joint, w.position, w.side) for w in s.walls],
         )
+    geometry_scene = None
+    if s.objects:  # the objects and the proxy's collision geometry, from SceneGraph
+        from vtc_drake.visualization import GeometryScene
+
+        geometry_scene = GeometryScene(scene.meshcat, s)
     vis = loop.add("visualizer", LiveVisualizer(scene, loop.n, 2 * loop.n,
-                                                loop.proxy_layout))
+                                                loop.proxy_layout,
+                                                geometry_scene=geometry_scene))
     loop.connect(loop.device_state, vis.GetInputPort("device_state"))
     loop.connect(loop.proxy_state, vis.GetInputPort("proxy_state"))
 

@@ -51,6 +51,7 @@ from pydrake.geometry import (
     ProximityProperties,
     Sphere as _Sphere,
 )
+from pydrake.geometry import Rgba
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
@@ -94,6 +95,12 @@ def _shape(o):
         return _Convex(o.file, o.scale), RigidTransform()
     raise ConfigError(f"object {o!r} is not one of HalfSpace, Box, Sphere, Cylinder, Capsule, "
                       "Mesh")
+
+
+#: how meshcat draws the proxy's collision geometry and the objects (SceneGraph's
+#: ``("phong", "diffuse")`` property, read by ``MeshcatVisualizer``)
+LINK_RGBA = Rgba(1.0, 0.55, 0.10, 0.35)
+OBJECT_RGBA = Rgba(0.45, 0.55, 0.62, 0.85)
 
 
 def _support(kind, dims, u):
@@ -142,7 +149,7 @@ class ProxyGeometry:
     """
 
     def __init__(self, arm, objects, *, link_radius: float = 0.03, margin: float = 0.05,
-                 period: float = 1e-3, pulse_ticks=None):
+                 period: float = 1e-3, meshcat=None, meshcat_prefix: str = "geometry"):
         from vtc_drake.dynamics.multibody import MultibodyManipulator, planar_chain_urdf
 
         self.objects = tuple(objects)
@@ -165,14 +172,17 @@ class ProxyGeometry:
             for i, L in enumerate(arm.lengths):
                 body = plant.GetBodyByName(f"link{i + 1}")
                 X = RigidTransform(RotationMatrix.MakeYRotation(0.5 * np.pi), [0.5 * L, 0, 0])
+                props = ProximityProperties()
+                props.AddProperty("phong", "diffuse", LINK_RGBA)  # how meshcat draws it
                 links.append(plant.RegisterCollisionGeometry(
-                    body, X, _Capsule(link_radius, L), f"link{i + 1}", ProximityProperties()))
+                    body, X, _Capsule(link_radius, L), f"link{i + 1}", props))
         self._object_ids = []
         for i, o in enumerate(self.objects):
             shape, X_OG = _shape(o)
             props = ProximityProperties()
             AddContactMaterial(dissipation=o.hunt_crossley_dissipation,
                                point_stiffness=o.point_contact_stiffness, properties=props)
+            props.AddProperty("phong", "diffuse", OBJECT_RGBA)
             try:
                 gid = plant.RegisterCollisionGeometry(
                     plant.world_body(), o.rigid_pose.multiply(X_OG), shape,
@@ -182,6 +192,16 @@ class ProxyGeometry:
             self._object_ids.append(gid)
         plant.Finalize()
         self.plant, self.scene_graph = plant, sg
+        self.visualizer = None
+        if meshcat is not None:  # Drake's own drawing of this SceneGraph (what is touched)
+            from pydrake.geometry import MeshcatVisualizer, MeshcatVisualizerParams, Role
+
+            params = MeshcatVisualizerParams()
+            params.role = Role.kProximity
+            params.prefix = meshcat_prefix
+            params.delete_on_initialization_event = False
+            params.default_color = Rgba(1.0, 0.55, 0.10, 0.6)
+            self.visualizer = MeshcatVisualizer.AddToBuilder(builder, sg, meshcat, params)
         self._diagram = builder.Build()
         self._context = self._diagram.CreateDefaultContext()
         self._pc = plant.GetMyContextFromRoot(self._context)
@@ -302,6 +322,27 @@ class ProxyGeometry:
             t[pair, kernels.W_G0] = Jrow @ q - depth
             t[pair, kernels.W_B] = self._stiff[pair] * self._hc[pair] * max(depth, 0.0)
         return t
+
+    def reach(self) -> float:
+        """How far [m] the proxy's links reach from its base at q = 0 (for drawing scales)."""
+        self.plant.SetPositions(self._pc, np.zeros(self.n))
+        qo = self.scene_graph.get_query_output_port().Eval(self._sgc)
+        far = 0.0
+        for li, g in enumerate(self._link_ids):
+            kind, dims = self._link_shapes[li]
+            X = qo.GetPoseInWorld(g)
+            half = 0.5 * dims[1] if kind in ("capsule", "cylinder") else 0.0
+            far = max(far, np.linalg.norm(X.translation()) + half)
+        return float(far) or 1.0
+
+    def publish(self, q, time: float = 0.0) -> None:
+        """Draw the proxy at ``q`` (with ``meshcat``): Drake's ``MeshcatVisualizer`` publishes
+        this SceneGraph's poses at ``time`` (recorded when the meshcat is recording)."""
+        if self.visualizer is None:
+            raise ConfigError("ProxyGeometry.publish: built without a meshcat")
+        self.plant.SetPositions(self._pc, np.asarray(q, dtype=float))
+        self._context.SetTime(float(time))
+        self._diagram.ForcedPublish(self._context)
 
     def inert_rows(self) -> np.ndarray:
         """Every pair's row as if no object were near (never engaged)."""

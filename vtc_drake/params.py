@@ -250,9 +250,12 @@ class ArmConfig:
         return model if scale == 1.0 else model.scaled(scale)
 
     def draw_lengths(self) -> list[float]:
-        if self.lengths:
+        """The link lengths a planar drawing uses: ``lengths`` when it has one per joint (a
+        model file's arm inherits the default list, which is then not its own), else 0.1 m."""
+        n = self.num_joints
+        if len(self.lengths) == n:
             return list(self.lengths)
-        return [0.1] * self.num_joints
+        return [0.1] * n
 
 
 def paper_device_arm() -> ArmConfig:

@@ -62,6 +62,7 @@ __all__ = [
     "record_html",
     "start_meshcat",
     "LiveVisualizer",
+    "GeometryScene",
     "record_result_html",
 ]
 
@@ -476,6 +477,8 @@ def record_html(
     path: str | os.PathLike,
     *,
     fps: float = 30,
+    geometry: "GeometryScene | None" = None,
+    contact_rows: np.ndarray | None = None,
 ) -> Path:
     """Record a logged motion as a Meshcat animation and save it as a self-contained HTML file.
 
@@ -499,6 +502,9 @@ def record_html(
         Output HTML file; written atomically, parent directories created.
     fps : float, optional
         Frames per second of the recording. Default 30.
+    geometry : GeometryScene, optional
+        Also draw the proxy's geometry and the objects (same meshcat), with the contact
+        rows' normal forces ``contact_rows`` (N, rows) as arrows.
 
     Returns
     -------
@@ -506,6 +512,8 @@ def record_html(
         `path`.
     """
     t, qd, qp, f = _check_log(scene, t, q_device, q_proxy, contact_force)
+    if geometry is not None and contact_rows is not None and len(contact_rows) != len(t):
+        raise ValueError(f"contact_rows has {len(contact_rows)} rows, t has {len(t)}")
     fps = _check_fps(fps)
     path = Path(path)
     if not path.name:
@@ -517,12 +525,19 @@ def record_html(
         return None if f is None else f[k]
 
     # The live (and hence static) scene shows the first sample when the animation is not playing.
+    def rows(k: int):
+        return None if contact_rows is None else contact_rows[k]
+
     scene.set_pose(qd[0], qp[0], force(0))
+    if geometry is not None:
+        geometry.set_pose(qp[0], rows(0))
     mc.DeleteRecording()
     mc.StartRecording(frames_per_second=fps, set_visualizations_while_recording=False)
     try:
         for time_k, k in zip(frame_t, idx):
             scene.set_pose(qd[k], qp[k], force(k), time_in_recording=float(time_k))
+            if geometry is not None:
+                geometry.set_pose(qp[k], rows(k), time_in_recording=float(time_k))
     finally:
         mc.StopRecording()
     mc.PublishRecording()
@@ -570,6 +585,89 @@ def animate_live(
         scene.meshcat.SetSimulationTime(float(t[k]))
 
 
+class GeometryScene:
+    """The proxy's collision geometry and the scenario's objects as SceneGraph holds them,
+    drawn by Drake's ``MeshcatVisualizer`` (proximity role: what is touched is what is drawn),
+    with each (object, link) pair's contact force ``λ n`` as a red arrow at its contact point.
+
+    Scene paths: ``/{prefix}/...`` MeshcatVisualizer's tree (the proxy's links, the objects,
+    under their SceneGraph names ``object{i}:{label}``), ``/{prefix}_contacts/pair{p}`` the
+    arrow of pair ``p`` (:attr:`~vtc_drake.geometry.ProxyGeometry.pairs`), hidden when the
+    pair does not push. Arrow length: ``force_scale`` metres per newton (default: a quarter of
+    the proxy's reach for the force of a 1 cm penetration of the stiffest object), at most half
+    the reach. The camera looks at the proxy and the objects. For an arm from a model file
+    (URDF/SDFormat) the planar :class:`ArmScene` is hidden: the proxy is drawn from its
+    geometry here, and the device is not drawn.
+    """
+
+    def __init__(self, meshcat: Meshcat, scenario, *, prefix: str = "vtc/geometry",
+                 force_scale: float | None = None):
+        from vtc_drake.geometry import ProxyGeometry
+
+        s = scenario
+        self._meshcat = meshcat
+        self.prefix = prefix
+        self.geometry = ProxyGeometry(s.proxy.arm, s.objects, link_radius=s.proxy.link_radius,
+                                      margin=s.proxy.contact_margin, period=s.period,
+                                      meshcat=meshcat, meshcat_prefix=prefix)
+        self._walls = len(s.walls)
+        reach = self.geometry.reach()
+        self._max = 0.5 * reach
+        k = max(o.point_contact_stiffness for o in s.objects)
+        self._scale = float(force_scale) if force_scale is not None else \
+            0.25 * reach / max(k * 0.01, 1e-9)
+        # look at the proxy and the objects: a planar arm from above, a 3-D one from aside
+        centres = [np.asarray(o.pose.translation, float) for o in s.objects]
+        target = 0.5 * np.mean(centres, axis=0)
+        planar = not (s.proxy.arm.model_file or s.device.arm.model_file)
+        eye = [0.0, -0.25, 1.4] if planar else [1.1, -1.5, 0.6]
+        meshcat.SetCameraPose(target + reach * np.array(eye), target)
+        if s.proxy.arm.model_file or s.device.arm.model_file:
+            # a planar drawing of a model file's arm means nothing: the proxy is drawn from
+            # its geometry here; the device is not drawn
+            for part in ("device", "proxy", "base"):
+                meshcat.SetProperty(f"/vtc/{part}", "visible", False)
+        w = 0.01 * reach
+        for p in range(self.geometry.num_rows):
+            arrow = self._arrow(p)
+            meshcat.SetObject(f"{arrow}/shaft/cylinder", Cylinder(w, 1.0), FORCE_RGBA)
+            meshcat.SetTransform(f"{arrow}/shaft/cylinder", RigidTransform([0.0, 0.0, 0.5]))
+            meshcat.SetObject(f"{arrow}/head/cone", MeshcatCone(3 * w, 2 * w, 2 * w),
+                              FORCE_RGBA)
+            meshcat.SetTransform(f"{arrow}/head/cone", RigidTransform(
+                RotationMatrix.MakeXRotation(math.pi), [0.0, 0.0, 3 * w]))
+            meshcat.SetProperty(arrow, "visible", False)
+
+    def _arrow(self, pair: int) -> str:
+        return f"/{self.prefix}_contacts/pair{pair}"
+
+    def set_pose(self, q_proxy, contact_force=None, *, time_in_recording=None) -> None:
+        """Draw the proxy at ``q_proxy`` and each pair's arrow from ``contact_force``, the
+        normal force of every contact row (walls first, as in the proxy's state; None: no
+        arrows)."""
+        mc, tr = self._meshcat, time_in_recording
+        self.geometry.publish(q_proxy, 0.0 if tr is None else float(tr))
+        lam = np.zeros(self._walls + self.geometry.num_rows) if contact_force is None \
+            else np.asarray(contact_force, dtype=float)
+        shown = set()
+        for c in self.geometry.contacts(q_proxy):
+            f = float(lam[self._walls + c.pair])
+            if not f > _FORCE_EPS:
+                continue
+            shown.add(c.pair)
+            arrow = self._arrow(c.pair)
+            length = min(self._scale * f, self._max)
+            z = c.normal / np.linalg.norm(c.normal)
+            x = np.cross([0.0, 0.0, 1.0], z) if abs(z[2]) < 0.9 else np.cross([1.0, 0.0, 0.0], z)
+            x = x / np.linalg.norm(x)
+            R = RotationMatrix(np.column_stack([x, np.cross(z, x), z]))
+            mc.SetTransform(arrow, RigidTransform(R, c.point), tr)
+            mc.SetProperty(f"{arrow}/shaft", "scale", [1.0, 1.0, float(length)], tr)
+            mc.SetTransform(f"{arrow}/head", RigidTransform([0.0, 0.0, float(length)]), tr)
+        for p in range(self.geometry.num_rows):
+            mc.SetProperty(self._arrow(p), "visible", p in shown, tr)
+
+
 class LiveVisualizer(LeafSystem):
     """Draws the device and proxy in a live :class:`ArmScene` while a diagram simulates.
 
@@ -588,11 +686,12 @@ class LiveVisualizer(LeafSystem):
         DoCalcTimeDerivatives = NO_TIME_DERIVATIVES
 
     def __init__(self, scene: ArmScene, n: int, device_state_size: int, proxy_layout,
-                 *, period: float = 1.0 / 30.0):
+                 *, period: float = 1.0 / 30.0, geometry_scene: "GeometryScene | None" = None):
         super().__init__()
         if not period > 0:
             raise ValueError(f"period={period!r} must be > 0")
         self._scene = scene
+        self._geometry_scene = geometry_scene
         self._n = int(n)
         self._lay = proxy_layout
         self.device_state_input = self.DeclareVectorInputPort("device_state", device_state_size)
@@ -606,6 +705,8 @@ class LiveVisualizer(LeafSystem):
         xp = self.proxy_state_input.Eval(context)
         f = xp[self._lay.f_wall]
         self._scene.set_pose(xd[: self._n], xp[self._lay.q], f if np.any(f) else None)
+        if self._geometry_scene is not None:
+            self._geometry_scene.set_pose(xp[self._lay.q], xp[self._lay.lam])
 
 
 def record_result_html(result, path, *, meshcat: Meshcat | None = None,
@@ -620,5 +721,6 @@ def record_result_html(result, path, *, meshcat: Meshcat | None = None,
             proxy_lengths=s.proxy.arm.draw_lengths(),
             walls=[(w.joint, w.position, w.side) for w in s.walls],
         )
+    geometry = GeometryScene(scene.meshcat, s) if s.objects else None
     return record_html(scene, result.t, result.q_device, result.q_proxy, result.wall_force,
-                       path, fps=fps)
+                       path, fps=fps, geometry=geometry, contact_rows=result.contact_force)

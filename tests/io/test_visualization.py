@@ -228,3 +228,73 @@ def test_live_animation_follows_the_requested_realtime_rate(scene):
     animate_live(scene, t, qd, qp, f, realtime_rate=2.0)
     elapsed = time.perf_counter() - start
     assert elapsed > 0.2  # 0.5 s of log at twice real time: paced, not as fast as possible
+
+
+# ------------------------------------------------------------------ geometric environments
+@pytest.fixture(scope="module")
+def elbow_html(tmp_path_factory):
+    from vtc_drake.scenarios import get_scenario
+    from vtc_drake.simulate import simulate
+    from vtc_drake.visualization import record_result_html
+
+    s = get_scenario("elbow-contact")
+    s.duration = 2.5
+    r = simulate(s)
+    path = tmp_path_factory.mktemp("geo") / "elbow.html"
+    return record_result_html(r, path, meshcat=start_meshcat()), r
+
+
+def test_objects_and_the_proxy_geometry_are_drawn_from_scenegraph_in_chromium(elbow_html):
+    """The recording of `elbow-contact` has Drake's MeshcatVisualizer tree of the proxy's
+    SceneGraph (its link capsules and the obstacle) and the contact arrow of the (obstacle,
+    link 1) pair, hidden before contact and shown, pointing along the contact normal, during
+    the hold."""
+    path, r = elbow_html
+    t_hold = 2.3
+    k = int(np.searchsorted(r.t, t_hold))
+    assert r.contact_force[k, 0] > 0 and r.contact_force[0, 0] == 0
+    normal = r.objects["obstacle"]["force"][k] / np.linalg.norm(r.objects["obstacle"]["force"][k])
+    sync_api = pytest.importorskip("playwright.sync_api", reason="playwright is not installed")
+    with sync_api.sync_playwright() as pw:
+        browser = launch_chromium(pw)
+        try:
+            page = browser.new_page(viewport={"width": 1000, "height": 700})
+            errors: list[str] = []
+            page.on("pageerror", lambda exc: errors.append(str(exc)))
+            page.goto(Path(path).resolve().as_uri())
+            page.wait_for_function(
+                "() => window.viewer && viewer.animator && viewer.animator.actions.length > 0",
+                timeout=30_000,
+            )
+            result = page.evaluate(
+                "(args) => { const findSrc = args[0];" + SCENE_HELPERS_JS + """
+                  viewer.animator.pause();
+                  const arrow = ["vtc", "geometry_contacts", "pair0"];
+                  viewer.animator.seek(0.0);
+                  const before = find(arrow).object.visible;
+                  viewer.animator.seek(args[1]);
+                  const during = find(arrow).object.visible;
+                  const node = find(arrow).object;
+                  node.updateMatrixWorld(true);
+                  const e = node.matrixWorld.elements;  // local +z: the arrow's direction
+                  const geo = find(["drake", "vtc", "geometry"]);
+                  const names = [];
+                  const walk = (n, p) => { for (const [k, c] of Object.entries(n.children))
+                                              { names.push(p + "/" + k); walk(c, p + "/" + k); } };
+                  walk(geo, "");
+                  return {before, during, z: [e[8], e[9], e[10]], names,
+                          meshes: meshes(geo)};
+                }""",
+                [FIND_NODE_JS, t_hold],
+            )
+            page.screenshot(path="/tmp/meshcat_geometry_shot.png")
+        finally:
+            browser.close()
+    assert errors == []
+    joined = " ".join(result["names"])
+    assert "obstacle" in joined and "link1" in joined and "link2" in joined
+    assert result["meshes"] >= 3  # two link capsules and the sphere
+    assert result["before"] is False and result["during"] is True
+    # meshcat's root turns Drake's z-up world into three.js's y-up one: (x, y, z) → (x, z, −y)
+    z = np.array(result["z"]) / np.linalg.norm(result["z"])
+    np.testing.assert_allclose(z, [normal[0], normal[2], -normal[1]], atol=1e-6)
