@@ -318,11 +318,13 @@ def record_recording(r: SimulationResult, path: Path, meshcat, *, fps: float = 3
     ``meshcat`` is reused: the scene is redrawn (``ArmScene`` deletes its previous tree) and the
     previous recording discarded.
     """
-    from vtc_drake.visualization import ArmScene, record_html
+    from vtc_drake.visualization import ArmScene, GeometryScene, record_html
 
     s = r.scenario
     meshcat.Delete()
     scene = ArmScene(meshcat, device_lengths=s.device.arm.draw_lengths(),
                      proxy_lengths=s.proxy.arm.draw_lengths(),
                      walls=[(w.joint, w.position, w.side) for w in s.walls])
-    return record_html(scene, r.t, r.q_device, r.q_proxy, r.f_env, path, fps=fps)
+    geometry = GeometryScene(meshcat, s) if s.objects else None
+    return record_html(scene, r.t, r.q_device, r.q_proxy, r.f_env, path, fps=fps,
+                       geometry=geometry, contact_rows=r.contact_force)

@@ -40,6 +40,7 @@ EXPERIMENTS = {
     "inertia_scaling": "Fig. 5 — inertia scaling in free shaking",
     "saturation": "Figs. 6-7 — torque saturation without/with anti-wind-up",
     "beyond_paper": "Beyond the paper — PD with a ±30 % device inertia estimate",
+    "geometric_contact": "Beyond the paper — contact anywhere on the links (SceneGraph objects)",
 }
 
 
@@ -109,6 +110,7 @@ def _row(claim: str, expected: str, measured: str, ok: bool | None) -> dict:
 def claims_table(m: dict[str, dict]) -> tuple[list[dict], dict]:
     """The paper's claims with this run's numbers: (rows for the index, numbers for JSON)."""
     c, i, s, b = (m["contact_task"], m["inertia_scaling"], m["saturation"], m["beyond_paper"])
+    g = m.get("geometric_contact")
     tau = max(h["torque"] for h in c["holds"]["VC"])
     numbers = {
         "vc_error_per_torque": c["vc_slope"],
@@ -185,6 +187,26 @@ def claims_table(m: dict[str, dict]) -> tuple[list[dict], dict]:
              all(abs(v) < 0.1 * abs(n["vc_error_per_torque"])
                  for v in n["pd_error_per_torque_wrong_estimate"].values())),
     ]
+    if g is not None:
+        holds = [(name, h) for name, v in g.items() for h in v["holds"]]
+        ratio = {f"{name} {h['window'][0]:g}-{h['window'][1]:g} s":
+                 h["vc_error"] / h["vc_closed_form"] for name, h in holds}
+        pd_ratio = {f"{name} {h['window'][0]:g}-{h['window'][1]:g} s":
+                    h["pd_error"] / h["vc_error"] for name, h in holds}
+        numbers["geometric_vc_error_over_closed_form"] = ratio
+        numbers["geometric_pd_error_over_vc_error"] = pd_ratio
+        in_contact = all(h["vc_in_contact"] == 1.0 and h["pd_in_contact"] == 1.0
+                         for _, h in holds)
+        rows += [
+            _row("Geometric contact, VC: error at the contact point along its normal, over "
+                 "J K_vc⁻¹ Jᵀ λ (at each hold)", "1 (the static balance through the contact "
+                 "Jacobians)",
+                 ", ".join(f"{k}: {v:.4f}" for k, v in ratio.items()),
+                 in_contact and all(abs(v - 1.0) < 0.05 for v in ratio.values())),
+            _row("Geometric contact, transparent: the same error over VC's", "≈ 0 (≪ 1)",
+                 ", ".join(f"{k}: {v:+.4f}" for k, v in pd_ratio.items()),
+                 in_contact and all(abs(v) < 0.1 for v in pd_ratio.values())),
+        ]
     return rows, numbers
 
 

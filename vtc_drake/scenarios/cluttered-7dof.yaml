@@ -20,6 +20,11 @@ coupling: !VirtualCoupling
   B_vc: [0.05, 22.6819, 0.0175083, 3.11858, 0.00448417, 0.120830, 0.000262648]
   K_vc: [2.0, 907.278, 0.700334, 124.743, 0.179367, 4.83321, 0.0105059]
   b_v: [0.05, 22.6819, 0.0175083, 3.11858, 0.00448417, 0.120830, 0.000262648]
+# the observer's gain Y = c I sets its bandwidth L = Y M⁻¹: the paper's c = 0.035 suits the
+# Omni's ~1e-4 kg m² joints but makes this arm's shoulder (~0.5 kg m²) observe in seconds; with
+# c = 3.5 the heavy joints observe at a few rad/s and the wrist faster (the sampled observer
+# is the exact zero-order-hold discretisation: stable for any gain)
+observer: {c: 3.5}
 objects:
   - !Box
     name: shelf
