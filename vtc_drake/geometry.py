@@ -55,7 +55,7 @@ from pydrake.geometry import Rgba
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
-from pydrake.multibody.tree import BodyIndex, JacobianWrtVariable
+from pydrake.multibody.tree import BodyIndex, JacobianWrtVariable, JointIndex
 from pydrake.systems.framework import DiagramBuilder
 
 from vtc_drake import kernels
@@ -264,40 +264,65 @@ class ProxyGeometry:
         self._hc = np.array([self.objects[oi].hunt_crossley_dissipation
                              for oi, _ in self.pairs])
         self._world = plant.world_frame()
+        self._inert = self._const.copy()
+        self._inert.setflags(write=False)
+        self._solids = len(self.objects) > len(self._planes)
+        #: how far [m] contacts are watched for, beyond the margin, to skip queries when far
+        self.watch = 4.0 * self.margin
+        #: a bound on how far [m] any link point moves per unit change of any joint: twice
+        #: the reach for revolute joints (no skipping with a prismatic one, whose extension
+        #: changes the reach)
+        prismatic = any(plant.get_joint(JointIndex(j)).type_name() == "prismatic"
+                        for j in range(plant.num_joints()))
+        self.lever = np.inf if prismatic else 2.0 * self.reach()
+        self._free_at, self._free_slack = None, 0.0
 
     # ------------------------------------------------------------------ the queries
-    def _query(self, q):
-        """``(q, found)``: per pair within the margin ``(pair, depth, n, p_W, J)`` (the
-        normal out of the object, the witness point on the link, the depth's gradient)."""
+    def _query(self, q, points: bool = True):
+        """``(q, found, nearest)``: per pair within the margin ``(pair, depth, n, p_W, J)``
+        (the normal out of the object, the witness point on the link (None unless
+        ``points``), the depth's gradient), and the smallest distance of any pair, looked for
+        up to :attr:`watch` (``watch`` when none is nearer)."""
         q = np.asarray(q, dtype=float)
         if q.shape != (self.n,):
             raise ConfigError(f"ProxyGeometry: q has shape {q.shape}, expected ({self.n},)")
         plant, pc = self.plant, self._pc
         plant.SetPositions(pc, q)
         qo = self.scene_graph.get_query_output_port().Eval(self._sgc)
-        link_of, obj_of, X_BG = self._link_index, self._obj_index, self._X_BG
+        link_of, obj_of, X_BG, margin = self._link_index, self._obj_index, self._X_BG, \
+            self.margin
         hits = []
-        for r in qo.ComputeSignedDistancePairwiseClosestPoints(self.margin):
-            a, b = r.id_A, r.id_B
-            li = link_of.get(a)
-            if li is not None:
-                oi, n_out, p_G = obj_of.get(b), r.nhat_BA_W, r.p_ACa
-            else:
-                li, oi, n_out, p_G = link_of.get(b), obj_of.get(a), -r.nhat_BA_W, r.p_BCb
-            if li is None or oi is None:
-                continue
-            R, p = X_BG[li]
-            hits.append((oi * self._num_links + li, -r.distance, n_out, R @ p_G + p, li))
-        for oi, u, c in self._planes:  # the half-spaces: the support point of each link shape
-            for li, g in enumerate(self._link_ids):
-                X_WG = qo.GetPoseInWorld(g)
-                R_WG = X_WG.rotation().matrix()
-                kind, dims = self._link_shapes[li]
-                p_G, h = _support(kind, dims, R_WG.T @ u)
-                phi = h + u @ X_WG.translation() - c
-                if phi < self.margin:
-                    R, p = X_BG[li]
-                    hits.append((oi * self._num_links + li, -phi, u, R @ p_G + p, li))
+        nearest = self.watch
+        if self._solids:
+            for r in qo.ComputeSignedDistancePairwiseClosestPoints(self.watch):
+                phi = r.distance
+                if phi < nearest:
+                    nearest = phi
+                if phi >= margin:
+                    continue
+                a, b = r.id_A, r.id_B
+                li = link_of.get(a)
+                if li is not None:
+                    oi, n_out, p_G = obj_of.get(b), r.nhat_BA_W, r.p_ACa
+                else:
+                    li, oi, n_out, p_G = link_of.get(b), obj_of.get(a), -r.nhat_BA_W, r.p_BCb
+                if li is None or oi is None:
+                    continue
+                R, p = X_BG[li]
+                hits.append((oi * self._num_links + li, -phi, n_out, R @ p_G + p, li))
+        if self._planes:  # the half-spaces: the support point of each link shape
+            poses = [qo.GetPoseInWorld(g) for g in self._link_ids]
+            for oi, u, c in self._planes:
+                for li, X_WG in enumerate(poses):
+                    R_WG = X_WG.rotation().matrix()
+                    kind, dims = self._link_shapes[li]
+                    p_G, h = _support(kind, dims, R_WG.T @ u)
+                    phi = h + u @ X_WG.translation() - c
+                    if phi < nearest:
+                        nearest = phi
+                    if phi < margin:
+                        R, p = X_BG[li]
+                        hits.append((oi * self._num_links + li, -phi, u, R @ p_G + p, li))
         found = []
         for body, lis in self._bodies_of_links.items():
             mine = [h for h in hits if h[4] in lis]
@@ -306,16 +331,29 @@ class ProxyGeometry:
             p_B = np.array([h[3] for h in mine]).T
             Jv = plant.CalcJacobianTranslationalVelocity(
                 pc, JacobianWrtVariable.kV, body.body_frame(), p_B, self._world, self._world)
-            X_WB = plant.EvalBodyPoseInWorld(pc, body)
-            p_W = X_WB.multiply(p_B)
+            p_W = plant.EvalBodyPoseInWorld(pc, body).multiply(p_B) if points else None
             for k, (pair, depth, n_out, _, _) in enumerate(mine):
-                found.append((pair, depth, n_out, p_W[:, k], -(n_out @ Jv[3 * k : 3 * k + 3])))
-        return q, found
+                found.append((pair, depth, n_out, None if p_W is None else p_W[:, k],
+                              -(n_out @ Jv[3 * k : 3 * k + 3])))
+        return q, found, nearest
 
     def rows(self, q) -> np.ndarray:
         """The contact rows at ``q`` (one per pair, columns ``W_*`` of
-        :mod:`vtc_drake.equations`): the gap linearised at ``q``."""
-        q, found = self._query(q)
+        :mod:`vtc_drake.equations`): the gap linearised at ``q``.
+
+        Far from every object no query is made: after a query whose nearest pair was ``φ``
+        away (looked for up to :attr:`watch`), no point of a link can have come within the
+        margin while ``lever · ‖q − q_s‖₁ < φ − margin`` (:attr:`lever` bounds how far a link
+        point moves per unit of any joint), so the rows stay inert until then."""
+        q = np.asarray(q, dtype=float)
+        if self._free_at is not None and \
+                self.lever * float(np.abs(q - self._free_at).sum()) < self._free_slack:
+            return self._inert
+        q, found, nearest = self._query(q, points=False)
+        if not found:
+            self._free_at, self._free_slack = q.copy(), nearest - self.margin
+            return self._inert
+        self._free_at = None
         t = self._const.copy()
         for pair, depth, _, _, Jrow in found:
             t[pair, kernels.W_J:] = Jrow
@@ -324,16 +362,26 @@ class ProxyGeometry:
         return t
 
     def reach(self) -> float:
-        """How far [m] the proxy's links reach from its base at q = 0 (for drawing scales)."""
+        """How far [m] the proxy's collision geometry reaches from the world origin at
+        q = 0 (for a revolute arm, at any q)."""
         self.plant.SetPositions(self._pc, np.zeros(self.n))
         qo = self.scene_graph.get_query_output_port().Eval(self._sgc)
+        inspector = self.scene_graph.model_inspector()
         far = 0.0
         for li, g in enumerate(self._link_ids):
             kind, dims = self._link_shapes[li]
-            X = qo.GetPoseInWorld(g)
-            half = 0.5 * dims[1] if kind in ("capsule", "cylinder") else 0.0
-            far = max(far, np.linalg.norm(X.translation()) + half)
-        return float(far) or 1.0
+            if kind == "sphere":
+                size = dims[0]
+            elif kind in ("capsule", "cylinder"):
+                size = dims[0] + 0.5 * dims[1]
+            elif kind == "box":
+                size = 0.5 * float(np.linalg.norm(dims))
+            else:  # a mesh: its bounding box
+                box = inspector.GetShape(g)
+                size = np.inf if not hasattr(box, "CalcBoundingBox") else 0.5 * float(
+                    np.linalg.norm(np.subtract(*reversed(box.CalcBoundingBox()))))
+            far = max(far, float(np.linalg.norm(qo.GetPoseInWorld(g).translation())) + size)
+        return far or 1.0
 
     def publish(self, q, time: float = 0.0) -> None:
         """Draw the proxy at ``q`` (with ``meshcat``): Drake's ``MeshcatVisualizer`` publishes
@@ -350,7 +398,7 @@ class ProxyGeometry:
 
     def contacts(self, q) -> list[Contact]:
         """The pairs within the margin at ``q``, as :class:`Contact` records."""
-        _, found = self._query(q)
+        _, found, _ = self._query(q)
         return [Contact(pair, self.pairs[pair][0], self.link_names[self.pairs[pair][1]],
                         float(depth), n_out, np.asarray(p_W), Jrow)
                 for pair, depth, n_out, p_W, Jrow in found]

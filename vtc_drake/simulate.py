@@ -95,11 +95,27 @@ class SimulationResult:
     #: (N+1, rows) each contact row's normal force over step k→k+1 (walls, then the
     #: (object, link) pairs of :mod:`vtc_drake.geometry`)
     contact_force: np.ndarray | None = None
-    #: with ``objects``: per object its force on the proxy (world frame), deepest
-    #: penetration and the link touched (:func:`vtc_drake.geometry.environment_log`)
-    objects: dict = dc.field(default_factory=dict)
-    #: with ``objects``: (N+1,) the environment's spring energy at q_k (walls and objects)
-    env_energy: np.ndarray | None = None
+    #: the environment's columns, computed from ``q_proxy`` and ``contact_force`` when first
+    #: read (:attr:`objects`, :attr:`env_energy`)
+    _environment: dict | None = dc.field(default=None, repr=False, compare=False)
+
+    def _env(self) -> dict:
+        if self._environment is None:
+            self._environment = _environment(self.scenario, self.q_proxy, self.contact_force)
+        return self._environment
+
+    @property
+    def objects(self) -> dict:
+        """With ``objects``: per object its force on the proxy (world frame), deepest
+        penetration and the link touched, per tick (:func:`vtc_drake.geometry.environment_log`;
+        computed from the log when first read); else empty."""
+        return self._env()["objects"]
+
+    @property
+    def env_energy(self) -> np.ndarray | None:
+        """With ``objects``: (N+1,) the environment's spring energy at q_k (walls and
+        objects); else None."""
+        return self._env()["env_energy"]
 
     @property
     def n(self) -> int:
@@ -140,8 +156,7 @@ class SimulationResult:
         cut = {f.name: getattr(self, f.name)[:k] for f in dc.fields(self)
                if isinstance(getattr(self, f.name), np.ndarray)}
         cut["energy"] = {key: v[:k] for key, v in self.energy.items()}
-        cut["objects"] = {label: {key: v[:k] for key, v in o.items()}
-                          for label, o in self.objects.items()}
+        cut["_environment"] = None
         return dc.replace(self, **cut)
 
     def to_csv(self, path) -> Path:
@@ -323,13 +338,12 @@ def _collect(diagram, context, scenario, N, wall, stopped=None, log=True) -> Sim
         stop_reason="" if stopped is None else str(stopped),
         final=final,
         contact_force=lam,
-        **_environment(scenario, prx[: N + 1, lay.q], lam),
     )
 
 
 def _environment(scenario, q_proxy, lam) -> dict:
-    if not scenario.objects:
-        return {}
+    if not scenario.objects or lam is None:
+        return {"objects": {}, "env_energy": None}
     from vtc_drake.geometry import environment_log
 
     objects, energy = environment_log(scenario, q_proxy, lam)
