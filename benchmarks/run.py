@@ -69,6 +69,29 @@ def bench_contact(kind, repeat, duration, backend="auto"):
             "device_integration_error_rad": err, "reference": "runge_kutta5, accuracy 1e-12"}
 
 
+def bench_geometric(repeat, duration):
+    """Issue 14's targets: the 2-joint ``tip-wall`` (≥ 15× real time) and ``cluttered-7dof``
+    (≥ 4×), each interleaved with today's joint-wall contact task of the same duration in the
+    same run (min of ``repeat``: a shared machine only ever slows a run down)."""
+    from vtc_drake.scenarios import get_scenario
+
+    cases = {"contact-task (joint wall)": contact_task("vc"),
+             "tip-wall": get_scenario("tip-wall"), "cluttered-7dof": get_scenario("cluttered-7dof")}
+    for s in cases.values():
+        s.duration = duration
+        simulate(s, duration=0.05)  # warm the kernels
+    walls = {k: [] for k in cases}
+    for _ in range(repeat):
+        for k, s in cases.items():
+            walls[k].append(simulate(s).wall_time)
+    out = {}
+    for k, w in walls.items():
+        out[k] = {"duration_s": duration, "wall_s": min(w), "realtime_factor": duration / min(w),
+                  "wall_s_all": w}
+    out["target"] = {"tip-wall": 15.0, "cluttered-7dof": 4.0}
+    return out
+
+
 def _tick_scenario(n):
     return contact_task("transparent") if n == 2 else n_joint_contact_task(n, coupling="transparent")
 
@@ -310,7 +333,7 @@ def main(argv=None):
     ap.add_argument("--quick", action="store_true", help="short runs, one repeat")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results.json"))
     ap.add_argument("--skip", default="",
-                    help="comma list: contact,tick,seven,multibody,analysis,analyze,cli")
+                    help="comma list: contact,geometric,tick,seven,multibody,analysis,analyze,cli")
     a = ap.parse_args(argv)
     rep = 1 if a.quick else a.repeat
     skip = set(filter(None, a.skip.split(",")))
@@ -325,6 +348,10 @@ def main(argv=None):
             k: bench_contact(k, rep, dur, backend="python") for k in ("vc", "transparent")}
         print("contact task, python backend:",
               json.dumps(res["contact_task_python_backend"], indent=1), flush=True)
+    if "geometric" not in skip:
+        gc.collect()
+        res["geometric"] = bench_geometric(rep, 2.0 if a.quick else 6.0)
+        print("geometric:", json.dumps(res["geometric"], indent=1), flush=True)
     if "tick" not in skip:
         res["tick"] = [bench_tick(n, rep) for n in (2, 3, 7)]
         res["tick_note"] = ("servo_tick_us: HapticServo.tick, the pure function; "

@@ -867,6 +867,87 @@ def walls_advance(walls, n, since, pulse, left, engaged, onset, vin):
     return since_new, pulse_new, left_new
 
 
+# ---------------------------------------------------------------- a planar chain's contacts
+#: the kinds of the objects of :func:`planar_contact_rows` (column 0 of its object table)
+OBJ_PLANE, OBJ_SPHERE = 0, 1
+
+
+def planar_contact_rows(q, lengths, radius, objects, const, hc, margin):
+    """The contact rows (columns ``W_*``) of a planar revolute chain whose links are capsules
+    of ``radius`` along them, against half-spaces and spheres: the closed forms of what
+    :class:`~vtc_drake.geometry.ProxyGeometry` asks SceneGraph (``tests/unit/test_geometry.py``
+    checks the two agree). ``(rows, nearest)``: one row per (object, link) pair, object-major,
+    from ``const`` (the rows' constant columns, inert); ``nearest`` the smallest distance.
+
+    ``objects`` rows: ``[OBJ_PLANE, u (3), c]`` (the half-space ``u·x ≤ c``, ``u`` its
+    outward unit normal) or ``[OBJ_SPHERE, centre (3), R]``. Link ``i`` runs from joint ``i`` at ``p_i`` to ``p_{i+1}`` (``p_0 = 0``, ``θ =
+    cumsum(q)``). Plane: the lower cap centre ``e`` gives ``φ = u·e − r − c``; sphere: the
+    axis point ``s`` nearest the centre gives ``φ = |s − C| − R − r`` and the normal
+    ``(s − C)/|s − C|``. The row's gradient is ``J_j = −n·(ẑ × (s − p_j))`` for the joints
+    ``j ≤ i`` that move the point (zero after); the damping ``k c d`` (``hc`` per pair)."""
+    n = q.shape[0]
+    z = 0.0 * q[0]
+    P = zeros2(n + 1, 3, z)
+    th = z
+    for i in range(n):
+        th = th + q[i]
+        P[i + 1, 0] = P[i, 0] + lengths[i] * np.cos(th)
+        P[i + 1, 1] = P[i, 1] + lengths[i] * np.sin(th)
+    rows = const + zeros2(const.shape[0], const.shape[1], z)
+    nearest = z + 1e300
+    pt = zeros1(3, z)
+    nv = zeros1(3, z)
+    for o in range(objects.shape[0]):
+        for i in range(n):
+            pair = o * n + i
+            if objects[o, 0] == OBJ_PLANE:
+                ha = z
+                hb = z
+                for x in range(3):
+                    ha = ha + objects[o, 1 + x] * P[i, x]
+                    hb = hb + objects[o, 1 + x] * P[i + 1, x]
+                e = i + 1 if hb < ha else i
+                phi = (hb if hb < ha else ha) - radius - objects[o, 4]
+                for x in range(3):
+                    pt[x] = P[e, x]
+                    nv[x] = z + objects[o, 1 + x]
+            else:
+                ab2 = z
+                proj = z
+                for x in range(3):
+                    ab = P[i + 1, x] - P[i, x]
+                    ab2 = ab2 + ab * ab
+                    proj = proj + (objects[o, 1 + x] - P[i, x]) * ab
+                tt = proj / ab2
+                if tt < 0.0:
+                    tt = z
+                elif tt > 1.0:
+                    tt = z + 1.0
+                dist2 = z
+                for x in range(3):
+                    pt[x] = P[i, x] + tt * (P[i + 1, x] - P[i, x])
+                    nv[x] = pt[x] - objects[o, 1 + x]
+                    dist2 = dist2 + nv[x] * nv[x]
+                dist = np.sqrt(dist2)
+                for x in range(3):
+                    nv[x] = nv[x] / dist
+                phi = dist - objects[o, 4] - radius
+            if phi < nearest:
+                nearest = phi
+            if phi < margin:
+                depth = -phi
+                g0 = -depth
+                for j in range(n):
+                    Jj = z
+                    if j <= i:  # ẑ × (s − p_j) = (−(s_y − p_jy), s_x − p_jx, 0)
+                        Jj = -(nv[0] * (P[j, 1] - pt[1]) + nv[1] * (pt[0] - P[j, 0]))
+                    rows[pair, W_J + j] = Jj
+                    g0 = g0 + Jj * q[j]
+                rows[pair, W_G0] = g0
+                rows[pair, W_B] = const[pair, W_K] * hc[pair] * (depth if depth > 0.0 else z)
+    return rows, nearest
+
+
 # ---------------------------------------------------------------- the sampled observer
 def observer_sample(Y, b, T, d_prev, q_prev, p_prev, c_prev, primed, q, v, tau, M, dM):
     """One sample of the discrete-time human-force observer: ``(d̂_k, p_k, c_k)``.

@@ -264,6 +264,8 @@ class ProxyGeometry:
         self._hc = np.array([self.objects[oi].hunt_crossley_dissipation
                              for oi, _ in self.pairs])
         self._world = plant.world_frame()
+        #: rows from the compiled closed forms where they apply (False: always SceneGraph)
+        self.use_fast = True
         self._inert = self._const.copy()
         self._inert.setflags(write=False)
         self._solids = len(self.objects) > len(self._planes)
@@ -276,6 +278,21 @@ class ProxyGeometry:
                         for j in range(plant.num_joints()))
         self.lever = np.inf if prismatic else 2.0 * self.reach()
         self._free_at, self._free_slack = None, 0.0
+        # a planar chain among half-spaces and spheres: the closed forms, compiled
+        # (kernels.planar_contact_rows; equal to SceneGraph's answer, tests/unit/test_geometry)
+        self._fast = None
+        if not arm.model_file and all(isinstance(o, (HalfSpace, Sphere)) for o in self.objects):
+            table = np.zeros((len(self.objects), 5))
+            for i, o in enumerate(self.objects):
+                X = o.rigid_pose
+                if isinstance(o, HalfSpace):
+                    u = X.rotation().matrix()[:, 2]
+                    table[i] = [kernels.OBJ_PLANE, *u, u @ X.translation()]
+                else:
+                    table[i] = [kernels.OBJ_SPHERE, *X.translation(), o.radius]
+            self._fast = (np.asarray(arm.lengths, float), float(link_radius),
+                          np.ascontiguousarray(table), np.ascontiguousarray(self._const),
+                          np.ascontiguousarray(self._hc, dtype=float))
 
     # ------------------------------------------------------------------ the queries
     def _query(self, q, points: bool = True):
@@ -346,6 +363,11 @@ class ProxyGeometry:
         margin while ``lever · ‖q − q_s‖₁ < φ − margin`` (:attr:`lever` bounds how far a link
         point moves per unit of any joint), so the rows stay inert until then."""
         q = np.asarray(q, dtype=float)
+        if self._fast is not None and self.use_fast:
+            if q.shape != (self.n,):
+                raise ConfigError(f"ProxyGeometry: q has shape {q.shape}, expected ({self.n},)")
+            L, r, table, const, hc = self._fast
+            return kernels.planar_contact_rows(q, L, r, table, const, hc, self.margin)[0]
         if self._free_at is not None and \
                 self.lever * float(np.abs(q - self._free_at).sum()) < self._free_slack:
             return self._inert
@@ -391,6 +413,23 @@ class ProxyGeometry:
         self.plant.SetPositions(self._pc, np.asarray(q, dtype=float))
         self._context.SetTime(float(time))
         self._diagram.ForcedPublish(self._context)
+
+    def rows_of_scalar(self, q) -> np.ndarray:
+        """:meth:`rows` for ``q`` of any scalar type: AutoDiffXd ``q`` (an object array) gets
+        rows whose entries carry their derivatives (the contact Jacobian's own rate, the
+        geometric stiffness), where the closed forms apply (a planar chain among half-spaces
+        and spheres); elsewhere the rows of ``q``'s value, whose gap still has the gradient
+        ``J`` but whose ``J`` is held constant."""
+        q = np.asarray(q)
+        if q.dtype != object:
+            return self.rows(q)
+        if self._fast is not None:
+            from vtc_drake import equations
+
+            L, r, table, const, hc = self._fast
+            return equations.planar_contact_rows(q, L, r, table, const, hc, self.margin)[0]
+        qf = np.array([a.value() if hasattr(a, "value") else float(a) for a in q])
+        return self.rows(qf)
 
     def inert_rows(self) -> np.ndarray:
         """Every pair's row as if no object were near (never engaged)."""

@@ -311,3 +311,39 @@ def test_half_space_support_points_equal_scenegraphs_penetration(kind):
         # for a face or an edge the deepest point is not unique: compare its height
         assert u @ (X_WG.multiply(p_G)) == pytest.approx(u @ p_link, abs=1e-12)
     assert hits >= 5  # most poses penetrate
+
+
+@pytest.mark.parametrize("case", ["planes", "spheres", "both", "three-links"])
+def test_the_compiled_planar_contacts_equal_scenegraphs(case):
+    """A planar chain among half-spaces and spheres takes the compiled closed forms
+    (``kernels.planar_contact_rows``) instead of SceneGraph's query: over random
+    configurations the two give the same rows (depth, gradient, damping) to rounding, and
+    the plain copy (the one AutoDiff runs) the same as the compiled one."""
+    from vtc_drake import equations
+
+    n = 3 if case == "three-links" else 2
+    objects = []
+    if case in ("planes", "both", "three-links"):
+        objects += [HalfSpace(pose=pose([0.0, 1.1, 0.0], (90.0, 0.0, 10.0)),
+                              hunt_crossley_dissipation=0.4),
+                    HalfSpace(pose=pose([0.0, -0.9, 0.0], (-90.0, 0.0, 0.0)))]
+    if case in ("spheres", "both", "three-links"):
+        objects += [Sphere(radius=0.15, pose=pose([0.6, 0.75, 0.0]),
+                           hunt_crossley_dissipation=0.2),
+                    Sphere(radius=0.25, pose=pose([1.2, -0.4, 0.1]))]
+    g = geometry(objects, n=n, margin=0.3)
+    assert g._fast is not None
+    rng = np.random.default_rng(len(case))
+    within = 0
+    for _ in range(200):
+        q = rng.uniform(-1.5, 1.5, n)
+        g.use_fast = True
+        fast = g.rows(q)
+        g.use_fast = False
+        slow = g.rows(q)
+        np.testing.assert_allclose(fast, slow, atol=1e-12, rtol=0)
+        L, r, table, const, hc = g._fast
+        plain, _ = equations.planar_contact_rows(q, L, r, table, const, hc, g.margin)
+        np.testing.assert_allclose(plain, fast, atol=1e-14, rtol=0)
+        within += int((fast[:, kernels.W_J:] != 0).any(axis=1).sum())
+    assert within > 50  # many pairs were within the margin

@@ -150,15 +150,15 @@ def VirtualWalls_(ScalarT):
 
         def _rows(self, q):
             """The contact rows at the proxy's ``q``: the walls', then the objects' (their
-            gaps linearised at the value of ``q``; with AutoDiff ``q`` the gap's gradient is
-            the row's ``J``)."""
+            gaps linearised at ``q``; with AutoDiff ``q`` they carry their derivatives,
+            :meth:`~vtc_drake.geometry.ProxyGeometry.rows_of_scalar`)."""
             if self.geometry is None:
                 return self._table
             qf = None if q is None else np.array(
                 [a.value() if hasattr(a, "value") else a for a in q], dtype=float)
             if qf is None or not np.all(np.isfinite(qf)):  # no query: inert rows
                 return np.vstack((self._table, self.geometry.inert_rows()))
-            return np.vstack((self._table, self.geometry.rows(qf)))
+            return np.vstack((self._table, self.geometry.rows_of_scalar(q)))
 
         def _engagement(self, context):
             """``(rows, (J, engaged, onset, v_in))`` at this tick
