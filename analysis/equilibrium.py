@@ -327,6 +327,13 @@ def _initial_guess(s: Scenario, push, hand_setpoint) -> np.ndarray:
         j = w.joint
         if w.side * (q[j] - w.position) > 0:  # the target lies inside the wall: start at it
             q[j] = w.position + w.side * 1e-3
+    if s.objects:  # past an object: start where the way from the start first meets one
+        from vtc_drake.geometry import first_contact, scenario_geometry
+
+        start = np.asarray(s.proxy.q0, float)
+        lam = first_contact(scenario_geometry(s), start, q)
+        if lam is not None:
+            q = start + lam * (q - start)
     return q[:n]
 
 

@@ -36,9 +36,26 @@ __all__ = ["analyze", "contact_setpoint"]
 
 
 def contact_setpoint(scenario: Scenario) -> list[float]:
-    """The hand set-point to analyse: the waypoint deepest inside the first wall (else q0)."""
+    """The hand set-point to analyse: the waypoint deepest inside the first wall, or with
+    objects the waypoint that pushes farthest past the first contact on the straight way to it
+    from the start (else q0)."""
     q0 = list(scenario.device.q0)
-    if not scenario.walls or scenario.human.kind != "impedance":
+    if scenario.human.kind != "impedance":
+        return q0
+    if scenario.objects:
+        from vtc_drake.geometry import first_contact, scenario_geometry
+
+        g = scenario_geometry(scenario)
+        best, beyond = q0, 0.0
+        start = np.asarray(scenario.proxy.q0, float)
+        for wp in scenario.human.waypoints:
+            lam = first_contact(g, start, wp[1:])
+            if lam is not None:
+                past = (1.0 - lam) * float(np.linalg.norm(np.asarray(wp[1:]) - start))
+                if past > beyond:
+                    best, beyond = list(wp[1:]), past
+        return best
+    if not scenario.walls:
         return q0
     w = scenario.walls[0]
     best, depth = q0, 0.0
@@ -319,6 +336,17 @@ def _analyze(scenario: Scenario, out_dir, *, coupling: str | None = None,
         rep["faults_note"] = ("the scenario's device faults (quantisation, noise, delay, dropped "
                               "ticks) are not in this analysis: it is of the ideal loop")
 
+    if s.objects:
+        from vtc_drake.geometry import scenario_geometry
+
+        if scenario_geometry(s).fast is False:
+            out.mkdir(parents=True, exist_ok=True)
+            return _not_verified(out, rep, (
+                "the objects' contacts come from SceneGraph's queries, which give no "
+                "derivatives: the linearisation would miss the rate of the contact Jacobian "
+                "(the geometric stiffness of a contact that slides or rolls), so no margin of "
+                "this loop is verified. The closed forms that carry it cover a planar-chain "
+                "proxy among half-spaces and spheres"))
     say("equilibrium and the sampled-data model")
     t0 = time.perf_counter()
     qh = contact_setpoint(s)

@@ -803,7 +803,7 @@ def walls_engage(walls, n, T, q, v_prev, since):
     the approach velocity.
     """
     m = walls.shape[0]
-    J = np.zeros((m, n))
+    J = zeros2(m, n, 0.0 * q[0])  # AutoDiff rows (geometric contacts) carry derivatives
     engaged = np.zeros(m, dtype=np.bool_)
     onset = np.zeros(m, dtype=np.bool_)
     vin = zeros1(m, 0.0 * q[0] * v_prev[0])

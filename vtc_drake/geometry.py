@@ -62,6 +62,7 @@ from vtc_drake import kernels
 from vtc_drake.params import ConfigError, HalfSpace, Box, Sphere, Cylinder, Capsule, Mesh
 
 __all__ = ["Contact", "ProxyGeometry", "check_scenario_geometry", "environment_log",
+           "first_contact",
            "num_link_geometries", "scenario_geometry"]
 
 
@@ -414,6 +415,12 @@ class ProxyGeometry:
         self._context.SetTime(float(time))
         self._diagram.ForcedPublish(self._context)
 
+    @property
+    def fast(self) -> bool:
+        """Whether the rows come from the compiled closed forms (a planar chain among
+        half-spaces and spheres), which AutoDiff differentiates; else from SceneGraph."""
+        return self._fast is not None
+
     def rows_of_scalar(self, q) -> np.ndarray:
         """:meth:`rows` for ``q`` of any scalar type: AutoDiffXd ``q`` (an object array) gets
         rows whose entries carry their derivatives (the contact Jacobian's own rate, the
@@ -506,6 +513,31 @@ def num_link_geometries(arm) -> int:
     Parser(plant).AddModels(str(arm.resolved_model_file()))
     return sum(len(plant.GetCollisionGeometriesForBody(plant.get_body(BodyIndex(b))))
                for b in range(1, plant.num_bodies()))
+
+
+def first_contact(g: "ProxyGeometry", start, target, steps: int = 400):
+    """Along the straight joint-space path from ``start`` to ``target``, the fraction
+    ``λ ∈ [0, 1]`` where a link first comes within 0.1 mm of an object (a sweep of ``steps``
+    then a bisection in the step that crosses), or None when the path stays clear."""
+    start, target = np.asarray(start, float), np.asarray(target, float)
+
+    def touching(lam):
+        return max((c.depth for c in g.contacts(start + lam * (target - start))),
+                   default=-np.inf) > -1e-4
+
+    if touching(0.0):
+        return 0.0
+    prev = 0.0
+    for k in range(1, steps + 1):
+        lam = k / steps
+        if touching(lam):
+            lo, hi = prev, lam
+            for _ in range(30):
+                mid = 0.5 * (lo + hi)
+                lo, hi = (lo, mid) if touching(mid) else (mid, hi)
+            return lo
+        prev = lam
+    return None
 
 
 def scenario_geometry(s) -> ProxyGeometry | None:

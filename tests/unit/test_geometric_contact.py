@@ -224,3 +224,40 @@ def test_the_same_check_among_objects_catches_vc_violating_eq2():
     gains = dict(damping=[0.0, 0.0], b_v=[0.0, 0.0], B_vc=[0.0, 0.0], K_vc=[0.14, 0.12])
     r, dissipated, stored = _random_hand_among_objects(2.0, **gains)
     assert dissipated.min() < -1e-3 * stored.max()
+
+
+@pytest.mark.parametrize("name", ["elbow-contact", "tip-wall"])
+@pytest.mark.parametrize("kind", ["vc", "transparent"])
+def test_geometric_contact_equilibrium_and_its_linearisation_match_the_nonlinear_loop(
+        name, kind):
+    """The analysis at a geometric contact: the equilibrium balances hand and contact (the
+    contact through its Jacobian), and the exact sampled-data linearisation — through the
+    contact rows' AutoDiff, so with the Jacobian's own rate, the geometric stiffness of a tip
+    sliding on a tilted plane — predicts the nonlinear loop's response from a perturbed
+    state."""
+    from analysis.equilibrium import find_equilibrium
+    from analysis.linearize import LoopJacobians, linearize_loop, nonlinear_response
+    from analysis.report import contact_setpoint
+
+    s = get_scenario(name)
+    s.coupling = with_coupling(s.coupling, kind)
+    s.validate()
+    e = find_equilibrium(s, hand_setpoint=contact_setpoint(s))
+    assert e.converged
+    assert np.abs(e.wall_force).max() > 1e-3  # in contact
+    np.testing.assert_allclose(e.human_torque(), -e.wall_force, atol=1e-9)
+    sys = linearize_loop(e.scenario, e, jacobians=LoopJacobians(e))
+    dx = np.zeros(len(e.x))
+    dx[e.names.index("device.v0")] = 2e-3
+    dx[e.names.index("device.v1")] = -1e-3
+    X = nonlinear_response(e, dx=dx, ticks=300)
+    A = np.asarray(sys.A)
+    x, L = dx.copy(), [dx.copy()]
+    for _ in range(300):
+        x = A @ x
+        L.append(x)
+    L = np.array(L)
+    for var in ("device.q0", "device.q1", "proxy.q0", "proxy.q1"):
+        i = e.names.index(var)
+        rel = np.max(np.abs(X[:, i] - L[:, i])) / np.max(np.abs(L[:, i]))
+        assert rel < 0.02, (var, rel)
