@@ -336,6 +336,12 @@ def _analyze(scenario: Scenario, out_dir, *, coupling: str | None = None,
         rep["faults_note"] = ("the scenario's device faults (quantisation, noise, delay, dropped "
                               "ticks) are not in this analysis: it is of the ideal loop")
 
+    if s.human.kind == "task_space":
+        out.mkdir(parents=True, exist_ok=True)
+        return _not_verified(out, rep, (
+            "the task-space hand (human: !TaskSpaceHand) is not in the linear analysis yet: "
+            "analyse the loop with a joint-space hand (human: !ImpedanceHand), whose "
+            "stiffness near a configuration q is Jᵀ K_h J"))
     if s.objects:
         from vtc_drake.geometry import scenario_geometry
 

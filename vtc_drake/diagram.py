@@ -338,7 +338,14 @@ def add_human(loop: _Loop) -> None:
     """The human: a Python LeafSystem, or Drake primitives when the rest is compiled (it is
     evaluated at every derivative)."""
     s, h = loop.scenario, loop.scenario.human
-    if loop.continuous == "compiled" or loop.servo == "fused":
+    if h.kind == "task_space":  # the device's kinematics: a Python LeafSystem on any backend
+        from vtc_drake.systems.human import TaskSpaceHuman
+
+        human = loop.add("human", TaskSpaceHuman(s.device.arm, h.stiffness, h.damping,
+                                                 loop.traj, h.point))
+        loop.human_torque = human.GetOutputPort("human_torque")
+        loop.connect(loop.device_state, human.GetInputPort("device_state"))
+    elif loop.continuous == "compiled" or loop.servo == "fused":
         loop.human_torque = _compiled_human(loop.builder, s, loop.traj, loop.device_state)
     else:
         if h.kind == "impedance":

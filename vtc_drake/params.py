@@ -50,6 +50,7 @@ __all__ = [
     "ForceProfile",
     "HumanConfig",
     "ImpedanceHand",
+    "TaskSpaceHand",
     "make_human",
     "default_simulator_config",
     "Scenario",
@@ -815,9 +816,35 @@ class ForceProfile(_HandPath):
         self._validate_path(path, n)
 
 
+@dc.dataclass
+class TaskSpaceHand(_HandPath):
+    """A hand holding the device's end effector with a Cartesian impedance:
+    ``F_h = Jᵀ (K_h (x_h(t) − x) − B_h ẋ)``, ``x`` the world position of a point of the
+    device's last link, ``J`` its translational Jacobian (``ẋ = J q̇``), ``stiffness`` K_h
+    [N/m] and ``damping`` B_h [N s/m] per world axis (x, y, z), the hand's path ``x_h`` through
+    the waypoints ``[t, x, y, z]`` (metres, the device's world frame). ``point`` is the
+    handle in the last link's frame (empty: a planar chain's tip, ``[length, 0, 0]``; a model
+    file's last body's origin). YAML: ``human: !TaskSpaceHand {...}``."""
+
+    kind: ClassVar[str] = "task_space"
+    stiffness: list[float] = dc.field(default_factory=lambda: [20.0, 20.0, 20.0])
+    damping: list[float] = dc.field(default_factory=lambda: [2.0, 2.0, 2.0])
+    point: list[float] = dc.field(default_factory=list)
+    waypoints: list[list[float]] = dc.field(default_factory=lambda: [[0.0, 0.2, 0.0, 0.0]])
+
+    def validate(self, path: str, n: int) -> None:
+        _collect_errors(
+            lambda: _vector(f"{path}.stiffness", self.stiffness, 3, _nonneg),
+            lambda: _vector(f"{path}.damping", self.damping, 3, _nonneg),
+            lambda: self.point and _vector(f"{path}.point", self.point, 3))
+        if self.sine is not None:
+            raise ConfigError(f"{path}.sine: a task-space hand has no sine (give waypoints)")
+        self._validate_path(path, 3)
+
+
 #: a human config: one of the tagged variants
-HumanConfig = Union[ImpedanceHand, ForceProfile]
-HUMAN_KINDS = {"impedance": ImpedanceHand, "force": ForceProfile}
+HumanConfig = Union[ImpedanceHand, ForceProfile, TaskSpaceHand]
+HUMAN_KINDS = {"impedance": ImpedanceHand, "force": ForceProfile, "task_space": TaskSpaceHand}
 
 
 def make_human(kind: str = "impedance", **fields) -> HumanConfig:

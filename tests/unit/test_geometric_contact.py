@@ -261,3 +261,61 @@ def test_geometric_contact_equilibrium_and_its_linearisation_match_the_nonlinear
         i = e.names.index(var)
         rel = np.max(np.abs(X[:, i] - L[:, i])) / np.max(np.abs(L[:, i]))
         assert rel < 0.02, (var, rel)
+
+
+# ------------------------------------------------------------------ a hand in the workspace
+def test_the_task_space_hand_is_jacobian_transpose_of_its_cartesian_spring():
+    """``F_h = Jᵀ (K_h (x_h − x) − B_h J q̇)`` against the planar chain's closed-form tip and
+    Jacobian (``x = Σ L_i (cos θ_i, sin θ_i)``, ``θ = cumsum(q)``)."""
+    from vtc_drake.params import paper_device_arm
+    from vtc_drake.systems.human import HandTrajectory, TaskSpaceHuman
+
+    arm = paper_device_arm()
+    L = np.array(arm.lengths)
+    K, B = [30.0, 20.0, 10.0], [1.0, 2.0, 3.0]
+    target = [0.1, 0.15, 0.02]
+    hand = TaskSpaceHuman(arm, K, B, HandTrajectory([[0.0, *target]]))
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        q, v = rng.uniform(-2, 2, 2), rng.normal(0, 1, 2)
+        th = np.cumsum(q)
+        x = np.array([L @ np.cos(th), L @ np.sin(th), 0.0])
+        J = np.zeros((3, 2))
+        for j in range(2):
+            J[0, j] = -L[j:] @ np.sin(th[j:])
+            J[1, j] = L[j:] @ np.cos(th[j:])
+        expect = J.T @ (np.diag(K) @ (np.array(target) - x) - np.diag(B) @ (J @ v))
+        np.testing.assert_allclose(hand.torque(0.5, q, v), expect, atol=1e-12)
+
+
+@pytest.mark.parametrize("backend", ["auto", "python"])
+def test_a_task_space_hand_brings_the_device_tip_to_its_target(backend):
+    """In free space the loop comes to rest where the hand's spring is relaxed: the device's
+    tip at the hand's target (reachable, away from singularities), on either backend; the hand's
+    work is what the device meter integrates."""
+    from vtc_drake.params import TaskSpaceHand, paper_device_arm
+    from vtc_drake.systems.human import HandTrajectory, TaskSpaceHuman
+
+    target = [0.12, 0.14, 0.0]
+    s = Scenario(name="task-space-hand", duration=8.0,
+                 human=TaskSpaceHand(stiffness=[20.0, 20.0, 0.0], damping=[3.0, 3.0, 0.0],
+                                     waypoints=[[0.0, 0.2233, 0.0, 0.0], [0.5, 0.2233, 0.0, 0.0],
+                                                [2.0, *target]])).validate()
+    r = simulate(s, backend=backend)
+    hand = TaskSpaceHuman(paper_device_arm(), [1, 1, 1], [0, 0, 0], HandTrajectory([[0, 0, 0, 0]]))
+    x, _ = hand.kinematics(r.q_device[-1])
+    np.testing.assert_allclose(x, target, atol=2e-4)  # settling: the coupled pair's slow mode
+    assert np.abs(r.f_human[-1]).max() < 5e-4
+    assert np.abs(r.error[-1]).max() < 1e-3
+
+
+def test_task_space_hand_inputs_are_checked():
+    from vtc_drake.params import ConfigError, TaskSpaceHand, apply_overrides, load_scenario
+
+    with pytest.raises(ConfigError, match=r"human.waypoints\[0\]"):
+        Scenario(human=TaskSpaceHand(waypoints=[[0.0, 0.1, 0.2]])).validate()
+    with pytest.raises(ConfigError, match=r"human.stiffness"):
+        Scenario(human=TaskSpaceHand(stiffness=[1.0, -1.0, 0.0])).validate()
+    s = apply_overrides(Scenario(), ["human=!TaskSpaceHand {waypoints: [[0, 0.2, 0.05, 0]]}"])
+    assert s.human.kind == "task_space"
+    del load_scenario

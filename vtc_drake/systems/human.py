@@ -7,7 +7,7 @@ import bisect
 import math
 
 import numpy as np
-from pydrake.systems.framework import LeafSystem_
+from pydrake.systems.framework import LeafSystem, LeafSystem_
 from pydrake.systems.scalar_conversion import TemplateSystem
 
 from vtc_drake.params import ConfigError
@@ -20,6 +20,7 @@ __all__ = [
     "ForceProfileHuman",
     "hand_impedance_gain",
     "ForceProfileHuman_",
+    "TaskSpaceHuman",
 ]
 
 
@@ -197,3 +198,90 @@ def ForceProfileHuman_(ScalarT):
 
 ImpedanceHuman = ImpedanceHuman_[None]
 ForceProfileHuman = ForceProfileHuman_[None]
+
+
+class TaskSpaceHuman(LeafSystem):
+    """A hand holding a point of the device's last link with a Cartesian impedance (MATH.md
+    section 7, in the workspace): ``F_h = Jᵀ (K_h (x_h(t) − x) − B_h J q̇)``.
+
+    The device's kinematics is a ``MultibodyPlant`` of its arm (a planar chain's URDF, or the
+    model file): ``x`` the world position of ``point`` in the last body's frame, ``J`` its
+    translational Jacobian. Double only (the analysis does not linearise this hand).
+
+    .. pydrake_system::
+
+        name: TaskSpaceHuman
+        input_ports:
+        - device_state
+        output_ports:
+        - human_torque
+        - hand_position
+    """
+
+    if NO_TIME_DERIVATIVES is not None:  # no continuous state (systems._common)
+        DoCalcTimeDerivatives = NO_TIME_DERIVATIVES
+
+    def __init__(self, arm, stiffness, damping, trajectory, point=(), *, state_size=None):
+        super().__init__()
+        from pydrake.multibody.parsing import Parser
+        from pydrake.multibody.plant import MultibodyPlant
+
+        from vtc_drake.dynamics.multibody import MultibodyManipulator, planar_chain_urdf
+
+        plant = MultibodyPlant(0.0)
+        parser = Parser(plant)
+        if arm.model_file:
+            models = parser.AddModels(str(arm.resolved_model_file()))
+        else:
+            models = parser.AddModelsFromString(
+                planar_chain_urdf(arm.masses, arm.inertias, arm.lengths, arm.coms or None),
+                "urdf")
+        MultibodyManipulator._weld_base(plant, models, None)
+        plant.Finalize()
+        self.n = n = plant.num_velocities()
+        self._plant, self._ctx = plant, plant.CreateDefaultContext()
+        last = max((plant.get_joint(j) for j in plant.GetJointIndices(models[0])
+                    if plant.get_joint(j).num_velocities() > 0),
+                   key=lambda j: j.velocity_start())
+        self._frame = last.child_body().body_frame()
+        if len(point):
+            self._point = as_vector("human.point", point, 3)
+        elif arm.model_file:
+            self._point = np.zeros(3)
+        else:
+            self._point = np.array([float(arm.lengths[-1]), 0.0, 0.0])
+        self._K = np.diag(as_vector("human.stiffness", stiffness, 3))
+        self._B = np.diag(as_vector("human.damping", damping, 3))
+        if trajectory.n != 3:
+            raise ConfigError(f"human.waypoints have {trajectory.n} coordinates, a task-space "
+                              "hand's have 3 (x, y, z)")
+        self._traj = trajectory
+        size = 2 * n if state_size is None else int(state_size)
+        self.device_state_input = self.DeclareVectorInputPort("device_state", size)
+        self.human_torque_output = self.DeclareVectorOutputPort(
+            "human_torque", n, self._calc,
+            prerequisites_of_calc={self.time_ticket(), self.device_state_input.ticket()})
+        self.hand_position_output = self.DeclareVectorOutputPort(
+            "hand_position", 3, lambda c, out: out.SetFromVector(self._traj(c.get_time())),
+            prerequisites_of_calc={self.time_ticket()})
+
+    def kinematics(self, q):
+        """``(x, J)``: the handle's world position and translational Jacobian at ``q``."""
+        from pydrake.multibody.tree import JacobianWrtVariable
+
+        p, ctx = self._plant, self._ctx
+        p.SetPositions(ctx, np.asarray(q, float))
+        x = p.CalcPointsPositions(ctx, self._frame, self._point, p.world_frame())[:, 0]
+        J = p.CalcJacobianTranslationalVelocity(ctx, JacobianWrtVariable.kV, self._frame,
+                                                self._point, p.world_frame(), p.world_frame())
+        return x, J
+
+    def torque(self, t, q, v):
+        x, J = self.kinematics(q)
+        f = self._K @ (self._traj(t) - x) - self._B @ (J @ v)
+        return J.T @ f
+
+    def _calc(self, context, output):
+        xd = self.device_state_input.Eval(context)
+        n = self.n
+        output.SetFromVector(self.torque(context.get_time(), xd[:n], xd[n : 2 * n]))
