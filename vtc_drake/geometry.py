@@ -53,7 +53,6 @@ from pydrake.geometry import (
 )
 from pydrake.geometry import Rgba
 from pydrake.math import RigidTransform, RotationMatrix
-from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
 from pydrake.multibody.tree import BodyIndex, JacobianWrtVariable, JointIndex
 from pydrake.systems.framework import DiagramBuilder
@@ -151,23 +150,13 @@ class ProxyGeometry:
 
     def __init__(self, arm, objects, *, link_radius: float = 0.03, margin: float = 0.05,
                  period: float = 1e-3, meshcat=None, meshcat_prefix: str = "geometry"):
-        from vtc_drake.dynamics.multibody import MultibodyManipulator, planar_chain_urdf
+        from vtc_drake.dynamics.multibody import add_arm
 
         self.objects = tuple(objects)
         self.margin = float(margin)
         builder = DiagramBuilder()
         plant, sg = AddMultibodyPlantSceneGraph(builder, 0.0)
-        parser = Parser(plant)
-        try:
-            if arm.model_file:
-                models = parser.AddModels(str(arm.resolved_model_file()))
-            else:
-                models = parser.AddModelsFromString(
-                    planar_chain_urdf(arm.masses, arm.inertias, arm.lengths, arm.coms or None),
-                    "urdf")
-        except RuntimeError as e:
-            raise ConfigError(" ".join(str(e).split())) from None
-        MultibodyManipulator._weld_base(plant, models, None)
+        add_arm(plant, arm)
         links = []
         if not arm.model_file:  # a capsule along each link, from its joint to the next
             for i, L in enumerate(arm.lengths):
@@ -503,14 +492,15 @@ def num_link_geometries(arm) -> int:
     chain, a model file's own collision elements."""
     if not arm.model_file:
         return len(arm.lengths)
+    from pydrake.geometry import SceneGraph
     from pydrake.multibody.plant import MultibodyPlant
 
-    plant = MultibodyPlant(0.0)
-    from pydrake.geometry import SceneGraph
+    from vtc_drake.dynamics.multibody import add_arm
 
-    sg = SceneGraph()
-    plant.RegisterAsSourceForSceneGraph(sg)
-    Parser(plant).AddModels(str(arm.resolved_model_file()))
+    plant = MultibodyPlant(0.0)
+    scene_graph = SceneGraph()  # kept alive while the plant registers into it
+    plant.RegisterAsSourceForSceneGraph(scene_graph)
+    add_arm(plant, arm)
     return sum(len(plant.GetCollisionGeometriesForBody(plant.get_body(BodyIndex(b))))
                for b in range(1, plant.num_bodies()))
 

@@ -685,10 +685,9 @@ class Sphere(_EnvObject):
 
 
 @dc.dataclass
-class Cylinder(_EnvObject):
-    """A cylinder along its pose's z axis."""
+class _AlongZ(_EnvObject):
+    """A round shape along its pose's z axis: ``radius`` and ``length`` [m]."""
 
-    kind: ClassVar[str] = "cylinder"
     radius: float = 0.1
     length: float = 0.2
 
@@ -698,16 +697,17 @@ class Cylinder(_EnvObject):
 
 
 @dc.dataclass
-class Capsule(_EnvObject):
+class Cylinder(_AlongZ):
+    """A cylinder along its pose's z axis."""
+
+    kind: ClassVar[str] = "cylinder"
+
+
+@dc.dataclass
+class Capsule(_AlongZ):
     """A capsule along its pose's z axis (``length`` between the centres of its end caps)."""
 
     kind: ClassVar[str] = "capsule"
-    radius: float = 0.1
-    length: float = 0.2
-
-    def _check_shape(self, path):
-        self.radius = _positive(f"{path}.radius", self.radius)
-        self.length = _positive(f"{path}.length", self.length)
 
 
 @dc.dataclass

@@ -310,7 +310,7 @@ def test_a_task_space_hand_brings_the_device_tip_to_its_target(backend):
 
 
 def test_task_space_hand_inputs_are_checked():
-    from vtc_drake.params import ConfigError, TaskSpaceHand, apply_overrides, load_scenario
+    from vtc_drake.params import ConfigError, TaskSpaceHand, apply_overrides
 
     with pytest.raises(ConfigError, match=r"human.waypoints\[0\]"):
         Scenario(human=TaskSpaceHand(waypoints=[[0.0, 0.1, 0.2]])).validate()
@@ -318,4 +318,3 @@ def test_task_space_hand_inputs_are_checked():
         Scenario(human=TaskSpaceHand(stiffness=[1.0, -1.0, 0.0])).validate()
     s = apply_overrides(Scenario(), ["human=!TaskSpaceHand {waypoints: [[0, 0.2, 0.05, 0]]}"])
     assert s.human.kind == "task_space"
-    del load_scenario

@@ -347,3 +347,16 @@ def test_the_compiled_planar_contacts_equal_scenegraphs(case):
         np.testing.assert_allclose(plain, fast, atol=1e-14, rtol=0)
         within += int((fast[:, kernels.W_J:] != 0).any(axis=1).sum())
     assert within > 50  # many pairs were within the margin
+
+
+def test_a_model_files_collision_elements_are_counted_and_the_count_is_stable():
+    """``arm7.urdf`` has one capsule per link; counting them parses the file into a plant
+    registered with a SceneGraph that must outlive the parse (it once did not: a crash)."""
+    import gc
+
+    from vtc_drake.geometry import num_link_geometries
+
+    for _ in range(5):
+        assert num_link_geometries(ArmConfig(model_file="arm7.urdf")) == 7
+        gc.collect()
+    assert num_link_geometries(arm(3)) == 3

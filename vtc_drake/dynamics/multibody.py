@@ -31,6 +31,7 @@ __all__ = [
     "MODELS_DIR",
     "PLANAR7_PARAMETERS",
     "MultibodyManipulator",
+    "add_arm",
     "arm7_urdf",
     "planar_chain_urdf",
     "write_model_files",
@@ -229,6 +230,26 @@ def write_model_files(directory: str | os.PathLike | None = None) -> list[Path]:
         os.replace(tmp, path)
         written.append(path)
     return written
+
+
+def add_arm(plant, arm) -> list:
+    """Parse ``arm`` (an :class:`~vtc_drake.params.ArmConfig`: a planar chain, as
+    :func:`planar_chain_urdf`, or its model file) into ``plant`` and weld its base to the
+    world; the model instances. A parse error is a ``ConfigError`` naming the file."""
+    from vtc_drake.params import ConfigError
+
+    parser = Parser(plant)
+    try:
+        if arm.model_file:
+            models = parser.AddModels(str(arm.resolved_model_file()))
+        else:
+            models = parser.AddModelsFromString(
+                planar_chain_urdf(arm.masses, arm.inertias, arm.lengths, arm.coms or None),
+                "urdf")
+    except RuntimeError as e:
+        raise ConfigError(" ".join(str(e).split())) from None
+    MultibodyManipulator._weld_base(plant, models, None)
+    return models
 
 
 def _as_float_vector(name: str, x: np.ndarray, n: int) -> np.ndarray:

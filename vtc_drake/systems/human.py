@@ -223,20 +223,12 @@ class TaskSpaceHuman(LeafSystem):
 
     def __init__(self, arm, stiffness, damping, trajectory, point=(), *, state_size=None):
         super().__init__()
-        from pydrake.multibody.parsing import Parser
         from pydrake.multibody.plant import MultibodyPlant
 
-        from vtc_drake.dynamics.multibody import MultibodyManipulator, planar_chain_urdf
+        from vtc_drake.dynamics.multibody import add_arm
 
         plant = MultibodyPlant(0.0)
-        parser = Parser(plant)
-        if arm.model_file:
-            models = parser.AddModels(str(arm.resolved_model_file()))
-        else:
-            models = parser.AddModelsFromString(
-                planar_chain_urdf(arm.masses, arm.inertias, arm.lengths, arm.coms or None),
-                "urdf")
-        MultibodyManipulator._weld_base(plant, models, None)
+        models = add_arm(plant, arm)
         plant.Finalize()
         self.n = n = plant.num_velocities()
         self._plant, self._ctx = plant, plant.CreateDefaultContext()
