@@ -298,3 +298,20 @@ def test_objects_and_the_proxy_geometry_are_drawn_from_scenegraph_in_chromium(el
     # meshcat's root turns Drake's z-up world into three.js's y-up one: (x, y, z) → (x, z, −y)
     z = np.array(result["z"]) / np.linalg.norm(result["z"])
     np.testing.assert_allclose(z, [normal[0], normal[2], -normal[1]], atol=1e-6)
+
+
+def test_the_live_scene_draws_objects_and_contact_arrows_while_simulating(meshcat):
+    """`simulate(..., meshcat=...)` with objects adds Drake's MeshcatVisualizer on the
+    proxy's geometry and shows the contact arrow while the elbow presses the obstacle."""
+    from vtc_drake.scenarios import get_scenario
+    from vtc_drake.simulate import simulate
+
+    meshcat.Delete()
+    s = get_scenario("elbow-contact")
+    s.duration = 2.0
+    r = simulate(s, meshcat=meshcat)
+    assert r.contact_force[-1, 0] > 0  # pressing at the end
+    # MeshcatVisualizer's tree: the anchored obstacle and the proxy's link capsules
+    assert meshcat.HasPath("/drake/vtc/geometry/object0:obstacle")
+    assert meshcat.HasPath("/drake/vtc/geometry/planar_chain/link1")
+    assert meshcat.HasPath("/vtc/geometry_contacts/pair0")

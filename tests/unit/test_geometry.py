@@ -188,13 +188,15 @@ def test_npmi_energy_identity_with_many_moving_contacts():
     1e-9, and each pushing row's work is exactly the discrete gradient of its linearised
     spring, ``f_rowᵀ Δq = −½ k (g(q_{k+1})² − g(q_k)²) − b T (J w)²``."""
     rng = np.random.default_rng(4)
-    objects = [  # a ceiling, a floor, a sphere and a box the arm sweeps through
+    objects = [  # a ceiling, a floor, a sphere and two boxes the arm sweeps through
         HalfSpace(pose=pose([0.0, 1.1, 0.0], (90.0, 0.0, 10.0)), point_contact_stiffness=200.0),
         HalfSpace(pose=pose([0.0, -0.9, 0.0], (-90.0, 0.0, 0.0)), point_contact_stiffness=150.0,
                   hunt_crossley_dissipation=0.3),
         Sphere(radius=0.15, pose=pose([0.6, 0.75, 0.0]), point_contact_stiffness=400.0),
         Box(size=[0.3, 0.3, 0.3], pose=pose([1.1, -0.55, 0.0], (0, 0, 20)),
             point_contact_stiffness=300.0, hunt_crossley_dissipation=0.5),
+        # a box under the ceiling: a link pressed up there touches both
+        Box(size=[0.3, 0.3, 0.3], pose=pose([1.0, 0.95, 0.0]), point_contact_stiffness=250.0),
     ]
     g = geometry(objects, n=3, margin=0.1)
     model = arm(3).build()
@@ -206,6 +208,7 @@ def test_npmi_energy_identity_with_many_moving_contacts():
     kappa0 = 0.0
     work = 0.0
     most = 0
+    two_on_one = False
     slid = 0.0
     last_point = {}
     worst_row = 0.0
@@ -213,8 +216,9 @@ def test_npmi_energy_identity_with_many_moving_contacts():
     D = np.diag([0.05, 0.03, 0.02])
     target = q.copy()
     for k in range(3000):
-        if k % 300 == 0:
-            target = rng.uniform([-0.4, -1.2, -1.2], [1.4, 1.2, 1.2])
+        if k % 300 == 0:  # first into the corner of the ceiling and the upper box
+            target = np.array([0.75, 0.6, 0.1]) if k == 0 else \
+                rng.uniform([-0.4, -1.2, -1.2], [1.4, 1.2, 1.2])
         rows = g.rows(q)
         J, engaged, onset, _ = kernels.walls_engage(rows, n, T, q, v_prev, since)
         M, dM = model_terms(model, q)
@@ -224,8 +228,11 @@ def test_npmi_energy_identity_with_many_moving_contacts():
             rows[:, kernels.W_K].copy(), rows[:, kernels.W_B].copy(), engaged, onset)
         dq = q_next - q
         work += dq @ (tau + f_env)
+        assert (lam >= 0).all(), "a contact pulled"
         pushing = (lam > 0) & ~onset
         most = max(most, int((lam > 0).sum()))
+        links = [g.pairs[p][1] for p in np.flatnonzero(lam > 0)]
+        two_on_one = two_on_one or len(links) > len(set(links))
         for j in np.flatnonzero(pushing):
             a = J[j] @ q - rows[j, kernels.W_G0]
             b = J[j] @ q_next - rows[j, kernels.W_G0]
@@ -241,6 +248,7 @@ def test_npmi_energy_identity_with_many_moving_contacts():
         q, nu, v_prev = q_next, nu_next, w
     kappa = 0.5 * nu @ nu
     assert most >= 2, "never two contacts at once"
+    assert two_on_one, "no link ever touched two objects at once"
     assert slid > 0.0
     assert abs(work - (kappa - kappa0)) <= 1e-9 * max(1.0, abs(work))
     assert worst_row < 1e-12
