@@ -352,12 +352,14 @@ class ProxyGeometry:
         away (looked for up to :attr:`watch`), no point of a link can have come within the
         margin while ``lever · ‖q − q_s‖₁ < φ − margin`` (:attr:`lever` bounds how far a link
         point moves per unit of any joint), so the rows stay inert until then."""
-        q = np.asarray(q, dtype=float)
         if self._fast is not None and self.use_fast:
+            if not (isinstance(q, np.ndarray) and q.dtype == np.float64):
+                q = np.asarray(q, dtype=float)
             if q.shape != (self.n,):
                 raise ConfigError(f"ProxyGeometry: q has shape {q.shape}, expected ({self.n},)")
             L, r, table, const, hc = self._fast
             return kernels.planar_contact_rows(q, L, r, table, const, hc, self.margin)[0]
+        q = np.asarray(q, dtype=float)
         if self._free_at is not None and \
                 self.lever * float(np.abs(q - self._free_at).sum()) < self._free_slack:
             return self._inert

@@ -318,3 +318,25 @@ def test_task_space_hand_inputs_are_checked():
         Scenario(human=TaskSpaceHand(stiffness=[1.0, -1.0, 0.0])).validate()
     s = apply_overrides(Scenario(), ["human=!TaskSpaceHand {waypoints: [[0, 0.2, 0.05, 0]]}"])
     assert s.human.kind == "task_space"
+
+
+@pytest.mark.parametrize("name", ["tip-wall", "cluttered-7dof"])
+def test_the_servo_with_objects_fails_safe_on_a_non_finite_state(name):
+    """A NaN in the proxy's state reaches neither SceneGraph nor the motors: the tick
+    reports the bad input, holds the state and commands zero torque."""
+    from vtc_drake import kernels
+    from vtc_drake.diagram import build_diagram
+
+    s = get_scenario(name)
+    servo = build_diagram(s, backend="fast", log=False).GetSubsystemByName("servo")
+    assert servo.geometry is not None
+    ctx = servo.CreateDefaultContext()
+    x = ctx.get_discrete_state(0).CopyToVector()
+    tau = ctx.get_discrete_state(1).CopyToVector()
+    n = s.num_joints
+    x[servo.layout.proxy.q.start] = np.nan
+    x_new, torque, fault = servo.tick_checked(x, tau, np.zeros(n), np.zeros(n), np.zeros(n),
+                                              np.zeros(n))
+    assert fault == kernels.FAULT_INPUT
+    assert np.all(torque == 0.0)
+    np.testing.assert_array_equal(x_new[np.isfinite(x)], x[np.isfinite(x)])

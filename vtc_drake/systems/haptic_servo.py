@@ -221,9 +221,14 @@ class HapticServo(LeafSystem):
         g = self.geometry
         if g is None:
             return self._walls
-        if q is None or not np.all(np.isfinite(q)):
+        if q is None:
             return np.vstack((self._walls, g.inert_rows()))
-        return np.vstack((self._walls, g.rows(q)))
+        if not g.fast and not np.isfinite(q).all():  # no SceneGraph query at NaN
+            return np.vstack((self._walls, g.inert_rows()))
+        # (the closed forms take a NaN q to NaN rows, which the tick's own check refuses
+        # before any arithmetic: a fault, zero torque)
+        rows = g.rows(q)
+        return rows if not len(self._walls) else np.vstack((self._walls, rows))
 
     def _tick(self, x, tau_prev, q1, v1, human_force, applied_torque, *, periods=None):
         """:meth:`tick_checked` on float64 vectors (what the diagram's update passes: no
