@@ -328,6 +328,10 @@ def reproduce(out_dir, *, quick: bool = False,
     shaking = next(iter(results["inertia_scaling"]["runs"].values())).scenario
     todo.append((f"inertia scaling (free space), transparent (PD) coupling, "
                  f"η = {shaking.coupling.eta:g}", "transparent", shaking, "inertia_scaling"))
+    if "geometric_contact" in results:  # a contact on a link, not at the tip
+        elbow = results["geometric_contact"]["runs"]["elbow-contact VC"].scenario
+        todo.append(("elbow contact (SceneGraph objects), VC coupling", "vc", elbow,
+                     "elbow_contact"))
     for label, kind, scen, sub in todo:
         say(f"analysis: {label}")
         rep = analyze(scen, out / "analysis" / sub, coupling=kind,
