@@ -929,8 +929,14 @@ def planar_contact_rows(q, lengths, radius, objects, const, hc, margin):
                     nv[x] = pt[x] - objects[o, 1 + x]
                     dist2 = dist2 + nv[x] * nv[x]
                 dist = np.sqrt(dist2)
-                for x in range(3):
-                    nv[x] = nv[x] / dist
+                if dist > 1e-12:
+                    for x in range(3):
+                        nv[x] = nv[x] / dist
+                else:  # the centre on the axis: push out across the link, in the plane
+                    ab = np.sqrt(ab2)
+                    nv[0] = -(P[i + 1, 1] - P[i, 1]) / ab
+                    nv[1] = (P[i + 1, 0] - P[i, 0]) / ab
+                    nv[2] = z
                 phi = dist - objects[o, 4] - radius
             if phi < nearest:
                 nearest = phi

@@ -37,6 +37,7 @@ put FCL's GJK/EPA on a 100 m shape: 1e-3 m off at 0.2 m.)
 from __future__ import annotations
 
 import dataclasses as dc
+import os
 
 import numpy as np
 from pydrake.geometry import (
@@ -54,7 +55,7 @@ from pydrake.geometry import (
 from pydrake.geometry import Rgba
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
-from pydrake.multibody.tree import BodyIndex, JacobianWrtVariable, JointIndex
+from pydrake.multibody.tree import BodyIndex, JacobianWrtVariable
 from pydrake.systems.framework import DiagramBuilder
 
 from vtc_drake import kernels
@@ -92,7 +93,8 @@ def _shape(o):
     if isinstance(o, Capsule):
         return _Capsule(o.radius, o.length), RigidTransform()
     if isinstance(o, Mesh):
-        return _Convex(o.file, o.scale), RigidTransform()
+        path = os.path.expandvars(os.path.expanduser(o.file))  # as params validated it
+        return _Convex(path, o.scale), RigidTransform()
     raise ConfigError(f"object {o!r} is not one of HalfSpace, Box, Sphere, Cylinder, Capsule, "
                       "Mesh")
 
@@ -256,17 +258,16 @@ class ProxyGeometry:
         self._world = plant.world_frame()
         #: rows from the compiled closed forms where they apply (False: always SceneGraph)
         self.use_fast = True
-        self._inert = self._const.copy()
-        self._inert.setflags(write=False)
+        self._inert = self._const.copy()  # returned as is: never written (numba would
+        # type a read-only array anew)
         self._solids = len(self.objects) > len(self._planes)
         #: how far [m] contacts are watched for, beyond the margin, to skip queries when far
         self.watch = 4.0 * self.margin
-        #: a bound on how far [m] any link point moves per unit change of any joint: twice
-        #: the reach for revolute joints (no skipping with a prismatic one, whose extension
-        #: changes the reach)
-        prismatic = any(plant.get_joint(JointIndex(j)).type_name() == "prismatic"
-                        for j in range(plant.num_joints()))
-        self.lever = np.inf if prismatic else 2.0 * self.reach()
+        #: a bound on how far [m] any link point moves per unit change of any joint: for a
+        #: planar chain (its capsules cover every joint and reach from the base at any q),
+        #: twice the reach; a model file's geometry need not cover its joints, nor be
+        #: stretched out at q = 0, so no bound there (no skipping)
+        self.lever = np.inf if arm.model_file else 2.0 * self.reach()
         self._free_at, self._free_slack = None, 0.0
         # a planar chain among half-spaces and spheres: the closed forms, compiled
         # (kernels.planar_contact_rows; equal to SceneGraph's answer, tests/unit/test_geometry)
@@ -377,7 +378,7 @@ class ProxyGeometry:
 
     def reach(self) -> float:
         """How far [m] the proxy's collision geometry reaches from the world origin at
-        q = 0 (for a revolute arm, at any q)."""
+        q = 0 (for a planar chain, whose capsules run from joint to joint, at any q)."""
         self.plant.SetPositions(self._pc, np.zeros(self.n))
         qo = self.scene_graph.get_query_output_port().Eval(self._sgc)
         inspector = self.scene_graph.model_inspector()

@@ -1054,12 +1054,22 @@ class Scenario:
             errors.append(f"objects={self.objects!r} must be a list of objects (YAML: a list of "
                           f"tagged mappings, one of {[c.__name__ for c in OBJECT_KINDS.values()]})")
         else:
+            labels = {}
             for i, o in enumerate(self.objects):
                 if not isinstance(o, tuple(OBJECT_KINDS.values())):
                     errors.append(f"objects[{i}]={o!r} must be one of "
                                   f"{[c.__name__ for c in OBJECT_KINDS.values()]}")
-                else:
-                    check(o.validate, f"objects[{i}]")
+                    continue
+                check(o.validate, f"objects[{i}]")
+                label = o.name if isinstance(o.name, str) and o.name else f"{o.kind}{i}"
+                if any(c in label for c in ",\n\r\"") or label != label.strip():
+                    errors.append(f"objects[{i}].name={o.name!r}: a name is a log column "
+                                  "prefix, without commas, quotes or line breaks")
+                elif label in labels:
+                    errors.append(f"objects[{i}].name={o.name!r} is the name of "
+                                  f"objects[{labels[label]}] too: each object's log columns "
+                                  "need their own name")
+                labels.setdefault(label, i)
         if not isinstance(self.human, tuple(HUMAN_KINDS.values())):
             errors.append(f"human={self.human!r} must be one of "
                           f"{[c.__name__ for c in HUMAN_KINDS.values()]}")

@@ -126,6 +126,11 @@ YAML_CASES = [
      "objects: [!Sphere {name: rock, radius: 0.1, pose: {translation: [0.5, 0, 0]}}]\n",
      ["objects[0]", "rock", "overlaps", "link1"]),
     ("object-not-a-list", "objects: !Sphere {radius: 0.1}\n", ["objects"]),
+    ("object-duplicate-name",
+     "objects: [!Sphere {name: a, pose: {translation: [1, 1, 0]}}, "
+     "!Sphere {name: a, pose: {translation: [-1, 1, 0]}}]\n", ["objects[1].name", "objects[0]"]),
+    ("object-name-with-comma",
+     "objects: [!Sphere {name: 'a,b', pose: {translation: [1, 1, 0]}}]\n", ["objects[0].name"]),
     ("proxy-negative-link-radius", "proxy: {link_radius: -0.01}\n", ["proxy.link_radius"]),
     ("proxy-zero-margin", "proxy: {contact_margin: 0}\n", ["proxy.contact_margin"]),
     ("human-waypoint-width", "human: !ImpedanceHand {waypoints: [[0, 1]]}\n", ["waypoints"]),

@@ -368,3 +368,51 @@ def test_a_model_files_collision_elements_are_counted_and_the_count_is_stable():
         assert num_link_geometries(ArmConfig(model_file="arm7.urdf")) == 7
         gc.collect()
     assert num_link_geometries(arm(3)) == 3
+
+
+FOLDED = """<?xml version="1.0"?>
+<robot name="folded">
+  <link name="world"/>
+  <link name="l1"><inertial><mass value="1"/><inertia ixx="0.01" ixy="0" ixz="0" iyy="0.01"
+    iyz="0" izz="0.01"/></inertial></link>
+  <link name="l2"><inertial><mass value="1"/><inertia ixx="0.01" ixy="0" ixz="0" iyy="0.01"
+    iyz="0" izz="0.01"/></inertial>
+    <collision><origin xyz="-0.9 0 0"/><geometry><sphere radius="0.05"/></geometry></collision>
+  </link>
+  <joint name="j1" type="continuous"><parent link="world"/><child link="l1"/>
+    <axis xyz="0 0 1"/></joint>
+  <joint name="j2" type="continuous"><parent link="l1"/><child link="l2"/>
+    <origin xyz="1 0 0"/><axis xyz="0 0 1"/></joint>
+</robot>
+"""
+
+
+def test_rows_do_not_depend_on_the_previous_call_for_a_model_files_proxy(tmp_path):
+    """A model file's collision geometry need not cover its joints (here a sphere folded
+    back near the base, far from joint 2): no far-away skipping there, so the rows at a
+    configuration are those of a fresh query whatever came before (the reviewer's case: the
+    proxy inside a box with no force)."""
+    urdf = tmp_path / "folded.urdf"
+    urdf.write_text(FOLDED)
+    box = Box(size=[0.2, 0.2, 0.2], pose=pose([0.1, 0.5, 0.0]))
+    box.validate("objects[0]")
+    a = ProxyGeometry(ArmConfig(model_file=str(urdf)), [box], margin=0.05)
+    a.rows(np.zeros(2))
+    q = np.array([0.0, -0.45])
+    fresh = ProxyGeometry(ArmConfig(model_file=str(urdf)), [box], margin=0.05).rows(q)
+    assert fresh[0, kernels.W_J:].any()  # really in contact there
+    np.testing.assert_array_equal(a.rows(q), fresh)
+
+
+def test_a_sphere_centred_on_a_link_axis_pushes_across_the_link():
+    """The closed forms' one singular case: the sphere's centre on the link's axis, where the
+    normal is any direction across the link; it must be finite (and push out)."""
+    from vtc_drake import equations
+
+    g = geometry([Sphere(radius=0.1, pose=pose([0.5, 0.0, 0.0]))])
+    L, r, table, const, hc = g._fast
+    for impl in (kernels, equations):
+        rows, _ = impl.planar_contact_rows(np.zeros(2), L, r, table, const, hc, g.margin)
+        assert np.isfinite(rows).all()
+        assert rows[0, kernels.W_J:] @ np.zeros(2) - rows[0, kernels.W_G0] == pytest.approx(
+            0.1 + R)
