@@ -2,7 +2,8 @@
 ``continuous`` and ``servo``) against the reference (Python LeafSystems, modular servo), on one
 list of scenarios covering both couplings, the C terms, a wrong device estimate, the
 continuous and sampled observers, saturation with and without wind-up, a force-profile human,
-a moving start, several walls, 3 joints and a 7-joint URDF arm.
+a moving start, several walls, 3 joints, a 7-joint URDF arm, and objects (the closed forms of
+a planar chain, and SceneGraph's query).
 
 The same equations run every way (``vtc_drake.equations`` plain or compiled; the compiled
 continuous half's expressions from the same model functions), so runs agree to rounding and
@@ -18,8 +19,14 @@ import numpy as np
 import pytest
 
 from vtc_drake.diagram import build_diagram, resolve_choices, symbolic_supported
-from vtc_drake.params import ConfigError, make_human
-from vtc_drake.scenarios import contact_task, inertia_scaling, n_joint_contact_task, saturation
+from vtc_drake.params import Box, ConfigError, make_human, with_coupling
+from vtc_drake.scenarios import (
+    contact_task,
+    get_scenario,
+    inertia_scaling,
+    n_joint_contact_task,
+    saturation,
+)
 from vtc_drake.simulate import make_simulator, _collect
 from vtc_drake.diagram import initialize_context
 
@@ -40,6 +47,13 @@ def _cases():
                                                  [1.2, 0.15, -0.02]])
     three = n_joint_contact_task(3, coupling="transparent")
     three.walls.append(type(three.walls[0])(joint=1, position=-0.01, side=-1))
+    tip = get_scenario("tip-wall")
+    tip.coupling = with_coupling(tip.coupling, "transparent")
+    # the elbow's obstacle as a box: SceneGraph's query (the sphere takes the closed forms)
+    box = get_scenario("elbow-contact")
+    ball = box.objects[0]
+    box.objects = [Box(name="block", size=[0.2, 0.2, 0.2], pose=ball.pose,
+                       point_contact_stiffness=ball.point_contact_stiffness)]
     return {
         "vc": contact_task("vc"),
         "transparent": contact_task("transparent"),
@@ -53,6 +67,9 @@ def _cases():
         "force-human": force,
         "3-joint-two-walls": three,
         "7-joint-urdf": n_joint_contact_task(model_file="arm7.urdf"),
+        "elbow-contact-sphere": get_scenario("elbow-contact").validate(),
+        "tip-wall-transparent": tip.validate(),
+        "elbow-contact-box-scenegraph": box.validate(),
     }
 
 
