@@ -102,11 +102,11 @@ def run(out_dir, quick: bool = False) -> dict:
         measured[name] = {"object": obj, "holds": rows}
         fill = lambda a: np.where(np.isfinite(a), a, 0.0)  # noqa: E731 - free: no contact
         panels.append(Panel(
-            f"{name}: error at the contact along its normal [m]",
+            f"{name}: J e [m]",
             [Series("VC", vc.t, fill(m_vc)), Series("VC closed form (at rest)", vc.t, fill(p_vc), dash=True),
              Series("PD", pd.t, fill(m_pd))]))
     figures = ex.save_figures(time_series_figure(
-        panels, title="Contact anywhere on the links: the error at the contact point"),
+        panels, title="Contact anywhere on the links: the error J e at the contact point, along its normal"),
         out, "geometric_contact")
     path = ex.write_json(out / f"{NAME}.json", measured)
     return {"name": NAME, "figures": figures, "json": path, "measured": measured, "runs": runs}
