@@ -255,6 +255,40 @@ class _OverBudget(Exception):
     pass
 
 
+def linear_vs_nonlinear(eq, jacobians, *, ticks: int = 300, tolerance: float = 0.02) -> dict:
+    """The exact sampled-data linear model against the nonlinear loop from the equilibrium
+    kicked by a small device velocity (1e-3 rad/s on every joint, alternating in sign): the
+    largest deviation of the device and proxy positions over ``ticks``, relative to each
+    one's largest linear excursion. With geometric contacts this checks the contact rows'
+    derivatives (the rate of the contact Jacobian) against what the loop does."""
+    from analysis.linearize import linearize_loop, nonlinear_response
+
+    sys_ = linearize_loop(eq.scenario, eq, jacobians=jacobians)
+    n = eq.scenario.num_joints
+    dx = np.zeros(len(eq.x))
+    for j in range(n):
+        dx[eq.names.index(f"device.v{j}")] = 1e-3 * (-1) ** j
+    X = nonlinear_response(eq, dx=dx, ticks=ticks)
+    A = np.asarray(sys_.A)
+    x, L = dx.copy(), [dx.copy()]
+    for _ in range(ticks):
+        x = A @ x
+        L.append(x)
+    L = np.array(L)
+    worst, where = 0.0, ""
+    for part in ("device", "proxy"):
+        for j in range(n):
+            i = eq.names.index(f"{part}.q{j}")
+            scale = np.max(np.abs(L[:, i]))
+            if scale < 1e-12:
+                continue
+            rel = float(np.max(np.abs(X[:, i] - L[:, i])) / scale)
+            if rel > worst:
+                worst, where = rel, f"{part}.q{j}"
+    return {"ticks": ticks, "kick_rad_s": 1e-3, "worst_relative": worst,
+            "worst_variable": where, "tolerance": tolerance, "agrees": worst <= tolerance}
+
+
 def _not_verified(out: Path, rep: dict, error: str) -> dict:
     """A report that says why nothing (more) is verified."""
     rep["error"] = error
@@ -368,6 +402,20 @@ def _analyze(scenario: Scenario, out_dir, *, coupling: str | None = None,
             rep["error"] += f"; the settling simulation stopped: {eq.info['settle_stopped']}"
         rep["verdicts"] = {"equilibrium converged": False}
         return _not_verified(out, rep, rep["error"])
+
+    if s.objects:  # the contact rows' derivatives, checked against the nonlinear loop
+        say("the linear model against the nonlinear loop at the contact")
+        t0 = time.perf_counter()
+        chk = linear_vs_nonlinear(eq, J)
+        rep["linear_vs_nonlinear"] = chk
+        times["linear_vs_nonlinear"] = time.perf_counter() - t0
+        if not chk["agrees"]:
+            rep["verdicts"] = {"linear model matches the nonlinear loop": False}
+            return _not_verified(out, rep, (
+                f"the linear model misses the nonlinear loop at this contact by "
+                f"{100 * chk['worst_relative']:.1f} % ({chk['worst_variable']}, over "
+                f"{chk['ticks']} ticks from a small velocity kick; the check allows "
+                f"{100 * chk['tolerance']:g} %): no margin from it is verified"))
 
     say("stability: spectral radius, Lyapunov LMI, loop and disk margins")
     t0 = time.perf_counter()
@@ -661,7 +709,11 @@ def _analyze(scenario: Scenario, out_dir, *, coupling: str | None = None,
                 ("wall torque on the proxy", units(eqd["wall_force"], "N m")),
                 ("residual max|ẋ_c|", eqd["residual_continuous"]),
                 ("residual max|x_d⁺−x_d|", eqd["residual_discrete"]),
-                ("converged", eqd["converged"])]),
+                ("converged", eqd["converged"])]
+               + ([("linear model vs. the nonlinear loop (a 1e-3 rad/s kick, "
+                    f"{rep['linear_vs_nonlinear']['ticks']} ticks): largest relative "
+                    "deviation", rep["linear_vs_nonlinear"]["worst_relative"])]
+                  if "linear_vs_nonlinear" in rep else [])),
         "<h2>Stability</h2>",
         _table([("spectral radius", st.spectral_radius),
                 ("critical mode frequency (rad/s)", st.critical["frequency_rad_s"]),

@@ -340,3 +340,30 @@ def test_the_servo_with_objects_fails_safe_on_a_non_finite_state(name):
     assert fault == kernels.FAULT_INPUT
     assert np.all(torque == 0.0)
     np.testing.assert_array_equal(x_new[np.isfinite(x)], x[np.isfinite(x)])
+
+
+def test_the_report_refuses_margins_when_the_linear_model_misses_the_contact(tmp_path,
+                                                                              monkeypatch):
+    """The analysis checks its linear model against the nonlinear loop at a geometric
+    contact. With the contact Jacobian's rate dropped from the rows (as SceneGraph's own rows
+    would be), the check fails on `tip-wall` and the report is *not verified*; with it, the
+    check passes and the margins are reported."""
+    import vtc_drake.geometry as geo
+    from analysis.report import analyze
+
+    s = get_scenario("tip-wall")
+    rep = analyze(s, tmp_path / "ok", robust=False, boundary=False)
+    assert rep["linear_vs_nonlinear"]["agrees"] and "error" not in rep
+    assert rep["linear_vs_nonlinear"]["worst_relative"] < 1e-3
+
+    def without_rate(self, q):
+        q = np.asarray(q)
+        if q.dtype == object:
+            return self.rows(np.array([a.value() for a in q]))
+        return self.rows(q)
+
+    monkeypatch.setattr(geo.ProxyGeometry, "rows_of_scalar", without_rate)
+    bad = analyze(s, tmp_path / "bad", robust=False, boundary=False)
+    assert not bad["linear_vs_nonlinear"]["agrees"]
+    assert "misses the nonlinear loop" in bad["error"]
+    assert "stability" not in bad
