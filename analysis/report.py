@@ -376,17 +376,6 @@ def _analyze(scenario: Scenario, out_dir, *, coupling: str | None = None,
             "the task-space hand (human: !TaskSpaceHand) is not in the linear analysis yet: "
             "analyse the loop with a joint-space hand (human: !ImpedanceHand), whose "
             "stiffness near a configuration q is Jᵀ K_h J"))
-    if s.objects:
-        from vtc_drake.geometry import scenario_geometry
-
-        if scenario_geometry(s).fast is False:
-            out.mkdir(parents=True, exist_ok=True)
-            return _not_verified(out, rep, (
-                "the objects' contacts come from SceneGraph's queries, which give no "
-                "derivatives: the linearisation would miss the rate of the contact Jacobian "
-                "(the geometric stiffness of a contact that slides or rolls), so no margin of "
-                "this loop is verified. The closed forms that carry it cover a planar-chain "
-                "proxy among half-spaces and spheres"))
     say("equilibrium and the sampled-data model")
     t0 = time.perf_counter()
     qh = contact_setpoint(s)
@@ -403,6 +392,23 @@ def _analyze(scenario: Scenario, out_dir, *, coupling: str | None = None,
         rep["verdicts"] = {"equilibrium converged": False}
         return _not_verified(out, rep, rep["error"])
 
+    if s.objects:
+        from vtc_drake.geometry import scenario_geometry
+
+        g = scenario_geometry(s)
+        if not g.fast:  # SceneGraph's rows: every contact needs a local model
+            near = {c.pair for c in g.contacts(eq.q_proxy)}
+            missing = sorted(near - set(g.local_contacts(eq.q_proxy)))
+            if missing:
+                out.mkdir(parents=True, exist_ok=True)
+                return _not_verified(out, rep, (
+                    "at this equilibrium the contact(s) "
+                    f"{', '.join(g.pair_label(p) for p in missing)} come from SceneGraph's "
+                    "query, which gives no derivatives, and have no exact local model here "
+                    "(a capsule or sphere link against a half-space, a sphere, or a box's "
+                    "face or corner): the linearisation would miss the rate of the contact "
+                    "Jacobian (the geometric stiffness of a contact that slides or rolls), so "
+                    "no margin of this loop is verified"))
     if s.objects:  # the contact rows' derivatives, checked against the nonlinear loop
         say("the linear model against the nonlinear loop at the contact")
         t0 = time.perf_counter()

@@ -105,6 +105,22 @@ LINK_RGBA = Rgba(1.0, 0.55, 0.10, 0.35)
 OBJECT_RGBA = Rgba(0.45, 0.55, 0.62, 0.85)
 
 
+def _segment_params(p0, p1, q0, q1):
+    """``(s, t)`` of the closest points ``p0 + s (p1 − p0)`` and ``q0 + t (q1 − q0)`` of two
+    segments (Ericson, Real-Time Collision Detection, 5.1.9), clamped to [0, 1]."""
+    d1, d2, r = p1 - p0, q1 - q0, p0 - q0
+    a, e, f = d1 @ d1, d2 @ d2, d2 @ r
+    c, b = d1 @ r, d1 @ d2
+    den = a * e - b * b
+    s = float(np.clip((b * f - c * e) / den, 0.0, 1.0)) if den > 1e-18 else 0.0
+    t = (b * s + f) / e
+    if t < 0.0:
+        t, s = 0.0, float(np.clip(-c / a, 0.0, 1.0))
+    elif t > 1.0:
+        t, s = 1.0, float(np.clip((b - c) / a, 0.0, 1.0))
+    return s, float(t)
+
+
 def _support(kind, dims, u):
     """The point of a convex shape (in its own frame) lowest along the unit ``u`` (same
     frame), and its height ``u·p``: capsule/cylinder along z, box centred."""
@@ -416,9 +432,10 @@ class ProxyGeometry:
     def rows_of_scalar(self, q) -> np.ndarray:
         """:meth:`rows` for ``q`` of any scalar type: AutoDiffXd ``q`` (an object array) gets
         rows whose entries carry their derivatives (the contact Jacobian's own rate, the
-        geometric stiffness), where the closed forms apply (a planar chain among half-spaces
-        and spheres); elsewhere the rows of ``q``'s value, whose gap still has the gradient
-        ``J`` but whose ``J`` is held constant."""
+        geometric stiffness): from the closed forms of a planar chain among half-spaces and
+        spheres, else from each contact's local model (:meth:`local_contacts`) where it has
+        one; a contact without one keeps ``J`` constant (the analysis's check against the
+        nonlinear loop then decides)."""
         q = np.asarray(q)
         if q.dtype != object:
             return self.rows(q)
@@ -428,7 +445,135 @@ class ProxyGeometry:
             L, r, table, const, hc = self._fast
             return equations.planar_contact_rows(q, L, r, table, const, hc, self.margin)[0]
         qf = np.array([a.value() if hasattr(a, "value") else float(a) for a in q])
-        return self.rows(qf)
+        rows = self.rows(qf)
+        out = rows.astype(object)
+        dq = q - qf
+        for pair, (_, _, H) in self.local_contacts(qf).items():
+            # the values are SceneGraph's (what the simulation takes), the rate the model's
+            J0 = rows[pair, kernels.W_J:]
+            d0 = J0 @ qf - rows[pair, kernels.W_G0]
+            J = [J0[i] + sum(H[i, j] * dq[j] for j in range(self.n)) for i in range(self.n)]
+            d = d0 + sum(J0[j] * dq[j] for j in range(self.n))
+            for i in range(self.n):
+                out[pair, kernels.W_J + i] = J[i]
+            out[pair, kernels.W_G0] = sum(J[i] * q[i] for i in range(self.n)) - d
+        return out
+
+    def local_contacts(self, q, h: float = 1e-5) -> dict:
+        """The contacts at ``q`` that have an exact local model, with the depth's gradient and
+        its rate: ``{pair: (d, J, H)}``, ``H[i, j] = ∂J_i/∂q_j`` (central differences of the
+        model's exact gradient, step ``h``).
+
+        A capsule or sphere link (its core: the axis segment or the centre, radius ``r``)
+        against a flat object (a half-space, or a box touched on a face: the face's plane
+        ``n·x = c``) has ``d = r − min_core n·x + c``, gradient ``−nᵀ J_e`` at the lowest core
+        point ``e``; against a sphere (centre ``C``, radius ``R``) or a box's corner (``R = 0``)
+        ``d = R + r − |s − C|``, ``s`` the core point nearest ``C``, gradient
+        ``−((s − C)/|s − C|)ᵀ J_s``; against a box's edge (a segment) ``d = r − |s − e|``,
+        ``s, e`` the closest points of the core and the edge. A cylinder, a capsule or a mesh
+        object has no model here."""
+        from pydrake.multibody.tree import JacobianWrtVariable
+
+        q = np.asarray(q, float)
+        models = {}
+        for c in self.contacts(q):
+            oi, li = self.pairs[c.pair]
+            kind, dims = self._link_shapes[li]
+            if kind not in ("capsule", "sphere"):
+                continue
+            o = self.objects[oi]
+            R_BG, p_BG = self._X_BG[li]
+            half = 0.5 * dims[1] if kind == "capsule" else 0.0
+            core = [R_BG @ np.array([0.0, 0.0, z]) + p_BG for z in ((-half, half) if half
+                                                                  else (0.0,))]
+            X = o.rigid_pose
+            if isinstance(o, HalfSpace):
+                u = X.rotation().matrix()[:, 2]
+                model = ("flat", u, float(u @ X.translation()))
+            elif isinstance(o, Sphere):
+                model = ("round", X.translation(), o.radius)
+            elif isinstance(o, Box):
+                model = self._box_model(X, 0.5 * np.asarray(o.size), c)
+                if model is None:
+                    continue
+            else:
+                continue
+            r = dims[0]
+            body = self._link_body[self._link_ids[li]]
+
+            def grad(qq, model=model, core=core, r=r, body=body):
+                self.plant.SetPositions(self._pc, qq)
+                X_WB = self.plant.EvalBodyPoseInWorld(self._pc, body)
+                pts = [X_WB.multiply(b) for b in core]
+                if model[0] == "flat":
+                    _, u, cc = model
+                    k = int(np.argmin([u @ x for x in pts]))
+                    pt_B, n_vec = core[k], u
+                    d = r - (u @ pts[k]) + cc
+                elif model[0] == "edge":
+                    _, ea, eb = model
+                    if len(pts) == 2:
+                        t, u_ = _segment_params(pts[0], pts[1], ea, eb)
+                        s_W = pts[0] + t * (pts[1] - pts[0])
+                        pt_B = core[0] + t * (core[1] - core[0])
+                    else:
+                        s_W, pt_B = pts[0], core[0]
+                        u_ = float(np.clip((s_W - ea) @ (eb - ea) / ((eb - ea) @ (eb - ea)),
+                                           0.0, 1.0))
+                    v = s_W - (ea + u_ * (eb - ea))
+                    dist = float(np.linalg.norm(v))
+                    n_vec = v / dist
+                    d = r - dist
+                else:
+                    _, C, Rad = model
+                    if len(pts) == 2:
+                        a, b = pts
+                        t = float(np.clip((C - a) @ (b - a) / ((b - a) @ (b - a)), 0.0, 1.0))
+                        s_W = a + t * (b - a)
+                        pt_B = core[0] + t * (core[1] - core[0])
+                    else:
+                        s_W, pt_B = pts[0], core[0]
+                    v = s_W - C
+                    dist = float(np.linalg.norm(v))
+                    n_vec = v / dist
+                    d = Rad + r - dist
+                Jp = self.plant.CalcJacobianTranslationalVelocity(
+                    self._pc, JacobianWrtVariable.kV, body.body_frame(), pt_B, self._world,
+                    self._world)
+                return d, -(n_vec @ Jp)
+
+            d0, J0 = grad(q)
+            H = np.zeros((self.n, self.n))
+            for j in range(self.n):
+                e = np.zeros(self.n)
+                e[j] = h
+                H[:, j] = (grad(q + e)[1] - grad(q - e)[1]) / (2.0 * h)
+            models[c.pair] = (d0, J0, H)
+        self.plant.SetPositions(self._pc, q)
+        return models
+
+    @staticmethod
+    def _box_model(X, hb, c):
+        """A box's local model at a contact: ``("flat", n, c)`` on a face, ``("round",
+        corner, 0)`` at a corner, ``("edge", a, b)`` on an edge. The box's witness point is the link's
+        witness moved along the normal by the depth (``c.point`` is on the link)."""
+        # the box's own witness: the link's point moved by the depth along the normal
+        p_world = c.point + c.depth * c.normal
+        p = X.inverse().multiply(p_world)
+        at = np.abs(np.abs(p) - hb) <= 1e-5 + 1e-4 * float(hb.max())
+        R = X.rotation().matrix()
+        if at.sum() == 1:
+            k = int(np.flatnonzero(at)[0])
+            n = R[:, k] * np.sign(p[k])
+            return ("flat", n, float(n @ (X.translation() + R[:, k] * np.sign(p[k]) * hb[k])))
+        if at.sum() == 3:
+            return ("round", X.multiply(np.sign(p) * hb), 0.0)
+        if at.sum() == 2:  # an edge: the segment along the free axis
+            k = int(np.flatnonzero(~at)[0])
+            a, b = np.sign(p) * hb, np.sign(p) * hb
+            a[k], b[k] = -hb[k], hb[k]
+            return ("edge", X.multiply(a), X.multiply(b))
+        return None
 
     def inert_rows(self) -> np.ndarray:
         """Every pair's row as if no object were near (never engaged)."""

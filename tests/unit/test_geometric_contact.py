@@ -367,3 +367,43 @@ def test_the_report_refuses_margins_when_the_linear_model_misses_the_contact(tmp
     assert not bad["linear_vs_nonlinear"]["agrees"]
     assert "misses the nonlinear loop" in bad["error"]
     assert "stability" not in bad
+
+
+@pytest.mark.parametrize("where", ["face", "edge"])
+def test_scenegraph_contacts_with_local_models_linearise_like_the_nonlinear_loop(where):
+    """A box, so SceneGraph's query (not the closed forms): the tool tip pressing its face
+    (`tip-wall` with the wall as a thick box), or link 1 pressing its edge (`elbow-contact`
+    with the obstacle as a box: a line turning about the base meets a box at an edge). The
+    rows' derivatives from the local models make the linear model follow the nonlinear loop
+    (the analysis's own check, 2 %)."""
+    from analysis.equilibrium import find_equilibrium
+    from analysis.linearize import LoopJacobians
+    from analysis.report import contact_setpoint, linear_vs_nonlinear
+    from vtc_drake.geometry import scenario_geometry
+    from vtc_drake.params import Box
+
+    if where == "face":
+        s = get_scenario("tip-wall")
+        wall = s.objects[0]
+        X = wall.rigid_pose.multiply(RigidTransform([0.0, 0.0, -0.5]))
+        s.objects = [Box(name="block", size=[6.0, 6.0, 1.0], pose=Transform(X),
+                         point_contact_stiffness=wall.point_contact_stiffness)]
+    else:
+        s = get_scenario("elbow-contact")
+        ball = s.objects[0]
+        X = RigidTransform(RollPitchYaw(0.0, 0.0, 0.45), ball.rigid_pose.translation())
+        s.objects = [Box(name="block", size=[0.2, 0.2, 0.2], pose=Transform(X),
+                         point_contact_stiffness=ball.point_contact_stiffness)]
+    s.validate()
+    g = scenario_geometry(s)
+    assert not g.fast
+    e = find_equilibrium(s, hand_setpoint=contact_setpoint(s))
+    assert e.converged and np.abs(e.wall_force).max() > 1e-3
+    models = g.local_contacts(e.q_proxy)
+    assert models and set(models) == {c.pair for c in g.contacts(e.q_proxy)}
+    half = 0.5 * np.asarray(s.objects[0].size)
+    kinds = {g._box_model(s.objects[0].rigid_pose, half, c)[0]
+             for c in g.contacts(e.q_proxy)}
+    assert kinds == ({"flat"} if where == "face" else {"edge"})
+    chk = linear_vs_nonlinear(e, LoopJacobians(e))
+    assert chk["agrees"], chk

@@ -416,3 +416,34 @@ def test_a_sphere_centred_on_a_link_axis_pushes_across_the_link():
         assert np.isfinite(rows).all()
         assert rows[0, kernels.W_J:] @ np.zeros(2) - rows[0, kernels.W_G0] == pytest.approx(
             0.1 + R)
+
+
+def test_local_contact_models_have_the_closed_forms_rate():
+    """SceneGraph's rows have no derivatives; the analysis takes the rate of each contact's
+    Jacobian from its local model (`ProxyGeometry.local_contacts`). On a planar chain it must
+    equal what AutoDiff of the closed forms gives (a half-space, a sphere), and a box's face
+    the rate of the half-space of the same plane."""
+    from pydrake.autodiffutils import AutoDiffXd, ExtractGradient
+
+    plane = HalfSpace(pose=pose([0.0, 1.1, 0.0], (90.0, 0.0, 10.0)))
+    ball = Sphere(radius=0.15, pose=pose([0.6, 0.75, 0.0]))
+    g = geometry([plane, ball], margin=0.3)
+    q = np.array([0.55, 0.45])
+    local = g.local_contacts(q)
+    assert local
+    q_ad = np.array([AutoDiffXd(q[i], np.eye(2)[i]) for i in range(2)], dtype=object)
+    rows = g.rows_of_scalar(q_ad)  # the closed forms (this geometry is a fast one)
+    for pair, (d, J, H) in local.items():
+        Jc = np.array([rows[pair, kernels.W_J + i].value() for i in range(2)])
+        Hc = np.array([ExtractGradient(np.array([rows[pair, kernels.W_J + i]]))[0]
+                       for i in range(2)])
+        np.testing.assert_allclose(J, Jc, atol=1e-9)
+        np.testing.assert_allclose(H, Hc, atol=1e-6)
+    # a box whose lower face is the same tilted plane: the same local model
+    X = plane.rigid_pose
+    box = Box(size=[4.0, 4.0, 0.4], pose=Transform(X.multiply(RigidTransform([0, 0, -0.2]))))
+    gb = geometry([box], margin=0.3)
+    gp = geometry([plane], margin=0.3)
+    (lb,), (lp,) = gb.local_contacts(q).values(), gp.local_contacts(q).values()
+    np.testing.assert_allclose(lb[1], lp[1], atol=1e-5)  # J (GJK's witness point)
+    np.testing.assert_allclose(lb[2], lp[2], atol=1e-4)
