@@ -37,6 +37,7 @@ put FCL's GJK/EPA on a 100 m shape: 1e-3 m off at 0.2 m.)
 from __future__ import annotations
 
 import dataclasses as dc
+import functools
 import os
 
 import numpy as np
@@ -61,7 +62,8 @@ from pydrake.systems.framework import DiagramBuilder
 from vtc_drake import kernels
 from vtc_drake.params import ConfigError, HalfSpace, Box, Sphere, Cylinder, Capsule, Mesh
 
-__all__ = ["Contact", "ProxyGeometry", "check_scenario_geometry", "environment_log",
+__all__ = ["Contact", "ProxyGeometry", "check_scenario_geometry", "contact_table",
+           "environment_log",
            "first_contact",
            "num_link_geometries", "scenario_geometry"]
 
@@ -591,6 +593,28 @@ class ProxyGeometry:
         return f"{object_label(oi, self.objects[oi])}/{self.link_names[li]}"
 
 
+def contact_table(walls: np.ndarray, geometry: "ProxyGeometry | None", q) -> np.ndarray:
+    """The contact rows of one tick, as both servos take them: the walls' constant rows, then
+    the objects' at the proxy's ``q`` (:meth:`ProxyGeometry.rows_of_scalar`, so AutoDiff
+    ``q`` gives rows with derivatives). ``q`` None gives inert object rows; so does a
+    non-finite ``q`` on SceneGraph's path (no query at NaN). The closed forms take a NaN
+    ``q`` to NaN rows, which the servo tick's own input check refuses before any arithmetic.
+    """
+    if geometry is None:
+        return walls
+    if q is None:
+        rows = geometry.inert_rows()
+    else:
+        q = np.asarray(q)
+        if not geometry.fast:
+            qf = q if q.dtype != object else np.array([a.value() for a in q])
+            if not np.isfinite(qf).all():
+                rows = geometry.inert_rows()
+                return np.vstack((walls, rows)) if len(walls) else rows
+        rows = geometry.rows_of_scalar(q)
+    return np.vstack((walls, rows)) if len(walls) else rows
+
+
 def environment_log(s, q_proxy, lam) -> tuple[dict, np.ndarray]:
     """What the log records of the environment, tick by tick, from the proxy's positions
     ``q_proxy`` (N+1, n) and each contact row's normal force ``lam`` (N+1, rows) over step
@@ -604,13 +628,16 @@ def environment_log(s, q_proxy, lam) -> tuple[dict, np.ndarray]:
     ``env_energy`` (N+1,) is the springs' energy at ``q_k``: ``½ K g²`` of every penetrated
     wall and ``½ k d²`` of every penetrated (object, link) pair.
     """
+    from vtc_drake.systems.virtual_wall import Wall, wall_table
+
     g = scenario_geometry(s)
     N1 = q_proxy.shape[0]
     nw = len(s.walls)
     energy = np.zeros(N1)
-    for w in s.walls:
-        depth = np.maximum(w.side * (q_proxy[:, w.joint] - w.position), 0.0)
-        energy += 0.5 * w.stiffness * depth**2
+    table = wall_table([Wall.from_config(w, s.period) for w in s.walls], s.num_joints)
+    for row in table:  # each wall's gap J q − g0, as the tick takes it
+        depth = np.maximum(q_proxy @ row[kernels.W_J:] - row[kernels.W_G0], 0.0)
+        energy += 0.5 * row[kernels.W_K] * depth**2
     if g is None:
         return {}, energy
     no = len(g.objects)
@@ -640,6 +667,17 @@ def num_link_geometries(arm) -> int:
     chain, a model file's own collision elements."""
     if not arm.model_file:
         return len(arm.lengths)
+    path = arm.resolved_model_file()
+    return _file_link_geometries(str(path), path.stat().st_mtime_ns)
+
+
+@functools.lru_cache(maxsize=32)
+def _file_link_geometries(path: str, mtime_ns: int) -> int:
+    """:func:`num_link_geometries` of a model file, parsed once per version of the file
+    (``Scenario.num_contact_rows`` asks it wherever a layout is sized)."""
+    from vtc_drake.params import ArmConfig
+
+    arm = ArmConfig(model_file=path)
     from pydrake.geometry import SceneGraph
     from pydrake.multibody.plant import MultibodyPlant
 

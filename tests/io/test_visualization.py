@@ -169,22 +169,29 @@ def test_recording_without_contact_forces_is_allowed(scene, tmp_path):
 # ------------------------------------------------------------------ browser
 
 
+def _open_replay(browser, path):
+    """A page on a saved meshcat replay, once its recording is decoded: ``(page, errors)``
+    (the page's JavaScript errors, collected from then on)."""
+    page = browser.new_page(viewport={"width": 1000, "height": 700})
+    errors: list[str] = []
+    page.on("pageerror", lambda exc: errors.append(str(exc)))
+    page.goto(Path(path).resolve().as_uri())
+    # The page's `var viewer = new MeshCat.Viewer(...)` is a global; the scene commands are
+    # decoded asynchronously (fetch of a data: URL), so wait for the recording.
+    page.wait_for_function(
+        "() => window.viewer && viewer.animator && viewer.animator.actions.length > 0",
+        timeout=30_000,
+    )
+    return page, errors
+
+
 @pytest.mark.slow
 def test_static_html_shows_device_and_proxy_in_headless_chromium(recorded_html):
     sync_api = pytest.importorskip("playwright.sync_api", reason="playwright is not installed")
     with sync_api.sync_playwright() as pw:
         browser = launch_chromium(pw)
         try:
-            page = browser.new_page(viewport={"width": 1000, "height": 700})
-            errors: list[str] = []
-            page.on("pageerror", lambda exc: errors.append(str(exc)))
-            page.goto(Path(recorded_html).resolve().as_uri())
-            # The page's `var viewer = new MeshCat.Viewer(...)` is a global; the scene commands
-            # are decoded asynchronously (fetch of a data: URL), so wait for the recording.
-            page.wait_for_function(
-                "() => window.viewer && viewer.animator && viewer.animator.actions.length > 0",
-                timeout=30_000,
-            )
+            page, errors = _open_replay(browser, recorded_html)
             result = page.evaluate(
                 "(findSrc) => {" + SCENE_HELPERS_JS + """
                   viewer.animator.pause();
@@ -258,14 +265,7 @@ def test_objects_and_the_proxy_geometry_are_drawn_from_scenegraph_in_chromium(el
     with sync_api.sync_playwright() as pw:
         browser = launch_chromium(pw)
         try:
-            page = browser.new_page(viewport={"width": 1000, "height": 700})
-            errors: list[str] = []
-            page.on("pageerror", lambda exc: errors.append(str(exc)))
-            page.goto(Path(path).resolve().as_uri())
-            page.wait_for_function(
-                "() => window.viewer && viewer.animator && viewer.animator.actions.length > 0",
-                timeout=30_000,
-            )
+            page, errors = _open_replay(browser, path)
             result = page.evaluate(
                 "(args) => { const findSrc = args[0];" + SCENE_HELPERS_JS + """
                   viewer.animator.pause();

@@ -6,6 +6,7 @@ import numpy as np
 from pydrake.systems.framework import BasicVector, LeafSystem
 
 from vtc_drake import kernels
+from vtc_drake.geometry import contact_table
 from vtc_drake.dynamics import ClosedFormPlanarChain
 from vtc_drake.layouts import ServoLayout, servo_options
 from vtc_drake.params import ConfigError, coupling_kind
@@ -216,19 +217,8 @@ class HapticServo(LeafSystem):
         return self._tick(*args, periods=periods)
 
     def _rows(self, q):
-        """The contact rows of this tick: the walls', then the objects' at the proxy's ``q``
-        (inert when ``q`` is None or not finite: the tick's own check then faults)."""
-        g = self.geometry
-        if g is None:
-            return self._walls
-        if q is None:
-            return np.vstack((self._walls, g.inert_rows()))
-        if not g.fast and not np.isfinite(q).all():  # no SceneGraph query at NaN
-            return np.vstack((self._walls, g.inert_rows()))
-        # (the closed forms take a NaN q to NaN rows, which the tick's own check refuses
-        # before any arithmetic: a fault, zero torque)
-        rows = g.rows(q)
-        return rows if not len(self._walls) else np.vstack((self._walls, rows))
+        """The contact rows of this tick (:func:`~vtc_drake.geometry.contact_table`)."""
+        return contact_table(self._walls, self.geometry, q)
 
     def _tick(self, x, tau_prev, q1, v1, human_force, applied_torque, *, periods=None):
         """:meth:`tick_checked` on float64 vectors (what the diagram's update passes: no

@@ -9,6 +9,7 @@ from pydrake.systems.framework import BasicVector_, LeafSystem_
 from pydrake.systems.scalar_conversion import TemplateSystem
 
 from vtc_drake import kernels
+from vtc_drake.geometry import contact_table
 from vtc_drake.layouts import proxy_layout, walls_layout
 from vtc_drake.params import ConfigError
 from vtc_drake.systems._common import NO_TIME_DERIVATIVES
@@ -152,13 +153,7 @@ def VirtualWalls_(ScalarT):
             """The contact rows at the proxy's ``q``: the walls', then the objects' (their
             gaps linearised at ``q``; with AutoDiff ``q`` they carry their derivatives,
             :meth:`~vtc_drake.geometry.ProxyGeometry.rows_of_scalar`)."""
-            if self.geometry is None:
-                return self._table
-            qf = None if q is None else np.array(
-                [a.value() if hasattr(a, "value") else a for a in q], dtype=float)
-            if qf is None or not np.all(np.isfinite(qf)):  # no query: inert rows
-                return np.vstack((self._table, self.geometry.inert_rows()))
-            return np.vstack((self._table, self.geometry.rows_of_scalar(q)))
+            return contact_table(self._table, self.geometry, q)
 
         def _engagement(self, context):
             """``(rows, (J, engaged, onset, v_in))`` at this tick
