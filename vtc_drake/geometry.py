@@ -281,11 +281,9 @@ class ProxyGeometry:
         self._solids = len(self.objects) > len(self._planes)
         #: how far [m] contacts are watched for, beyond the margin, to skip queries when far
         self.watch = 4.0 * self.margin
-        #: a bound on how far [m] any link point moves per unit change of any joint: for a
-        #: planar chain (its capsules cover every joint and reach from the base at any q),
-        #: twice the reach; a model file's geometry need not cover its joints, nor be
-        #: stretched out at q = 0, so no bound there (no skipping)
-        self.lever = np.inf if arm.model_file else 2.0 * self.reach()
+        #: per joint, a bound [m/rad] on how fast any point of the link geometry moves with
+        #: it (:meth:`levers`): no link point moves farther than ``lever @ |Δq|``
+        self.lever = self.levers()
         self._free_at, self._free_slack = None, 0.0
         # a planar chain among half-spaces and spheres: the closed forms, compiled
         # (kernels.planar_contact_rows; equal to SceneGraph's answer, tests/unit/test_geometry)
@@ -367,10 +365,10 @@ class ProxyGeometry:
         """The contact rows at ``q`` (one per pair, columns ``W_*`` of
         :mod:`vtc_drake.equations`): the gap linearised at ``q``.
 
-        Far from every object no query is made: after a query whose nearest pair was ``φ``
-        away (looked for up to :attr:`watch`), no point of a link can have come within the
-        margin while ``lever · ‖q − q_s‖₁ < φ − margin`` (:attr:`lever` bounds how far a link
-        point moves per unit of any joint), so the rows stay inert until then."""
+        Far from every object no query is made: after a query at ``q_s`` whose nearest pair
+        was ``φ`` away (looked for up to :attr:`watch`), no point of a link can have come
+        within the margin while ``lever · |q − q_s| < φ − margin`` (:meth:`levers`), so the
+        rows stay inert until then."""
         if self._fast is not None and self.use_fast:
             if not (isinstance(q, np.ndarray) and q.dtype == np.float64):
                 q = np.asarray(q, dtype=float)
@@ -380,7 +378,7 @@ class ProxyGeometry:
             return kernels.planar_contact_rows(q, L, r, table, const, hc, self.margin)[0]
         q = np.asarray(q, dtype=float)
         if self._free_at is not None and \
-                self.lever * float(np.abs(q - self._free_at).sum()) < self._free_slack:
+                float(self.lever @ np.abs(q - self._free_at)) < self._free_slack:
             return self._inert
         q, found, nearest = self._query(q, points=False)
         if not found:
@@ -394,26 +392,75 @@ class ProxyGeometry:
             t[pair, kernels.W_B] = self._stiff[pair] * self._hc[pair] * max(depth, 0.0)
         return t
 
+    def _extent(self, li: int) -> float:
+        """How far [m] link geometry ``li`` reaches from its own frame's origin (``inf``: a
+        shape whose extent is not known)."""
+        kind, dims = self._link_shapes[li]
+        if kind == "sphere":
+            return dims[0]
+        if kind == "capsule":
+            return dims[0] + 0.5 * dims[1]
+        if kind == "cylinder":
+            return float(np.hypot(dims[0], 0.5 * dims[1]))
+        if kind == "box":
+            return 0.5 * float(np.linalg.norm(dims))
+        shape = self.scene_graph.model_inspector().GetShape(self._link_ids[li])
+        try:  # a mesh: its convex hull's farthest vertex
+            hull = shape.GetConvexHull()
+            return max(float(np.linalg.norm(hull.vertex(i)))
+                       for i in range(hull.num_vertices()))
+        except (AttributeError, RuntimeError, ValueError):
+            return np.inf
+
+    def levers(self) -> np.ndarray:
+        """Per joint ``j``, ``R_j`` [m/rad]: the farthest any point of the link geometry
+        moved by joint ``j`` can be from its axis, at any configuration. A point ``p`` moves
+        at ``Σ_j |ω_j × (p − o_j)| ≤ Σ_j R_j |q̇_j|``, so between two configurations no point
+        moves farther than ``R · |Δq|``. ``R_j`` is a path bound through the kinematic tree:
+        the distances between consecutive joint origins are fixed (each body is rigid, a
+        revolute joint's two frames share their origin), plus each geometry's own extent from
+        its body's joint. A joint that is not revolute (or welded) gets ``inf``: no skipping."""
+        from pydrake.multibody.tree import JointIndex, RevoluteJoint, WeldJoint
+
+        plant = self.plant
+        geoms = {}
+        for li, g in enumerate(self._link_ids):
+            R, p = self._X_BG[li]
+            geoms.setdefault(self._link_body[g].index(), []).append((p, self._extent(li)))
+        joints = [plant.get_joint(JointIndex(i)) for i in range(plant.num_joints())]
+        out_of = {}
+        for j in joints:
+            out_of.setdefault(j.parent_body().index(), []).append(j)
+        lever = np.full(self.n, np.inf)
+        if any(not isinstance(j, (RevoluteJoint, WeldJoint)) for j in joints):
+            return lever
+
+        def reach_from(body, p_in):
+            far = max((float(np.linalg.norm(p - p_in)) + e
+                       for p, e in geoms.get(body, [])), default=0.0)
+            for k in out_of.get(body, []):
+                p_k = k.frame_on_parent().GetFixedPoseInBodyFrame().translation()
+                jump = float(np.linalg.norm(k.X_FM().translation())) \
+                    if isinstance(k, WeldJoint) else 0.0
+                child = k.child_body()
+                far = max(far, float(np.linalg.norm(p_k - p_in)) + jump + reach_from(
+                    child.index(), k.frame_on_child().GetFixedPoseInBodyFrame().translation()))
+            return far
+
+        for j in joints:
+            if isinstance(j, RevoluteJoint):
+                lever[j.velocity_start()] = reach_from(
+                    j.child_body().index(),
+                    j.frame_on_child().GetFixedPoseInBodyFrame().translation())
+        return lever
+
     def reach(self) -> float:
         """How far [m] the proxy's collision geometry reaches from the world origin at
         q = 0 (for a planar chain, whose capsules run from joint to joint, at any q)."""
         self.plant.SetPositions(self._pc, np.zeros(self.n))
         qo = self.scene_graph.get_query_output_port().Eval(self._sgc)
-        inspector = self.scene_graph.model_inspector()
-        far = 0.0
-        for li, g in enumerate(self._link_ids):
-            kind, dims = self._link_shapes[li]
-            if kind == "sphere":
-                size = dims[0]
-            elif kind in ("capsule", "cylinder"):
-                size = dims[0] + 0.5 * dims[1]
-            elif kind == "box":
-                size = 0.5 * float(np.linalg.norm(dims))
-            else:  # a mesh: its bounding box
-                box = inspector.GetShape(g)
-                size = np.inf if not hasattr(box, "CalcBoundingBox") else 0.5 * float(
-                    np.linalg.norm(np.subtract(*reversed(box.CalcBoundingBox()))))
-            far = max(far, float(np.linalg.norm(qo.GetPoseInWorld(g).translation())) + size)
+        far = max(float(np.linalg.norm(qo.GetPoseInWorld(g).translation())) + self._extent(li)
+                  for li, g in enumerate(self._link_ids))
         return far or 1.0
 
     def publish(self, q, time: float = 0.0) -> None:

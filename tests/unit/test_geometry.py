@@ -404,6 +404,61 @@ def test_rows_do_not_depend_on_the_previous_call_for_a_model_files_proxy(tmp_pat
     np.testing.assert_array_equal(a.rows(q), fresh)
 
 
+def test_a_model_files_levers_are_the_path_lengths_through_its_tree(tmp_path):
+    """The folded arm's closed form: joint 2 swings the sphere (0.9 m from its axis, radius
+    0.05) at 0.95 m/rad; joint 1 reaches it through joint 2 (1 m away) at 1.95 m/rad."""
+    urdf = tmp_path / "folded.urdf"
+    urdf.write_text(FOLDED)
+    g = ProxyGeometry(ArmConfig(model_file=str(urdf)), [Sphere(radius=0.1, pose=pose([3, 0, 0]))])
+    np.testing.assert_allclose(g.lever, [1.95, 0.95], rtol=1e-12)
+
+
+def test_levers_bound_how_far_the_arm7_geometry_moves():
+    """The oracle of the far-away skip: between any two configurations, the distance from a
+    fixed probe to the proxy's nearest link geometry (SceneGraph's query) changes by no more
+    than ``lever · |Δq|``; random pairs, near and far apart, probes all around the arm."""
+    from vtc_drake.scenarios import get_scenario
+
+    proxy = get_scenario("cluttered-7dof").proxy.arm
+    rng = np.random.default_rng(7)
+    worst = 0.0
+    for probe in rng.uniform([-1.2, -1.2, 0.0], [1.2, 1.2, 1.8], size=(4, 3)):
+        ball = Sphere(radius=0.02, pose=pose(probe))
+        ball.validate("objects[0]")
+        g = ProxyGeometry(proxy, [ball], margin=1.0)  # watched up to 4 m: every distance seen
+        for _ in range(25):
+            q1 = rng.uniform(-np.pi, np.pi, 7)
+            q2 = q1 + rng.normal(0.0, rng.choice([0.02, 0.3, 1.5]), 7)
+            phi1, phi2 = g._query(q1, points=False)[2], g._query(q2, points=False)[2]
+            bound = float(g.lever @ np.abs(q2 - q1))
+            assert abs(phi2 - phi1) <= bound + 1e-12
+            worst = max(worst, abs(phi2 - phi1) / bound)
+    assert worst > 0.1  # the bound is a real one, not a vacuous one
+
+
+def test_the_far_away_skip_of_a_model_files_proxy_gives_fresh_query_rows():
+    """cluttered-7dof's proxy moved towards its shelf and ball and back, in small random
+    steps: the rows of the skipping geometry equal those of a fresh query at every step."""
+    from vtc_drake.geometry import scenario_geometry
+    from vtc_drake.scenarios import get_scenario
+
+    s = get_scenario("cluttered-7dof")
+    g, fresh = scenario_geometry(s), scenario_geometry(s)
+    rng = np.random.default_rng(3)
+    tilt = np.concatenate([np.linspace(0.0, 0.43, 300), np.linspace(0.43, 0.0, 300)])
+    queries, query = [], g._query
+    g._query = lambda q, points=True: queries.append(1) or query(q, points)
+    touched = 0
+    for t in tilt:
+        q = rng.normal(0.0, 0.01, 7)
+        q[1] += t
+        fresh._free_at = None
+        rows = g.rows(q)
+        np.testing.assert_array_equal(rows, fresh.rows(q))
+        touched += bool(rows[:, kernels.W_J:].any())
+    assert touched > 50 and len(queries) < len(tilt) - 50  # contacts, and skipped queries
+
+
 def test_a_sphere_centred_on_a_link_axis_pushes_across_the_link():
     """The closed forms' one singular case: the sphere's centre on the link's axis, where the
     normal is any direction across the link; it must be finite (and push out)."""
