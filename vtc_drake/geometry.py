@@ -604,8 +604,9 @@ class ProxyGeometry:
     @staticmethod
     def _box_model(X, hb, c):
         """A box's local model at a contact: ``("flat", n, c)`` on a face, ``("round",
-        corner, 0)`` at a corner, ``("edge", a, b)`` on an edge. The box's witness point is the link's
-        witness moved along the normal by the depth (``c.point`` is on the link)."""
+        corner, 0)`` at a corner, ``("edge", a, b)`` on an edge. The box's witness point is
+        the link's witness moved along the normal by the depth (``c.point`` is on the
+        link)."""
         # the box's own witness: the link's point moved by the depth along the normal
         p_world = c.point + c.depth * c.normal
         p = X.inverse().multiply(p_world)
