@@ -57,6 +57,7 @@ LOGGED_PORTS = {
     "log_command": ("coupling", "device_torque"),
     "log_applied": ("device", "applied_torque"),
     "log_energy": ("energy", "y0"),
+    "log_passivity": ("coupling", "passivity"),
 }
 
 
@@ -486,11 +487,15 @@ def add_modular_servo(loop: _Loop) -> None:
         loop.connect(proxy.GetOutputPort("state"), walls.GetInputPort("proxy_state"))
         loop.connect(walls.GetOutputPort("contacts"), proxy.GetInputPort("contacts"))
         loop.connect(walls.GetOutputPort("device_pulse"), coupling.GetInputPort("device_pulse"))
+        contacts = walls.GetOutputPort("contacts")
     else:
         zero = loop.add("no_pulse", ConstantVectorSource(np.zeros(n)))
         loop.connect(zero.get_output_port(), coupling.GetInputPort("device_pulse"))
         none = loop.add("no_contacts", ConstantVectorSource(np.zeros(0)))
         loop.connect(none.get_output_port(), proxy.GetInputPort("contacts"))
+        contacts = none.get_output_port()
+    if coupling.HasInputPort("contacts"):  # a passivated coupling solves the proxy's step
+        loop.connect(contacts, coupling.GetInputPort("contacts"))
     loop.proxy_state = proxy.GetOutputPort("state")
     loop.proxy_layout = proxy.layout
 
@@ -512,7 +517,7 @@ def make_coupling_system(scenario: Scenario, device_model, proxy_model):
         B_vc, K_vc, b_v = cc.matrices(n)
         return Coupling(cc.kind, device_model, proxy_model, T, B_vc, K_vc, b_v, eta=cc.eta,
                         coupling_terms=cc.coupling_terms, q1_0=scenario.device.q0,
-                        num_walls=m)
+                        num_walls=m, passivity=cc.passivity)
     try:
         system = cc.factory()(cc, device_model, proxy_model, T, m, 2 * n)
     except ConfigError:
@@ -563,6 +568,10 @@ def add_loggers(loop: _Loop) -> None:
     }
     if loop.energy is not None:
         logged["log_energy"] = loop.energy
+    if loop.builder.HasSubsystemNamed("coupling"):
+        coupling = loop.builder.GetSubsystemByName("coupling")
+        if coupling.HasOutputPort("passivity"):
+            logged["log_passivity"] = coupling.GetOutputPort("passivity")
     for name, port in logged.items():
         LogVectorOutput(port, loop.builder, T).set_name(name)
 

@@ -40,7 +40,27 @@ COMPILED = False
 W_G0, W_K, W_B, W_ONSET, W_PULSE_GAIN, W_PULSE_TICKS, W_REFRACTORY, W_J = range(8)
 #: entries of the servo's offset vector (starts of the state fields, see vtc_drake.layouts)
 (S_Q1, S_Q1_PREV, S_A, S_Q, S_NU, S_Q_PREV, S_V_REP, S_TAU, S_F_ENV, S_F_WALL, S_LAM,
- S_SINCE, S_PULSE, S_PULSE_LEFT, S_D_HAT, S_OQ, S_OP, S_OC, S_PRIMED, S_SIZE) = range(20)
+ S_SINCE, S_PULSE, S_PULSE_LEFT, S_D_HAT, S_OQ, S_OP, S_OC, S_PRIMED, S_PASSIVITY,
+ S_SIZE) = range(21)
+
+
+#: entries of the coupling's passivity state (:func:`passivity_step`; its ``passivity``
+#: field, empty without a mechanism), after tick k: the tank's level (or the PO's observed
+#: energy) at t_k, the feedforward's scale ``s_k`` and the PC damping ``α_k`` of tick k, the
+#: ledger at t_k (cumulative: the feedforward's work on the device and on the proxy, the proxy
+#: damping's and the PC damper's dissipation), tick k's proxy-side parts over [t_k, t_k+1]
+#: (exact after its step: the feedforward's work, b_v's and the PC's dissipation; settled at
+#: t_k+1), the PC's device damping ``γ_k``, then tick k's device torques, the feedforward's and
+#: the PC's (n each; their work is settled at t_k+1, when the device's displacement is known)
+(P_LEVEL, P_SCALE, P_ALPHA, P_FF_DEVICE, P_FF_PROXY, P_PROXY_DAMPING, P_PC_DISSIPATED,
+ P_PEND_FF, P_PEND_DAMPING, P_PEND_PC, P_GAMMA, P_FF1) = range(12)
+#: the mechanisms (``passivity`` of the transparent coupling)
+PASSIVITY_NONE, PASSIVITY_TANK, PASSIVITY_PO_PC = range(3)
+
+
+def passivity_size(n, mode):
+    """Entries of the passivity state (0 without a mechanism)."""
+    return 0 if mode == PASSIVITY_NONE else P_FF1 + 2 * n
 
 
 #: fault codes of the checked servo tick (:func:`servo_tick_chains_checked`)
@@ -791,6 +811,201 @@ def coupling_work(transparent, coupling_terms, T, B, K, bv, eta, q1, q1_prev, q2
     return f0, D, a
 
 
+def coupling_parts(transparent, coupling_terms, T, B, K, bv, eta, q1, q1_prev, q2, v2_prev,
+                   F1, F2, M1, dM1, M2, dM2):
+    """:func:`coupling_work` split in two: ``(f0_vc, D_vc, a_vc, f0_ff, D_ff, a_ff)``, the
+    standard coupling's part (eq 1) and the transparent coupling's feedforward (zero for the
+    standard coupling), whose sums are :func:`coupling_work`'s ``(f0, D, a)``. The
+    feedforward's device torque is ``a_ff`` and its proxy force ``f0_ff − D_ff v2,k``."""
+    n = q1.shape[0]
+    z = 0.0 * q1[0]
+    f0, D, a = coupling_work(False, False, T, B, K, bv, eta, q1, q1_prev, q2, v2_prev, F1, F2,
+                             M1, dM1, M2, dM2)
+    if not transparent:
+        return f0, D, a, zeros1(n, z), zeros2(n, n, z), zeros1(n, z)
+    f0t, Dt, at = coupling_work(True, coupling_terms, T, B, K, bv, eta, q1, q1_prev, q2,
+                                v2_prev, F1, F2, M1, dM1, M2, dM2)
+    return f0, D, a, f0t - f0, Dt - D, at - a
+
+
+def _proxy_flows(T, bv, f0_ff, D_ff, s, w):
+    """Over one proxy step at representative velocity ``w``: the feedforward's work ``T (s f0_ff
+    − s D_ff w)·w`` and the proxy damping's dissipation ``T wᵀ b_v w`` (the NPMI's exact
+    discrete powers)."""
+    n = w.shape[0]
+    z = 0.0 * w[0]
+    e = z
+    h = z
+    for i in range(n):
+        ff = s * f0_ff[i]
+        hb = z
+        for j in range(n):
+            ff = ff - s * D_ff[i, j] * w[j]
+            hb = hb + bv[i, j] * w[j]
+        e = e + T * ff * w[i]
+        h = h + T * w[i] * hb
+    return e, h
+
+
+def _impedance(f0_vc, D_vc, f0_ff, D_ff, s, alpha):
+    """The proxy impedance ``(f0, D)`` with the feedforward scaled by ``s`` and the PC's
+    damping ``alpha`` added."""
+    n = f0_vc.shape[0]
+    z = 0.0 * f0_vc[0]
+    f0 = zeros1(n, z)
+    D = zeros2(n, n, z)
+    for i in range(n):
+        f0[i] = f0_vc[i] + s * f0_ff[i]
+        for j in range(n):
+            D[i, j] = D_vc[i, j] + s * D_ff[i, j]
+        D[i, i] = D[i, i] + alpha
+    return f0, D
+
+
+def passivity_step(mode, harvest, capacity, reserve, ramp, max_damping, max_device_damping, T,
+                   Tp, bv, K, q1, q1_last, v1, M1, P, f0_vc, D_vc, a_vc, f0_ff, D_ff, a_ff, M2, dM2, q2, nu,
+                   v2_prev, J, g0, Kw, Bw, engaged, onset):
+    """The feedforward's passivation at tick k: ``(f0, D, a, P_new, step)``, the coupling's
+    work as :func:`coupling_work` gives it, the new passivity state (``P_*``) and the proxy's
+    step with that work (the outputs of :func:`npmi`).
+
+    The level at t_k settles what happened over [t_k−1, t_k], exactly: tick k−1's proxy-side
+    flows (known after its step) and the work of its device torques (held over the tick: exact
+    once the device has moved, ``ff1,k−1 · (q1,k − q1,k−1)``)::
+
+        E_k = min(capacity, E_k−1 + harvest · (b_v's dissipation) + (the PC's dissipation)
+                            − (the feedforward's work on device and proxy))
+
+    ``mode`` :data:`PASSIVITY_TANK` (an energy tank, the fictitious flywheel): the
+    feedforward is scaled by ``s_k ∈ [0, 1]``: it fades out linearly as the level falls from
+    ``reserve + ramp`` to ``reserve``, and is at most the scale whose work over the coming
+    tick leaves ``reserve`` in the tank. The proxy's part of that work is exact (the NPMI is
+    solved at ``s = 1`` and, when that spends too much, at ``s = 0``; between them the step is
+    linear in ``s`` while no contact changes, and the chosen step is checked, falling back to
+    ``s = 0``); the device's part is predicted at its last velocity ``ẏ_k`` (a predicted
+    return of energy is not counted until it is settled), and the reserve covers that
+    prediction's error (the log shows the level staying ≥ 0, or not). Both rules are
+    continuous, so the scale does not chatter.
+
+    :data:`PASSIVITY_PO_PC` (Hannaford and Ryu's passivity observer and controller, one at
+    each side of the two-port): the feedforward is never scaled; when the observed energy
+    after this tick's proxy step would be negative, the deficit is dissipated by two variable
+    dampers. On the device, the torque ``−γ_k (M̂1/T) v1,k``, ``γ_k ≤ max_device_damping``: it
+    removes the fraction ``γ`` of the device's momentum per tick (``γ < 2`` keeps the sampled
+    damper stable whatever the inertia; its dissipation, about ``γ v1ᵀM̂1 v1``, is settled
+    exactly at t_k+1). What it cannot pay, the proxy's damping ``α_k = min(max_damping,
+    rest / (T_k |w|²))`` takes (``w`` the step's velocity without it; the step is solved
+    again): on the proxy the damper is exactly dissipative (``T α |w|²``, in the NPMI's energy
+    balance) and stable at any value (implicit). At the bounds the deficit is paid over several
+    ticks (or not, while device and proxy are still); until it is, the loop is not passive (the
+    level says by how much).
+    """
+    n = q1.shape[0]
+    z = 0.0 * q1[0]
+    o_pc = P_FF1 + n
+    e_dev = z
+    pc_dev = z
+    for i in range(n):
+        e_dev = e_dev + P[P_FF1 + i] * (q1[i] - q1_last[i])
+        pc_dev = pc_dev - P[o_pc + i] * (q1[i] - q1_last[i])
+    level = P[P_LEVEL] + harvest * P[P_PEND_DAMPING] + P[P_PEND_PC] + pc_dev - P[P_PEND_FF] \
+        - e_dev
+    if level > capacity:
+        level = z + capacity
+    # the coming tick, at full feedforward
+    e1 = z  # the device's part at s = 1, predicted (a credit is not counted before it is
+    for i in range(n):  # settled: only a predicted spend is)
+        e1 = e1 + a_ff[i] * (q1[i] - q1_last[i]) * (T / Tp)
+    if e1 < 0.0:
+        e1 = z
+    f0, D = _impedance(f0_vc, D_vc, f0_ff, D_ff, 1.0 + z, z)
+    step = npmi(M2, dM2, T, q2, nu, f0, D, K, J, g0, Kw, Bw, engaged, onset)
+    s = 1.0 + z
+    alpha = z
+    gamma = z
+    if mode == PASSIVITY_TANK:
+        budget = level - reserve
+        s_max = (level - reserve) / ramp
+        if s_max > 1.0:
+            s_max = 1.0 + z
+        if s_max < 0.0:
+            s_max = z
+        e2, _ = _proxy_flows(T, bv, f0_ff, D_ff, 1.0 + z, step[2])
+        if not (s_max >= 1.0 and e1 + e2 <= budget):
+            f0, D = _impedance(f0_vc, D_vc, f0_ff, D_ff, z, z)
+            step0 = npmi(M2, dM2, T, q2, nu, f0, D, K, J, g0, Kw, Bw, engaged, onset)
+            w0 = step0[2]
+            w1 = step[2]
+            lo = z
+            hi = s_max
+            for _ in range(40):  # the largest s whose (interpolated) work fits the budget
+                mid = 0.5 * (lo + hi)
+                e2m, _ = _proxy_flows(T, bv, f0_ff, D_ff, mid, w0 + mid * (w1 - w0))
+                if mid * e1 + e2m <= budget:
+                    lo = mid
+                else:
+                    hi = mid
+            s = lo
+            if budget < 0.0:
+                s = z
+            if s > 0.0:
+                f0, D = _impedance(f0_vc, D_vc, f0_ff, D_ff, s, z)
+                step = npmi(M2, dM2, T, q2, nu, f0, D, K, J, g0, Kw, Bw, engaged, onset)
+                e2s, _ = _proxy_flows(T, bv, f0_ff, D_ff, s, step[2])
+                if s * e1 + e2s > budget and s * e1 + e2s > 0.0:  # a contact changed
+                    s = z
+            if s == 0.0:
+                f0, D = _impedance(f0_vc, D_vc, f0_ff, D_ff, z, z)
+                step = step0
+    elif mode == PASSIVITY_PO_PC:
+        e2, h2 = _proxy_flows(T, bv, f0_ff, D_ff, 1.0 + z, step[2])
+        deficit = -(level + harvest * h2 - e2)
+        if deficit > 0.0:  # first the device's damper, then the proxy's
+            kin2 = z  # v1ᵀ M̂1 v1
+            for i in range(n):
+                for j in range(n):
+                    kin2 = kin2 + v1[i] * M1[i, j] * v1[j]
+            gamma = z + max_device_damping
+            if kin2 > 0.0 and deficit / kin2 < max_device_damping:
+                gamma = deficit / kin2
+            deficit = deficit - gamma * kin2
+        if deficit > 0.0:
+            w = step[2]
+            ww = z
+            for i in range(n):
+                ww = ww + w[i] * w[i]
+            alpha = z + max_damping
+            if T * ww > 0.0 and deficit / (T * ww) < max_damping:
+                alpha = deficit / (T * ww)
+            f0, D = _impedance(f0_vc, D_vc, f0_ff, D_ff, 1.0 + z, alpha)
+            step = npmi(M2, dM2, T, q2, nu, f0, D, K, J, g0, Kw, Bw, engaged, onset)
+    e2, h = _proxy_flows(T, bv, f0_ff, D_ff, s, step[2])
+    ww = z
+    for i in range(n):
+        ww = ww + step[2][i] * step[2][i]
+    a = zeros1(n, z)
+    P_new = P.copy()
+    for i in range(n):
+        pc_tau = z
+        for j in range(n):
+            pc_tau = pc_tau - (gamma / T) * M1[i, j] * v1[j]
+        a[i] = a_vc[i] + s * a_ff[i] + pc_tau
+        P_new[P_FF1 + i] = s * a_ff[i]
+        P_new[o_pc + i] = pc_tau
+    P_new[P_LEVEL] = level
+    P_new[P_SCALE] = s
+    P_new[P_ALPHA] = alpha
+    P_new[P_FF_DEVICE] = P[P_FF_DEVICE] + e_dev
+    P_new[P_FF_PROXY] = P[P_FF_PROXY] + P[P_PEND_FF]
+    P_new[P_PROXY_DAMPING] = P[P_PROXY_DAMPING] + P[P_PEND_DAMPING]
+    P_new[P_PC_DISSIPATED] = P[P_PC_DISSIPATED] + P[P_PEND_PC] + pc_dev
+    P_new[P_GAMMA] = gamma
+    P_new[P_PEND_FF] = e2
+    P_new[P_PEND_DAMPING] = h
+    P_new[P_PEND_PC] = T * alpha * ww
+    return f0, D, a, P_new, step
+
+
 # ---------------------------------------------------------------- the walls
 def walls_engage(walls, n, T, q, v_prev, since):
     """Each contact row's state at tick k (one row of ``walls`` per wall or contact, columns
@@ -1022,15 +1237,34 @@ def servo_tick(opts, mats, b_obs, walls, at, x, q1, v1, F_in, tau_applied, M1, d
     F1 = F_in.copy() if o["input_force"] else est
     q2 = x[at[S_Q] : at[S_Q] + n].copy()
     v2_prev = x[at[S_V_REP] : at[S_V_REP] + n].copy()
-    f0, D, a = coupling_work(
-        o["transparent"], o["coupling_terms"], Tp, B, K, mats[2], o["eta"], q1, x[at[S_Q1] : at[S_Q1] + n].copy(), q2, v2_prev, F1,
-        x[at[S_F_WALL] : at[S_F_WALL] + n].copy(), M1, dM1, M2, dM2)
+    q1_last = x[at[S_Q1] : at[S_Q1] + n].copy()
+    F2 = x[at[S_F_WALL] : at[S_F_WALL] + n].copy()
     m = walls.shape[0]
     J, engaged, onset, vin = walls_engage(walls, n, T, q2, v2_prev,
                                           x[at[S_SINCE] : at[S_SINCE] + m])
-    q_next, nu_next, w, tau2, f_env, f_wall, lam = npmi(
-        M2, dM2, T, q2, x[at[S_NU] : at[S_NU] + n].copy(), f0, D, K, J,
-        walls[:, W_G0].copy(), walls[:, W_K].copy(), walls[:, W_B].copy(), engaged, onset)
+    nu = x[at[S_NU] : at[S_NU] + n].copy()
+    g0 = walls[:, W_G0].copy()
+    Kw = walls[:, W_K].copy()
+    Bw = walls[:, W_B].copy()
+    mode = o["passivity"]
+    if mode == PASSIVITY_NONE:
+        f0, D, a = coupling_work(o["transparent"], o["coupling_terms"], Tp, B, K, mats[2],
+                                 o["eta"], q1, q1_last, q2, v2_prev, F1, F2, M1, dM1, M2, dM2)
+        q_next, nu_next, w, tau2, f_env, f_wall, lam = npmi(
+            M2, dM2, T, q2, nu, f0, D, K, J, g0, Kw, Bw, engaged, onset)
+    else:
+        ps = passivity_size(n, mode)
+        f0v, Dv, av, f0f, Df, af = coupling_parts(
+            o["transparent"], o["coupling_terms"], Tp, B, K, mats[2], o["eta"], q1, q1_last,
+            q2, v2_prev, F1, F2, M1, dM1, M2, dM2)
+        f0, D, a, P_new, step = passivity_step(
+            mode, o["p_harvest"], o["p_capacity"], o["p_reserve"], o["p_ramp"],
+            o["p_max_damping"], o["p_max_device_damping"], T, Tp, mats[2], K, q1, q1_last, v1,
+            M1,
+            x[at[S_PASSIVITY] : at[S_PASSIVITY] + ps].copy(), f0v, Dv, av, f0f, Df, af, M2,
+            dM2, q2, nu, v2_prev, J, g0, Kw, Bw, engaged, onset)
+        x_new[at[S_PASSIVITY] : at[S_PASSIVITY] + ps] = P_new
+        q_next, nu_next, w, tau2, f_env, f_wall, lam = step
     x_new[at[S_Q] : at[S_Q] + n] = q_next
     x_new[at[S_NU] : at[S_NU] + n] = nu_next
     x_new[at[S_Q_PREV] : at[S_Q_PREV] + n] = q2

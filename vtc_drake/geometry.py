@@ -284,6 +284,7 @@ class ProxyGeometry:
         #: per joint, a bound [m/rad] on how fast any point of the link geometry moves with
         #: it (:meth:`levers`): no link point moves farther than ``lever @ |Δq|``
         self.lever = self.levers()
+        self._bounded = bool(np.isfinite(self.lever).all())  # else every tick is queried
         self._free_at, self._free_slack = None, 0.0
         # a planar chain among half-spaces and spheres: the closed forms, compiled
         # (kernels.planar_contact_rows; equal to SceneGraph's answer, tests/unit/test_geometry)
@@ -377,7 +378,7 @@ class ProxyGeometry:
             L, r, table, const, hc = self._fast
             return kernels.planar_contact_rows(q, L, r, table, const, hc, self.margin)[0]
         q = np.asarray(q, dtype=float)
-        if self._free_at is not None and \
+        if self._free_at is not None and self._bounded and \
                 float(self.lever @ np.abs(q - self._free_at)) < self._free_slack:
             return self._inert
         q, found, nearest = self._query(q, points=False)

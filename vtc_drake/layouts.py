@@ -22,6 +22,7 @@ __all__ = [
     "proxy_layout",
     "servo_layout",
     "walls_layout",
+    "PASSIVITY_COLUMNS",
     "SERVO_FIELDS",
     "SERVO_OPTIONS",
     "servo_options",
@@ -91,10 +92,23 @@ def device_layout(n: int, energies=()) -> Layout:
                   + [(e, 1, False) for e in energies])
 
 
-def coupling_layout(n: int) -> Layout:
-    """The coupling's discrete state ``[q1,k, q1,k−1, a_k]``: the device position at the last
-    two ticks and the part of the device torque fixed at t_k."""
-    return Layout("CouplingState", [("q1", n, True), ("q1_prev", n, True), ("a", n, True)])
+def coupling_layout(n: int, passivity: int = 0) -> Layout:
+    """The coupling's discrete state ``[q1,k, q1,k−1, a_k, passivity]``: the device position at
+    the last two ticks, the part of the device torque fixed at t_k, and with a passivity
+    mechanism (``passivity``: :data:`~vtc_drake.equations.PASSIVITY_TANK` or
+    :data:`~vtc_drake.equations.PASSIVITY_PO_PC`) its state (the ``P_*`` entries of
+    :mod:`vtc_drake.equations`; empty without one)."""
+    return Layout("CouplingState", [("q1", n, True), ("q1_prev", n, True), ("a", n, True),
+                                    ("passivity", _eq.passivity_size(n, passivity), True)])
+
+
+#: the logged entries of the passivity state (``P_LEVEL`` ... ``P_PC_DISSIPATED``, in order):
+#: per tick k the level and the ledger at t_k, the scale and PC damping of tick k
+PASSIVITY_COLUMNS = ("tank_level", "ff_scale", "pc_damping", "ff_device_work",
+                     "ff_proxy_work", "proxy_damping_dissipated", "pc_dissipated")
+assert len(PASSIVITY_COLUMNS) == _eq.P_PEND_FF
+#: the PC's device damping ``γ_k`` of tick k (logged after the columns above)
+PASSIVITY_GAMMA_COLUMN = "pc_device_damping"
 
 
 def proxy_layout(n: int, m: int) -> Layout:
@@ -127,10 +141,20 @@ def observer_layout(n: int) -> Layout:
 #: namedtuple costs ~1.3 µs)
 #: ``period`` is the step about to be taken (T_k), ``period_prev`` the last one (T_{k−1}, what
 #: the device velocity and the observer's sample span); equal at a constant rate
+#: ``passivity`` the mechanism (``PASSIVITY_*``) and ``p_*`` its parameters
+#: (:func:`vtc_drake.equations.passivity_step`)
 SERVO_OPTIONS = np.dtype([("transparent", np.bool_), ("coupling_terms", np.bool_),
                           ("period", np.float64), ("period_prev", np.float64),
                           ("eta", np.float64),
-                          ("own_observer", np.bool_), ("input_force", np.bool_)])
+                          ("own_observer", np.bool_), ("input_force", np.bool_),
+                          ("passivity", np.int64), ("p_harvest", np.float64),
+                          ("p_capacity", np.float64), ("p_reserve", np.float64),
+                          ("p_ramp", np.float64), ("p_max_damping", np.float64),
+                          ("p_max_device_damping", np.float64)])
+
+#: the options of no passivity mechanism
+NO_PASSIVITY = dict(passivity=0, p_harvest=0.0, p_capacity=np.inf, p_reserve=0.0,
+                    p_ramp=1.0, p_max_damping=0.0, p_max_device_damping=0.0)
 
 
 def servo_options(**fields) -> np.ndarray:
@@ -138,6 +162,8 @@ def servo_options(**fields) -> np.ndarray:
     ``period_prev`` defaults to ``period``)."""
     if "period" in fields:
         fields.setdefault("period_prev", fields["period"])
+    for k, v in NO_PASSIVITY.items():
+        fields.setdefault(k, v)
     missing = set(SERVO_OPTIONS.names) - set(fields)
     extra = set(fields) - set(SERVO_OPTIONS.names)
     if missing or extra:
@@ -155,9 +181,10 @@ SERVO_FIELDS = (
     ("proxy", "f_env"), ("proxy", "f_wall"), ("proxy", "lam"),
     ("walls", "since"), ("walls", "pulse"), ("walls", "pulse_left"),
     ("observer", "d_hat"), ("observer", "q"), ("observer", "p"), ("observer", "c"),
-    ("observer", "primed"),
+    ("observer", "primed"), ("coupling", "passivity"),
 )
-assert [_eq.S_Q1, _eq.S_LAM, _eq.S_PRIMED, _eq.S_SIZE] == [0, 10, 18, len(SERVO_FIELDS)]
+assert [_eq.S_Q1, _eq.S_LAM, _eq.S_PRIMED, _eq.S_PASSIVITY, _eq.S_SIZE] == [
+    0, 10, 18, 19, len(SERVO_FIELDS)]
 
 
 class ServoLayout:
@@ -165,9 +192,9 @@ class ServoLayout:
     side by side (``coupling``, ``proxy``, ``walls``, ``observer``, each a :class:`Layout` with
     its offset); ``at`` the field starts the compiled tick reads (:data:`SERVO_FIELDS`)."""
 
-    def __init__(self, n: int, m: int):
+    def __init__(self, n: int, m: int, passivity: int = 0):
         self.n, self.m = n, m
-        own = (("coupling", coupling_layout(n)), ("proxy", proxy_layout(n, m)),
+        own = (("coupling", coupling_layout(n, passivity)), ("proxy", proxy_layout(n, m)),
                ("walls", walls_layout(n, m)), ("observer", observer_layout(n)))
         total = sum(lay.size for _, lay in own)
         parts = {}
@@ -189,5 +216,5 @@ class ServoLayout:
         return out
 
 
-def servo_layout(n: int, m: int) -> ServoLayout:
-    return ServoLayout(n, m)
+def servo_layout(n: int, m: int, passivity: int = 0) -> ServoLayout:
+    return ServoLayout(n, m, passivity)

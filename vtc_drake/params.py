@@ -27,6 +27,11 @@ __all__ = [
     "DeviceConfig",
     "ProxyConfig",
     "COUPLING_KINDS",
+    "EnergyTank",
+    "NoPassivity",
+    "PASSIVITY_KINDS",
+    "PassivityConfig",
+    "PoPc",
     "CouplingConfig",
     "CustomCoupling",
     "TransparentCoupling",
@@ -382,6 +387,10 @@ class _NotTransparent:
     def human_force(self) -> str:
         return "estimated"
 
+    @property
+    def passivity(self) -> "NoPassivity":
+        return NoPassivity()
+
 
 @dc.dataclass
 class VirtualCoupling(_NotTransparent, _CouplingGains):
@@ -392,6 +401,128 @@ class VirtualCoupling(_NotTransparent, _CouplingGains):
 
     def validate(self, path: str, n: int) -> None:
         self._validate_gains(path, n)
+
+
+@dc.dataclass
+class NoPassivity:
+    """The feedforward as the paper has it: not passivated. YAML: ``passivity:
+    !NoPassivity {}`` (the default)."""
+
+    kind: ClassVar[str] = "none"
+    mode: ClassVar[int] = 0
+
+    def validate(self, path: str) -> None:
+        pass
+
+
+def _passivity_level(path: str, x) -> float:
+    v = float(x) if isinstance(x, (int, float)) and not isinstance(x, bool) else x
+    if isinstance(v, float) and math.isinf(v) and v > 0:
+        return v
+    return _nonneg(path, x)
+
+
+@dc.dataclass
+class _PassivityCommon:
+    #: the level [J] at t = 0 (the tank's charge, or the observer's initial credit)
+    initial: float = 0.002
+    #: the most [J] the level can hold (beyond it, harvested energy is let go: dissipated)
+    capacity: float = 0.01
+    #: the fraction of the proxy damping b_v's dissipation fed to the level; the guarantee
+    #: needs the standard coupling with ``(1 − harvest) b_v`` to meet eq (2) (``vtc analyze``
+    #: checks it)
+    harvest: float = 0.9
+
+    def _validate_common(self, path: str) -> None:
+        _collect_errors(
+            lambda: _nonneg(f"{path}.initial", self.initial),
+            lambda: _passivity_level(f"{path}.capacity", self.capacity),
+            lambda: _nonneg(f"{path}.harvest", self.harvest))
+        self.initial, self.capacity, self.harvest = (
+            float(self.initial), float(self.capacity), float(self.harvest))
+        if self.harvest > 1.0:
+            raise ConfigError(f"{path}.harvest={self.harvest!r} must be in [0, 1] (a fraction "
+                              "of the proxy damping's dissipation)")
+        if self.initial > self.capacity:
+            raise ConfigError(f"{path}.initial={self.initial!r} must be <= {path}.capacity="
+                              f"{self.capacity!r}")
+
+
+@dc.dataclass
+class EnergyTank(_PassivityCommon):
+    """An energy tank (a fictitious flywheel) pays for the feedforward's work: filled by a
+    fraction of the proxy damping's dissipation, drained by the feedforward's positive work;
+    when it cannot pay, the feedforward is scaled down (to zero when empty), so it never
+    spends what the tank does not hold (:func:`vtc_drake.equations.passivity_step`). YAML:
+    ``passivity: !EnergyTank {initial: 0.002, capacity: 0.01, harvest: 0.9}``."""
+
+    kind: ClassVar[str] = "tank"
+    mode: ClassVar[int] = 1
+    #: the level [J] the scaling keeps in the tank: it covers the error of predicting the
+    #: coming tick's work from the last velocities
+    reserve: float = 1e-5
+    #: the feedforward fades out linearly as the level falls over this band [J] above the
+    #: reserve (> 0: a continuous scale, no chattering)
+    ramp: float = 1e-4
+
+    def validate(self, path: str) -> None:
+        self._validate_common(path)
+        _collect_errors(lambda: _nonneg(f"{path}.reserve", self.reserve),
+                        lambda: _positive(f"{path}.ramp", self.ramp))
+        self.reserve, self.ramp = float(self.reserve), float(self.ramp)
+
+    @property
+    def max_damping(self) -> float:
+        return 0.0
+
+    @property
+    def max_device_damping(self) -> float:
+        return 0.0
+
+
+@dc.dataclass
+class PoPc(_PassivityCommon):
+    """Hannaford and Ryu's time-domain passivity observer and controller at the feedforward's
+    port: the observer sums the feedforward's net work (and the harvest, and what the PC has
+    dissipated); while the sum is negative, variable dampers dissipate the deficit: on the
+    device (a fraction of its momentum per tick, at most ``max_device_damping``), then on the
+    proxy (at most ``max_damping`` [N m s/rad]); at the bounds the deficit is paid over more
+    ticks, and the loop is not passive until it is. YAML: ``passivity: !PoPc {max_damping:
+    1.0}``."""
+
+    kind: ClassVar[str] = "po_pc"
+    mode: ClassVar[int] = 2
+    initial: float = 0.0
+    #: the most damping [N m s/rad] the PC puts on the proxy (``.inf``: no bound; the NPMI
+    #: takes it implicitly, stable at any value)
+    max_damping: float = 1.0
+    #: the most momentum fraction per tick the PC's device damper removes, ``γ`` in
+    #: ``−γ (M̂1/T) v1`` (< 2 for a stable sampled damper; ≤ 1 does not overshoot)
+    max_device_damping: float = 0.5
+
+    def validate(self, path: str) -> None:
+        self._validate_common(path)
+        self.max_damping = _passivity_level(f"{path}.max_damping", self.max_damping)
+        self.max_device_damping = _nonneg(f"{path}.max_device_damping",
+                                          self.max_device_damping)
+        if self.max_device_damping >= 2.0:
+            raise ConfigError(f"{path}.max_device_damping={self.max_device_damping!r} must be "
+                              "< 2 (a sampled damper removing twice the momentum per tick is "
+                              "unstable)")
+
+    @property
+    def reserve(self) -> float:
+        return 0.0
+
+    @property
+    def ramp(self) -> float:
+        return 1.0
+
+
+#: a passivity mechanism of the transparent coupling: one of the tagged variants
+PassivityConfig = Union[NoPassivity, EnergyTank, PoPc]
+#: the mechanisms by ``kind`` (the CLI's ``--passivity``)
+PASSIVITY_KINDS = {"none": NoPassivity, "tank": EnergyTank, "po_pc": PoPc}
 
 
 @dc.dataclass
@@ -409,9 +540,16 @@ class TransparentCoupling(_CouplingGains):
     eta: float = 1.0
     coupling_terms: bool = False
     human_force: str = "estimated"
+    #: the feedforward's passivation: ``!NoPassivity {}``, ``!EnergyTank {...}`` or
+    #: ``!PoPc {...}``
+    passivity: PassivityConfig = dc.field(default_factory=NoPassivity)
 
     def validate(self, path: str, n: int) -> None:
         self._validate_gains(path, n)
+        if not isinstance(self.passivity, tuple(PASSIVITY_KINDS.values())):
+            raise ConfigError(f"{path}.passivity={self.passivity!r} must be one of "
+                              f"{', '.join('!' + c.__name__ for c in PASSIVITY_KINDS.values())}")
+        self.passivity.validate(f"{path}.passivity")
         self.eta = _positive(f"{path}.eta", self.eta)
         if not isinstance(self.coupling_terms, (bool, np.bool_)):
             raise ConfigError(f"{path}.coupling_terms={self.coupling_terms!r} must be true or "

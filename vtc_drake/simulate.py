@@ -95,6 +95,10 @@ class SimulationResult:
     #: (N+1, rows) each contact row's normal force over step k→k+1 (walls, then the
     #: (object, link) pairs of :mod:`vtc_drake.geometry`)
     contact_force: np.ndarray | None = None
+    #: with a passivity mechanism (the transparent coupling's ``passivity``): per tick k, the
+    #: columns of :data:`~vtc_drake.layouts.PASSIVITY_COLUMNS` after tick k's settlement (the
+    #: level and the ledger through t_k, the scale and PC damping of tick k)
+    passivity: dict = dc.field(default_factory=dict)
     #: the environment's columns, computed from ``q_proxy`` and ``contact_force`` when first
     #: read (:attr:`objects`, :attr:`env_energy`)
     _environment: dict | None = dc.field(default=None, repr=False, compare=False)
@@ -131,6 +135,8 @@ class SimulationResult:
         for name in CSV_COLUMNS:
             cols += [f"{name}_{i}" for i in range(self.n)]
         cols += ["proxy_energy", "contact"]
+        cols += [f"device_{k}" for k in self.energy]  # the device's energy integrals
+        cols += list(self.passivity)
         if self.objects:  # the environment's columns (with objects)
             cols.append("env_energy")
             for label in self.objects:
@@ -140,6 +146,8 @@ class SimulationResult:
     def table(self) -> np.ndarray:
         parts = [self.t[:, None]] + [getattr(self, c) for c in CSV_COLUMNS]
         parts += [self.proxy_energy[:, None], self.contact[:, None]]
+        parts += [v[:, None] for v in self.energy.values()]
+        parts += [v[:, None] for v in self.passivity.values()]
         if self.objects:
             parts.append(self.env_energy[:, None])
             for o in self.objects.values():
@@ -156,6 +164,7 @@ class SimulationResult:
         cut = {f.name: getattr(self, f.name)[:k] for f in dc.fields(self)
                if isinstance(getattr(self, f.name), np.ndarray)}
         cut["energy"] = {key: v[:k] for key, v in self.energy.items()}
+        cut["passivity"] = {key: v[:k] for key, v in self.passivity.items()}
         cut["_environment"] = None
         return dc.replace(self, **cut)
 
@@ -293,6 +302,9 @@ def _collect(diagram, context, scenario, N, wall, stopped=None, log=True) -> Sim
             d_hat = servo.layout.observer.d_hat.start
             logs["log_observer"] = data[1:, ss + d_hat : ss + d_hat + n]
         lay = servo.layout.proxy
+        pas = servo.layout.coupling.passivity
+        if pas.stop > pas.start:
+            logs["log_passivity"] = data[:, ss + pas.start : ss + pas.stop]
     else:
         for name in LOGGED_PORTS:
             if diagram.HasSubsystemNamed(name):
@@ -313,6 +325,14 @@ def _collect(diagram, context, scenario, N, wall, stopped=None, log=True) -> Sim
     if "log_energy" in logs:
         for i, name in enumerate(ENERGY_STATES):
             energy[name] = logs["log_energy"][: N + 1, i]
+    passivity = {}
+    if "log_passivity" in logs:  # the state after tick k, logged at t_k+1
+        from vtc_drake.equations import P_GAMMA
+        from vtc_drake.layouts import PASSIVITY_COLUMNS, PASSIVITY_GAMMA_COLUMN
+
+        for i, name in enumerate(PASSIVITY_COLUMNS):
+            passivity[name] = logs["log_passivity"][1 : N + 2, i]
+        passivity[PASSIVITY_GAMMA_COLUMN] = logs["log_passivity"][1 : N + 2, P_GAMMA]
     T = scenario.period
     servo = diagram.GetSubsystemByName("servo") if diagram.HasSubsystemNamed("servo") else None
     times = getattr(servo, "tick_times", None)
@@ -338,6 +358,7 @@ def _collect(diagram, context, scenario, N, wall, stopped=None, log=True) -> Sim
         stop_reason="" if stopped is None else str(stopped),
         final=final,
         contact_force=lam,
+        passivity=passivity,
     )
 
 

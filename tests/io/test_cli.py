@@ -23,7 +23,8 @@ def test_simulate_writes_one_row_per_tick_with_the_documented_columns(tmp_path, 
     for name in ("q_device", "qd_device", "q_proxy", "v_proxy", "tau_device", "tau_device_cmd",
                  "tau_proxy", "f_env", "f_human", "f_human_est"):
         expected += [f"{name}_0", f"{name}_1"]
-    assert header == expected + ["proxy_energy", "contact"]
+    assert header == expected + ["proxy_energy", "contact", "device_human_work",
+                                 "device_motor_work", "device_dissipated"]
     data = np.loadtxt(out / "log.csv", delimiter=",", skiprows=1)
     assert data.shape == (301, len(header))  # ticks k = 0..N, t = kT
     assert np.allclose(data[:, 0], np.arange(301) * 1e-3)

@@ -60,4 +60,5 @@ def test_log_alone_verifies_the_proxy_energy_balance(vc_contact, tmp_path):
     # v_proxy is the representative velocity (q_k+1 − q_k)/T
     v = data[:, [col[f"v_proxy_{i}"] for i in range(n)]]
     assert np.allclose(v[:-1], np.diff(q, axis=0) / 1e-3, rtol=1e-9, atol=1e-9)
-    assert header[0] == "t" and header[-2:] == ["proxy_energy", "contact"]
+    assert header[0] == "t" and header[-5:] == ["proxy_energy", "contact", "device_human_work",
+                                                "device_motor_work", "device_dissipated"]

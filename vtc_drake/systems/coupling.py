@@ -10,9 +10,10 @@ from pydrake.systems.scalar_conversion import TemplateSystem
 
 from vtc_drake import kernels
 from vtc_drake.layouts import coupling_layout, proxy_layout
-from vtc_drake.params import ConfigError, coupling_kind
+from vtc_drake.equations import P_LEVEL, P_SCALE, passivity_size
+from vtc_drake.params import ConfigError, NoPassivity, coupling_kind
 from vtc_drake.systems._common import NO_TIME_DERIVATIVES, as_square, check_n, model_terms
-from vtc_drake.systems.virtual_proxy import impedance_size
+from vtc_drake.systems.virtual_proxy import contact_row_size, impedance_size, walls_from_rows
 
 __all__ = ["Coupling", "Coupling_", "VirtualCoupling", "TransparentCoupling"]
 
@@ -77,6 +78,7 @@ def Coupling_(ScalarT):
             q1_0=None,
             num_walls=0,
             device_state_size=None,
+            passivity=None,
             converter=None,
         ):
             LeafSystem_[ScalarT].__init__(self, converter)
@@ -102,12 +104,19 @@ def Coupling_(ScalarT):
             self._q1_0 = np.zeros(n) if q1_0 is None else np.asarray(q1_0, float)
             self.num_walls = int(num_walls)
             self._lay = proxy_layout(n, self.num_walls)
-            self._own = self.layout = coupling_layout(n)
+            #: the feedforward's passivation (``passivity`` of the transparent coupling)
+            self.passivity = NoPassivity() if passivity is None or kind != "transparent" \
+                else passivity
+            self._own = self.layout = coupling_layout(n, self.passivity.mode)
+            P0 = np.zeros(passivity_size(n, self.passivity.mode))
+            if self.passivity.mode:
+                P0[P_LEVEL] = self.passivity.initial
+                P0[P_SCALE] = 1.0
             # stand-ins for what the standard coupling does not read (typed as the real ones)
             self._none = (np.zeros(n), np.zeros((n, n)), np.zeros((n, n, n)))
             self._device_state_size = 2 * n if device_state_size is None else int(device_state_size)
             self._xd = self.DeclareDiscreteState(
-                BasicVector_[ScalarT](np.concatenate([self._q1_0, self._q1_0, np.zeros(n)]))
+                BasicVector_[ScalarT](np.concatenate([self._q1_0, self._q1_0, np.zeros(n), P0]))
             )
             self.device_state_input = self.DeclareVectorInputPort("device_state", self._device_state_size)
             self.proxy_state_input = self.DeclareVectorInputPort("proxy_state", self._lay.size)
@@ -120,10 +129,17 @@ def Coupling_(ScalarT):
             }
             if kind == "transparent":
                 tickets.add(self.human_force_input.ticket())
+            if self.passivity.mode:
+                #: the proxy's contact rows (those the proxy takes): the passivation solves the
+                #: proxy's step to know the feedforward's work on it
+                self.contacts_input = self.DeclareVectorInputPort(
+                    "contacts", self.num_walls * contact_row_size(n))
+                tickets.add(self.contacts_input.ticket())
             self._work = self.DeclareCacheEntry(
                 description="coupling work at t_k",
                 value_producer=ValueProducer(
-                    allocate=lambda: AbstractValue.Make(np.zeros(impedance_size(n) + n)),
+                    allocate=lambda: AbstractValue.Make(
+                        np.zeros(impedance_size(n) + n + P0.size)),
                     calc=self._calc_work,
                 ),
                 prerequisites_of_calc=tickets,
@@ -144,6 +160,13 @@ def Coupling_(ScalarT):
                     self.device_pulse_input.ticket(),
                 },
             )
+            if self.passivity.mode:
+                own = self._own
+                self.passivity_output = self.DeclareVectorOutputPort(
+                    "passivity", own.passivity.stop - own.passivity.start,
+                    lambda context, out: out.SetFromVector(
+                        context.get_discrete_state(self._xd).CopyToVector()[own.passivity]),
+                    prerequisites_of_calc={self.xd_ticket()})
             self.DeclarePeriodicDiscreteUpdateEvent(
                 period_sec=self.period, offset_sec=0.0, update=self._update
             )
@@ -163,6 +186,7 @@ def Coupling_(ScalarT):
                 q1_0=other._q1_0,
                 num_walls=other.num_walls,
                 device_state_size=other._device_state_size,
+                passivity=other.passivity,
                 converter=converter,
             )
 
@@ -187,11 +211,24 @@ def Coupling_(ScalarT):
                 F1, M1, dM1 = self._none
                 M2, dM2 = M1, dM1
             eq = kernels.impl(xd, q1, xp, F1, M1, M2)
-            f0, D, a = eq.coupling_work(
-                transparent, self.coupling_terms, self.period, self.B_vc, self.K_vc, self.b_v,
-                self.eta, q1, xd[self._own.q1], q2, xp[lay.v_rep], F1,
-                xp[lay.f_wall], M1, dM1, M2, dM2)
-            value.set_value(np.concatenate([f0, D.reshape(-1), self.K_vc.reshape(-1), a]))
+            args = (transparent, self.coupling_terms, self.period, self.B_vc, self.K_vc,
+                    self.b_v, self.eta, q1, xd[self._own.q1], q2, xp[lay.v_rep], F1,
+                    xp[lay.f_wall], M1, dM1, M2, dM2)
+            P = xd[self._own.passivity]
+            if self.passivity.mode:  # the proxy's step is part of it: solved here too
+                parts = eq.coupling_parts(*args)
+                p = self.passivity
+                rows = self.contacts_input.Eval(context).reshape(self.num_walls, n + 5)
+                J, g0, Kw, Bw, engaged, onset = walls_from_rows(rows, n)
+                f0, D, a, P, _ = eq.passivity_step(
+                    p.mode, p.harvest, p.capacity, p.reserve, p.ramp, p.max_damping,
+                    p.max_device_damping, self.period, self.period, self.b_v, self.K_vc, q1,
+                    xd[self._own.q1], self.device_state_input.Eval(context)[n : 2 * n], M1, P,
+                    *parts, M2, dM2, q2, xp[lay.nu], xp[lay.v_rep], J, g0, Kw, Bw, engaged,
+                    onset)
+            else:
+                f0, D, a = eq.coupling_work(*args)
+            value.set_value(np.concatenate([f0, D.reshape(-1), self.K_vc.reshape(-1), a, P]))
 
         def _calc_impedance(self, context, output):
             output.SetFromVector(self._work.Eval(context)[: impedance_size(self.n)])
@@ -200,9 +237,9 @@ def Coupling_(ScalarT):
             n = self.n
             xd = context.get_discrete_state(self._xd).CopyToVector()
             q1 = self.device_state_input.Eval(context)[:n]
-            a = self._work.Eval(context)[impedance_size(n) :]
+            a_P = self._work.Eval(context)[impedance_size(n) :]  # [a, passivity]
             discrete_state.get_mutable_vector(self._xd).SetFromVector(
-                np.concatenate([q1, xd[:n], a])
+                np.concatenate([q1, xd[:n], a_P])
             )
 
         def _calc_device_torque(self, context, output):
@@ -210,7 +247,7 @@ def Coupling_(ScalarT):
             xd = context.get_discrete_state(self._xd).CopyToVector()
             xp = self.proxy_state_input.Eval(context)
             q_bar = 0.5 * (xp[lay.q] + xp[lay.q_prev])
-            tau = xd[2 * n :] + self.K_vc @ q_bar + self.device_pulse_input.Eval(context)
+            tau = xd[self._own.a] + self.K_vc @ q_bar + self.device_pulse_input.Eval(context)
             if tau.dtype != object and not np.isfinite(tau).all():
                 tau = np.zeros(n)  # fail safe, as the fused servo (the guard reports why)
             output.SetFromVector(tau)

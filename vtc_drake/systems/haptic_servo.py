@@ -21,6 +21,17 @@ FAULTS = {kernels.FAULT_INPUT: "a non-finite sample or state",
           kernels.FAULT_SHAPE: "a sample of the wrong length"}
 
 
+def passivity_options(passivity) -> dict:
+    """The servo options (:data:`~vtc_drake.layouts.SERVO_OPTIONS`) of a passivity config."""
+    return dict(passivity=passivity.mode,
+                p_harvest=getattr(passivity, "harvest", 0.0),
+                p_capacity=getattr(passivity, "capacity", np.inf),
+                p_reserve=passivity.reserve if passivity.mode else 0.0,
+                p_ramp=passivity.ramp if passivity.mode else 1.0,
+                p_max_damping=passivity.max_damping if passivity.mode else 0.0,
+                p_max_device_damping=passivity.max_device_damping if passivity.mode else 0.0)
+
+
 class ServoFault(RuntimeError):
     """A servo tick that failed safe (zero torque), raised by ``tick(..., strict=True)``."""
 
@@ -82,8 +93,15 @@ class HapticServo(LeafSystem):
     def __init__(self, kind, device_model, proxy_model, period, B_vc, K_vc, b_v, walls=(), *,
                  eta=1.0, coupling_terms=False, q1_0=None, proxy_q0=None, proxy_v0=None,
                  observer=None, antiwindup=True, use_input_force=None,
-                 device_state_size=None, dropped=None, tick_times=None, geometry=None):
+                 device_state_size=None, dropped=None, tick_times=None, geometry=None,
+                 passivity=None):
         super().__init__()
+        from vtc_drake.params import NoPassivity
+
+        #: the feedforward's passivation (:class:`~vtc_drake.params.EnergyTank`,
+        #: :class:`~vtc_drake.params.PoPc`; None: none)
+        self.passivity = NoPassivity() if passivity is None or kind != "transparent" \
+            else passivity
         #: the objects' contacts (:class:`~vtc_drake.geometry.ProxyGeometry`), or None: their
         #: rows follow the walls', queried at the proxy's q_k every tick
         self.geometry = geometry
@@ -125,7 +143,8 @@ class HapticServo(LeafSystem):
         self._opts = servo_options(transparent=kind == "transparent",
                                    coupling_terms=bool(coupling_terms), period=T,
                                    eta=float(eta), own_observer=self._own_observer,
-                                   input_force=self._use_input_force)
+                                   input_force=self._use_input_force,
+                                   **passivity_options(self.passivity))
         self._mats = np.ascontiguousarray(np.stack([
             as_square("B_vc", B_vc, n), as_square("K_vc", K_vc, n), as_square("b_v", b_v, n),
             Y]))
@@ -139,7 +158,7 @@ class HapticServo(LeafSystem):
         q1_0 = np.zeros(n) if q1_0 is None else as_vector("device.q0", q1_0, n)
         pq0 = np.zeros(n) if proxy_q0 is None else as_vector("proxy.q0", proxy_q0, n)
         pv0 = np.zeros(n) if proxy_v0 is None else as_vector("proxy.v0", proxy_v0, n)
-        lay = self.layout = ServoLayout(n, m)
+        lay = self.layout = ServoLayout(n, m, self.passivity.mode)
         self._at = lay.at
         self.proxy_layout = lay.proxy
         x0 = np.zeros(lay.size)
@@ -151,6 +170,9 @@ class HapticServo(LeafSystem):
         x0[px.nu] = kernels.proxy_momentum(self._terms2(pq0)[0], pv0)
         x0[px.v_rep] = pv0
         x0[lay.walls.since] = self._rows(None)[:, kernels.W_REFRACTORY]
+        if self.passivity.mode:
+            x0[lay.coupling.start("passivity") + kernels.P_LEVEL] = self.passivity.initial
+            x0[lay.coupling.start("passivity") + kernels.P_SCALE] = 1.0
         # the torque before the first tick: what the modular coupling outputs (a = 0, q̄ = q0)
         tau0 = as_square("K_vc", K_vc, n) @ pq0
         self._xs = self.DeclareDiscreteState(BasicVector(x0))
@@ -199,7 +221,7 @@ class HapticServo(LeafSystem):
                    antiwindup=s.observer.antiwindup,
                    use_input_force=cc.human_force == "true" or not sampled,
                    device_state_size=device_state_size, dropped=dropped,
-                   tick_times=tick_times, geometry=geometry)
+                   tick_times=tick_times, geometry=geometry, passivity=cc.passivity)
 
     def tick_checked(self, x, tau_prev, q1, v1, human_force, applied_torque, *, periods=None):
         """One servo period as a pure function that fails safe: ``(x_new, torque, fault)``
