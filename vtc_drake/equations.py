@@ -54,6 +54,9 @@ W_G0, W_K, W_B, W_ONSET, W_PULSE_GAIN, W_PULSE_TICKS, W_REFRACTORY, W_J = range(
 #: the PC's (n each; their work is settled at t_k+1, when the device's displacement is known)
 (P_LEVEL, P_SCALE, P_ALPHA, P_FF_DEVICE, P_FF_PROXY, P_PROXY_DAMPING, P_PC_DISSIPATED,
  P_PEND_FF, P_PEND_DAMPING, P_PEND_PC, P_GAMMA, P_FF1) = range(12)
+#: the PO/PC acts on a deficit above this [J]: below it the observed energy is rounding (its
+#: sums are of order 1 J), and a damper sized to it, a quotient of two roundings, is noise
+PC_DEADBAND = 1e-12
 #: the mechanisms (``passivity`` of the transparent coupling)
 PASSIVITY_NONE, PASSIVITY_TANK, PASSIVITY_PO_PC = range(3)
 
@@ -938,7 +941,7 @@ def passivity_step(mode, harvest, capacity, reserve, ramp, max_damping, max_devi
             w1 = step[2]
             lo = z
             hi = s_max
-            for _ in range(40):  # the largest s whose (interpolated) work fits the budget
+            for _ in range(60):  # the largest s whose (interpolated) work fits the budget
                 mid = 0.5 * (lo + hi)
                 e2m, _ = _proxy_flows(T, bv, f0_ff, D_ff, mid, w0 + mid * (w1 - w0))
                 if mid * e1 + e2m <= budget:
@@ -960,7 +963,7 @@ def passivity_step(mode, harvest, capacity, reserve, ramp, max_damping, max_devi
     elif mode == PASSIVITY_PO_PC:
         e2, h2 = _proxy_flows(T, bv, f0_ff, D_ff, 1.0 + z, step[2])
         deficit = -(level + harvest * h2 - e2)
-        if deficit > 0.0:  # first the device's damper, then the proxy's
+        if deficit > PC_DEADBAND:  # first the device's damper, then the proxy's
             kin2 = z  # v1ᵀ M̂1 v1
             for i in range(n):
                 for j in range(n):
@@ -969,7 +972,7 @@ def passivity_step(mode, harvest, capacity, reserve, ramp, max_damping, max_devi
             if kin2 > 0.0 and deficit / kin2 < max_device_damping:
                 gamma = deficit / kin2
             deficit = deficit - gamma * kin2
-        if deficit > 0.0:
+        if deficit > PC_DEADBAND:
             w = step[2]
             ww = z
             for i in range(n):

@@ -425,9 +425,9 @@ def _passivity_level(path: str, x) -> float:
 @dc.dataclass
 class _PassivityCommon:
     #: the level [J] at t = 0 (the tank's charge, or the observer's initial credit)
-    initial: float = 0.002
+    initial: float = 0.005
     #: the most [J] the level can hold (beyond it, harvested energy is let go: dissipated)
-    capacity: float = 0.01
+    capacity: float = 0.02
     #: the fraction of the proxy damping b_v's dissipation fed to the level; the guarantee
     #: needs the standard coupling with ``(1 − harvest) b_v`` to meet eq (2) (``vtc analyze``
     #: checks it)
@@ -454,16 +454,16 @@ class EnergyTank(_PassivityCommon):
     fraction of the proxy damping's dissipation, drained by the feedforward's positive work;
     when it cannot pay, the feedforward is scaled down (to zero when empty), so it never
     spends what the tank does not hold (:func:`vtc_drake.equations.passivity_step`). YAML:
-    ``passivity: !EnergyTank {initial: 0.002, capacity: 0.01, harvest: 0.9}``."""
+    ``passivity: !EnergyTank {initial: 0.005, capacity: 0.02, harvest: 0.9}``."""
 
     kind: ClassVar[str] = "tank"
     mode: ClassVar[int] = 1
     #: the level [J] the scaling keeps in the tank: it covers the error of predicting the
     #: coming tick's work from the last velocities
-    reserve: float = 1e-5
+    reserve: float = 1e-4
     #: the feedforward fades out linearly as the level falls over this band [J] above the
     #: reserve (> 0: a continuous scale, no chattering)
-    ramp: float = 1e-4
+    ramp: float = 1e-3
 
     def validate(self, path: str) -> None:
         self._validate_common(path)

@@ -1,0 +1,248 @@
+"""Passivity of the transparent coupling (issue 15): the energy tank and the PO/PC.
+
+The oracles: the ledger's entries rebuilt from the log's own torques and velocities (an
+independent reconstruction, not the servo's bookkeeping), the modular systems against the
+fused servo, the loop's energy balance (``vtc_drake.ledger``: what the hand received never
+exceeds what the loop held at the start), and the un-passivated coupling failing the same
+check where the analysis says it is not passive.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from vtc_drake.diagram import device_models
+from vtc_drake.guard import SimulationStopped
+from vtc_drake.ledger import energy_ledger, log_columns, read_log
+from vtc_drake.params import (
+    ConfigError,
+    EnergyTank,
+    ImpedanceHand,
+    NoPassivity,
+    PoPc,
+    OnsetConfig,
+    WallConfig,
+    load_scenario,
+)
+from vtc_drake.scenarios import contact_task
+from vtc_drake.simulate import simulate
+
+T = 1e-3
+
+
+def free_space(stiffness, passivity, *, duration=6.0, damping=0.02):
+    """The paper's device and proxy in free space, the hand holding set-points: the transparent
+    coupling's free-space boundary is K_h ≈ 0.29 N m/rad (analysis)."""
+    s = contact_task("transparent")
+    s.walls = []
+    s.duration = duration
+    s.coupling.passivity = passivity
+    s.human = ImpedanceHand(stiffness=[stiffness] * 2, damping=[damping] * 2,
+                            waypoints=[[0, 0, 0], [0.3, 0, 0], [1.0, 0.5, 0.2], [3.0, 0.5, 0.2],
+                                       [4.0, -0.3, 0.0]])
+    return s.validate()
+
+
+def run(s):
+    try:
+        return simulate(s)
+    except SimulationStopped as e:  # the partial log of a run that ran away
+        return e.result
+
+
+def excess(s, r) -> float:
+    """The most energy the hand has received beyond what the loop held at t = 0 [J]
+    (≤ 0: passive by the ledger)."""
+    L = energy_ledger(s, log_columns(r))
+    return float((L["delivered"] - L["stored"][0]).max())
+
+
+def vc_torques(s, r):
+    """The standard coupling's part of the device and proxy torques at each tick, from the
+    log alone (paper eq 1 with the log's velocities)."""
+    B, K, bv = s.coupling.matrices(2)
+    q1, q2, w = r.q_device, r.q_proxy, r.v_proxy
+    y = np.vstack([np.zeros((1, 2)), np.diff(q1, axis=0) / T])
+    w_prev = np.vstack([np.zeros((1, 2)), w[:-1]])
+    q_bar = q2 + 0.5 * T * w
+    dev = -(y - w_prev) @ B.T - (q1 - q_bar) @ K.T
+    prx = -w @ bv.T - (w - y) @ B.T - (q_bar - q1) @ K.T
+    return dev, prx
+
+
+# ------------------------------------------------------------------ the ledger, rebuilt
+def test_the_tanks_ledger_is_rebuilt_from_the_logs_torques(tmp_path):
+    """The feedforward's torques are what the log's torques carry beyond the standard
+    coupling's (recomputed from the log's positions and velocities); their work, summed with
+    the loop's timing (the device's torque held over a tick, the proxy's NPMI power), and b_v's
+    dissipation equal the ledger's columns, and the level is the initial charge plus the
+    harvest minus the spend, from the CSV alone."""
+    s = contact_task("transparent")
+    s.duration = 5.0
+    # the onset's device pulse off: the command is then the couplings' torques only
+    s.walls = [WallConfig(joint=0, position=0.75, side=1, onset=OnsetConfig(pulse_gain=0.0))]
+    s.coupling.passivity = EnergyTank()
+    s = s.validate()
+    r = simulate(s)
+    cols = read_log(r.to_csv(tmp_path / "log.csv"))
+    assert r.contact.mean() > 0.2 and r.passivity["ff_scale"].min() < 0.9  # it did scale
+    dev, prx = vc_torques(s, r)
+    ff1 = r.tau_device_cmd - dev
+    ff2 = r.tau_proxy - prx
+    dq1 = np.diff(r.q_device, axis=0)
+    e_dev = np.concatenate([[0.0], np.cumsum(np.einsum("ki,ki->k", ff1[:-1], dq1))])
+    e_prx = np.concatenate([[0.0], np.cumsum(T * np.einsum("ki,ki->k", ff2, r.v_proxy))[:-1]])
+    bv = s.coupling.matrices(2)[2]
+    h = np.concatenate([[0.0], np.cumsum(T * np.einsum("ki,ij,kj->k", r.v_proxy, bv,
+                                                       r.v_proxy))[:-1]])
+    scale = np.abs(e_dev).max() + np.abs(e_prx).max()
+    np.testing.assert_allclose(cols["ff_device_work"], e_dev, atol=1e-9 * scale)
+    np.testing.assert_allclose(cols["ff_proxy_work"], e_prx, atol=1e-9 * scale)
+    np.testing.assert_allclose(cols["proxy_damping_dissipated"], h, atol=1e-12)
+    p = s.coupling.passivity
+    level = p.initial + p.harvest * h - e_dev - e_prx
+    assert level.max() < p.capacity  # never capped here: the identity is exact
+    np.testing.assert_allclose(cols["tank_level"], level, atol=1e-9 * scale)
+
+
+def test_the_po_pcs_dissipation_is_rebuilt_from_the_log():
+    """A stiff hand in free space makes the PO/PC act on both sides: its dissipation is the
+    proxy damper's ``T α |w|²`` plus the device damper's work ``(γ/T) v1ᵀM̂ (q1,k+1 −
+    q1,k)``, recomputed from the log's velocities and the device model."""
+    s = free_space(2.0, PoPc())
+    r = simulate(s)
+    P = r.passivity
+    assert P["pc_damping"].max() > 0 and P["pc_device_damping"].max() > 0
+    M = [np.asarray(device_models(s)[1].mass_matrix(q), float) for q in r.q_device]
+    dq1 = np.diff(r.q_device, axis=0)
+    dev = np.array([(g / T) * v @ Mk @ d for g, v, Mk, d in zip(
+        P["pc_device_damping"][:-1], r.qd_device[:-1], M[:-1], dq1)])
+    prx = T * P["pc_damping"] * np.einsum("ki,ki->k", r.v_proxy, r.v_proxy)
+    expected = np.concatenate([[0.0], np.cumsum(dev + prx[:-1])])
+    np.testing.assert_allclose(P["pc_dissipated"], expected, atol=1e-12 + 1e-9 * expected.max())
+
+
+@pytest.mark.parametrize("passivity", [EnergyTank(), PoPc()], ids=["tank", "po_pc"])
+def test_the_modular_systems_and_the_fused_servo_passivate_alike(passivity):
+    """One source (``equations.passivity_step``), two ways of building the loop: the modular
+    coupling (which solves the proxy's step itself) and the fused servo agree to rounding, the
+    ledger included, over the contact task's approach and first press (the default hand, a
+    stable loop: with a hand beyond the transparent coupling's boundary the unstable loop
+    amplifies the two builds' rounding until a mechanism steps in)."""
+    s = contact_task("transparent")
+    s.duration = 4.0
+    s.coupling.passivity = passivity
+    s = s.validate()
+    fused, modular = simulate(s, backend="fast"), simulate(s, backend="python")
+    np.testing.assert_allclose(modular.q_device, fused.q_device, atol=1e-8)
+    np.testing.assert_allclose(modular.q_proxy, fused.q_proxy, atol=1e-8)
+    for k, v in fused.passivity.items():
+        # the PC's proxy damping is a quotient of two small numbers (deficit / T|w|²): it
+        # agrees to a relative 1e-3 where the torques it makes agree to 1e-8
+        tol = dict(rtol=1e-3, atol=1e-8) if k == "pc_damping" else dict(atol=1e-8)
+        np.testing.assert_allclose(modular.passivity[k], v, **tol, err_msg=k)
+    moved = fused.passivity["ff_scale"].min() < 1 or fused.passivity["pc_damping"].max() > 0
+    assert moved
+
+
+# ------------------------------------------------------------------ passive by the ledger
+def random_hand(seed, *, walls: bool):
+    rng = np.random.default_rng(seed)
+    s = contact_task("transparent")
+    s.duration = 6.0
+    times = np.arange(0.4, 6.0, 0.5)
+    wps = [[0.0, 0.0, 0.0]] + [[float(t), *rng.uniform(-0.9, 1.6, 2).tolist()] for t in times]
+    s.human = ImpedanceHand(stiffness=rng.uniform(0.0, 5.0, 2).tolist(),
+                            damping=rng.uniform(0.0, 0.05, 2).tolist(), waypoints=wps)
+    s.walls = [WallConfig(joint=0, position=0.75, side=1),
+               WallConfig(joint=1, position=-0.6, side=-1)] if walls else []
+    return s
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+@pytest.mark.parametrize("walls", [False, True], ids=["free", "walls"])
+def test_the_tank_is_passive_by_the_ledger_with_random_stiff_hands(seed, walls):
+    """Random passive hands (K_h up to 5 N m/rad, B_h, set-points) with and without walls:
+    the hand never receives more than the loop held at t = 0 (the tank's charge included),
+    and the tank never overdraws; the un-passivated coupling, same hand, fails that check."""
+    s = random_hand(seed, walls=walls)
+    s.coupling.passivity = EnergyTank()
+    r = run(s.validate())
+    assert r.status == "complete"
+    assert excess(s, r) <= 1e-9
+    assert r.passivity["tank_level"].min() >= 0.0
+    if min(s.human.stiffness) > 0.5:  # beyond the free-space boundary on both joints
+        s.coupling.passivity = NoPassivity()
+        bare = run(s.validate())
+        assert excess(s, bare) > 1e-2
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_the_po_pc_is_passive_by_the_ledger_with_random_stiff_hands_in_free_space(seed):
+    s = random_hand(seed, walls=False)
+    s.coupling.passivity = PoPc()
+    r = run(s.validate())
+    assert r.status == "complete"
+    assert excess(s, r) <= 1e-9
+
+
+def test_the_po_pc_falls_short_in_a_stiff_hold_and_the_ledger_says_so():
+    """Where the PO/PC falls short (the README's account): a stiff hand (2 N m/rad) pressing
+    the wall. In the holds the feedforward keeps doing positive work on a proxy that creeps
+    into the wall and a device that hardly moves; a damper dissipates only what moves, so the
+    bounded dampers cannot pay and the deficit grows past what the loop stores: the hand
+    receives more than the loop held. The tank, same press, stays passive."""
+    s = contact_task("transparent")
+    s.human.stiffness = [2.0, 2.0]
+    s.coupling.passivity = PoPc()
+    r = run(s.validate())
+    assert r.passivity["pc_damping"].max() == pytest.approx(s.coupling.passivity.max_damping)
+    assert r.passivity["tank_level"].min() < -0.1
+    assert excess(s, r) > 0.1
+    s.coupling.passivity = EnergyTank()
+    t = run(s.validate())
+    assert excess(s, t) <= 1e-9
+
+
+# ------------------------------------------------------------------ stable where it was not
+@pytest.mark.parametrize("stiffness", [0.5, 5.0])
+def test_stiff_hands_that_destabilise_the_transparent_coupling_stay_bounded(stiffness):
+    """Beyond the free-space boundary (0.29 N m/rad) the transparent coupling runs away into a
+    large oscillation (the error beyond 5 rad, the loop creating joules); with either
+    mechanism the same hand stays within a fraction of a radian (tank) or a couple (PO/PC),
+    and the motion dies out: the device's speed over the last 2 s is well under its peak over
+    2-6 s (the PO/PC slowly: its proxy damper stays on while a deficit is unpaid)."""
+    def peak(r, a, b):
+        return np.abs(r.qd_device[int(a / T) : int(b / T)]).max()
+
+    bare = run(free_space(stiffness, NoPassivity(), duration=10.0))
+    assert np.abs(bare.error).max() > 5.0
+    for p, bound, decay in ((EnergyTank(), 0.5, 0.2), (PoPc(), 3.0, 0.7)):
+        r = run(free_space(stiffness, p, duration=10.0))
+        assert r.status == "complete"
+        assert np.abs(r.error).max() < bound, type(p).__name__
+        assert peak(r, 8.0, 10.0) < decay * peak(r, 2.0, 6.0), type(p).__name__
+
+
+# ------------------------------------------------------------------ configuration
+@pytest.mark.parametrize("text, field", [
+    ("!EnergyTank {harvest: 1.5}", "coupling.passivity.harvest"),
+    ("!EnergyTank {capacity: -1}", "coupling.passivity.capacity"),
+    ("!EnergyTank {initial: 0.5, capacity: 0.1}", "coupling.passivity.initial"),
+    ("!EnergyTank {ramp: 0}", "coupling.passivity.ramp"),
+    ("!PoPc {max_device_damping: 2.0}", "coupling.passivity.max_device_damping"),
+    ("!PoPc {max_damping: -1}", "coupling.passivity.max_damping"),
+])
+def test_bad_passivity_settings_name_their_field(tmp_path, text, field):
+    f = tmp_path / "s.yaml"
+    f.write_text(f"coupling: !TransparentCoupling\n  passivity: {text}\n")
+    with pytest.raises(ConfigError, match=field.replace(".", r"\.")):
+        load_scenario(f)
+
+
+def test_the_standard_coupling_has_no_passivity_setting(tmp_path):
+    f = tmp_path / "s.yaml"
+    f.write_text("coupling: !VirtualCoupling\n  passivity: !EnergyTank {}\n")
+    with pytest.raises(ConfigError, match="passivity"):
+        load_scenario(f)
