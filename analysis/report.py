@@ -289,6 +289,68 @@ def linear_vs_nonlinear(eq, jacobians, *, ticks: int = 300, tolerance: float = 0
             "worst_variable": where, "tolerance": tolerance, "agrees": worst <= tolerance}
 
 
+def passivity_mechanism(s: Scenario, mechanism) -> dict:
+    """What the linear analysis can say of a passivated transparent coupling
+    (``coupling.passivity``), and what it cannot: the guarantee is the energy ledger's.
+
+    The tank at scale 1 (never short) and the PO/PC with its observer non-negative (its
+    dampers off) are the un-passivated transparent coupling: that loop is what the rest of the
+    report analyses. The empty tank (scale 0) is the standard coupling (``vtc analyze
+    --coupling vc``). Between them, and while the PO/PC's dampers act, the loop is switched by
+    its own state (a level, a deficit): no linearisation covers it, and none is claimed. What
+    the mechanism guarantees rests on one condition checked here: the standard coupling with
+    the proxy damping the harvest leaves, ``(1 − harvest) b_v``, still meets paper eq (2)."""
+    from analysis.passivity import vc_passivity_margins
+
+    n = s.num_joints
+    B, K, bv = s.coupling.matrices(n)
+    m = vc_passivity_margins(s.device.damping, B, K, (1.0 - mechanism.harvest) * bv, s.period)
+    name = {"tank": "energy tank", "po_pc": "PO/PC"}[mechanism.kind]
+    linear = ("the un-passivated transparent coupling: the tank at scale 1 (never short); the "
+              "empty tank (scale 0) is the standard coupling, `vtc analyze --coupling vc`"
+              if mechanism.kind == "tank" else
+              "the un-passivated transparent coupling: the PO/PC with its observer "
+              "non-negative (its dampers off)")
+    ok = bool(m.passive)
+    return {
+        "mechanism": mechanism.kind, "settings": dc.asdict(mechanism),
+        "linear_analysis_of": linear,
+        "guarantee": ("from the energy ledger, not from this linearisation: the feedforward "
+                      "spends only what the level holds, the level is filled by a fraction of "
+                      "b_v's dissipation, and with the rest of b_v the standard coupling meets "
+                      "eq (2); so the hand never receives more than the loop held at t = 0 "
+                      "while the level stays ≥ 0 (vtc_drake.ledger checks a run's log)"),
+        "harvest_keeps_eq2": ok,
+        "eq2_with_harvest": {"device_margin": m.device_margin.tolist(),
+                             "proxy_margin": m.proxy_margin.tolist()},
+        "sentence": (f"The {name} passivates the feedforward: its guarantee is the ledger's "
+                     f"(check a run's log), the analysis below is of {linear}. "
+                     + ("With the harvest's share of b_v taken, eq (2) still holds (proxy "
+                        f"margins {', '.join(f'{x:.3g}' for x in m.proxy_margin)} N m s/rad)."
+                        if ok else
+                        "With the harvest's share of b_v taken, eq (2) FAILS: the harvested "
+                        "energy is not dissipation the standard coupling can spare, and the "
+                        "mechanism's guarantee does not hold (lower coupling.passivity."
+                        "harvest).")),
+    }
+
+
+def _mechanism_html(sec) -> list[str]:
+    if not sec:
+        return []
+    rows = [("mechanism", sec["mechanism"]),
+            *[(f"  {k}", v) for k, v in sec["settings"].items()],
+            ("the linear analysis below is of", sec["linear_analysis_of"]),
+            ("the guarantee", sec["guarantee"]),
+            ("eq (2) with (1 − harvest) b_v: device margin (N m s/rad)",
+             sec["eq2_with_harvest"]["device_margin"]),
+            ("eq (2) with (1 − harvest) b_v: proxy margin (N m s/rad)",
+             sec["eq2_with_harvest"]["proxy_margin"]),
+            ("the harvest leaves eq (2) met", sec["harvest_keeps_eq2"])]
+    return ["<h2>Passivity mechanism</h2>", f"<p>{html.escape(sec['sentence'])}</p>",
+            _table(rows)]
+
+
 def _not_verified(out: Path, rep: dict, error: str) -> dict:
     """A report that says why nothing (more) is verified."""
     rep["error"] = error
@@ -359,6 +421,11 @@ def _analyze(scenario: Scenario, out_dir, *, coupling: str | None = None,
 
         s.coupling = with_coupling(s.coupling, coupling_kind(coupling))
         s.validate()
+    mechanism = s.coupling.passivity
+    if mechanism.mode:  # the linear analysis is of the un-passivated loop (see the section)
+        from vtc_drake.params import NoPassivity
+
+        s.coupling.passivity = NoPassivity()
     out = Path(out_dir)
     times: dict[str, float] = {}
     rep: dict[str, Any] = {"scenario": s.name, "coupling": s.coupling.kind,
@@ -366,6 +433,8 @@ def _analyze(scenario: Scenario, out_dir, *, coupling: str | None = None,
                            "joint_numbering": "joints are numbered from 0 (joint 0 = the "
                            "shoulder) in every table, figure, CSV column and YAML field",
                            "thresholds": THRESHOLDS}
+    if mechanism.mode:
+        rep["passivity_mechanism"] = passivity_mechanism(s, mechanism)
     if faults_ignored:
         rep["faults_note"] = ("the scenario's device faults (quantisation, noise, delay, dropped "
                               "ticks) are not in this analysis: it is of the ideal loop")
@@ -615,6 +684,8 @@ def _analyze(scenario: Scenario, out_dir, *, coupling: str | None = None,
     if "hand_stiffness" in rep:
         for hd in rep["hand_stiffness"]["holds"]:
             sentences.append(hd["sentence"] + ".")
+    if "passivity_mechanism" in rep:
+        sentences.insert(0, rep["passivity_mechanism"]["sentence"])
     verdicts = [
         ("equilibrium converged", eq.converged),
         ("loop stable (spectral radius < 1)", st.stable),
@@ -624,6 +695,9 @@ def _analyze(scenario: Scenario, out_dir, *, coupling: str | None = None,
     ]
     if "robust" in rep:
         verdicts.append(("sampled robust grid all stable", rep["robust"]["all_stable"]))
+    if "passivity_mechanism" in rep:
+        verdicts.append(("the harvest leaves eq (2) met (the mechanism's guarantee needs it)",
+                         rep["passivity_mechanism"]["harvest_keeps_eq2"]))
     rep["verdicts"] = {k: v for k, v in verdicts}
     rep["verdict_sentences"] = sentences
     data = _jsonable(rep)
@@ -707,6 +781,7 @@ def _analyze(scenario: Scenario, out_dir, *, coupling: str | None = None,
         "<p>Thresholds flagged: gain margin &lt; 6 dB, phase margin &lt; 30°, delay margin "
         "&lt; 5 servo periods, disk margin α &lt; 0.5. Joints are numbered from 0 (joint 0 "
         "is the shoulder, the wall's joint) everywhere.</p>",
+        *_mechanism_html(rep.get("passivity_mechanism")),
         "<h2>Equilibrium</h2>",
         _table([("hand set-point", units(qh, "rad")),
                 ("q device", units(eqd["q_device"], "rad")),

@@ -27,7 +27,8 @@ def _scenario_from_args(args):
     s = get_scenario(args.scenario)
     # a flag and a --set of the same field: which one was meant is not ours to guess
     set_paths = {item.partition("=")[0].strip() for item in (getattr(args, "set", None) or [])}
-    for flag, path in (("--eta", "coupling.eta"), ("--duration", "duration"),
+    for flag, path in (("--eta", "coupling.eta"), ("--passivity", "coupling.passivity"),
+                       ("--duration", "duration"),
                        ("--antiwindup", "observer.antiwindup"),
                        ("--observer", "observer.sampling"), ("--coupling", "coupling")):
         if getattr(args, flag[2:]) is not None and path in set_paths:
@@ -40,6 +41,17 @@ def _scenario_from_args(args):
                               f"transparent coupling, this scenario's is {s.coupling.kind!r} "
                               "(add --coupling transparent)")
         s.coupling.eta = args.eta
+    if args.passivity is not None:
+        from vtc_drake.params import PASSIVITY_KINDS
+
+        if args.passivity not in PASSIVITY_KINDS:
+            raise ConfigError(f"--passivity={args.passivity!r} must be one of "
+                              f"{', '.join(PASSIVITY_KINDS)}")
+        if s.coupling.kind != "transparent":
+            raise ConfigError(f"--passivity={args.passivity!r}: passivation is a setting of the "
+                              f"transparent coupling, this scenario's is {s.coupling.kind!r} "
+                              "(add --coupling transparent)")
+        s.coupling.passivity = PASSIVITY_KINDS[args.passivity]()
     if getattr(args, "set", None):
         s = apply_overrides(s, args.set)
     if args.antiwindup is not None:
@@ -61,6 +73,11 @@ def _add_scenario_args(p):
                         "(passive-decomposition) one")
     p.add_argument("--eta", type=float, default=None,
                    help="inertia scaling (transparent coupling)")
+    p.add_argument("--passivity", default=None, metavar="none|tank|po_pc",
+                   help="passivate the transparent coupling's feedforward: an energy tank or "
+                        "a passivity observer/controller, with their default settings (tune "
+                        "them with --set coupling.passivity.<field>=...; default: the "
+                        "scenario's, none in the built-in ones)")
     p.add_argument("--set", action="append", default=[], metavar="PATH=VALUE",
                    help="override a scenario field, e.g. --set coupling.eta=0.8, "
                         "--set walls[0].position=0.7, --set 'coupling=!TransparentCoupling "
@@ -80,6 +97,22 @@ EXIT_OK, EXIT_BUG, EXIT_INPUT, EXIT_UNSTABLE, EXIT_WRITE, EXIT_INTERRUPTED = 0, 
 
 #: what a simulate run writes into its folder
 RUN_FILES = ("log.csv", "log.partial.csv", "scenario.yaml", "run.json")
+
+
+def passivity_summary(s, r) -> dict:
+    """What ``run.json`` and the printout say of a passivated run (from its log)."""
+    from vtc_drake.ledger import energy_ledger, log_columns
+
+    L = energy_ledger(s, log_columns(r))
+    worst = float((L["delivered"] - L["stored"][0]).max())
+    tol = 1e-9 * max(1.0, float(np.abs(L["stored"]).max()))
+    P = r.passivity
+    return {"mechanism": s.coupling.passivity.kind,
+            "min_level_J": float(P["tank_level"].min()),
+            "mean_scale": float(P["ff_scale"].mean()),
+            "max_pc_damping": float(P["pc_damping"].max()),
+            "max_pc_device_damping": float(P["pc_device_damping"].max()),
+            "most_received_beyond_start_J": worst, "passive_by_ledger": worst <= tol}
 
 
 def _stopped_exit(stop) -> int:
@@ -131,6 +164,8 @@ def cmd_simulate(args) -> int:
             stop, r = e, e.result
         info = {"command": "simulate", "scenario": s.name, "coupling": s.coupling.kind,
                 "duration_s": s.duration, "ticks_logged": len(r.t), "final": r.final}
+        if r.passivity and len(r.t):
+            info["passivity"] = passivity_summary(s, r)
         name = "log.csv" if stop is None else "log.partial.csv"
         if log:
             r.to_csv(folder.file(name))
@@ -153,6 +188,13 @@ def cmd_simulate(args) -> int:
         folder.commit(**info)
     print(f"simulated {s.name} ({s.coupling.kind}, {s.duration:g} s, {s.num_ticks} ticks) "
           f"in {r.wall_time:.2f} s wall")
+    if "passivity" in info:
+        p = info["passivity"]
+        print(f"passivity ({p['mechanism']}): level {p['min_level_J']:.3g} J at its lowest, "
+              f"feedforward scale {p['mean_scale']:.3f} on average, PC damping up to "
+              f"{p['max_pc_damping']:.3g}; by the ledger the hand received "
+              f"{p['most_received_beyond_start_J']:.3g} J beyond what the loop held at t = 0 "
+              f"({'passive' if p['passive_by_ledger'] else 'NOT passive'})")
     if log:
         print(f"wrote {folder.path / 'log.csv'}")
     else:

@@ -246,3 +246,21 @@ def test_the_standard_coupling_has_no_passivity_setting(tmp_path):
     f.write_text("coupling: !VirtualCoupling\n  passivity: !EnergyTank {}\n")
     with pytest.raises(ConfigError, match="passivity"):
         load_scenario(f)
+
+
+# ------------------------------------------------------------------ what the analysis says
+@pytest.mark.parametrize("harvest, ok", [(0.9, True), (0.99, False)])
+def test_the_analysis_checks_that_the_harvest_leaves_eq2_met(harvest, ok):
+    """The guarantee needs the standard coupling to meet eq (2) with the proxy damping the
+    harvest leaves: b_v (1 − harvest) ≥ K_vc T/2 (paper's gains: 0.9 leaves 1.5e-4 ≥ 7e-5;
+    0.99 leaves 1.5e-5, too little)."""
+    from analysis.report import passivity_mechanism
+
+    s = contact_task("transparent")
+    s.coupling.passivity = EnergyTank(harvest=harvest)
+    sec = passivity_mechanism(s.validate(), s.coupling.passivity)
+    assert sec["harvest_keeps_eq2"] is ok
+    K, bv = np.asarray(s.coupling.K_vc), np.asarray(s.coupling.b_v)
+    np.testing.assert_allclose(sec["eq2_with_harvest"]["proxy_margin"],
+                               (1 - harvest) * bv - K * T / 2, rtol=1e-12)
+    assert "ledger" in sec["guarantee"] and ("FAILS" in sec["sentence"]) is not ok
