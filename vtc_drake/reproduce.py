@@ -41,6 +41,7 @@ EXPERIMENTS = {
     "saturation": "Figs. 6-7 — torque saturation without/with anti-wind-up",
     "beyond_paper": "Beyond the paper — PD with a ±30 % device inertia estimate",
     "geometric_contact": "Beyond the paper — contact anywhere on the links (SceneGraph objects)",
+    "passivity": "Beyond the paper — the transparent coupling passivated (energy tank, PO/PC)",
 }
 
 
@@ -207,7 +208,67 @@ def claims_table(m: dict[str, dict]) -> tuple[list[dict], dict]:
                  ", ".join(f"{k}: {v:+.4f}" for k, v in pd_ratio.items()),
                  in_contact and all(abs(v) < 0.1 for v in pd_ratio.values())),
         ]
+    p = m.get("passivity")
+    if p is not None:
+        rows += passivity_rows(p, numbers)
     return rows, numbers
+
+
+def passivity_rows(p: dict, numbers: dict) -> list[dict]:
+    """The claims of the passivated transparent coupling (``diagrams/passivity.py``)."""
+    f = p["stiff_free_space"]
+    bare, tank, popc = f["un-passivated"], f["tank"], f["PO/PC"]
+    K = p["stiff_hand_N_m_per_rad"]
+    kept = p["reduction_kept"]
+    press = p["stiff_press_excess_energy_J"]
+    rough = p["contact_task_torque_roughness_N_m"]
+    fits, M = p["apparent_inertia_fit_eta_065"], p["expected_inertia_eta_065"]
+    ratio = {k: v["inertia"] / M for k, v in fits.items()}
+    numbers["passivity"] = {"stiff_free_space": f, "reduction_kept": kept,
+                            "stiff_press_excess_energy_J": press,
+                            "apparent_inertia_over_eta_M_L": ratio}
+    return [
+        _row(f"Passivated transparency, a {K:g} N m/rad hand in free space (the transparent "
+             "coupling's boundary is ≈ 0.29): largest error, and the device's speed over the "
+             "last 2 s against 2-6 s", "un-passivated runs away; tank and PO/PC bounded, dying "
+             "out",
+             f"un-passivated {bare['max_abs_error']:.1f} rad; tank {tank['max_abs_error']:.3f} "
+             f"rad ({tank['max_speed_2_to_6s']:.2f} → {tank['max_speed_last_2s']:.2f} rad/s); "
+             f"PO/PC {popc['max_abs_error']:.2f} rad ({popc['max_speed_2_to_6s']:.2f} → "
+             f"{popc['max_speed_last_2s']:.2f} rad/s)",
+             bare["max_abs_error"] > 5 and tank["max_abs_error"] < 0.5
+             and popc["max_abs_error"] < 3
+             and tank["max_speed_last_2s"] < 0.2 * tank["max_speed_2_to_6s"]
+             and popc["max_speed_last_2s"] < 0.7 * popc["max_speed_2_to_6s"]),
+        _row("Passive by the ledger (the same runs, from their logs): most energy the hand "
+             "received beyond what the loop held at t = 0", "un-passivated > 0; tank and PO/PC "
+             "≤ 0", f"un-passivated {bare['excess_energy_J']:+.3g} J, tank "
+             f"{tank['excess_energy_J']:+.3g} J, PO/PC {popc['excess_energy_J']:+.3g} J",
+             bare["excess_energy_J"] > 1e-3 and tank["excess_energy_J"] <= 1e-9
+             and popc["excess_energy_J"] <= 1e-9),
+        _row("Transparency kept at the default hand: share of the transparent coupling's "
+             "reduction of VC's steady error per torque", "≥ 90 % (the aim)",
+             f"tank {100 * kept['tank']:.1f} %, PO/PC {100 * kept['PO/PC']:.1f} %",
+             kept["tank"] >= 0.9 and kept["PO/PC"] >= 0.9),
+        _row("Inertia scaling η = 0.65 under passivation: apparent inertia over η M_L (the "
+             "fit's r²)", "≈ 1 un-passivated; the tank keeps most of it (a lighter feel needs "
+             "energy, which it rations); lost with PO/PC (the hand feels its dampers)",
+             ", ".join(f"{k} {ratio[k]:.2f} (r² {fits[k]['r2']:.2f})" for k in fits),
+             abs(ratio["un-passivated"] - 1) < 0.1 and 0.7 < ratio["tank"] < 1.1
+             and fits["PO/PC"]["r2"] < 0.5),
+        _row(f"Where PO/PC falls short: the {K:g} N m/rad hand pressing the wall (energy "
+             "received beyond the start)", "PO/PC > 0 (its bounded dampers cannot pay a "
+             "creeping hold); tank ≤ 0",
+             f"PO/PC {press['PO/PC']:+.3g} J, tank {press['tank']:+.3g} J (un-passivated "
+             f"{press['un-passivated']:+.3g} J)",
+             press["PO/PC"] > 0 and press["tank"] <= 1e-9),
+        _row("Chattering: RMS change of the device torque per tick, contact task (default "
+             f"hand) and the {K:g} N m/rad hand", "PO/PC rougher than the tank",
+             f"contact: tank {rough['tank']:.2e}, PO/PC {rough['PO/PC']:.2e} N m; stiff: tank "
+             f"{tank['torque_roughness_N_m']:.2e}, PO/PC {popc['torque_roughness_N_m']:.2e} "
+             "N m", rough["PO/PC"] > rough["tank"]
+             and popc["torque_roughness_N_m"] > tank["torque_roughness_N_m"]),
+    ]
 
 
 # ------------------------------------------------------------------------------ index page
