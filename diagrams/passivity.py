@@ -95,7 +95,7 @@ def run(out_dir, quick: bool = False) -> dict:
                ("tank", "PO/PC")]),
         Panel("feedforward scale (tank) [-]",
               [Series("tank", t, stiff["tank"].passivity["ff_scale"])]),
-        Panel("PO/PC dampers: proxy α [N m s/rad], device γ [-]",
+        Panel("PO/PC: α [N m s/rad], γ [-]",
               [Series("PO/PC proxy α", stiff["PO/PC"].t, stiff["PO/PC"].passivity["pc_damping"]),
                Series("PO/PC device γ", stiff["PO/PC"].t,
                       stiff["PO/PC"].passivity["pc_device_damping"], dash=True)]),

@@ -57,7 +57,15 @@ def Coupling_(ScalarT):
             - proxy_impedance
             - device_torque
 
-        Discrete state: ``[q1,k, q1,k−1, a_k]`` with ``a_k`` the part of τ1 fixed at t_k.
+        Discrete state: ``[q1,k, q1,k−1, a_k, passivity]`` with ``a_k`` the part of τ1 fixed
+        at t_k.
+
+        With ``passivity`` (an :class:`~vtc_drake.params.EnergyTank` or
+        :class:`~vtc_drake.params.PoPc`, transparent coupling only) the feedforward is
+        passivated by :func:`vtc_drake.equations.passivity_step`, which solves the proxy's step
+        to know the feedforward's exact work on it: the system then has the input port
+        ``contacts`` (the walls' rows, as the proxy takes them) and the output port
+        ``passivity`` (the mechanism's state: level, scale, dampers and ledger, ``P_*``).
         """
 
         if NO_TIME_DERIVATIVES is not None:  # no continuous state (systems._common)

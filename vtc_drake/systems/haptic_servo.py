@@ -82,6 +82,10 @@ class HapticServo(LeafSystem):
     sample or state, or a non-finite result, gives zero torque and holds the state
     (:meth:`tick_checked`), so a non-finite torque never reaches the motors.
 
+    ``passivity`` passivates the transparent coupling's feedforward (an energy tank or a PO/PC,
+    :func:`vtc_drake.equations.passivity_step`); its state is the layout's
+    ``coupling.passivity`` field.
+
     ``observer = (Y, b̂_d)`` gives the servo its own sampled observer (estimated device model).
     ``applied_torque`` feeds it (anti-wind-up; otherwise it reads the commanded torque, its own
     last output). ``human_force`` is the force the coupling uses with ``use_input_force``
