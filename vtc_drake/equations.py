@@ -54,6 +54,14 @@ W_G0, W_K, W_B, W_ONSET, W_PULSE_GAIN, W_PULSE_TICKS, W_REFRACTORY, W_J = range(
 #: the PC's (n each; their work is settled at t_k+1, when the device's displacement is known)
 (P_LEVEL, P_SCALE, P_ALPHA, P_FF_DEVICE, P_FF_PROXY, P_PROXY_DAMPING, P_PC_DISSIPATED,
  P_PEND_FF, P_PEND_DAMPING, P_PEND_PC, P_GAMMA, P_FF1) = range(12)
+#: the tank charges the device's predicted work over the coming tick at this many times its
+#: size, whatever its sign: the device moves within the tick in a way the last velocity does
+#: not tell (a stiff hand turns it around within a few ticks), and the level must cover it
+DEVICE_MARGIN = 2.0
+#: the most the tank's scale rises in one tick (it falls at once): a scale toggling between 0
+#: and 1 from tick to tick makes the device rattle, and a rattling device's next move is what
+#: the prediction of its work gets wrong (full feedforward back over 20 ticks)
+SCALE_RISE = 0.05
 #: the PO/PC acts on a deficit above this [J]: below it the observed energy is rounding (its
 #: sums are of order 1 J), and a damper sized to it, a quotient of two roundings, is noise
 PC_DEADBAND = 1e-12
@@ -881,14 +889,16 @@ def passivity_step(mode, harvest, capacity, reserve, ramp, max_damping, max_devi
 
     ``mode`` :data:`PASSIVITY_TANK` (an energy tank, the fictitious flywheel): the
     feedforward is scaled by ``s_k ∈ [0, 1]``: it fades out linearly as the level falls from
-    ``reserve + ramp`` to ``reserve``, and is at most the scale whose work over the coming
+    ``reserve + ramp`` to ``reserve``, rises by at most :data:`SCALE_RISE` a tick (it falls at
+    once), and is at most the scale whose work over the coming
     tick leaves ``reserve`` in the tank. The proxy's part of that work is exact (the NPMI is
     solved at ``s = 1`` and, when that spends too much, at ``s = 0``; between them the step is
     linear in ``s`` while no contact changes, and the chosen step is checked, falling back to
-    ``s = 0``); the device's part is predicted at its last velocity ``ẏ_k`` (a predicted
-    return of energy is not counted until it is settled), and the reserve covers that
-    prediction's error (the log shows the level staying ≥ 0, or not). Both rules are
-    continuous, so the scale does not chatter.
+    ``s = 0``); the device's part is predicted at its last velocity ``ẏ_k`` and charged at
+    :data:`DEVICE_MARGIN` times its size whatever its sign (a predicted return of energy is
+    not counted until it is settled), and the reserve covers what error remains (the log
+    shows the level staying ≥ 0, or not). Both rules are continuous, so the scale does not
+    chatter.
 
     :data:`PASSIVITY_PO_PC` (Hannaford and Ryu's passivity observer and controller, one at
     each side of the two-port): the feedforward is never scaled; when the observed energy
@@ -916,11 +926,12 @@ def passivity_step(mode, harvest, capacity, reserve, ramp, max_damping, max_devi
     if level > capacity:
         level = z + capacity
     # the coming tick, at full feedforward
-    e1 = z  # the device's part at s = 1, predicted (a credit is not counted before it is
-    for i in range(n):  # settled: only a predicted spend is)
+    e1 = z  # the device's part at s = 1, predicted; charged at DEVICE_MARGIN times its
+    for i in range(n):  # size whatever its sign (a predicted credit may turn out a spend)
         e1 = e1 + a_ff[i] * (q1[i] - q1_last[i]) * (T / Tp)
     if e1 < 0.0:
-        e1 = z
+        e1 = -e1
+    e1 = DEVICE_MARGIN * e1
     f0, D = _impedance(f0_vc, D_vc, f0_ff, D_ff, 1.0 + z, z)
     step = npmi(M2, dM2, T, q2, nu, f0, D, K, J, g0, Kw, Bw, engaged, onset)
     s = 1.0 + z
@@ -929,6 +940,8 @@ def passivity_step(mode, harvest, capacity, reserve, ramp, max_damping, max_devi
     if mode == PASSIVITY_TANK:
         budget = level - reserve
         s_max = (level - reserve) / ramp
+        if s_max > P[P_SCALE] + SCALE_RISE:  # the scale recovers gradually
+            s_max = P[P_SCALE] + SCALE_RISE
         if s_max > 1.0:
             s_max = 1.0 + z
         if s_max < 0.0:

@@ -178,6 +178,22 @@ def test_the_tank_is_passive_by_the_ledger_with_random_stiff_hands(seed, walls):
         assert excess(s, bare) > 1e-2
 
 
+@pytest.mark.slow
+def test_the_tank_is_passive_by_the_ledger_over_a_long_run_among_walls():
+    """A minute of a random stiff hand (K_h up to 5) among two walls: passive by the ledger
+    at every tick, the tank never overdrawn."""
+    s = random_hand(11, walls=True)
+    rng = np.random.default_rng(11)
+    s.duration = 60.0
+    s.human.waypoints = [[0.0, 0.0, 0.0]] + [
+        [float(t), *rng.uniform(-0.9, 1.6, 2).tolist()] for t in np.arange(0.4, 60.0, 0.5)]
+    s.coupling.passivity = EnergyTank()
+    r = run(s.validate())
+    assert r.status == "complete" and r.contact.mean() > 0.1
+    assert excess(s, r) <= 1e-9
+    assert r.passivity["tank_level"].min() >= 0.0
+
+
 @pytest.mark.parametrize("seed", [1, 2])
 def test_the_po_pc_is_passive_by_the_ledger_with_random_stiff_hands_in_free_space(seed):
     s = random_hand(seed, walls=False)
@@ -223,6 +239,33 @@ def test_stiff_hands_that_destabilise_the_transparent_coupling_stay_bounded(stif
         assert r.status == "complete"
         assert np.abs(r.error).max() < bound, type(p).__name__
         assert peak(r, 8.0, 10.0) < decay * peak(r, 2.0, 6.0), type(p).__name__
+
+
+def test_a_hand_in_the_contact_band_destabilises_the_bare_coupling_and_either_mechanism_settles():
+    """The analysis finds the transparent coupling unstable in contact for K_h in (1.40, 3.99)
+    N m/rad (``vtc analyze contact-task --coupling transparent``, every hold). A 2.5 N m/rad
+    hand pressing the wall and holding: un-passivated, the loop falls into a limit cycle that
+    bounces off the wall (the device at > 5 rad/s to the end, contact lost part of the time);
+    with either mechanism it comes to rest in contact. By the ledger the tank is passive and
+    the PO/PC, in this creeping press, is not (as in the stiff hold above)."""
+    def press(passivity):
+        s = contact_task("transparent")
+        s.duration = 10.0
+        s.coupling.passivity = passivity
+        s.human = ImpedanceHand(stiffness=[2.5, 2.5], damping=[0.02, 0.02],
+                                waypoints=[[0, 0, 0], [0.3, 0, 0], [1.5, 1.75, 0],
+                                           [10, 1.75, 0]])
+        s = s.validate()
+        return s, run(s)
+
+    s, bare = press(NoPassivity())
+    assert np.abs(bare.qd_device[-2000:]).max() > 5.0
+    assert bare.contact[3000:].mean() < 0.9
+    for p in (EnergyTank(), PoPc()):
+        s, r = press(p)
+        assert np.abs(r.qd_device[-2000:]).max() < 0.1, type(p).__name__
+        assert r.contact[3000:].min() == 1, type(p).__name__
+        assert (excess(s, r) <= 1e-9) is isinstance(p, EnergyTank)
 
 
 # ------------------------------------------------------------------ configuration
