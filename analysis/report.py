@@ -433,7 +433,7 @@ def _analyze(scenario: Scenario, out_dir, *, coupling: str | None = None,
                            "joint_numbering": "joints are numbered from 0 (joint 0 = the "
                            "shoulder) in every table, figure, CSV column and YAML field",
                            "thresholds": THRESHOLDS}
-    if mechanism.mode:
+    if mechanism.kind != "none":
         rep["passivity_mechanism"] = passivity_mechanism(s, mechanism)
     if faults_ignored:
         rep["faults_note"] = ("the scenario's device faults (quantisation, noise, delay, dropped "

@@ -10,6 +10,7 @@ and by a PO/PC, and what each costs in transparency.
 * Transparency at the default hand: the steady error per unit contact torque (VC,
   transparent, each mechanism), the largest error over the contact task, and the apparent
   inertia of η = 0.65 shaking.
+* A hand inside the analysis's unstable band in contact (2.5 N m/rad) pressing and holding.
 * Where PO/PC falls short: the stiff hand pressing the wall.
 * Chattering: the root mean square of the device torque's change from tick to tick.
 
@@ -38,7 +39,10 @@ from vtc_drake.simulate import simulate
 
 NAME = "passivity"
 STIFF = 2.0  # N m/rad: beyond the transparent coupling's free-space boundary (≈ 0.29)
-MECHANISMS = {"un-passivated": NoPassivity, "tank": EnergyTank, "PO/PC": PoPc}
+BAND = 2.5  # N m/rad: inside its unstable band in contact, (1.40, 3.99) (vtc analyze)
+#: the un-passivated coupling with its ledger logged (the loop unchanged)
+MECHANISMS = {"un-passivated": lambda: NoPassivity(ledger=True), "tank": EnergyTank,
+              "PO/PC": PoPc}
 
 
 def stiff_free_space(passivity, *, quick: bool = False):
@@ -66,6 +70,11 @@ def excess(r) -> float:
     passive by the ledger)."""
     L = energy_ledger(r.scenario, log_columns(r))
     return float((L["delivered"] - L["stored"][0]).max())
+
+
+def feedforward_work(r) -> float:
+    """The feedforward's net work on device and proxy over the run [J] (its ledger)."""
+    return float(r.passivity["ff_device_work"][-1] + r.passivity["ff_proxy_work"][-1])
 
 
 def roughness(r) -> float:
@@ -129,8 +138,21 @@ def run(out_dir, quick: bool = False) -> dict:
         press.duration = 4.5
     pressed = {k: _run(_with(press, m())) for k, m in MECHANISMS.items()}
 
+    # a hand in the analysis's contact band (the transparent coupling unstable in contact for
+    # K_h in (1.40, 3.99) N m/rad): press and hold
+    band = contact_task("transparent")
+    band.duration = 10.0
+    band.human = ImpedanceHand(stiffness=[BAND, BAND], damping=[0.02, 0.02],
+                               waypoints=[[0, 0, 0], [0.3, 0, 0], [1.5, 1.75, 0],
+                                          [10, 1.75, 0]])
+    banded = {k: _run(_with(band, m())) for k, m in MECHANISMS.items()}
+
     measured = {
         "stiff_hand_N_m_per_rad": STIFF,
+        "band_hand_N_m_per_rad": BAND,
+        "contact_band": {k: {"max_speed_last_2s": float(np.abs(r.qd_device[-2000:]).max()),
+                             "contact_fraction_after_3s": float(r.contact[3000:].mean()),
+                             "excess_energy_J": excess(r)} for k, r in banded.items()},
         "stiff_free_space": {k: {"max_abs_error": float(np.abs(r.error).max()),
                                  "max_speed_last_2s": float(np.abs(
                                      r.qd_device[-2000:]).max()),
@@ -140,6 +162,7 @@ def run(out_dir, quick: bool = False) -> dict:
                                  "min_level_J": float(r.passivity["tank_level"].min())
                                  if r.passivity else None,
                                  "torque_roughness_N_m": roughness(r),
+                                 "feedforward_net_work_J": feedforward_work(r),
                                  "status": r.status}
                              for k, r in stiff.items()},
         "steady_error_per_torque": slope,
@@ -149,6 +172,8 @@ def run(out_dir, quick: bool = False) -> dict:
         "contact_task_excess_energy_J": {k: excess(r) for k, r in contact.items()
                                          if k != "VC"},
         "contact_task_torque_roughness_N_m": {k: roughness(r) for k, r in contact.items()},
+        "contact_task_feedforward_net_work_J": {k: feedforward_work(r)
+                                                for k, r in contact.items() if k != "VC"},
         "apparent_inertia_eta_065": inertia,
         "apparent_inertia_fit_eta_065": fits,
         "expected_inertia_eta_065": expected_inertia,

@@ -66,7 +66,8 @@ SCALE_RISE = 0.05
 #: sums are of order 1 J), and a damper sized to it, a quotient of two roundings, is noise
 PC_DEADBAND = 1e-12
 #: the mechanisms (``passivity`` of the transparent coupling)
-PASSIVITY_NONE, PASSIVITY_TANK, PASSIVITY_PO_PC = range(3)
+#: (``PASSIVITY_LEDGER``: none, the feedforward's energy only logged)
+PASSIVITY_NONE, PASSIVITY_TANK, PASSIVITY_PO_PC, PASSIVITY_LEDGER = range(4)
 
 
 def passivity_size(n, mode):

@@ -42,9 +42,12 @@ def energy_ledger(scenario, cols: dict) -> dict:
     ``environment`` the walls' and objects' springs, ``level`` a passivity mechanism's level
     (zero without one), ``stored`` their sum, ``human_work`` the hand's work on the device,
     ``delivered`` the net energy delivered to the hand (−human_work), ``dissipated`` =
-    human_work − (stored − stored₀), and, with a mechanism, ``feedforward`` its settled work
-    (device + proxy) and ``pc_dissipated``. Needs the device's energy integrals in the log
-    (``device_human_work``: logged when tracked, the default)."""
+    human_work − (stored − stored₀) and where it went: ``device_damping`` (b_d),
+    ``proxy_damping`` (b_v), ``pc_dissipated`` (a PO/PC's dampers) and
+    ``coupling_and_contacts`` (the rest); with a ledger in the log (a mechanism, or
+    ``NoPassivity(ledger=True)``), ``feedforward``, its settled work (device + proxy). Needs
+    the device's energy integrals in the log (``device_human_work``: logged when tracked, the
+    default)."""
     from vtc_drake.diagram import device_models
 
     n = scenario.num_joints
@@ -69,11 +72,24 @@ def energy_ledger(scenario, cols: dict) -> dict:
     level = np.asarray(cols.get("tank_level", np.zeros(len(q1))), float)
     stored = kin + cols["proxy_energy"] + spring + env + level
     work = np.asarray(cols["device_human_work"], float)
+    dissipated = work - (stored - stored[0])
+    # where it went: b_d's (the device's integral), b_v's (T wᵀ b_v w, from the log's
+    # representative velocities: the NPMI's exact discrete power), the PC's, and the rest
+    # (the coupling's spring and damper as sampled, the walls' and objects' damping and onset
+    # impulses)
+    w = _joints(cols, "v_proxy", n)
+    bv = scenario.coupling.matrices(n)[2]
+    T = scenario.period
+    per_tick = T * np.einsum("ki,ij,kj->k", w, bv, w)
+    proxy_damping = np.concatenate([[0.0], np.cumsum(per_tick)[:-1]])
+    device_damping = np.asarray(cols.get("device_dissipated", np.zeros(len(q1))), float)
+    pc = np.asarray(cols.get("pc_dissipated", np.zeros(len(q1))), float)
     out = {"device_kinetic": kin, "proxy_kinetic": np.asarray(cols["proxy_energy"], float),
            "coupling_spring": spring, "environment": env, "level": level, "stored": stored,
-           "human_work": work, "delivered": -work,
-           "dissipated": work - (stored - stored[0])}
+           "human_work": work, "delivered": -work, "dissipated": dissipated,
+           "device_damping": device_damping, "proxy_damping": proxy_damping,
+           "pc_dissipated": pc,
+           "coupling_and_contacts": dissipated - device_damping - proxy_damping - pc}
     if "tank_level" in cols:
         out["feedforward"] = cols["ff_device_work"] + cols["ff_proxy_work"]
-        out["pc_dissipated"] = np.asarray(cols["pc_dissipated"], float)
     return out

@@ -406,13 +406,35 @@ class VirtualCoupling(_NotTransparent, _CouplingGains):
 @dc.dataclass
 class NoPassivity:
     """The feedforward as the paper has it: not passivated. YAML: ``passivity:
-    !NoPassivity {}`` (the default)."""
+    !NoPassivity {}`` (the default). ``ledger: true`` keeps the feedforward as it is but logs
+    its energy ledger (the same columns as a mechanism's, the scale always 1)."""
 
     kind: ClassVar[str] = "none"
-    mode: ClassVar[int] = 0
+    ledger: bool = False
+
+    @property
+    def mode(self) -> int:
+        return 3 if self.ledger else 0  # equations.PASSIVITY_LEDGER / PASSIVITY_NONE
 
     def validate(self, path: str) -> None:
-        pass
+        if not isinstance(self.ledger, (bool, np.bool_)):
+            raise ConfigError(f"{path}.ledger={self.ledger!r} must be true or false")
+        self.ledger = bool(self.ledger)
+
+    @property
+    def harvest(self) -> float:
+        return 0.0
+
+    @property
+    def capacity(self) -> float:
+        return float("inf")
+
+    @property
+    def initial(self) -> float:
+        return 0.0
+
+    reserve = max_damping = max_device_damping = harvest
+    ramp = property(lambda self: 1.0)
 
 
 def _passivity_level(path: str, x) -> float:

@@ -222,11 +222,12 @@ def passivity_rows(p: dict, numbers: dict) -> list[dict]:
     kept = p["reduction_kept"]
     press = p["stiff_press_excess_energy_J"]
     rough = p["contact_task_torque_roughness_N_m"]
+    cb, cb_K = p["contact_band"], p["band_hand_N_m_per_rad"]
     fits, M = p["apparent_inertia_fit_eta_065"], p["expected_inertia_eta_065"]
     ratio = {k: v["inertia"] / M for k, v in fits.items()}
     numbers["passivity"] = {"stiff_free_space": f, "reduction_kept": kept,
                             "stiff_press_excess_energy_J": press,
-                            "apparent_inertia_over_eta_M_L": ratio}
+                            "apparent_inertia_over_eta_M_L": ratio, "contact_band": cb}
     return [
         _row(f"Passivated transparency, a {K:g} N m/rad hand in free space (the transparent "
              "coupling's boundary is ≈ 0.29): largest error, and the device's speed over the "
@@ -246,6 +247,16 @@ def passivity_rows(p: dict, numbers: dict) -> list[dict]:
              f"{tank['excess_energy_J']:+.3g} J, PO/PC {popc['excess_energy_J']:+.3g} J",
              bare["excess_energy_J"] > 1e-3 and tank["excess_energy_J"] <= 1e-9
              and popc["excess_energy_J"] <= 1e-9),
+        _row(f"A {cb_K:g} N m/rad hand (inside the analysis's unstable band in contact) "
+             "pressing and holding: device speed over the last 2 s, and the time in contact "
+             "after 3 s", "un-passivated bounces off the wall; tank and PO/PC at rest in "
+             "contact",
+             "; ".join(f"{k} {v['max_speed_last_2s']:.3g} rad/s, "
+                       f"{100 * v['contact_fraction_after_3s']:.0f} %" for k, v in cb.items()),
+             cb["un-passivated"]["max_speed_last_2s"] > 5
+             and cb["un-passivated"]["contact_fraction_after_3s"] < 0.9
+             and all(cb[k]["max_speed_last_2s"] < 0.1
+                     and cb[k]["contact_fraction_after_3s"] == 1.0 for k in ("tank", "PO/PC"))),
         _row("Transparency kept at the default hand: share of the transparent coupling's "
              "reduction of VC's steady error per torque", "≥ 90 % (the aim)",
              f"tank {100 * kept['tank']:.1f} %, PO/PC {100 * kept['PO/PC']:.1f} %",

@@ -146,6 +146,22 @@ def test_the_modular_systems_and_the_fused_servo_passivate_alike(passivity):
     assert moved
 
 
+def test_the_ledger_alone_leaves_the_loop_as_it_is_and_shows_the_feedforward_active():
+    """``!NoPassivity {ledger: true}``: the loop is the un-passivated one (to rounding), the
+    scale always 1, and its ledger shows what the analysis says: the feedforward injects
+    energy (its net work over the contact task is positive)."""
+    s = contact_task("transparent")
+    s.duration = 4.0
+    bare = simulate(s.validate())
+    s.coupling.passivity = NoPassivity(ledger=True)
+    r = simulate(s.validate())
+    np.testing.assert_allclose(r.q_device, bare.q_device, atol=1e-9)
+    assert not bare.passivity and (r.passivity["ff_scale"] == 1).all()
+    net = r.passivity["ff_device_work"] + r.passivity["ff_proxy_work"]
+    assert net[-1] > 1e-4
+    np.testing.assert_allclose(r.passivity["tank_level"], -net, atol=1e-15)
+
+
 # ------------------------------------------------------------------ passive by the ledger
 def random_hand(seed, *, walls: bool):
     rng = np.random.default_rng(seed)
@@ -307,3 +323,21 @@ def test_the_analysis_checks_that_the_harvest_leaves_eq2_met(harvest, ok):
     np.testing.assert_allclose(sec["eq2_with_harvest"]["proxy_margin"],
                                (1 - harvest) * bv - K * T / 2, rtol=1e-12)
     assert "ledger" in sec["guarantee"] and ("FAILS" in sec["sentence"]) is not ok
+
+
+def test_the_ledgers_proxy_damping_is_the_mechanisms_own():
+    """The ledger recomputes b_v's dissipation from the log's velocities; a mechanism sums it
+    tick by tick in the servo: the two agree, and the remainder the ledger attributes to the
+    coupling and the contacts is a dissipation for the standard coupling meeting eq (2)."""
+    s = contact_task("transparent")
+    s.duration = 4.0
+    s.coupling.passivity = EnergyTank()
+    r = simulate(s.validate())
+    L = energy_ledger(s, log_columns(r))
+    np.testing.assert_allclose(L["proxy_damping"], r.passivity["proxy_damping_dissipated"],
+                               atol=1e-15)
+    vc = contact_task("vc")
+    vc.duration = 4.0
+    rv = simulate(vc.validate())
+    Lv = energy_ledger(vc, log_columns(rv))
+    assert Lv["coupling_and_contacts"][-1] > 0 and Lv["dissipated"].min() > -1e-12
