@@ -262,6 +262,14 @@ FLAG_CASES = [
     ("set-jitter-with-delay", ["--set", "faults.period_jitter=0.1", "--set",
                                "faults.torque_delay=1"], "torque_delay"),
     ("set-bool-for-number", ["--set", "duration=true"], "duration"),
+    ("passivity-unknown", ["--coupling", "transparent", "--passivity", "magic"], "--passivity"),
+    ("passivity-on-vc", ["--passivity", "tank"], "--passivity"),
+    ("passivity-and-set", ["--coupling", "transparent", "--passivity", "tank", "--set",
+                           "coupling.passivity=!PoPc {}"], "both set coupling.passivity"),
+    ("passivity-bad-harvest", ["--coupling", "transparent", "--passivity", "tank", "--set",
+                               "coupling.passivity.harvest=2"], "coupling.passivity.harvest"),
+    ("passivity-unknown-tag", ["--coupling", "transparent", "--set",
+                               "coupling.passivity=!Flywheel {}"], "Flywheel"),
 ]
 
 
