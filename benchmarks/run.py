@@ -92,6 +92,28 @@ def bench_geometric(repeat, duration):
     return out
 
 
+def bench_passivity(repeat, duration):
+    """The transparent coupling's contact task with each passivity mechanism, interleaved in
+    one run (min of ``repeat``)."""
+    from vtc_drake.params import EnergyTank, NoPassivity, PoPc
+
+    cases = {"none": NoPassivity(), "ledger only": NoPassivity(ledger=True),
+             "tank": EnergyTank(), "po_pc": PoPc()}
+    scen = {}
+    for k, p in cases.items():
+        s = contact_task("transparent")
+        s.duration = duration
+        s.coupling.passivity = p
+        scen[k] = s.validate()
+        simulate(scen[k], duration=0.05)  # warm the kernels
+    walls = {k: [] for k in cases}
+    for _ in range(repeat):
+        for k, s in scen.items():
+            walls[k].append(simulate(s).wall_time)
+    return {k: {"duration_s": duration, "wall_s": min(w), "realtime_factor": duration / min(w),
+                "wall_s_all": w} for k, w in walls.items()}
+
+
 def _tick_scenario(n):
     return contact_task("transparent") if n == 2 else n_joint_contact_task(n, coupling="transparent")
 
@@ -333,7 +355,8 @@ def main(argv=None):
     ap.add_argument("--quick", action="store_true", help="short runs, one repeat")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results.json"))
     ap.add_argument("--skip", default="",
-                    help="comma list: contact,geometric,tick,seven,multibody,analysis,analyze,cli")
+                    help="comma list: contact,geometric,passivity,tick,seven,multibody,analysis,"
+                         "analyze,cli")
     a = ap.parse_args(argv)
     rep = 1 if a.quick else a.repeat
     skip = set(filter(None, a.skip.split(",")))
@@ -352,6 +375,10 @@ def main(argv=None):
         gc.collect()
         res["geometric"] = bench_geometric(rep, 2.0 if a.quick else 6.0)
         print("geometric:", json.dumps(res["geometric"], indent=1), flush=True)
+    if "passivity" not in skip:
+        gc.collect()
+        res["passivity"] = bench_passivity(rep, 2.0 if a.quick else 10.0)
+        print("passivity:", json.dumps(res["passivity"], indent=1), flush=True)
     if "tick" not in skip:
         res["tick"] = [bench_tick(n, rep) for n in (2, 3, 7)]
         res["tick_note"] = ("servo_tick_us: HapticServo.tick, the pure function; "
