@@ -79,7 +79,8 @@ def energy_ledger(scenario, cols: dict) -> dict:
     # impulses)
     w = _joints(cols, "v_proxy", n)
     bv = scenario.coupling.matrices(n)[2]
-    T = scenario.period
+    t = np.asarray(cols["t"], float)  # the tick times (a variable rate's too)
+    T = np.append(np.diff(t), scenario.period)
     per_tick = T * np.einsum("ki,ij,kj->k", w, bv, w)
     proxy_damping = np.concatenate([[0.0], np.cumsum(per_tick)[:-1]])
     device_damping = np.asarray(cols.get("device_dissipated", np.zeros(len(q1))), float)

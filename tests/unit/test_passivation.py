@@ -336,6 +336,12 @@ def test_the_ledgers_proxy_damping_is_the_mechanisms_own():
     L = energy_ledger(s, log_columns(r))
     np.testing.assert_allclose(L["proxy_damping"], r.passivity["proxy_damping_dissipated"],
                                atol=1e-15)
+    s.faults.period_jitter = 0.2  # a variable rate: the ledger takes each tick's period
+    r = simulate(s.validate())
+    L = energy_ledger(s, log_columns(r))
+    np.testing.assert_allclose(L["proxy_damping"], r.passivity["proxy_damping_dissipated"],
+                               atol=1e-15)
+    assert excess(s, r) <= 1e-9
     vc = contact_task("vc")
     vc.duration = 4.0
     rv = simulate(vc.validate())
