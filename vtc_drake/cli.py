@@ -66,13 +66,15 @@ def _scenario_from_args(args):
 
 
 def _add_scenario_args(p):
-    p.add_argument("scenario", help="built-in name (contact-task, inertia-scaling, saturation) "
-                   "or a YAML file")
+    from vtc_drake.scenarios import BUILTIN
+
+    p.add_argument("scenario", help=f"built-in name ({', '.join(BUILTIN)}) or a YAML file")
     p.add_argument("--coupling", default=None, metavar="vc|transparent",
                    help="the standard virtual coupling or the transparent "
-                        "(passive-decomposition) one")
+                        "(passive-decomposition) one (default: the scenario's)")
     p.add_argument("--eta", type=float, default=None,
-                   help="inertia scaling (transparent coupling)")
+                   help="inertia scaling (transparent coupling; default: the scenario's, 1 in "
+                        "the built-in ones but inertia-scaling)")
     p.add_argument("--passivity", default=None, metavar="none|tank|po_pc",
                    help="passivate the transparent coupling's feedforward: an energy tank or "
                         "a passivity observer/controller, with their default settings (tune "
@@ -83,10 +85,14 @@ def _add_scenario_args(p):
                         "--set walls[0].position=0.7, --set 'coupling=!TransparentCoupling "
                         "{eta: 0.8}' (VALUE is YAML; repeatable)")
     p.add_argument("--antiwindup", type=_on_off, default=None, metavar="on|off",
-                   help="feed the observer the applied (on) or commanded (off) torque")
+                   help="feed the observer the applied (on) or commanded (off) torque "
+                        "(default: the scenario's, on in the built-in ones but saturation's "
+                        "wind-up run)")
     p.add_argument("--observer", choices=("discrete", "continuous"), default=None,
-                   help="observer sampled at the servo period (default) or continuous-time")
-    p.add_argument("--duration", type=float, default=None, metavar="S")
+                   help="observer sampled at the servo period or continuous-time (default: the "
+                        "scenario's, discrete in the built-in ones)")
+    p.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="simulated seconds (default: the scenario's)")
 
 
 #: exit codes: 0 done; 1 an internal error (a bug); 2 bad input (a field, a flag, an output
@@ -126,6 +132,7 @@ def cmd_simulate(args) -> int:
     from vtc_drake.simulate import check_size, simulate
 
     s = _scenario_from_args(args)
+    _compile_notice()
     log = not args.no_log
     check_size(s, log=log, where="--duration")
     for w in scenario_warnings(s):
@@ -217,14 +224,19 @@ def cmd_analyze(args) -> int:
     from vtc_drake.params import ConfigError, scenario_warnings
 
     s = _scenario_from_args(args)
+    _compile_notice()
     for w in scenario_warnings(s):
         print(f"vtc: warning: {w}", file=sys.stderr)
     if not (args.budget > 0 and np.isfinite(args.budget)):
         raise ConfigError(f"--budget={args.budget!r} must be a number of seconds > 0")
-    with OutputFolder(args.out) as folder:
+    with OutputFolder(args.out) as folder, progress_bar(f"analysing {s.name}") as bar:
+        def said(msg):
+            bar.update()
+            bar.set_postfix_str(msg[:60])
+            bar.write(f"analysing: {msg}", file=sys.stdout)
+
         result = analyze(s, folder.tmp, budget_s=args.budget, robust=not args.quick,
-                         boundary=not args.quick,
-                         progress=lambda msg: print(f"analysing: {msg}", flush=True))
+                         boundary=not args.quick, progress=said)
         status = "complete" if "error" not in result else "not verified"
         folder.commit(status=status, command="analyze", scenario=s.name,
                       coupling=s.coupling.kind)
@@ -232,6 +244,7 @@ def cmd_analyze(args) -> int:
         print(line)
     print(f"wrote {folder.path / 'report.html'}")
     print(f"wrote {folder.path / 'report.json'}")
+    print(f"open {_file_uri(folder.path / 'report.html')}")
     if "error" in result:
         print(f"vtc: not verified: {result['error']}", file=sys.stderr)
         return EXIT_UNSTABLE
@@ -242,49 +255,123 @@ def cmd_reproduce(args) -> int:
     from vtc_drake._io import OutputFolder
     from vtc_drake.reproduce import reproduce
 
-    with OutputFolder(args.out) as folder:
-        index = reproduce(folder.tmp, quick=args.quick)
+    _compile_notice()
+    from vtc_drake.reproduce import num_steps
+
+    with OutputFolder(args.out) as folder, progress_bar(
+            "reproducing", num_steps()) as bar:
+        index = reproduce(folder.tmp, quick=args.quick,
+                          progress=lambda msg: bar.write(msg, file=sys.stdout),
+                          on_step=bar.update)
         folder.commit(command="reproduce", quick=bool(args.quick))
     print(f"wrote {folder.final(index)}")
+    print(f"open {_file_uri(folder.final(index))}")
     return EXIT_OK
 
 
+class _HelpWithDefaults(argparse.HelpFormatter):
+    """Help that names each option's default: argparse's own where there is one (not None,
+    not a flag off, not an empty list) and the help does not say it already."""
+
+    def _get_help_string(self, action):
+        h = action.help or ""
+        d = action.default
+        if ("default" in h or d in (None, False, argparse.SUPPRESS) or d == []
+                or not action.option_strings):
+            return h
+        return f"{h} (default: %(default)s)"
+
+
+def version_string() -> str:
+    """``vtc-drake X (drake Y, python Z)``, from the installed packages' metadata."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    def v(name):
+        try:
+            return version(name)
+        except PackageNotFoundError:
+            return "not installed"
+
+    return (f"vtc-drake {v('vtc-drake')} (drake {v('drake')}, python "
+            f"{sys.version.split()[0]})")
+
+
+def _file_uri(path) -> str:
+    from pathlib import Path
+
+    return Path(path).resolve().as_uri()
+
+
+def progress_bar(desc: str, total: int | None = None):
+    """A tqdm bar on stderr when it is a terminal (or ``VTC_PROGRESS=1``), else a silent one:
+    the step lines on stdout are the log either way."""
+    import os
+
+    from tqdm import tqdm
+
+    show = sys.stderr.isatty() or os.environ.get("VTC_PROGRESS") == "1"
+    return tqdm(total=total, desc=desc, unit="step", file=sys.stderr, disable=not show,
+                dynamic_ncols=True, leave=False)
+
+
+def _compile_notice() -> None:
+    """Say so when the compiled kernels are about to be built (the first run after install or
+    after an update of the equations)."""
+    from vtc_drake.kernels import cache_is_warm
+
+    if not cache_is_warm():
+        print("vtc: compiling the servo's kernels (first run only; about 30 s)", file=sys.stderr,
+              flush=True)
+
+
 def build_parser() -> argparse.ArgumentParser:
+    fmt = _HelpWithDefaults
     p = argparse.ArgumentParser(
-        prog="vtc",
+        prog="vtc", formatter_class=fmt,
         description="Transparent virtual coupling for haptic rendering (Kim & Lee 2013) on Drake.",
     )
+    p.add_argument("--version", action="version", version=version_string())
     sub = p.add_subparsers(dest="command", required=True)
-    ps = sub.add_parser("simulate", help="simulate a scenario and write DIR/log.csv")
+    ps = sub.add_parser("simulate", help="simulate a scenario and write DIR/log.csv",
+                        formatter_class=fmt)
     _add_scenario_args(ps)
-    ps.add_argument("--out", default="out/simulate", metavar="DIR")
+    ps.add_argument("--out", default="out/simulate", metavar="DIR",
+                    help="the run's folder (log.csv, scenario.yaml, run.json), written whole "
+                         "or not at all")
     ps.add_argument("--backend", choices=("auto", "fast", "symbolic", "python"), default="auto",
-                    help="fast (default): compiled continuous half + fused servo; python: the "
-                    "reference LeafSystems")
+                    help="auto = fast: compiled continuous half + fused servo; python: the "
+                    "reference LeafSystems; symbolic: compiled continuous half + modular servo")
     ps.add_argument("--continuous", choices=("reference", "compiled", "plant"), default=None,
-                    help="how the continuous half is built (overrides --backend's)")
+                    help="how the continuous half is built (default: --backend's choice)")
     ps.add_argument("--servo", choices=("modular", "fused"), default=None,
-                    help="the discrete half as one system per element or one fused servo")
+                    help="the discrete half as one system per element or one fused servo "
+                         "(default: --backend's choice)")
     ps.add_argument("--meshcat", action="store_true",
                     help="serve the live scene on localhost while simulating (real time)")
     ps.add_argument("--html", default=None, metavar="FILE",
-                    help="save a self-contained meshcat recording that replays offline")
+                    help="save a self-contained meshcat recording that replays offline "
+                         "(default: none)")
     ps.add_argument("--no-log", action="store_true",
                     help="keep no per-tick log (for runs longer than the log holds: "
                     "DIR/run.json keeps the final state)")
     ps.set_defaults(func=cmd_simulate)
-    pa = sub.add_parser("analyze", help="passivity/stability report: DIR/report.html, .json")
+    pa = sub.add_parser("analyze", help="passivity/stability report: DIR/report.html, .json",
+                        formatter_class=fmt)
     _add_scenario_args(pa)
-    pa.add_argument("--out", default="out/analyze", metavar="DIR")
+    pa.add_argument("--out", default="out/analyze", metavar="DIR",
+                    help="the report's folder (report.html, report.json, run.json)")
     pa.add_argument("--budget", type=float, default=600.0, metavar="S",
                     help="wall-clock seconds the analysis may take; past it, what is left "
-                    "is reported as not verified (default 600)")
+                    "is reported as not verified")
     pa.add_argument("--quick", action="store_true",
                     help="a first look: skip the sampled robust grid and the hand-stiffness "
                     "intervals")
     pa.set_defaults(func=cmd_analyze)
-    pr = sub.add_parser("reproduce", help="run every experiment of the paper: DIR/index.html")
-    pr.add_argument("--out", default="out/reproduce", metavar="DIR")
+    pr = sub.add_parser("reproduce", help="run every experiment of the paper: DIR/index.html",
+                        formatter_class=fmt)
+    pr.add_argument("--out", default="out/reproduce", metavar="DIR",
+                    help="the folder of index.html, claims.json, the figures, replays and "
+                         "reports")
     pr.add_argument("--quick", action="store_true",
                     help="shortened runs (for tests and a first look)")
     pr.set_defaults(func=cmd_reproduce)

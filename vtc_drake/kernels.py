@@ -48,6 +48,17 @@ def _load_compiled():
 compiled = _load_compiled()
 
 
+def cache_is_warm() -> bool:
+    """Whether numba's disk cache holds the servo tick for this Python, newer than the
+    equations' source (else the first simulation compiles the kernels, ~30 s)."""
+    from pathlib import Path
+
+    src = Path(_plain.__file__)
+    tag = f"py{sys.version_info.major}{sys.version_info.minor}"
+    caches = list((src.parent / "__pycache__").glob(f"equations.servo_tick-*.{tag}.nbi"))
+    return bool(caches) and max(c.stat().st_mtime for c in caches) >= src.stat().st_mtime
+
+
 def impl(*arrays):
     """The copy of :mod:`vtc_drake.equations` for these arrays: compiled when all are float
     (or int/bool), plain for object arrays (AutoDiffXd)."""

@@ -27,6 +27,7 @@ __all__ = [
     "claims_table",
     "diagram_svg",
     "load_experiment",
+    "num_steps",
     "reproduce",
 ]
 
@@ -340,13 +341,27 @@ def _index_html(title: str, rows, sections, diagrams, reports, wall: float, quic
 # ------------------------------------------------------------------------------ the run
 
 
+#: the formal analyses reproduce runs (the contact task with both couplings, the shaking, the
+#: elbow contact)
+NUM_ANALYSES = 4
+
+
+def num_steps() -> int:
+    """How many steps :func:`reproduce` reports through ``on_step``: each experiment, the
+    recordings and diagrams, each analysis, the index."""
+    return len(EXPERIMENTS) + 1 + NUM_ANALYSES + 1
+
+
 def reproduce(out_dir, *, quick: bool = False,
-              progress: Callable[[str], Any] | None = print) -> Path:
+              progress: Callable[[str], Any] | None = print,
+              on_step: Callable[[], Any] | None = None) -> Path:
     """Run every experiment and write ``out_dir/index.html`` (returned) and ``claims.json``.
 
     ``quick`` shortens every simulation (tests, first look). ``progress`` receives one line per
-    step with the elapsed wall time (None: silent).
+    step with the elapsed wall time (None: silent); ``on_step`` is called as each of the
+    :func:`num_steps` steps ends (a progress bar's ``update``).
     """
+    step = on_step or (lambda: None)
     from analysis.report import analyze
     from vtc_drake.visualization import start_meshcat
 
@@ -364,6 +379,7 @@ def reproduce(out_dir, *, quick: bool = False,
         res = load_experiment(name).run(out / name, quick=quick)
         results[name] = res
         say(f"{name}: wrote {len(res['figures'])} figure files, {Path(res['json']).name}")
+        step()
 
     meshcat = start_meshcat()
     recorded: dict[str, str] = {}  # scenario key -> relative path (runs shared by experiments)
@@ -391,6 +407,7 @@ def reproduce(out_dir, *, quick: bool = False,
         })
     meshcat.Delete()
     meshcat.DeleteRecording()
+    step()
 
     reports = {}
     contact = results["contact_task"]["runs"]
@@ -410,6 +427,10 @@ def reproduce(out_dir, *, quick: bool = False,
                       robust=not quick, boundary=not quick,
                       progress=lambda m, label=label: say(f"analysis: {label}: {m}"))
         reports[label] = (f"analysis/{sub}/report.html", rep.get("verdict_sentences", []))
+        step()
+    assert len(todo) <= NUM_ANALYSES
+    for _ in range(NUM_ANALYSES - len(todo)):
+        step()
 
     rows, numbers = claims_table({k: v["measured"] for k, v in results.items()})
     wall = time.perf_counter() - t0
@@ -421,6 +442,7 @@ def reproduce(out_dir, *, quick: bool = False,
         "Kim & Lee (WHC 2013), reproduced with Drake", rows, sections, diagrams, reports, wall,
         quick).encode("utf-8"))
     say(f"wrote {index} ({sum(bool(r['holds']) for r in rows)}/{len(rows)} claims hold)")
+    step()
     return index
 
 

@@ -67,3 +67,76 @@ def test_observer_and_backend_flags_select_the_model_and_backends_agree(tmp_path
         logs.append(np.loadtxt(out / "log.csv", delimiter=",", skiprows=1))
     assert np.abs(logs[0][:, 1]).max() > 0.1  # the hand moved the device
     np.testing.assert_allclose(logs[0], logs[1], atol=1e-7)
+
+
+# ------------------------------------------------------------------ help, version, progress
+def test_version_names_the_package_drake_and_python(capsys):
+    import sys
+    from importlib.metadata import version
+
+    import pytest
+
+    with pytest.raises(SystemExit) as e:
+        main(["--version"])
+    assert e.value.code == 0
+    out = capsys.readouterr().out
+    assert f"vtc-drake {version('vtc-drake')}" in out and f"drake {version('drake')}" in out
+    assert sys.version.split()[0] in out
+
+
+def test_every_option_has_help_and_says_its_default():
+    """Each option of each command explains itself; one with a default shows it (argparse's
+    value, or the help's own words, e.g. "the scenario's")."""
+    import argparse
+
+    from vtc_drake.cli import build_parser
+
+    parser = build_parser()
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    for name, p in sub.choices.items():
+        text = p.format_help()
+        for a in p._actions:
+            if not a.option_strings or a.dest == "help":
+                continue
+            assert a.help, (name, a.option_strings)
+            if a.default not in (None, False, []):
+                assert f"(default: {a.default})" in " ".join(text.split()), (name, a.dest)
+            elif a.default is None:
+                assert "default" in a.help, (name, a.dest)
+
+
+def test_analyze_ends_with_the_report_as_a_file_uri_and_shows_a_progress_bar(
+        tmp_path, monkeypatch, capsys):
+    monkeypatch.setenv("VTC_PROGRESS", "1")
+    out = tmp_path / "an"
+    assert main(["analyze", "contact-task", "--quick", "--out", str(out)]) == 0
+    cap = capsys.readouterr()
+    assert f"open {(out / 'report.html').resolve().as_uri()}" in cap.out
+    assert "analysing: equilibrium" in cap.out  # the step lines, on stdout
+    assert "analysing contact-task:" in cap.err and "step" in cap.err  # the bar, on stderr
+
+
+def test_the_compile_notice_follows_numbas_cache(tmp_path, monkeypatch):
+    """The notice is printed when the servo tick's cache is missing or older than the
+    equations' source, not otherwise."""
+    from pathlib import Path
+
+    from vtc_drake import equations, kernels
+
+    pyc = tmp_path / "__pycache__"
+    pyc.mkdir()
+    src = tmp_path / "equations.py"
+    src.write_text("# stand-in")
+    monkeypatch.setattr(kernels._plain, "__file__", str(src))
+    assert not kernels.cache_is_warm()
+    import sys
+    import os
+
+    tag = f"py{sys.version_info.major}{sys.version_info.minor}"
+    cache = pyc / f"equations.servo_tick-1.{tag}.nbi"
+    cache.write_text("")
+    os.utime(src, (1_000, 1_000))
+    assert kernels.cache_is_warm()
+    os.utime(cache, (500, 500))  # older than the source: stale
+    assert not kernels.cache_is_warm()
+    assert Path(equations.__file__).exists()
