@@ -32,17 +32,19 @@ def run(out_dir, quick: bool = False) -> dict:
                                                   human_force="true"))
     figures = ex.save_figures(
         time_series_figure(ex.time_panels(runs, contact=True),
-                           title="Contact task: virtual coupling vs. passive decomposition"),
+                           title="Contact task: virtual coupling vs. passive decomposition",
+                           shade=ex.phases(runs["VC"], label="VC")),
         out, "fig3_contact_task")
     pd = runs["PD"]
     force_runs = {"PD with estimated F1": pd, "PD with true F1": pd_true}
     figures += ex.save_figures(time_series_figure(
-        [Panel("error q1,device − q1,proxy [rad]",
+        [Panel("error q0,device − q0,proxy [rad]",
                [Series(k, r.t, r.error[:, 0]) for k, r in force_runs.items()]),
-         Panel("human torque 1 [N m]",
+         Panel("human torque 0 [N m]",
                [Series("true", pd.t, pd.f_human[:, 0]),
                 Series("observer estimate", pd.t, pd.f_human_est[:, 0], dash=True)])],
-        title="PD coupling: observer-estimated vs. true human torque"), out, "fig3b_human_force")
+        title="PD coupling: observer-estimated vs. true human torque",
+        shade=ex.phases(pd, label="PD")), out, "fig3b_human_force")
     K_vc = float(runs["VC"].scenario.coupling.matrices(2)[1][0, 0])
     fits = {k: ex.steady_error_fit(r) for k, r in runs.items()}
     measured = {

@@ -48,7 +48,8 @@ def run(out_dir, quick: bool = False) -> dict:
     for (label, r), fig in zip(runs.items(), ("fig6_saturation_windup",
                                               "fig7_saturation_antiwindup")):
         chart = time_series_figure(ex.time_panels({label: r}, command=True, estimate=True),
-                                   title=f"Torque saturation, {label}")
+                                   title=f"Torque saturation, {label}",
+                                   shade=ex.phases(r, holds=False, saturation=True))
         figures += ex.save_figures(chart, out, fig)
     m = {k: _measure(r) for k, r in runs.items()}
     measured = {"without": m["without anti-wind-up"], "with": m["with anti-wind-up"],

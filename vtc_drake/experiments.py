@@ -269,16 +269,50 @@ def time_panels(runs: dict[str, SimulationResult], *, joint: int = 0, contact: b
             human += [Series(tru, r.t, r.f_human[:, j]),
                       Series(est, r.t, r.f_human_est[:, j], dash=True)]
     n = j
+    first = next(iter(runs.values())).scenario
+    walls_here = [(f"wall at {w.position:g} rad", w.position) for w in first.walls
+                  if w.joint == j]
+    lim = float(first.device.torque_limit[j])
+    limits = [(f"torque limit +{lim:g} N m", lim), (f"−{lim:g} N m", -lim)] \
+        if math.isfinite(lim) else []
     panels = [
-        Panel(f"angle q{n} [rad]", angles),
+        Panel(f"angle q{n} [rad]", angles, rules=walls_here),
         Panel(f"error q{n},device − q{n},proxy [rad]", errors),
-        Panel(f"device torque {n} [N m]", torques),
+        Panel(f"device torque {n} [N m]", torques, rules=limits),
     ]
     if contact:
         panels.append(Panel(f"contact torque {n} [N m]", walls))
     if estimate:
         panels.append(Panel(f"human torque {n} [N m]", human))
     return panels
+
+
+def _runs_of(mask: np.ndarray, t: np.ndarray) -> list[tuple[float, float]]:
+    """The [start, stop] times of each run of True ticks."""
+    m = np.asarray(mask, bool)
+    if not m.any():
+        return []
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], m.astype(int), [0]])))
+    T = float(t[1] - t[0]) if len(t) > 1 else 0.0
+    return [(float(t[a]), float(t[b - 1]) + T) for a, b in zip(edges[::2], edges[1::2])]
+
+
+def phases(r: SimulationResult, *, label: str = "", holds: bool = True,
+           saturation: bool = False) -> list[tuple]:
+    """The phases to shade in a time figure of ``r``: when the proxy is in contact, with
+    ``holds`` each hold's steady window (where the steady error is measured,
+    :func:`hold_windows`), with ``saturation`` when the motor saturates (a strip along the
+    top). ``label`` names the run the contact is of (several runs in one figure)."""
+    of = f" ({label})" if label else ""
+    out = [(a, b, f"in contact{of}") for a, b in _runs_of(r.contact, r.t)]
+    if holds and r.scenario.walls:
+        out += [(h.start, h.stop, "steady window (measured)")
+                for h in hold_windows(r.scenario)]
+    if saturation:
+        lim = np.asarray(r.scenario.device.torque_limit, float)
+        sat = (np.abs(r.tau_device_cmd) > lim * (1 - 1e-9)).any(axis=1)
+        out += [(a, b, "motor saturated", "strip") for a, b in _runs_of(sat, r.t)]
+    return out
 
 
 def save_figures(chart, out_dir: Path, name: str) -> list[str]:

@@ -131,10 +131,20 @@ class Panel:
 
     y_title: str
     series: list[Series] = field(default_factory=list)
+    #: horizontal reference lines ``(label, y)`` (a wall's position, a torque limit), drawn
+    #: dotted and labelled at the left
+    rules: list[tuple[str, float]] = field(default_factory=list)
 
     def __post_init__(self) -> None:
         if not isinstance(self.y_title, str) or not self.y_title:
             raise ValueError(f"Panel y_title={self.y_title!r} must be a non-empty string")
+        rules = []
+        for r in self.rules:
+            label, y = r
+            if not isinstance(label, str) or not math.isfinite(float(y)):
+                raise ValueError(f"Panel {self.y_title!r}: rule {r!r} must be (label, finite y)")
+            rules.append((label, float(y)))
+        object.__setattr__(self, "rules", rules)
         series = list(self.series)
         if not series:
             raise ValueError(f"Panel {self.y_title!r}: series must not be empty")
@@ -343,6 +353,7 @@ def time_series_figure(
     time_unit: str = "s",
     panel_height: int = 150,
     max_points: int = DEFAULT_MAX_POINTS,
+    shade: Sequence[tuple[float, float, str]] = (),
 ) -> alt.VConcatChart:
     """Panels of time series stacked vertically over a shared time axis.
 
@@ -359,6 +370,10 @@ def time_series_figure(
         Height in px of each panel's plot area. Default 150.
     max_points : int, optional
         Decimation threshold per series (see `decimate_minmax`).
+    shade : sequence of (start, stop, label) or (start, stop, label, "strip"), optional
+        Time intervals shaded in every panel (phases: contact, holds), each label its own
+        tint in the top panel's legend; a ``"strip"`` one is a band along the top of each
+        panel instead (for a phase that overlaps the others: the motor saturating).
 
     Returns
     -------
@@ -366,6 +381,12 @@ def time_series_figure(
         Render it with `save_figure`.
     """
     panels = list(panels)
+    shade = [(float(x[0]), float(x[1]), str(x[2]), len(x) > 3 and x[3] == "strip")
+             for x in shade]
+    for a, b, lab, _ in shade:
+        if not (math.isfinite(a) and math.isfinite(b) and b >= a):
+            raise ValueError(f"shade interval ({a}, {b}, {lab!r}) must be finite with stop >= "
+                             "start")
     if not panels:
         raise ValueError("panels must not be empty")
     for p in panels:
@@ -377,18 +398,21 @@ def time_series_figure(
     colours = _colour_map([s.name for s in all_series])
     t_lo, t_hi = _extent([s.t for s in all_series])
 
+    labels = list(dict.fromkeys(lab for _, _, lab, _ in shade))
+    greys = {lab: g for lab, g in zip(labels, ("#d9d9d9", "#fde2c0", "#cfe3f7", "#e3d3ee"))}
     charts = []
     for k, panel in enumerate(panels):
         last = k == len(panels) - 1
         color, dash = _series_encodings(panel.series, colours, "")
-        chart = (
+        xscale = alt.Scale(domain=[t_lo, t_hi], nice=True, zero=False)
+        lines = (
             alt.Chart(_records(panel.series, max_points))
             .mark_line(strokeWidth=1.5, clip=True)
             .encode(
                 x=alt.X(
                     "x:Q",
                     title=f"time [{time_unit}]" if last else None,
-                    scale=alt.Scale(domain=[t_lo, t_hi], nice=True, zero=False),
+                    scale=xscale,
                     axis=alt.Axis(labelFlush=False),
                 ),
                 y=alt.Y("y:Q", title=panel.y_title, scale=alt.Scale(zero=False)),
@@ -396,11 +420,38 @@ def time_series_figure(
                 strokeDash=dash,
                 order=alt.Order("x:Q"),
             )
-            .properties(width=FIGURE_WIDTH, height=int(panel_height))
         )
+        layers = []
+        fill = alt.Fill("phase:N", scale=alt.Scale(domain=labels,
+                                                    range=[greys[x] for x in labels]),
+                        legend=alt.Legend(title="phase") if k == 0 else None)
+        for strip in (False, True):
+            spans = [{"x": a, "x2": b, "phase": lab} for a, b, lab, st in shade if st == strip]
+            if not spans:
+                continue
+            enc = dict(x=alt.X("x:Q", scale=xscale), x2="x2:Q", fill=fill)
+            if strip:  # a band along the top of the panel, opaque
+                enc.update(y=alt.value(0), y2=alt.value(9))
+            layers.append(alt.Chart(alt.InlineData(values=spans)).mark_rect(
+                opacity=1.0 if strip else 0.55, clip=True).encode(**enc))
+        layers.append(lines)
+        if panel.rules:
+            marks = [{"y": y, "label": lab, "x": t_lo} for lab, y in panel.rules]
+            layers.append(alt.Chart(alt.InlineData(values=marks)).mark_rule(
+                strokeDash=[2, 3], color="#333333", strokeWidth=1.2).encode(y="y:Q"))
+            # labels above a line at y ≥ 0, below one at y < 0 (two limits ±τ do not collide)
+            for above in (True, False):
+                part = [m for m in marks if (m["y"] >= 0) == above]
+                if part:
+                    layers.append(alt.Chart(alt.InlineData(values=part)).mark_text(
+                        align="left", baseline="bottom" if above else "top", dx=4,
+                        dy=-2 if above else 2, fontSize=11, color="#333333").encode(
+                        x=alt.X("x:Q", scale=xscale), y="y:Q", text="label:N"))
+        chart = alt.layer(*layers).properties(width=FIGURE_WIDTH, height=int(panel_height))
         charts.append(chart)
     combined = alt.vconcat(*charts, spacing=12).resolve_scale(
-        color="independent", strokeDash="independent", y="independent"
+        color="independent", strokeDash="independent", y="independent",
+        fill="shared",
     )
     return _finish(combined, title)
 

@@ -80,7 +80,9 @@ def test_series_name_keeps_its_colour_across_panels():
     spec = time_series_figure(_contact_panels(100), title="x").to_dict()
     colour_of = {}
     for panel in spec["vconcat"]:
-        scale = panel["encoding"]["color"]["scale"]
+        lines = next(lay for lay in panel.get("layer", [panel])
+                     if "color" in lay.get("encoding", {}))  # the series' layer
+        scale = lines["encoding"]["color"]["scale"]
         for name, colour in zip(scale["domain"], scale["range"]):
             assert colour_of.setdefault(name, colour) == colour
     assert set(colour_of) == {"device", "proxy", "wall"}
@@ -256,3 +258,32 @@ def test_long_three_panel_figure_renders_fast_and_small(tmp_path):
     svg, png = save_figure(time_series_figure(panels, title="long log"), tmp_path / "long")
     assert svg.stat().st_size < 1_500_000
     assert png.read_bytes().startswith(PNG_SIGNATURE)
+
+
+def test_time_series_draws_reference_lines_and_shaded_phases(tmp_path):
+    """A panel's rules are labelled lines at their value, the shaded phases a legend of their
+    own, a strip phase a band along the top; the rendered SVG shows every label, and the spec
+    holds the rules' values and the phases' intervals (what the figure claims to draw)."""
+    t = np.linspace(0.0, 4.0, 400)
+    panels = [Panel("angle q0 [rad]", [Series("device", t, np.sin(t))],
+                    rules=[("wall at 0.75 rad", 0.75)]),
+              Panel("device torque 0 [N m]", [Series("applied", t, 0.1 * np.cos(t))],
+                    rules=[("torque limit +0.12 N m", 0.12), ("−0.12 N m", -0.12)])]
+    shade = [(1.0, 2.0, "in contact"), (1.2, 1.8, "steady window (measured)"),
+             (1.1, 1.5, "motor saturated", "strip")]
+    chart = time_series_figure(panels, title="phases", shade=shade)
+    spec = chart.to_dict()
+    text = str(spec)
+    for v in ("0.75", "0.12", "-0.12"):
+        assert f"'y': {v}" in text
+    assert "'x': 1.2, 'x2': 1.8, 'phase': 'steady window (measured)'" in text
+    assert "'y2': {'value': 9}" in text  # the strip
+    svg, _ = save_figure(chart, tmp_path / "phases")
+    words = _svg_text(svg)
+    for label in ("wall at 0.75 rad", "torque limit +0.12 N m", "−0.12 N m", "in contact",
+                  "steady window (measured)", "motor saturated", "phase"):
+        assert label in words, label
+    with pytest.raises(ValueError, match="rule"):
+        Panel("x [m]", [Series("a", t, t)], rules=[("bad", float("nan"))])
+    with pytest.raises(ValueError, match="shade"):
+        time_series_figure(panels, title="x", shade=[(2.0, 1.0, "backwards")])
