@@ -33,19 +33,21 @@ def run(out_dir, quick: bool = False) -> dict:
     M_L = float(ex.locked_inertia(first.scenario)[0, 0])
     fits = {eta: ex.apparent_inertia(r, start, stop) for eta, r in zip(ETAS, runs.values())}
     panels = [
-        Panel("angle q1, device [rad]", [Series(k, r.t, r.q_device[:, 0]) for k, r in runs.items()]),
-        Panel("human torque 1 [N m]", [Series(k, r.t, r.f_human[:, 0]) for k, r in runs.items()]),
-        Panel("error q1,device − q1,proxy [rad]",
+        Panel("angle q0, device [rad]", [Series(k, r.t, r.q_device[:, 0]) for k, r in runs.items()]),
+        Panel("human torque 0 [N m]", [Series(k, r.t, r.f_human[:, 0]) for k, r in runs.items()]),
+        Panel("error q0,device − q0,proxy [rad]",
               [Series(k, r.t, r.error[:, 0]) for k, r in runs.items()]),
     ]
     figures = ex.save_figures(time_series_figure(
-        panels, title="Inertia scaling: free shaking with η = 0.65, 1, 1.5"), out,
-        "fig5_inertia_scaling")
+        panels, title="Inertia scaling: free shaking with η = 0.65, 1, 1.5",
+        shade=[(start, stop, "steady shaking (measured)")]), out, "fig5_inertia_scaling")
     eta = np.array(ETAS)
     chart = scatter_figure(
         [Series("measured (least squares)", eta, np.array([fits[e]["inertia"] for e in ETAS]))],
-        lines=[RefLine("η · M_L", M_L)], x_title="inertia scaling η [-]",
-        y_title="apparent inertia, joint 1 [kg m²]", title="Apparent inertia felt by the human")
+        lines=[RefLine("η · M_L", M_L)], x_title="inertia scaling η [-]", point_size=90,
+        zero=True, y_title="apparent inertia, joint 0 [kg m²]",
+        title=f"Apparent inertia felt by the human; M_L = M1 + M2 = {M_L:.3g} kg m² (the locked "
+              "device + proxy inertia, joint 0)")
     figures += ex.save_figures(chart, out, "fig5b_apparent_inertia")
     measured = {
         "M_L": M_L,

@@ -4,6 +4,9 @@ the error jumps on release) and with (fig 7) the anti-wind-up (the observer is f
 saturated torque). Panels: angles, error, applied and commanded device torque, true and
 estimated human torque.
 
+The after-release error is measured over a fixed window, the second after the hand starts to
+leave the wall (:data:`AFTER_RELEASE`), and the run goes on long enough after it to settle.
+
 Run: ``python diagrams/saturation.py [--out DIR] [--quick]``.
 """
 
@@ -25,17 +28,34 @@ from vtc_drake.figures import time_series_figure
 NAME = "saturation"
 
 
+#: the window after the release begins over which the error is measured [s]
+AFTER_RELEASE = 1.0
+
+
+def release_time(scenario) -> float:
+    """When the hand's intended trajectory starts to leave the wall: the start of the last
+    move of its waypoints [s]."""
+    wps = scenario.human.waypoints
+    moves = [a[0] for a, b in zip(wps, wps[1:]) if a[1:] != b[1:]]
+    return float(moves[-1])
+
+
 def _measure(r) -> dict:
     limit = r.scenario.device.torque_limit[0]
     saturated = np.abs(r.tau_device_cmd[:, 0]) > limit * (1 - 1e-9)
     end = int(np.flatnonzero(saturated)[-1]) + 1 if saturated.any() else 0  # leaves saturation
+    t_r = release_time(r.scenario)
+    after = (r.t >= t_r) & (r.t <= t_r + AFTER_RELEASE)
     return {
+        "release_s": t_r,
+        "after_release_window_s": [t_r, t_r + AFTER_RELEASE],
+        "max_abs_error_after_release": float(np.abs(r.error[after, 0]).max()),
+        "settle_time_after_window_s": float(r.t[-1] - (t_r + AFTER_RELEASE)),
         "peak_estimate": float(np.abs(r.f_human_est[:, 0]).max()),
         "peak_true_human_torque": float(np.abs(r.f_human[:, 0]).max()),
         "max_penetration": float(ex.penetration(r).max()),
         "max_abs_error": float(np.abs(r.error[:, 0]).max()),
         "saturation_end": float(r.t[min(end, r.t.size - 1)]),
-        "max_abs_error_after_saturation": float(np.abs(r.error[end:, 0]).max()),
         "saturated_fraction": float(saturated.mean()),
     }
 

@@ -114,7 +114,7 @@ def saturation_scenario(antiwindup: bool, *, quick: bool = False) -> Scenario:
     s = saturation(antiwindup)
     if quick:
         s.human.waypoints = copy.deepcopy(QUICK_SATURATION_WAYPOINTS)
-        s = s.replace(duration=4.0)
+        s = s.replace(duration=4.5)  # the release at 2.2 s, its 1 s window, 1.3 s to settle
     return s.validate()
 
 

@@ -466,8 +466,15 @@ def scatter_figure(
     mark: str = "point",
     height: int = 360,
     max_points: int = DEFAULT_MAX_POINTS,
+    point_size: float = 18.0,
+    zero: bool = False,
+    markers: bool = False,
 ) -> alt.LayerChart:
     """Scatter plot of y against x (x in ``Series.t``), with optional reference lines.
+
+    ``point_size`` is the points' area [px²]; ``zero`` puts both axes' origin in view (the
+    reference lines then start at x = 0); ``markers`` draws a point at each vertex of a
+    ``mark="line"`` series.
 
     Parameters
     ----------
@@ -508,6 +515,8 @@ def scatter_figure(
         if not isinstance(ln, (Series, RefLine)):
             raise TypeError(f"lines items must be Series or RefLine, got {ln!r}")
     x_lo, x_hi = _extent([s.t for s in series])
+    if zero:
+        x_lo, x_hi = min(x_lo, 0.0), max(x_hi, 0.0)
     line_series = [
         Series(
             ln.name,
@@ -525,19 +534,20 @@ def scatter_figure(
         raise ValueError(f"series and lines names must be unique, got {names}")
     colours = _colour_map(names)
     color, dash = _series_encodings(everything, colours, "")
-    x = alt.X("x:Q", title=x_title, scale=alt.Scale(zero=False))
-    y = alt.Y("y:Q", title=y_title, scale=alt.Scale(zero=False))
+    x = alt.X("x:Q", title=x_title, scale=alt.Scale(zero=bool(zero)))
+    y = alt.Y("y:Q", title=y_title, scale=alt.Scale(zero=bool(zero)))
 
     if mark == "point":
         base = (
             alt.Chart(_records(series, max_points, decimate=False))
-            .mark_circle(size=18, opacity=0.75)
+            .mark_circle(size=float(point_size), opacity=0.75)
             .encode(x=x, y=y, color=color)
         )
     else:
         base = (
             alt.Chart(_records(series, max_points))
-            .mark_line(strokeWidth=1.2)
+            .mark_line(strokeWidth=1.2, point=alt.OverlayMarkDef(size=float(point_size))
+                       if markers else False)
             .encode(x=x, y=y, color=color, strokeDash=dash, order=alt.Order("x:Q"))
         )
     layers = [base]

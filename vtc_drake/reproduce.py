@@ -133,8 +133,9 @@ def claims_table(m: dict[str, dict]) -> tuple[list[dict], dict]:
         "peak_true_human_torque": s["with"]["peak_true_human_torque"],
         "max_penetration_without_antiwindup": s["without"]["max_penetration"],
         "max_penetration_with_antiwindup": s["with"]["max_penetration"],
-        "error_after_release_without_antiwindup": s["without"]["max_abs_error_after_saturation"],
-        "error_after_release_with_antiwindup": s["with"]["max_abs_error_after_saturation"],
+        "error_after_release_without_antiwindup": s["without"]["max_abs_error_after_release"],
+        "error_after_release_with_antiwindup": s["with"]["max_abs_error_after_release"],
+        "after_release_window_s": s["with"]["after_release_window_s"],
         "pd_error_per_torque_wrong_estimate": b["pd_slope"],
     }
     n = numbers
@@ -176,7 +177,9 @@ def claims_table(m: dict[str, dict]) -> tuple[list[dict], dict]:
              f"{n['max_penetration_without_antiwindup']:.4f} vs. "
              f"{n['max_penetration_with_antiwindup']:.4f} rad",
              n["max_penetration_without_antiwindup"] > 3 * n["max_penetration_with_antiwindup"]),
-        _row("Saturation: largest error once the motor leaves saturation, without vs. with",
+        _row("Saturation: largest error in the second after the release begins "
+             f"({n['after_release_window_s'][0]:g}-{n['after_release_window_s'][1]:g} s), "
+             "without vs. with",
              "jumps without (proxy thrown out of the wall)",
              f"{n['error_after_release_without_antiwindup']:.3f} vs. "
              f"{n['error_after_release_with_antiwindup']:.3f} rad",

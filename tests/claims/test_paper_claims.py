@@ -72,5 +72,8 @@ def test_observer_winds_up_without_antiwindup_and_proxy_sinks_into_the_wall(outp
     assert wo["peak_estimate"] > 10 * w["peak_estimate"]
     assert w["peak_estimate"] < 1.5 * w["peak_true_human_torque"]
     assert wo["max_penetration"] > 3 * w["max_penetration"]
-    assert wo["max_abs_error_after_saturation"] > w["max_abs_error_after_saturation"]
+    assert wo["max_abs_error_after_release"] > w["max_abs_error_after_release"]
+    # a fixed window just after the release begins, and the run settles after it
+    assert w["after_release_window_s"][1] - w["after_release_window_s"][0] == 1.0
+    assert w["settle_time_after_window_s"] >= 0.75
     assert w["saturated_fraction"] > 0.1  # the experiment does saturate the motor
