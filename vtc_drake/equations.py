@@ -63,7 +63,8 @@ DEVICE_MARGIN = 2.0
 #: the prediction of its work gets wrong (full feedforward back over 20 ticks)
 SCALE_RISE = 0.05
 #: the PO/PC acts on a deficit above this [J]: below it the observed energy is rounding (its
-#: sums are of order 1 J), and a damper sized to it, a quotient of two roundings, is noise
+#: terms are of order 1e-6 to 1 J a tick, rounding 1e-16 of that), and a damper sized to it,
+#: a quotient of two roundings, is noise
 PC_DEADBAND = 1e-12
 #: the mechanisms (``passivity`` of the transparent coupling)
 #: (``PASSIVITY_LEDGER``: none, the feedforward's energy only logged)
@@ -894,8 +895,9 @@ def passivity_step(mode, harvest, capacity, reserve, ramp, max_damping, max_devi
     once), and is at most the scale whose work over the coming
     tick leaves ``reserve`` in the tank. The proxy's part of that work is exact (the NPMI is
     solved at ``s = 1`` and, when that spends too much, at ``s = 0``; between them the step is
-    linear in ``s`` while no contact changes, and the chosen step is checked, falling back to
-    ``s = 0``); the device's part is predicted at its last velocity ``ẏ_k`` and charged at
+    interpolated in ``s`` (exact while no contact changes and without the C terms, whose
+    damping makes the step rational in ``s``), and the chosen step is solved and checked: over
+    the budget beyond rounding, it is scaled down once more, then ``s = 0``); the device's part is predicted at its last velocity ``ẏ_k`` and charged at
     :data:`DEVICE_MARGIN` times its size whatever its sign (a predicted return of energy is
     not counted until it is settled), and the reserve covers what error remains (the log
     shows the level staying ≥ 0, or not). Both rules are continuous, so the scale does not
@@ -906,7 +908,9 @@ def passivity_step(mode, harvest, capacity, reserve, ramp, max_damping, max_devi
     after this tick's proxy step would be negative, the deficit is dissipated by two variable
     dampers. On the device, the torque ``−γ_k (M̂1/T) v1,k``, ``γ_k ≤ max_device_damping``: it
     removes the fraction ``γ`` of the device's momentum per tick (``γ < 2`` keeps the sampled
-    damper stable whatever the inertia; its dissipation, about ``γ v1ᵀM̂1 v1``, is settled
+    damper stable when the estimate M̂1 is the device's inertia; with an estimate ×c it needs
+    ``c γ < 2``, which the scenario's validation checks; its dissipation, about ``γ v1ᵀM̂1 v1``,
+    is settled
     exactly at t_k+1). What it cannot pay, the proxy's damping ``α_k = min(max_damping,
     rest / (T_k |w|²))`` takes (``w`` the step's velocity without it; the step is solved
     again): on the proxy the damper is exactly dissipative (``T α |w|²``, in the NPMI's energy
@@ -957,7 +961,7 @@ def passivity_step(mode, harvest, capacity, reserve, ramp, max_damping, max_devi
             hi = s_max
             for _ in range(60):  # the largest s whose (interpolated) work fits the budget
                 mid = 0.5 * (lo + hi)
-                e2m, _ = _proxy_flows(T, bv, f0_ff, D_ff, mid, w0 + mid * (w1 - w0))
+                e2m, hm = _proxy_flows(T, bv, f0_ff, D_ff, mid, w0 + mid * (w1 - w0))
                 if mid * e1 + e2m <= budget:
                     lo = mid
                 else:
@@ -965,12 +969,20 @@ def passivity_step(mode, harvest, capacity, reserve, ramp, max_damping, max_devi
             s = lo
             if budget < 0.0:
                 s = z
-            if s > 0.0:
+            for attempt in range(2):  # the exact step at s; over the budget (a contact
+                if s <= 0.0:  # changed, or the C terms make w(s) not linear): once more, less
+                    break
                 f0, D = _impedance(f0_vc, D_vc, f0_ff, D_ff, s, z)
                 step = npmi(M2, dM2, T, q2, nu, f0, D, K, J, g0, Kw, Bw, engaged, onset)
-                e2s, _ = _proxy_flows(T, bv, f0_ff, D_ff, s, step[2])
-                if s * e1 + e2s > budget and s * e1 + e2s > 0.0:  # a contact changed
+                e2s, hs = _proxy_flows(T, bv, f0_ff, D_ff, s, step[2])
+                spend = s * e1 + e2s
+                tol = 1e-9 * (abs(budget) + abs(spend))  # the bisection stops at the budget:
+                if spend <= budget + tol or spend <= 0.0:  # rounding is not an overspend
+                    break
+                if attempt == 1:
                     s = z
+                else:
+                    s = s * (budget / spend) * (1.0 - 1e-6)
             if s == 0.0:
                 f0, D = _impedance(f0_vc, D_vc, f0_ff, D_ff, z, z)
                 step = step0
@@ -982,20 +994,22 @@ def passivity_step(mode, harvest, capacity, reserve, ramp, max_damping, max_devi
             for i in range(n):
                 for j in range(n):
                     kin2 = kin2 + v1[i] * M1[i, j] * v1[j]
-            gamma = z + max_device_damping
-            if kin2 > 0.0 and deficit / kin2 < max_device_damping:
-                gamma = deficit / kin2
-            deficit = deficit - gamma * kin2
+            if kin2 > 0.0:  # a still device: nothing to damp
+                gamma = z + max_device_damping
+                if deficit / kin2 < max_device_damping:
+                    gamma = deficit / kin2
+                deficit = deficit - gamma * kin2
         if deficit > PC_DEADBAND:
             w = step[2]
             ww = z
             for i in range(n):
                 ww = ww + w[i] * w[i]
-            alpha = z + max_damping
-            if T * ww > 0.0 and deficit / (T * ww) < max_damping:
-                alpha = deficit / (T * ww)
-            f0, D = _impedance(f0_vc, D_vc, f0_ff, D_ff, 1.0 + z, alpha)
-            step = npmi(M2, dM2, T, q2, nu, f0, D, K, J, g0, Kw, Bw, engaged, onset)
+            if T * ww > 0.0:  # a still proxy: nothing to damp (and no ∞ · 0)
+                alpha = z + max_damping
+                if deficit / (T * ww) < max_damping:
+                    alpha = deficit / (T * ww)
+                f0, D = _impedance(f0_vc, D_vc, f0_ff, D_ff, 1.0 + z, alpha)
+                step = npmi(M2, dM2, T, q2, nu, f0, D, K, J, g0, Kw, Bw, engaged, onset)
     e2, h = _proxy_flows(T, bv, f0_ff, D_ff, s, step[2])
     ww = z
     for i in range(n):

@@ -42,10 +42,12 @@ def energy_ledger(scenario, cols: dict) -> dict:
     ``environment`` the walls' and objects' springs, ``level`` a passivity mechanism's level
     (zero without one), ``stored`` their sum, ``human_work`` the hand's work on the device,
     ``delivered`` the net energy delivered to the hand (−human_work), ``dissipated`` =
-    human_work − (stored − stored₀) and where it went: ``device_damping`` (b_d),
-    ``proxy_damping`` (b_v), ``pc_dissipated`` (a PO/PC's dampers) and
-    ``coupling_and_contacts`` (the rest); with a ledger in the log (a mechanism, or
-    ``NoPassivity(ledger=True)``), ``feedforward``, its settled work (device + proxy). Needs
+    human_work − (stored − stored₀) and where it went: ``device_damping`` (b_d's),
+    ``proxy_damping`` (b_v's less the ``harvested`` share, which went into the level),
+    ``capacity_spill`` (what the level's capacity let go) and ``coupling_and_contacts`` (the
+    rest); ``pc_recycled`` is what a PO/PC's dampers took, into the level. With a ledger in
+    the log (a mechanism, or ``NoPassivity(ledger=True)``, whose level is only a record, not
+    stored), ``feedforward``, its settled work (device + proxy). Needs
     the device's energy integrals in the log (``device_human_work``: logged when tracked, the
     default)."""
     from vtc_drake.diagram import device_models
@@ -69,14 +71,19 @@ def energy_ledger(scenario, cols: dict) -> dict:
         for w in scenario.walls:
             depth = np.maximum(w.side * (q2[:, w.joint] - w.position), 0.0)
             env += 0.5 * w.stiffness * depth**2
-    level = np.asarray(cols.get("tank_level", np.zeros(len(q1))), float)
+    mech = scenario.coupling.passivity
+    # a mechanism's level is stored energy; the ledger-only run's (NoPassivity(ledger=True))
+    # is minus the feedforward's net work, a record, not a store
+    level = np.asarray(cols["tank_level"], float) if "tank_level" in cols and \
+        mech.kind != "none" else np.zeros(len(q1))
     stored = kin + cols["proxy_energy"] + spring + env + level
     work = np.asarray(cols["device_human_work"], float)
     dissipated = work - (stored - stored[0])
     # where it went: b_d's (the device's integral), b_v's (T wᵀ b_v w, from the log's
-    # representative velocities: the NPMI's exact discrete power), the PC's, and the rest
-    # (the coupling's spring and damper as sampled, the walls' and objects' damping and onset
-    # impulses)
+    # representative velocities: the NPMI's exact discrete power) less the share harvested
+    # into the level, what the level's capacity let go, and the rest (the coupling's spring
+    # and damper as sampled, the walls' and objects' damping and onset impulses); a PC's
+    # dissipation is recycled into the level, not lost
     w = _joints(cols, "v_proxy", n)
     bv = scenario.coupling.matrices(n)[2]
     t = np.asarray(cols["t"], float)  # the tick times (a variable rate's too)
@@ -84,13 +91,22 @@ def energy_ledger(scenario, cols: dict) -> dict:
     per_tick = T * np.einsum("ki,ij,kj->k", w, bv, w)
     proxy_damping = np.concatenate([[0.0], np.cumsum(per_tick)[:-1]])
     device_damping = np.asarray(cols.get("device_dissipated", np.zeros(len(q1))), float)
-    pc = np.asarray(cols.get("pc_dissipated", np.zeros(len(q1))), float)
-    out = {"device_kinetic": kin, "proxy_kinetic": np.asarray(cols["proxy_energy"], float),
-           "coupling_spring": spring, "environment": env, "level": level, "stored": stored,
-           "human_work": work, "delivered": -work, "dissipated": dissipated,
-           "device_damping": device_damping, "proxy_damping": proxy_damping,
-           "pc_dissipated": pc,
-           "coupling_and_contacts": dissipated - device_damping - proxy_damping - pc}
+    zero = np.zeros(len(q1))
+    pc = np.asarray(cols.get("pc_dissipated", zero), float)
+    harvest = mech.harvest
+    spill = zero
+    out = {}
     if "tank_level" in cols:
-        out["feedforward"] = cols["ff_device_work"] + cols["ff_proxy_work"]
+        ff = np.asarray(cols["ff_device_work"] + cols["ff_proxy_work"], float)
+        out["feedforward"] = ff
+        if mech.kind != "none":  # the level's own balance: what the capacity let go
+            spill = mech.initial + harvest * proxy_damping + pc - ff - level
+    out.update({
+        "device_kinetic": kin, "proxy_kinetic": np.asarray(cols["proxy_energy"], float),
+        "coupling_spring": spring, "environment": env, "level": level, "stored": stored,
+        "human_work": work, "delivered": -work, "dissipated": dissipated,
+        "device_damping": device_damping, "proxy_damping": (1.0 - harvest) * proxy_damping,
+        "harvested": harvest * proxy_damping, "pc_recycled": pc, "capacity_spill": spill,
+        "coupling_and_contacts": dissipated - device_damping - (1.0 - harvest) * proxy_damping
+        - spill})
     return out

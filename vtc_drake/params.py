@@ -519,7 +519,8 @@ class PoPc(_PassivityCommon):
     #: takes it implicitly, stable at any value)
     max_damping: float = 1.0
     #: the most momentum fraction per tick the PC's device damper removes, ``γ`` in
-    #: ``−γ (M̂1/T) v1`` (< 2 for a stable sampled damper; ≤ 1 does not overshoot)
+    #: ``−γ (M̂1/T) v1`` (< 2 for a stable sampled damper; ≤ 1 does not overshoot; with an
+    #: inertia estimate ×c the fraction is γ·c, and γ·c < 2 is checked)
     max_device_damping: float = 0.5
 
     def validate(self, path: str) -> None:
@@ -530,7 +531,7 @@ class PoPc(_PassivityCommon):
         if self.max_device_damping >= 2.0:
             raise ConfigError(f"{path}.max_device_damping={self.max_device_damping!r} must be "
                               "< 2 (a sampled damper removing twice the momentum per tick is "
-                              "unstable)")
+                              "unstable; with an inertia estimate ×c, γ·c < 2)")
 
     @property
     def reserve(self) -> float:
@@ -1207,6 +1208,15 @@ class Scenario:
                           f"{[c.__name__ for c in COUPLING_KINDS.values()]}")
         else:
             check(self.coupling.validate, "coupling", n)
+            pas = getattr(self.coupling, "passivity", None)
+            c = self.device.inertia_estimate_scale
+            if isinstance(pas, PoPc) and isinstance(c, (int, float)) and \
+                    self.device.estimate_arm is None and pas.max_device_damping * c >= 2.0:
+                errors.append(
+                    f"coupling.passivity.max_device_damping={pas.max_device_damping!r} with "
+                    f"device.inertia_estimate_scale={c!r}: the PC's device damper removes "
+                    "γ·c of the momentum per tick, and γ·c must be < 2 for a stable sampled "
+                    "damper")
         check(self.observer.validate, "observer", n)
         for i, w in enumerate(self.walls):
             check(w.validate, f"walls[{i}]", n)

@@ -159,7 +159,10 @@ def test_the_ledger_alone_leaves_the_loop_as_it_is_and_shows_the_feedforward_act
     assert not bare.passivity and (r.passivity["ff_scale"] == 1).all()
     net = r.passivity["ff_device_work"] + r.passivity["ff_proxy_work"]
     assert net[-1] > 1e-4
-    np.testing.assert_allclose(r.passivity["tank_level"], -net, atol=1e-15)
+    # the ledger's level is a record here, not a store: the un-passivated loop's own
+    # dissipation goes negative (it creates energy) where a stored level would have hidden it
+    L = energy_ledger(s, log_columns(r))
+    assert not L["level"].any() and L["dissipated"].min() < -1e-4
 
 
 # ------------------------------------------------------------------ passive by the ledger
@@ -327,23 +330,49 @@ def test_the_analysis_checks_that_the_harvest_leaves_eq2_met(harvest, ok):
 
 def test_the_ledgers_proxy_damping_is_the_mechanisms_own():
     """The ledger recomputes b_v's dissipation from the log's velocities; a mechanism sums it
-    tick by tick in the servo: the two agree, and the remainder the ledger attributes to the
-    coupling and the contacts is a dissipation for the standard coupling meeting eq (2)."""
-    s = contact_task("transparent")
-    s.duration = 4.0
-    s.coupling.passivity = EnergyTank()
-    r = simulate(s.validate())
-    L = energy_ledger(s, log_columns(r))
-    np.testing.assert_allclose(L["proxy_damping"], r.passivity["proxy_damping_dissipated"],
-                               atol=1e-15)
-    s.faults.period_jitter = 0.2  # a variable rate: the ledger takes each tick's period
-    r = simulate(s.validate())
-    L = energy_ledger(s, log_columns(r))
-    np.testing.assert_allclose(L["proxy_damping"], r.passivity["proxy_damping_dissipated"],
-                               atol=1e-15)
-    assert excess(s, r) <= 1e-9
+    tick by tick in the servo: the two agree (at a variable rate too, within the jitter the
+    argument allows: eq (2)'s rate term with the harvest's (1 − h) b_v holds up to 7 %), and
+    where the energy went adds up: what the harvest and the PC took is in the level, what the
+    capacity let go is a loss ≥ 0, and the rest, the coupling's and the contacts', is a
+    dissipation ≥ 0 (eq (2) met), for either mechanism."""
+    for p, jitter in ((EnergyTank(), 0.0), (EnergyTank(), 0.05), (PoPc(), 0.0)):
+        s = contact_task("transparent")
+        s.duration = 5.0
+        s.coupling.passivity = p
+        s.faults.period_jitter = jitter
+        r = simulate(s.validate())
+        L = energy_ledger(s, log_columns(r))
+        np.testing.assert_allclose(L["proxy_damping"] + L["harvested"],
+                                   r.passivity["proxy_damping_dissipated"], atol=1e-15)
+        scale = float(np.abs(L["stored"]).max())
+        assert L["capacity_spill"].min() >= -1e-12 * scale
+        assert L["coupling_and_contacts"].min() >= -1e-12 * scale, (type(p).__name__, jitter)
+        assert L["coupling_and_contacts"][-1] > 1e-3  # a real dissipation, not a zero
+        assert excess(s, r) <= 1e-9
     vc = contact_task("vc")
-    vc.duration = 4.0
+    vc.duration = 5.0
     rv = simulate(vc.validate())
     Lv = energy_ledger(vc, log_columns(rv))
     assert Lv["coupling_and_contacts"][-1] > 0 and Lv["dissipated"].min() > -1e-12
+
+
+def test_an_unbounded_pc_damper_stays_finite_while_the_proxy_is_still():
+    """``max_damping: .inf`` (the docs allow it): a deficit carried while the proxy stands
+    still must not make the damping ∞ · 0 = NaN; nothing moving, nothing to damp."""
+    r = run(free_space(2.0, PoPc(max_damping=float("inf")), duration=3.0))
+    assert r.status == "complete"
+    assert np.isfinite(r.passivity["tank_level"]).all()
+    assert np.isfinite(r.passivity["pc_damping"]).all() and r.passivity["pc_damping"].max() > 0
+
+
+def test_the_pcs_device_damper_is_checked_against_the_inertia_estimate(tmp_path):
+    """With an inertia estimate ×c the device damper removes γ·c of the momentum a tick: γ·c
+    ≥ 2 is unstable (a reviewer's run diverged at γ = 1.5, c = 1.6), and refused."""
+    f = tmp_path / "s.yaml"
+    f.write_text("device: {inertia_estimate_scale: 1.6}\ncoupling: !TransparentCoupling\n"
+                 "  passivity: !PoPc {max_device_damping: 1.5}\n")
+    with pytest.raises(ConfigError, match="max_device_damping.*inertia_estimate_scale"):
+        load_scenario(f)
+    f.write_text("device: {inertia_estimate_scale: 1.6}\ncoupling: !TransparentCoupling\n"
+                 "  passivity: !PoPc {max_device_damping: 0.5}\n")
+    load_scenario(f)
