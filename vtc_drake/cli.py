@@ -159,6 +159,7 @@ def cmd_simulate(args) -> int:
                 device_lengths=s.device.arm.draw_lengths(),
                 proxy_lengths=s.proxy.arm.draw_lengths(),
                 walls=[(w.joint, w.position, w.side) for w in s.walls],
+                view=args.view,
             )
         stop = None
         print(f"simulating {s.name} ({s.coupling.kind}, {s.duration:g} s, {s.num_ticks} "
@@ -351,6 +352,9 @@ def build_parser() -> argparse.ArgumentParser:
     ps.add_argument("--html", default=None, metavar="FILE",
                     help="save a self-contained meshcat recording that replays offline "
                          "(default: none)")
+    ps.add_argument("--view", choices=("oblique", "top"), default="oblique",
+                    help="the meshcat camera (--meshcat, --html): from the front above, or "
+                         "straight down on a planar arm's plane")
     ps.add_argument("--no-log", action="store_true",
                     help="keep no per-tick log (for runs longer than the log holds: "
                     "DIR/run.json keeps the final state)")

@@ -352,7 +352,7 @@ def record_recording(r: SimulationResult, path: Path, meshcat, *, fps: float = 3
     ``meshcat`` is reused: the scene is redrawn (``ArmScene`` deletes its previous tree) and the
     previous recording discarded.
     """
-    from vtc_drake.visualization import ArmScene, GeometryScene, record_html
+    from vtc_drake.visualization import ArmScene, GeometryScene, record_html, replay_title
 
     s = r.scenario
     meshcat.Delete()
@@ -361,4 +361,5 @@ def record_recording(r: SimulationResult, path: Path, meshcat, *, fps: float = 3
                      walls=[(w.joint, w.position, w.side) for w in s.walls])
     geometry = GeometryScene(meshcat, s) if s.objects else None
     return record_html(scene, r.t, r.q_device, r.q_proxy, r.f_env, path, fps=fps,
-                       geometry=geometry, contact_rows=r.contact_force)
+                       geometry=geometry, contact_rows=r.contact_force,
+                       title=replay_title(s))

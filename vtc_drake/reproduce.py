@@ -28,6 +28,7 @@ __all__ = [
     "diagram_svg",
     "load_experiment",
     "num_steps",
+    "provenance",
     "reproduce",
 ]
 
@@ -300,12 +301,46 @@ img.diagram { max-width: 100%; border: 1px solid #eee; }
 """
 
 
-def _index_html(title: str, rows, sections, diagrams, reports, wall: float, quick: bool) -> str:
+def provenance() -> dict:
+    """What produced a run: the checkout's commit (and whether it had uncommitted changes),
+    the package, Drake's and Python's versions, the date (UTC)."""
+    import datetime
+    import platform
+    import sys
+
+    from vtc_drake.cli import version_string
+
+    root = Path(__file__).resolve().parents[1]
+    commit, dirty = None, None
+    try:
+        commit = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"],
+                                capture_output=True, text=True, timeout=10,
+                                check=True).stdout.strip() or None
+        dirty = bool(subprocess.run(["git", "-C", str(root), "status", "--porcelain"],
+                                    capture_output=True, text=True, timeout=10,
+                                    check=True).stdout.strip())
+    except (OSError, subprocess.SubprocessError):
+        pass  # not a git checkout (an installed package): no commit to name
+    from importlib.metadata import version as _v
+
+    return {"commit": commit, "uncommitted_changes": dirty, "versions": version_string(),
+            "drake": _v("drake"), "python": sys.version.split()[0],
+            "platform": platform.platform(),
+            "date_utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")}
+
+
+def _index_html(title: str, rows, sections, diagrams, reports, wall: float, quick: bool,
+                prov: dict | None = None) -> str:
     e = html.escape
+    prov = prov or {}
+    made = (f"commit {prov.get('commit') or 'unknown (not a git checkout)'}"
+            + (" with uncommitted changes" if prov.get("uncommitted_changes") else "")
+            + f"; {prov.get('versions', '')}; {prov.get('date_utc', '')}")
     out = [f"<!doctype html><html><head><meta charset='utf-8'><title>{e(title)}</title>"
            f"<style>{_CSS}</style></head><body><h1>{e(title)}</h1>",
            f"<p>{'Quick (shortened) run' if quick else 'Full run'}; wall time {wall:.1f} s. "
            "Numbers: <a href='claims.json'>claims.json</a>.</p>",
+           f"<p id='provenance'>Made from {e(made)}.</p>",
            "<h2 id='verdicts'>Verdicts of the formal analysis</h2>",
            "".join(f"<h3><a class='report' href='{e(p)}'>{e(label)}</a></h3><ul>"
                    + "".join(f"<li>{e(x)}</li>" for x in sents) + "</ul>"
@@ -437,13 +472,14 @@ def reproduce(out_dir, *, quick: bool = False,
 
     rows, numbers = claims_table({k: v["measured"] for k, v in results.items()})
     wall = time.perf_counter() - t0
-    claims = {"quick": quick, "wall_time_s": wall, "claims": rows, "numbers": numbers,
-              "experiments": {k: v["measured"] for k, v in results.items()}}
+    prov = provenance()
+    claims = {"quick": quick, "wall_time_s": wall, "provenance": prov, "claims": rows,
+              "numbers": numbers, "experiments": {k: v["measured"] for k, v in results.items()}}
     ex.write_json(out / "claims.json", claims)
     index = out / "index.html"
     atomic_write_bytes(index, _index_html(
         "Kim & Lee (WHC 2013), reproduced with Drake", rows, sections, diagrams, reports, wall,
-        quick).encode("utf-8"))
+        quick, prov).encode("utf-8"))
     say(f"wrote {index} ({sum(bool(r['holds']) for r in rows)}/{len(rows)} claims hold)")
     step()
     return index

@@ -191,7 +191,10 @@ class ArmScene:
         Arrow length per unit contact torque [m / (N m)]. Default 1.0. Arrows are clipped to the
         proxy's total length.
     set_camera : bool, optional
-        Point the viewer's camera obliquely down at the arms' workspace (default True).
+        Point the viewer's camera at the arms' workspace (default True).
+    view : str, optional
+        ``"oblique"`` (default: from the front, above) or ``"top"`` (straight down on the
+        plane of a planar arm).
 
     Notes
     -----
@@ -211,6 +214,7 @@ class ArmScene:
         prefix: str = "vtc",
         force_scale: float = 1.0,
         set_camera: bool = True,
+        view: str = "oblique",
     ) -> None:
         if not isinstance(meshcat, Meshcat):
             raise TypeError(f"meshcat must be a pydrake.geometry.Meshcat, got {type(meshcat)}")
@@ -243,11 +247,13 @@ class ArmScene:
         self._height = 0.025 * total  # proxy link thickness
         self._max_arrow = total
         self._draw()
+        if view not in ("oblique", "top"):
+            raise ValueError(f"view={view!r} must be 'oblique' or 'top'")
         if set_camera:
-            self._meshcat.SetCameraPose(
-                camera_in_world=[0.3 * total, -0.3 * total, 1.0 * total],
-                target_in_world=[0.3 * total, 0.35 * total, 0.0],
-            )
+            eye = ([0.3 * total, -0.3 * total, 1.0 * total] if view == "oblique" else
+                   [0.3 * total, 0.35 * total - 1e-3 * total, 2.2 * total])  # straight down
+            self._meshcat.SetCameraPose(camera_in_world=eye,
+                                        target_in_world=[0.3 * total, 0.35 * total, 0.0])
 
     # ---------------------------------------------------------------- properties
 
@@ -479,6 +485,7 @@ def record_html(
     fps: float = 30,
     geometry: "GeometryScene | None" = None,
     contact_rows: np.ndarray | None = None,
+    title: str | None = None,
 ) -> Path:
     """Record a logged motion as a Meshcat animation and save it as a self-contained HTML file.
 
@@ -505,6 +512,10 @@ def record_html(
     geometry : GeometryScene, optional
         Also draw the proxy's geometry and the objects (same meshcat), with the contact
         rows' normal forces ``contact_rows`` (N, rows) as arrows.
+    title : str, optional
+        The page's title (the browser tab) and heading of its legend (default "vtc-drake
+        replay"). The page carries a legend of what is drawn: device, proxy, wall (inside),
+        contact force, and with ``geometry`` the objects.
 
     Returns
     -------
@@ -541,10 +552,53 @@ def record_html(
     finally:
         mc.StopRecording()
     mc.PublishRecording()
-    html = mc.StaticHtml()
+    html = with_legend(mc.StaticHtml(), title or "vtc-drake replay",
+                       legend_entries(scene, geometry is not None))
 
     atomic_write_text(path, html)
     return path
+
+
+def _css(rgba: Rgba) -> str:
+    return (f"rgba({int(255 * rgba.r())}, {int(255 * rgba.g())}, {int(255 * rgba.b())}, "
+            f"{max(rgba.a(), 0.6):.2f})")
+
+
+def legend_entries(scene: "ArmScene", objects: bool = False) -> list[tuple[str, str]]:
+    """``(label, css colour)`` of what a scene draws, for a page's legend."""
+    out = [("device (scaled onto the proxy)", _css(DEVICE_RGBA)),
+           ("proxy", _css(PROXY_RGBA))]
+    if scene.walls:
+        out += [("wall", _css(_WALL_RGBA)), ("inside the wall", _css(_WALL_INSIDE_RGBA))]
+    out.append(("contact force (arrow)", _css(FORCE_RGBA)))
+    if objects:
+        from vtc_drake.geometry import LINK_RGBA, OBJECT_RGBA
+
+        out += [("objects", _css(OBJECT_RGBA)),
+                ("the proxy's collision geometry", _css(LINK_RGBA))]
+    return out
+
+
+def with_legend(page: str, title: str, entries: Sequence[tuple[str, str]]) -> str:
+    """A meshcat page with ``title`` as its <title> and a legend box (top left) listing
+    ``entries``."""
+    import html as _html
+
+    e = _html.escape
+    items = "".join(
+        f"<div><span style='display:inline-block;width:14px;height:10px;margin-right:6px;"
+        f"background:{c};border:1px solid #555'></span>{e(label)}</div>" for label, c in entries)
+    box = (f"<div id='vtc-legend' style='position:fixed;top:8px;left:8px;z-index:1000;"
+           "background:rgba(255,255,255,0.88);padding:6px 10px;border:1px solid #999;"
+           "font:12px sans-serif;color:#222'>"
+           f"<div style='font-weight:bold;margin-bottom:3px'>{e(title)}</div>{items}</div>")
+    if "<title>" in page:
+        start, stop = page.index("<title>"), page.index("</title>") + len("</title>")
+        page = page[:start] + f"<title>{e(title)}</title>" + page[stop:]
+    else:
+        page = page.replace("<head>", f"<head><title>{e(title)}</title>", 1)
+    i = page.rfind("</body>")
+    return page[:i] + box + page[i:] if i >= 0 else page + box
 
 
 def animate_live(
@@ -723,4 +777,15 @@ def record_result_html(result, path, *, meshcat: Meshcat | None = None,
         )
     geometry = GeometryScene(scene.meshcat, s) if s.objects else None
     return record_html(scene, result.t, result.q_device, result.q_proxy, result.wall_force,
-                       path, fps=fps, geometry=geometry, contact_rows=result.contact_force)
+                       path, fps=fps, geometry=geometry, contact_rows=result.contact_force,
+                       title=replay_title(s))
+
+
+def replay_title(s) -> str:
+    """A replay page's title: the scenario, its coupling and its duration."""
+    extra = ""
+    if s.coupling.kind == "transparent":
+        extra = f", η = {s.coupling.eta:g}"
+        if s.coupling.passivity.kind != "none":
+            extra += f", {s.coupling.passivity.kind}"
+    return f"{s.name}: {s.coupling.kind} coupling{extra}, {s.duration:g} s"

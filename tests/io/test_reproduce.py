@@ -114,6 +114,29 @@ def test_claims_json_holds_the_measured_numbers_and_wall_time(reproduced):
     assert all(row["holds"] for row in c["claims"]), [r for r in c["claims"] if not r["holds"]]
 
 
+def test_claims_and_index_record_what_made_them(reproduced):
+    """The commit of this checkout, the Drake version and the date, in claims.json and on the
+    index page."""
+    import datetime
+    import subprocess
+    from importlib.metadata import version
+
+    out, index, _lines = reproduced
+    prov = json.loads((out / "claims.json").read_text())["provenance"]
+    root = Path(__file__).resolve().parents[2]
+    head = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True,
+                          text=True, check=False).stdout.strip()
+    if head:  # a git checkout (CI's clean clone is one)
+        assert prov["commit"] == head
+    assert prov["drake"] == version("drake")
+    when = datetime.datetime.fromisoformat(prov["date_utc"])
+    assert abs((datetime.datetime.now(datetime.timezone.utc) - when).total_seconds()) < 3600
+    page = index.read_text()
+    assert f"drake {version('drake')}" in page and prov["date_utc"] in page
+    if head:
+        assert head in page
+
+
 # ------------------------------------------------------------------ browser
 
 

@@ -315,3 +315,45 @@ def test_the_live_scene_draws_objects_and_contact_arrows_while_simulating(meshca
     assert meshcat.HasPath("/drake/vtc/geometry/object0:obstacle")
     assert meshcat.HasPath("/drake/vtc/geometry/planar_chain/link1")
     assert meshcat.HasPath("/vtc/geometry_contacts/pair0")
+
+
+# ------------------------------------------------------------------ the page around the scene
+@pytest.mark.slow
+def test_a_replay_names_its_scenario_and_carries_a_legend_in_chromium(elbow_html, tmp_path):
+    """The replay's tab is titled with the scenario and coupling; a legend (top left, inside
+    the window) names what is drawn; ``view="top"`` puts the camera straight above the arm's
+    plane."""
+    from vtc_drake.visualization import replay_title
+
+    path, r = elbow_html
+    sync_api = pytest.importorskip("playwright.sync_api", reason="playwright is not installed")
+    mc = start_meshcat()
+    top = ArmScene(mc, device_lengths=DEVICE_LENGTHS, proxy_lengths=PROXY_LENGTHS,
+                   walls=WALLS, view="top")
+    top_path = record_html(top, *_synthetic_motion(0.3), tmp_path / "top.html", fps=10,
+                           title="top view")
+    with sync_api.sync_playwright() as pw:
+        browser = launch_chromium(pw)
+        try:
+            page, errors = _open_replay(browser, path)
+            title = page.title()
+            legend = page.inner_text("#vtc-legend")
+            box = page.locator("#vtc-legend").bounding_box()
+            page.screenshot(path=str(tmp_path / "legend.png"))
+            page2, errors2 = _open_replay(browser, top_path)
+            cam = page2.evaluate("""() => {
+                const c = viewer.camera; c.updateMatrixWorld();
+                const p = new c.position.constructor(); c.getWorldPosition(p);
+                const d = new c.position.constructor(); c.getWorldDirection(d);
+                return {dir: [d.x, d.y, d.z]};
+            }""")
+        finally:
+            browser.close()
+    assert errors == [] and errors2 == []
+    assert title == replay_title(r.scenario) and "elbow-contact" in title
+    for word in ("device", "proxy", "contact force", "objects"):
+        assert word in legend, legend
+    assert box and box["x"] >= 0 and box["y"] >= 0 and box["x"] + box["width"] < 1000
+    # three.js is y-up (meshcat turns its z-up world onto it): straight down is −y there
+    d = np.array(cam["dir"])
+    assert d[1] < -0.999, d
