@@ -106,8 +106,11 @@ def _fallback_svg(diagram) -> str:
 # ------------------------------------------------------------------------------ claims
 
 
-def _row(claim: str, expected: str, measured: str, ok: bool | None) -> dict:
-    return {"claim": claim, "expected": expected, "measured": measured, "holds": ok}
+def _row(claim: str, expected: str, measured: str, ok: bool | None, *,
+         criterion: str = "") -> dict:
+    """A claims-table row; ``criterion`` says in words the test ``ok`` is the result of."""
+    return {"claim": claim, "expected": expected, "criterion": criterion, "measured": measured,
+            "holds": ok}
 
 
 def claims_table(m: dict[str, dict]) -> tuple[list[dict], dict]:
@@ -145,39 +148,47 @@ def claims_table(m: dict[str, dict]) -> tuple[list[dict], dict]:
              f"1/K_vc = {n['vc_error_per_torque_expected']:.3f} rad/(N m)",
              f"{n['vc_error_per_torque']:.3f} rad/(N m) "
              f"({100 * n['vc_error_per_torque_rel_error']:+.2f} %)",
-             abs(n["vc_error_per_torque_rel_error"]) < 0.05),
+             abs(n["vc_error_per_torque_rel_error"]) < 0.05,
+             criterion='|slope·K_vc − 1| < 5 %'),
         _row("PD: steady error per unit contact torque", "≈ 0 (≪ VC)",
              f"{n['pd_error_per_torque']:.4f} rad/(N m)",
-             abs(n["pd_error_per_torque"]) < 0.1 * abs(n["vc_error_per_torque"])),
+             abs(n["pd_error_per_torque"]) < 0.1 * abs(n["vc_error_per_torque"]),
+             criterion="|PD slope| < 10 % of VC's"),
         _row(f"Steady error at the same contact torque ({tau:.3f} N m)", "VC ≫ PD ≈ 0",
              f"VC {n['vc_steady_error_at_reference_torque']:.4f} rad, "
              f"PD {n['pd_steady_error_at_reference_torque']:.4f} rad",
              abs(n["pd_steady_error_at_reference_torque"])
-             < 0.1 * abs(n["vc_steady_error_at_reference_torque"])),
+             < 0.1 * abs(n["vc_steady_error_at_reference_torque"]),
+             criterion="|PD error| < 10 % of VC's"),
         _row("PD: transient error, estimated vs. true human torque",
              "deviation from observer lag; smaller with the true torque",
              f"max |e|: estimated {n['pd_transient_error_estimated_force']:.4f} rad, "
              f"true {n['pd_transient_error_true_force']:.4f} rad",
-             n["pd_transient_error_true_force"] < n["pd_transient_error_estimated_force"]),
+             n["pd_transient_error_true_force"] < n["pd_transient_error_estimated_force"],
+             criterion='true-torque max |e| < estimated-torque max |e|'),
         _row("Inertia scaling: apparent inertia η = 0.65 / η = 1 (same shaking)", "0.65",
              f"{n['inertia_ratio_065_to_1']:.3f} (human torque RMS ratio "
              f"{n['human_torque_rms_ratio_065_to_1']:.3f})",
-             abs(n["inertia_ratio_065_to_1"] - 0.65) < 0.1),
+             abs(n["inertia_ratio_065_to_1"] - 0.65) < 0.1,
+             criterion='|ratio − 0.65| < 0.1'),
         _row("Inertia scaling: apparent inertia vs. η M_L [kg m²]", "η M_L",
              ", ".join(f"η={k}: {v:.2e} (η M_L {n['expected_inertia'][k]:.2e})"
                        for k, v in n["apparent_inertia"].items()),
              all(abs(v / n["expected_inertia"][k] - 1) < 0.1
-                 for k, v in n["apparent_inertia"].items())),
+                 for k, v in n["apparent_inertia"].items()),
+             criterion='each within 10 % of η M_L'),
         _row("Saturation: peak observer estimate, without vs. with anti-wind-up",
              f"winds up without; ≈ true peak {n['peak_true_human_torque']:.3f} N m with",
              f"{n['peak_estimate_without_antiwindup']:.3f} vs. "
              f"{n['peak_estimate_with_antiwindup']:.3f} N m",
-             n["peak_estimate_without_antiwindup"] > 5 * n["peak_estimate_with_antiwindup"]),
+             n["peak_estimate_without_antiwindup"] > 5 * n["peak_estimate_with_antiwindup"],
+             criterion='without > 5 × with'),
         _row("Saturation: deepest wall penetration of the proxy, without vs. with",
              "proxy sinks in without; shallow with",
              f"{n['max_penetration_without_antiwindup']:.4f} vs. "
              f"{n['max_penetration_with_antiwindup']:.4f} rad",
-             n["max_penetration_without_antiwindup"] > 3 * n["max_penetration_with_antiwindup"]),
+             n["max_penetration_without_antiwindup"] > 3 * n["max_penetration_with_antiwindup"],
+             criterion='without > 3 × with'),
         _row("Saturation: largest error in the second after the release begins "
              f"({n['after_release_window_s'][0]:g}-{n['after_release_window_s'][1]:g} s), "
              "without vs. with",
@@ -185,13 +196,15 @@ def claims_table(m: dict[str, dict]) -> tuple[list[dict], dict]:
              f"{n['error_after_release_without_antiwindup']:.3f} vs. "
              f"{n['error_after_release_with_antiwindup']:.3f} rad",
              n["error_after_release_without_antiwindup"]
-             > n["error_after_release_with_antiwindup"]),
+             > n["error_after_release_with_antiwindup"],
+             criterion='without > with'),
         _row("Beyond: PD steady error per torque with device inertia estimate × 0.7 / 1 / 1.3",
              "≈ 0 whatever the estimate (F_L = 0 at static contact)",
              ", ".join(f"×{k}: {v:.4f}" for k, v in n["pd_error_per_torque_wrong_estimate"].items())
              + " rad/(N m)",
              all(abs(v) < 0.1 * abs(n["vc_error_per_torque"])
-                 for v in n["pd_error_per_torque_wrong_estimate"].values())),
+                 for v in n["pd_error_per_torque_wrong_estimate"].values()),
+             criterion="each |slope| < 10 % of VC's"),
     ]
     if g is not None:
         holds = [(name, h) for name, v in g.items() for h in v["holds"]]
@@ -208,10 +221,12 @@ def claims_table(m: dict[str, dict]) -> tuple[list[dict], dict]:
                  "J K_vc⁻¹ Jᵀ λ (at each hold)", "1 (the static balance through the contact "
                  "Jacobians)",
                  ", ".join(f"{k}: {v:.4f}" for k, v in ratio.items()),
-                 in_contact and all(abs(v - 1.0) < 0.05 for v in ratio.values())),
+                 in_contact and all(abs(v - 1.0) < 0.05 for v in ratio.values()),
+             criterion='all in contact, each within 5 % of 1'),
             _row("Geometric contact, transparent: the same error over VC's", "≈ 0 (≪ 1)",
                  ", ".join(f"{k}: {v:+.4f}" for k, v in pd_ratio.items()),
-                 in_contact and all(abs(v) < 0.1 for v in pd_ratio.values())),
+                 in_contact and all(abs(v) < 0.1 for v in pd_ratio.values()),
+             criterion='all in contact, each |ratio| < 0.1'),
         ]
     p = m.get("passivity")
     if p is not None:
@@ -245,13 +260,15 @@ def passivity_rows(p: dict, numbers: dict) -> list[dict]:
              bare["max_abs_error"] > 5 and tank["max_abs_error"] < 0.5
              and popc["max_abs_error"] < 3
              and tank["max_speed_last_2s"] < 0.2 * tank["max_speed_2_to_6s"]
-             and popc["max_speed_last_2s"] < 0.7 * popc["max_speed_2_to_6s"]),
+             and popc["max_speed_last_2s"] < 0.7 * popc["max_speed_2_to_6s"],
+             criterion='un-passivated > 5 rad; tank < 0.5 rad, last-2-s speed < 20 % of its 2-6 s peak; PO/PC < 3 rad, < 70 %'),
         _row("Passive by the ledger (the same runs, from their logs): most energy the hand "
              "received beyond what the loop held at t = 0", "un-passivated > 0; tank and PO/PC "
              "≤ 0", f"un-passivated {bare['excess_energy_J']:+.3g} J, tank "
              f"{tank['excess_energy_J']:+.3g} J, PO/PC {popc['excess_energy_J']:+.3g} J",
              bare["excess_energy_J"] > 1e-3 and tank["excess_energy_J"] <= 1e-9
-             and popc["excess_energy_J"] <= 1e-9),
+             and popc["excess_energy_J"] <= 1e-9,
+             criterion='un-passivated > 1 mJ; tank and PO/PC ≤ 1e-9 J'),
         _row(f"A {cb_K:g} N m/rad hand (inside the analysis's unstable band in contact) "
              "pressing and holding: device speed over the last 2 s, and the time in contact "
              "after 3 s", "un-passivated bounces off the wall; tank and PO/PC at rest in "
@@ -261,29 +278,34 @@ def passivity_rows(p: dict, numbers: dict) -> list[dict]:
              cb["un-passivated"]["max_speed_last_2s"] > 5
              and cb["un-passivated"]["contact_fraction_after_3s"] < 0.9
              and all(cb[k]["max_speed_last_2s"] < 0.1
-                     and cb[k]["contact_fraction_after_3s"] == 1.0 for k in ("tank", "PO/PC"))),
+                     and cb[k]["contact_fraction_after_3s"] == 1.0 for k in ("tank", "PO/PC")),
+             criterion='un-passivated > 5 rad/s and < 90 % in contact; tank and PO/PC < 0.1 rad/s and 100 % in contact'),
         _row("Transparency kept at the default hand: share of the transparent coupling's "
              "reduction of VC's steady error per torque", "≥ 90 % (the aim)",
              f"tank {100 * kept['tank']:.1f} %, PO/PC {100 * kept['PO/PC']:.1f} %",
-             kept["tank"] >= 0.9 and kept["PO/PC"] >= 0.9),
+             kept["tank"] >= 0.9 and kept["PO/PC"] >= 0.9,
+             criterion='both ≥ 90 %'),
         _row("Inertia scaling η = 0.65 under passivation: apparent inertia over η M_L (the "
              "fit's r²)", "≈ 1 un-passivated; the tank keeps most of it (a lighter feel needs "
              "energy, which it rations); lost with PO/PC (the hand feels its dampers)",
              ", ".join(f"{k} {ratio[k]:.2f} (r² {fits[k]['r2']:.2f})" for k in fits),
              abs(ratio["un-passivated"] - 1) < 0.1 and 0.7 < ratio["tank"] < 1.1
-             and fits["PO/PC"]["r2"] < 0.5),
+             and fits["PO/PC"]["r2"] < 0.5,
+             criterion='un-passivated within 10 % of 1; tank in (0.7, 1.1); PO/PC r² < 0.5'),
         _row(f"Where PO/PC falls short: the {K:g} N m/rad hand pressing the wall (energy "
              "received beyond the start)", "PO/PC > 0 (its bounded dampers cannot pay a "
              "creeping hold); tank ≤ 0",
              f"PO/PC {press['PO/PC']:+.3g} J, tank {press['tank']:+.3g} J (un-passivated "
              f"{press['un-passivated']:+.3g} J)",
-             press["PO/PC"] > 0 and press["tank"] <= 1e-9),
+             press["PO/PC"] > 0 and press["tank"] <= 1e-9,
+             criterion='PO/PC > 0; tank ≤ 1e-9 J'),
         _row("Chattering: RMS change of the device torque per tick, contact task (default "
              f"hand) and the {K:g} N m/rad hand", "PO/PC rougher than the tank",
              f"contact: tank {rough['tank']:.2e}, PO/PC {rough['PO/PC']:.2e} N m; stiff: tank "
              f"{tank['torque_roughness_N_m']:.2e}, PO/PC {popc['torque_roughness_N_m']:.2e} "
              "N m", rough["PO/PC"] > rough["tank"]
-             and popc["torque_roughness_N_m"] > tank["torque_roughness_N_m"]),
+             and popc["torque_roughness_N_m"] > tank["torque_roughness_N_m"],
+             criterion='PO/PC > tank in both'),
     ]
 
 
@@ -347,11 +369,12 @@ def _index_html(title: str, rows, sections, diagrams, reports, wall: float, quic
                    for label, (p, sents) in reports.items()),
            "<h2 id='claims'>The paper's claims, measured in this run</h2>",
            "<table id='claims-table'><thead><tr><th>claim</th><th>expected</th>"
-           "<th>measured</th><th>holds</th></tr></thead><tbody>"]
+           "<th>holds when</th><th>measured</th><th>holds</th></tr></thead><tbody>"]
     for r in rows:
         ok = r["holds"]
         cls, txt = ("ok", "yes") if ok else ("bad", "no")
         out.append(f"<tr><td>{e(r['claim'])}</td><td>{e(r['expected'])}</td>"
+                   f"<td>{e(r.get('criterion', ''))}</td>"
                    f"<td>{e(r['measured'])}</td><td class='{cls}'>{txt}</td></tr>")
     out.append("</tbody></table>")
     for sec in sections:

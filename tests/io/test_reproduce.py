@@ -112,6 +112,7 @@ def test_claims_json_holds_the_measured_numbers_and_wall_time(reproduced):
     assert n["inertia_ratio_065_to_1"] < 1.0
     assert len(c["claims"]) >= 8
     assert all(row["holds"] for row in c["claims"]), [r for r in c["claims"] if not r["holds"]]
+    assert all(row["criterion"] for row in c["claims"])  # each says what it is tested against
 
 
 def test_claims_and_index_record_what_made_them(reproduced):
