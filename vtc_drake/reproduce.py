@@ -24,6 +24,7 @@ from vtc_drake._io import atomic_write_bytes, atomic_write_text
 __all__ = [
     "DIAGRAMS_DIR",
     "EXPERIMENTS",
+    "claims_markdown",
     "claims_table",
     "diagram_svg",
     "load_experiment",
@@ -307,6 +308,19 @@ def passivity_rows(p: dict, numbers: dict) -> list[dict]:
              and popc["torque_roughness_N_m"] > tank["torque_roughness_N_m"],
              criterion='PO/PC > tank in both'),
     ]
+
+
+def claims_markdown(claims: dict) -> str:
+    """The claims table of a ``claims.json`` as Markdown (the README's, from one run)."""
+    def cell(x) -> str:
+        return str(x).replace("|", "\\|").replace("\n", " ")
+
+    lines = ["| claim | expected | holds when | measured | holds |", "|---|---|---|---|---|"]
+    for r in claims["claims"]:
+        lines.append("| " + " | ".join(cell(r[k]) for k in ("claim", "expected", "criterion",
+                                                             "measured"))
+                     + f" | {'yes' if r['holds'] else '**no**'} |")
+    return "\n".join(lines) + "\n"
 
 
 # ------------------------------------------------------------------------------ index page
