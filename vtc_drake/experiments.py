@@ -352,14 +352,22 @@ def record_recording(r: SimulationResult, path: Path, meshcat, *, fps: float = 3
     ``meshcat`` is reused: the scene is redrawn (``ArmScene`` deletes its previous tree) and the
     previous recording discarded.
     """
-    from vtc_drake.visualization import ArmScene, GeometryScene, record_html, replay_title
+    from vtc_drake.visualization import (
+        ArmScene,
+        GeometryScene,
+        hand_targets,
+        record_html,
+        replay_title,
+    )
 
     s = r.scenario
     meshcat.Delete()
+    q_hand = hand_targets(s, r.t)
     scene = ArmScene(meshcat, device_lengths=s.device.arm.draw_lengths(),
                      proxy_lengths=s.proxy.arm.draw_lengths(),
-                     walls=[(w.joint, w.position, w.side) for w in s.walls])
+                     walls=[(w.joint, w.position, w.side) for w in s.walls],
+                     hand_target=q_hand is not None)
     geometry = GeometryScene(meshcat, s) if s.objects else None
     return record_html(scene, r.t, r.q_device, r.q_proxy, r.f_env, path, fps=fps,
                        geometry=geometry, contact_rows=r.contact_force,
-                       title=replay_title(s))
+                       title=replay_title(s), q_hand=q_hand)

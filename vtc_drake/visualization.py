@@ -72,6 +72,8 @@ DEVICE_RGBA = Rgba(0.10, 0.38, 0.80, 1.0)
 PROXY_RGBA = Rgba(1.00, 0.55, 0.10, 0.45)
 #: Contact-torque arrow colour (red).
 FORCE_RGBA = Rgba(0.85, 0.10, 0.10, 1.0)
+#: the hand's intended configuration (a thin green arm)
+HAND_RGBA = Rgba(0.10, 0.62, 0.35, 0.8)
 _WALL_RGBA = Rgba(0.25, 0.25, 0.25, 1.0)
 _WALL_INSIDE_RGBA = Rgba(0.90, 0.20, 0.20, 0.22)
 _JOINT_RGBA = Rgba(0.15, 0.15, 0.15, 1.0)
@@ -195,6 +197,10 @@ class ArmScene:
     view : str, optional
         ``"oblique"`` (default: from the front, above) or ``"top"`` (straight down on the
         plane of a planar arm).
+    hand_target : bool, optional
+        Also draw the hand's intended configuration q_h(t) (the set-point its impedance pulls
+        the device towards) as a thin green arm of the proxy's lengths (``set_pose(...,
+        q_hand=...)``).
 
     Notes
     -----
@@ -215,6 +221,7 @@ class ArmScene:
         force_scale: float = 1.0,
         set_camera: bool = True,
         view: str = "oblique",
+        hand_target: bool = False,
     ) -> None:
         if not isinstance(meshcat, Meshcat):
             raise TypeError(f"meshcat must be a pydrake.geometry.Meshcat, got {type(meshcat)}")
@@ -242,6 +249,7 @@ class ArmScene:
             raise ValueError(f"prefix={prefix!r} must be a non-empty name without '/'")
         self._prefix = prefix
         self._walls = self._check_walls(walls)
+        self._hand = bool(hand_target)
         self._total = total
         self._width = 0.04 * total  # proxy link width
         self._height = 0.025 * total  # proxy link thickness
@@ -261,6 +269,11 @@ class ArmScene:
     def meshcat(self) -> Meshcat:
         """The Meshcat instance drawn into."""
         return self._meshcat
+
+    @property
+    def draws_hand(self) -> bool:
+        """Whether the hand's intended configuration is drawn."""
+        return self._hand
 
     @property
     def num_joints(self) -> int:
@@ -315,7 +328,7 @@ class ArmScene:
         arms = (
             ("device", self._device_lengths * self._device_scale, DEVICE_RGBA, 0.45, 0.7),
             ("proxy", self._proxy_lengths, PROXY_RGBA, 1.0, 1.0),
-        )
+        ) + ((("hand", self._proxy_lengths, HAND_RGBA, 0.25, 0.4),) if self._hand else ())
         for name, lengths, rgba, wf, hf in arms:
             for i, length in enumerate(lengths):
                 link = self.path(name, f"link{i}")
@@ -363,6 +376,7 @@ class ArmScene:
         q_proxy: Sequence[float] | np.ndarray,
         contact_force: Sequence[float] | np.ndarray | None = None,
         *,
+        q_hand: Sequence[float] | np.ndarray | None = None,
         time_in_recording: float | None = None,
     ) -> None:
         """Move both arms (and moving walls and arrows) to the given joint angles.
@@ -373,6 +387,8 @@ class ArmScene:
             Joint angles [rad] of the device and of the proxy.
         contact_force : array_like, shape (n,), optional
             Contact (wall) torque on each proxy joint [N m]; None or zeros hide the arrows.
+        q_hand : array_like, shape (n,), optional
+            The hand's intended configuration (drawn with ``hand_target``).
         time_in_recording : float, optional
             Passed to ``Meshcat.SetTransform`` / ``SetProperty``: when Meshcat is recording,
             the frame is stored at this time [s].
@@ -389,10 +405,11 @@ class ArmScene:
                 )
         mc = self._meshcat
         tr = time_in_recording
-        for name, lengths, q in (
-            ("device", self._device_lengths * self._device_scale, qd),
-            ("proxy", self._proxy_lengths, qp),
-        ):
+        arms = [("device", self._device_lengths * self._device_scale, qd),
+                ("proxy", self._proxy_lengths, qp)]
+        if self._hand and q_hand is not None:
+            arms.append(("hand", self._proxy_lengths, _vector(q_hand, "q_hand", n)))
+        for name, lengths, q in arms:
             points, theta = planar_forward_kinematics(lengths, q)
             for i in range(n):
                 X = _pose(points[i, 0], points[i, 1], 0.0, theta[i])
@@ -486,6 +503,7 @@ def record_html(
     geometry: "GeometryScene | None" = None,
     contact_rows: np.ndarray | None = None,
     title: str | None = None,
+    q_hand: np.ndarray | None = None,
 ) -> Path:
     """Record a logged motion as a Meshcat animation and save it as a self-contained HTML file.
 
@@ -512,6 +530,9 @@ def record_html(
     geometry : GeometryScene, optional
         Also draw the proxy's geometry and the objects (same meshcat), with the contact
         rows' normal forces ``contact_rows`` (N, rows) as arrows.
+    q_hand : numpy.ndarray, shape (N, n), optional
+        The hand's intended configuration at each sample (drawn when the scene has
+        ``hand_target``).
     title : str, optional
         The page's title (the browser tab) and heading of its legend (default "vtc-drake
         replay"). The page carries a legend of what is drawn: device, proxy, wall (inside),
@@ -539,14 +560,21 @@ def record_html(
     def rows(k: int):
         return None if contact_rows is None else contact_rows[k]
 
-    scene.set_pose(qd[0], qp[0], force(0))
+    if q_hand is not None and np.shape(q_hand) != qd.shape:
+        raise ValueError(f"q_hand has shape {np.shape(q_hand)}, expected {qd.shape}")
+
+    def hand(k: int):
+        return None if q_hand is None else q_hand[k]
+
+    scene.set_pose(qd[0], qp[0], force(0), q_hand=hand(0))
     if geometry is not None:
         geometry.set_pose(qp[0], rows(0))
     mc.DeleteRecording()
     mc.StartRecording(frames_per_second=fps, set_visualizations_while_recording=False)
     try:
         for time_k, k in zip(frame_t, idx):
-            scene.set_pose(qd[k], qp[k], force(k), time_in_recording=float(time_k))
+            scene.set_pose(qd[k], qp[k], force(k), q_hand=hand(k),
+                           time_in_recording=float(time_k))
             if geometry is not None:
                 geometry.set_pose(qp[k], rows(k), time_in_recording=float(time_k))
     finally:
@@ -568,6 +596,8 @@ def legend_entries(scene: "ArmScene", objects: bool = False) -> list[tuple[str, 
     """``(label, css colour)`` of what a scene draws, for a page's legend."""
     out = [("device (scaled onto the proxy)", _css(DEVICE_RGBA)),
            ("proxy", _css(PROXY_RGBA))]
+    if scene.draws_hand:
+        out.append(("the hand's target q_h(t)", _css(HAND_RGBA)))
     if scene.walls:
         out += [("wall", _css(_WALL_RGBA)), ("inside the wall", _css(_WALL_INSIDE_RGBA))]
     out.append(("contact force (arrow)", _css(FORCE_RGBA)))
@@ -774,11 +804,24 @@ def record_result_html(result, path, *, meshcat: Meshcat | None = None,
             device_lengths=s.device.arm.draw_lengths(),
             proxy_lengths=s.proxy.arm.draw_lengths(),
             walls=[(w.joint, w.position, w.side) for w in s.walls],
+            hand_target=hand_targets(s, result.t) is not None,
         )
     geometry = GeometryScene(scene.meshcat, s) if s.objects else None
     return record_html(scene, result.t, result.q_device, result.q_proxy, result.wall_force,
                        path, fps=fps, geometry=geometry, contact_rows=result.contact_force,
-                       title=replay_title(s))
+                       title=replay_title(s),
+                       q_hand=hand_targets(s, result.t) if scene.draws_hand else None)
+
+
+def hand_targets(s, t) -> np.ndarray | None:
+    """The hand's intended joint configuration q_h at the times ``t`` (an impedance hand in
+    joint space), else None."""
+    if getattr(s.human, "kind", "") != "impedance":
+        return None
+    from vtc_drake.systems.human import HandTrajectory
+
+    traj = HandTrajectory(s.human.waypoints, getattr(s.human, "sine", None))
+    return np.array([traj(float(tk)) for tk in np.asarray(t, float)])
 
 
 def replay_title(s) -> str:

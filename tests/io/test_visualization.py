@@ -351,9 +351,31 @@ def test_a_replay_names_its_scenario_and_carries_a_legend_in_chromium(elbow_html
             browser.close()
     assert errors == [] and errors2 == []
     assert title == replay_title(r.scenario) and "elbow-contact" in title
-    for word in ("device", "proxy", "contact force", "objects"):
+    for word in ("device", "proxy", "contact force", "objects", "the hand's target"):
         assert word in legend, legend
     assert box and box["x"] >= 0 and box["y"] >= 0 and box["x"] + box["width"] < 1000
     # three.js is y-up (meshcat turns its z-up world onto it): straight down is −y there
     d = np.array(cam["dir"])
     assert d[1] < -0.999, d
+
+
+def test_the_hand_target_is_drawn_when_asked_and_follows_its_samples(meshcat, tmp_path):
+    """``hand_target``: a third arm at q_h; a recording takes q_h per sample (checked for
+    shape); a scene without it draws none."""
+    from vtc_drake.scenarios import contact_task
+    from vtc_drake.visualization import hand_targets
+
+    scene = ArmScene(meshcat, device_lengths=DEVICE_LENGTHS, proxy_lengths=PROXY_LENGTHS,
+                     hand_target=True, prefix="withhand")
+    assert meshcat.HasPath("/withhand/hand/link0") and scene.draws_hand
+    t, qd, qp, f = _synthetic_motion(0.2)
+    with pytest.raises(ValueError, match="q_hand"):
+        record_html(scene, t, qd, qp, f, tmp_path / "x.html", q_hand=qd[:-1])
+    record_html(scene, t, qd, qp, f, tmp_path / "h.html", q_hand=qp + 0.1, fps=10)
+    plain = ArmScene(meshcat, device_lengths=DEVICE_LENGTHS, proxy_lengths=PROXY_LENGTHS,
+                     prefix="nohand")
+    assert not meshcat.HasPath("/nohand/hand/link0") and not plain.draws_hand
+    s = contact_task("vc")
+    qh = hand_targets(s, [0.0, 1.2, 2.0])  # the waypoints: rest, then 1.75 rad on joint 0
+    np.testing.assert_allclose(qh[0], [0.0, 0.0])
+    np.testing.assert_allclose(qh[1], [1.75, 0.0])
