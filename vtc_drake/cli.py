@@ -252,6 +252,34 @@ def cmd_analyze(args) -> int:
     return EXIT_OK
 
 
+def cmd_play(args) -> int:
+    from vtc_drake._io import OutputFolder
+    from vtc_drake.params import save_scenario
+    from vtc_drake.play import play, write_events
+    from vtc_drake.visualization import start_meshcat
+
+    s = _scenario_from_args(args)
+    _compile_notice()
+    with OutputFolder(args.out) as folder:
+        meshcat = start_meshcat(args.port)
+        played = play(s, meshcat, duration=args.duration, wait=not args.no_wait,
+                      say=lambda msg: print(msg, flush=True))
+        r = played.result
+        r.to_csv(folder.file("log.csv"))
+        write_events(played.events, folder.file("events.csv"))
+        save_scenario(s, folder.file("scenario.yaml"))
+        folder.commit(command="play", scenario=s.name, status=played.status,
+                      realtime_factor=played.realtime_factor, most_behind_s=played.lagged_s,
+                      ticks_logged=len(r.t), slider_changes=len(played.events))
+    how = "stopped by Ctrl-C" if played.status == "interrupted" else played.status
+    print(f"vtc play: {how} after {r.t[-1] if len(r.t) else 0:.2f} s of play "
+          f"({played.realtime_factor:.2f}× real time, at most {played.lagged_s:.2f} s behind; "
+          f"{len(played.events)} slider changes)")
+    print(f"wrote {folder.path / 'log.csv'}")
+    print(f"wrote {folder.path / 'events.csv'}")
+    return EXIT_OK if played.status in ("complete", "interrupted") else EXIT_UNSTABLE
+
+
 def cmd_reproduce(args) -> int:
     from vtc_drake._io import OutputFolder
     from vtc_drake.reproduce import reproduce
@@ -371,6 +399,17 @@ def build_parser() -> argparse.ArgumentParser:
                     help="a first look: skip the sampled robust grid and the hand-stiffness "
                     "intervals")
     pa.set_defaults(func=cmd_analyze)
+    pp = sub.add_parser("play", help="move the hand and tune the coupling live in meshcat, "
+                        "in real time: DIR/log.csv, DIR/events.csv", formatter_class=fmt)
+    _add_scenario_args(pp)
+    pp.add_argument("--out", default="out/play", metavar="DIR",
+                    help="the folder of what was played (log.csv, events.csv, scenario.yaml, "
+                         "run.json)")
+    pp.add_argument("--port", type=int, default=None,
+                    help="meshcat's port on localhost (default: the first free from 7000)")
+    pp.add_argument("--no-wait", action="store_true",
+                    help="start the clock at once instead of when a browser connects")
+    pp.set_defaults(func=cmd_play)
     pr = sub.add_parser("reproduce", help="run every experiment of the paper: DIR/index.html",
                         formatter_class=fmt)
     pr.add_argument("--out", default="out/reproduce", metavar="DIR",
