@@ -280,6 +280,84 @@ def cmd_play(args) -> int:
     return EXIT_OK if played.status in ("complete", "interrupted") else EXIT_UNSTABLE
 
 
+def _host_port(text: str, flag: str) -> tuple[str, int]:
+    from vtc_drake.params import ConfigError
+
+    host, _, port = text.rpartition(":")
+    try:
+        p = int(port)
+    except ValueError:
+        p = -1
+    if not host or not 1 <= p <= 65535:
+        raise ConfigError(f"{flag}={text!r} must be HOST:PORT (e.g. 127.0.0.1:9000)")
+    return host, p
+
+
+def cmd_serve(args) -> int:
+    """The servo against a device over UDP (vtc_drake.device_io)."""
+    import json
+
+    from vtc_drake._io import OutputFolder
+    from vtc_drake.device_io import NetworkServo
+
+    s = _scenario_from_args(args)
+    _compile_notice()
+    with OutputFolder(args.out) as folder:
+        servo = NetworkServo(s, bind=_host_port(args.listen, "--listen"))
+        servo.warm_up()
+        print(f"vtc serve: warmed up; answering STATE packets on {args.listen} (waits a minute "
+              f"for the first, stops after {args.timeout:g} s without one)", flush=True)
+        try:
+            servo.run(ticks=args.ticks, timeout=args.timeout)
+        finally:
+            servo.close()
+        stats = servo.stats.summary()
+        lines = ["seq,t_device," + ",".join(f"tau_{i}" for i in range(s.num_joints))]
+        lines += [f"{q},{t:.9f}," + ",".join(f"{x:.17g}" for x in tau)
+                  for q, t, tau in servo.log]
+        from vtc_drake._io import atomic_write_text
+
+        atomic_write_text(folder.file("servo_log.csv"), "\n".join(lines) + "\n")
+        atomic_write_text(folder.file("timing.json"), json.dumps(stats, indent=1))
+        folder.commit(command="serve", scenario=s.name, ticks=stats["ticks"])
+    print(f"vtc serve: {stats['ticks']} ticks; jitter {stats['jitter_us']['mean']:+.1f} ± "
+          f"{stats['jitter_us']['std']:.1f} µs (max |{stats['jitter_us']['max_abs']:.0f}| µs); "
+          f"compute median {stats['compute_us']['median']:.1f} µs, max "
+          f"{stats['compute_us']['max']:.1f} µs; {stats['overruns']} overruns, "
+          f"{stats['late']} late packets")
+    print(f"wrote {folder.path / 'timing.json'}")
+    return EXIT_OK
+
+
+def cmd_device(args) -> int:
+    """The stand-in device (the simulated Drake device) behind the UDP protocol."""
+    import json
+
+    from vtc_drake._io import OutputFolder, atomic_write_text
+    from vtc_drake.device_io import StandInDevice
+
+    s = _scenario_from_args(args)
+    with OutputFolder(args.out) as folder:
+        dev = StandInDevice(s, _host_port(args.servo, "--servo"), watchdog=args.watchdog,
+                            deadline=args.deadline)
+        try:
+            dev.run(int(round(s.duration / s.period)))
+        finally:
+            dev.close()
+        stats = dev.stats.summary()
+        lines = ["t," + ",".join(f"q_{i}" for i in range(s.num_joints))
+                 + "," + ",".join(f"tau_{i}" for i in range(s.num_joints))]
+        lines += [f"{t:.9f}," + ",".join(f"{x:.17g}" for x in (*q, *tau))
+                  for t, q, tau in zip(dev.t, dev.q, dev.tau_held)]
+        atomic_write_text(folder.file("device_log.csv"), "\n".join(lines) + "\n")
+        atomic_write_text(folder.file("timing.json"), json.dumps(stats, indent=1))
+        folder.commit(command="device", scenario=s.name, ticks=stats["ticks"])
+    print(f"vtc device: {stats['ticks']} ticks, {stats['late']} late or missing answers, "
+          f"{stats['watchdog_trips']} watchdog trips")
+    print(f"wrote {folder.path / 'device_log.csv'}")
+    return EXIT_OK
+
+
 def cmd_reproduce(args) -> int:
     from vtc_drake._io import OutputFolder
     from vtc_drake.reproduce import reproduce
@@ -410,6 +488,30 @@ def build_parser() -> argparse.ArgumentParser:
     pp.add_argument("--no-wait", action="store_true",
                     help="start the clock at once instead of when a browser connects")
     pp.set_defaults(func=cmd_play)
+    pv = sub.add_parser("serve", help="run the servo tick against a device over UDP (one "
+                        "packet per tick each way; vtc_drake.device_io)", formatter_class=fmt)
+    _add_scenario_args(pv)
+    pv.add_argument("--listen", default="127.0.0.1:9000", metavar="HOST:PORT",
+                    help="where the device's STATE packets arrive")
+    pv.add_argument("--ticks", type=int, default=None,
+                    help="stop after this many ticks (default: when packets stop)")
+    pv.add_argument("--timeout", type=float, default=2.0, metavar="S",
+                    help="stop after this long without a packet")
+    pv.add_argument("--out", default="out/serve", metavar="DIR",
+                    help="the folder of servo_log.csv and timing.json")
+    pv.set_defaults(func=cmd_serve)
+    pdv = sub.add_parser("device", help="the stand-in device: the simulated Drake device "
+                         "behind the UDP protocol, at 1 kHz in real time", formatter_class=fmt)
+    _add_scenario_args(pdv)
+    pdv.add_argument("--servo", default="127.0.0.1:9000", metavar="HOST:PORT",
+                     help="where the servo listens")
+    pdv.add_argument("--watchdog", type=float, default=0.005, metavar="S",
+                     help="zero torque after this long without an answer")
+    pdv.add_argument("--deadline", type=float, default=0.0008, metavar="S",
+                     help="how long a tick waits for its answer before holding the last one")
+    pdv.add_argument("--out", default="out/device", metavar="DIR",
+                     help="the folder of device_log.csv and timing.json")
+    pdv.set_defaults(func=cmd_device)
     pr = sub.add_parser("reproduce", help="run every experiment of the paper: DIR/index.html",
                         formatter_class=fmt)
     pr.add_argument("--out", default="out/reproduce", metavar="DIR",

@@ -38,6 +38,7 @@ __all__ = [
     "add_visualizer",
     "resolve_choices",
     "LOGGED_PORTS",
+    "build_device_diagram",
     "build_diagram",
     "device_models",
     "initialize_context",
@@ -285,6 +286,26 @@ def build_diagram(scenario: Scenario, *, meshcat=None, track_energy: bool = True
         add_visualizer(loop, meshcat, scene)
     diagram = loop.builder.Build()
     diagram.set_name(f"haptic_loop[{scenario.name}]")
+    return diagram
+
+
+def build_device_diagram(scenario: Scenario):
+    """The continuous half alone (device, torque saturation, human; the fast backend's
+    choice of how it is built), as a device behind a servo of its own: input port ``torque``
+    (the command held over each period), output ports ``device_state`` ``[q, v]``,
+    ``applied_torque`` (after saturation) and ``human_torque``. What
+    :class:`~vtc_drake.device_io.StandInDevice` runs."""
+    continuous, _ = resolve_choices(scenario, "fast", None, None)
+    loop = _Loop(scenario, continuous, "fused", False, DiagramBuilder())
+    add_device(loop)
+    add_human(loop)
+    b = loop.builder
+    b.ExportInput(loop.torque_in, "torque")
+    b.ExportOutput(loop.device_state, "device_state")
+    b.ExportOutput(loop.applied_torque, "applied_torque")
+    b.ExportOutput(loop.human_torque, "human_torque")
+    diagram = b.Build()
+    diagram.set_name(f"device[{scenario.name}]")
     return diagram
 
 
