@@ -32,15 +32,16 @@ def run(out_dir, quick: bool = False) -> dict:
             for s in SCALES}
     vc = ex.run_scenario(ex.contact_scenario("vc", quick=quick))
     panels = [
-        Panel("error q1,device − q1,proxy [rad]",
+        Panel("error q0,device − q0,proxy [rad]",
               [Series(k, r.t, r.error[:, 0]) for k, r in runs.items()]),
-        Panel("contact torque 1 [N m]",
+        Panel("contact torque 0 [N m]",
               [Series(k, r.t, ex.contact_torque(r)) for k, r in runs.items()]),
-        Panel("human torque estimate 1 [N m]",
+        Panel("human torque estimate 0 [N m]",
               [Series(k, r.t, r.f_human_est[:, 0]) for k, r in runs.items()]),
     ]
     figures = ex.save_figures(time_series_figure(
-        panels, title="PD coupling with a wrong device inertia estimate (±30 %)"), out,
+        panels, title="PD coupling with a wrong device inertia estimate (±30 %)",
+        shade=ex.phases(next(iter(runs.values())), label="estimate × 0.7")), out,
         "beyond_inertia_estimate")
     fits = {s: ex.steady_error_fit(r) for s, r in zip(SCALES, runs.values())}
     measured = {

@@ -159,7 +159,7 @@ def cmd_simulate(args) -> int:
                 device_lengths=s.device.arm.draw_lengths(),
                 proxy_lengths=s.proxy.arm.draw_lengths(),
                 walls=[(w.joint, w.position, w.side) for w in s.walls],
-                view=args.view,
+                view=args.view, hand_target=getattr(s.human, "kind", "") == "impedance",
             )
         stop = None
         print(f"simulating {s.name} ({s.coupling.kind}, {s.duration:g} s, {s.num_ticks} "

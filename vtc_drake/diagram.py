@@ -602,23 +602,35 @@ def add_visualizer(loop: _Loop, meshcat, scene) -> None:
     from vtc_drake.visualization import ArmScene, LiveVisualizer
 
     s = loop.scenario
+    b = loop.builder
+    source = b.GetSubsystemByName("hand_trajectory") if b.HasSubsystemNamed(
+        "hand_trajectory") else None
+    joint_hand = getattr(s.human, "kind", "") == "impedance"
     if scene is None:
         scene = ArmScene(
             meshcat,
             device_lengths=s.device.arm.draw_lengths(),
             proxy_lengths=s.proxy.arm.draw_lengths(),
             walls=[(w.joint, w.position, w.side) for w in s.walls],
+            hand_target=joint_hand,
         )
     geometry_scene = None
     if s.objects:  # the objects and the proxy's collision geometry, from SceneGraph
         from vtc_drake.visualization import GeometryScene
 
         geometry_scene = GeometryScene(scene.meshcat, s)
+    # the hand's target: the trajectory source's output where there is one (vtc play moves
+    # it), else the scenario's trajectory evaluated at the time
+    hand = None
+    if joint_hand:
+        hand = "port" if source is not None else loop.traj
     vis = loop.add("visualizer", LiveVisualizer(scene, loop.n, 2 * loop.n,
                                                 loop.proxy_layout,
-                                                geometry_scene=geometry_scene))
+                                                geometry_scene=geometry_scene, hand=hand))
     loop.connect(loop.device_state, vis.GetInputPort("device_state"))
     loop.connect(loop.proxy_state, vis.GetInputPort("proxy_state"))
+    if hand == "port":
+        loop.connect(source.get_output_port(), vis.GetInputPort("hand_target"))
 
 
 def _compiled_human(builder, scenario, traj, device_state):

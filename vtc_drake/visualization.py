@@ -770,7 +770,8 @@ class LiveVisualizer(LeafSystem):
         DoCalcTimeDerivatives = NO_TIME_DERIVATIVES
 
     def __init__(self, scene: ArmScene, n: int, device_state_size: int, proxy_layout,
-                 *, period: float = 1.0 / 30.0, geometry_scene: "GeometryScene | None" = None):
+                 *, period: float = 1.0 / 30.0, geometry_scene: "GeometryScene | None" = None,
+                 hand=None):
         super().__init__()
         if not period > 0:
             raise ValueError(f"period={period!r} must be > 0")
@@ -778,9 +779,14 @@ class LiveVisualizer(LeafSystem):
         self._geometry_scene = geometry_scene
         self._n = int(n)
         self._lay = proxy_layout
+        #: the hand's target: ``"port"`` (the ``hand_target`` input), a callable of the time,
+        #: or None (not drawn)
+        self._hand = hand
         self.device_state_input = self.DeclareVectorInputPort("device_state", device_state_size)
         self.proxy_state_input = self.DeclareVectorInputPort("proxy_state",
                                                              proxy_layout.vector_size)
+        if hand == "port":
+            self.hand_target_input = self.DeclareVectorInputPort("hand_target", n)
         self.DeclarePeriodicPublishEvent(period_sec=period, offset_sec=0.0, publish=self._draw)
         self.DeclareForcedPublishEvent(self._draw)
 
@@ -788,7 +794,14 @@ class LiveVisualizer(LeafSystem):
         xd = self.device_state_input.Eval(context)
         xp = self.proxy_state_input.Eval(context)
         f = xp[self._lay.f_wall]
-        self._scene.set_pose(xd[: self._n], xp[self._lay.q], f if np.any(f) else None)
+        q_hand = None
+        if self._scene.draws_hand:
+            if self._hand == "port":
+                q_hand = self.hand_target_input.Eval(context)
+            elif self._hand is not None:
+                q_hand = self._hand(context.get_time())
+        self._scene.set_pose(xd[: self._n], xp[self._lay.q], f if np.any(f) else None,
+                             q_hand=q_hand)
         if self._geometry_scene is not None:
             self._geometry_scene.set_pose(xp[self._lay.q], xp[self._lay.lam])
 

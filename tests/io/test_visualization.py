@@ -379,3 +379,24 @@ def test_the_hand_target_is_drawn_when_asked_and_follows_its_samples(meshcat, tm
     qh = hand_targets(s, [0.0, 1.2, 2.0])  # the waypoints: rest, then 1.75 rad on joint 0
     np.testing.assert_allclose(qh[0], [0.0, 0.0])
     np.testing.assert_allclose(qh[1], [1.75, 0.0])
+
+
+@pytest.mark.parametrize("backend", ["fast", "python"])
+def test_the_live_scene_draws_the_hands_target_from_the_loop(meshcat, backend):
+    """Live, the hand's target comes from the loop itself: the fast backend's trajectory
+    source (which `vtc play` moves), or the scenario's trajectory at the time (python)."""
+    from vtc_drake.diagram import build_diagram
+    from vtc_drake.scenarios import contact_task
+    from vtc_drake.systems.human import HandTrajectory
+
+    s = contact_task("vc")
+    d = build_diagram(s, meshcat=meshcat, backend=backend)
+    vis = d.GetSubsystemByName("visualizer")
+    seen = []
+    vis._scene.set_pose = lambda qd, qp, f=None, q_hand=None, **kw: seen.append(q_hand)
+    ctx = d.CreateDefaultContext()
+    ctx.SetTime(1.2)
+    vis.ForcedPublish(vis.GetMyContextFromRoot(ctx))
+    expected = HandTrajectory(s.human.waypoints)(1.2)
+    np.testing.assert_allclose(seen[-1], expected, atol=1e-12)
+    assert (backend == "fast") == vis.HasInputPort("hand_target")
