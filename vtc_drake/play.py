@@ -103,7 +103,6 @@ def play(scenario: Scenario, meshcat, *, duration: float | None = None, wait: bo
     ctx = sim.get_mutable_context()
     initialize_context(diagram, ctx, s)
     src_ctx = source.GetMyMutableContextFromRoot(ctx)
-    target = q0.copy()
 
     def hold(t0, q_from, q_to):
         """The hand's target from now on: a ramp from ``q_from`` to ``q_to`` over RAMP s,
@@ -149,7 +148,6 @@ def play(scenario: Scenario, meshcat, *, duration: float | None = None, wait: bo
                 if any(k.startswith("hand") for k in changed):
                     new = np.array([now[f"hand{j}"] for j in range(n)])
                     hold(t, current_target(t), new)
-                    target = new
                 if "K" in changed:
                     servo._mats[1][:] = base_K * now["K"]
                 if "B" in changed:
