@@ -62,15 +62,17 @@ def load_experiment(name: str):
 # ------------------------------------------------------------------------------ diagram pictures
 
 
-def diagram_svg(scenario) -> str:
-    """An SVG picture of the scenario's Drake diagram (``GetGraphvizString(max_depth=1)``).
+def diagram_svg(scenario, backend: str = "fast") -> str:
+    """An SVG picture of the scenario's Drake diagram (``GetGraphvizString(max_depth=1)``) as
+    it ran: ``backend`` is what ``simulate`` used (its default, the fast one, for every
+    experiment here).
 
     Rendered by graphviz ``dot`` if installed, else laid out here (subsystems in a row, one
     arrow per connection).
     """
     from vtc_drake.diagram import build_diagram
 
-    diagram = build_diagram(scenario)
+    diagram = build_diagram(scenario, backend=backend)
     dot = shutil.which("dot")
     if dot:
         res = subprocess.run([dot, "-Tsvg"], input=diagram.GetGraphvizString(max_depth=1),

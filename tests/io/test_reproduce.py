@@ -210,3 +210,18 @@ def test_saved_recording_holds_device_and_proxy_arms_in_chromium(reproduced):
     assert result["proxyMeshes"] >= 4
     assert result["duration"] > 2.0
     assert result["moved"] > 0.05
+
+
+def test_the_diagram_pictures_show_the_diagram_that_ran():
+    """The experiments simulate with ``simulate``'s default, the fast backend: the picture is
+    of that diagram (the fused servo), not of the reference systems."""
+    from vtc_drake.diagram import build_diagram
+    from vtc_drake.reproduce import diagram_svg
+    from vtc_drake.scenarios import contact_task
+
+    s = contact_task("vc")
+    svg = diagram_svg(s)
+    ran = build_diagram(s, backend="fast")
+    for system in ran.GetSystems():
+        assert system.get_name() in svg, system.get_name()
+    assert "VirtualProxy" not in svg  # the modular proxy did not run
