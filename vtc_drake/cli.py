@@ -152,8 +152,6 @@ def cmd_simulate(args) -> int:
             from vtc_drake.visualization import ArmScene, start_meshcat
 
             meshcat = start_meshcat()
-            if args.meshcat:
-                print(f"meshcat: {meshcat.web_url()}", flush=True)
             scene = ArmScene(
                 meshcat,
                 device_lengths=s.device.arm.draw_lengths(),
@@ -161,6 +159,16 @@ def cmd_simulate(args) -> int:
                 walls=[(w.joint, w.position, w.side) for w in s.walls],
                 view=args.view, hand_target=getattr(s.human, "kind", "") == "impedance",
             )
+            if args.meshcat:
+                from vtc_drake._io import atomic_write_text
+                from vtc_drake.visualization import legend_entries, live_page, replay_title
+
+                view = folder.file("view.html")
+                atomic_write_text(view, live_page(meshcat.web_url(), "live: " + replay_title(s),
+                                                  legend_entries(scene)))
+                print(f"meshcat: {meshcat.web_url()} (with a title and a legend: "
+                      f"{view.resolve().as_uri()}, kept as {folder.path / 'view.html'})",
+                      flush=True)
         stop = None
         print(f"simulating {s.name} ({s.coupling.kind}, {s.duration:g} s, {s.num_ticks} "
               "ticks; Ctrl-C stops it and keeps the log so far)", flush=True)
@@ -260,10 +268,17 @@ def cmd_play(args) -> int:
 
     s = _scenario_from_args(args)
     _compile_notice()
+    from vtc_drake._io import atomic_write_text
+    from vtc_drake.visualization import legend_entries, live_page, replay_title
+
     with OutputFolder(args.out) as folder:
         meshcat = start_meshcat(args.port)
         played = play(s, meshcat, duration=args.duration, wait=not args.no_wait,
-                      say=lambda msg: print(msg, flush=True))
+                      say=lambda msg: print(msg, flush=True),
+                      page=lambda scene: atomic_write_text(
+                          folder.file("view.html"),
+                          live_page(meshcat.web_url(), "live: " + replay_title(s),
+                                    legend_entries(scene))))
         r = played.result
         r.to_csv(folder.file("log.csv"))
         write_events(played.events, folder.file("events.csv"))

@@ -54,9 +54,10 @@ class PlayResult:
 
 
 def play(scenario: Scenario, meshcat, *, duration: float | None = None, wait: bool = True,
-         wait_timeout: float = 600.0, say=print) -> PlayResult:
+         wait_timeout: float = 600.0, say=print, page=None) -> PlayResult:
     """Run ``scenario`` live in ``meshcat`` (module docstring) until ``duration`` simulated
-    seconds (default the scenario's) or Ctrl-C."""
+    seconds (default the scenario's) or Ctrl-C. ``page(scene)``, when given, writes a page
+    around the live scene (a title and a legend) and returns its path, which is announced."""
     from pydrake.systems.analysis import Simulator
     from pydrake.trajectories import PiecewisePolynomial
 
@@ -115,6 +116,10 @@ def play(scenario: Scenario, meshcat, *, duration: float | None = None, wait: bo
         return np.asarray(source.get_output_port().Eval(src_ctx)[:n], float)
 
     hold(0.0, q0, q0)
+    if page is not None:
+        view = Path(page(diagram.GetSubsystemByName("visualizer")._scene))
+        say(f"vtc play: the scene with its title and legend: {view.resolve().as_uri()} (kept "
+            "with the log at the end)")
     if wait:
         say(f"vtc play: open {meshcat.web_url()} (the clock starts when a browser connects)")
         t_wait = time.monotonic()

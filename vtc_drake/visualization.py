@@ -609,6 +609,17 @@ def legend_entries(scene: "ArmScene", objects: bool = False) -> list[tuple[str, 
     return out
 
 
+def live_page(url: str, title: str, entries: Sequence[tuple[str, str]]) -> str:
+    """A page showing the live meshcat scene at ``url`` (an iframe) under ``title``, with the
+    legend of :func:`with_legend`: Drake's live page has no room for either."""
+    import html as _html
+
+    page = ("<!doctype html><html><head><meta charset='utf-8'></head><body style='margin:0'>"
+            f"<iframe id='vtc-live' src='{_html.escape(url)}' style='position:fixed;inset:0;"
+            "width:100%;height:100%;border:0'></iframe></body></html>")
+    return with_legend(page, title, entries)
+
+
 def with_legend(page: str, title: str, entries: Sequence[tuple[str, str]]) -> str:
     """A meshcat page with ``title`` as its <title> and a legend box (top left) listing
     ``entries``."""

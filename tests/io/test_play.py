@@ -58,6 +58,9 @@ def test_a_slider_moved_in_the_browser_moves_the_hand_and_is_logged(tmp_path):
             proc.kill()
     assert proc.returncode == 0, printed
     assert "the clock starts when a browser connects" in printed
+    view = (out / "view.html").read_text()  # the live scene in a page with title and legend
+    assert "<title>live: contact-task" in view and "vtc-legend" in view
+    assert "target q_h(t)" in view and "iframe" in view
     events = (out / "events.csv").read_text().splitlines()
     assert events[0] == "t,control,value"
     changes = [e.split(",") for e in events[1:]]
