@@ -92,7 +92,7 @@ def test_reproduce_writes_index_linking_every_figure_recording_diagram_and_repor
     assert len(diagrams) >= 4
     for d in diagrams:
         assert f"diagrams/{d.name}" in page
-        assert "<svg" in d.read_text()[:2000] and "coupling" in d.read_text()
+        assert "<svg" in d.read_text()[:2000] and "servo" in d.read_text()  # the fused one ran
     for kind in ("vc", "transparent"):
         assert (out / "analysis" / kind / "report.html").is_file()
         assert f"analysis/{kind}/report.html" in page
