@@ -102,13 +102,13 @@ def coupling_layout(n: int, passivity: int = 0) -> Layout:
                                     ("passivity", _eq.passivity_size(n, passivity), True)])
 
 
-#: the logged entries of the passivity state (``P_LEVEL`` ... ``P_PC_DISSIPATED``, in order):
-#: per tick k the level and the ledger at t_k, the scale and PC damping of tick k
-PASSIVITY_COLUMNS = ("tank_level", "ff_scale", "pc_damping", "ff_device_work",
-                     "ff_proxy_work", "proxy_damping_dissipated", "pc_dissipated")
-assert len(PASSIVITY_COLUMNS) == _eq.P_PEND_FF
-#: the PC's device damping ``γ_k`` of tick k (logged after the columns above)
-PASSIVITY_GAMMA_COLUMN = "pc_device_damping"
+#: the logged entries of the passivity state, log column -> ``P_*`` index: per tick k the
+#: level and the ledger at t_k, the scale and the PC's dampers of tick k
+PASSIVITY_COLUMNS = {"tank_level": _eq.P_LEVEL, "ff_scale": _eq.P_SCALE,
+                     "pc_damping": _eq.P_ALPHA, "ff_device_work": _eq.P_FF_DEVICE,
+                     "ff_proxy_work": _eq.P_FF_PROXY,
+                     "proxy_damping_dissipated": _eq.P_PROXY_DAMPING,
+                     "pc_dissipated": _eq.P_PC_DISSIPATED, "pc_device_damping": _eq.P_GAMMA}
 
 
 def proxy_layout(n: int, m: int) -> Layout:

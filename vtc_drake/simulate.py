@@ -327,12 +327,10 @@ def _collect(diagram, context, scenario, N, wall, stopped=None, log=True) -> Sim
             energy[name] = logs["log_energy"][: N + 1, i]
     passivity = {}
     if "log_passivity" in logs:  # the state after tick k, logged at t_k+1
-        from vtc_drake.equations import P_GAMMA
-        from vtc_drake.layouts import PASSIVITY_COLUMNS, PASSIVITY_GAMMA_COLUMN
+        from vtc_drake.layouts import PASSIVITY_COLUMNS
 
-        for i, name in enumerate(PASSIVITY_COLUMNS):
+        for name, i in PASSIVITY_COLUMNS.items():
             passivity[name] = logs["log_passivity"][1 : N + 2, i]
-        passivity[PASSIVITY_GAMMA_COLUMN] = logs["log_passivity"][1 : N + 2, P_GAMMA]
     T = scenario.period
     servo = diagram.GetSubsystemByName("servo") if diagram.HasSubsystemNamed("servo") else None
     times = getattr(servo, "tick_times", None)

@@ -23,13 +23,10 @@ FAULTS = {kernels.FAULT_INPUT: "a non-finite sample or state",
 
 def passivity_options(passivity) -> dict:
     """The servo options (:data:`~vtc_drake.layouts.SERVO_OPTIONS`) of a passivity config."""
-    return dict(passivity=passivity.mode,
-                p_harvest=getattr(passivity, "harvest", 0.0),
-                p_capacity=getattr(passivity, "capacity", np.inf),
-                p_reserve=passivity.reserve if passivity.mode else 0.0,
-                p_ramp=passivity.ramp if passivity.mode else 1.0,
-                p_max_damping=passivity.max_damping if passivity.mode else 0.0,
-                p_max_device_damping=passivity.max_device_damping if passivity.mode else 0.0)
+    return dict(passivity=passivity.mode, p_harvest=passivity.harvest,
+                p_capacity=passivity.capacity, p_reserve=passivity.reserve,
+                p_ramp=passivity.ramp, p_max_damping=passivity.max_damping,
+                p_max_device_damping=passivity.max_device_damping)
 
 
 class ServoFault(RuntimeError):
