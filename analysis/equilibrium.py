@@ -18,6 +18,7 @@ is re-typed here.
 from __future__ import annotations
 
 import copy
+import time
 import dataclasses as dc
 from typing import Any, Sequence
 
@@ -375,6 +376,51 @@ def find_equilibrium(
     Equilibrium
         ``converged`` says whether ``tol`` was met (it is not raised on).
     """
+    e = _find_equilibrium(scenario, push=push, hand_setpoint=hand_setpoint, settle=settle,
+                          tol=tol, start=start, deadline=deadline)
+    # a state Newton reached that the loop cannot (a pulse counter so large that "minus one
+    # tick" rounds to itself, so the onset pulse pushes forever) is not an equilibrium: settle
+    # longer and solve again, and if no try gives a reachable state, say so
+    rejected = []
+    for longer in (4.0, 16.0):
+        why = _unreachable(e)
+        if not why:
+            break
+        rejected.append(f"settling {e.info['settle_s']:g} s: {why}")
+        if deadline is not None and time.perf_counter() > deadline:
+            break
+        e = _find_equilibrium(scenario, push=push, hand_setpoint=hand_setpoint,
+                              settle=settle * longer, tol=tol, start=start, deadline=deadline)
+    why = _unreachable(e)
+    if why:
+        rejected.append(f"settling {e.info['settle_s']:g} s: {why}")
+        e.converged = False
+    e.info["rejected"] = rejected
+    return e
+
+
+#: the largest residual floor (rounding of the state through the Jacobian) an equilibrium may
+#: claim as its tolerance: a floor above it means a state of absurd magnitude
+MAX_ROUNDING_FLOOR = 1e-6
+
+
+def _unreachable(e: "Equilibrium") -> str:
+    """Why ``e``'s state is not one the loop can rest in ('' if it can)."""
+    if not e.converged:
+        return ""
+    floor = e.info.get("rounding_floor", 0.0)
+    if floor > MAX_ROUNDING_FLOOR:
+        k = int(np.argmax(np.abs(e.x)))
+        return (f"the residual's rounding floor {floor:.3g} (from {e.names[k]} = {e.x[k]:.3g}) "
+                f"is above {MAX_ROUNDING_FLOOR:g}: not a verifiable equilibrium")
+    for name, v in zip(e.names, e.x):
+        if name.endswith("pulse_left") and abs(v) > 0.5:
+            return (f"{name} = {v:.3g}: an onset pulse still running (a transient, not a rest "
+                    "state)")
+    return ""
+
+
+def _find_equilibrium(scenario, *, push, hand_setpoint, settle, tol, start, deadline):
     from pydrake.systems.analysis import Simulator
 
     s = constant_human_scenario(scenario, push=push, hand_setpoint=hand_setpoint)

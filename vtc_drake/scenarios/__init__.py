@@ -35,7 +35,8 @@ __all__ = [
 BUILTIN_DIR = Path(__file__).parent
 BUILTIN = {"contact-task": "contact-task.yaml", "inertia-scaling": "inertia-scaling.yaml",
            "saturation": "saturation.yaml", "tip-wall": "tip-wall.yaml",
-           "elbow-contact": "elbow-contact.yaml", "cluttered-7dof": "cluttered-7dof.yaml"}
+           "elbow-contact": "elbow-contact.yaml", "cluttered-7dof": "cluttered-7dof.yaml",
+           "contact-hold": "contact-hold.yaml"}
 
 
 def _radau3():
