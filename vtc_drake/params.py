@@ -1539,16 +1539,25 @@ def apply_overrides(s: Scenario, items) -> Scenario:
         items = [items]
     if not isinstance(s, Scenario):
         raise ConfigError(f"apply_overrides: {s!r} is not a Scenario")
+    items = list(items)
+    try:  # the types checked once for consecutive plain overrides (a sweep's case has several)
+        return _apply_overrides(s, items, one_by_one=False)
+    except _RecheckOneByOne:
+        return _apply_overrides(s, items, one_by_one=True)
+
+
+def _apply_overrides(s: Scenario, items: list, *, one_by_one: bool) -> Scenario:
     import yaml
-    from pydrake.common.yaml import yaml_dump_typed
 
     s = copy.deepcopy(s)
+    pending = []  # plain overrides assigned since the last type check
     for item in items:
         path, eq, text = item.partition("=")
         path, text = path.strip(), text.strip()
         if not eq or not path:
             raise ConfigError(f"--set {item!r} must be PATH=VALUE (e.g. coupling.eta=0.8)")
         if text.startswith("!"):
+            s = _type_checked(s, pending)
             keys = path.split(".")
             if any("[" in k for k in keys):
                 raise ConfigError(f"--set {item!r}: a tagged value needs a path of field names")
@@ -1572,14 +1581,35 @@ def apply_overrides(s: Scenario, items) -> Scenario:
         for tok in tokens[:-1]:
             obj = _step(obj, tok, item)
         _assign(obj, tokens[-1], value, item)
-        try:  # the types, as a file's would be checked
-            s = _loaded(yaml_dump_typed(s), f"--set {item!r}")
-        except (ValueError, TypeError, RuntimeError, AttributeError) as e:
-            if isinstance(e, ConfigError):
-                raise
-            raise ConfigError(f"--set {item!r}: {value!r} has the wrong type for {path} "
-                              f"({' '.join(str(e).split())[:120]})") from None
-    return s.validate()
+        pending.append((item, path, value))
+        if one_by_one:
+            s = _type_checked(s, pending)
+    return _type_checked(s, pending).validate()
+
+
+def _type_checked(s: Scenario, pending: list) -> Scenario:
+    """``s`` re-read through YAML, the types checked as a file's would be, for the plain
+    overrides ``pending`` (``(item, path, value)``, cleared) assigned since the last check."""
+    from pydrake.common.yaml import yaml_dump_typed
+
+    if not pending:
+        return s
+    todo = list(pending)
+    pending.clear()
+    try:
+        return _loaded(yaml_dump_typed(s), f"--set {todo[-1][0]!r}")
+    except (ValueError, TypeError, RuntimeError, AttributeError) as e:
+        if len(todo) > 1:
+            raise _RecheckOneByOne() from None
+        item, path, value = todo[0]
+        if isinstance(e, ConfigError):
+            raise
+        raise ConfigError(f"--set {item!r}: {value!r} has the wrong type for {path} "
+                          f"({' '.join(str(e).split())[:120]})") from None
+
+
+class _RecheckOneByOne(Exception):
+    """Several overrides checked at once failed: check them one at a time to name the one."""
 
 
 def _yaml_value(text: str):
