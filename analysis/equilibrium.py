@@ -18,6 +18,7 @@ is re-typed here.
 from __future__ import annotations
 
 import copy
+import re
 import time
 import dataclasses as dc
 from typing import Any, Sequence
@@ -420,6 +421,9 @@ def _unreachable(e: "Equilibrium") -> str:
     return ""
 
 
+_PULSE = re.compile(r"(^|\.)pulse(_left|\d+)$")
+
+
 def _find_equilibrium(scenario, *, push, hand_setpoint, settle, tol, start, deadline):
     from pydrake.systems.analysis import Simulator
 
@@ -449,18 +453,36 @@ def _find_equilibrium(scenario, *, push, hand_setpoint, settle, tol, start, dead
     d = build_diagram(s, track_energy=False, log=False)
     sm = LoopStateMap(d, s)
     res = _Residual(d, sm)
+    # an onset pulse is a transient: a rest state has none running. Its states (the pulse
+    # torque and ticks left) are held at 0 and left out of the unknowns (and their rows, which
+    # are 0 there): with them free, Newton can balance the loop with a pulse that never ends
+    # (the counter pushed to 1e7, where minus one tick rounds to itself); the full residual is
+    # checked below
+    x_start = np.array(x_start, float)
+    pulse = np.array([bool(_PULSE.search(nm)) for nm in sm.names])
+    free = np.flatnonzero(~pulse)
+    x_start[pulse] = 0.0
+
+    def full(xf):
+        x = np.zeros(len(x_start))
+        x[free] = xf
+        return x
+
+    def fun(xf):
+        r, J = res.value_and_jacobian(full(xf))
+        return r[free], J[np.ix_(free, free)]
+
     # scale the unknowns: Newton is scale-invariant, hybr's trust region is not
-    sol = root(lambda x: res.value_and_jacobian(x), x_start, jac=True, method="hybr",
-               options={"xtol": 1e-14})
-    x = np.asarray(sol.x, float)
+    sol = root(fun, x_start[free], jac=True, method="hybr", options={"xtol": 1e-14})
+    xf = np.asarray(sol.x, float)
     it = int(sol.get("nfev", 0))
     for _ in range(8):  # Newton polishing with the exact Jacobian
-        r, J = res.value_and_jacobian(x)
+        r, J = fun(xf)
         if np.max(np.abs(r)) < 1e-3 * tol:
             break
-        dx = np.linalg.lstsq(J, -r, rcond=None)[0]
-        x = x + dx
+        xf = xf + np.linalg.lstsq(J, -r, rcond=None)[0]
         it += 1
+    x = full(xf)
     rc, rd = equilibrium_residual(d, sm, x)
     # the residual cannot go below the rounding of x through the Jacobian: a stiff loop (large
     # gains over small inertias) gets that floor as its tolerance (reported in info)

@@ -136,25 +136,32 @@ def test_inert_states_are_dead_ends_and_reduction_keeps_the_io_map(sampling):
                                atol=1e-12)
 
 
-@pytest.mark.parametrize("K_h", [7.5, 8.0])
-def test_stiff_hand_contact_hold_is_the_series_springs_rest_not_a_stuck_pulse(K_h):
+@pytest.mark.parametrize("coupling, K_h, B_h", [
+    ("transparent", 7.5, 0.02), ("transparent", 8.0, 0.02), ("transparent", 5.5, 0.0),
+    ("vc", 6.5, 0.0)])
+def test_stiff_hand_contact_hold_is_the_series_springs_rest_not_a_stuck_pulse(coupling, K_h,
+                                                                             B_h):
     """A hand of stiffness K_h holding its set-point q_h past the wall (stiffness K_w at q_w)
-    through the transparent coupling rests where the two springs balance,
-    q = (K_h q_h + K_w q_w) / (K_h + K_w), with device and proxy together and no onset pulse
-    running. (At K_h = 8 a short settle let Newton reach a state whose pulse counter was
-    1e16, where "minus one tick" rounds to itself: a pulse pushing forever, a false
-    equilibrium, now rejected and solved again from a longer settle.)"""
+    rests where the springs in series balance: the hand's, the coupling's K_vc (none for the
+    transparent coupling, whose device and proxy rest together) and the wall's, with no onset
+    pulse running. (With the pulse states free, Newton balanced these holds with a pulse that
+    never ends: its counter pushed to 1e7-1e16, where "minus one tick" rounds to itself; at
+    K_h = 8 the rounding floor then grew with the counter and the false state was reported
+    converged.)"""
     from vtc_drake.params import apply_overrides
     from vtc_drake.scenarios import get_scenario
 
+    tag = "!TransparentCoupling {}" if coupling == "transparent" else "!VirtualCoupling {}"
     s = apply_overrides(get_scenario("contact-hold"),
-                        ["coupling=!TransparentCoupling {}", f"human.stiffness=[{K_h}, {K_h}]"])
+                        [f"coupling={tag}", f"human.stiffness=[{K_h}, {K_h}]",
+                         f"human.damping=[{B_h}, {B_h}]"])
     w = s.walls[0]
     qh = 2.75
     e = find_equilibrium(s, hand_setpoint=[qh, 0.0])
-    assert e.converged, e.info
-    q = (K_h * qh + w.stiffness * w.position) / (K_h + w.stiffness)
-    assert e.q_device[0] == pytest.approx(q, abs=1e-9)
-    assert e.q_proxy[0] == pytest.approx(q, abs=1e-9)
+    assert e.converged and not e.info["rejected"], e.info
+    compliance = 1 / K_h + 1 / w.stiffness + (1 / s.coupling.K_vc[0] if coupling == "vc" else 0)
+    F = (qh - w.position) / compliance
+    assert e.q_device[0] == pytest.approx(qh - F / K_h, abs=1e-9)
+    assert e.q_proxy[0] == pytest.approx(w.position + F / w.stiffness, abs=1e-9)
     pulse = [v for n, v in zip(e.names, e.x) if "pulse" in n]
     assert pulse and np.all(np.abs(pulse) < 1e-12)
