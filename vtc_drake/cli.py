@@ -391,6 +391,49 @@ def cmd_reproduce(args) -> int:
     return EXIT_OK
 
 
+def cmd_sweep(args) -> int:
+    from vtc_drake.params import ConfigError
+    from vtc_drake.sweep import make_spec, run_sweep
+
+    s = _scenario_from_args(args)
+    if not args.grid and not args.random:
+        raise ConfigError("vtc sweep needs at least one --grid PATH=VALUES or --random "
+                          "PATH=DIST(ARGS)")
+    if args.workers is not None and args.workers < 1:
+        raise ConfigError(f"--workers={args.workers} must be >= 1")
+    if args.batch_size is not None and args.batch_size < 1:
+        raise ConfigError(f"--batch-size={args.batch_size} must be >= 1")
+    if args.serial and (args.scheduler or args.workers):
+        raise ConfigError("--serial runs in this process: give it without --scheduler and "
+                          "--workers")
+    if args.scheduler and args.workers:
+        raise ConfigError("--workers starts a LocalCluster; with --scheduler the cluster's "
+                          "own workers run the cases: give one")
+    metrics = [m.strip() for m in args.metrics.split(",") if m.strip()]
+    spec = make_spec(s, grid=args.grid, random=args.random, samples=args.samples,
+                     seed=args.seed, metrics=metrics)
+    _compile_notice()
+    print(f"sweep of {s.name}: {spec.num_cases} cases -> {args.out}", flush=True)
+    summary = run_sweep(spec, args.out, scheduler=args.scheduler, workers=args.workers,
+                        serial=args.serial, batch_size=args.batch_size,
+                        figures=not args.no_figures,
+                        say=lambda msg: print(msg, flush=True))
+    done = len(summary.table)
+    print(f"{summary.computed} cases run now, {summary.skipped} already in the table; "
+          f"{done} of {summary.cases} in {args.out}/results.parquet, {summary.failed} failed "
+          f"({summary.wall_time:.1f} s)")
+    if summary.status == "interrupted":
+        print(f"vtc: interrupted (Ctrl-C): {done} of {summary.cases} cases are saved; run the "
+              "same command again to resume", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    from pathlib import Path
+
+    index = Path(args.out) / "index.html"
+    if index.exists():
+        print(f"open {_file_uri(index)}")
+    return EXIT_OK
+
+
 class _HelpWithDefaults(argparse.HelpFormatter):
     """Help that names each option's default: argparse's own where there is one (not None,
     not a flag off, not an empty list) and the help does not say it already."""
@@ -527,6 +570,51 @@ def build_parser() -> argparse.ArgumentParser:
     pdv.add_argument("--out", default="out/device", metavar="DIR",
                      help="the folder of device_log.csv and timing.json")
     pdv.set_defaults(func=cmd_device)
+    psw = sub.add_parser(
+        "sweep", formatter_class=fmt,
+        help="run a scenario over a grid of fields and/or random draws (Monte Carlo), on Dask: "
+             "DIR/results.parquet (one row per case), DIR/index.html with maps and histograms",
+        description="Each case is the scenario with some fields set (by their YAML paths, as "
+        "--set takes them), simulated and/or analysed; its metrics are one row of "
+        "DIR/results.parquet. Rerun the same command to resume an interrupted sweep.")
+    _add_scenario_args(psw)
+    psw.add_argument("--grid", action="append", default=[], metavar="PATH=VALUES",
+                     help="a grid axis: start:stop:num (both ends included), "
+                          "log:start:stop:num, or a YAML list [v1, v2, ...] (a tagged variant "
+                          "too: 'coupling=[!VirtualCoupling {}, !TransparentCoupling {}]'); a "
+                          "number on a per-joint list sets every joint (repeatable: the grid "
+                          "is the product)")
+    psw.add_argument("--random", action="append", default=[], metavar="PATH=DIST(ARGS)",
+                     help="a random field: normal(mean, std), uniform(low, high), "
+                          "lognormal(mu, sigma), loguniform(low, high); PATH*=... draws a "
+                          "factor on the scenario's value; a per-joint list gets a draw per "
+                          "joint (repeatable)")
+    psw.add_argument("--samples", type=int, default=0, metavar="N",
+                     help="random draws per grid point (with --random)")
+    psw.add_argument("--seed", type=int, default=0,
+                     help="the draws' seed (draw j comes from numpy's default_rng([seed, j]))")
+    from vtc_drake.sweep import METRIC_SETS, METRICS
+
+    sets = ", ".join(f"{k} ({'+'.join(v)})" for k, v in METRIC_SETS.items())
+    psw.add_argument("--metrics", default="simulation", metavar="NAMES",
+                     help=f"comma-separated metrics or sets: sets {sets}; metrics "
+                          f"{', '.join(METRICS)}")
+    psw.add_argument("--out", default="out/sweep", metavar="DIR",
+                     help="the sweep's folder (results.parquet, sweep.json, index.html, "
+                          "figures/); the same folder resumes")
+    psw.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                     help="a running Dask scheduler (tcp://host:8786) whose workers run the "
+                          "cases (default: a LocalCluster on this machine)")
+    psw.add_argument("--workers", type=int, default=None, metavar="N",
+                     help="the LocalCluster's worker processes (default: the machine's cores)")
+    psw.add_argument("--serial", action="store_true",
+                     help="run every case in this process, without Dask")
+    psw.add_argument("--batch-size", type=int, default=None, metavar="N",
+                     help="cases per Dask task (default: about 8 tasks per worker, at most "
+                          "16 cases)")
+    psw.add_argument("--no-figures", action="store_true",
+                     help="write the table and sweep.json only (no figures, no index.html)")
+    psw.set_defaults(func=cmd_sweep)
     pr = sub.add_parser("reproduce", help="run every experiment of the paper: DIR/index.html",
                         formatter_class=fmt)
     pr.add_argument("--out", default="out/reproduce", metavar="DIR",

@@ -36,6 +36,8 @@ __all__ = [
     "Series",
     "decimate_minmax",
     "heatmap_figure",
+    "heatmap_panels",
+    "histogram_figure",
     "save_figure",
     "scatter_figure",
     "time_series_figure",
@@ -309,10 +311,16 @@ def _series_encodings(series: Sequence[Series], colours: dict[str, str], legend_
     return color, dash
 
 
-def _finish(chart, title: str):
+def _finish(chart, title: str, subtitle: Sequence[str] = ()):
+    return _configure(chart.properties(title=alt.TitleParams(
+        text=title, fontSize=15, anchor="start", subtitle=list(subtitle) or alt.Undefined,
+        subtitleFontSize=12)))
+
+
+def _configure(chart):
+    """The house style: white, the font, light grid, legends on the right."""
     return (
-        chart.properties(title=alt.TitleParams(text=title, fontSize=15, anchor="start"))
-        .configure(background="white", font=_FONT, padding=8)
+        chart.configure(background="white", font=_FONT, padding=8)
         .configure_axis(
             labelFontSize=12,
             titleFontSize=13,
@@ -322,7 +330,7 @@ def _finish(chart, title: str):
             domainColor="#444444",
             tickColor="#444444",
         )
-        .configure_legend(labelFontSize=12, titleFontSize=12, labelLimit=200, orient="right")
+        .configure_legend(labelFontSize=12, titleFontSize=12, labelLimit=260, orient="right")
         .configure_view(stroke="#888888")
     )
 
@@ -585,11 +593,19 @@ def heatmap_figure(
     x_scale: str = "linear",
     y_scale: str = "linear",
     height: int = 360,
+    boundary: np.ndarray | None = None,
+    boundary_name: str = "boundary",
+    categories: dict[str, str] | None = None,
+    z_domain: tuple[float, float] | None = None,
+    z_mid: float | None = None,
+    panel_title: str = "",
+    legend: bool = True,
 ) -> alt.LayerChart:
     """A map of z over a rectangular (x, y) grid, with optional curves drawn over it.
 
     Made for Z-width maps (e.g. passive / not passive over damping B and stiffness K) with the
-    closed-form boundary (e.g. ``B = K T / 2 + b``) overlaid.
+    closed-form boundary (e.g. ``B = K T / 2 + b``) overlaid, and for sweeps' maps (a
+    nonlinear verdict with the linear analysis's boundary between cells).
 
     Parameters
     ----------
@@ -599,8 +615,9 @@ def heatmap_figure(
         Grid coordinates along the vertical axis, shape ``(ny,)``, strictly increasing.
     z : numpy.ndarray
         Values, shape ``(ny, nx)``: ``z[i, j]`` is the value at ``(x[j], y[i])``. A boolean array
-        is drawn with two colours (legend labels from `bool_labels`), a float array with a
-        sequential colour scale.
+        is drawn with two colours (legend labels from `bool_labels`), an array of strings with
+        the colours of `categories`, a float array with a sequential colour scale (a NaN cell
+        is drawn grey: no value).
     x_title, y_title : str
         Axis titles with units.
     title : str
@@ -615,6 +632,20 @@ def heatmap_figure(
         Axis scale types. Log axes need positive coordinates.
     height : int, optional
         Plot area height in px.
+    boundary : numpy.ndarray, optional
+        A boolean grid of `z`'s shape: the cell edges between cells of different value are
+        drawn (black, named `boundary_name` in the legend); e.g. where a linear analysis's
+        verdict changes.
+    categories : dict, optional
+        For a string `z`: label -> colour, in legend order.
+    z_domain, z_mid : optional
+        A float `z`'s colour domain (values outside are clipped to its ends) and, with
+        `z_mid`, a diverging scale centred there.
+    panel_title : str, optional
+        With `title` empty, the chart is one panel of :func:`heatmap_panels` (no
+        configuration), titled `panel_title`.
+    legend : bool, optional
+        Draw the legends (panels side by side show them once, on the last).
 
     Returns
     -------
@@ -628,10 +659,18 @@ def heatmap_figure(
             f"z must have shape (len(y), len(x)) = {(y.size, x.size)}, got {z_arr.shape}"
         )
     is_bool = z_arr.dtype == bool
-    if not is_bool:
+    is_cat = z_arr.dtype.kind in "US" or z_arr.dtype == object
+    if is_cat:
+        if not categories:
+            raise ValueError("a string z needs categories (label -> colour)")
+        z_arr = z_arr.astype(str)
+        bad = set(np.unique(z_arr)) - set(categories)
+        if bad:
+            raise ValueError(f"z has labels {sorted(bad)} that categories do not name")
+    elif not is_bool:
         z_arr = np.asarray(z_arr, dtype=float)
-        if not np.all(np.isfinite(z_arr)):
-            raise ValueError("z must be finite (found NaN or inf)")
+        if np.any(np.isinf(z_arr)):
+            raise ValueError("z must be finite or NaN (found inf)")
     for name, arr in (("x", x), ("y", y)):
         if arr.size > 1 and not np.all(np.diff(arr) > 0):
             raise ValueError(f"{name} must be strictly increasing")
@@ -642,42 +681,71 @@ def heatmap_figure(
             raise ValueError(f"{name}='log' needs positive {name[0]} coordinates")
     _check_title(x_title, "x_title")
     _check_title(y_title, "y_title")
-    _check_title(title, "title")
+    if title or not panel_title:
+        _check_title(title, "title")
     if len(bool_labels) != 2:
         raise ValueError(f"bool_labels={bool_labels!r} must have two entries")
     overlay = list(overlay_lines or [])
     for s in overlay:
         if not isinstance(s, Series):
             raise TypeError(f"overlay_lines items must be Series, got {s!r}")
+    if boundary is not None:
+        boundary = np.asarray(boundary)
+        if boundary.shape != z_arr.shape or boundary.dtype.kind not in "bf":
+            raise ValueError(f"boundary must be a boolean array (or 0/1 with NaN where "
+                             f"unknown) of shape {z_arr.shape}")
 
     xe = _cell_edges(x, x_scale == "log")
     ye = _cell_edges(y, y_scale == "log")
     jj, ii = np.meshgrid(np.arange(x.size), np.arange(y.size))
     jj, ii = jj.ravel(), ii.ravel()
     columns = {"x0": xe[jj], "x1": xe[jj + 1], "y0": ye[ii], "y1": ye[ii + 1]}
+    missing = None
     if is_bool:
         for lab in bool_labels:
             _check_csv_name(str(lab))
         cells_data = _inline_csv(
             columns, np.where(z_arr.ravel(), str(bool_labels[1]), str(bool_labels[0]))
         )
+    elif is_cat:
+        for lab in categories:
+            _check_csv_name(str(lab))
+        cells_data = _inline_csv(columns, z_arr.ravel())
     else:
-        cells_data = _inline_csv({**columns, "z": z_arr.ravel()})
+        ok = np.isfinite(z_arr.ravel())
+        cells_data = _inline_csv({k: v[ok] for k, v in {**columns, "z": z_arr.ravel()}.items()})
+        if not ok.all():
+            missing = _inline_csv({k: v[~ok] for k, v in columns.items()})
     xs = alt.Scale(type=x_scale, domain=[float(xe[0]), float(xe[-1])], nice=False, zero=False)
     ys = alt.Scale(type=y_scale, domain=[float(ye[0]), float(ye[-1])], nice=False, zero=False)
-    if is_bool:
-        z_field = "series:N"  # the boolean labels (column "series" of the inline CSV)
-        z_scale = alt.Scale(domain=list(bool_labels), range=["#f4c7b8", "#b9dcc9"])
+    if is_bool or is_cat:
+        z_field = "series:N"  # the labels (column "series" of the inline CSV)
+        if is_bool:
+            z_scale = alt.Scale(domain=list(bool_labels), range=["#f4c7b8", "#b9dcc9"])
+        else:
+            z_scale = alt.Scale(domain=list(categories), range=list(categories.values()))
         zc = alt.Color(
-            z_field, title=z_title or None, scale=z_scale, legend=alt.Legend(symbolType="square")
+            z_field, title=z_title or None, scale=z_scale,
+            legend=alt.Legend(symbolType="square") if legend else None,
         )
     else:
         z_field = "z:Q"
-        z_scale = alt.Scale(scheme="viridis")
-        zc = alt.Color(z_field, title=z_title or None, scale=z_scale)
+        kw = {}
+        if z_domain is not None:
+            kw["domain"] = [float(z_domain[0]), float(z_domain[1])]
+            kw["clamp"] = True
+        if z_mid is not None:
+            z_scale = alt.Scale(scheme="redblue", reverse=True, domainMid=float(z_mid), **kw)
+        else:
+            z_scale = alt.Scale(scheme="viridis", **kw)
+        zc = alt.Color(z_field, title=z_title or None, scale=z_scale,
+                       legend=alt.Undefined if legend else None)
     # The cells are stroked in their own fill colour: without it, anti-aliasing leaves white
     # seams between neighbouring rectangles.
-    zs = alt.Stroke(z_field, scale=z_scale, legend=None)
+    # (A quantitative colour's legend merges with the stroke's of the same field: hiding the
+    # stroke's would hide the colour bar too.)
+    zs = alt.Stroke(z_field, scale=z_scale, title=z_title or None,
+                    legend=None if (is_bool or is_cat or not legend) else alt.Undefined)
     cells = (
         alt.Chart(cells_data)
         .mark_rect(strokeWidth=0.6)
@@ -691,22 +759,32 @@ def heatmap_figure(
         )
     )
     layers = [cells]
-    if overlay:
-        colours = {
-            s.name: ["#000000", "#0072B2", "#D55E00", "#CC79A7"][k % 4]
-            for k, s in enumerate(overlay)
-        }
-        names = [s.name for s in overlay]
+    if missing is not None:
+        layers.append(
+            alt.Chart(missing).mark_rect(color="#bdbdbd", stroke="#bdbdbd", strokeWidth=0.6)
+            .encode(x=alt.X("x0:Q", scale=xs), x2="x1:Q", y=alt.Y("y0:Q", scale=ys), y2="y1:Q")
+        )
+    names = [s.name for s in overlay]
+    colours = {s.name: ["#000000", "#0072B2", "#D55E00", "#CC79A7"][k % 4]
+               for k, s in enumerate(overlay)}
+    if boundary is not None:
+        _check_csv_name(boundary_name)
+        seg = _boundary_segments(boundary, xe, ye)
+        names.append(boundary_name)
+        colours[boundary_name] = "#000000"
+    if overlay or boundary is not None:
         stroke = alt.Stroke(
             "series:N",
             title=None,
             scale=alt.Scale(domain=names, range=[colours[n] for n in names]),
-            legend=alt.Legend(symbolType="stroke"),
+            legend=alt.Legend(symbolType="stroke") if legend else None,
         )
+    if overlay:
         dash = alt.StrokeDash(
             "series:N",
             title=None,
-            scale=alt.Scale(domain=names, range=[_DASH if s.dash else _SOLID for s in overlay]),
+            scale=alt.Scale(domain=[s.name for s in overlay],
+                            range=[_DASH if s.dash else _SOLID for s in overlay]),
         )
         layers.append(
             alt.Chart(_records(overlay, DEFAULT_MAX_POINTS))
@@ -719,12 +797,88 @@ def heatmap_figure(
                 order=alt.Order("x:Q"),
             )
         )
+    if boundary is not None:
+        data = _inline_csv(seg, np.full(len(seg["x0"]), boundary_name, dtype=object))
+        layers.append(
+            alt.Chart(data).mark_rule(strokeWidth=2.2).encode(
+                x=alt.X("x0:Q", scale=xs), x2="x1:Q", y=alt.Y("y0:Q", scale=ys), y2="y1:Q",
+                stroke=stroke)
+        )
     chart = (
         alt.layer(*layers)
         .resolve_scale(color="independent", stroke="independent", strokeDash="independent")
-        .properties(width=FIGURE_WIDTH, height=int(height))
+        .properties(width=FIGURE_WIDTH if title else 330, height=int(height))
     )
+    if not title and panel_title:
+        return chart.properties(title=alt.TitleParams(text=panel_title, fontSize=13,
+                                                      anchor="start"))
     return _finish(chart, title)
+
+
+def _boundary_segments(b: np.ndarray, xe: np.ndarray, ye: np.ndarray) -> dict:
+    """The cell edges between cells of different value of ``b`` (``b[i, j]`` at x_j, y_i); a
+    NaN cell (unknown) has no edge."""
+    x0, x1, y0, y1 = [], [], [], []
+    b = np.asarray(b, float)
+    ny, nx = b.shape
+
+    def differ(a, c):
+        return np.isfinite(a) and np.isfinite(c) and a != c
+
+    for i in range(ny):
+        for j in range(nx - 1):
+            if differ(b[i, j], b[i, j + 1]):  # a vertical edge at xe[j + 1]
+                x0.append(xe[j + 1]); x1.append(xe[j + 1]); y0.append(ye[i]); y1.append(ye[i + 1])  # noqa: E702
+    for i in range(ny - 1):
+        for j in range(nx):
+            if differ(b[i, j], b[i + 1, j]):  # a horizontal edge at ye[i + 1]
+                x0.append(xe[j]); x1.append(xe[j + 1]); y0.append(ye[i + 1]); y1.append(ye[i + 1])  # noqa: E702
+    return {"x0": np.array(x0, float), "x1": np.array(x1, float),
+            "y0": np.array(y0, float), "y1": np.array(y1, float)}
+
+
+def heatmap_panels(panels: Sequence[alt.LayerChart], title: str, *,
+                   subtitle: Sequence[str] = ()) -> alt.HConcatChart:
+    """Heatmap panels (:func:`heatmap_figure` with ``title=""`` and a ``panel_title``) side
+    by side under one title, colour scales shared."""
+    _check_title(title, "title")
+    chart = alt.hconcat(*panels).resolve_scale(color="shared", stroke="shared")
+    return _finish(chart, title, subtitle)
+
+
+def histogram_figure(values: dict[str, np.ndarray], *, x_title: str, title: str,
+                     bins: int = 30, subtitle: Sequence[str] = ()) -> alt.Chart:
+    """Histograms of one quantity, a colour per group (``values``: group -> samples; the
+    non-finite samples are left out and counted in the subtitle by the caller)."""
+    _check_title(x_title, "x_title")
+    _check_title(title, "title")
+    allv = np.concatenate([np.asarray(v, float)[np.isfinite(v)] for v in values.values()]
+                          or [np.zeros(0)])
+    if allv.size == 0:
+        raise ValueError(f"{title}: no finite values to plot")
+    lo, hi = float(allv.min()), float(allv.max())
+    if hi <= lo:
+        lo, hi = lo - 0.5 * max(abs(lo), 1e-12), hi + 0.5 * max(abs(hi), 1e-12)
+    edges = np.linspace(lo, hi, bins + 1)
+    cols: dict[str, list] = {"x0": [], "x1": [], "count": []}
+    labels = []
+    for name, v in values.items():
+        _check_csv_name(name)
+        v = np.asarray(v, float)
+        c, _ = np.histogram(v[np.isfinite(v)], bins=edges)
+        cols["x0"] += list(edges[:-1]); cols["x1"] += list(edges[1:]); cols["count"] += list(c)  # noqa: E702
+        labels += [name] * bins
+    data = _inline_csv({k: np.asarray(v, float) for k, v in cols.items()}, np.array(labels))
+    names = list(values)
+    colours = _colour_map(names)
+    chart = alt.Chart(data).mark_rect(opacity=0.55 if len(names) > 1 else 0.9).encode(
+        x=alt.X("x0:Q", title=x_title, scale=alt.Scale(zero=False, nice=False)), x2="x1:Q",
+        y=alt.Y("count:Q", title="cases", stack=None), y2=alt.Y2(datum=0),
+        color=alt.Color("series:N", title=None,
+                        scale=alt.Scale(domain=names, range=[colours[n] for n in names]),
+                        legend=alt.Legend(symbolType="square") if len(names) > 1 else None),
+    ).properties(width=FIGURE_WIDTH, height=260)
+    return _finish(chart, title, subtitle)
 
 
 # --------------------------------------------------------------------------------------------

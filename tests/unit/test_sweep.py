@@ -1,0 +1,213 @@
+"""Sweeps: the axes and draws as parsed (closed forms: numpy's own grids and generators), the
+metrics against independent computations (the growth fit on an exact exponential, the
+error-per-torque slope against 1/K_vc, the created energy against the ledger, the simulated
+verdict against the linear analysis away from its boundary), and bad input."""
+
+import math
+
+import numpy as np
+import pytest
+
+from vtc_drake.params import ConfigError
+from vtc_drake.scenarios import get_scenario
+from vtc_drake.sweep import (
+    GROWTH_TOLERANCE,
+    CaseData,
+    _growth,
+    case_scenario,
+    cases,
+    make_spec,
+    parse_grid,
+    parse_random,
+    register_metric,
+    resolve_metrics,
+    run_case,
+)
+
+
+@pytest.fixture(scope="module")
+def hold():
+    return get_scenario("contact-hold")
+
+
+def test_a_range_is_numpys_linspace_and_a_log_range_its_geomspace(hold):
+    a = parse_grid("coupling.K_vc[0]=0.05:0.5:20", hold)
+    np.testing.assert_array_equal(a.labels, np.linspace(0.05, 0.5, 20))
+    b = parse_grid("walls[0].stiffness=log:1:100:9", hold)
+    np.testing.assert_allclose(b.labels, np.geomspace(1, 100, 9), rtol=0, atol=0)
+    c = parse_grid("human.damping=[0.0, 0.02, 0.1]", hold)
+    assert c.labels == (0.0, 0.02, 0.1)
+
+
+def test_a_number_on_a_per_joint_list_sets_every_joint(hold):
+    a = parse_grid("human.stiffness=0:5:3", hold)
+    spec = make_spec(hold, grid=["human.stiffness=0:5:3"])
+    s = case_scenario(spec, cases(spec)[2])
+    assert s.human.stiffness == [5.0, 5.0]
+    assert a.texts[1] == "human.stiffness=[2.5, 2.5]"
+    one = make_spec(hold, grid=["human.stiffness[1]=[0.3]"])
+    assert case_scenario(one, cases(one)[0]).human.stiffness == [0.1, 0.3]
+
+
+def test_a_variant_axis_switches_the_coupling_and_keeps_the_swept_gain(hold):
+    spec = make_spec(hold, grid=["coupling.K_vc=[0.2]",
+                                 "coupling=[!VirtualCoupling {}, !TransparentCoupling {eta: 0.8}]"])
+    vc, pd = [case_scenario(spec, c) for c in cases(spec)]
+    assert (vc.coupling.kind, pd.coupling.kind) == ("vc", "transparent")
+    assert pd.coupling.eta == 0.8 and pd.coupling.K_vc == [0.2, 0.2] == vc.coupling.K_vc
+    assert [dict(c.values)["coupling"] for c in cases(spec)] == [
+        "VirtualCoupling", "TransparentCoupling"]
+
+
+def test_the_grid_is_the_product_first_axis_slowest_and_keys_are_unique(hold):
+    spec = make_spec(hold, grid=["human.stiffness=1:3:3", "human.damping=[0.01, 0.02]"])
+    cs = cases(spec)
+    assert spec.num_cases == len(cs) == 6
+    got = [(dict(c.values)["human.stiffness"], dict(c.values)["human.damping"]) for c in cs]
+    assert got == [(k, b) for k in (1.0, 2.0, 3.0) for b in (0.01, 0.02)]
+    assert len({c.key for c in cs}) == 6 and [c.index for c in cs] == list(range(6))
+
+
+def test_draws_are_numpys_per_sample_streams_the_same_at_every_grid_point(hold):
+    spec = make_spec(hold, grid=["human.stiffness=[1.0, 2.0]"],
+                     random=["device.arm.masses*=normal(1, 0.1)", "walls[0].damping=uniform(0.01, 0.05)"],
+                     samples=4, seed=7)
+    cs = cases(spec)
+    assert len(cs) == 8
+    m0, m1 = hold.device.arm.masses
+    for c in cs:
+        rng = np.random.default_rng([7, c.sample])  # the documented stream, drawn anew
+        f0, f1, d = rng.normal(1, 0.1), rng.normal(1, 0.1), rng.uniform(0.01, 0.05)
+        v = dict(c.values)
+        assert v["device.arm.masses[0]"] == m0 * f0 and v["device.arm.masses[1]"] == m1 * f1
+        assert v["walls[0].damping"] == d
+        s = case_scenario(spec, c)
+        assert s.device.arm.masses == [m0 * f0, m1 * f1] and s.walls[0].damping == d
+    # common random numbers: sample j draws the same at both grid points
+    assert cs[1].values[1:] == cs[5].values[1:]
+
+
+@pytest.mark.parametrize("grid, match", [
+    ("coupling.nope=0:1:3", "no field 'nope'"),
+    ("human.stiffness=0:1:0", "number of values '0'"),
+    ("human.stiffness=0:1:2.5", "number of values '2.5'"),
+    ("human.stiffness=0:1", "must be start:stop:num"),
+    ("human.stiffness=log:0:1:3", "log range needs start > 0"),
+    ("human.stiffness=-1:1:3", "the value \\[-1.0, -1.0\\] is not valid"),
+    ("walls[3].stiffness=1:2:2", "index \\[3\\] is out of range"),
+    ("human.stiffness=[1, 1]", "appears twice"),
+    ("human.stiffness=1:2:1", "one value from 1 to 2"),
+])
+def test_bad_grid_axes_are_clear_errors(hold, grid, match):
+    with pytest.raises(ConfigError, match=match):
+        parse_grid(grid, hold)
+
+
+@pytest.mark.parametrize("draw, match", [
+    ("device.arm.nope=normal(1, 0.1)", "no field 'nope'"),
+    ("device.arm.masses=normal(1, -0.1)", "std=-0.1 must be > 0"),
+    ("device.arm.masses=uniform(2, 1)", "low=2 must be < high=1"),
+    ("device.arm.masses=gauss(1, 0.1)", "must be one of normal"),
+    ("device.arm.masses=normal(1)", "normal takes 2 finite numbers"),
+    ("device.arm.masses=normal(a, 1)", "must be numbers"),
+    ("coupling=normal(1, 0.1)", "not a number or a per-joint list"),
+])
+def test_bad_draws_are_clear_errors(hold, draw, match):
+    with pytest.raises(ConfigError, match=match):
+        parse_random(draw, hold)
+
+
+def test_draws_need_samples_and_samples_need_draws(hold):
+    with pytest.raises(ConfigError, match="needs --samples"):
+        make_spec(hold, random=["walls[0].damping=uniform(0.01, 0.05)"])
+    with pytest.raises(ConfigError, match="needs a --random"):
+        make_spec(hold, grid=["human.stiffness=[1.0]"], samples=3)
+    with pytest.raises(ConfigError, match="not a metric"):
+        make_spec(hold, grid=["human.stiffness=[1.0]"], metrics=["speed"])
+    with pytest.raises(ConfigError, match="swept twice"):
+        make_spec(hold, grid=["human.stiffness=[1.0]", "human.stiffness=[2.0]"])
+
+
+def test_growth_fit_recovers_an_exact_exponential_envelope():
+    T = 1e-3
+    t = np.arange(0, 4, T)
+    for a in (-2.0, -0.3, 0.0, 0.5):
+        v = np.exp(a * t) * np.abs(np.sin(2 * np.pi * 7 * t))
+        rate, settled = _growth(t, v, T)
+        assert rate == pytest.approx(a, abs=0.02) and not settled
+    rate, settled = _growth(t, 1e-3 * np.exp(-20 * t), T)  # down to rounding
+    assert settled and rate == pytest.approx(-20, rel=0.02)
+
+
+def test_a_failed_case_is_a_row_with_its_error(hold):
+    spec = make_spec(hold, random=["device.arm.masses[0]=normal(0, 1)"], samples=6, seed=1,
+                     duration=0.2)
+    ms = resolve_metrics(["stability"])
+    rows = [run_case(spec, c, ms) for c in cases(spec)]
+    draws = [np.random.default_rng([1, j]).normal(0, 1) for j in range(6)]
+    assert [r["status"] for r in rows] == ["ok" if m > 0 else "failed" for m in draws]
+    assert {r["status"] for r in rows} == {"ok", "failed"}  # the seed gives both
+    bad = next(r for r in rows if r["status"] == "failed")
+    assert "masses" in bad["error"] and math.isnan(bad["growth_rate"])
+
+
+@pytest.fixture(scope="module")
+def contact_rows():
+    s = get_scenario("contact-task")
+    spec = make_spec(s, grid=["coupling=[!VirtualCoupling {}, !TransparentCoupling {}]"],
+                     metrics=["simulation"])
+    ms = resolve_metrics(spec.metrics)
+    return s, [run_case(spec, c, ms) for c in cases(spec)]
+
+
+def test_error_per_torque_is_one_over_K_vc_for_vc_and_near_zero_for_transparent(contact_rows):
+    s, (vc, pd) = contact_rows
+    assert vc["status"] == pd["status"] == "ok"
+    assert vc["error_per_torque"] == pytest.approx(1 / s.coupling.K_vc[0], rel=0.03)
+    assert abs(pd["error_per_torque"]) < 0.05 * vc["error_per_torque"]
+
+
+def test_created_energy_is_the_ledgers_and_torque_the_logs(contact_rows):
+    from vtc_drake.ledger import energy_ledger, log_columns
+    from vtc_drake.simulate import simulate
+
+    s, (vc, _) = contact_rows
+    r = simulate(s)
+    L = energy_ledger(s, log_columns(r))
+    assert vc["created_energy"] == max(0.0, -float(L["dissipated"].min()))
+    assert vc["peak_torque"] == float(np.abs(r.tau_device).max())
+    assert vc["saturation_time"] == 0.0  # no torque limit in the contact task
+    assert vc["max_error"] == float(np.abs(r.q_device - r.q_proxy).max())
+
+
+@pytest.mark.parametrize("K_h, stable", [(0.5, True), (2.5, False), (6.0, True)])
+def test_simulated_verdict_agrees_with_the_linear_analysis_away_from_the_boundary(hold, K_h,
+                                                                                  stable):
+    """The transparent coupling at a contact hold: stable, unstable, stable again as the hand
+    stiffens (the linear analysis's intervals); the nonlinear run's verdict is the same."""
+    spec = make_spec(hold, grid=[f"human.stiffness=[{K_h}]",
+                                 "coupling=[!TransparentCoupling {}]"],
+                     metrics=["stability", "linear"])
+    row = run_case(spec, cases(spec)[0], resolve_metrics(spec.metrics))
+    assert row["status"] == "ok", row["error"]
+    assert row["linear_stable"] is stable and row["stable"] is stable
+    if stable:
+        assert row["growth_rate"] < -GROWTH_TOLERANCE
+    else:
+        assert row["spectral_radius"] > 1.0 and row["growth_rate"] > 0
+
+
+def test_a_users_metric_is_registered_and_its_columns_checked(hold):
+    def peak_speed(d: CaseData) -> dict:
+        return {"peak_speed": float(np.abs(d.result.qd_device).max())}
+
+    m = register_metric("peak_speed_test", peak_speed, columns=["peak_speed"])
+    spec = make_spec(hold, grid=["human.stiffness=[1.0]"], metrics=["peak_speed_test"],
+                     duration=0.5)
+    row = run_case(spec, cases(spec)[0], [m])
+    assert row["status"] == "ok" and row["peak_speed"] > 0
+    liar = register_metric("liar_test", lambda d: {"other": 1.0}, columns=["peak"])
+    row = run_case(spec, cases(spec)[0], [liar])
+    assert row["status"] == "failed" and "did not declare" in row["error"]
+    with pytest.raises(ConfigError, match="a set's name"):
+        register_metric("simulation", peak_speed, columns=["x"])
