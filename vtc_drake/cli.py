@@ -381,11 +381,11 @@ def cmd_reproduce(args) -> int:
     from vtc_drake.reproduce import num_steps
 
     with OutputFolder(args.out) as folder, progress_bar(
-            "reproducing", num_steps()) as bar:
-        index = reproduce(folder.tmp, quick=args.quick,
+            "reproducing", num_steps(args.full)) as bar:
+        index = reproduce(folder.tmp, quick=args.quick, full=args.full,
                           progress=lambda msg: bar.write(msg, file=sys.stdout),
                           on_step=bar.update)
-        folder.commit(command="reproduce", quick=bool(args.quick))
+        folder.commit(command="reproduce", quick=bool(args.quick), full=bool(args.full))
     print(f"wrote {folder.final(index)}")
     print(f"open {_file_uri(folder.final(index))}")
     return EXIT_OK
@@ -622,6 +622,10 @@ def build_parser() -> argparse.ArgumentParser:
                          "reports")
     pr.add_argument("--quick", action="store_true",
                     help="shortened runs (for tests and a first look)")
+    pr.add_argument("--full", action="store_true",
+                    help="add the studies beyond the default run: the nonlinear stability map "
+                         "of both couplings over the hand's (K_h, B_h), a sweep of 192 cases "
+                         "on a Dask LocalCluster (a few minutes on 2 cores)")
     pr.set_defaults(func=cmd_reproduce)
     return p
 

@@ -396,6 +396,9 @@ def _index_html(title: str, rows, sections, diagrams, reports, wall: float, quic
     for sec in sections:
         out.append(f"<h2 id='{e(sec['name'])}'>{e(sec['title'])}</h2>")
         out.append(f"<p>Measured numbers: <a href='{e(sec['json'])}'>{e(sec['json'])}</a></p>")
+        if sec.get("page"):
+            out.append(f"<p>{e(sec.get('note', ''))}. The sweep's page (its table, every map): "
+                       f"<a class='sweep' href='{e(sec['page'])}'>{e(sec['page'])}</a></p>")
         for fig in sec["figures"]:
             out.append(f"<figure><img class='fig' src='{e(fig)}' alt='{e(fig)}'>"
                        f"<figcaption><a href='{e(fig)}'>{e(fig)}</a> "
@@ -423,18 +426,25 @@ def _index_html(title: str, rows, sections, diagrams, reports, wall: float, quic
 NUM_ANALYSES = 4
 
 
-def num_steps() -> int:
+#: the study ``reproduce(full=True)`` adds (a sweep on Dask; minutes, not in the default run)
+FULL_STUDY = ("stability_map", "Beyond the paper — the nonlinear stability map over the "
+              "hand's impedance (K_h, B_h), both couplings, against the linear boundary "
+              "(a sweep)")
+
+
+def num_steps(full: bool = False) -> int:
     """How many steps :func:`reproduce` reports through ``on_step``: each experiment, the
-    recordings and diagrams, each analysis, the index."""
-    return len(EXPERIMENTS) + 1 + NUM_ANALYSES + 1
+    recordings and diagrams, each analysis, (with ``full`` the study), the index."""
+    return len(EXPERIMENTS) + 1 + NUM_ANALYSES + int(full) + 1
 
 
-def reproduce(out_dir, *, quick: bool = False,
+def reproduce(out_dir, *, quick: bool = False, full: bool = False,
               progress: Callable[[str], Any] | None = print,
               on_step: Callable[[], Any] | None = None) -> Path:
     """Run every experiment and write ``out_dir/index.html`` (returned) and ``claims.json``.
 
-    ``quick`` shortens every simulation (tests, first look). ``progress`` receives one line per
+    ``quick`` shortens every simulation (tests, first look). ``full`` adds the study of
+    :data:`FULL_STUDY` (a sweep on a Dask LocalCluster). ``progress`` receives one line per
     step with the elapsed wall time (None: silent); ``on_step`` is called as each of the
     :func:`num_steps` steps ends (a progress bar's ``update``).
     """
@@ -509,10 +519,30 @@ def reproduce(out_dir, *, quick: bool = False,
     for _ in range(NUM_ANALYSES - len(todo)):
         step()
 
+    study = None
+    if full:
+        name, title = FULL_STUDY
+        say(f"{name}: the sweep")
+        study = load_experiment(name).run(out / name, quick=quick)
+        m = study["measured"]
+        say(f"{name}: {m['cases']} cases, simulated and linear verdicts agree on {m['agree']} "
+            f"of {m['compared']}")
+        sections.append({
+            "name": name, "title": title, "recordings": {},
+            "json": str(Path(study["json"]).relative_to(out)),
+            "figures": [f"{name}/{f}" for f in study["figures"] if f.endswith(".svg")],
+            "page": f"{name}/{study['index']}",
+            "note": (f"{m['cases']} cases; the simulated and the linear verdict agree on "
+                     f"{m['agree']} of {m['compared']}"
+                     + (f" (they differ at {len(m['disagree'])}: see the JSON)"
+                        if m["disagree"] else "")),
+        })
+        step()
+
     rows, numbers = claims_table({k: v["measured"] for k, v in results.items()})
     wall = time.perf_counter() - t0
     prov = provenance()
-    claims = {"quick": quick, "wall_time_s": wall, "provenance": prov, "claims": rows,
+    claims = {"quick": quick, "full": full, "wall_time_s": wall, "provenance": prov, "claims": rows,
               "numbers": numbers, "experiments": {k: v["measured"] for k, v in results.items()}}
     ex.write_json(out / "claims.json", claims)
     index = out / "index.html"

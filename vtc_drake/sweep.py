@@ -59,10 +59,10 @@ import numpy as np
 
 from vtc_drake.params import ConfigError, Scenario
 
-__all__ = ["Axis", "Draw", "SweepSpec", "Case", "Metric", "METRICS", "METRIC_SETS",
+__all__ = ["Axis", "Draw", "SweepSpec", "Case", "CaseData", "Metric", "METRICS", "METRIC_SETS",
            "register_metric", "resolve_metrics", "parse_grid", "parse_random", "make_spec",
            "cases", "case_scenario", "run_case", "run_batch", "run_sweep", "read_results",
-           "SweepSummary", "MAX_CASES", "GROWTH_TOLERANCE"]
+           "SweepSummary", "MAX_CASES", "GROWTH_TOLERANCE", "local_cluster"]
 
 #: the most cases one sweep may have
 MAX_CASES = 1_000_000
@@ -973,9 +973,7 @@ def _bar(total: int, initial: int, show: bool | None):
 def _connect(scheduler: str | None, workers: int | None, say):
     """A client of the scheduler at ``scheduler``, or of a new LocalCluster (one process of
     one thread per worker); returns ``(client, (client, cluster))``."""
-    import logging
-
-    from distributed import Client, LocalCluster
+    from distributed import Client
 
     if scheduler:
         try:
@@ -986,11 +984,25 @@ def _connect(scheduler: str | None, workers: int | None, say):
             f"({len(c.scheduler_info().get('workers', {}))} workers)")
         return c, (c, None)
     n = workers or os.cpu_count() or 1
-    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                           dashboard_address=":0", silence_logs=logging.ERROR)
+    cluster = local_cluster(n)
     c = Client(cluster)
     say(f"started a Dask LocalCluster of {n} worker process{'es' if n != 1 else ''}")
     return c, (c, cluster)
+
+
+def local_cluster(n: int, **kw):
+    """A Dask ``LocalCluster`` for sweeps: ``n`` worker processes of one thread each (a case
+    is one single-threaded simulation), the dashboard on a free port, the workers' statistical
+    profiler off (it samples every worker's stack every 10 ms: about a tenth of a case's
+    time on this machine)."""
+    import logging
+
+    import dask
+    from distributed import LocalCluster
+
+    with dask.config.set({"distributed.worker.profile.enabled": False}):
+        return LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                            dashboard_address=":0", silence_logs=logging.ERROR, **kw)
 
 
 def _close(client, cluster) -> None:
@@ -1014,8 +1026,9 @@ def _run_on_dask(client, spec: SweepSpec, todo: list[Case], ms: list[Metric], bs
     except ImportError:  # pragma: no cover - older distributed
         from distributed.scheduler import KilledWorker
 
-    [spec_f] = client.scatter([spec], broadcast=True)
-    ms_f = client.scatter(list(ms), broadcast=True) if len(ms) else []
+    # every task carries the spec and the metrics (a few kB of plain data): a worker that
+    # was restarted needs nothing from the others
+    spec_f, ms_f = spec, list(ms)
     batches = [todo[i:i + bs] for i in range(0, len(todo), bs)]
     futures = {}
     ac = as_completed()

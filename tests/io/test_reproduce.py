@@ -24,7 +24,7 @@ K_VC = 0.14  # paper, joint 1 (our joint 0)
 def reproduced(tmp_path_factory, outputs):
     out = tmp_path_factory.mktemp("reproduce")
     lines: list[str] = []
-    index = reproduce(out, quick=True, progress=lines.append)
+    index = reproduce(out, quick=True, full=True, progress=lines.append)
     return out, index, lines
 
 
@@ -99,6 +99,24 @@ def test_reproduce_writes_index_linking_every_figure_recording_diagram_and_repor
     assert "claims-table" in page
     assert all(line.startswith("[") and " s] " in line for line in lines)
     assert len(lines) >= len(EXPERIMENTS) + 4
+
+
+def test_full_adds_the_stability_map_whose_verdicts_agree_with_the_linear_analysis(reproduced):
+    """The built-in study (quick: K_h 0.5, 2.5, 6 × B_h 0, 0.05 × both couplings): every case
+    ran, the simulated and linear verdicts agree on each, the transparent coupling is
+    unstable without hand damping at K_h 0.5 and 2.5 (both verdicts), and VC nowhere."""
+    out, index, _ = reproduced
+    m = json.loads((out / "stability_map" / "stability_map.json").read_text())
+    assert m["cases"] == 12 and m["failed"] == 0
+    assert m["compared"] == 12 and m["agree"] == 12 and not m["disagree"]
+    assert m["linear_unstable_by_coupling"] == {"TransparentCoupling": 2}
+    assert m["simulated_unstable_by_coupling"] == {"TransparentCoupling": 2}
+    page = index.read_text()
+    assert "stability_map/sweep/figures/map_stable.svg" in page
+    assert "stability_map/sweep/index.html" in page
+    svg = (out / "stability_map" / "sweep" / "figures" / "map_stable.svg").read_text()
+    assert "linear analysis: spectral radius 1 between cells" in svg
+    assert json.loads((out / "claims.json").read_text())["full"] is True
 
 
 def test_claims_json_holds_the_measured_numbers_and_wall_time(reproduced):

@@ -35,12 +35,11 @@ def _same(a: pd.DataFrame, b: pd.DataFrame) -> None:
 
 @pytest.fixture(scope="module")
 def client():
-    import logging
+    from distributed import Client
 
-    from distributed import Client, LocalCluster
+    from vtc_drake.sweep import local_cluster
 
-    cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                           dashboard_address=":0", silence_logs=logging.ERROR)
+    cluster = local_cluster(2)
     c = Client(cluster)
     yield c
     c.close()
@@ -179,3 +178,34 @@ def test_monte_carlo_histograms(tmp_path):
     assert "figures/hist_max_error.svg" in s.figures
     m = s.table["device.arm.masses[0]"].to_numpy() / get_scenario("contact-hold").device.arm.masses[0]
     assert np.all(m > 0.5) and np.all(m < 1.5) and len(set(m)) == 6
+
+
+def test_ctrl_c_stops_the_command_saying_so_and_the_same_command_resumes(tmp_path):
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "ctrlc"
+    cmd = [sys.executable, "-m", "vtc_drake.cli", "sweep", "contact-hold",
+           "--grid", "human.stiffness=0.5:3:8", "--duration", "2", "--workers", "2",
+           "--batch-size", "1", "--out", str(out), "--no-figures"]
+    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and p.poll() is None:
+        if (out / "parts").is_dir() and any((out / "parts").glob("*.parquet")):
+            break
+        time.sleep(0.05)
+    assert p.poll() is None, p.communicate()
+    p.send_signal(signal.SIGINT)
+    so, se = p.communicate(timeout=120)
+    assert p.returncode == 130, (so, se)
+    assert "interrupted (Ctrl-C)" in se and "run the same command again to resume" in se
+    assert "Traceback" not in se
+    done = read_results(out)
+    assert 1 <= len(done) < 8 and done["case"].is_unique
+    assert json.loads((out / "sweep.json").read_text())["status"] == "interrupted"
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr
+    assert f"{8 - len(done)} cases run now, {len(done)} already in the table" in res.stdout
+    full = read_results(out)
+    assert list(full["case"]) == list(range(8)) and (full["status"] == "ok").all()
