@@ -379,9 +379,9 @@ def find_equilibrium(
     """
     e = _find_equilibrium(scenario, push=push, hand_setpoint=hand_setpoint, settle=settle,
                           tol=tol, start=start, deadline=deadline)
-    # a state Newton reached that the loop cannot (a pulse counter so large that "minus one
-    # tick" rounds to itself, so the onset pulse pushes forever) is not an equilibrium: settle
-    # longer and solve again, and if no try gives a reachable state, say so
+    # a state the loop cannot rest in (an onset pulse running: the pulse states are held at 0
+    # in the solve, so this is a guard) is not an equilibrium: settle longer and solve again,
+    # and if no try gives a rest state, say so
     rejected = []
     for longer in (4.0, 16.0):
         why = _unreachable(e)
@@ -400,20 +400,10 @@ def find_equilibrium(
     return e
 
 
-#: the largest residual floor (rounding of the state through the Jacobian) an equilibrium may
-#: claim as its tolerance: a floor above it means a state of absurd magnitude
-MAX_ROUNDING_FLOOR = 1e-6
-
-
 def _unreachable(e: "Equilibrium") -> str:
     """Why ``e``'s state is not one the loop can rest in ('' if it can)."""
     if not e.converged:
         return ""
-    floor = e.info.get("rounding_floor", 0.0)
-    if floor > MAX_ROUNDING_FLOOR:
-        k = int(np.argmax(np.abs(e.x)))
-        return (f"the residual's rounding floor {floor:.3g} (from {e.names[k]} = {e.x[k]:.3g}) "
-                f"is above {MAX_ROUNDING_FLOOR:g}: not a verifiable equilibrium")
     for name, v in zip(e.names, e.x):
         if name.endswith("pulse_left") and abs(v) > 0.5:
             return (f"{name} = {v:.3g}: an onset pulse still running (a transient, not a rest "
@@ -485,10 +475,12 @@ def _find_equilibrium(scenario, *, push, hand_setpoint, settle, tol, start, dead
     x = full(xf)
     rc, rd = equilibrium_residual(d, sm, x)
     # the residual cannot go below the rounding of x through the Jacobian: a stiff loop (large
-    # gains over small inertias) gets that floor as its tolerance (reported in info)
+    # gains over small inertias) gets that floor as its tolerance (reported in info). Only the
+    # states some residual depends on count: a counter nothing reads cannot raise the floor
     _, J = res.value_and_jacobian(x)
+    read = np.any(J != 0.0, axis=0)
     floor = np.finfo(float).eps * float(np.max(np.sum(np.abs(J), axis=1))) * max(
-        1.0, float(np.max(np.abs(x))))
+        1.0, float(np.max(np.abs(x[read]))) if read.any() else 0.0)
     tol_used = max(tol, floor)
     return Equilibrium(
         scenario=s,
