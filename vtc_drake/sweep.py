@@ -289,6 +289,8 @@ def parse_grid(item: str, base: Scenario) -> Axis:
     labels = tuple(_label(t) for t in texts)
     if any(isinstance(x, str) for x in labels):  # one type per column
         labels = tuple(str(t) if not isinstance(x, str) else x for t, x in zip(texts, labels))
+    if len(set(labels)) != len(labels):  # two of one variant: the whole texts tell them apart
+        labels = tuple(texts)
     # a number on a per-joint list sets every joint
     if _is_number_list(current):
         texts = [f"[{', '.join([t] * len(current))}]" if isinstance(lab, float) else t
@@ -402,14 +404,10 @@ def cases(spec: SweepSpec) -> list[Case]:
             if r >= 0:
                 rng = np.random.default_rng([spec.seed, r])
                 drawn = [(d.path, d.sample(rng)) for d in spec.random]
-                o += _draw_overrides(spec.random, drawn)
+                o += [f"{p}={x!r}" for p, x in drawn]
                 v += drawn
             out.append(Case(len(out), tuple(o), tuple(v), r, spec.seed if r >= 0 else 0))
     return out
-
-
-def _draw_overrides(draws, drawn) -> list[str]:
-    return [f"{p}={x!r}" for p, x in drawn]
 
 
 def case_scenario(spec: SweepSpec, case: Case) -> Scenario:
