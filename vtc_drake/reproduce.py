@@ -397,8 +397,10 @@ def _index_html(title: str, rows, sections, diagrams, reports, wall: float, quic
         out.append(f"<h2 id='{e(sec['name'])}'>{e(sec['title'])}</h2>")
         out.append(f"<p>Measured numbers: <a href='{e(sec['json'])}'>{e(sec['json'])}</a></p>")
         if sec.get("page"):
-            out.append(f"<p>{e(sec.get('note', ''))}. The sweep's page (its table, every map): "
-                       f"<a class='sweep' href='{e(sec['page'])}'>{e(sec['page'])}</a></p>")
+            links = ", ".join(f"<a class='sweep' href='{e(p)}'>{e(p)}</a>"
+                              for p in sec.get("pages", [sec["page"]]))
+            out.append(f"<p>{e(sec.get('note', ''))}. The sweeps' pages (their tables, every "
+                       f"map): {links}</p>")
         for fig in sec["figures"]:
             out.append(f"<figure><img class='fig' src='{e(fig)}' alt='{e(fig)}'>"
                        f"<figcaption><a href='{e(fig)}'>{e(fig)}</a> "
@@ -532,10 +534,14 @@ def reproduce(out_dir, *, quick: bool = False, full: bool = False,
             "json": str(Path(study["json"]).relative_to(out)),
             "figures": [f"{name}/{f}" for f in study["figures"] if f.endswith(".svg")],
             "page": f"{name}/{study['index']}",
-            "note": (f"{m['cases']} cases; the simulated and the linear verdict agree on "
-                     f"{m['agree']} of {m['compared']}"
+            "pages": [f"{name}/{p}" for p in study.get("pages", [study["index"]])],
+            "note": (f"Over the hand's impedance, {m['cases']} cases: the simulated and the "
+                     f"linear verdict agree on {m['agree']} of {m['compared']}"
                      + (f" (they differ at {len(m['disagree'])}: see the JSON)"
-                        if m["disagree"] else "")),
+                        if m["disagree"] else "")
+                     + (f"; over the coupling's gains, {m['gains']['cases']} cases: they agree "
+                        f"on {m['gains']['agree']} of {m['gains']['compared']}"
+                        if "gains" in m else "")),
         })
         step()
 

@@ -498,35 +498,46 @@ def _stability(d: CaseData) -> dict:
         if r.t[-1] - t0 < MIN_HOLD:  # the input is not constant long enough: not judged
             t0, judged = 0.5 * r.t[-1], False
     sel = r.t >= t0
-    rate, settled = _growth(r.t[sel], v[sel], T)
+    rate, settled, ratio, sep = _growth(r.t[sel], v[sel], T)
+    # decaying: the fitted rate, and the envelope itself (a bursting oscillation can fit a
+    # falling line while its last bursts are as large as its first)
+    decaying = (math.isfinite(rate) and rate < -GROWTH_TOLERANCE and math.isfinite(ratio)
+                and ratio < math.exp(-GROWTH_TOLERANCE * sep))
     if not bounded:
         stable = False
     elif judged or settled:
-        stable = settled or (math.isfinite(rate) and rate < -GROWTH_TOLERANCE)
+        stable = settled or decaying
     else:
         stable = None
-    return {"bounded": bounded, "growth_rate": rate, "settled": settled, "stable": stable}
+    return {"bounded": bounded, "growth_rate": rate, "decay_ratio": ratio, "settled": settled,
+            "stable": stable}
 
 
-def _growth(t: np.ndarray, v: np.ndarray, T: float) -> tuple[float, bool]:
-    """The exponential rate of the envelope of ``v`` (peaks over windows of 0.1 s, or 1/20 of
-    the span), fitted by least squares in log over the windows above :data:`SETTLED`; and
-    whether the last window is below it."""
+def _growth(t: np.ndarray, v: np.ndarray, T: float) -> tuple[float, bool, float, float]:
+    """The envelope of ``v`` (peaks over windows of 0.1 s, or 1/20 of the span): its
+    exponential rate, fitted by least squares in log over the windows above :data:`SETTLED`;
+    whether the last window is below it; the ratio of the largest peak of the last third to
+    that of the first third, and the time between the two thirds' starts."""
+    nan = (math.nan, False, math.nan, math.nan)
     if len(t) < 4:
-        return math.nan, False
+        return nan
     span = t[-1] - t[0]
     w = max(int(round(min(0.1, span / 20) / T)), 2)
     k = len(v) // w
     if k < 3:
-        return math.nan, False
+        return nan
     peaks = v[: k * w].reshape(k, w).max(axis=1)
     mid = t[: k * w].reshape(k, w).mean(axis=1)
     settled = bool(peaks[-1] < SETTLED)
+    third = k // 3
+    first, last = peaks[:third].max(), peaks[k - third:].max()
+    ratio = float(last / first) if first > 0 else (0.0 if last == 0 else math.inf)
+    sep = float(mid[k - third] - mid[0])
     ok = np.isfinite(peaks) & (peaks > SETTLED)
     if ok.sum() < 3:
-        return (-math.inf if settled else math.nan), settled
+        return (-math.inf if settled else math.nan), settled, ratio, sep
     slope = np.polyfit(mid[ok], np.log(peaks[ok]), 1)[0]
-    return float(slope), settled
+    return float(slope), settled, ratio, sep
 
 
 def _error(d: CaseData) -> dict:
@@ -619,12 +630,15 @@ def register_metric(name: str, fn: Callable[[CaseData], dict], *, columns: Seque
 
 
 for _n, _f, _needs, _cols, _doc in [
-    ("stability", _stability, "simulation", ("bounded", "growth_rate", "settled", "stable"),
+    ("stability", _stability, "simulation",
+     ("bounded", "growth_rate", "decay_ratio", "settled", "stable"),
      "bounded: the run finished with every value finite (not diverged); growth_rate [1/s]: "
-     "the envelope's exponential rate of the device speed after the hand's last waypoint; "
-     "settled: the speed below 1e-7 rad/s at the end; stable: bounded and (settled or "
-     "growth_rate < -0.1/s), judged on a hold of at least 1 s of constant hand input at the "
-     "end of the run (else empty, unless it diverged or settled)"),
+     "the exponential rate of the device speed's envelope after the hand's last waypoint; "
+     "decay_ratio: the envelope's largest peak in the last third of that hold over the first "
+     "third's; settled: the speed below 1e-7 rad/s at the end; stable: bounded and (settled "
+     "or decaying: growth_rate < -0.1/s and decay_ratio below what that rate gives), judged "
+     "on a hold of at least 1 s of constant hand input at the end of the run (else empty, "
+     "unless it diverged or settled)"),
     ("error", _error, "simulation", ("max_error", "steady_error"),
      "max_error [rad]: the largest |q_device - q_proxy|; steady_error [rad]: its mean over the "
      "last tenth of the run (the worst joint)"),

@@ -187,6 +187,12 @@ def _maps(table, xa, ya, rest, cols) -> list[tuple[str, Any, str]]:
         subtitle.append(f"black: where the linear analysis's verdict (spectral radius < 1) "
                         f"changes; simulated and linear verdicts agree on {agree['agree']} of "
                         f"{agree['cases']} cases")
+    if "linear_stable" in table:
+        nv = int(((table["status"] == "ok") & table["linear_stable"].isna()).sum())
+        if nv:
+            subtitle.append(f"{nv} case{'s' if nv > 1 else ''} without a linear verdict (the "
+                            "equilibrium not verified; sweep.json and the table say why): no "
+                            "line next to them")
     if draws:
         subtitle.append(f"each cell: the mean over {int(table['sample'].max()) + 1} random "
                         "draws")
@@ -240,7 +246,11 @@ def _maps(table, xa, ya, rest, cols) -> list[tuple[str, Any, str]]:
             if len(grids) == 1:
                 chart = heatmap_figure(xs, ys, z, title=title, **one)
                 if subtitle:
-                    chart = chart.properties(title={"text": title, "subtitle": subtitle})
+                    import altair as alt
+
+                    chart = chart.properties(title=alt.TitleParams(
+                        text=title, subtitle=subtitle, fontSize=15, subtitleFontSize=12,
+                        anchor="start"))
                 panels = [chart]
             else:
                 panels.append(heatmap_figure(xs, ys, z, title="", height=300,

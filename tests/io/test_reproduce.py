@@ -116,6 +116,12 @@ def test_full_adds_the_stability_map_whose_verdicts_agree_with_the_linear_analys
     assert "stability_map/sweep/index.html" in page
     svg = (out / "stability_map" / "sweep" / "figures" / "map_stable.svg").read_text()
     assert "linear analysis: spectral radius 1 between cells" in svg
+    # the coupling's gains (quick: K_vc 0.1, 100 × B_vc 0, 0.1): stable only at the soft,
+    # undamped corner, by both verdicts (those the linear analysis could verify)
+    g = m["gains"]
+    assert g["cases"] == 4 and g["failed"] == 0 and g["agree"] == g["compared"] >= 3
+    assert "stability_map/gains/figures/map_stable.svg" in page
+    assert "stability_map/gains/index.html" in page
     assert json.loads((out / "claims.json").read_text())["full"] is True
 
 

@@ -133,10 +133,22 @@ def test_growth_fit_recovers_an_exact_exponential_envelope():
     t = np.arange(0, 4, T)
     for a in (-2.0, -0.3, 0.0, 0.5):
         v = np.exp(a * t) * np.abs(np.sin(2 * np.pi * 7 * t))
-        rate, settled = _growth(t, v, T)
+        rate, settled, ratio, sep = _growth(t, v, T)
         assert rate == pytest.approx(a, abs=0.02) and not settled
-    rate, settled = _growth(t, 1e-3 * np.exp(-20 * t), T)  # down to rounding
+        assert ratio == pytest.approx(np.exp(a * sep), rel=0.05)  # the thirds' peaks
+    rate, settled, _, _ = _growth(t, 1e-3 * np.exp(-20 * t), T)  # down to rounding
     assert settled and rate == pytest.approx(-20, rel=0.02)
+
+
+def test_a_bursting_oscillation_is_not_stable_though_its_fit_falls():
+    """Bursts of 1000 between lulls of 10, the last as large as the first: a least-squares
+    line through the log-envelope can fall, but the envelope does not decay."""
+    T = 1e-3
+    t = np.arange(0, 4.5, T)
+    burst = np.where((t % 0.5) < 0.25, 1000.0, 10.0) * np.exp(-0.3 * (t % 0.5))
+    burst[-800:] = 1000.0 * np.exp(-0.3 * (t[-800:] - t[-800]))  # one last big burst
+    rate, _, ratio, sep = _growth(t, burst * np.abs(np.sin(2 * np.pi * 50 * t)), T)
+    assert ratio > np.exp(-GROWTH_TOLERANCE * sep)
 
 
 def test_a_failed_case_is_a_row_with_its_error(hold):
@@ -178,6 +190,18 @@ def test_created_energy_is_the_ledgers_and_torque_the_logs(contact_rows):
     assert vc["peak_torque"] == float(np.abs(r.tau_device).max())
     assert vc["saturation_time"] == 0.0  # no torque limit in the contact task
     assert vc["max_error"] == float(np.abs(r.q_device - r.q_proxy).max())
+
+
+def test_a_coupling_damper_too_stiff_for_the_sampled_device_is_unstable_by_both_verdicts(hold):
+    """VC with B_vc = 0.1 N m s/rad: the device-side damper, sampled at T, over the light
+    distal joint's inertia is far past the explicit damper's limit; the loop chatters near
+    the Nyquist rate in bursts of ~1000 rad/s (a sustained oscillation the fitted rate alone
+    called decaying), and the linear analysis finds the mode (|z| ≈ 1.18, ~2160 rad/s)."""
+    spec = make_spec(hold, grid=["coupling.B_vc=[0.1]"], metrics=["stability", "linear"])
+    row = run_case(spec, cases(spec)[0], resolve_metrics(spec.metrics))
+    assert row["status"] == "ok", row["error"]
+    assert row["bounded"] and row["stable"] is False and row["decay_ratio"] > 0.5
+    assert row["linear_stable"] is False and row["spectral_radius"] > 1.1
 
 
 @pytest.mark.parametrize("K_h, stable", [(0.5, True), (2.5, False), (6.0, True)])
