@@ -598,6 +598,7 @@ def heatmap_figure(
     categories: dict[str, str] | None = None,
     z_domain: tuple[float, float] | None = None,
     z_mid: float | None = None,
+    z_symlog: float | None = None,
     panel_title: str = "",
     legend: bool = True,
 ) -> alt.LayerChart:
@@ -638,9 +639,10 @@ def heatmap_figure(
         verdict changes.
     categories : dict, optional
         For a string `z`: label -> colour, in legend order.
-    z_domain, z_mid : optional
-        A float `z`'s colour domain (values outside are clipped to its ends) and, with
-        `z_mid`, a diverging scale centred there.
+    z_domain, z_mid, z_symlog : optional
+        A float `z`'s colour domain (values outside are clipped to its ends), with `z_mid` a
+        diverging scale centred there, with `z_symlog` a scale linear within ±`z_symlog` and
+        logarithmic beyond (rates spanning decades).
     panel_title : str, optional
         With `title` empty, the chart is one panel of :func:`heatmap_panels` (no
         configuration), titled `panel_title`.
@@ -734,6 +736,9 @@ def heatmap_figure(
         if z_domain is not None:
             kw["domain"] = [float(z_domain[0]), float(z_domain[1])]
             kw["clamp"] = True
+        if z_symlog is not None:  # linear within ±z_symlog of 0, logarithmic beyond
+            kw["type"] = "symlog"
+            kw["constant"] = float(z_symlog)
         if z_mid is not None:
             z_scale = alt.Scale(scheme="redblue", reverse=True, domainMid=float(z_mid), **kw)
         else:

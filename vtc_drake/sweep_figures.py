@@ -42,7 +42,7 @@ TITLES = {
     "passivity_margin": "passivity margin [N m s/rad]",
 }
 #: columns that are not plotted (flags shown through others, text)
-_SKIP = {"bounded", "settled", "linear_stable", "passive", "analysis_note"}
+_SKIP = {"bounded", "settled", "linear_stable", "passive", "analysis_note", "decay_ratio"}
 BOUNDARY = "linear analysis: spectral radius 1 between cells"
 VERDICT_COLOURS = {"stable": "#b9dcc9", "not stable": "#f4a582",
                    "not judged": "#fee090", "failed": "#bdbdbd"}
@@ -223,11 +223,9 @@ def _maps(table, xa, ya, rest, cols) -> list[tuple[str, Any, str]]:
             ztitle = "simulated"
         else:
             ztitle = "fraction stable" if col == "stable" else TITLES.get(col, col)
-            if col == "growth_rate":  # centred on 0, growth visible however small
-                pos = finite[finite > 0]
-                lim = (max(float(pos.max()), 2 * GROWTH_TOLERANCE) if pos.size
-                       else float(np.nanpercentile(np.abs(finite), 95)) or 1.0)
-                kw.update(z_mid=0.0, z_domain=(-lim, lim))
+            if col == "growth_rate":  # centred on 0, symmetric-log: 0.1/s and 300/s both
+                lim = max(float(np.abs(finite).max()), 2 * GROWTH_TOLERANCE)
+                kw.update(z_mid=0.0, z_domain=(-lim, lim), z_symlog=GROWTH_TOLERANCE)
             elif col == "spectral_radius":
                 lim = float(np.nanmax(np.abs(finite - 1.0))) or 1e-3
                 kw.update(z_mid=1.0, z_domain=(1.0 - lim, 1.0 + lim))
@@ -344,8 +342,8 @@ def _write_index(table, spec, out: Path, metrics, figs) -> Path:
                                 if ag["disagree_cases"] else "")))
     parts = ["<!doctype html><html><head><meta charset='utf-8'>",
              f"<title>sweep: {e(spec.name)}</title><style>body{{font-family:sans-serif;"
-             "max-width:1100px;margin:2em auto}} td,th{padding:2px 10px;text-align:left;"
-             "vertical-align:top}} img{max-width:100%}</style></head><body>",
+             "max-width:1100px;margin:2em auto} td,th{padding:2px 10px;text-align:left;"
+             "vertical-align:top} img{max-width:100%}</style></head><body>",
              f"<h1>Sweep of {e(spec.name)}</h1><table>"]
     parts += [f"<tr><th>{e(k)}</th><td>{e(v)}</td></tr>" for k, v in rows]
     parts.append("</table><h2>Metrics</h2><table>")
