@@ -878,13 +878,25 @@ def run_sweep(spec: SweepSpec, out, *, metrics: Sequence[str | Metric] | None = 
     done = set(done_df["key"]) if len(done_df) else set()
     todo = [c for c in all_cases if c.key not in done]
     skipped = len(all_cases) - len(todo)
+    prov = _provenance()
+    before = _manifest(out) or {}
+    # every earlier run's code, the rows of each kept: a resumed table says what made it
+    history = list(before.get("history", []))
+    if before.get("provenance"):
+        history.append({"provenance": before["provenance"], "status": before.get("status"),
+                        "computed": before.get("computed_now")})
     if skipped:
         say(f"resuming: {skipped} of {len(all_cases)} cases are in the table already")
+        changed = _code_changed(before.get("provenance", {}), prov)
+        if changed:
+            say(f"warning: the rows in the table were made by other code ({changed}); they are "
+                "kept as they are (a new folder recomputes every case)")
     manifest = {"fingerprint": spec.fingerprint(), "spec": spec.as_dict(),
                 "metrics": [{"name": m.name, "columns": list(m.columns), "needs": m.needs,
                              "doc": m.doc} for m in ms],
                 "cases": len(all_cases), "status": "running",
-                "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "provenance": _provenance()}
+                "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "provenance": prov,
+                "history": history}
     atomic_write_text(out / MANIFEST, json.dumps(to_jsonable(manifest), indent=2))
 
     computed = failed = 0
@@ -957,8 +969,9 @@ def run_sweep(spec: SweepSpec, out, *, metrics: Sequence[str | Metric] | None = 
 
 
 def _provenance() -> dict:
-    import platform
     from importlib.metadata import PackageNotFoundError, version
+
+    from vtc_drake.reproduce import provenance
 
     def v(name):
         try:
@@ -966,9 +979,20 @@ def _provenance() -> dict:
         except PackageNotFoundError:
             return None
 
-    return {"python": platform.python_version(), "vtc-drake": v("vtc-drake"),
-            "drake": v("drake"), "dask": v("dask"), "distributed": v("distributed"),
-            "host": socket.gethostname()}
+    p = provenance()
+    return {"commit": p["commit"], "uncommitted_changes": p["uncommitted_changes"],
+            "python": p["python"], "vtc-drake": v("vtc-drake"), "drake": p["drake"],
+            "dask": v("dask"), "distributed": v("distributed"), "host": socket.gethostname()}
+
+
+def _code_changed(old: dict, new: dict) -> str:
+    """What differs between the code that made a folder's rows and this one ('' if nothing
+    known does): the commit, uncommitted changes, the package versions."""
+    diff = [f"{k} {old.get(k)} -> {new.get(k)}" for k in ("commit", "vtc-drake", "drake")
+            if old.get(k) != new.get(k)]
+    if new.get("uncommitted_changes") or old.get("uncommitted_changes"):
+        diff.append("uncommitted changes")
+    return ", ".join(diff)
 
 
 def _bar(total: int, initial: int, show: bool | None):

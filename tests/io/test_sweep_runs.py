@@ -111,6 +111,9 @@ def test_an_interrupted_sweep_resumes_with_only_the_missing_cases(mc_spec, seria
     _same(again.table, serial_table)
     third = run_sweep(mc_spec, out, serial=True, figures=False)
     assert third.computed == 0 and third.skipped == 8
+    m = json.loads((out / "sweep.json").read_text())
+    assert [h["status"] for h in m["history"]] == ["interrupted", "complete"]
+    assert [h["computed"] for h in m["history"]] == [3, 5]
     assert not (out / "parts").exists()
     assert not [p for p in out.iterdir() if ".vtc-tmp-" in p.name]
 
@@ -209,3 +212,22 @@ def test_ctrl_c_stops_the_command_saying_so_and_the_same_command_resumes(tmp_pat
     assert f"{8 - len(done)} cases run now, {len(done)} already in the table" in res.stdout
     full = read_results(out)
     assert list(full["case"]) == list(range(8)) and (full["status"] == "ok").all()
+
+
+def test_resuming_rows_made_by_other_code_says_so(tmp_path):
+    out = tmp_path / "old"
+    spec = _spec(grid=("human.stiffness=[0.5, 1.0]",), duration=0.5)
+    seen = []
+
+    def stop_after_one(rows):
+        seen.extend(rows)
+        raise KeyboardInterrupt
+
+    run_sweep(spec, out, serial=True, figures=False, on_batch=stop_after_one)
+    m = json.loads((out / "sweep.json").read_text())
+    m["provenance"]["commit"] = "0123abc"  # as if an older checkout had made the first row
+    (out / "sweep.json").write_text(json.dumps(m))
+    said = []
+    s = run_sweep(spec, out, serial=True, figures=False, say=said.append)
+    assert s.status == "complete" and s.skipped == 1 and s.computed == 1
+    assert any("made by other code (commit 0123abc ->" in x for x in said), said
