@@ -623,9 +623,10 @@ def build_parser() -> argparse.ArgumentParser:
     pr.add_argument("--quick", action="store_true",
                     help="shortened runs (for tests and a first look)")
     pr.add_argument("--full", action="store_true",
-                    help="add the studies beyond the default run: the nonlinear stability map "
-                         "of both couplings over the hand's (K_h, B_h), a sweep of 192 cases "
-                         "on a Dask LocalCluster (a few minutes on 2 cores)")
+                    help="add the studies beyond the default run: the nonlinear stability maps "
+                         "against the linear boundary, of both couplings over the hand's "
+                         "(K_h, B_h) and of VC over its gains (K_vc, B_vc): sweeps of 192 and "
+                         "28 cases on a Dask LocalCluster (about 2.5 minutes on 2 cores)")
     pr.set_defaults(func=cmd_reproduce)
     return p
 

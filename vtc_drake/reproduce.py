@@ -429,9 +429,9 @@ NUM_ANALYSES = 4
 
 
 #: the study ``reproduce(full=True)`` adds (a sweep on Dask; minutes, not in the default run)
-FULL_STUDY = ("stability_map", "Beyond the paper — the nonlinear stability map over the "
-              "hand's impedance (K_h, B_h), both couplings, against the linear boundary "
-              "(a sweep)")
+FULL_STUDY = ("stability_map", "Beyond the paper — nonlinear stability maps against the "
+              "linear boundary: both couplings over the hand's impedance (K_h, B_h), VC over "
+              "its gains (K_vc, B_vc) (sweeps)")
 
 
 def num_steps(full: bool = False) -> int:
