@@ -852,37 +852,42 @@ def heatmap_panels(panels: Sequence[alt.LayerChart], title: str, *,
 
 
 def histogram_figure(values: dict[str, np.ndarray], *, x_title: str, title: str,
-                     bins: int = 30, subtitle: Sequence[str] = ()) -> alt.Chart:
-    """Histograms of one quantity, a colour per group (``values``: group -> samples; the
-    non-finite samples are left out and counted in the subtitle by the caller)."""
+                     bins: int = 30, subtitle: Sequence[str] = ()) -> alt.TopLevelMixin:
+    """Histograms of one quantity (``values``: group -> samples; the non-finite samples are
+    left out, and counted in the subtitle by the caller). Several groups are stacked panels,
+    a colour each, each binned over its own range (groups far apart would otherwise each
+    fill one bin)."""
     _check_title(x_title, "x_title")
     _check_title(title, "title")
-    allv = np.concatenate([np.asarray(v, float)[np.isfinite(v)] for v in values.values()]
-                          or [np.zeros(0)])
-    if allv.size == 0:
-        raise ValueError(f"{title}: no finite values to plot")
-    lo, hi = float(allv.min()), float(allv.max())
-    if hi <= lo:
-        lo, hi = lo - 0.5 * max(abs(lo), 1e-12), hi + 0.5 * max(abs(hi), 1e-12)
-    edges = np.linspace(lo, hi, bins + 1)
-    cols: dict[str, list] = {"x0": [], "x1": [], "count": []}
-    labels = []
-    for name, v in values.items():
-        _check_csv_name(name)
-        v = np.asarray(v, float)
-        c, _ = np.histogram(v[np.isfinite(v)], bins=edges)
-        cols["x0"] += list(edges[:-1]); cols["x1"] += list(edges[1:]); cols["count"] += list(c)  # noqa: E702
-        labels += [name] * bins
-    data = _inline_csv({k: np.asarray(v, float) for k, v in cols.items()}, np.array(labels))
     names = list(values)
     colours = _colour_map(names)
-    chart = alt.Chart(data).mark_rect(opacity=0.55 if len(names) > 1 else 0.9).encode(
-        x=alt.X("x0:Q", title=x_title, scale=alt.Scale(zero=False, nice=False)), x2="x1:Q",
-        y=alt.Y("count:Q", title="cases", stack=None), y2=alt.Y2(datum=0),
-        color=alt.Color("series:N", title=None,
-                        scale=alt.Scale(domain=names, range=[colours[n] for n in names]),
-                        legend=alt.Legend(symbolType="square") if len(names) > 1 else None),
-    ).properties(width=FIGURE_WIDTH, height=260)
+    panels = []
+    for name in names:
+        _check_csv_name(name)
+        v = np.asarray(values[name], float)
+        v = v[np.isfinite(v)]
+        if v.size == 0:
+            continue
+        lo, hi = float(v.min()), float(v.max())
+        if hi <= lo:
+            lo, hi = lo - 0.5 * max(abs(lo), 1e-12), hi + 0.5 * max(abs(hi), 1e-12)
+        edges = np.linspace(lo, hi, bins + 1)
+        c, _ = np.histogram(v, bins=edges)
+        data = _inline_csv({"x0": edges[:-1], "x1": edges[1:], "count": c.astype(float)},
+                           np.full(bins, name, dtype=object))
+        panel = alt.Chart(data).mark_rect(opacity=0.9).encode(
+            x=alt.X("x0:Q", title=x_title, scale=alt.Scale(zero=False, nice=False)), x2="x1:Q",
+            y=alt.Y("count:Q", title="cases", axis=alt.Axis(tickMinStep=1, format="d")),
+            y2=alt.Y2(datum=0),
+            color=alt.Color("series:N", title=None,
+                            scale=alt.Scale(domain=names, range=[colours[n] for n in names]),
+                            legend=alt.Legend(symbolType="square") if len(names) > 1 else None),
+        ).properties(width=FIGURE_WIDTH, height=220 if len(names) > 1 else 260)
+        panels.append(panel)
+    if not panels:
+        raise ValueError(f"{title}: no finite values to plot")
+    chart = panels[0] if len(panels) == 1 else alt.vconcat(*panels).resolve_scale(
+        x="independent", y="independent", color="shared")
     return _finish(chart, title, subtitle)
 
 
