@@ -877,7 +877,9 @@ def histogram_figure(values: dict[str, np.ndarray], *, x_title: str, title: str,
                            np.full(bins, name, dtype=object))
         panel = alt.Chart(data).mark_rect(opacity=0.9).encode(
             x=alt.X("x0:Q", title=x_title, scale=alt.Scale(zero=False, nice=False)), x2="x1:Q",
-            y=alt.Y("count:Q", title="cases", axis=alt.Axis(tickMinStep=1, format="d")),
+            y=alt.Y("count:Q", title="cases", axis=alt.Axis(
+                values=list(range(0, int(c.max()) + 1, max(1, math.ceil(c.max() / 8)))),
+                format="d")),
             y2=alt.Y2(datum=0),
             color=alt.Color("series:N", title=None,
                             scale=alt.Scale(domain=names, range=[colours[n] for n in names]),
