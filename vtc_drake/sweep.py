@@ -862,22 +862,35 @@ def run_sweep(spec: SweepSpec, out, *, metrics: Sequence[str | Metric] | None = 
     process as each batch's rows are saved (tests kill a worker from it). A Ctrl-C stops the
     sweep with what finished saved (status ``interrupted``); run it again to resume.
     """
-    from vtc_drake._io import atomic_write_text, clean_stale, to_jsonable
-
     say = say or (lambda msg: None)
     t_start = time.perf_counter()
     ms = resolve_metrics(spec.metrics if metrics is None else metrics)
     out = Path(out)
     _check_folder(out, spec)
+    all_cases = cases(spec)
+    done_df = read_results(out) if out.is_dir() else []
+    done = set(done_df["key"]) if len(done_df) else set()
+    todo = [c for c in all_cases if c.key not in done]
+    skipped = len(all_cases) - len(todo)
+    own = None
+    if todo and not serial and client is None:  # before anything is written: a scheduler
+        client, own = _connect(scheduler, workers, say)  # that is not there writes nothing
+    try:
+        return _run(spec, out, ms, all_cases, todo, skipped, client, serial, batch_size,
+                    progress, figures, on_batch, say, scheduler, t_start)
+    finally:
+        if own is not None:
+            _close(*own)
+
+
+def _run(spec, out, ms, all_cases, todo, skipped, client, serial, batch_size, progress,
+         figures, on_batch, say, scheduler, t_start) -> SweepSummary:
+    from vtc_drake._io import atomic_write_text, clean_stale, to_jsonable
+
     out.mkdir(parents=True, exist_ok=True)
     clean_stale(out)
     if (out / PARTS).is_dir():
         clean_stale(out / PARTS)
-    all_cases = cases(spec)
-    done_df = read_results(out)
-    done = set(done_df["key"]) if len(done_df) else set()
-    todo = [c for c in all_cases if c.key not in done]
-    skipped = len(all_cases) - len(todo)
     prov = _provenance()
     before = _manifest(out) or {}
     # every earlier run's code, the rows of each kept: a resumed table says what made it
@@ -918,15 +931,12 @@ def run_sweep(spec: SweepSpec, out, *, metrics: Sequence[str | Metric] | None = 
         if on_batch is not None:
             on_batch(rows)
 
-    own = None
     try:
         if todo and serial:
             bs = batch_size or 1
             for i in range(0, len(todo), bs):
                 save(run_batch(spec, todo[i:i + bs], ms))
         elif todo:
-            if client is None:
-                client, own = _connect(scheduler, workers, say)
             dashboard = client.dashboard_link or ""
             if dashboard:
                 say(f"Dask dashboard: {dashboard}")
@@ -939,8 +949,6 @@ def run_sweep(spec: SweepSpec, out, *, metrics: Sequence[str | Metric] | None = 
         status = "interrupted"
     finally:
         bar.close()
-        if own is not None:
-            _close(*own)
     table = read_results(out)
     if len(table):
         _write_table(table, out / RESULTS, spec)

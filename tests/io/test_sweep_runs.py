@@ -231,3 +231,21 @@ def test_resuming_rows_made_by_other_code_says_so(tmp_path):
     s = run_sweep(spec, out, serial=True, figures=False, say=said.append)
     assert s.status == "complete" and s.skipped == 1 and s.computed == 1
     assert any("made by other code (commit 0123abc ->" in x for x in said), said
+
+
+def test_a_running_scheduler_by_its_address(client, tmp_path, capsys):
+    """--scheduler: the cases run on an existing cluster's workers (here the fixture's, by its
+    scheduler's address), which stays up afterwards; an address with no scheduler is a clear
+    error."""
+    spec = _spec(grid=("human.stiffness=[0.5, 1.0, 1.5]",), duration=0.5)
+    said = []
+    s = run_sweep(spec, tmp_path / "remote", scheduler=client.scheduler.address,
+                  figures=False, say=said.append)
+    assert s.status == "complete" and s.computed == 3 and s.workers == 2
+    assert any("connected to the Dask scheduler" in x for x in said)
+    assert len(client.scheduler_info()["workers"]) == 2  # not shut down by the sweep
+    rc = main(["sweep", "contact-hold", "--grid", "human.stiffness=[1.0]", "--scheduler",
+               "tcp://127.0.0.1:9", "--out", str(tmp_path / "none")])
+    err = capsys.readouterr().err
+    assert rc == 2 and "--scheduler 'tcp://127.0.0.1:9': cannot connect" in err
+    assert not (tmp_path / "none").exists()  # nothing written
