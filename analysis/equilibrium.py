@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import copy
 import re
-import time
 import dataclasses as dc
 from typing import Any, Sequence
 
@@ -339,6 +338,10 @@ def _initial_guess(s: Scenario, push, hand_setpoint) -> np.ndarray:
     return q[:n]
 
 
+#: the walls' onset-pulse states (its torque per joint, its ticks left): 0 at any rest state
+_PULSE = re.compile(r"(^|\.)pulse(_left|\d+)$")
+
+
 def find_equilibrium(
     scenario: Scenario,
     *,
@@ -377,44 +380,6 @@ def find_equilibrium(
     Equilibrium
         ``converged`` says whether ``tol`` was met (it is not raised on).
     """
-    e = _find_equilibrium(scenario, push=push, hand_setpoint=hand_setpoint, settle=settle,
-                          tol=tol, start=start, deadline=deadline)
-    # a state the loop cannot rest in (an onset pulse running: the pulse states are held at 0
-    # in the solve, so this is a guard) is not an equilibrium: settle longer and solve again,
-    # and if no try gives a rest state, say so
-    rejected = []
-    for longer in (4.0, 16.0):
-        why = _unreachable(e)
-        if not why:
-            break
-        rejected.append(f"settling {e.info['settle_s']:g} s: {why}")
-        if deadline is not None and time.perf_counter() > deadline:
-            break
-        e = _find_equilibrium(scenario, push=push, hand_setpoint=hand_setpoint,
-                              settle=settle * longer, tol=tol, start=start, deadline=deadline)
-    why = _unreachable(e)
-    if why:
-        rejected.append(f"settling {e.info['settle_s']:g} s: {why}")
-        e.converged = False
-    e.info["rejected"] = rejected
-    return e
-
-
-def _unreachable(e: "Equilibrium") -> str:
-    """Why ``e``'s state is not one the loop can rest in ('' if it can)."""
-    if not e.converged:
-        return ""
-    for name, v in zip(e.names, e.x):
-        if name.endswith("pulse_left") and abs(v) > 0.5:
-            return (f"{name} = {v:.3g}: an onset pulse still running (a transient, not a rest "
-                    "state)")
-    return ""
-
-
-_PULSE = re.compile(r"(^|\.)pulse(_left|\d+)$")
-
-
-def _find_equilibrium(scenario, *, push, hand_setpoint, settle, tol, start, deadline):
     from pydrake.systems.analysis import Simulator
 
     s = constant_human_scenario(scenario, push=push, hand_setpoint=hand_setpoint)

@@ -19,6 +19,7 @@ it too). It starts a Dask LocalCluster of the machine's cores.
 
 from __future__ import annotations
 
+import os
 import sys
 from pathlib import Path
 
@@ -59,7 +60,7 @@ def run(out_dir, quick: bool = False, workers: int | None = None) -> dict:
     from vtc_drake.sweep import local_cluster, run_sweep
 
     out = Path(out_dir)
-    cluster = local_cluster(workers or __import__("os").cpu_count() or 1)
+    cluster = local_cluster(workers or os.cpu_count() or 1)
     client = Client(cluster)
     try:
         hs, gs = spec(quick, "hand"), spec(quick, "gains")
@@ -74,7 +75,7 @@ def run(out_dir, quick: bool = False, workers: int | None = None) -> dict:
     figures = [str(Path("sweep") / f) for f in hand.figures]
     figures += [str(Path("gains") / f) for f in gains.figures]
     return {"name": NAME, "figures": figures, "json": path, "measured": measured, "runs": {},
-            "index": "sweep/index.html", "pages": ["sweep/index.html", "gains/index.html"]}
+            "pages": ["sweep/index.html", "gains/index.html"]}
 
 
 def _measured(s, sp) -> dict:

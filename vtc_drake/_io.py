@@ -9,7 +9,21 @@ import tempfile
 from pathlib import Path
 
 __all__ = ["OutputError", "OutputFolder", "atomic_write_bytes", "atomic_write_text",
-           "check_output_file", "clean_stale"]
+           "check_output_file", "clean_stale", "progress_bar"]
+
+
+def progress_bar(desc: str, total: int | None = None, *, unit: str = "step", initial: int = 0,
+                 show: bool | None = None, **kw):
+    """A tqdm bar on stderr when it is a terminal (or ``VTC_PROGRESS=1``; ``show`` decides
+    when given), else a silent one: the step lines on stdout are the log either way."""
+    import sys
+
+    from tqdm import tqdm
+
+    if show is None:
+        show = sys.stderr.isatty() or os.environ.get("VTC_PROGRESS") == "1"
+    return tqdm(total=total, initial=initial, desc=desc, unit=unit, file=sys.stderr,
+                disable=not show, dynamic_ncols=True, leave=False, **kw)
 
 
 #: every temporary this package makes is named ``.<target>.vtc-tmp-<pid>-<random>``

@@ -8,6 +8,8 @@ import sys
 
 import numpy as np
 
+from vtc_drake._io import progress_bar  # the commands' bars
+
 __all__ = ["main"]
 
 
@@ -465,18 +467,6 @@ def _file_uri(path) -> str:
     from pathlib import Path
 
     return Path(path).resolve().as_uri()
-
-
-def progress_bar(desc: str, total: int | None = None):
-    """A tqdm bar on stderr when it is a terminal (or ``VTC_PROGRESS=1``), else a silent one:
-    the step lines on stdout are the log either way."""
-    import os
-
-    from tqdm import tqdm
-
-    show = sys.stderr.isatty() or os.environ.get("VTC_PROGRESS") == "1"
-    return tqdm(total=total, desc=desc, unit="step", file=sys.stderr, disable=not show,
-                dynamic_ncols=True, leave=False)
 
 
 def _compile_notice() -> None:

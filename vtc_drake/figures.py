@@ -601,6 +601,7 @@ def heatmap_figure(
     z_symlog: float | None = None,
     panel_title: str = "",
     legend: bool = True,
+    subtitle: Sequence[str] = (),
 ) -> alt.LayerChart:
     """A map of z over a rectangular (x, y) grid, with optional curves drawn over it.
 
@@ -648,6 +649,8 @@ def heatmap_figure(
         configuration), titled `panel_title`.
     legend : bool, optional
         Draw the legends (panels side by side show them once, on the last).
+    subtitle : sequence of str, optional
+        Lines under the title.
 
     Returns
     -------
@@ -817,7 +820,7 @@ def heatmap_figure(
     if not title and panel_title:
         return chart.properties(title=alt.TitleParams(text=panel_title, fontSize=13,
                                                       anchor="start"))
-    return _finish(chart, title)
+    return _finish(chart, title, subtitle)
 
 
 def _boundary_segments(b: np.ndarray, xe: np.ndarray, ye: np.ndarray) -> dict:

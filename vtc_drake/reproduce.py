@@ -396,9 +396,9 @@ def _index_html(title: str, rows, sections, diagrams, reports, wall: float, quic
     for sec in sections:
         out.append(f"<h2 id='{e(sec['name'])}'>{e(sec['title'])}</h2>")
         out.append(f"<p>Measured numbers: <a href='{e(sec['json'])}'>{e(sec['json'])}</a></p>")
-        if sec.get("page"):
+        if sec.get("pages"):
             links = ", ".join(f"<a class='sweep' href='{e(p)}'>{e(p)}</a>"
-                              for p in sec.get("pages", [sec["page"]]))
+                              for p in sec["pages"])
             out.append(f"<p>{e(sec.get('note', ''))}. The sweeps' pages (their tables, every "
                        f"map): {links}</p>")
         for fig in sec["figures"]:
@@ -533,8 +533,7 @@ def reproduce(out_dir, *, quick: bool = False, full: bool = False,
             "name": name, "title": title, "recordings": {},
             "json": str(Path(study["json"]).relative_to(out)),
             "figures": [f"{name}/{f}" for f in study["figures"] if f.endswith(".svg")],
-            "page": f"{name}/{study['index']}",
-            "pages": [f"{name}/{p}" for p in study.get("pages", [study["index"]])],
+            "pages": [f"{name}/{p}" for p in study["pages"]],
             "note": (f"Over the hand's impedance, {m['cases']} cases: the simulated and the "
                      f"linear verdict agree on {m['agree']} of {m['compared']}"
                      + (f" (they differ at {len(m['disagree'])}: see the JSON)"

@@ -44,6 +44,7 @@ the same folder, and the cases already in its table are skipped.
 from __future__ import annotations
 
 import dataclasses as dc
+import functools
 import hashlib
 import itertools
 import json
@@ -150,10 +151,15 @@ class SweepSpec:
         d["random"] = [dc.asdict(r) for r in self.random]
         return d
 
-    def fingerprint(self) -> str:
-        """A hash of everything that decides the cases and their rows."""
+    @functools.cached_property
+    def _fingerprint(self) -> str:
         text = json.dumps(self.as_dict(), sort_keys=True, default=str)
         return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+    def fingerprint(self) -> str:
+        """A hash of everything that decides the cases and their rows (computed once: every
+        case's scenario looks its base up by it)."""
+        return self._fingerprint
 
     def scenario(self) -> Scenario:
         """The base scenario (cached per process: a worker reads it once per sweep)."""
@@ -295,7 +301,9 @@ def parse_grid(item: str, base: Scenario) -> Axis:
     if _is_number_list(current):
         texts = [f"[{', '.join([t] * len(current))}]" if isinstance(lab, float) else t
                  for t, lab in zip(texts, labels)]
-    for t in texts:  # each value, applied to the base: a wrong one is an error now
+    # each value applied to the base, so that a wrong one is an error now; of a range, its
+    # two ends (every field's bounds are intervals: the values between them are inside)
+    for t in (texts if not m else sorted({texts[0], texts[-1]}, key=texts.index)):
         try:
             apply_overrides(base, [f"{path}={t}"])
         except ConfigError as e:
@@ -432,6 +440,16 @@ class CaseData:
     scenario: Scenario
     result: Any = None
     _linear: dict | None = None
+    _log: dict | None = None
+
+    def log(self) -> dict:
+        """The run's log columns by their CSV names (:func:`vtc_drake.ledger.log_columns`),
+        assembled once per case."""
+        if self._log is None:
+            from vtc_drake.ledger import log_columns
+
+            self._log = log_columns(self.result)
+        return self._log
 
     def linear(self) -> dict:
         """The equilibrium at the analysis's contact set-point
@@ -489,7 +507,7 @@ def _stability(d: CaseData) -> dict:
     T = r.scenario.period
     complete = r.status == "complete"
     v = np.abs(r.qd_device).max(axis=1) if len(r.t) else np.zeros(0)
-    bounded = complete and bool(np.isfinite(r.table()).all())
+    bounded = complete and all(bool(np.isfinite(c).all()) for c in d.log().values())
     judged = True
     if not complete:  # diverged: the partial log's growth
         t0 = 0.0
@@ -561,12 +579,12 @@ def _error_per_torque(d: CaseData) -> dict:
 
 
 def _energy(d: CaseData) -> dict:
-    from vtc_drake.ledger import energy_ledger, log_columns
+    from vtc_drake.ledger import energy_ledger
 
     r = d.result
     if not len(r.t) or not r.energy:
         return {"created_energy": math.nan}
-    L = energy_ledger(r.scenario, log_columns(r))
+    L = energy_ledger(r.scenario, d.log())
     return {"created_energy": float(max(0.0, -np.nanmin(L["dissipated"])))}
 
 
@@ -916,7 +934,10 @@ def _run(spec, out, ms, all_cases, todo, skipped, client, serial, batch_size, pr
     status = "complete"
     dashboard = ""
     nworkers = 1
-    bar = _bar(len(all_cases), skipped, progress)
+    from vtc_drake._io import progress_bar
+
+    bar = progress_bar("sweep", len(all_cases), unit="case", initial=skipped, show=progress,
+                       smoothing=0.05)
     part_no = itertools.count(len(list((out / PARTS).glob("*.parquet"))) if
                               (out / PARTS).is_dir() else 0)
 
@@ -1001,17 +1022,6 @@ def _code_changed(old: dict, new: dict) -> str:
     if new.get("uncommitted_changes") or old.get("uncommitted_changes"):
         diff.append("uncommitted changes")
     return ", ".join(diff)
-
-
-def _bar(total: int, initial: int, show: bool | None):
-    import sys
-
-    from tqdm import tqdm
-
-    if show is None:
-        show = sys.stderr.isatty() or os.environ.get("VTC_PROGRESS") == "1"
-    return tqdm(total=total, initial=initial, desc="sweep", unit="case", file=sys.stderr,
-                disable=not show, dynamic_ncols=True, smoothing=0.05)
 
 
 def _connect(scheduler: str | None, workers: int | None, say):

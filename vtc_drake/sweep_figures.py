@@ -242,14 +242,7 @@ def _maps(table, xa, ya, rest, cols) -> list[tuple[str, Any, str]]:
                        y_scale="log" if ylog else "linear", boundary=bnd,
                        boundary_name=BOUNDARY, **kw)
             if len(grids) == 1:
-                chart = heatmap_figure(xs, ys, z, title=title, **one)
-                if subtitle:
-                    import altair as alt
-
-                    chart = chart.properties(title=alt.TitleParams(
-                        text=title, subtitle=subtitle, fontSize=15, subtitleFontSize=12,
-                        anchor="start"))
-                panels = [chart]
+                panels = [heatmap_figure(xs, ys, z, title=title, subtitle=subtitle, **one)]
             else:
                 panels.append(heatmap_figure(xs, ys, z, title="", height=300,
                                              panel_title=_panel_label(rest, key),
@@ -272,8 +265,7 @@ def _lines(table, xa, rest, cols) -> list[tuple[str, Any, str]]:
         for key, sub in groups:
             ok = sub[sub["status"] == "ok"]
             x = ok[xa.path].to_numpy(float)
-            y = ok[col].to_numpy(float) if ok[col].dtype != object else \
-                ok[col].astype(float).to_numpy()
+            y = ok[col].astype(float).to_numpy()
             m = np.isfinite(x) & np.isfinite(y)
             if not m.any():
                 continue
