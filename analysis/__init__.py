@@ -9,6 +9,7 @@ from analysis.linearize import (
     period_map_jacobian,
     reduce_inert,
 )
+from analysis.loop_export import load_loop, save_loop
 from analysis.loop_passivity import (
     colgate_index,
     environment_tf,
@@ -33,6 +34,7 @@ __all__ = [
     "human_stiffness_boundary",
     "lifted_port_model",
     "linearize_loop",
+    "load_loop",
     "loop_stability",
     "minimal_realization",
     "nonlinear_response",
@@ -40,5 +42,6 @@ __all__ = [
     "port_passivity_index",
     "reduce_inert",
     "robust_stability",
+    "save_loop",
     "simulate_error_dynamics",
 ]
