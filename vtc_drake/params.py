@@ -897,7 +897,8 @@ OBJECT_KINDS.update({c.kind: c for c in (HalfSpace, Box, Sphere, Cylinder, Capsu
 
 @dc.dataclass
 class SineConfig:
-    """A sinusoid added to the hand's intended trajectory (``kind: impedance``) or force profile:
+    """A sinusoid added to the intended trajectory of an impedance hand (``human:
+    !ImpedanceHand {sine: {...}}``) or to a force profile (``!ForceProfile``):
     ``amplitude[i] * sin(2 pi frequency (t - start))`` between ``start`` and ``stop``, faded in
     and out over ``ramp`` seconds (smooth, so the motion starts and ends at rest)."""
 
