@@ -1,5 +1,8 @@
 """Formal analysis of the sampled-data haptic loop (passivity, stability, equilibria)."""
 
+import vtc_drake  # noqa: F401,E402  (first: one BLAS thread before numpy loads)
+
+
 from analysis.equilibrium import Equilibrium, LoopStateMap, constant_human_scenario, find_equilibrium
 from analysis.linearize import (
     LoopJacobians,

@@ -39,6 +39,9 @@ __all__ = [
     "visited_holds",
     "HandLoop",
     "StiffnessIntervals",
+    "HandRegion",
+    "hand_region",
+    "min_over_K",
     "stiffness_intervals",
     "stability_intervals",
     "stability_map",
@@ -317,6 +320,68 @@ def _grid(lo: float, hi: float, n: int) -> np.ndarray:
     return np.unique(np.concatenate([lin, log]))
 
 
+def _intervals_1d(f, xs: np.ndarray, lo: float, hi: float, tol: float):
+    """Every crossing of ``f = ρ − 1`` on ``[lo, hi]``, and the stable intervals between.
+
+    ``f`` on the grid ``xs``; each sign change refined by Brent's method to ``tol``; each local
+    extremum on the grid (a minimum above 0, a maximum below 0) searched by a bounded scalar
+    search over its two neighbouring steps, and a pair of crossings refined where that search
+    passes 0. Returns ``(f on the grid, crossings, stable intervals, marginal ends)``; each
+    crossing is a dict with ``x``, ``becomes`` ("unstable" or "stable" as x grows),
+    ``bracket`` and ``how``.
+    """
+    cross: list[dict] = []
+
+    def add(a, b, how):
+        x = brentq(f, a, b, xtol=tol)
+        becomes = "unstable" if f(a) < 0 else "stable"
+        cross.append({"x": float(x), "becomes": becomes, "bracket": (float(a), float(b)),
+                      "how": how})
+
+    vals = np.array([f(x) for x in xs])
+    g = vals.copy()
+    g[np.abs(g) <= MARGINAL] = 0.0  # on the unit circle: neither side
+    for i in range(len(xs) - 1):
+        if g[i] * g[i + 1] < 0.0:
+            add(xs[i], xs[i + 1], "sign change on the grid")
+        elif g[i + 1] == 0.0 and 0 < i + 1 < len(xs) - 1 and g[i] * g[i + 2] < 0.0:
+            add(xs[i], xs[i + 2], "sign change on the grid")
+    # a local extremum on the grid may hide two crossings between its neighbours
+    for i in range(1, len(xs) - 1):
+        a, b = xs[i - 1], xs[i + 1]
+        if g[i] > 0 and g[i] <= g[i - 1] and g[i] <= g[i + 1]:
+            r = minimize_scalar(f, bounds=(a, b), method="bounded", options={"xatol": tol})
+            sgn = 1.0
+        elif g[i] < 0 and g[i] >= g[i - 1] and g[i] >= g[i + 1]:
+            r = minimize_scalar(lambda x: -f(x), bounds=(a, b), method="bounded",
+                                options={"xatol": tol})
+            sgn = -1.0
+        else:
+            continue
+        if sgn * r.fun < -MARGINAL and not any(a <= c["x"] <= b for c in cross):
+            fa, fm, fb = f(a), f(r.x), f(b)
+            if fa * fm < 0.0 and abs(fa) > MARGINAL:
+                add(a, r.x, "found between grid points")
+            if fm * fb < 0.0 and abs(fb) > MARGINAL:
+                add(r.x, b, "found between grid points")
+    cross.sort(key=lambda c: c["x"])
+    # an end of the range where the loop is only marginally stable (a mode on the unit circle:
+    # with K_h = 0 nothing holds a free joint in place) is not part of a stable interval
+    marginal = [x for x in (lo, hi) if abs(f(x)) <= MARGINAL]
+    edges = [lo] + [c["x"] for c in cross] + [hi]
+    stable = []
+    for a, b in zip(edges, edges[1:]):
+        if b > a and f(0.5 * (a + b)) < -MARGINAL:
+            stable.append((float(a), float(b)))
+    merged: list[tuple[float, float]] = []  # touching intervals (a tangency counted twice)
+    for a, b in stable:
+        if merged and abs(merged[-1][1] - a) <= tol:
+            merged[-1] = (merged[-1][0], b)
+        else:
+            merged.append((a, b))
+    return vals, cross, merged, marginal
+
+
 def stiffness_intervals(
     loop: HandLoop,
     *,
@@ -353,69 +418,152 @@ def stiffness_intervals(
                                   f"{eq.residual_continuous:.2e}, {eq.residual_discrete:.2e})",
                                   **base)
     Ks = _grid(lo, hi, n_grid)
-    rho = np.array([loop.spectral_radius(k, B) for k in Ks])
     f = lambda k: loop.spectral_radius(k, B) - 1.0  # noqa: E731
-    tol = xtol * hi
-    cross: list[dict] = []
-
-    def add(a, b, how):
-        k = brentq(f, a, b, xtol=tol)
-        ra = f(a)
-        becomes = "unstable" if ra < 0 else "stable"
-        k_uns = min(hi, k + tol) if becomes == "unstable" else max(lo, k - tol)
+    g, cross, merged, marginal = _intervals_1d(f, Ks, lo, hi, xtol * hi)
+    rho = g + 1.0
+    for c in cross:  # the critical mode just on the unstable side
+        k_uns = (min(hi, c["x"] + xtol * hi) if c["becomes"] == "unstable"
+                 else max(lo, c["x"] - xtol * hi))
         m = loop.critical(k_uns, B)
-        cross.append({"K": float(k), "becomes": becomes, "bracket": (float(a), float(b)),
-                      "frequency_rad_s": m["frequency_rad_s"], "rate_per_s": m["rate_per_s"],
-                      "how": how})
-
-    g = rho - 1.0
-    g[np.abs(g) <= MARGINAL] = 0.0  # on the unit circle: neither side
-    for i in range(len(Ks) - 1):
-        if g[i] * g[i + 1] < 0.0:
-            add(Ks[i], Ks[i + 1], "sign change on the grid")
-        elif g[i + 1] == 0.0 and 0 < i + 1 < len(Ks) - 1 and g[i] * g[i + 2] < 0.0:
-            add(Ks[i], Ks[i + 2], "sign change on the grid")
-    # a local extremum on the grid may hide two crossings between its neighbours
-    for i in range(1, len(Ks) - 1):
-        a, b = Ks[i - 1], Ks[i + 1]
-        if g[i] > 0 and g[i] <= g[i - 1] and g[i] <= g[i + 1]:
-            r = minimize_scalar(f, bounds=(a, b), method="bounded", options={"xatol": tol})
-            sgn = 1.0
-        elif g[i] < 0 and g[i] >= g[i - 1] and g[i] >= g[i + 1]:
-            r = minimize_scalar(lambda k: -f(k), bounds=(a, b), method="bounded",
-                                options={"xatol": tol})
-            sgn = -1.0
-        else:
-            continue
-        if sgn * r.fun < -MARGINAL and not any(a <= c["K"] <= b for c in cross):
-            fa, fm, fb = f(a), f(r.x), f(b)
-            if fa * fm < 0.0 and abs(fa) > MARGINAL:
-                add(a, r.x, "found between grid points")
-            if fm * fb < 0.0 and abs(fb) > MARGINAL:
-                add(r.x, b, "found between grid points")
-    cross.sort(key=lambda c: c["K"])
-    # an end of the range where the loop is only marginally stable (a mode on the unit circle:
-    # with K_h = 0 nothing holds a free joint in place) is not part of a stable interval
-    marginal = [k for k in (lo, hi) if abs(f(k)) <= MARGINAL]
-    # stable intervals from the ends and the crossings
-    edges = [lo] + [c["K"] for c in cross] + [hi]
-    stable = []
-    for a, b in zip(edges, edges[1:]):
-        mid = 0.5 * (a + b)
-        if b > a and f(mid) < -MARGINAL:
-            stable.append((float(a), float(b)))
-    # merge touching intervals (a tangency counted twice)
-    merged: list[tuple[float, float]] = []
-    for a, b in stable:
-        if merged and abs(merged[-1][1] - a) <= tol:
-            merged[-1] = (merged[-1][0], b)
-        else:
-            merged.append((a, b))
+        c.update(K=c.pop("x"), frequency_rad_s=m["frequency_rad_s"], rate_per_s=m["rate_per_s"])
     note = "; ".join(f"K_h = {k:g}: marginally stable (spectral radius 1 to {MARGINAL:g}: a "
                      "mode on the unit circle), an open end of the interval" for k in marginal)
     return StiffnessIntervals(stable=merged, crossings=cross, grid_K=Ks.tolist(),
                               grid_rho=rho.tolist(), resolution=float(np.max(np.diff(Ks))),
                               converged=True, marginal=marginal, note=note, **base)
+
+
+@dc.dataclass
+class HandRegion:
+    """The hands ``(K_h, B_h)`` (each the same on every joint) that keep the loop stable at
+    one hold, as a verdict can state it.
+
+    Attributes
+    ----------
+    hold : str
+    K_nominal, B_nominal : float
+        The scenario's hand (joint 0's values; the parametrisation sets every joint alike).
+    nominal_stable : bool
+        Whether the scenario's hand is inside the stable region (its spectral radius < 1).
+    K_range, B_range : (float, float)
+        The ranges searched.
+    K_search : (float, float)
+        The stiffness range over which "some K_h is stable" is judged for each B_h (from
+        ``1e-3 K_range[1]``: at ``K_h = 0`` a free joint drifts, a mode on the unit circle).
+    at_nominal_K : list of (float, float)
+        Every stable interval of ``B_h`` at ``K_h = K_nominal``; ``crossings_at_nominal_K``
+        its refined boundaries (``B``, ``becomes``, ``bracket``, ``how``).
+    some_K_stable : list of (float, float)
+        The ``B_h`` intervals for which some ``K_h`` in ``K_search`` is stable; outside them
+        no hand stiffness in ``K_search`` keeps the loop stable. ``crossings_some_K`` the
+        refined boundaries (``B``, ``becomes``), each a crossing of
+        ``min_K ρ(K, B_h) = 1``.
+    slices : list of dict
+        ``B`` and the stable ``K_h`` intervals there (``stable``), at a few dampings.
+    """
+
+    hold: str
+    K_nominal: float
+    B_nominal: float
+    nominal_stable: bool
+    nominal_spectral_radius: float
+    K_range: tuple[float, float]
+    B_range: tuple[float, float]
+    K_search: tuple[float, float]
+    at_nominal_K: list[tuple[float, float]]
+    crossings_at_nominal_K: list[dict]
+    some_K_stable: list[tuple[float, float]]
+    crossings_some_K: list[dict]
+    slices: list[dict]
+
+    def sentence(self) -> str:
+        """The B_h side of the region in words (the K_h side is
+        :meth:`StiffnessIntervals.sentence`)."""
+        b0, b1 = self.B_range
+        k0, k1 = self.K_search
+
+        def ivs(xs):
+            return " and ".join(f"[{a:.4g}, {b:.4g}]" if (a == b0 and b == b1) else
+                                f"{'[' if a == b0 else '('}{a:.4g}, {b:.4g}{']' if b == b1 else ')'}"
+                                for a, b in xs)
+
+        at_k = (f"with K_h = {self.K_nominal:.4g} N m/rad (the scenario's), "
+                + (f"stable for B_h in {ivs(self.at_nominal_K)} N m s/rad"
+                   if self.at_nominal_K else "unstable for every B_h")
+                + f" (searched [{b0:.4g}, {b1:.4g}])")
+        none = _complement(self.some_K_stable, b0, b1)
+        if not none:
+            anyk = f"for every B_h in [{b0:.4g}, {b1:.4g}] some K_h in [{k0:.3g}, {k1:.3g}] is stable"
+        else:
+            anyk = (f"for B_h in {ivs(none)} N m s/rad no K_h in [{k0:.3g}, {k1:.3g}] N m/rad is "
+                    "stable")
+        return f"{at_k}; {anyk}"
+
+
+def _complement(ivs, lo, hi):
+    out, a = [], lo
+    for x, y in ivs:
+        if x > a:
+            out.append((a, x))
+        a = max(a, y)
+    if a < hi:
+        out.append((a, hi))
+    return out
+
+
+def min_over_K(loop: HandLoop, B: float, K_search: tuple[float, float], n: int = 25) -> float:
+    """``min_K ρ(K, B) − 1`` over ``K_search``: the smallest spectral radius on a log grid,
+    refined by a bounded scalar search between its neighbours."""
+    k0, k1 = K_search
+    Ks = np.unique(np.concatenate([np.geomspace(k0, k1, n), np.linspace(k0, k1, n // 2)]))
+    v = np.array([loop.spectral_radius(k, B) for k in Ks])
+    i = int(np.argmin(v))
+    a, b = Ks[max(i - 1, 0)], Ks[min(i + 1, len(Ks) - 1)]
+    best = float(v[i])
+    if b > a:
+        r = minimize_scalar(lambda k: loop.spectral_radius(k, B), bounds=(a, b),
+                            method="bounded", options={"xatol": 1e-6 * k1})
+        best = min(best, float(r.fun))
+    return best - 1.0
+
+
+def hand_region(loop: HandLoop, *, hold: str = "", K_range: tuple[float, float] = (0.0, 20.0),
+                B_range: tuple[float, float] | None = None, n_grid: int = 41,
+                xtol: float = 1e-6, slices: Sequence[float] | None = None) -> HandRegion:
+    """The stable region of the hand's ``(K_h, B_h)`` at ``loop``'s hold: every stable
+    interval of ``B_h`` at the scenario's ``K_h``; every boundary ``b*`` past which no
+    ``K_h`` (in ``K_search``) is stable, each a refined crossing of ``min_K ρ(K, B) = 1``
+    (:func:`min_over_K`); and the stable ``K_h`` intervals at a few dampings (``slices``).
+    No boundary is read off a grid: the grids only bracket the crossings.
+    """
+    K0, B0 = float(loop.K0[0]), float(loop.B0[0])
+    if B_range is None:
+        B_range = (0.0, max(0.2, 5.0 * B0))
+    lo, hi = float(B_range[0]), float(B_range[1])
+    if not (0.0 <= lo < hi and np.isfinite(hi)):
+        raise ValueError(f"B_range={B_range!r} must be 0 <= lo < hi < inf")
+    K_search = (max(K_range[0], 1e-3 * K_range[1]), float(K_range[1]))
+    Bs = _grid(lo, hi, n_grid)
+    tol = xtol * hi
+    _, cx, at_k, _ = _intervals_1d(lambda b: loop.spectral_radius(K0, b) - 1.0, Bs, lo, hi, tol)
+    Bc = np.unique(np.concatenate([np.linspace(lo, hi, 5), np.geomspace(max(lo, 1e-3 * hi), hi, 6)]))
+    _, cm, some, _ = _intervals_1d(lambda b: min_over_K(loop, b, K_search), Bc, lo, hi, tol)
+    for c in cx + cm:
+        c["B"] = c.pop("x")
+    if slices is None:  # no damping, the scenario's, and a decade either side of it
+        slices = [0.0, B0, *[b for b in (0.1 * B0, 10.0 * B0) if lo < b <= hi]]
+        slices = sorted({round(float(b), 12) for b in slices})
+    rows = []
+    for b in slices:
+        si = stiffness_intervals(loop, hold=hold, B_h=float(b), K_range=K_range, n_grid=41)
+        rows.append({"B": float(b), "stable": si.stable,
+                     "crossings": [c["K"] for c in si.crossings]})
+    rho0 = loop.spectral_radius(K0, B0)
+    return HandRegion(hold=hold, K_nominal=K0, B_nominal=B0, nominal_stable=bool(rho0 < 1.0),
+                      nominal_spectral_radius=float(rho0), K_range=tuple(K_range),
+                      B_range=(lo, hi), K_search=K_search, at_nominal_K=at_k,
+                      crossings_at_nominal_K=cx, some_K_stable=some, crossings_some_K=cm,
+                      slices=rows)
 
 
 def stability_map(loop: HandLoop, K: Sequence[float], B: Sequence[float]) -> np.ndarray:

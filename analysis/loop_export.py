@@ -3,7 +3,7 @@
 At one equilibrium :func:`loop_models` gives the models the analysis works on, each a
 python-control discrete ``StateSpace`` (``dt = T``) with named inputs, outputs and states:
 
-* ``closed_loop`` — the loop with the hand in it (:func:`analysis.loop_passivity._closed_loop`,
+* ``closed_loop`` — the loop with the hand in it (:func:`analysis.loop_passivity.closed_loop`,
   the model of :func:`~analysis.loop_passivity.loop_stability`): input an additive human torque
   per joint, outputs the device position and velocity, the proxy position and the observer's
   human-torque estimate, per joint;
@@ -44,7 +44,7 @@ import numpy as np
 
 from analysis.equilibrium import Equilibrium
 from analysis.linearize import LoopJacobians, inert_states, lifted_port_model
-from analysis.loop_passivity import _closed_loop, broken_loop
+from analysis.loop_passivity import broken_loop, closed_loop
 from vtc_drake._io import atomic_write_bytes, atomic_write_text, to_jsonable
 
 __all__ = ["FORMAT", "FORMAT_VERSION", "hold_metadata", "load_loop", "load_loop_metadata",
@@ -85,7 +85,7 @@ def loop_models(eq: Equilibrium, jacobians: LoopJacobians | None = None, *,
     J = jacobians or LoopJacobians(eq)
     states = _state_labels(J)
     out: dict[str, ct.StateSpace] = {}
-    cl = _closed_loop(eq, J)
+    cl = closed_loop(eq, J)
     out["closed_loop"] = ct.ss(cl.A, cl.B, cl.C, cl.D, cl.dt, inputs=list(cl.input_labels),
                                outputs=list(cl.output_labels),
                                states=list(cl.state_labels), name="closed_loop")

@@ -67,6 +67,13 @@ __all__ = [
     "port_passivity_study",
     "lifted_index_dc_limit",
     "colgate_index",
+    "system_stability",
+    "static_stiffness",
+    "negative_stiffness",
+    "closed_loop",
+    "port_system",
+    "environment_system",
+    "UNSTABLE_MODULUS",
     "LoopStability",
     "loop_stability",
     "RobustStability",
@@ -122,6 +129,80 @@ def minimal_realization(sys: ct.StateSpace, tol: float = 1e-9) -> ct.StateSpace:
         At, Ct, Bt = controllable_part(A.T, C.T, B.T, tol)
         A, B, C = At.T, Bt.T, Ct.T
     return ct.ss(A, B, C, D, sys.dt)
+
+
+#: |z| above which a mode counts as unstable (below: inside or on the unit circle; a mode on
+#: the circle is the free drift of an unheld joint or a lossless integrator, which the
+#: frequency-domain tests treat through their DC limit)
+UNSTABLE_MODULUS = 1.0 + 1e-6
+
+
+def system_stability(full: ct.StateSpace, minimal: ct.StateSpace | None = None) -> dict:
+    """Whether a frequency-domain test of ``full`` can certify anything: its modes outside
+    the unit circle, and which of them its input-output map (``minimal``, default
+    :func:`minimal_realization` of ``full``) cannot see.
+
+    Returns ``spectral_radius`` (of every state of ``full``), ``spectral_radius_io`` (of the
+    minimal part), ``stable`` (no mode with ``|z| > UNSTABLE_MODULUS``), ``unstable`` (each
+    unstable mode: ``modulus``, ``frequency_rad_s``, ``rate_per_s``, ``hidden``: not an
+    eigenvalue of the minimal part, i.e. not controllable from the input or not observable
+    at the output) and ``hidden`` (any unstable mode hidden).
+    """
+    T = full.dt
+    A = np.asarray(full.A, float)
+    lam = np.linalg.eigvals(A) if A.size else np.zeros(0, complex)
+    mn = minimal_realization(full) if minimal is None else minimal
+    Am = np.asarray(mn.A, float)
+    lam_m = np.linalg.eigvals(Am) if Am.size else np.zeros(0, complex)
+    out = []
+    for z in lam[np.abs(lam) > UNSTABLE_MODULUS]:
+        if z.imag < -1e-12:
+            continue  # one of each conjugate pair
+        seen = lam_m.size and np.min(np.abs(lam_m - z)) <= 1e-6 * max(1.0, abs(z))
+        out.append({"modulus": float(abs(z)), "frequency_rad_s": float(abs(np.angle(z)) / T),
+                    "rate_per_s": float(np.log(abs(z)) / T), "hidden": not bool(seen)})
+    return {"spectral_radius": float(np.max(np.abs(lam))) if lam.size else 0.0,
+            "spectral_radius_io": float(np.max(np.abs(lam_m))) if lam_m.size else 0.0,
+            "stable": not out, "unstable": out, "hidden": any(u["hidden"] for u in out)}
+
+
+def static_stiffness(H: ct.StateSpace, theta: float = 1e-8) -> np.ndarray:
+    """The eigenvalues of the symmetric part of ``H(e^{jθ})`` as ``θ → 0`` (``θ = 1e-8``):
+    the static stiffness (N m/rad) of the environment ``τ = −H q``. A negative one is a spring
+    that pushes away from the rest (an energy source at DC), which Colgate's frequency
+    condition does not test."""
+    from analysis.lmi import ss_freqresp
+
+    G = ss_freqresp(*(np.asarray(m, float) for m in (H.A, H.B, H.C, H.D)),
+                    np.exp(1j * np.array([theta])))[0]
+    return np.linalg.eigvalsh(0.5 * (G + G.conj().T).real)
+
+
+def negative_stiffness(k: np.ndarray) -> bool:
+    """Whether static stiffness eigenvalues ``k`` have a negative one beyond rounding."""
+    k = np.asarray(k, float)
+    return bool(k.size and k.min() < -1e-7 * max(1.0, float(np.abs(k).max())))
+
+
+def port_system(equilibrium: Equilibrium, *, jacobians: LoopJacobians | None = None
+                ) -> ct.StateSpace:
+    """The loop seen from the human's port with the hand cut out: the human torque in, the
+    device velocity out (one period, every state kept)."""
+    return linearize_loop(equilibrium.scenario, equilibrium, inputs=("human_torque",),
+                          outputs=("device_velocity",), include_human=False,
+                          jacobians=jacobians)
+
+
+def environment_system(equilibrium: Equilibrium, *, jacobians: LoopJacobians | None = None
+                       ) -> ct.StateSpace:
+    """:func:`environment_tf` before its minimal realisation (every state kept), sign
+    included: for :func:`system_stability`."""
+    sys = linearize_loop(
+        equilibrium.scenario, equilibrium, inputs=("device_position",),
+        outputs=("device_torque",), include_human=False, break_at="device_position",
+        extra_cuts=[("coupling", "human_force")], jacobians=jacobians,
+    )
+    return -sys
 
 
 # ---------------------------------------------------------------------------------------------
@@ -450,14 +531,17 @@ def port_passivity_study(
 # stability
 
 
-def _closed_loop(equilibrium, jacobians=None) -> ct.StateSpace:
-    """The autonomous loop (human included), minimal w.r.t. the physical outputs."""
+def closed_loop(equilibrium, jacobians=None) -> ct.StateSpace:
+    """The loop with the hand closed (an additive human torque in; device position and
+    velocity, proxy position and the force estimate out), every state kept."""
     sys = linearize_loop(
         equilibrium.scenario, equilibrium, inputs=("human_torque",),
         outputs=("device_position", "device_velocity", "proxy_position", "human_torque_estimate"),
         include_human=True, jacobians=jacobians,
     )
     return sys
+
+
 
 
 def critical_mode(A: np.ndarray, T: float) -> dict:
@@ -503,7 +587,7 @@ def loop_stability(
     model has an unstable mode the minimal one lacks: then both are of the full model.
     """
     J = jacobians or LoopJacobians(equilibrium)
-    full = _closed_loop(equilibrium, J)
+    full = closed_loop(equilibrium, J)
     cl = minimal_realization(full)
     A = np.asarray(cl.A, float)
     # an unstable mode is instability whether or not the human port and the outputs see it

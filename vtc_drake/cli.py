@@ -229,6 +229,12 @@ def cmd_simulate(args) -> int:
     return EXIT_OK
 
 
+def _command_line() -> str:
+    import shlex
+
+    return "vtc " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+
+
 def cmd_analyze(args) -> int:
     from analysis.report import analyze
     from vtc_drake._io import OutputFolder
@@ -240,6 +246,9 @@ def cmd_analyze(args) -> int:
         print(f"vtc: warning: {w}", file=sys.stderr)
     if not (args.budget > 0 and np.isfinite(args.budget)):
         raise ConfigError(f"--budget={args.budget!r} must be a number of seconds > 0")
+    given = {"command": _command_line(), "overrides": list(args.set or []),
+             "flags": (" --quick" if args.quick else ""), "out": str(args.out),
+             "source": args.scenario}
     with OutputFolder(args.out) as folder, progress_bar(f"analysing {s.name}") as bar:
         def said(msg):
             bar.update()
@@ -247,18 +256,46 @@ def cmd_analyze(args) -> int:
             bar.write(f"analysing: {msg}", file=sys.stdout)
 
         result = analyze(s, folder.tmp, budget_s=args.budget, robust=not args.quick,
-                         boundary=not args.quick, progress=said)
+                         boundary=not args.quick, progress=said, provenance=given)
         status = "complete" if "error" not in result else "not verified"
         folder.commit(status=status, command="analyze", scenario=s.name,
-                      coupling=s.coupling.kind)
+                      coupling=s.coupling.kind, provenance=result.get("provenance", given))
+    cond = result.get("conditions", {}).get("loop")
+    if cond:
+        print(f"conditions: {cond}")
     for line in result.get("verdict_sentences", []):
         print(line)
     print(f"wrote {folder.path / 'report.html'}")
     print(f"wrote {folder.path / 'report.json'}")
+    print(f"wrote {folder.path / 'scenario.yaml'} (the scenario as analysed: vtc analyze "
+          f"{folder.path / 'scenario.yaml'}{given['flags']} reruns it)")
     print(f"open {_file_uri(folder.path / 'report.html')}")
     if "error" in result:
         print(f"vtc: not verified: {result['error']}", file=sys.stderr)
         return EXIT_UNSTABLE
+    return EXIT_OK
+
+
+def cmd_compare(args) -> int:
+    import json
+
+    from analysis.report.compare import compare_html, compare_reports, compare_text
+    from vtc_drake._io import OutputFolder, atomic_write_text, to_jsonable
+    from vtc_drake.params import ConfigError
+
+    try:
+        c = compare_reports(args.reports)
+    except ValueError as e:
+        raise ConfigError(str(e)) from None
+    with OutputFolder(args.out) as folder:
+        atomic_write_text(folder.file("compare.json"),
+                          json.dumps(to_jsonable(c, nonfinite="string"), indent=1))
+        atomic_write_text(folder.file("compare.html"), compare_html(c))
+        folder.commit(command="compare", provenance={"command": _command_line()},
+                      reports=list(args.reports))
+    print(compare_text(c))
+    print(f"wrote {folder.path / 'compare.html'}")
+    print(f"open {_file_uri(folder.path / 'compare.html')}")
     return EXIT_OK
 
 
@@ -517,7 +554,8 @@ def build_parser() -> argparse.ArgumentParser:
                         formatter_class=fmt)
     _add_scenario_args(pa)
     pa.add_argument("--out", default="out/analyze", metavar="DIR",
-                    help="the report's folder (report.html, report.json, run.json)")
+                    help="the report's folder (report.html, report.json, scenario.yaml as "
+                         "analysed, loop.npz/loop.json the linear models, run.json)")
     pa.add_argument("--budget", type=float, default=600.0, metavar="S",
                     help="wall-clock seconds the analysis may take; past it, what is left "
                     "is reported as not verified")
@@ -525,6 +563,14 @@ def build_parser() -> argparse.ArgumentParser:
                     help="a first look: skip the sampled robust grid and the hand-stiffness "
                     "intervals")
     pa.set_defaults(func=cmd_analyze)
+    pc = sub.add_parser("compare", help="reports of vtc analyze side by side: what differs in "
+                        "the inputs, every verdict, every number with the better one marked",
+                        formatter_class=fmt)
+    pc.add_argument("reports", nargs="+", metavar="REPORT_DIR",
+                    help="two or more folders written by vtc analyze")
+    pc.add_argument("--out", default="out/compare", metavar="DIR",
+                    help="the folder of the comparison (compare.html, compare.json, run.json)")
+    pc.set_defaults(func=cmd_compare)
     pp = sub.add_parser("play", help="move the hand and tune the coupling live in meshcat, "
                         "in real time: DIR/log.csv, DIR/events.csv", formatter_class=fmt)
     _add_scenario_args(pp)

@@ -600,12 +600,12 @@ def _torque(d: CaseData) -> dict:
 
 def _linear(d: CaseData) -> dict:
     from analysis.linearize import reduce_inert
-    from analysis.loop_passivity import _closed_loop
+    from analysis.loop_passivity import closed_loop
 
     lin = d.linear()
     if lin["note"]:
         return {"spectral_radius": math.nan, "linear_stable": None, "analysis_note": lin["note"]}
-    red, _ = reduce_inert(_closed_loop(lin["equilibrium"], lin["jacobians"]))
+    red, _ = reduce_inert(closed_loop(lin["equilibrium"], lin["jacobians"]))
     A = np.asarray(red.A, float)
     rho = float(np.max(np.abs(np.linalg.eigvals(A)))) if A.size else 0.0
     return {"spectral_radius": rho, "linear_stable": bool(rho < 1.0), "analysis_note": ""}

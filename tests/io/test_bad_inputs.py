@@ -418,7 +418,11 @@ def test_analyze_of_an_unstable_loop_reports_unstable_instead_of_hanging(tmp_pat
     assert "nan" not in text.lower()  # an undefined value is null
     rep = json.loads(text)
     assert rep["stability"]["stable"] is False and rep["stability"]["spectral_radius"] > 1
-    assert "UNSTABLE" in printed
+    assert "loop stable (spectral radius < 1): NO" in printed
+    # the margins and the Lyapunov certificate of an unstable loop certify nothing
+    assert rep["verdicts"]["margins"]["status"] == "not applicable"
+    assert rep["verdicts"]["lyapunov"]["status"] == "not applicable"
+    assert rep["consistency"] == []
     assert "eq (2) fails" in err  # warned before the work
     assert json.loads((out / "run.json").read_text())["status"] == "complete"
 

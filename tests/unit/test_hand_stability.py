@@ -13,7 +13,7 @@ from conftest import dominant_mode
 from analysis.equilibrium import find_equilibrium
 from analysis.hand_stability import HandLoop, stiffness_intervals, visited_holds
 from analysis.linearize import nonlinear_response, reduce_inert
-from analysis.loop_passivity import _closed_loop
+from analysis.loop_passivity import closed_loop
 from vtc_drake.scenarios import contact_task
 
 
@@ -42,7 +42,7 @@ def test_hand_loop_equals_the_loop_linearised_anew(pd_holds, where, K, B):
     e = find_equilibrium(s, hand_setpoint=qh)
     assert e.converged
     np.testing.assert_allclose(e.x, loop.equilibrium.x, rtol=0, atol=1e-8)
-    red, _ = reduce_inert(_closed_loop(e))
+    red, _ = reduce_inert(closed_loop(e))
     lam_new = np.sort_complex(np.linalg.eigvals(np.asarray(red.A)))
     lam = np.sort_complex(np.linalg.eigvals(loop.A(K, B)))
     assert lam.shape == lam_new.shape

@@ -221,9 +221,9 @@ def test_structured_methods_give_the_lmi_answers_on_a_three_joint_chain(kind):
     fast = loop_stability(e, jacobians=J)
     slow = loop_stability(e, jacobians=J, disk_method="sweep+lmi")
     assert fast.stable == slow.stable and fast.lyapunov.ok
-    from analysis.loop_passivity import _closed_loop, minimal_realization
+    from analysis.loop_passivity import closed_loop, minimal_realization
 
-    A = np.asarray(minimal_realization(_closed_loop(e, J)).A)
+    A = np.asarray(minimal_realization(closed_loop(e, J)).A)
     assert lyapunov_certificate(A, method="lmi").ok == lyapunov_certificate(A).ok
     for a, b in zip(fast.margins, slow.margins):
         assert a["disk"]["alpha_exact"] == pytest.approx(b["disk"]["alpha_lmi"], rel=1e-3)

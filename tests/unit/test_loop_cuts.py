@@ -14,7 +14,7 @@ from scipy.optimize import linear_sum_assignment
 
 from analysis.equilibrium import find_equilibrium
 from analysis.linearize import LoopJacobians
-from analysis.loop_passivity import _closed_loop, broken_loop, hold_state_of_full_loop
+from analysis.loop_passivity import closed_loop, broken_loop, hold_state_of_full_loop
 from vtc_drake.scenarios import contact_task
 
 
@@ -37,7 +37,7 @@ def loop(request):
     e = find_equilibrium(s, hand_setpoint=[1.75, 0.0])
     assert e.converged
     J = LoopJacobians(e)
-    return J, np.asarray(_closed_loop(e, J).A, float)
+    return J, np.asarray(closed_loop(e, J).A, float)
 
 
 @pytest.mark.parametrize("joints", [[0], [1], [0, 1]], ids=["joint0", "joint1", "all"])
