@@ -127,6 +127,10 @@ def _stopped_exit(stop) -> int:
     return EXIT_INTERRUPTED if stop.status == "interrupted" else EXIT_UNSTABLE
 
 
+#: how long ``vtc simulate --meshcat`` waits for a browser [s] (as ``vtc play``)
+WAIT_TIMEOUT_S = 600.0
+
+
 def cmd_simulate(args) -> int:
     from vtc_drake._io import OutputFolder, check_output_file
     from vtc_drake.guard import SimulationStopped, interrupts_noted
@@ -139,6 +143,9 @@ def cmd_simulate(args) -> int:
     check_size(s, log=log, where="--duration")
     for w in scenario_warnings(s):
         print(f"vtc: warning: {w}", file=sys.stderr)
+    if args.no_wait and not args.meshcat:
+        raise ConfigError("--no-wait is an option of --meshcat (the live scene): give "
+                          "--meshcat too, or drop --no-wait")
     html = check_output_file(args.html, "--html") if args.html else None
     if html is not None and not log:
         raise ConfigError("--html needs the log: drop --no-log")
@@ -162,15 +169,32 @@ def cmd_simulate(args) -> int:
                 view=args.view, hand_target=getattr(s.human, "kind", "") == "impedance",
             )
             if args.meshcat:
-                from vtc_drake._io import atomic_write_text
-                from vtc_drake.visualization import legend_entries, live_page, replay_title
+                from vtc_drake.visualization import (
+                    legend_entries,
+                    replay_title,
+                    wait_for_browser,
+                    write_live_page,
+                )
 
-                view = folder.file("view.html")
-                atomic_write_text(view, live_page(meshcat.web_url(), "live: " + replay_title(s),
-                                                  legend_entries(scene)))
+                objects = bool(s.objects)
+                live = write_live_page(meshcat, "live: " + replay_title(s),
+                                       legend_entries(scene, objects),
+                                       copy_to=folder.file("view.html"))
                 print(f"meshcat: {meshcat.web_url()} (with a title and a legend: "
-                      f"{view.resolve().as_uri()}, kept as {folder.path / 'view.html'})",
-                      flush=True)
+                      f"{live.resolve().as_uri()}; a copy is kept in "
+                      f"{folder.path} at the end)", flush=True)
+                if args.no_wait:
+                    print("vtc simulate: not waiting for a browser (--no-wait): the run "
+                          "starts now", flush=True)
+                else:
+                    print(f"vtc simulate: waiting for a browser: open {meshcat.web_url()} or "
+                          "the page above (the run starts when one connects; --no-wait starts "
+                          "it at once)", flush=True)
+                    try:
+                        wait_for_browser(meshcat, timeout=WAIT_TIMEOUT_S)
+                    except TimeoutError as e:
+                        raise ConfigError(f"{e} (--no-wait starts without one)") from None
+                    print("vtc simulate: a browser connected", flush=True)
         stop = None
         print(f"simulating {s.name} ({s.coupling.kind}, {s.duration:g} s, {s.num_ticks} "
               "ticks; Ctrl-C stops it and keeps the log so far)", flush=True)
@@ -210,7 +234,7 @@ def cmd_simulate(args) -> int:
         p = info["passivity"]
         print(f"passivity ({p['mechanism']}): level {p['min_level_J']:.3g} J at its lowest, "
               f"feedforward scale {p['mean_scale']:.3f} on average, PC damping up to "
-              f"{p['max_pc_damping']:.3g}; by the ledger the hand received "
+              f"{p['max_pc_damping']:.3g} N m s/rad; by the ledger the hand received "
               f"{p['most_received_beyond_start_J']:.3g} J beyond what the loop held at t = 0 "
               f"({'passive' if p['passive_by_ledger'] else 'NOT passive'})")
     if log:
@@ -219,6 +243,8 @@ def cmd_simulate(args) -> int:
         print("final state: " + ", ".join(f"{k} = {np.round(v, 6).tolist()}"
                                           for k, v in r.final.items()))
     print(f"wrote {folder.path / 'scenario.yaml'}")
+    if args.meshcat:
+        print(f"wrote {folder.path / 'view.html'}")
     if html is not None:
         from vtc_drake.visualization import record_result_html
 
@@ -307,17 +333,17 @@ def cmd_play(args) -> int:
 
     s = _scenario_from_args(args)
     _compile_notice()
-    from vtc_drake._io import atomic_write_text
-    from vtc_drake.visualization import legend_entries, live_page, replay_title
+    from vtc_drake.visualization import legend_entries, replay_title, write_live_page
 
     with OutputFolder(args.out) as folder:
         meshcat = start_meshcat(args.port)
+        # the live page where a browser opens it now (the run's folder exists at the end),
+        # and a copy kept with the run
         played = play(s, meshcat, duration=args.duration, wait=not args.no_wait,
                       say=lambda msg: print(msg, flush=True),
-                      page=lambda scene: atomic_write_text(
-                          folder.file("view.html"),
-                          live_page(meshcat.web_url(), "live: " + replay_title(s),
-                                    legend_entries(scene))))
+                      page=lambda scene: write_live_page(
+                          meshcat, "live: " + replay_title(s), legend_entries(scene),
+                          copy_to=folder.file("view.html")))
         r = played.result
         r.to_csv(folder.file("log.csv"))
         write_events(played.events, folder.file("events.csv"))
@@ -331,6 +357,7 @@ def cmd_play(args) -> int:
           f"{len(played.events)} slider changes)")
     print(f"wrote {folder.path / 'log.csv'}")
     print(f"wrote {folder.path / 'events.csv'}")
+    print(f"wrote {folder.path / 'view.html'}")
     return EXIT_OK if played.status in ("complete", "interrupted") else EXIT_UNSTABLE
 
 
@@ -539,7 +566,12 @@ def build_parser() -> argparse.ArgumentParser:
                     help="the discrete half as one system per element or one fused servo "
                          "(default: --backend's choice)")
     ps.add_argument("--meshcat", action="store_true",
-                    help="serve the live scene on localhost while simulating (real time)")
+                    help="serve the live scene on localhost while simulating (real time); "
+                         "the run starts when a browser connects (it waits up to 10 min; "
+                         "see --no-wait)")
+    ps.add_argument("--no-wait", action="store_true",
+                    help="with --meshcat: start the run at once instead of when a browser "
+                         "connects")
     ps.add_argument("--html", default=None, metavar="FILE",
                     help="save a self-contained meshcat recording that replays offline "
                          "(default: none)")

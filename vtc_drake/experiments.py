@@ -15,6 +15,7 @@ import copy
 import dataclasses as dc
 import json
 import math
+import re
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -45,6 +46,7 @@ __all__ = [
     "save_figures",
     "scenario_key",
     "script_main",
+    "shown",
     "shaking_window",
     "steady_error_fit",
     "time_panels",
@@ -223,7 +225,7 @@ def apparent_inertia(r: SimulationResult, start: float, stop: float, *,
     """The inertia the human feels: least squares of the human torque on ``joint`` against the
     device's acceleration, with velocity (damping) and a constant as nuisance regressors.
 
-    Returns ``inertia`` [kg m^2], ``damping`` [N m s], the fit's ``r2`` and the RMS human torque
+    Returns ``inertia`` [kg m^2], ``damping`` [N m s/rad], the fit's ``r2`` and the RMS human torque
     and device acceleration over the window.
     """
     T = r.scenario.period
@@ -315,8 +317,39 @@ def phases(r: SimulationResult, *, label: str = "", holds: bool = True,
     return out
 
 
+#: the code's short key of the transparent (passive-decomposition) coupling in the runs'
+#: labels ("PD"), which a user never sees: :func:`shown`
+_CODE_KEY = re.compile(r"\bPD\b")
+
+
+def shown(text: str) -> str:
+    """A label as a figure or a page shows it: the transparent coupling named so, never by the
+    code's key "PD" (``"PD with true F1"`` → ``"transparent with true F1"``)."""
+    return _CODE_KEY.sub("transparent", text)
+
+
+def _shown_spec(x: Any) -> Any:
+    """:func:`shown` on every text of a Vega-Lite spec (titles, legends, the series' names in
+    the inline data)."""
+    if isinstance(x, str):
+        return shown(x)
+    if isinstance(x, dict):
+        return {k: _shown_spec(v) for k, v in x.items()}
+    if isinstance(x, list):
+        return [_shown_spec(v) for v in x]
+    return x
+
+
 def save_figures(chart, out_dir: Path, name: str) -> list[str]:
-    """Write ``out_dir/name.svg`` and ``.png``; the file names written."""
+    """Write ``out_dir/name.svg`` and ``.png``; the file names written. The figure's texts are
+    :func:`shown` (the runs' labels are the code's keys)."""
+    spec = chart.to_dict()
+    relabelled = _shown_spec(spec)
+    title = relabelled.get("title")
+    if isinstance(title, dict) and isinstance(title.get("text"), str) and title["text"]:
+        title["text"] = title["text"][0].upper() + title["text"][1:]  # a title's first word
+    if relabelled != spec:
+        chart = type(chart).from_dict(relabelled)
     return [p.name for p in save_figure(chart, Path(out_dir) / name)]
 
 

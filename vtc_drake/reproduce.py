@@ -38,11 +38,12 @@ DIAGRAMS_DIR = Path(__file__).resolve().parents[1] / "diagrams"
 
 #: script name -> title shown in the index, in order
 EXPERIMENTS = {
-    "contact_task": "Fig. 3 — contact task, VC vs. PD",
+    "contact_task": "Fig. 3 — contact task, VC vs. transparent",
     "error_vs_torque": "Fig. 4 — coordination error vs. contact torque",
     "inertia_scaling": "Fig. 5 — inertia scaling in free shaking",
     "saturation": "Figs. 6-7 — torque saturation without/with anti-wind-up",
-    "beyond_paper": "Beyond the paper — PD with a ±30 % device inertia estimate",
+    "beyond_paper": "Beyond the paper — the transparent coupling with a ±30 % device inertia "
+                    "estimate",
     "geometric_contact": "Beyond the paper — contact anywhere on the links (SceneGraph objects)",
     "passivity": "Beyond the paper — the transparent coupling passivated (energy tank, PO/PC)",
 }
@@ -153,17 +154,17 @@ def claims_table(m: dict[str, dict]) -> tuple[list[dict], dict]:
              f"({100 * n['vc_error_per_torque_rel_error']:+.2f} %)",
              abs(n["vc_error_per_torque_rel_error"]) < 0.05,
              criterion='|slope·K_vc − 1| < 5 %'),
-        _row("PD: steady error per unit contact torque", "≈ 0 (≪ VC)",
+        _row("Transparent: steady error per unit contact torque", "≈ 0 (≪ VC)",
              f"{n['pd_error_per_torque']:.4f} rad/(N m)",
              abs(n["pd_error_per_torque"]) < 0.1 * abs(n["vc_error_per_torque"]),
-             criterion="|PD slope| < 10 % of VC's"),
-        _row(f"Steady error at the same contact torque ({tau:.3f} N m)", "VC ≫ PD ≈ 0",
+             criterion="|transparent slope| < 10 % of VC's"),
+        _row(f"Steady error at the same contact torque ({tau:.3f} N m)", "VC ≫ transparent ≈ 0",
              f"VC {n['vc_steady_error_at_reference_torque']:.4f} rad, "
-             f"PD {n['pd_steady_error_at_reference_torque']:.4f} rad",
+             f"transparent {n['pd_steady_error_at_reference_torque']:.4f} rad",
              abs(n["pd_steady_error_at_reference_torque"])
              < 0.1 * abs(n["vc_steady_error_at_reference_torque"]),
-             criterion="|PD error| < 10 % of VC's"),
-        _row("PD: transient error, estimated vs. true human torque",
+             criterion="|transparent error| < 10 % of VC's"),
+        _row("Transparent: transient error, estimated vs. true human torque",
              "deviation from observer lag; smaller with the true torque",
              f"max |e|: estimated {n['pd_transient_error_estimated_force']:.4f} rad, "
              f"true {n['pd_transient_error_true_force']:.4f} rad",
@@ -201,7 +202,8 @@ def claims_table(m: dict[str, dict]) -> tuple[list[dict], dict]:
              n["error_after_release_without_antiwindup"]
              > n["error_after_release_with_antiwindup"],
              criterion='without > with'),
-        _row("Beyond: PD steady error per torque with device inertia estimate × 0.7 / 1 / 1.3",
+        _row("Beyond: transparent steady error per torque with device inertia estimate "
+             "× 0.7 / 1 / 1.3",
              "≈ 0 whatever the estimate (F_L = 0 at static contact)",
              ", ".join(f"×{k}: {v:.4f}" for k, v in n["pd_error_per_torque_wrong_estimate"].items())
              + " rad/(N m)",
@@ -481,8 +483,8 @@ def reproduce(out_dir, *, quick: bool = False, full: bool = False,
                 rel = f"recordings/{name}_{k}.html"
                 ex.record_recording(r, out / rel, meshcat)
                 recorded[key] = rel
-                say(f"{name}: recorded '{label}' -> {rel}")
-            recs[label] = recorded[key]
+                say(f"{name}: recorded '{ex.shown(label)}' -> {rel}")
+            recs[ex.shown(label)] = recorded[key]
         first = next(iter(res["runs"].values())).scenario
         if name != "error_vs_torque":
             rel = f"diagrams/{name}.svg"
@@ -502,9 +504,9 @@ def reproduce(out_dir, *, quick: bool = False, full: bool = False,
     contact = results["contact_task"]["runs"]
     todo = [(f"contact task, {label} coupling", k, r.scenario, k)
             for label, k, r in (("VC", "vc", contact["VC"]),
-                                ("transparent (PD)", "transparent", contact["PD"]))]
+                                ("transparent", "transparent", contact["PD"]))]
     shaking = next(iter(results["inertia_scaling"]["runs"].values())).scenario
-    todo.append((f"inertia scaling (free space), transparent (PD) coupling, "
+    todo.append((f"inertia scaling (free space), transparent coupling, "
                  f"η = {shaking.coupling.eta:g}", "transparent", shaking, "inertia_scaling"))
     if "geometric_contact" in results:  # a contact on a link, not at the tip
         elbow = results["geometric_contact"]["runs"]["elbow-contact VC"].scenario
@@ -554,7 +556,8 @@ def reproduce(out_dir, *, quick: bool = False, full: bool = False,
     atomic_write_bytes(index, _index_html(
         "Kim & Lee (WHC 2013), reproduced with Drake", rows, sections, diagrams, reports, wall,
         quick, prov).encode("utf-8"))
-    say(f"wrote {index} ({sum(bool(r['holds']) for r in rows)}/{len(rows)} claims hold)")
+    # the file's name only: ``out_dir`` is where the run is written, not where it ends up
+    say(f"wrote {index.name} ({sum(bool(r['holds']) for r in rows)}/{len(rows)} claims hold)")
     step()
     return index
 

@@ -611,13 +611,67 @@ def legend_entries(scene: "ArmScene", objects: bool = False) -> list[tuple[str, 
 
 def live_page(url: str, title: str, entries: Sequence[tuple[str, str]]) -> str:
     """A page showing the live meshcat scene at ``url`` (an iframe) under ``title``, with the
-    legend of :func:`with_legend`: Drake's live page has no room for either."""
+    legend of :func:`with_legend`: Drake's live page has no room for either.
+
+    The title and the legend are a bar along the top; the scene fills the rest of the window
+    (a column flex layout over the whole viewport, so the iframe never falls back to a
+    browser's default 300 × 150 px)."""
     import html as _html
 
-    page = ("<!doctype html><html><head><meta charset='utf-8'></head><body style='margin:0'>"
-            f"<iframe id='vtc-live' src='{_html.escape(url)}' style='position:fixed;inset:0;"
-            "width:100%;height:100%;border:0'></iframe></body></html>")
-    return with_legend(page, title, entries)
+    e = _html.escape
+    items = "".join(
+        f"<span class='vtc-item'><span class='vtc-swatch' style='background:{c}'></span>"
+        f"{e(label)}</span>" for label, c in entries)
+    return ("<!doctype html><html><head><meta charset='utf-8'>"
+            f"<title>{e(title)}</title><style>"
+            "html,body{height:100%;margin:0;overflow:hidden}"
+            "body{display:flex;flex-direction:column;font:12px sans-serif;color:#222}"
+            "#vtc-legend{flex:0 0 auto;display:flex;flex-wrap:wrap;align-items:center;"
+            "gap:4px 16px;padding:6px 10px;background:#f4f4f4;border-bottom:1px solid #999}"
+            "#vtc-legend .vtc-title{font-weight:bold;margin-right:8px}"
+            ".vtc-swatch{display:inline-block;width:14px;height:10px;margin-right:6px;"
+            "border:1px solid #555;vertical-align:-1px}"
+            "#vtc-live{flex:1 1 auto;display:block;width:100%;height:100%;min-height:0;"
+            "border:0}"
+            "</style></head><body>"
+            f"<div id='vtc-legend'><span class='vtc-title'>{e(title)}</span>{items}</div>"
+            f"<iframe id='vtc-live' src='{e(url)}' title='{e(title)}'></iframe>"
+            "</body></html>")
+
+
+def write_live_page(meshcat: Meshcat, title: str, entries: Sequence[tuple[str, str]],
+                    copy_to: str | os.PathLike | None = None) -> Path:
+    """Write :func:`live_page` of ``meshcat`` where a browser can open it while the run goes
+    on, and return that path: ``<tempdir>/vtc-drake-<user>/live-<port>.html`` (the page only
+    wraps meshcat's address, so it is the same wherever it is; a run's own folder is not there
+    until the run ends). ``copy_to``: also write it there (the copy kept with the run)."""
+    import getpass
+    import tempfile
+    from urllib.parse import urlparse
+
+    page = live_page(meshcat.web_url(), title, entries)
+    try:
+        user = getpass.getuser()
+    except (KeyError, OSError):
+        user = str(os.getuid()) if hasattr(os, "getuid") else "user"
+    folder = Path(tempfile.gettempdir()) / f"vtc-drake-{user}"
+    folder.mkdir(mode=0o700, exist_ok=True)
+    port = urlparse(meshcat.web_url()).port or meshcat.port()
+    path = atomic_write_text(folder / f"live-{port}.html", page)
+    if copy_to is not None:
+        atomic_write_text(Path(copy_to), page)
+    return Path(path)
+
+
+def wait_for_browser(meshcat: Meshcat, *, timeout: float = 600.0, poll: float = 0.05) -> None:
+    """Return when a browser has connected to ``meshcat``; :class:`TimeoutError` after
+    ``timeout`` seconds without one."""
+    start = time.monotonic()
+    while meshcat.GetNumActiveConnections() == 0:
+        if time.monotonic() - start > timeout:
+            raise TimeoutError(f"no browser connected to {meshcat.web_url()} within "
+                               f"{timeout:g} s")
+        time.sleep(poll)
 
 
 def with_legend(page: str, title: str, entries: Sequence[tuple[str, str]]) -> str:
@@ -722,6 +776,7 @@ class GeometryScene:
             # its geometry here; the device is not drawn
             for part in ("device", "proxy", "base"):
                 meshcat.SetProperty(f"/vtc/{part}", "visible", False)
+        self._draw_half_spaces(s.objects, reach, planar)
         w = 0.01 * reach
         for p in range(self.geometry.num_rows):
             arrow = self._arrow(p)
@@ -735,6 +790,37 @@ class GeometryScene:
 
     def _arrow(self, pair: int) -> str:
         return f"/{self.prefix}_contacts/pair{pair}"
+
+    def _draw_half_spaces(self, objects, reach: float, planar: bool) -> None:
+        """Meshcat draws no ``HalfSpace`` (Drake's visualizer skips it with a warning): each
+        is drawn here as a thin box (``0.02 reach`` thick) in the plane, its top face on the
+        plane and the box on the solid side (``z ≤ 0`` of the pose), centred on the foot of
+        the perpendicular from the arm's base (the world origin) and ``2 reach`` wide, so it
+        covers every point of the plane the arm reaches. For a planar arm (in the world's x-y
+        plane) a wall across that plane is drawn ``0.3 reach`` high (the arm moves at z = 0);
+        else the box is square. Paths: ``/{prefix}_half_spaces/object{i}``."""
+        from vtc_drake.geometry import OBJECT_RGBA
+        from vtc_drake.params import HalfSpace
+
+        planes = [(i, o) for i, o in enumerate(objects) if isinstance(o, HalfSpace)]
+        if not planes:
+            return
+        _quiet_half_space_warning()
+        thick = 0.02 * reach
+        rgba = Rgba(OBJECT_RGBA.r(), OBJECT_RGBA.g(), OBJECT_RGBA.b(), 0.6)
+        for i, o in planes:
+            X = o.rigid_pose
+            u = X.rotation().matrix()[:, 2]
+            # in-plane axes: a horizontal (along the wall), b the steepest in the plane
+            a = np.cross([0.0, 0.0, 1.0], u)
+            a = a / np.linalg.norm(a) if np.linalg.norm(a) > 1e-9 else X.rotation().matrix()[:, 0]
+            b = np.cross(u, a)
+            height = 0.3 * reach if planar and abs(u[2]) < 0.7 else 2 * reach
+            foot = float(u @ X.translation()) * u  # the plane's point nearest the origin
+            path = f"/{self.prefix}_half_spaces/object{i}"
+            self._meshcat.SetObject(path, Box(2 * reach, height, thick), rgba)
+            self._meshcat.SetTransform(path, RigidTransform(
+                RotationMatrix(np.column_stack([a, b, u])), foot - 0.5 * thick * u))
 
     def set_pose(self, q_proxy, contact_force=None, *, time_in_recording=None) -> None:
         """Draw the proxy at ``q_proxy`` and each pair's arrow from ``contact_force``, the
@@ -761,6 +847,23 @@ class GeometryScene:
             mc.SetTransform(f"{arrow}/head", RigidTransform([0.0, 0.0, float(length)]), tr)
         for p in range(self.geometry.num_rows):
             mc.SetProperty(self._arrow(p), "visible", p in shown, tr)
+
+
+class _HalfSpaceWarning:
+    """Drops Drake's "Meshcat does not display HalfSpace geometry" warning, and only it:
+    :class:`GeometryScene` draws the half-spaces itself."""
+
+    @staticmethod
+    def filter(record) -> bool:
+        return not record.getMessage().startswith("Meshcat does not display HalfSpace")
+
+
+def _quiet_half_space_warning() -> None:
+    import logging
+
+    log = logging.getLogger("drake")
+    if not any(isinstance(f, _HalfSpaceWarning) for f in log.filters):
+        log.addFilter(_HalfSpaceWarning())
 
 
 class LiveVisualizer(LeafSystem):

@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
+import pytest
 
 from vtc_drake.cli import main
 from vtc_drake.params import load_scenario
@@ -140,3 +142,108 @@ def test_the_compile_notice_follows_numbas_cache(tmp_path, monkeypatch):
     os.utime(cache, (500, 500))  # older than the source: stale
     assert not kernels.cache_is_warm()
     assert Path(equations.__file__).exists()
+
+
+# ------------------------------------------------------------------ live scene, printed paths
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("localhost", 0))
+        return s.getsockname()[1]
+
+
+def test_simulate_meshcat_no_wait_starts_at_once_and_says_so(tmp_path, capsys):
+    """``--no-wait`` (documented in --help): the run starts without a browser and says it
+    does not wait; without --meshcat the flag is refused."""
+    from vtc_drake.cli import build_parser
+
+    sub = next(a for a in build_parser()._actions if hasattr(a, "choices") and a.choices
+               and "simulate" in a.choices)
+    text = " ".join(sub.choices["simulate"].format_help().split())
+    assert "--no-wait" in text and "when a browser connects" in text
+    out = tmp_path / "live"
+    assert main(["simulate", "contact-task", "--meshcat", "--no-wait", "--duration", "0.2",
+                 "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "not waiting for a browser (--no-wait)" in printed and "waiting for a browser:" \
+        not in printed
+    assert (out / "view.html").is_file() and f"wrote {out / 'view.html'}" in printed
+    assert main(["simulate", "contact-task", "--no-wait", "--out", str(tmp_path / "x")]) == 2
+    assert "--no-wait is an option of --meshcat" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_simulate_meshcat_waits_for_a_browser_and_runs_when_chromium_connects(tmp_path):
+    """Without --no-wait, ``vtc simulate --meshcat`` says it waits, does not start while no
+    browser is connected, and runs once headless Chromium opens the live page it printed."""
+    import re
+    import time
+
+    from conftest import launch_chromium
+
+    sync_api = pytest.importorskip("playwright.sync_api", reason="playwright is not installed")
+    out = tmp_path / "live"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "vtc_drake.cli", "simulate", "contact-task", "--meshcat",
+         "--duration", "0.5", "--out", str(out)],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        lines, deadline = [], time.monotonic() + 120
+        while not any("waiting for a browser" in x for x in lines):
+            line = proc.stdout.readline()
+            assert line, "".join(lines)
+            lines.append(line)
+            assert time.monotonic() < deadline
+        page_uri = re.search(r"(file://\S+?\.html)", "".join(lines)).group(1)
+        time.sleep(2.0)
+        assert proc.poll() is None  # still waiting: no browser yet
+        with sync_api.sync_playwright() as pw:
+            browser = launch_chromium(pw)
+            try:
+                page = browser.new_page(viewport={"width": 900, "height": 600})
+                page.goto(page_uri)
+                proc.wait(timeout=60)  # it ran, in real time, with the page open
+            finally:
+                browser.close()
+        printed = "".join(lines) + proc.stdout.read()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, printed
+    assert printed.index("a browser connected") < printed.index("simulating contact-task")
+    assert ".vtc-tmp" not in printed
+    assert (out / "view.html").is_file() and (out / "log.csv").is_file()
+
+
+@pytest.mark.slow
+def test_printed_paths_name_the_final_files_never_a_temporary_folder(tmp_path):
+    """What simulate (its live page and a replay inside its folder), play, reproduce, sweep
+    and analyze print names where the files end up, never the ``.vtc-tmp-…`` folder a run
+    is written in before it is swapped into place; each printed file is there."""
+    import os
+    import re
+
+    runs = {
+        "simulate": ["simulate", "contact-task", "--duration", "0.3", "--meshcat",
+                     "--no-wait", "--html", str(tmp_path / "sim" / "replay.html"),
+                     "--out", str(tmp_path / "sim")],
+        "play": ["play", "contact-task", "--no-wait", "--duration", "0.4", "--port",
+                 str(_free_port()), "--out", str(tmp_path / "play")],
+        "reproduce": ["reproduce", "--quick", "--out", str(tmp_path / "rep")],
+        "sweep": ["sweep", "contact-task", "--duration", "0.3", "--grid",
+                  "human.stiffness=[0.1, 0.2]", "--metrics", "stability", "--serial",
+                  "--out", str(tmp_path / "sw")],
+        "analyze": ["analyze", "contact-task", "--quick", "--out", str(tmp_path / "an")],
+    }
+    for name, argv in runs.items():
+        r = subprocess.run([sys.executable, "-m", "vtc_drake.cli", *argv], capture_output=True,
+                           text=True, timeout=1800, env={**os.environ, "VTC_PROGRESS": "1"})
+        printed = r.stdout + r.stderr
+        assert r.returncode == 0, (name, printed[-3000:])
+        assert ".vtc-tmp" not in printed, (name, [x for x in printed.splitlines()
+                                                  if ".vtc-tmp" in x])
+        for path in re.findall(r"^wrote (\S+)", r.stdout, flags=re.M):
+            assert Path(path).exists(), (name, path)
+        for uri in re.findall(r"file://(\S+?\.html)", printed):
+            assert Path(uri).is_file(), (name, uri)

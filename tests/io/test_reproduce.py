@@ -162,6 +162,37 @@ def test_claims_and_index_record_what_made_them(reproduced):
         assert head in page
 
 
+def test_the_index_and_every_figure_name_the_transparent_coupling_never_pd(reproduced):
+    """"PD" is the code's short key of the transparent coupling (the runs' labels); what a
+    user reads says "transparent": the index (titles, claims, replays, analyses), the
+    figures' texts (titles, legends, axes) and the claims in claims.json."""
+    import re
+
+    out, index, lines = reproduced
+    pd = re.compile(r"\bPD\b")
+    page = re.sub(r"<[^>]+>", " ", index.read_text())
+    assert not pd.findall(page), [m.group(0) for m in re.finditer(r".{40}\bPD\b.{40}", page)]
+    assert "transparent" in page
+    svgs = sorted(out.rglob("*.svg"))
+    assert len(svgs) >= 8
+    for svg in svgs:
+        texts = " ".join(re.findall(r"<text[^>]*>([^<]*)</text>", svg.read_text()))
+        assert not pd.findall(texts), (svg.relative_to(out), texts[:300])
+    claims = json.loads((out / "claims.json").read_text())["claims"]
+    for row in claims:
+        for key in ("claim", "expected", "criterion", "measured"):
+            assert not pd.findall(row[key]), row
+    assert not [x for x in lines if pd.search(x)]
+    assert not [x for x in lines if ".vtc-tmp" in x]
+
+
+def test_experiment_titles_and_shown_labels_say_transparent():
+    assert not [t for t in EXPERIMENTS.values() if "PD" in t.split()]
+    assert ex.shown("PD with true F1") == "transparent with true F1"
+    assert ex.shown("VC vs. PD") == "VC vs. transparent"
+    assert ex.shown("PO/PC") == "PO/PC" and ex.shown("PDE") == "PDE"
+
+
 # ------------------------------------------------------------------ browser
 
 

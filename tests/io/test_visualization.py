@@ -400,3 +400,143 @@ def test_the_live_scene_draws_the_hands_target_from_the_loop(meshcat, backend):
     expected = HandTrajectory(s.human.waypoints)(1.2)
     np.testing.assert_allclose(seen[-1], expected, atol=1e-12)
     assert (backend == "fast") == vis.HasInputPort("hand_target")
+
+
+# ------------------------------------------------------------------ the live page, half-spaces
+def _not_uniform(png: bytes, box) -> float:
+    """The spread (standard deviation over the pixels, 0-255) of a screenshot's region."""
+    import io
+
+    from PIL import Image
+
+    img = np.asarray(Image.open(io.BytesIO(png)).convert("L"), dtype=float)
+    x, y, w, h = (int(round(v)) for v in box)
+    return float(img[y:y + h, x:x + w].std())
+
+
+@pytest.mark.slow
+def test_the_live_page_draws_the_scene_under_its_title_and_legend_in_chromium(tmp_path):
+    """``write_live_page``: the title and the legend are a bar along the top, and the live
+    scene (meshcat's page in an iframe) fills the window under it: the iframe and meshcat's
+    canvas in it span the rest of the viewport, and what they show is not blank."""
+    from vtc_drake.visualization import legend_entries, write_live_page
+
+    sync_api = pytest.importorskip("playwright.sync_api", reason="playwright is not installed")
+    mc = start_meshcat()
+    scene = ArmScene(mc, device_lengths=DEVICE_LENGTHS, proxy_lengths=PROXY_LENGTHS,
+                     walls=WALLS)
+    scene.set_pose([0.4, 0.6], [0.4, 0.5])
+    page_path = write_live_page(mc, "live: test scene", legend_entries(scene),
+                                copy_to=tmp_path / "view.html")
+    assert ".vtc-tmp" not in str(page_path) and page_path.is_file()
+    assert (tmp_path / "view.html").read_text() == page_path.read_text()
+    with sync_api.sync_playwright() as pw:
+        browser = launch_chromium(pw)
+        try:
+            page = browser.new_page(viewport={"width": 1000, "height": 700})
+            page.goto(page_path.as_uri())
+            frame = page.frame_locator("#vtc-live")
+            frame.locator("canvas").first.wait_for(state="attached", timeout=30_000)
+            page.wait_for_timeout(1500)  # the scene arrives over meshcat's websocket
+            boxes = page.evaluate("""() => {
+                const r = (id) => { const b = document.getElementById(id).getBoundingClientRect();
+                                    return [b.x, b.y, b.width, b.height]; };
+                return {legend: r('vtc-legend'), iframe: r('vtc-live'), title: document.title,
+                        legendText: document.getElementById('vtc-legend').innerText};
+            }""")
+            canvas = page.frames[1].evaluate(
+                "() => { const c = document.querySelector('canvas');"
+                " return [c.clientWidth, c.clientHeight]; }")
+            shot = page.screenshot(path=str(tmp_path / "live.png"))
+        finally:
+            browser.close()
+    legend, iframe = boxes["legend"], boxes["iframe"]
+    assert boxes["title"] == "live: test scene"
+    assert "live: test scene" in boxes["legendText"] and "proxy" in boxes["legendText"]
+    assert legend[1] == 0 and 0 < legend[3] < 120  # a bar along the top
+    assert iframe[1] == pytest.approx(legend[1] + legend[3], abs=1.5)  # the scene under it
+    assert iframe[2] == 1000 and iframe[3] == pytest.approx(700 - iframe[1], abs=1.5)
+    assert canvas[0] == pytest.approx(iframe[2], abs=2) and canvas[1] == pytest.approx(
+        iframe[3], abs=2)  # meshcat's viewer fills the iframe
+    assert _not_uniform(shot, iframe) > 5  # the arms, the grid: not one blank colour
+
+
+def test_a_half_space_is_drawn_and_drakes_warning_about_it_is_not_passed_on(meshcat, caplog):
+    """Meshcat draws no HalfSpace: ``GeometryScene`` draws tip-wall's tilted wall itself
+    (its pose and size are checked in Chromium, below), so Drake's "does not display
+    HalfSpace" warning is not passed on; a scene without half-spaces draws none."""
+    import logging
+
+    from vtc_drake.scenarios import get_scenario
+    from vtc_drake.visualization import GeometryScene
+
+    meshcat.Delete()
+    with caplog.at_level(logging.WARNING, logger="drake"):
+        gs = GeometryScene(meshcat, get_scenario("tip-wall"))
+        gs.set_pose(np.zeros(2))
+    assert meshcat.HasPath("/vtc/geometry_half_spaces/object0")
+    assert not [r for r in caplog.records if "HalfSpace" in r.getMessage()]
+    other = start_meshcat()
+    GeometryScene(other, get_scenario("elbow-contact"))  # a sphere, no half-space
+    assert other.HasPath("/vtc/geometry_contacts")
+    assert not other.HasPath("/vtc/geometry_half_spaces")
+
+
+@pytest.mark.slow
+def test_the_half_space_is_in_the_recording_and_drawn_in_chromium(tmp_path):
+    """``vtc simulate tip-wall --html``'s page has the wall: a mesh at
+    ``vtc/geometry_half_spaces/object0`` whose normal is the plane's, its face through the
+    plane, and the screenshot shows it (the wall's pixels differ from the empty scene's)."""
+    from vtc_drake.scenarios import get_scenario
+    from vtc_drake.simulate import simulate
+    from vtc_drake.visualization import record_result_html
+
+    sync_api = pytest.importorskip("playwright.sync_api", reason="playwright is not installed")
+    s = get_scenario("tip-wall").replace(duration=2.5)
+    path = record_result_html(simulate(s), tmp_path / "tip.html", meshcat=start_meshcat(),
+                              fps=10)
+    X = s.objects[0].rigid_pose
+    u = X.rotation().matrix()[:, 2]
+    with sync_api.sync_playwright() as pw:
+        browser = launch_chromium(pw)
+        try:
+            page, errors = _open_replay(browser, path)
+            res = page.evaluate(
+                "(findSrc) => {" + SCENE_HELPERS_JS + """
+                  viewer.animator.pause(); viewer.animator.seek(2.0);
+                  const node = find(["vtc", "geometry_half_spaces", "object0"]);
+                  if (!node) return null;
+                  let mesh = null;
+                  node.object.traverse((o) => { if (o.isMesh) mesh = o; });
+                  mesh.updateMatrixWorld(true);
+                  const e = mesh.matrixWorld.elements;
+                  const p = mesh.geometry.parameters;
+                  return {z: [e[8], e[9], e[10]], o: [e[12], e[13], e[14]],
+                          size: [p.width, p.height, p.depth], visible: mesh.visible};
+                }""", FIND_NODE_JS)
+            page.wait_for_timeout(500)
+            shot = page.screenshot(path=str(tmp_path / "tip_wall.png"))
+            page.evaluate("() => { viewer.set_property(['vtc', 'geometry_half_spaces'], "
+                          "'visible', false); viewer.render(); }")  # paused: render it now
+            page.wait_for_timeout(500)
+            bare = page.screenshot(path=str(tmp_path / "tip_wall_hidden.png"))
+        finally:
+            browser.close()
+    assert errors == []
+    assert res is not None and res["visible"]
+    # three.js is y-up: Drake's (x, y, z) is (x, z, −y) there
+    z = np.array(res["z"]) / np.linalg.norm(res["z"])
+    np.testing.assert_allclose(z, [u[0], u[2], -u[1]], atol=1e-6)
+    o = np.array(res["o"])
+    centre = np.array([o[0], -o[2], o[1]])  # back to Drake's frame
+    thick = min(res["size"])
+    assert thick < 0.1 * max(res["size"])  # thin
+    # the top face (half a thickness along the normal) lies on the plane u·x = u·p
+    assert u @ (centre + 0.5 * thick * u) == pytest.approx(u @ X.translation(), abs=1e-6)
+    from PIL import Image, ImageChops
+
+    diff = ImageChops.difference(Image.open(tmp_path / "tip_wall.png").convert("RGB"),
+                                 Image.open(tmp_path / "tip_wall_hidden.png").convert("RGB"))
+    assert diff.getbbox() is not None and shot != bare  # the wall is on screen
+    changed = (np.asarray(diff.convert("L")) > 10).mean()
+    assert changed > 0.02, changed  # a visible share of the window
