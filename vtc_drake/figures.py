@@ -15,6 +15,7 @@ Rendering needs no browser and no plotting library beyond Altair and vl-convert.
 
 from __future__ import annotations
 
+import json
 import math
 import os
 from collections.abc import Sequence
@@ -35,6 +36,7 @@ __all__ = [
     "RefLine",
     "Series",
     "decimate_minmax",
+    "grid_labels",
     "heatmap_figure",
     "heatmap_panels",
     "histogram_figure",
@@ -579,6 +581,33 @@ def _cell_edges(centres: np.ndarray, log: bool) -> np.ndarray:
     return np.exp(edges) if log else edges
 
 
+def grid_labels(values: Sequence[float]) -> list[str]:
+    """The values' shortest labels that tell them apart (3 significant digits, more where two
+    would read the same): ``[0.0, 0.1]`` is ``["0", "0.1"]``."""
+    v = [float(x) for x in values]
+    for digits in range(3, 18):
+        labels = [f"{x:.{digits}g}" for x in v]
+        if len(set(labels)) == len(labels):
+            break
+    return [lab.replace("-", "\u2212") for lab in labels]
+
+
+def _band_axis(labels: Sequence[str], title: str) -> tuple[alt.Scale, alt.Axis]:
+    """A quantitative axis whose cells are the bands ``[i - 0.5, i + 0.5]`` of the grid's
+    values, ticked at the bands' centres and labelled with the values (no ARIA label: Vega's
+    would describe the bands' indices, not the values)."""
+    n = len(labels)
+    expr = "[" + ",".join(json.dumps(lab) for lab in labels) + "][datum.value]"
+    scale = alt.Scale(type="linear", domain=[-0.5, n - 0.5], nice=False, zero=False)
+    return scale, alt.Axis(title=title, values=list(range(n)), labelExpr=expr, grid=False,
+                           labelOverlap="parity", labelFlush=False, aria=False)
+
+
+def _gradient_legend() -> alt.Legend:
+    """A continuous colour's legend: a colour bar."""
+    return alt.Legend(type="gradient", titleLimit=300, gradientLength=200)
+
+
 def heatmap_figure(
     x: np.ndarray,
     y: np.ndarray,
@@ -602,6 +631,7 @@ def heatmap_figure(
     panel_title: str = "",
     legend: bool = True,
     subtitle: Sequence[str] = (),
+    grid_axes: bool = False,
 ) -> alt.LayerChart:
     """A map of z over a rectangular (x, y) grid, with optional curves drawn over it.
 
@@ -651,6 +681,14 @@ def heatmap_figure(
         Draw the legends (panels side by side show them once, on the last).
     subtitle : sequence of str, optional
         Lines under the title.
+    grid_axes : bool, optional
+        The axes are the grid's values and nothing else (a sweep's grid): a cell of equal size
+        per value, ticked at its centre and labelled with the value (:func:`grid_labels`),
+        the axis spanning the cells only, so that no value outside the grid is on it (a grid
+        of damping 0 and 0.1 shows 0 and 0.1, never a negative damping). The spacing of the
+        values is not drawn (a log-spaced grid is evenly spaced); `x_scale` and `y_scale` are
+        unused and `overlay_lines` (curves in the axes' units) cannot be drawn. Default: the
+        axes are continuous, each cell spanning half-way to its neighbours.
 
     Returns
     -------
@@ -682,8 +720,11 @@ def heatmap_figure(
     for name, kind, arr in (("x_scale", x_scale, x), ("y_scale", y_scale, y)):
         if kind not in ("linear", "log"):
             raise ValueError(f"{name}={kind!r} must be 'linear' or 'log'")
-        if kind == "log" and np.any(arr <= 0):
+        if kind == "log" and np.any(arr <= 0) and not grid_axes:
             raise ValueError(f"{name}='log' needs positive {name[0]} coordinates")
+    if grid_axes and overlay_lines:
+        raise ValueError("overlay_lines cannot be drawn with grid_axes (the axes are the grid's "
+                         "cells, not the values' units)")
     _check_title(x_title, "x_title")
     _check_title(y_title, "y_title")
     if title or not panel_title:
@@ -700,8 +741,11 @@ def heatmap_figure(
             raise ValueError(f"boundary must be a boolean array (or 0/1 with NaN where "
                              f"unknown) of shape {z_arr.shape}")
 
-    xe = _cell_edges(x, x_scale == "log")
-    ye = _cell_edges(y, y_scale == "log")
+    if grid_axes:  # a band per value: the cells' edges are half-way between the indices
+        xe, ye = np.arange(x.size + 1) - 0.5, np.arange(y.size + 1) - 0.5
+    else:
+        xe = _cell_edges(x, x_scale == "log")
+        ye = _cell_edges(y, y_scale == "log")
     jj, ii = np.meshgrid(np.arange(x.size), np.arange(y.size))
     jj, ii = jj.ravel(), ii.ravel()
     columns = {"x0": xe[jj], "x1": xe[jj + 1], "y0": ye[ii], "y1": ye[ii + 1]}
@@ -721,8 +765,15 @@ def heatmap_figure(
         cells_data = _inline_csv({k: v[ok] for k, v in {**columns, "z": z_arr.ravel()}.items()})
         if not ok.all():
             missing = _inline_csv({k: v[~ok] for k, v in columns.items()})
-    xs = alt.Scale(type=x_scale, domain=[float(xe[0]), float(xe[-1])], nice=False, zero=False)
-    ys = alt.Scale(type=y_scale, domain=[float(ye[0]), float(ye[-1])], nice=False, zero=False)
+    if grid_axes:
+        xs, x_axis = _band_axis(grid_labels(x), x_title)
+        ys, y_axis = _band_axis(grid_labels(y), y_title)
+    else:
+        xs = alt.Scale(type=x_scale, domain=[float(xe[0]), float(xe[-1])], nice=False,
+                       zero=False)
+        ys = alt.Scale(type=y_scale, domain=[float(ye[0]), float(ye[-1])], nice=False,
+                       zero=False)
+        x_axis = y_axis = alt.Undefined
     if is_bool or is_cat:
         z_field = "series:N"  # the labels (column "series" of the inline CSV)
         if is_bool:
@@ -747,29 +798,26 @@ def heatmap_figure(
         else:
             z_scale = alt.Scale(scheme="viridis", **kw)
         zc = alt.Color(z_field, title=z_title or None, scale=z_scale,
-                       legend=alt.Undefined if legend else None)
+                       legend=_gradient_legend() if legend else None)
     # The cells are stroked in their own fill colour: without it, anti-aliasing leaves white
-    # seams between neighbouring rectangles.
-    # (A quantitative colour's legend merges with the stroke's of the same field: hiding the
-    # stroke's would hide the colour bar too.)
-    zs = alt.Stroke(z_field, scale=z_scale, title=z_title or None,
-                    legend=None if (is_bool or is_cat or not legend) else alt.Undefined)
-    cells = (
-        alt.Chart(cells_data)
-        .mark_rect(strokeWidth=0.6)
-        .encode(
-            stroke=zs,
-            x=alt.X("x0:Q", title=x_title, scale=xs),
-            x2="x1:Q",
-            y=alt.Y("y0:Q", title=y_title, scale=ys),
-            y2="y1:Q",
-            color=zc,
-        )
-    )
-    layers = [cells]
+    # seams between neighbouring rectangles. A quantitative z's outlines are a layer of their
+    # own: a stroke on the cells' mark, of the same scale, would merge its legend with the
+    # colour's (a few dots, not a colour bar), and hiding it would hide the colour bar too.
+    enc = dict(x=alt.X("x0:Q", title=x_title, scale=xs, axis=x_axis), x2="x1:Q",
+               y=alt.Y("y0:Q", title=y_title, scale=ys, axis=y_axis), y2="y1:Q")
+    zs = alt.Stroke(z_field, scale=z_scale, title=z_title or None, legend=None)
+    aria = {"aria": False} if grid_axes else {}  # a cell's would be its band's indices
+    if is_bool or is_cat:
+        layers = [alt.Chart(cells_data).mark_rect(strokeWidth=0.6, **aria).encode(
+            stroke=zs, color=zc, **enc)]
+    else:
+        layers = [alt.Chart(cells_data).mark_rect(**aria).encode(color=zc, **enc),
+                  alt.Chart(cells_data).mark_rect(filled=False, strokeWidth=0.6, aria=False)
+                  .encode(stroke=zs, **enc)]
     if missing is not None:
         layers.append(
-            alt.Chart(missing).mark_rect(color="#bdbdbd", stroke="#bdbdbd", strokeWidth=0.6)
+            alt.Chart(missing).mark_rect(color="#bdbdbd", stroke="#bdbdbd", strokeWidth=0.6,
+                                         **aria)
             .encode(x=alt.X("x0:Q", scale=xs), x2="x1:Q", y=alt.Y("y0:Q", scale=ys), y2="y1:Q")
         )
     names = [s.name for s in overlay]
@@ -808,7 +856,7 @@ def heatmap_figure(
     if boundary is not None:
         data = _inline_csv(seg, np.full(len(seg["x0"]), boundary_name, dtype=object))
         layers.append(
-            alt.Chart(data).mark_rule(strokeWidth=2.2).encode(
+            alt.Chart(data).mark_rule(strokeWidth=2.2, **aria).encode(
                 x=alt.X("x0:Q", scale=xs), x2="x1:Q", y=alt.Y("y0:Q", scale=ys), y2="y1:Q",
                 stroke=stroke)
         )
@@ -854,45 +902,103 @@ def heatmap_panels(panels: Sequence[alt.LayerChart], title: str, *,
     return _finish(chart, title, subtitle)
 
 
+def _count_axis(top: int) -> alt.Axis:
+    """A count axis ticked at integers only, at most about 8 of them."""
+    step = max(1, math.ceil(top / 8))
+    return alt.Axis(values=list(range(0, int(top) + 1, step)), format="d")
+
+
 def histogram_figure(values: dict[str, np.ndarray], *, x_title: str, title: str,
-                     bins: int = 30, subtitle: Sequence[str] = ()) -> alt.TopLevelMixin:
+                     bins: int | None = None, subtitle: Sequence[str] = (),
+                     categories: Sequence[str] | None = None) -> alt.TopLevelMixin:
     """Histograms of one quantity (``values``: group -> samples; the non-finite samples are
     left out, and counted in the subtitle by the caller). Several groups are stacked panels,
     a colour each, each binned over its own range (groups far apart would otherwise each
-    fill one bin)."""
+    fill one bin) into `bins` bins (default: ``2 n^(1/3)`` of its n samples, 5 to 30), the
+    value axis about 5 ticks at round numbers. A group whose samples are all one value is a
+    single bar ticked at that value alone.
+
+    With `categories` (labels, in order) the samples are those labels (e.g. a verdict:
+    "stable", "not stable") and the figure is a bar chart of their counts, a bar per group
+    side by side in each category, each bar's count written on it (not a histogram of 0 and
+    1)."""
     _check_title(x_title, "x_title")
     _check_title(title, "title")
     names = list(values)
-    colours = _colour_map(names)
-    panels = []
     for name in names:
         _check_csv_name(name)
+    colours = _colour_map(names)
+    color = alt.Color("series:N", title=None,
+                      scale=alt.Scale(domain=names, range=[colours[n] for n in names]),
+                      legend=alt.Legend(symbolType="square") if len(names) > 1 else None)
+    if categories is not None:
+        return _count_bars(values, list(categories), names, color, x_title, title, subtitle)
+    panels = []
+    for name in names:
         v = np.asarray(values[name], float)
         v = v[np.isfinite(v)]
         if v.size == 0:
             continue
         lo, hi = float(v.min()), float(v.max())
-        if hi <= lo:
-            lo, hi = lo - 0.5 * max(abs(lo), 1e-12), hi + 0.5 * max(abs(hi), 1e-12)
-        edges = np.linspace(lo, hi, bins + 1)
-        c, _ = np.histogram(v, bins=edges)
+        if hi - lo <= 1e-9 * max(abs(lo), abs(hi)):  # one value (to rounding): one bar
+            mid = 0.5 * (lo + hi)
+            half = 0.05 * abs(mid) or 0.5  # the axis's half-width; the bar a tenth of it
+            edges = np.array([mid - 0.1 * half, mid + 0.1 * half])
+            c = np.array([v.size])
+            x_scale = alt.Scale(domain=[mid - half, mid + half], nice=False, zero=False)
+            x_axis = alt.Axis(values=[mid], labelExpr=json.dumps(grid_labels([mid])[0]))
+        else:
+            n_bins = int(bins) if bins else int(np.clip(math.ceil(2 * v.size ** (1 / 3)), 5, 30))
+            edges = np.linspace(lo, hi, n_bins + 1)
+            c, _ = np.histogram(v, bins=edges)
+            x_scale = alt.Scale(zero=False, nice=True)
+            x_axis = alt.Axis(tickCount=5, labelOverlap=True, labelFlush=False)
         data = _inline_csv({"x0": edges[:-1], "x1": edges[1:], "count": c.astype(float)},
-                           np.full(bins, name, dtype=object))
-        panel = alt.Chart(data).mark_rect(opacity=0.9).encode(
-            x=alt.X("x0:Q", title=x_title, scale=alt.Scale(zero=False, nice=False)), x2="x1:Q",
-            y=alt.Y("count:Q", title="cases", axis=alt.Axis(
-                values=list(range(0, int(c.max()) + 1, max(1, math.ceil(c.max() / 8)))),
-                format="d")),
+                           np.full(len(c), name, dtype=object))
+        panel = alt.Chart(data).mark_rect(opacity=0.9, stroke="white", strokeWidth=0.5).encode(
+            x=alt.X("x0:Q", title=x_title, scale=x_scale, axis=x_axis), x2="x1:Q",
+            y=alt.Y("count:Q", title="cases", axis=_count_axis(int(c.max()))),
             y2=alt.Y2(datum=0),
-            color=alt.Color("series:N", title=None,
-                            scale=alt.Scale(domain=names, range=[colours[n] for n in names]),
-                            legend=alt.Legend(symbolType="square") if len(names) > 1 else None),
+            color=color,
         ).properties(width=FIGURE_WIDTH, height=220 if len(names) > 1 else 260)
         panels.append(panel)
     if not panels:
         raise ValueError(f"{title}: no finite values to plot")
     chart = panels[0] if len(panels) == 1 else alt.vconcat(*panels).resolve_scale(
         x="independent", y="independent", color="shared")
+    return _finish(chart, title, subtitle)
+
+
+def _count_bars(values, categories, names, color, x_title, title, subtitle):
+    if not categories:
+        raise ValueError(f"{title}: categories must name at least one label")
+    for cat in categories:
+        _check_title(cat, "a category")
+    rows = []
+    for name in names:
+        v = [str(x) for x in np.asarray(values[name], dtype=object).ravel()]
+        bad = set(v) - set(categories)
+        if bad:
+            raise ValueError(f"{title}: {name!r} has labels {sorted(bad)} not in categories")
+        rows += [{"category": cat, "series": name, "count": v.count(cat)} for cat in categories]
+    if not rows or not any(r["count"] for r in rows):
+        raise ValueError(f"{title}: no values to count")
+    top = max(r["count"] for r in rows)
+    offset = {"xOffset": alt.XOffset("series:N", sort=names,
+                                     scale=alt.Scale(domain=names))} if len(names) > 1 else {}
+    x = alt.X("category:N", title=x_title, sort=categories,
+              scale=alt.Scale(domain=categories, paddingInner=0.25),
+              axis=alt.Axis(labelAngle=0, labelLimit=200, grid=False))
+    base = alt.Chart(alt.InlineData(values=rows)).encode(x=x, **offset)
+    bars = base.mark_bar(opacity=0.9).encode(
+        y=alt.Y("count:Q", title="cases", axis=_count_axis(top),
+                scale=alt.Scale(domain=[0, top * 1.12], nice=False)),
+        color=color)
+    text = base.mark_text(baseline="bottom", dy=-3, fontSize=12, color="#333333").encode(
+        y="count:Q", text="count:Q")
+    # about 45 px a bar, from 0.6 to 1 of a figure's width
+    width = min(FIGURE_WIDTH, max(0.6 * FIGURE_WIDTH, 45 * len(categories) * len(names)))
+    chart = alt.layer(bars, text).properties(width=int(width), height=260)
     return _finish(chart, title, subtitle)
 
 

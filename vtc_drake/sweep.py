@@ -61,9 +61,10 @@ import numpy as np
 from vtc_drake.params import ConfigError, Scenario
 
 __all__ = ["Axis", "Draw", "SweepSpec", "Case", "CaseData", "Metric", "METRICS", "METRIC_SETS",
-           "register_metric", "resolve_metrics", "parse_grid", "parse_random", "make_spec",
-           "cases", "case_scenario", "run_case", "run_batch", "run_sweep", "read_results",
-           "SweepSummary", "MAX_CASES", "GROWTH_TOLERANCE", "local_cluster"]
+           "register_metric", "resolve_metrics", "contact_holds", "parse_grid", "parse_random",
+           "make_spec", "cases", "case_scenario", "run_case", "run_batch", "run_sweep",
+           "read_results", "SweepSummary", "MAX_CASES", "GROWTH_TOLERANCE", "HOLD_SETTLE",
+           "local_cluster"]
 
 #: the most cases one sweep may have
 MAX_CASES = 1_000_000
@@ -558,13 +559,50 @@ def _growth(t: np.ndarray, v: np.ndarray, T: float) -> tuple[float, bool, float,
     return float(slope), settled, ratio, sep
 
 
+#: the fraction of a hold left out of :func:`contact_holds`' windows: the push's transient (as
+#: :func:`vtc_drake.experiments.hold_windows`)
+HOLD_SETTLE = 0.6
+
+
+def contact_holds(s: Scenario, end: float, *, wall: int = 0) -> list[tuple[float, float]]:
+    """The windows ``(start, stop)`` [s] over which the impedance hand holds still inside
+    ``walls[wall]``, up to ``end`` (the run's end): each interval of constant input (between
+    two equal waypoints, every joint, and from the last waypoint to ``end``) whose set-point is
+    past the wall, after a sine's stop, without its first :data:`HOLD_SETTLE` fraction (the
+    push's transient). Empty for another hand or without walls."""
+    h = s.human
+    if h.kind != "impedance" or not s.walls or not h.waypoints:
+        return []
+    w = s.walls[wall]
+    t_in = float(h.sine.stop) if getattr(h, "sine", None) is not None else -math.inf
+    wps = [list(map(float, p)) for p in h.waypoints]
+    spans = [(a[0], b[0], a) for a, b in zip(wps, wps[1:]) if a[1:] == b[1:]]
+    spans.append((wps[-1][0], float(end), wps[-1]))
+    out = []
+    for a, b, p in spans:
+        a = max(a, t_in)
+        if a < b <= end and w.side * (p[1 + w.joint] - w.position) > 0:
+            out.append((a + HOLD_SETTLE * (b - a), b))
+    return out
+
+
 def _error(d: CaseData) -> dict:
     r = d.result
     e = np.abs(r.error)
     if not len(e):
-        return {"max_error": math.nan, "steady_error": math.nan}
+        return {"max_error": math.nan, "hold_error": math.nan, "final_error": math.nan}
     tail = max(len(e) // 10, 1)
-    return {"max_error": float(e.max()), "steady_error": float(e[-tail:].mean(axis=0).max())}
+    hold = math.nan
+    if r.status == "complete":
+        T = r.scenario.period
+        means = []
+        for a, b in contact_holds(r.scenario, float(r.t[-1])):
+            sel = (r.t >= a - 0.5 * T) & (r.t <= b + 0.5 * T)
+            if sel.any():
+                means.append(float(e[sel].mean(axis=0).max()))
+        hold = max(means) if means else math.nan
+    return {"max_error": float(e.max()), "hold_error": hold,
+            "final_error": float(e[-tail:].mean(axis=0).max())}
 
 
 def _error_per_torque(d: CaseData) -> dict:
@@ -657,9 +695,17 @@ for _n, _f, _needs, _cols, _doc in [
      "or decaying: growth_rate < -0.1/s and decay_ratio below what that rate gives), judged "
      "on a hold of at least 1 s of constant hand input at the end of the run (else empty, "
      "unless it diverged or settled)"),
-    ("error", _error, "simulation", ("max_error", "steady_error"),
-     "max_error [rad]: the largest |q_device - q_proxy|; steady_error [rad]: its mean over the "
-     "last tenth of the run (the worst joint)"),
+    ("error", _error, "simulation", ("max_error", "hold_error", "final_error"),
+     "max_error [rad]: the largest |q_device - q_proxy| (the coordination error) over the run; "
+     "hold_error [rad]: the error while the hand holds still in contact: over each hold (the "
+     "impedance hand's set-point constant and past walls[0]: between two equal waypoints, or "
+     "from the last waypoint to the end of the run), its mean over the hold's last 40% (the "
+     "first 60% is the push's transient), the worst joint; the largest over the holds (empty "
+     "without a hold in contact, or for a run that stopped); at rest it is the contact torque / "
+     "K_vc for the standard coupling, ~0 for the transparent one; final_error [rad]: the mean "
+     "over the last tenth of the run, the worst joint, whatever the hand does then (in "
+     "contact-task, after its release, out of contact; in contact-hold, the end of the "
+     "hold)"),
     ("error_per_torque", _error_per_torque, "simulation", ("error_per_torque",),
      "[rad/(N m)]: the slope of the mean error against the contact torque over the holds "
      "inside walls[0] (1/K_vc for the standard coupling; ~0 is transparent)"),

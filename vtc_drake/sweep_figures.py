@@ -2,19 +2,25 @@
 Monte Carlo study's metrics, and ``index.html``.
 
 * **Maps** (two numeric grid axes): the simulated runs' verdict (``stable``) and each metric,
-  one panel per value of the other axes (a coupling, say). Where the linear analysis ran
-  (the ``linear`` metric), its verdict's boundary is drawn between the cells where
+  one panel per value of the other axes (a coupling, say). Each axis is the grid's values and
+  nothing else: a cell per value, labelled with it (no value outside the grid on an axis).
+  Where the linear analysis ran (the ``linear`` metric), its verdict's boundary is drawn
+  between the cells where
   ``spectral radius < 1`` changes, so the nonlinear map and the linear prediction are read in
   one picture, and the page counts the cases where they agree. The boundary is at the grid's
   resolution: it lies somewhere inside the pair of cells it separates, no finer.
-* **Lines** (one numeric axis): each metric against it.
+* **Lines** (one numeric axis): each metric against it (with draws, its mean over the draws at
+  each value; a verdict, the fraction of the draws), the axis spanning the grid, ticked at
+  its values.
 * **Histograms** (random draws): each metric's distribution over the draws, a colour per
-  value of a non-numeric grid axis.
+  value of a non-numeric grid axis; a verdict (a boolean column: ``stable``, ``bounded``,
+  ``linear_stable``, ...) is a bar chart of how many draws it is true, false or empty for.
 """
 
 from __future__ import annotations
 
 import html
+import json
 import math
 from pathlib import Path
 from typing import Any
@@ -23,19 +29,22 @@ import numpy as np
 
 from vtc_drake.sweep import GROWTH_TOLERANCE
 
-__all__ = ["write_figures", "agreement", "UNITS"]
+__all__ = ["write_figures", "agreement", "is_bool_column", "UNITS", "TITLES", "BOOL_LABELS"]
 
 #: axis titles' units by a field's last name
 UNITS = {
     "stiffness": "N m/rad", "damping": "N m s/rad", "K_vc": "N m/rad", "B_vc": "N m s/rad",
     "b_v": "N m s/rad", "eta": "-", "masses": "kg", "inertias": "kg m²", "lengths": "m",
     "period": "s", "position": "rad", "c": "-", "torque_limit": "N m", "pulse_gain": "-",
+    "pulse_duration": "s", "max_damping": "N m s/rad", "inertia_estimate_scale": "-",
+    "frequency": "Hz", "amplitude": "rad", "q0": "rad", "coms": "m",
 }
 #: metric columns' titles
 TITLES = {
     "stable": "simulated: stable", "growth_rate": "growth rate [1/s]",
     "max_error": "largest coordination error [rad]",
-    "steady_error": "steady coordination error [rad]",
+    "hold_error": "coordination error in the contact hold [rad]",
+    "final_error": "coordination error over the run's last tenth [rad]",
     "error_per_torque": "error per contact torque [rad/(N m)]",
     "created_energy": "energy created at the hand [J]", "peak_torque": "peak motor torque [N m]",
     "saturation_time": "time in saturation [s]", "spectral_radius": "spectral radius (linear)",
@@ -43,6 +52,20 @@ TITLES = {
 }
 #: columns that are not plotted (flags shown through others, text)
 _SKIP = {"bounded", "settled", "linear_stable", "passive", "analysis_note", "decay_ratio"}
+#: columns not plotted over the draws (text, a ratio read with growth_rate); the flags are
+#: counted there
+_SKIP_DRAWS = {"analysis_note", "decay_ratio"}
+#: a boolean column's labels for true, false and empty, where counted
+BOOL_LABELS = {
+    "stable": ("stable", "not stable", "not judged"),
+    "bounded": ("bounded", "diverged", "no value"),
+    "settled": ("settled", "not settled", "no value"),
+    "linear_stable": ("stable", "unstable", "not verified"),
+    "passive": ("passive", "not passive", "not verified"),
+}
+BOOL_TITLES = {"stable": "simulated verdict", "bounded": "bounded (not diverged)",
+               "settled": "settled", "linear_stable": "linear verdict (spectral radius < 1)",
+               "passive": "passive at the hand port (linear)"}
 BOUNDARY = "linear analysis: spectral radius 1 between cells"
 VERDICT_COLOURS = {"stable": "#b9dcc9", "not stable": "#f4a582",
                    "not judged": "#fee090", "failed": "#bdbdbd"}
@@ -60,6 +83,24 @@ def _is_log(v: np.ndarray) -> bool:
     r = v[1:] / v[:-1]
     d = np.diff(v)
     return bool(np.allclose(r, r[0], rtol=1e-6) and not np.allclose(d, d[0], rtol=1e-6))
+
+
+def _empty(v) -> bool:
+    """None, NaN or pandas' NA (a verdict not reached, a failed case's cell)."""
+    import pandas as pd
+
+    return v is None or v is pd.NA or (isinstance(v, (float, np.floating)) and math.isnan(v))
+
+
+def is_bool_column(values) -> bool:
+    """Whether a column's values are booleans (and empties): a verdict, counted, not binned."""
+    vals = [v for v in values if not _empty(v)]
+    return bool(vals) and all(isinstance(v, (bool, np.bool_)) for v in vals)
+
+
+def _is_verdict(table, col: str) -> bool:
+    """A known verdict (even when every case left it empty) or a boolean column."""
+    return col in BOOL_LABELS or is_bool_column(table.loc[table["status"] == "ok", col])
 
 
 def _numeric(axis) -> bool:
@@ -90,6 +131,7 @@ def write_figures(table, spec, out: Path, metrics) -> list[str]:
 
     out = Path(out)
     cols = [c for m in metrics for c in m.columns if c in table and c not in _SKIP]
+    draw_cols = [c for m in metrics for c in m.columns if c in table and c not in _SKIP_DRAWS]
     figs: list[tuple[str, str]] = []  # (relative path of the SVG, caption)
     numeric = [a for a in spec.grid if _numeric(a)]
     others = [a for a in spec.grid if a not in numeric]
@@ -99,7 +141,7 @@ def write_figures(table, spec, out: Path, metrics) -> list[str]:
     elif len(numeric) == 1:
         charts = _lines(table, numeric[0], others, cols)
     if spec.random:
-        charts += _histograms(table, [a for a in spec.grid if not _numeric(a)], cols)
+        charts += _histograms(table, [a for a in spec.grid if not _numeric(a)], draw_cols)
     for name, chart, caption in charts:
         paths = save_figure(chart, out / "figures" / name)
         figs.append((str(paths[0].relative_to(out)), caption))
@@ -180,7 +222,6 @@ def _maps(table, xa, ya, rest, cols) -> list[tuple[str, Any, str]]:
     if len(groups) > 6:  # too many panels: pool them
         groups = [((), table)]
         rest = []
-    xlog, ylog = _is_log(np.array(xa.labels)), _is_log(np.array(ya.labels))
     agree = agreement(table)
     subtitle = []
     if agree:
@@ -238,9 +279,8 @@ def _maps(table, xa, ya, rest, cols) -> list[tuple[str, Any, str]]:
         panels = []
         for k, (key, xs, ys, z, bnd) in enumerate(grids):
             one = dict(x_title=_axis_title(xa.path), y_title=_axis_title(ya.path),
-                       z_title=ztitle, x_scale="log" if xlog else "linear",
-                       y_scale="log" if ylog else "linear", boundary=bnd,
-                       boundary_name=BOUNDARY, **kw)
+                       z_title=ztitle, grid_axes=True, boundary=bnd, boundary_name=BOUNDARY,
+                       **kw)
             if len(grids) == 1:
                 panels = [heatmap_figure(xs, ys, z, title=title, subtitle=subtitle, **one)]
             else:
@@ -255,31 +295,83 @@ def _maps(table, xa, ya, rest, cols) -> list[tuple[str, Any, str]]:
     return charts
 
 
+def _bool_labels(col: str) -> tuple[str, str, str]:
+    return BOOL_LABELS.get(col, ("true", "false", "empty"))
+
+
 def _lines(table, xa, rest, cols) -> list[tuple[str, Any, str]]:
+    import altair as alt
+
     from vtc_drake.figures import Series, scatter_figure
 
+    draws = bool(len(table)) and (table["sample"] >= 0).any()
+    grid = np.array(xa.labels, float)
     charts = []
     groups = _groups(table, rest)[:6]
     for col in cols:
+        flag = _is_verdict(table, col)
         series = []
         for key, sub in groups:
             ok = sub[sub["status"] == "ok"]
             x = ok[xa.path].to_numpy(float)
-            y = ok[col].astype(float).to_numpy()
+            y = np.array([math.nan if _empty(v) else float(v) for v in ok[col]], float)
             m = np.isfinite(x) & np.isfinite(y)
             if not m.any():
                 continue
-            order = np.argsort(x[m])
+            # with draws, the mean over the draws at each grid value (a verdict's: the
+            # fraction of the draws it is true for)
+            xs = np.array(sorted(set(x[m])), float)
+            ys = np.array([y[m][x[m] == v].mean() for v in xs], float)
             name = _panel_label(rest, key) or col
-            series.append(Series(name, x[m][order], y[m][order]))
+            series.append(Series(name, xs, ys))
         if not series:
             continue
-        chart = scatter_figure(series, x_title=_axis_title(xa.path),
-                               y_title=TITLES.get(col, col),
-                               title=f"{TITLES.get(col, col)} against {xa.path}", mark="line",
-                               markers=True)
-        charts.append((f"line_{col}", chart, TITLES.get(col, col)))
+        yes, no, _ = _bool_labels(col)
+        y_title = (f"fraction of the draws: {yes}" if flag and draws
+                   else BOOL_TITLES.get(col, col) if flag else TITLES.get(col, col))
+        title = f"{TITLES.get(col, col)} against {xa.path}"
+        if draws:
+            title += " (each point: the mean over the draws)"
+        chart = scatter_figure(series, x_title=_axis_title(xa.path), y_title=y_title,
+                               title=title, mark="line", markers=True)
+        _grid_x(chart, grid, _axis_title(xa.path))
+        if flag:  # a verdict: its two values (or the fraction from 0 to 1)
+            y_axis = (alt.Axis(values=[0, 0.25, 0.5, 0.75, 1], format=".2~f") if draws else
+                      alt.Axis(values=[0, 1], labelExpr=f"datum.value == 1 ? {json.dumps(yes)}"
+                               f" : {json.dumps(no)}"))
+            _set_y(chart, y_title, y_axis, [-0.05, 1.05])
+        charts.append((f"line_{col}", chart, y_title))
     return charts
+
+
+def _grid_x(chart, grid: np.ndarray, title: str) -> None:
+    """The x axis of a lines chart spans the grid's values, ticked at them (at most 12 ticks:
+    then every k-th value)."""
+    import altair as alt
+
+    from vtc_drake.figures import grid_labels
+
+    log = _is_log(grid)
+    k = max(1, math.ceil(len(grid) / 12))
+    ticks = list(grid[::k]) if (len(grid) - 1) % k == 0 else list(grid[::k]) + [grid[-1]]
+    inv = dict(zip((float(v) for v in grid), grid_labels(grid)))
+    expr = " : ".join(f"datum.value == {float(v)!r} ? {json.dumps(inv[float(v)])}"
+                      for v in ticks)
+    x = alt.X("x:Q", title=title,
+              scale=alt.Scale(type="log" if log else "linear",
+                              domain=[float(grid[0]), float(grid[-1])], nice=False, zero=False),
+              axis=alt.Axis(values=[float(v) for v in ticks], labelExpr=expr + " : ''",
+                            labelFlush=False, labelOverlap=True))
+    for layer in chart.layer:
+        layer.encoding.x = x
+
+
+def _set_y(chart, title, axis, domain) -> None:
+    import altair as alt
+
+    for layer in chart.layer:
+        layer.encoding.y = alt.Y("y:Q", title=title, axis=axis,
+                                 scale=alt.Scale(domain=domain, nice=False, zero=False))
 
 
 def _histograms(table, rest, cols) -> list[tuple[str, Any, str]]:
@@ -288,11 +380,31 @@ def _histograms(table, rest, cols) -> list[tuple[str, Any, str]]:
     charts = []
     groups = _groups(table, rest)[:6]
     for col in cols:
+        flag = _is_verdict(table, col)
         values = {}
         left_out = 0
+        if flag:  # a verdict: how many draws it is true, false, empty for
+            yes, no, empty = _bool_labels(col)
+            for key, sub in groups:
+                ok = sub[sub["status"] == "ok"]
+                left_out += int((sub["status"] != "ok").sum())
+                values[_panel_label(rest, key) or "all draws"] = np.array(
+                    [empty if _empty(v) else yes if bool(v) else no for v in ok[col]],
+                    dtype=object)
+            if not any(len(v) for v in values.values()):
+                continue
+            cats = [yes, no] + ([empty] if any((v == empty).any() for v in values.values())
+                                else [])
+            n = sum(len(v) for v in values.values())
+            sub_t = [f"{n} draws" + (f"; {left_out} failed, left out" if left_out else "")]
+            name = BOOL_TITLES.get(col, TITLES.get(col, col))
+            chart = histogram_figure(values, x_title=name, title=f"{name} over the random draws",
+                                     subtitle=sub_t, categories=cats)
+            charts.append((f"hist_{col}", chart, f"{name}: counts of the draws"))
+            continue
         for key, sub in groups:
             ok = sub[sub["status"] == "ok"]
-            v = ok[col].astype(float).to_numpy()
+            v = np.array([math.nan if _empty(x) else float(x) for x in ok[col]], float)
             left_out += int((~np.isfinite(v)).sum()) + int((sub["status"] != "ok").sum())
             if np.isfinite(v).any():
                 values[_panel_label(rest, key) or "all draws"] = v

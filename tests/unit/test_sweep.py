@@ -1,7 +1,8 @@
 """Sweeps: the axes and draws as parsed (closed forms: numpy's own grids and generators), the
 metrics against independent computations (the growth fit on an exact exponential, the
-error-per-torque slope against 1/K_vc, the created energy against the ledger, the simulated
-verdict against the linear analysis away from its boundary), and bad input."""
+error-per-torque slope against 1/K_vc, the hold's coordination error against the series
+springs' statics, the created energy against the ledger, the simulated verdict against the
+linear analysis away from its boundary), and bad input."""
 
 import math
 
@@ -12,10 +13,12 @@ from vtc_drake.params import ConfigError
 from vtc_drake.scenarios import get_scenario
 from vtc_drake.sweep import (
     GROWTH_TOLERANCE,
+    METRICS,
     CaseData,
     _growth,
     case_scenario,
     cases,
+    contact_holds,
     make_spec,
     parse_grid,
     parse_random,
@@ -163,6 +166,46 @@ def test_a_failed_case_is_a_row_with_its_error(hold):
     assert "masses" in bad["error"] and math.isnan(bad["growth_rate"])
 
 
+def _series_springs_error(s, set_point: float) -> float:
+    """The standard coupling's coordination error at rest in a hold of the impedance hand at
+    ``set_point`` past the wall (joint 0): the hand's spring K_h, the coupling's K_vc and the
+    wall's k_w in series across the set-point's depth d past the wall carry one torque
+    tau = d / (1/K_h + 1/K_vc + 1/k_w), and the coupling's spring stretches by tau / K_vc."""
+    w, K_h, K_vc = s.walls[0], s.human.stiffness[0], s.coupling.K_vc[0]
+    tau = (set_point - w.position) / (1 / K_h + 1 / K_vc + 1 / w.stiffness)
+    return tau / K_vc
+
+
+def test_the_holds_are_the_constant_inputs_past_the_wall_without_their_transient(hold):
+    """contact-task (its YAML): holds at 1.75, 2.75, 2.25 rad over [1.2, 2.7], [3.2, 4.7],
+    [5.1, 6.3], each without its first 60 %; the rest at 0 after the release is outside the
+    wall. contact-hold: one hold from its last waypoint (1.5 s) to the end of the run."""
+    task = get_scenario("contact-task")
+    got = contact_holds(task, 10.0)
+    want = [(1.2 + 0.6 * 1.5, 2.7), (3.2 + 0.6 * 1.5, 4.7), (5.1 + 0.6 * 1.2, 6.3)]
+    assert len(got) == 3 and np.allclose(got, want, rtol=0, atol=1e-12)
+    assert np.allclose(contact_holds(hold, 6.0), [(1.5 + 0.6 * 4.5, 6.0)], rtol=0, atol=1e-12)
+    assert contact_holds(hold, 1.4) == []  # the run ends before the hold
+
+
+def test_the_error_metric_declares_the_hold_and_final_errors_not_a_steady_one():
+    assert METRICS["error"].columns == ("max_error", "hold_error", "final_error")
+    assert not any("steady_error" in m.columns for m in METRICS.values())
+
+
+def test_hold_error_of_vc_at_the_contact_hold_is_the_series_springs_statics(hold):
+    """The 4.5 s hold of contact-hold settles (to ~1e-9 rad): its error is the closed form,
+    and so is the error over the run's last tenth, inside the same hold."""
+    spec = make_spec(hold, grid=["coupling=[!VirtualCoupling {}]"], metrics=["error"])
+    row = run_case(spec, cases(spec)[0], resolve_metrics(spec.metrics))
+    assert row["status"] == "ok", row["error"]
+    assert hold.coupling.kind == "vc"
+    want = _series_springs_error(hold, 2.75)  # 0.8309 rad
+    assert row["hold_error"] == pytest.approx(want, rel=1e-6)
+    assert row["final_error"] == pytest.approx(want, rel=1e-6)
+    assert row["max_error"] >= row["hold_error"]
+
+
 @pytest.fixture(scope="module")
 def contact_rows():
     s = get_scenario("contact-task")
@@ -177,6 +220,17 @@ def test_error_per_torque_is_one_over_K_vc_for_vc_and_near_zero_for_transparent(
     assert vc["status"] == pd["status"] == "ok"
     assert vc["error_per_torque"] == pytest.approx(1 / s.coupling.K_vc[0], rel=0.03)
     assert abs(pd["error_per_torque"]) < 0.05 * vc["error_per_torque"]
+
+
+def test_hold_error_is_the_deepest_holds_and_final_error_the_rest_after_the_release(contact_rows):
+    """contact-task: the largest hold error is the 2.75 rad hold's, the series springs' statics
+    for VC; ~0 for the transparent coupling (the coordination it is made for). The last tenth
+    of the run is 2.5 s after the hand's release, out of contact: no longer the hold's error."""
+    s, (vc, pd) = contact_rows
+    assert s.coupling.kind == "vc"
+    assert vc["hold_error"] == pytest.approx(_series_springs_error(s, 2.75), rel=1e-4)
+    assert pd["hold_error"] < 0.02 * vc["hold_error"]
+    assert vc["final_error"] < 0.05 * vc["hold_error"]
 
 
 def test_created_energy_is_the_ledgers_and_torque_the_logs(contact_rows):
