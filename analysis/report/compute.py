@@ -405,8 +405,7 @@ def step_zwidth(eq, s, hold: dict, colgate_status: str, n: int) -> dict:
                          "device (drawn for each joint's b_d, as a reference only)"}
 
 
-def step_hands(s, qh, eq, J, K_range, say, quick: bool, loops: dict | None = None
-               ) -> tuple[dict, list]:
+def step_hands(s, qh, eq, J, K_range, say, loops: dict | None = None) -> tuple[dict, list]:
     """Every stable K_h interval at every hold the scenario visits, and at the analysed hold
     and the first hold of the other kind (free space / contact) the (K_h, B_h) region and
     its map. Each other converged hold is added to ``loops`` (name -> (label, eq, J, in
@@ -441,7 +440,7 @@ def step_hands(s, qh, eq, J, K_range, say, quick: bool, loops: dict | None = Non
         d["nominal_stable"] = bool(rho0 < 1.0)
         d["nominal_spectral_radius"] = float(rho0)
         sentence = si.sentence()
-        draw = (not quick or analysed) and len(maps) < 2 and (
+        draw = len(maps) < 2 and (
             not maps or hd["in_contact"] != maps[0]["in_contact"])
         if draw:
             say(f"hand region (K_h, B_h), {label}")

@@ -229,7 +229,7 @@ def compute_report(scenario: Scenario, *, coupling: str | None = None, robust: b
     if boundary:
         t0 = time.perf_counter()
         rep["hand_stiffness"], maps = compute.step_hands(s, qh, eq, J, K_range, say,
-                                                         quick=not robust, loops=holds)
+                                                         loops=holds)
         rep["hand_stiffness_maps"] = maps
         times["hand_stiffness"] = time.perf_counter() - t0
     rep["verdicts"] = build_verdicts(rep)

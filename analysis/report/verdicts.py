@@ -105,7 +105,7 @@ def _port(rep: dict, cond: str, stable: bool) -> dict:
     if not pp["verified"]:
         return _v(q, "not verified", f"the lifted index did not settle: {pp['sentence']}", cond)
     passive = bool(pp["passive"])
-    because = f"index (extra device damping needed; ≤ 0: passive) {pp['sentence']}"
+    because = f"index (the extra device damping needed on every joint; ≤ 0: passive) {pp['sentence']}"
     if passive and not stable:
         return _v(q, "not verified", "contradiction: a passive port closed by a passive hand "
                   "(K_h, B_h ≥ 0) gives a stable loop, yet the loop is unstable; the lifted "
@@ -166,9 +166,10 @@ def _robust(rep: dict) -> dict | None:
     bad = [v for v in rb["vertices"] if v["stable"] is False]
     unv = [v for v in rb["vertices"] if v["stable"] is None]
     grid = rb["grid"]
-    cond = (f"the sampled grid only: inertia estimate × {grid['inertia_scales']}, K_h in "
-            f"{grid['K_h']} N m/rad, B_h in {grid['B_h']} N m s/rad (every vertex; not a proof "
-            "for the continuum between them)")
+    cond = (f"at the {rep['conditions']['hold']}; {rep['conditions']['gains']}; the sampled "
+            f"grid only: inertia estimate × {grid['inertia_scales']}, K_h in {grid['K_h']} "
+            f"N m/rad, B_h in {grid['B_h']} N m s/rad (every vertex; not a proof for the "
+            "continuum between them)")
     q = "sampled robust grid all stable"
     if bad:
         return _v(q, "no", f"unstable at {len(bad)} of {len(rb['vertices'])} vertices: "
@@ -189,8 +190,8 @@ def _hand(rep: dict) -> dict | None:
     holds = hs["holds"]
     unv = [h["hold"] for h in holds if not h.get("converged", True)]
     out = [h["hold"] for h in holds if h.get("converged", True) and not h["nominal_stable"]]
-    cond = ("each hold's hand force kept, K_h and B_h the same on every joint; "
-            + "; ".join(h["sentence"] for h in holds))
+    cond = (f"{rep['conditions']['gains']}; each hold's hand force kept, K_h and B_h the "
+            "same on every joint; " + "; ".join(h["sentence"] for h in holds))
     if out:
         return _v(q, "no", "outside it at " + "; ".join(out), cond)
     if unv:

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -415,7 +416,7 @@ def test_analyze_of_an_unstable_loop_reports_unstable_instead_of_hanging(tmp_pat
                                "coupling.K_vc=[3000,3000]", "--out", out], capsys)
     assert code == 0, err
     text = (out / "report.json").read_text()
-    assert "nan" not in text.lower()  # an undefined value is null
+    assert not re.search(r"\bnan\b", text.lower())  # an undefined value is null
     rep = json.loads(text)
     assert rep["stability"]["stable"] is False and rep["stability"]["spectral_radius"] > 1
     assert "loop stable (spectral radius < 1): NO" in printed

@@ -82,7 +82,10 @@ def test_transparent_reports_non_passive_every_stable_interval_and_the_damping_b
     assert f"{bstar[0]:.4g}" in V["hand_region"]["conditions"]
     assert "walls[0] on joint 0" in contact[0]["hold"]  # named from the equilibrium's contact
     html = (tmp_path / "report.html").read_text()
-    assert "the scenario's hand" in html and "b* = " in html  # marked on the maps
+    assert "diamond marks the scenario" in html  # the scenario's hand and b* on the maps
+    maps = d["hand_stiffness_maps"]
+    assert len(maps) == 2 and {m["in_contact"] for m in maps} == {False, True}
+    assert maps[0]["nominal"] == {"K": 0.1, "B": 0.02} and maps[0]["b_star"] == bstar
     assert not RAW.search(_text(html))
 
 
