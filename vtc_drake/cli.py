@@ -205,7 +205,8 @@ def cmd_simulate(args) -> int:
         except SimulationStopped as e:
             stop, r = e, e.result
         info = {"command": "simulate", "scenario": s.name, "coupling": s.coupling.kind,
-                "duration_s": s.duration, "ticks_logged": len(r.t), "final": r.final}
+                "duration_s": s.duration, "ticks_logged": len(r.t), "final": r.final,
+                "provenance": _run_provenance(args)}
         if r.passivity and len(r.t):
             info["passivity"] = passivity_summary(s, r)
         name = "log.csv" if stop is None else "log.partial.csv"
@@ -259,6 +260,16 @@ def _command_line() -> str:
     import shlex
 
     return "vtc " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+
+
+def _run_provenance(args) -> dict:
+    """What made a run's folder: the command line, the scenario given and its overrides, and
+    the code (commit, uncommitted changes, versions, date). The scenario as run is the
+    folder's scenario.yaml."""
+    from vtc_drake.provenance import provenance
+
+    return {**provenance(), "command": _command_line(), "source": args.scenario,
+            "overrides": list(getattr(args, "set", None) or []), "scenario_file": "scenario.yaml"}
 
 
 def cmd_analyze(args) -> int:
@@ -348,7 +359,8 @@ def cmd_play(args) -> int:
         r.to_csv(folder.file("log.csv"))
         write_events(played.events, folder.file("events.csv"))
         save_scenario(s, folder.file("scenario.yaml"))
-        folder.commit(command="play", scenario=s.name, status=played.status,
+        folder.commit(command="play", scenario=s.name,
+                      provenance=_run_provenance(args), status=played.status,
                       realtime_factor=played.realtime_factor, most_behind_s=played.lagged_s,
                       ticks_logged=len(r.t), slider_changes=len(played.events))
     how = "stopped by Ctrl-C" if played.status == "interrupted" else played.status
@@ -400,7 +412,8 @@ def cmd_serve(args) -> int:
 
         atomic_write_text(folder.file("servo_log.csv"), "\n".join(lines) + "\n")
         atomic_write_text(folder.file("timing.json"), json.dumps(stats, indent=1))
-        folder.commit(command="serve", scenario=s.name, ticks=stats["ticks"])
+        folder.commit(command="serve", scenario=s.name,
+                      provenance=_run_provenance(args), ticks=stats["ticks"])
     print(f"vtc serve: {stats['ticks']} ticks; jitter {stats['jitter_us']['mean']:+.1f} ± "
           f"{stats['jitter_us']['std']:.1f} µs (max |{stats['jitter_us']['max_abs']:.0f}| µs); "
           f"compute median {stats['compute_us']['median']:.1f} µs, max "
@@ -432,7 +445,8 @@ def cmd_device(args) -> int:
                   for t, q, tau in zip(dev.t, dev.q, dev.tau_held)]
         atomic_write_text(folder.file("device_log.csv"), "\n".join(lines) + "\n")
         atomic_write_text(folder.file("timing.json"), json.dumps(stats, indent=1))
-        folder.commit(command="device", scenario=s.name, ticks=stats["ticks"])
+        folder.commit(command="device", scenario=s.name,
+                      provenance=_run_provenance(args), ticks=stats["ticks"])
     print(f"vtc device: {stats['ticks']} ticks, {stats['late']} late or missing answers, "
           f"{stats['watchdog_trips']} watchdog trips")
     print(f"wrote {folder.path / 'device_log.csv'}")
@@ -514,17 +528,10 @@ class _HelpWithDefaults(argparse.HelpFormatter):
 
 
 def version_string() -> str:
-    """``vtc-drake X (drake Y, python Z)``, from the installed packages' metadata."""
-    from importlib.metadata import PackageNotFoundError, version
+    """``vtc-drake X (drake Y, python Z)`` (:func:`vtc_drake.provenance.version_string`)."""
+    from vtc_drake.provenance import version_string as v
 
-    def v(name):
-        try:
-            return version(name)
-        except PackageNotFoundError:
-            return "not installed"
-
-    return (f"vtc-drake {v('vtc-drake')} (drake {v('drake')}, python "
-            f"{sys.version.split()[0]})")
+    return v()
 
 
 def _file_uri(path) -> str:

@@ -13,7 +13,7 @@ __all__ = ["provenance", "version_string"]
 
 
 def version_string() -> str:
-    """``vtc-drake X, Drake Y, Python Z``."""
+    """``vtc-drake X (drake Y, python Z)``, from the installed packages' metadata."""
     from importlib.metadata import PackageNotFoundError, version
 
     def v(name):
@@ -22,8 +22,8 @@ def version_string() -> str:
         except PackageNotFoundError:
             return "not installed"
 
-    return (f"vtc-drake {v('vtc-drake')}, Drake {v('drake')}, Python "
-            f"{sys.version.split()[0]}")
+    return (f"vtc-drake {v('vtc-drake')} (drake {v('drake')}, python "
+            f"{sys.version.split()[0]})")
 
 
 def provenance() -> dict:

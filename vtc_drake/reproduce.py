@@ -342,31 +342,10 @@ img.diagram { max-width: 100%; border: 1px solid #eee; }
 
 
 def provenance() -> dict:
-    """What produced a run: the checkout's commit (and whether it had uncommitted changes),
-    the package, Drake's and Python's versions, the date (UTC)."""
-    import datetime
-    import platform
-    import sys
+    """What produced a run (:func:`vtc_drake.provenance.provenance`)."""
+    from vtc_drake.provenance import provenance as _p
 
-    from vtc_drake.cli import version_string
-
-    root = Path(__file__).resolve().parents[1]
-    commit, dirty = None, None
-    try:
-        commit = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"],
-                                capture_output=True, text=True, timeout=10,
-                                check=True).stdout.strip() or None
-        dirty = bool(subprocess.run(["git", "-C", str(root), "status", "--porcelain"],
-                                    capture_output=True, text=True, timeout=10,
-                                    check=True).stdout.strip())
-    except (OSError, subprocess.SubprocessError):
-        pass  # not a git checkout (an installed package): no commit to name
-    from importlib.metadata import version as _v
-
-    return {"commit": commit, "uncommitted_changes": dirty, "versions": version_string(),
-            "drake": _v("drake"), "python": sys.version.split()[0],
-            "platform": platform.platform(),
-            "date_utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")}
+    return _p()
 
 
 def _index_html(title: str, rows, sections, diagrams, reports, wall: float, quick: bool,

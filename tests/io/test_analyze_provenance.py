@@ -64,3 +64,16 @@ def test_compare_refuses_what_is_not_a_report(tmp_path):
     r = subprocess.run([VTC, "compare", str(tmp_path)], capture_output=True, text=True,
                        timeout=120)
     assert r.returncode == 2 and "two or more" in r.stderr
+
+
+def test_a_simulate_folder_records_what_produced_it(tmp_path):
+    out = tmp_path / "run"
+    _vtc("simulate", "contact-task", "--duration", "0.05", "--set", "coupling.K_vc=[0.2,0.1]",
+         "--out", out, cwd=tmp_path)
+    p = json.loads((out / "run.json").read_text())["provenance"]
+    assert p["overrides"] == ["coupling.K_vc=[0.2,0.1]"] and p["source"] == "contact-task"
+    assert p["command"].startswith("vtc simulate contact-task") and p["versions"].startswith("vtc-drake")
+    assert p["date_utc"] and p["scenario_file"] == "scenario.yaml"
+    from vtc_drake.params import load_scenario
+
+    assert load_scenario(out / "scenario.yaml").coupling.K_vc == [0.2, 0.1]  # as run
