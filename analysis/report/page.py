@@ -158,9 +158,11 @@ def _hands(rep: dict, figs: dict) -> dict | None:
     for h in hs["holds"]:
         r = h.get("region")
         if r:
+            top = float(r["K_range"][1])
             regions.append({"hold": h["hold"], "sentence": r["sentence"], "slices": [
-                (fmt(sl["B"]), " and ".join(f"({a:.4g}, {b:.4g})" for a, b in sl["stable"])
-                 or "none") for sl in r["slices"]]})
+                (fmt(sl["B"]), " and ".join(f"({a:.4g}, {b:.4g}{']' if b == top else ')'}"
+                                            for a, b in sl["stable"]) or "none")
+                for sl in r["slices"]]})
     return {"note": hs["parametrisation"] + f"; K_h searched over {fmt(list(hs['K_range']))} "
                     "N m/rad.", "rows": rows, "regions": regions,
             "maps": [figs[k] for k in sorted(figs) if k.startswith("map")]}
