@@ -160,19 +160,23 @@ def zwidth_chart(zw: dict, T: float, b_d, marks: list[dict], title: str) -> str:
         p = alt.Chart(alt.Data(values=pts))
         layers.append(p.mark_point(size=110, filled=True, stroke="black", strokeWidth=1).encode(
             x=alt.X("B:Q", scale=xs), y=alt.Y("K:Q", scale=ys),
-            fill=alt.Fill("status:N", title=["mark's colour: coupling = Colgate verdict,",
+            fill=alt.Fill("status:N", title=["mark colour: coupling = Colgate verdict,",
                                              "wall = loop stable"],
+                          legend=alt.Legend(titleLimit=320),
                           scale=alt.Scale(domain=list(STATUS_COLOUR),
                                           range=list(STATUS_COLOUR.values()))),
             shape=alt.Shape("kind:N", title="mark")))
-        for k, p_ in enumerate(pts):
+        mid = float(np.sqrt(be[0] * be[-1]))
+        for k, p_ in enumerate(pts):  # labels alternate above and below, inward of the mark
             p_["dy"] = -10 if k % 2 == 0 else 14
+            p_["side"] = "right" if p_["B"] > mid else "left"
         for dy in (-10, 14):
-            sub = [p_ for p_ in pts if p_["dy"] == dy]
-            if sub:
-                layers.append(alt.Chart(alt.Data(values=sub)).mark_text(
-                    align="left", dx=9, dy=dy, fontSize=11).encode(
-                    x=alt.X("B:Q", scale=xs), y=alt.Y("K:Q", scale=ys), text="label:N"))
+            for side, dx in (("left", 9), ("right", -9)):
+                sub = [p_ for p_ in pts if p_["dy"] == dy and p_["side"] == side]
+                if sub:
+                    layers.append(alt.Chart(alt.Data(values=sub)).mark_text(
+                        align=side, dx=dx, dy=dy, fontSize=11).encode(
+                        x=alt.X("B:Q", scale=xs), y=alt.Y("K:Q", scale=ys), text="label:N"))
     return svg(alt.layer(*layers).resolve_scale(color="independent").properties(
         width=440, height=330, title=title))
 

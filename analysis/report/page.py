@@ -20,6 +20,8 @@ def fmt(v, p: int = 4, none: str = "not defined") -> str:
     or undefined number as ``none`` (the row says why), lists joined."""
     if v is None:
         return none
+    if isinstance(v, str) and v in ("inf", "-inf", "nan"):  # report.json's non-finite values
+        v = float(v)
     if isinstance(v, (bool, np.bool_)):
         return "yes" if v else "no"
     if isinstance(v, (int, np.integer)):
@@ -34,6 +36,14 @@ def fmt(v, p: int = 4, none: str = "not defined") -> str:
     if isinstance(v, (list, tuple, np.ndarray)):
         return "[" + ", ".join(fmt(x, p, none) for x in v) + "]"
     return str(v)
+
+
+def _fin(x) -> bool:
+    """Whether ``x`` is a finite number (report.json stores ±∞ and NaN as strings)."""
+    try:
+        return x is not None and bool(np.isfinite(float(x)))
+    except (TypeError, ValueError):
+        return False
 
 
 def _badge(status: str) -> tuple[str, str]:
@@ -53,15 +63,15 @@ def _margin_rows(st: dict, T: float) -> list[list[str]]:
             rows.append([str(m["joint"]), escape(f"not computed: {lp['error']}"), "", "", ""])
             continue
         gm, pm, dm = lp.get("gain_margin_db"), lp.get("phase_margin_deg"), lp.get("delay_margin_s")
-        gm_s = ("none (no phase crossover)" if gm is None or not np.isfinite(gm) else
+        gm_s = ("none (no phase crossover)" if not _fin(gm) else
                 f"{fmt(gm)} dB at {fmt(lp.get('omega_pc'))} rad/s")
-        pm_s = ("none (no gain crossover)" if pm is None or not np.isfinite(pm) else
+        pm_s = ("none (no gain crossover)" if not _fin(pm) else
                 f"{fmt(pm)}° at {fmt(lp.get('omega_gc'))} rad/s")
-        dm_s = ("none (no gain crossover)" if dm is None or not np.isfinite(dm) else
-                f"{fmt(dm)} s = {fmt(dm / T)} periods")
+        dm_s = ("none (no gain crossover)" if not _fin(dm) else
+                f"{fmt(dm)} s = {fmt(float(dm) / T)} periods")
         how = [f"{name} {fmt(dk.get(key))}" for key, name in
                (("alpha_exact", "SLICOT H∞"), ("alpha_lmi", "LMI"), ("alpha_sweep", "sweep"))
-               if dk.get(key) is not None and np.isfinite(dk.get(key))]
+               if _fin(dk.get(key))]
         ds = ("not computed: " + escape(str(dk["error"])) if "error" in dk else
               f"{fmt(dk.get('alpha'))}" + (f" ({', '.join(how)})" if how else ""))
         rows.append([str(m["joint"]), gm_s + flag(b["gain_margin_db"]),
@@ -139,7 +149,19 @@ def _zwidth(rep: dict, figs: dict) -> dict:
     zw = rep.get("zwidth", {})
     if "not_drawn" in zw:
         return {"chart": "", "text": f"Not drawn: {zw['not_drawn']}."}
-    return {"chart": figs.get("zwidth", ""), "text": (
+    counts: dict[str, int] = {}
+    for row in zw["regions"]:
+        for r in row:
+            counts[r] = counts.get(r, 0) + 1
+    n = sum(counts.values())
+    K, B = zw["K"], zw["B"]
+    summary = (f"On the grid (K {fmt(K[0], 3)}–{fmt(K[-1], 3)} N m/rad × B {fmt(B[0], 3)}–"
+               f"{fmt(B[-1], 3)} N m s/rad, {len(K)} × {len(B)} walls): "
+               + ", ".join(f"{c} of {n} {r}" for r, c in counts.items()) + ". "
+               + ("Every wall on it is rendered alike: through this coupling the wall's "
+                  "impedance is not what limits the loop (the coupling is, in series with "
+                  "it). " if len(counts) == 1 else ""))
+    return {"chart": figs.get("zwidth", ""), "text": summary + (
         "Each cell is a wall (K, B) rendered through this coupling on this device, at the "
         f"analysed hold: {zw['note']}. The black lines are the {zw['reference']}; the loop's "
         "own region is what the colours show. The coupling's gains (one mark per joint) are "
