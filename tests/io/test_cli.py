@@ -218,9 +218,10 @@ def test_simulate_meshcat_waits_for_a_browser_and_runs_when_chromium_connects(tm
 
 @pytest.mark.slow
 def test_printed_paths_name_the_final_files_never_a_temporary_folder(tmp_path):
-    """What simulate (its live page and a replay inside its folder), play, reproduce, sweep
-    and analyze print names where the files end up, never the ``.vtc-tmp-…`` folder a run
-    is written in before it is swapped into place; each printed file is there."""
+    """What simulate (its live page and a replay inside its folder), play, sweep and analyze
+    print names where the files end up, never the ``.vtc-tmp-…`` folder a run is written in
+    before it is swapped into place; each printed file is there. (reproduce's progress lines:
+    ``tests/io/test_reproduce.py``, on its one in-process run.)"""
     import os
     import re
 
@@ -230,7 +231,6 @@ def test_printed_paths_name_the_final_files_never_a_temporary_folder(tmp_path):
                      "--out", str(tmp_path / "sim")],
         "play": ["play", "contact-task", "--no-wait", "--duration", "0.4", "--port",
                  str(_free_port()), "--out", str(tmp_path / "play")],
-        "reproduce": ["reproduce", "--quick", "--out", str(tmp_path / "rep")],
         "sweep": ["sweep", "contact-task", "--duration", "0.3", "--grid",
                   "human.stiffness=[0.1, 0.2]", "--metrics", "stability", "--serial",
                   "--out", str(tmp_path / "sw")],

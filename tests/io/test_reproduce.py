@@ -28,6 +28,14 @@ def reproduced(tmp_path_factory, outputs):
     return out, index, lines
 
 
+def test_reproduce_progress_names_no_temporary_folder(reproduced):
+    """Its progress lines (the last one names the page) never point into the ``.vtc-tmp-…``
+    folder the run is written in before it is swapped into place."""
+    out, index, lines = reproduced
+    assert lines and not [ln for ln in lines if ".vtc-tmp" in ln]
+    assert Path(index).is_file() and ".vtc-tmp" not in str(index)
+
+
 # ------------------------------------------------------------------ every script
 
 
