@@ -281,7 +281,7 @@ def consistency(rep: dict[str, Any]) -> list[str]:
     pp = rep.get("port_passivity", {})
     if v["port_passive"]["status"] in ("yes", "no") and "index" in pp:
         idx = pp["index"]
-        if not np.isfinite(idx) or (idx <= 1e-7) != (v["port_passive"]["status"] == "yes"):
+        if not np.isfinite(idx) or (idx <= 0.0) != (v["port_passive"]["status"] == "yes"):
             bad.append(f"port index {idx} disagrees with status {v['port_passive']['status']}")
     if rep["coupling"] == "vc" and v["colgate"]["status"] == "yes" and not stable:
         bad.append("VC passes Colgate with a passive hand, yet the loop is unstable")
