@@ -1,6 +1,6 @@
 """Contact equilibria of the sampled-data haptic loop, found from the Drake systems themselves.
 
-An *equilibrium* of the hybrid loop (MATH.md section 10) is a state ``x = (x_c, x_d)`` of the
+An *equilibrium* of the hybrid loop (docs/analysis.md) is a state ``x = (x_c, x_d)`` of the
 whole diagram (device ``q, q̇``, observer ``z``, coupling, proxy and wall states) at which
 
 * every discrete update maps the state to itself, ``x_d⁺(x_c, x_d) = x_d``, and

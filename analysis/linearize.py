@@ -1,4 +1,4 @@
-"""Exact sampled-data linearisation of the haptic loop at an equilibrium (MATH.md section 10).
+"""Exact sampled-data linearisation of the haptic loop at an equilibrium (docs/analysis.md).
 
 Drake's ``Linearize`` rejects diagrams that mix continuous and discrete state, so the
 discrete-time model over one period ``T`` is built here from per-system Jacobians:

@@ -1,4 +1,4 @@
-"""Design of the human-force disturbance observer gain (MATH.md section 5).
+"""Design of the human-force disturbance observer gain (docs/model.md, Human-force observer).
 
 The observer (:class:`vtc_drake.systems.force_observer.ForceObserver`) uses ``p = Y q̇`` and
 ``L = Y M⁻¹``; for a slowly varying human torque its error obeys ``ė = −Y M(q)⁻¹ e``.

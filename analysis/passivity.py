@@ -1,9 +1,9 @@
 """Passivity of sampled-data haptic loops.
 
 * :func:`vc_passivity_margins` — the paper's condition (2) for the standard virtual coupling
-  (Kim & Lee, WHC 2013; MATH.md section 3), per joint, with variable rate.
+  (Kim & Lee, WHC 2013; docs/model.md, Couplings), per joint, with variable rate.
 * :func:`colgate_function` — Colgate & Schenkel's frequency-wise bound on the device damping
-  for a sampled environment ``tau_k = -H(z) y_k`` (MATH.md section 10).
+  for a sampled environment ``tau_k = -H(z) y_k`` (docs/analysis.md).
 * :func:`min_device_damping` — the smallest device damping ``b`` for which that condition holds,
   by the discrete KYP (positive-real) lemma in cvxpy and/or by a refined frequency sweep.
 

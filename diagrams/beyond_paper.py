@@ -1,5 +1,5 @@
 """Beyond the paper: the passive-decomposition coupling with a device inertia estimate off by
--30 % and +30 % (MATH.md sec. 4, last paragraph). phi and the observer use the wrong model, yet
+-30 % and +30 % (docs/model.md, Couplings, last paragraph). phi and the observer use the wrong model, yet
 at a static contact F_L = 0, so the steady coordination error stays near zero whatever the
 estimate; only the transients change.
 

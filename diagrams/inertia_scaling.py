@@ -1,7 +1,7 @@
 """Paper fig 5: free "shaking" with the passive-decomposition coupling and inertia scaling
 eta = 0.65, 1 and 1.5. With an impedance human the motion itself changes with eta, so the
 apparent inertia is measured (least squares of the human torque against the device's
-acceleration over the steady shaking) and compared with eta * M_L (MATH.md sec. 9).
+acceleration over the steady shaking) and compared with eta * M_L (docs/model.md, Parameters; the measurements in vtc_drake/experiments.py).
 
 Run: ``python diagrams/inertia_scaling.py [--out DIR] [--quick]``.
 """

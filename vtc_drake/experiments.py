@@ -6,7 +6,7 @@ figures use it; the simulation is deterministic, so this changes nothing), the m
 each experiment reports (steady coordination error per unit contact torque, apparent inertia by
 least squares, peak observer estimate, wall penetration) and figure/JSON output.
 
-Measurements follow ``docs/MATH.md`` sec. 9. Joint 0 is the joint in contact with the paper's wall.
+The measurements are defined here, one function each. Joint 0 is the joint in contact with the paper's wall.
 """
 
 from __future__ import annotations

@@ -13,7 +13,7 @@ from analysis.passivity import (
 )
 from analysis.zwidth import wall, zwidth_boundary, zwidth_map
 
-# Paper section 4 / MATH.md section 8
+# Paper section 4 / docs/model.md, Parameters
 PAPER = {
     "b_d": np.diag([0.0025, 0.002]),
     "B_vc": np.diag([0.001, 0.0008]),

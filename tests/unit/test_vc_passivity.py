@@ -1,4 +1,4 @@
-"""VC with gains meeting the paper's eq (2) never creates energy (MATH.md section 3), checked on
+"""VC with gains meeting the paper's eq (2) never creates energy (docs/model.md, Couplings), checked on
 the nonlinear sampled-data loop with a random passive human and two walls."""
 
 from __future__ import annotations

@@ -2,7 +2,7 @@
 
 Every model gives the mass matrix ``M(q)`` and its partial derivatives ``∂M/∂q_k``; from those
 the base class derives ``Ṁ(q, v)``, the Christoffel-form Coriolis matrix ``C(q, v)`` (with
-``Ṁ − 2C`` skew-symmetric) and the bias ``C(q, v) v``. See MATH.md section 1.
+``Ṁ − 2C`` skew-symmetric) and the bias ``C(q, v) v``. See docs/model.md, Device.
 """
 
 from __future__ import annotations

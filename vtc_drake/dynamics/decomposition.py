@@ -1,4 +1,4 @@
-"""Passive decomposition of two manipulators into locked and shape systems (MATH.md section 4).
+"""Passive decomposition of two manipulators into locked and shape systems (docs/model.md, Couplings).
 
     φ = (M1 + M2)^{-1} M2,   v_L = (I − φ) q̇1 + φ q̇2,   v_E = q̇1 − q̇2
     S = [[I − φ, φ], [I, −I]],   S^{-1} = [[I, φ], [I, −(I − φ)]]

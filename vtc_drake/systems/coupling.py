@@ -1,5 +1,5 @@
 """Device-proxy couplings: the standard virtual coupling (paper eq 1) and the transparent
-passive-decomposition coupling (paper eqs 18-19) with inertia scaling η (MATH.md sections 3-4)."""
+passive-decomposition coupling (paper eqs 18-19) with inertia scaling η (docs/model.md, Couplings)."""
 
 from __future__ import annotations
 

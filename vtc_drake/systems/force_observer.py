@@ -1,4 +1,4 @@
-"""Human-force disturbance observer (Chen et al. 2000; paper eqs 23-27, MATH.md section 5)."""
+"""Human-force disturbance observer (Chen et al. 2000; paper eqs 23-27, docs/model.md, Human-force observer)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The continuous-time haptic device (MATH.md section 1)."""
+"""The continuous-time haptic device (docs/model.md, Device)."""
 
 from __future__ import annotations
 

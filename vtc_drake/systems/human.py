@@ -1,4 +1,4 @@
-"""Human operator models (MATH.md section 7): an impedance tracking an intended hand trajectory,
+"""Human operator models (docs/model.md, Human): an impedance tracking an intended hand trajectory,
 and a pure force profile."""
 
 from __future__ import annotations
@@ -201,8 +201,8 @@ ForceProfileHuman = ForceProfileHuman_[None]
 
 
 class TaskSpaceHuman(LeafSystem):
-    """A hand holding a point of the device's last link with a Cartesian impedance (MATH.md
-    section 7, in the workspace): ``F_h = Jᵀ (K_h (x_h(t) − x) − B_h J q̇)``.
+    """A hand holding a point of the device's last link with a Cartesian impedance
+    (docs/model.md, Human, in the workspace): ``F_h = Jᵀ (K_h (x_h(t) − x) − B_h J q̇)``.
 
     The device's kinematics is a ``MultibodyPlant`` of its arm (a planar chain's URDF, or the
     model file): ``x`` the world position of ``point`` in the last body's frame, ``J`` its

@@ -1,5 +1,5 @@
 """The discrete-time virtual proxy, integrated with the passive non-iterative mechanical
-integrator (NPMI; paper eqs 12-15, MATH.md section 2)."""
+integrator (NPMI; paper eqs 12-15, docs/model.md, Proxy)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Unilateral joint-space virtual walls with impulsive contact onset (MATH.md section 6)."""
+"""Unilateral joint-space virtual walls with impulsive contact onset (docs/model.md, Walls and contact onset)."""
 
 from __future__ import annotations
 

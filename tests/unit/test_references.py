@@ -1,0 +1,24 @@
+"""The repository's own references resolve: no file names a document the repository lacks
+(a user who clones it has only what is in it), and every ``docs/...md`` named exists."""
+
+import re
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+SOURCES = [p for d in ("vtc_drake", "analysis", "diagrams", "benchmarks", "tests", "docs")
+           for p in (ROOT / d).rglob("*") if p.suffix in (".py", ".md", ".ipynb", ".j2")]
+SOURCES.append(ROOT / "README.md")
+
+
+def test_no_reference_to_a_document_the_repository_lacks():
+    bad = []
+    for p in SOURCES:
+        if p == Path(__file__):
+            continue
+        text = p.read_text(errors="replace")
+        if "MATH" + ".md" in text:
+            bad.append(f"{p.relative_to(ROOT)}: names the shared MATH" ".md")
+        for doc in set(re.findall(r"\bdocs/[\w./-]+\.(?:md|ipynb|json)", text)):
+            if not (ROOT / doc).exists():
+                bad.append(f"{p.relative_to(ROOT)}: {doc} does not exist")
+    assert not bad, bad
