@@ -640,7 +640,7 @@ def broken_loop(J: LoopJacobians, joints: Sequence[int] | None = None) -> ct.Sta
     applied torque) reads the torque held over the *last* period, as in the real loop, and the
     device flows with ``u_k`` after the tick. Closing ``u = y`` therefore gives back the full
     loop exactly: its eigenvalues plus one zero per cut joint (the hold's copy of the
-    coupling's state), ``tests/test_loop_cuts.py``. All other joints stay closed.
+    coupling's state), ``tests/unit/test_loop_cuts.py``. All other joints stay closed.
     """
     joints = list(range(J.n)) if joints is None else [int(j) for j in joints]
     p = len(joints)

@@ -496,7 +496,7 @@ def loop_margins(L: Any, n_grid: int = 20000) -> LoopMargins:
     (``PM`` wrapped to ``[0, 2π)``) minimised over every gain crossover.
     ``control.stability_margins`` is not used: on these loops (order ~14, poles near z = 1)
     its polynomial method falls back to a frequency grid and misses or misplaces crossovers
-    (``tests/test_stability.py``).
+    (``tests/unit/test_stability.py``).
 
     Parameters
     ----------

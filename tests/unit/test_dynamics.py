@@ -285,7 +285,7 @@ def test_autodiff_mass_and_coriolis_match_float_values_and_finite_differences(n,
 
 
 def test_multibody_model_takes_autodiff_and_rejects_other_dtypes_naming_the_field(planar7_mb):
-    """AutoDiffXd goes through the scalar-generic tree formulas (tests/test_tree_kernel.py
+    """AutoDiffXd goes through the scalar-generic tree formulas (tests/unit/test_tree_kernel.py
     checks their derivatives); other dtypes and shapes are refused with the field named."""
     from pydrake.autodiffutils import ExtractValue
 

@@ -59,7 +59,7 @@ class HapticServo(LeafSystem):
     :class:`~vtc_drake.systems.virtual_wall.VirtualWalls` and
     :class:`~vtc_drake.systems.force_observer.DiscreteForceObserver` (same equations, same
     timing, their state vectors side by side), and equals them to rounding
-    (``tests/test_kernels.py``). It is also what a hardware servo loop calls: :meth:`tick`
+    (``tests/equivalence/test_matrix.py``). It is also what a hardware servo loop calls: :meth:`tick`
     is the pure function of one period. Double only (not scalar-convertible): the analysis
     package linearises the modular systems.
 

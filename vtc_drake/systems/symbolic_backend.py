@@ -8,7 +8,7 @@ evaluated by ``SymbolicVectorSystem`` (C++): the device is an ``Integrator`` hol
 ``[q, q̇, energies]`` fed by its stateless dynamics (:func:`device_dynamics_system`), with
 Drake's ``Saturation``, ``Multiplexer``, ``MatrixGain`` (the impedance hand) and a
 ``TrajectorySource`` for the hand's intended trajectory (a C2 cubic spline through the
-trajectory sampled at the control period). ``tests/test_symbolic_backend.py`` checks that
+trajectory sampled at the control period). ``tests/equivalence/test_matrix.py`` checks that
 both backends give the same run.
 
 Only closed-form planar chains with n ≤ 3 are compiled this way (the symbolic M⁻¹ grows fast
