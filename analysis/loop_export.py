@@ -77,7 +77,7 @@ def loop_models(eq: Equilibrium, jacobians: LoopJacobians | None = None, *,
                 port_N: int = 16) -> dict[str, ct.StateSpace]:
     """The models worth exporting at the equilibrium ``eq``, by name (see the module's doc).
 
-    ``port_N``: the lifting of ``human_port`` (16, :func:`port_passivity_index`'s default and
+    ``port_N``: the lifting of ``human_port`` (16, :func:`~analysis.loop_passivity.port_passivity_index`'s default and
     the finest lifting the report's study uses; 1 gives the per-period model: the torque held
     over the period in, the mean velocity over it out). ``jacobians``: the
     :class:`~analysis.linearize.LoopJacobians` of ``eq`` if already built.

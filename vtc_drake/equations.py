@@ -14,7 +14,7 @@ The module is imported twice. As ``vtc_drake.equations`` it is plain Python: the
 (:mod:`vtc_drake.systems`) run it on AutoDiffXd when the analysis differentiates them. As
 :mod:`vtc_drake.kernels` the same file is loaded a second time and every function is compiled
 by ``numba.jit_module``: the float LeafSystems and the fused
-:class:`~vtc_drake.systems.haptic_servo.HapticServo` run that copy. :func:`impl` picks the
+:class:`~vtc_drake.systems.haptic_servo.HapticServo` run that copy. :func:`vtc_drake.kernels.impl` picks the
 copy for a dtype. The one place where the two copies take different branches is the square
 root of an n > 2 mass matrix (:func:`spd_sqrt`): compiled, a symmetric eigendecomposition
 (LAPACK); plain, a Denman-Beavers iteration through which AutoDiff gradients propagate

@@ -37,3 +37,74 @@ def test_every_test_file_and_test_named_exists():
             elif name and not re.search(rf"^\s*def {name}\b", f.read_text(), flags=re.M):
                 bad.append(f"{p.relative_to(ROOT)}: {path}::{name} does not exist")
     assert not bad, bad
+
+
+ROLE = re.compile(r":(func|class|meth|mod|attr|data|obj|exc):`~?([\w.]+)`")
+
+
+def _has_instance_attr(cls, name: str) -> bool:
+    import dataclasses
+    import inspect
+
+    if dataclasses.is_dataclass(cls) and name in {f.name for f in dataclasses.fields(cls)}:
+        return True
+    try:
+        src = inspect.getsource(cls)
+    except (OSError, TypeError):
+        return False
+    return bool(re.search(rf"self\.{name}\s*(:[^=]*)?=", src))
+
+
+def _resolve(name: str, modname: str) -> bool:
+    """Whether a docstring's cross-reference names something that exists: a dotted path, a
+    name of its own module, a method of one of its classes, a builtin, or an instance
+    attribute (``self.x = ...`` or a dataclass field) of the named class (or, unqualified,
+    of one of the module's classes)."""
+    import builtins
+    import importlib
+    import inspect
+
+    parts = name.split(".")
+    if len(parts) == 1 and hasattr(builtins, name):
+        return True
+    here = importlib.import_module(modname)
+    starts = [(importlib.import_module(".".join(parts[:i])), parts[i:])
+              for i in range(len(parts), 0, -1)
+              if _importable(".".join(parts[:i]))] + [(here, parts)]
+    for obj, rest in starts:
+        for k, p in enumerate(rest):
+            if hasattr(obj, p):
+                obj = getattr(obj, p)
+                continue
+            if k == len(rest) - 1 and inspect.isclass(obj) and _has_instance_attr(obj, p):
+                return True
+            break
+        else:
+            return True
+    classes = [v for v in vars(here).values() if inspect.isclass(v)]
+    return len(parts) == 1 and any(hasattr(c, name) or _has_instance_attr(c, name)
+                                   for c in classes)
+
+
+def _importable(mod: str) -> bool:
+    import importlib
+
+    try:
+        importlib.import_module(mod)
+        return True
+    except ImportError:
+        return False
+
+
+def test_every_docstring_cross_reference_resolves():
+    """``:func:`…```, ``:class:`…``` and the like in the packages' docstrings name objects
+    that exist (what Sphinx's nitpicky mode would check), so a rename cannot leave one
+    behind."""
+    bad = []
+    for pkg in ("vtc_drake", "analysis"):
+        for f in sorted((ROOT / pkg).rglob("*.py")):
+            mod = ".".join(f.relative_to(ROOT).with_suffix("").parts).removesuffix(".__init__")
+            for role, name in set(ROLE.findall(f.read_text())):
+                if not _resolve(name, mod):
+                    bad.append(f"{f.relative_to(ROOT)}: :{role}:`{name}`")
+    assert not bad, bad

@@ -361,7 +361,7 @@ class MultibodyManipulator(ManipulatorModel):
     def new_plant(self) -> MultibodyPlant:
         """A fresh finalized continuous plant of the same model (gravity off, base welded) for
         a diagram, its joints' damping set to zero: the device's damping ``b_d`` is applied as
-        a generalized force, as :class:`~vtc_drake.systems.HapticDevice` does (the model's
+        a generalized force, as :class:`~vtc_drake.systems.haptic_device.HapticDevice` does (the model's
         ``M`` and ``C`` never include a file's joint damping). Its default parameters are
         unscaled: call :meth:`apply_scale` on its context."""
         return self._parse(zero_damping=True)

@@ -1,11 +1,26 @@
 # The 7-joint URDF arm (vtc_drake/models/arm7.urdf, capsule collision elements) as device and
-# proxy, among three objects: when joint 1 tilts the arm, link 3 meets a shelf (a box) and
-# the tip (link 7) a ball at about the same angle (0.40 rad), and a post (a cylinder) is
-# touched by nothing. Gains and hand impedances are those of
+# proxy, among three objects: when joint 1 tilts the arm (to about 0.40 rad), link 3 meets a
+# shelf (a box) and the side of the tip (link 7) a ball, and a post (a cylinder) is touched by
+# nothing. Gains and hand impedances are those of
 # `n_joint_contact_task(model_file="arm7.urdf", impedances="inertia")` (each joint's scaled by
 # its inertia, eq (2) holding joint by joint), rounded.
+#
+# The holds are rests with frictionless contacts: the arm is pinched about joint 0 and stays
+# straight. The shelf is turned 3 degrees about z, so its edge pushes link 3 back and a little
+# towards +y (turning joint 0 one way); the ball stands beside the tip on the +y side and
+# pushes it back towards -y (the other way). The two contact normals span joints 0 and 1, the
+# hand's push (joint 1 alone) is along them, and joint 0 needs no hand torque. (An untilted
+# shelf and a ball ahead of the tip, normals in the arm's plane, left joint 0 free: the shelf's
+# edge and the ball's curvature made it a negative spring, and VC's holds were unstable.) The
+# ball is placed where link 7's axis passes at the holds' tilt (0.3973 rad, mid-way between
+# the four holds': two force levels, two couplings), so its force crosses the arm's axis and
+# loads no wrist joint: a sideways force on a bent wrist would turn its near-free axial
+# joints. The ball is soft (500 N/m: joint 0 is held at about 95 N m/rad, and a linear check
+# from a small kick still sees it move) and damped (Hunt-Crossley 30 s/m: joint 0 rings on it
+# otherwise). The holds are long: every joint's slowest mode decays at about 1.4/s (the
+# transparent coupling's device joint 0), and each hold ends with every joint below 1e-3 rad/s.
 name: cluttered-7dof
-duration: 6.0
+duration: 11.0
 device:
   arm: {model_file: arm7.urdf}
   damping: [0.15, 68.0458, 0.0525250, 9.35573, 0.0134525, 0.362490, 0.000787943]
@@ -29,14 +44,17 @@ objects:
   - !Box
     name: shelf
     size: [0.1, 0.3, 0.1]
-    pose: {translation: [0.25, 0.0, 0.65]}
+    # its near top edge meets link 3 at a tilt of 0.39 rad
+    pose: {translation: [0.2471, 0.0, 0.65], rotation: !Rpy {deg: [0.0, 0.0, -3.0]}}
     point_contact_stiffness: 5000.0
     onset: {enabled: true, pulse_gain: 0.0, pulse_duration: 0.0}
   - !Sphere
     name: ball
-    radius: 0.06
-    pose: {translation: [0.5182, 0.0, 1.3512]}
-    point_contact_stiffness: 5000.0
+    radius: 0.1
+    # beside link 7 (radius 0.015), 1.13 m up the arm from joint 1, at a tilt of 0.3973 rad
+    pose: {translation: [0.4372, 0.115, 1.3420]}
+    point_contact_stiffness: 500.0
+    hunt_crossley_dissipation: 30.0
     onset: {enabled: true, pulse_gain: 0.0, pulse_duration: 0.0}
   - !Cylinder
     name: post
@@ -48,13 +66,13 @@ objects:
 human: !ImpedanceHand
   stiffness: [5.0, 453.639, 0.350167, 62.3715, 0.0896835, 2.41660, 0.00525295]
   damping: [0.5, 136.092, 0.105050, 18.7115, 0.0269050, 0.724981, 0.00157589]
-  # [t, q_0 .. q_6]: tilt the arm (joint 1) onto the shelf and the ball, hold at two force
-  # levels, release
+  # [t, q_0 .. q_6]: tilt the arm (joint 1) onto the shelf and the ball (contact at ~2.3 s),
+  # hold at two force levels (1.2-6 s, 6.5-9.5 s), release
   waypoints:
     - [0.0, 0, 0.0, 0, 0, 0, 0, 0]
     - [0.3, 0, 0.0, 0, 0, 0, 0, 0]
-    - [1.5, 0, 0.41, 0, 0, 0, 0, 0]
-    - [2.8, 0, 0.41, 0, 0, 0, 0, 0]
-    - [3.2, 0, 0.42, 0, 0, 0, 0, 0]
-    - [4.5, 0, 0.42, 0, 0, 0, 0, 0]
-    - [5.5, 0, 0.0, 0, 0, 0, 0, 0]
+    - [1.2, 0, 0.41, 0, 0, 0, 0, 0]
+    - [6.0, 0, 0.41, 0, 0, 0, 0, 0]
+    - [6.5, 0, 0.42, 0, 0, 0, 0, 0]
+    - [9.5, 0, 0.42, 0, 0, 0, 0, 0]
+    - [10.5, 0, 0.0, 0, 0, 0, 0, 0]

@@ -28,7 +28,7 @@ def Coupling_(ScalarT):
             τ1(t) = −B_vc (ẏ_k − v2,k−1) − K_vc (q1,k − q̄2,k)                 t ∈ [t_k, t_k+1)
             T2,k  = −b_v v2,k − B_vc (v2,k − ẏ_k) − K_vc (q̄2,k − q1,k)
 
-        (the device's −b_d q̇1 is physics, in :class:`HapticDevice`). ``kind="transparent"`` adds the
+        (the device's −b_d q̇1 is physics, in :class:`~vtc_drake.systems.haptic_device.HapticDevice`). ``kind="transparent"`` adds the
         feedforward of the passive decomposition (eqs 16-19), with φ_k = (M̂1 + M2)⁻¹ M2 from
         the *estimated* device model, F1,k the human torque (estimated or true) and F2,k the
         proxy's last wall force::

@@ -1,6 +1,7 @@
 """What a real device does to the servo's samples: encoder quantisation and velocity noise
 (:class:`~vtc_drake.params.DeviceFaults`; the torque delay is Drake's ``DiscreteTimeDelay``
-and dropped ticks are the fused servo's, see :func:`vtc_drake.diagram.add_faults`)."""
+and dropped ticks are the fused servo's; see :func:`vtc_drake.diagram.add_sensors` and
+:func:`vtc_drake.diagram.add_torque_delay`)."""
 
 from __future__ import annotations
 

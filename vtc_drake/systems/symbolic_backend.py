@@ -1,6 +1,6 @@
 """A compiled (C++) stand-in for the continuous half of the loop, for fast simulation.
 
-The reference systems (:class:`HapticDevice`, :class:`ForceObserver`, the human models) are
+The reference systems (:class:`~vtc_drake.systems.haptic_device.HapticDevice`, :class:`~vtc_drake.systems.force_observer.ForceObserver`, the human models) are
 Python LeafSystems: every derivative evaluation costs three Python callbacks. Here the same
 equations are written once as Drake symbolic expressions (from the same
 :class:`~vtc_drake.dynamics.ClosedFormPlanarChain`, evaluated on ``Expression`` arrays) and
@@ -76,7 +76,7 @@ def _quiet(fn):
 def device_dynamics_system(model, damping, *, track_energy=True) -> SymbolicVectorSystem:
     """Stateless: input ``[x, τ_applied (n), F_human (n)]`` with ``x = [q, v]`` the device
     state; output ``ẋ`` (:func:`~vtc_drake.systems.haptic_device.device_derivatives`, the
-    equations of :class:`HapticDevice`) followed, with ``track_energy``, by the three powers
+    equations of :class:`~vtc_drake.systems.haptic_device.HapticDevice`) followed, with ``track_energy``, by the three powers
     the energy integrals integrate (:func:`~vtc_drake.systems.haptic_device.device_powers`).
     Feeding ``ẋ`` back into an ``Integrator`` (the ``device``, whose output is its state) costs
     one symbolic evaluation per derivative instead of two: a ``SymbolicVectorSystem``'s state
@@ -98,7 +98,7 @@ def device_dynamics_system(model, damping, *, track_energy=True) -> SymbolicVect
 
 @_quiet
 def observer_system(model, gain, damping, device_state_size) -> SymbolicVectorSystem:
-    """State z; input ``[device state, τ]``; output ``d̂ = z + Y q̇`` (as :class:`ForceObserver`)."""
+    """State z; input ``[device state, τ]``; output ``d̂ = z + Y q̇`` (as :class:`~vtc_drake.systems.force_observer.ForceObserver`)."""
     n = model.n
     z = MakeVectorVariable(n, "z")
     u = MakeVectorVariable(device_state_size + n, "u")
@@ -118,7 +118,7 @@ def impedance_human_system(stiffness, damping, n, device_state_size) -> MatrixGa
 
 
 def hand_trajectory_source(trajectory, t_end, dt) -> TrajectorySource:
-    """A TrajectorySource replaying ``trajectory`` (a :class:`HandTrajectory`) as a C2 cubic
+    """A TrajectorySource replaying ``trajectory`` (a :class:`~vtc_drake.systems.human.HandTrajectory`) as a C2 cubic
     spline through its samples every ``dt`` on [0, t_end]."""
     t = np.arange(0.0, t_end + 2 * dt, dt)
     y = np.array([trajectory(ti) for ti in t]).T
@@ -158,7 +158,7 @@ def add_multibody_device(builder, model, damping):
     ``model.new_plant()``), its forward dynamics in C++: the generalized force
     ``τ_applied + F_human − b_d v`` is an ``Adder`` (``device_force``) of the two inputs and a
     ``MatrixGain`` (``device_damping``) of the plant's state ``[q, v]`` (the state vector of
-    :class:`HapticDevice`).
+    :class:`~vtc_drake.systems.haptic_device.HapticDevice`).
 
     Returns ``(state port, applied-torque input, human-torque input)``. The model must be
     unscaled (a plant's default parameters are); :func:`vtc_drake.diagram.initialize_context`
