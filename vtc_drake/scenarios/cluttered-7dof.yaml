@@ -17,8 +17,9 @@
 # loads no wrist joint: a sideways force on a bent wrist would turn its near-free axial
 # joints. The ball is soft (500 N/m: joint 0 is held at about 95 N m/rad, and a linear check
 # from a small kick still sees it move) and damped (Hunt-Crossley 30 s/m: joint 0 rings on it
-# otherwise). The holds are long: every joint's slowest mode decays at about 1.4/s (the
-# transparent coupling's device joint 0), and each hold ends with every joint below 1e-3 rad/s.
+# otherwise). The holds are long: the loop's slowest mode at a hold decays at 1.4-1.6/s (the
+# transparent coupling's device joint 0 the slowest), and each hold ends with every joint of
+# device and proxy below 1e-3 rad/s with either coupling.
 name: cluttered-7dof
 duration: 11.0
 device:
@@ -67,12 +68,12 @@ human: !ImpedanceHand
   stiffness: [5.0, 453.639, 0.350167, 62.3715, 0.0896835, 2.41660, 0.00525295]
   damping: [0.5, 136.092, 0.105050, 18.7115, 0.0269050, 0.724981, 0.00157589]
   # [t, q_0 .. q_6]: tilt the arm (joint 1) onto the shelf and the ball (contact at ~2.3 s),
-  # hold at two force levels (1.2-6 s, 6.5-9.5 s), release
+  # hold at two force levels (1.2-6.3 s, 6.7-9.7 s), release
   waypoints:
     - [0.0, 0, 0.0, 0, 0, 0, 0, 0]
     - [0.3, 0, 0.0, 0, 0, 0, 0, 0]
     - [1.2, 0, 0.41, 0, 0, 0, 0, 0]
-    - [6.0, 0, 0.41, 0, 0, 0, 0, 0]
-    - [6.5, 0, 0.42, 0, 0, 0, 0, 0]
-    - [9.5, 0, 0.42, 0, 0, 0, 0, 0]
-    - [10.5, 0, 0.0, 0, 0, 0, 0, 0]
+    - [6.3, 0, 0.41, 0, 0, 0, 0, 0]
+    - [6.7, 0, 0.42, 0, 0, 0, 0, 0]
+    - [9.7, 0, 0.42, 0, 0, 0, 0, 0]
+    - [10.7, 0, 0.0, 0, 0, 0, 0, 0]
