@@ -155,13 +155,88 @@ def test_the_proxy_energy_balance_holds_from_the_log_among_objects(name):
     dk = r.proxy_energy[-1] - r.proxy_energy[0]
     assert abs(work.sum() - dk) <= 1e-9 * max(1.0, np.abs(work).sum())
     if name == "cluttered-7dof":  # link 3 on the shelf and the tip on the ball, at once
-        i = _hold(r, 3.0, 4.4)  # the heavy arm reaches them at ~2.6 s
+        i = _hold(r, 3.0, 4.4)  # the heavy arm reaches them at ~2.3 s
         shelf, ball = r.objects["shelf"], r.objects["ball"]
         assert (np.linalg.norm(shelf["force"][i], axis=1) > 0).all()
         assert (np.linalg.norm(ball["force"][i], axis=1) > 0).all()
         assert set(np.unique(shelf["link"][i])) == {2}  # link3
         assert set(np.unique(ball["link"][i])) == {6}  # link7, the tip
         assert np.linalg.norm(r.objects["post"]["force"], axis=1).max() == 0.0
+
+
+# ------------------------------------------------------------------ cluttered-7dof's holds rest
+def _contact_holds(s):
+    """The hand's holds past the start: ``(t_start, t_end, set-point)`` of each pair of equal
+    consecutive waypoints whose set-point is not the rest at 0."""
+    w = s.human.waypoints
+    return [(a[0], b[0], list(a[1:])) for a, b in zip(w, w[1:])
+            if np.allclose(a[1:], b[1:]) and np.any(np.asarray(a[1:]) != 0.0)]
+
+
+def _cluttered(coupling):
+    s = get_scenario("cluttered-7dof")
+    s.coupling = with_coupling(s.coupling, coupling)
+    return s.validate()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("coupling", ["vc", "transparent"])
+def test_cluttered_7dofs_holds_pinch_joint_0_and_rest_by_the_linear_analysis(coupling):
+    """Each contact hold of ``cluttered-7dof`` is a rest of the frictionless loop: link 3 on
+    the turned shelf and the tip beside the ball push joint 0 opposite ways, so their normals
+    span joints 0 and 1 (the hand pushes joint 1 alone, along them) and joint 0 needs no hand
+    torque; the arm stays straight; and the exact sampled-data loop there is stable with every
+    mode decaying faster than 1/s (it slid off the untilted shelf at 2.2/s, VC's spectral
+    radius 1.0022). At the rest VC's error is its closed form K_vc⁻¹ Jᵀλ and the transparent
+    coupling's is zero, joint by joint."""
+    from analysis.equilibrium import find_equilibrium
+    from analysis.hand_stability import visited_holds
+    from analysis.loop_passivity import loop_stability
+    from vtc_drake.geometry import scenario_geometry
+
+    s = _cluttered(coupling)
+    g = scenario_geometry(s)
+    holds = [h.hand_setpoint for h in visited_holds(s) if any(h.hand_setpoint)]
+    assert holds == [q for _, _, q in _contact_holds(s)] and len(holds) == 2
+    for q_h in holds:
+        e = find_equilibrium(s, hand_setpoint=q_h)
+        assert e.converged, q_h
+        pushing = {g.pair_label(c.pair): c for c in g.contacts(e.q_proxy) if c.depth > 0.0}
+        assert set(pushing) == {"shelf/link3", "ball/link7"}, q_h
+        shelf, ball = pushing["shelf/link3"].J, pushing["ball/link7"].J
+        assert shelf[0] * ball[0] < 0.0  # they push joint 0 opposite ways
+        assert abs(np.linalg.det(np.array([shelf[:2], ball[:2]]))) > 0.1  # span joints 0, 1
+        assert abs(e.human_torque()[0]) < 0.01 * abs(e.human_torque()[1])
+        assert np.abs(e.q_proxy[2:]).max() < 2e-3  # straight: no wrist joint loaded
+        if coupling == "vc":
+            K = np.asarray(s.coupling.K_vc, float)
+            np.testing.assert_allclose(e.error, -e.wall_force / K, atol=1e-9)
+            assert e.error[1] > 4e-3
+        else:
+            assert np.abs(e.error).max() < 1e-9
+        st = loop_stability(e)
+        assert st.stable and st.spectral_radius < 0.999, (q_h, st.spectral_radius)
+
+
+@pytest.mark.parametrize("coupling", ["vc", pytest.param("transparent", marks=pytest.mark.slow)])
+def test_cluttered_7dofs_holds_do_not_drift_in_the_nonlinear_loop(coupling):
+    """The nonlinear loop of ``cluttered-7dof`` comes to rest at each hold: over the last 0.5 s
+    of each, every joint of device and proxy moves slower than 1e-3 rad/s (the untilted shelf's
+    joint 0 drifted at ~1e-2 rad/s, growing), with link 3 on the shelf and the tip on the ball
+    pushing throughout and the post never touched."""
+    s = _cluttered(coupling)
+    r = simulate(s)
+    holds = _contact_holds(s)
+    assert len(holds) == 2
+    for t0, t1, _ in holds:
+        assert t1 - t0 > 2.5
+        i = _hold(r, t1 - 0.5, t1)
+        assert np.abs(r.qd_device[i]).max() < 1e-3, (t1, np.abs(r.qd_device[i]).max(axis=0))
+        assert np.abs(r.v_proxy[i]).max() < 1e-3, (t1, np.abs(r.v_proxy[i]).max(axis=0))
+        for obj, link in (("shelf", 2), ("ball", 6)):
+            assert (np.linalg.norm(r.objects[obj]["force"][i], axis=1) > 0.0).all(), obj
+            assert set(np.unique(r.objects[obj]["link"][i])) == {link}, obj
+    assert np.linalg.norm(r.objects["post"]["force"], axis=1).max() == 0.0
 
 
 def _random_hand_among_objects(duration, **gains):
