@@ -19,13 +19,22 @@ def _vtc(*args, cwd):
     return r.stdout
 
 
+def _main(argv, capsys) -> str:
+    """``vtc ARGV`` in process (what the command prints)."""
+    from vtc_drake.cli import main
+
+    capsys.readouterr()
+    assert main([str(a) for a in argv]) == 0
+    return capsys.readouterr().out
+
+
 def _numbers(rep: dict) -> dict:
     """report.json without what legitimately differs between two runs: times, provenance."""
     return {k: v for k, v in rep.items() if k not in ("times_s", "provenance")}
 
 
 @pytest.mark.slow
-def test_a_report_records_its_inputs_reruns_identically_and_compares(tmp_path):
+def test_a_report_records_its_inputs_reruns_identically_and_compares(tmp_path, capsys):
     a, b, c = tmp_path / "A", tmp_path / "B", tmp_path / "C"
     out = _vtc("analyze", "contact-task", "--coupling", "vc", "--quick", "--set",
                "coupling.K_vc=[0.5,0.5]", "--out", a, cwd=tmp_path)
@@ -42,9 +51,13 @@ def test_a_report_records_its_inputs_reruns_identically_and_compares(tmp_path):
     _vtc("analyze", a / "scenario.yaml", "--quick", "--out", b, cwd=tmp_path)
     rb = json.loads((b / "report.json").read_text())
     assert _numbers(rb) == _numbers(ra)
-    # another gain set; compare names the differing field and marks the better values
-    _vtc("analyze", "contact-task", "--coupling", "vc", "--quick", "--out", c, cwd=tmp_path)
-    printed = _vtc("compare", a, c, "--out", tmp_path / "cmp", cwd=tmp_path)
+    # another gain set (in process: the command line is tested above); compare names the
+    # differing field and marks the better values
+    from analysis.report import analyze
+    from vtc_drake.scenarios import contact_task
+
+    analyze(contact_task("vc"), c, robust=False, boundary=False)
+    printed = _main(["compare", a, c, "--out", tmp_path / "cmp"], capsys)
     assert "coupling.K_vc: [0.5, 0.5] | [0.14, 0.12]" in printed
     cmp_ = json.loads((tmp_path / "cmp" / "compare.json").read_text())
     assert [f["path"] for f in cmp_["fields"]] == ["coupling.K_vc"]
@@ -52,18 +65,19 @@ def test_a_report_records_its_inputs_reruns_identically_and_compares(tmp_path):
     assert rho["best"] == min((0, 1), key=lambda i: rho["values"][i])
     assert (tmp_path / "cmp" / "compare.html").read_text().count("★") >= 3
     # the same folder twice: identical inputs, nothing better
-    same = _vtc("compare", a, b, "--out", tmp_path / "cmp2", cwd=tmp_path)
+    same = _main(["compare", a, b, "--out", tmp_path / "cmp2"], capsys)
     assert "inputs: identical" in same and " *" not in same
 
 
-def test_compare_refuses_what_is_not_a_report(tmp_path):
-    r = subprocess.run([VTC, "compare", str(tmp_path), str(tmp_path), "--out",
-                        str(tmp_path / "o")], capture_output=True, text=True, timeout=120)
-    assert r.returncode == 2 and "no report.json" in r.stderr and "Traceback" not in r.stderr
+def test_compare_refuses_what_is_not_a_report(tmp_path, capsys):
+    from vtc_drake.cli import main
+
+    assert main(["compare", str(tmp_path), str(tmp_path), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert "no report.json" in err and "Traceback" not in err
     assert not (tmp_path / "o").exists()
-    r = subprocess.run([VTC, "compare", str(tmp_path)], capture_output=True, text=True,
-                       timeout=120)
-    assert r.returncode == 2 and "two or more" in r.stderr
+    assert main(["compare", str(tmp_path)]) == 2
+    assert "two or more" in capsys.readouterr().err
 
 
 def test_a_simulate_folder_records_what_produced_it(tmp_path):

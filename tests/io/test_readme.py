@@ -79,21 +79,18 @@ def test_the_readme_has_the_blocks_this_test_runs():
 # python
 
 
-def test_the_readmes_python_blocks_run_as_written(tmp_path, monkeypatch):
-    """All of them in order, in one fresh namespace."""
-    monkeypatch.chdir(tmp_path)
-    namespace: dict = {"__name__": "__readme__"}
-    for line, code in PYTHON:
-        exec(compile(code, f"README.md python block at line {line}", "exec"), namespace)  # noqa: S102
-    assert namespace["r"].status == "complete"
-    assert namespace["tau"].shape == (2,) and (namespace["tau"] == namespace["tau"]).all()
-
-
 @pytest.mark.parametrize("line,code", PYTHON, ids=[f"python-line{n}" for n, _ in PYTHON])
 def test_each_python_block_runs_on_its_own(line, code, tmp_path, monkeypatch):
+    """Each block in a fresh namespace (what a user pasting it alone gets), and what it
+    computes is what the README says: a complete run, a finite torque from the tick."""
     monkeypatch.chdir(tmp_path)
-    exec(compile(code, f"README.md python block at line {line}", "exec"),  # noqa: S102
-         {"__name__": "__readme__"})
+    ns: dict = {"__name__": "__readme__"}
+    exec(compile(code, f"README.md python block at line {line}", "exec"), ns)  # noqa: S102
+    if "r" in ns:
+        assert ns["r"].status == "complete"
+    if "tau" in ns:
+        assert ns["tau"].shape == (2,) and (ns["tau"] == ns["tau"]).all()
+    assert "r" in ns or "tau" in ns or "diagram" in ns, "the block computed nothing checked"
 
 
 def test_the_readmes_claims_table_is_the_one_run_in_docs_claims_json():
