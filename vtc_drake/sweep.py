@@ -1046,7 +1046,7 @@ def _run(spec, out, ms, all_cases, todo, skipped, client, serial, batch_size, pr
 def _provenance() -> dict:
     from importlib.metadata import PackageNotFoundError, version
 
-    from vtc_drake.reproduce import provenance
+    from vtc_drake.provenance import provenance
 
     def v(name):
         try:

@@ -461,18 +461,27 @@ def step_hands(s, qh, eq, J, K_range, say, loops: dict | None = None) -> tuple[d
             "impedance about it (its set-point moves with K_h), the same on every joint"}, maps
 
 
+def switched(scenario: Scenario, coupling: str | None) -> Scenario:
+    """A copy of ``scenario`` with its coupling switched to ``coupling`` (a kind name; None
+    keeps it): the scenario as the user asked for it, faults and mechanism kept."""
+    from vtc_drake.params import coupling_kind, with_coupling
+
+    s = copy.deepcopy(scenario)
+    if coupling is not None:
+        s.coupling = with_coupling(s.coupling, coupling_kind(coupling))
+        s.validate()
+    return s
+
+
 def faults_off(scenario: Scenario, coupling: str | None):
     """The scenario as analysed: faults off (quantisation, noise and drops are not smooth),
     the coupling switched if asked, a passivity mechanism set aside (the linear analysis is
     of the un-passivated loop). Returns ``(s, mechanism, faults_ignored)``."""
-    from vtc_drake.params import DeviceFaults, NoPassivity, coupling_kind, with_coupling
+    from vtc_drake.params import DeviceFaults, NoPassivity
 
-    s = copy.deepcopy(scenario)
+    s = switched(scenario, coupling)
     faults_ignored = s.faults.any
     s.faults = DeviceFaults()
-    if coupling is not None:
-        s.coupling = with_coupling(s.coupling, coupling_kind(coupling))
-        s.validate()
     mechanism = getattr(s.coupling, "passivity", NoPassivity())
     if mechanism.mode:
         s.coupling.passivity = NoPassivity()

@@ -96,8 +96,7 @@ def analyze(scenario: Scenario, out_dir, *, coupling: str | None = None,
             progress(msg)
 
     out = Path(out_dir)
-    prov = _provenance(scenario if coupling is None else _switched(scenario, coupling), out,
-                       provenance)
+    prov = _provenance(compute.switched(scenario, coupling), out, provenance)
     try:
         return _analyze(scenario, out, coupling=coupling, robust=robust, boundary=boundary,
                         say=say, K_range=K_range, prov=prov,
@@ -109,13 +108,6 @@ def analyze(scenario: Scenario, out_dir, *, coupling: str | None = None,
                                    "steps_done": done},
                              f"the {budget_s:g} s budget ran out before '{e}' "
                              f"({len(done)} steps done; pass a larger budget)")
-
-
-def _switched(scenario: Scenario, coupling: str) -> Scenario:
-    s, _, _ = compute.faults_off(scenario, coupling)
-    out = scenario.__class__(**{**scenario.__dict__})
-    out.coupling = s.coupling if not scenario.coupling.passivity.mode else scenario.coupling
-    return out
 
 
 def _prepare(scenario, coupling, prov):

@@ -132,3 +132,19 @@ def test_the_consistency_check_catches_each_contradiction(break_it, word):
     break_it(bad)
     found = consistency(bad)
     assert any(word in f for f in found), found
+
+
+def test_the_scenario_written_beside_a_report_carries_the_coupling_asked_for():
+    """``analyze(..., coupling=...)`` writes the scenario with that coupling (a passivated
+    transparent one switched to VC included), its faults and other fields as given."""
+    from analysis.report.compute import switched
+    from vtc_drake.params import EnergyTank
+    from vtc_drake.scenarios import contact_task
+
+    s = contact_task("transparent")
+    s.coupling.passivity = EnergyTank()
+    s.faults.encoder_counts = 4096
+    v = switched(s, "vc")
+    assert v.coupling.kind == "vc" and v.faults.encoder_counts == 4096
+    assert s.coupling.kind == "transparent"  # the caller's scenario untouched
+    assert switched(s, None).coupling.passivity.kind == "tank"
