@@ -1,10 +1,14 @@
 """Formal analysis of the sampled-data haptic loop (passivity, stability, equilibria)."""
 
 import vtc_drake  # noqa: F401,E402  (first: one BLAS thread before numpy loads)
-
-
-from analysis.equilibrium import Equilibrium, LoopStateMap, constant_human_scenario, find_equilibrium
-from analysis.linearize import (
+from analysis.lti.observer_design import chen_condition, design_observer, simulate_error_dynamics
+from analysis.sampled_loop.equilibrium import (
+    Equilibrium,
+    LoopStateMap,
+    constant_human_scenario,
+    find_equilibrium,
+)
+from analysis.sampled_loop.linearize import (
     LoopJacobians,
     lifted_port_model,
     linearize_loop,
@@ -12,8 +16,8 @@ from analysis.linearize import (
     period_map_jacobian,
     reduce_inert,
 )
-from analysis.loop_export import load_loop, save_loop
-from analysis.loop_passivity import (
+from analysis.sampled_loop.loop_export import load_loop, save_loop
+from analysis.sampled_loop.loop_passivity import (
     colgate_index,
     environment_tf,
     human_stiffness_boundary,
@@ -22,7 +26,6 @@ from analysis.loop_passivity import (
     port_passivity_index,
     robust_stability,
 )
-from analysis.observer_design import chen_condition, design_observer, simulate_error_dynamics
 
 __all__ = [
     "Equilibrium",

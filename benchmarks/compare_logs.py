@@ -17,13 +17,13 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from vtc_drake.scenarios import (  # noqa: E402
+from vtc_drake.config.scenarios import (  # noqa: E402
     contact_task,
     inertia_scaling,
     n_joint_contact_task,
     saturation,
 )
-from vtc_drake.simulate import CSV_COLUMNS, simulate  # noqa: E402
+from vtc_drake.loop.simulate import CSV_COLUMNS, simulate  # noqa: E402
 
 CASES = {
     "contact_vc": lambda: contact_task("vc"),

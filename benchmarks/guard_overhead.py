@@ -15,8 +15,8 @@ import numpy as np
 
 
 def plain(s):
-    from vtc_drake.diagram import build_diagram, initialize_context
-    from vtc_drake.simulate import make_simulator
+    from vtc_drake.loop.diagram import build_diagram, initialize_context
+    from vtc_drake.loop.simulate import make_simulator
 
     d = build_diagram(s, backend="fast")
     sim = make_simulator(d, s)
@@ -28,8 +28,8 @@ def plain(s):
 
 
 def main(argv=None):
-    from vtc_drake.scenarios import contact_task
-    from vtc_drake.simulate import simulate
+    from vtc_drake.config.scenarios import contact_task
+    from vtc_drake.loop.simulate import simulate
 
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--repeat", type=int, default=5)

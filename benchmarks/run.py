@@ -23,14 +23,14 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from vtc_drake._io import atomic_write_text  # noqa: E402
-from vtc_drake.scenarios import contact_task, n_joint_contact_task  # noqa: E402
-from vtc_drake.simulate import simulate  # noqa: E402
+from vtc_drake.config.scenarios import contact_task, n_joint_contact_task  # noqa: E402
+from vtc_drake.files import atomic_write_text  # noqa: E402
+from vtc_drake.loop.simulate import simulate  # noqa: E402
 
 
 def _tight(accuracy):
     """A tight-tolerance reference: error-controlled RK5."""
-    from vtc_drake.params import default_simulator_config
+    from vtc_drake.config import default_simulator_config
 
     c = default_simulator_config()
     c.integration_scheme = "runge_kutta5"
@@ -73,7 +73,7 @@ def bench_geometric(repeat, duration):
     """Issue 14's targets: the 2-joint ``tip-wall`` (≥ 15× real time) and ``cluttered-7dof``
     (≥ 4×), each interleaved with today's joint-wall contact task of the same duration in the
     same run (min of ``repeat``: a shared machine only ever slows a run down)."""
-    from vtc_drake.scenarios import get_scenario
+    from vtc_drake.config.scenarios import get_scenario
 
     cases = {"contact-task (joint wall)": contact_task("vc"),
              "tip-wall": get_scenario("tip-wall"), "cluttered-7dof": get_scenario("cluttered-7dof")}
@@ -95,7 +95,7 @@ def bench_geometric(repeat, duration):
 def bench_passivity(repeat, duration):
     """The transparent coupling's contact task with each passivity mechanism, interleaved in
     one run (min of ``repeat``)."""
-    from vtc_drake.params import EnergyTank, NoPassivity, PoPc
+    from vtc_drake.config import EnergyTank, NoPassivity, PoPc
 
     cases = {"none": NoPassivity(), "ledger only": NoPassivity(ledger=True),
              "tank": EnergyTank(), "po_pc": PoPc()}
@@ -124,7 +124,7 @@ def bench_tick(n, repeat, N=5000):
     would call (:meth:`HapticServo.tick`), ``servo_update_us`` the same through Drake's discrete
     update of the fused system, and ``modular_update_us`` the reference modular systems'
     updates (coupling, proxy, walls, sampled observer)."""
-    from vtc_drake.diagram import build_diagram
+    from vtc_drake.loop.diagram import build_diagram
 
     s = _tick_scenario(n)
     rng = np.random.default_rng(0)
@@ -212,9 +212,9 @@ def bench_multibody(repeat, N=2000):
     compiled tree kernel against Drake (``CalcMassMatrix`` + the AutoDiff partials), one
     derivative evaluation of the fast backend's continuous half, and the integrator's steps
     and derivative evaluations per tick for each 7-joint scenario."""
-    from vtc_drake.diagram import build_diagram, initialize_context
-    from vtc_drake.dynamics import MODELS_DIR, MultibodyManipulator
-    from vtc_drake.simulate import make_simulator
+    from vtc_drake.loop.diagram import build_diagram, initialize_context
+    from vtc_drake.loop.simulate import make_simulator
+    from vtc_drake.models import MODELS_DIR, MultibodyManipulator
 
     model = MultibodyManipulator.from_file(MODELS_DIR / "arm7.urdf")
     qs = np.random.default_rng(1).uniform(-1.0, 1.0, (N, model.n))
@@ -263,8 +263,8 @@ def bench_multibody(repeat, N=2000):
 
 
 def bench_analysis(repeat):
-    from analysis.passivity import min_device_damping
-    from analysis.zwidth import wall, zwidth_map
+    from analysis.lti.passivity import min_device_damping
+    from analysis.lti.zwidth import wall, zwidth_map
 
     out = {}
     H = wall(20.0, 0.03, 1e-3)
@@ -288,7 +288,7 @@ def bench_analyze_cli(repeat):
     """``vtc analyze`` as a user runs it (a fresh process: start-up, imports, the report):
     the 2-joint contact task and the 7-joint tasks (planar chain and ``arm7.urdf``), both
     couplings."""
-    from vtc_drake.params import save_scenario
+    from vtc_drake.config import save_scenario
 
     arm7 = str(ROOT / "vtc_drake" / "models" / "arm7.urdf")
     out = {}

@@ -8,7 +8,7 @@ The case is the contact task (10 s simulated, about 0.5 s of wall time here) wit
 ``simulation`` metrics; the grid ``coupling.K_vc=0.10:0.20:N`` makes every case different.
 Each cluster is warmed first (a 2-case sweep: the workers' imports and compiled kernels),
 then the sweep is timed into a fresh folder; the serial loop runs the same cases with
-:func:`vtc_drake.sweep.run_case`. Repeats alternate the three, and the minimum of each is
+:func:`vtc_drake.studies.sweep.run_case`. Repeats alternate the three, and the minimum of each is
 kept (the machine is shared: the ratios come from one run). Nothing is asserted; the targets
 are printed beside the measurements: throughput on 2 workers >= 1.8x one worker, overhead per
 case <= 5 % of a 0.5 s case.
@@ -27,10 +27,16 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from vtc_drake._io import atomic_write_text  # noqa: E402
-from vtc_drake.scenarios import get_scenario  # noqa: E402
-from vtc_drake.sweep import (cases, local_cluster, make_spec, resolve_metrics,  # noqa: E402
-                             run_case, run_sweep)
+from vtc_drake.config.scenarios import get_scenario  # noqa: E402
+from vtc_drake.files import atomic_write_text  # noqa: E402
+from vtc_drake.studies.sweep import (  # noqa: E402
+    cases,
+    local_cluster,
+    make_spec,
+    resolve_metrics,
+    run_case,
+    run_sweep,
+)
 
 
 def spec_of(n: int, lo: float = 0.10, hi: float = 0.20):

@@ -18,8 +18,8 @@ except ModuleNotFoundError:  # run from a checkout without installing
 
 import numpy as np
 
-from vtc_drake import experiments as ex
-from vtc_drake.figures import Panel, Series, time_series_figure
+from vtc_drake.output.figures import Panel, Series, time_series_figure
+from vtc_drake.studies import experiments as ex
 
 NAME = "contact_task"
 

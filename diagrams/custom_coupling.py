@@ -6,7 +6,7 @@ A coupling is a Drake ``LeafSystem`` with the ports of
 :class:`vtc_drake.systems.coupling.Coupling`:
 
 * inputs ``device_state`` ``[q1, q̇1, ...]``, ``proxy_state`` (the proxy's state,
-  :func:`vtc_drake.layouts.proxy_layout`), ``human_force``, ``device_pulse`` (the walls'
+  :func:`vtc_drake.servo.layouts.proxy_layout`), ``human_force``, ``device_pulse`` (the walls'
   onset pulse);
 * outputs ``proxy_impedance`` ``[f0, D, K]`` (the proxy's coupling force is
   ``f0 − D v2,k − K q̄2,k``, which the NPMI takes implicitly) and ``device_torque`` (held over
@@ -18,11 +18,11 @@ A scenario names it by a function ``module:function``::
       system: custom_coupling:make      # this file, with diagrams/ on PYTHONPATH
       parameters: {device_gain: 0.5}
 
-and ``vtc simulate`` / ``vtc analyze`` / :func:`vtc_drake.simulate.simulate` build it
+and ``vtc simulate`` / ``vtc analyze`` / :func:`vtc_drake.loop.simulate.simulate` build it
 (``build_diagram`` checks its ports; it runs in the modular servo). Written as a
 ``TemplateSystem`` it is scalar-convertible, so the analysis linearises it like the built-in
 ones. Its arithmetic is the built-in coupling's own function
-(:func:`vtc_drake.equations.coupling_work`, through :func:`vtc_drake.kernels.impl`).
+(:func:`vtc_drake.servo.equations.coupling_work`, through :func:`vtc_drake.servo.kernels.impl`).
 
 Run: ``python diagrams/custom_coupling.py [--out DIR] [--quick]``: the contact task with the
 built-in coupling and with this one at ``g = 1`` and ``g = 0.5``.
@@ -42,9 +42,9 @@ import numpy as np
 from pydrake.systems.framework import BasicVector_, LeafSystem_
 from pydrake.systems.scalar_conversion import TemplateSystem
 
-from vtc_drake import kernels
-from vtc_drake.layouts import coupling_layout, proxy_layout
-from vtc_drake.systems._common import NO_TIME_DERIVATIVES
+from vtc_drake.servo import kernels
+from vtc_drake.servo.layouts import coupling_layout, proxy_layout
+from vtc_drake.systems.common import NO_TIME_DERIVATIVES
 
 NAME = "custom_coupling"
 
@@ -134,9 +134,9 @@ def make(config, device_model, proxy_model, period, num_walls, device_state_size
 
 
 def run(out_dir, quick: bool = False) -> dict:
-    from vtc_drake.params import make_coupling
-    from vtc_drake.scenarios import contact_task
-    from vtc_drake.simulate import simulate
+    from vtc_drake.config import make_coupling
+    from vtc_drake.config.scenarios import contact_task
+    from vtc_drake.loop.simulate import simulate
 
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     out = {}

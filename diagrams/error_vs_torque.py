@@ -2,7 +2,7 @@
 paper's), for virtual coupling (VC: error = torque / K_vc, the dashed reference line) and the
 passive-decomposition coupling (PD: error near zero at any torque). The hand presses the wall
 at several forces (a ladder of set-points, :data:`LADDER`); each point is the mean over the
-hold's steady window (:func:`vtc_drake.experiments.hold_windows`). The in-contact samples'
+hold's steady window (:func:`vtc_drake.studies.experiments.hold_windows`). The in-contact samples'
 slope (samples within ``SETTLE`` s of a contact onset left out) is kept in the JSON.
 
 Run: ``python diagrams/error_vs_torque.py [--out DIR] [--quick]``.
@@ -20,8 +20,8 @@ except ModuleNotFoundError:  # run from a checkout without installing
 
 import numpy as np
 
-from vtc_drake import experiments as ex
-from vtc_drake.figures import RefLine, Series, scatter_figure
+from vtc_drake.output.figures import RefLine, Series, scatter_figure
+from vtc_drake.studies import experiments as ex
 
 NAME = "error_vs_torque"
 SETTLE = 0.5  # s after each contact onset (the bounce on the wall dies out)

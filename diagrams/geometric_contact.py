@@ -26,12 +26,12 @@ except ModuleNotFoundError:  # run from a checkout without installing
 
 import numpy as np
 
-from vtc_drake import experiments as ex
-from vtc_drake import kernels
-from vtc_drake.figures import Panel, Series, time_series_figure
-from vtc_drake.geometry import scenario_geometry
-from vtc_drake.params import with_coupling
-from vtc_drake.scenarios import get_scenario
+from vtc_drake.config import with_coupling
+from vtc_drake.config.scenarios import get_scenario
+from vtc_drake.models.geometry import scenario_geometry
+from vtc_drake.output.figures import Panel, Series, time_series_figure
+from vtc_drake.servo import kernels
+from vtc_drake.studies import experiments as ex
 
 NAME = "geometric_contact"
 #: scenario -> (hold windows [s], the object whose contact is reported)

@@ -1,7 +1,7 @@
 """Paper fig 5: free "shaking" with the passive-decomposition coupling and inertia scaling
 eta = 0.65, 1 and 1.5. With an impedance human the motion itself changes with eta, so the
 apparent inertia is measured (least squares of the human torque against the device's
-acceleration over the steady shaking) and compared with eta * M_L (docs/model.md, Parameters; the measurements in vtc_drake/experiments.py).
+acceleration over the steady shaking) and compared with eta * M_L (docs/model.md, Parameters; the measurements in vtc_drake/studies/experiments.py).
 
 Run: ``python diagrams/inertia_scaling.py [--out DIR] [--quick]``.
 """
@@ -18,8 +18,8 @@ except ModuleNotFoundError:  # run from a checkout without installing
 
 import numpy as np
 
-from vtc_drake import experiments as ex
-from vtc_drake.figures import Panel, RefLine, Series, scatter_figure, time_series_figure
+from vtc_drake.output.figures import Panel, RefLine, Series, scatter_figure, time_series_figure
+from vtc_drake.studies import experiments as ex
 
 NAME = "inertia_scaling"
 ETAS = (0.65, 1.0, 1.5)

@@ -5,7 +5,7 @@ and by a PO/PC, and what each costs in transparency.
   boundary is ≈ 0.29): un-passivated, the loop runs away; with either mechanism it stays
   bounded and settles. Panels: the error (all three, then the passivated two), the tank's
   level and the PO's observed energy, the feedforward's scale, the PO/PC's dampers.
-* Passive by the ledger (:mod:`vtc_drake.ledger`, from each run's log): the most energy the
+* Passive by the ledger (:mod:`vtc_drake.measure.ledger`, from each run's log): the most energy the
   hand received beyond what the loop held at t = 0.
 * Transparency at the default hand: the steady error per unit contact torque (VC,
   transparent, each mechanism), the largest error over the contact task, and the apparent
@@ -29,13 +29,13 @@ except ModuleNotFoundError:  # run from a checkout without installing
 
 import numpy as np
 
-from vtc_drake import experiments as ex
-from vtc_drake.figures import Panel, Series, time_series_figure
-from vtc_drake.guard import SimulationStopped
-from vtc_drake.ledger import energy_ledger, log_columns
-from vtc_drake.params import EnergyTank, ImpedanceHand, NoPassivity, PoPc
-from vtc_drake.scenarios import contact_task
-from vtc_drake.simulate import simulate
+from vtc_drake.config import EnergyTank, ImpedanceHand, NoPassivity, PoPc
+from vtc_drake.config.scenarios import contact_task
+from vtc_drake.loop.guard import SimulationStopped
+from vtc_drake.loop.simulate import simulate
+from vtc_drake.measure.ledger import energy_ledger, log_columns
+from vtc_drake.output.figures import Panel, Series, time_series_figure
+from vtc_drake.studies import experiments as ex
 
 NAME = "passivity"
 STIFF = 2.0  # N m/rad: beyond the transparent coupling's free-space boundary (≈ 0.29)

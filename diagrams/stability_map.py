@@ -28,7 +28,7 @@ try:
 except ModuleNotFoundError:  # run from a checkout without installing
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from vtc_drake import experiments as ex
+from vtc_drake.studies import experiments as ex
 
 NAME = "stability_map"
 
@@ -43,8 +43,8 @@ QUICK_GAINS = ["coupling.K_vc=[0.1, 100.0]", "coupling.B_vc=[0.0, 0.1]"]
 
 
 def spec(quick: bool = False, which: str = "hand"):
-    from vtc_drake.scenarios import get_scenario
-    from vtc_drake.sweep import make_spec
+    from vtc_drake.config.scenarios import get_scenario
+    from vtc_drake.studies.sweep import make_spec
 
     if which == "hand":
         grid = QUICK_GRID if quick else GRID
@@ -57,7 +57,7 @@ def spec(quick: bool = False, which: str = "hand"):
 def run(out_dir, quick: bool = False, workers: int | None = None) -> dict:
     from distributed import Client
 
-    from vtc_drake.sweep import local_cluster, run_sweep
+    from vtc_drake.studies.sweep import local_cluster, run_sweep
 
     out = Path(out_dir)
     cluster = local_cluster(workers or os.cpu_count() or 1)
@@ -79,7 +79,7 @@ def run(out_dir, quick: bool = False, workers: int | None = None) -> dict:
 
 
 def _measured(s, sp) -> dict:
-    from vtc_drake.sweep_figures import agreement
+    from vtc_drake.studies.sweep_figures import agreement
 
     t = s.table.copy()
     if "coupling" not in t:  # one coupling: the scenario's

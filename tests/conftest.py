@@ -12,9 +12,8 @@ import functools
 
 import pytest
 
-from vtc_drake.scenarios import contact_task, saturation
-from vtc_drake.simulate import simulate
-
+from vtc_drake.config.scenarios import contact_task, saturation
+from vtc_drake.loop.simulate import simulate
 
 TIERS = ("unit", "equivalence", "claims", "io")
 
@@ -50,7 +49,7 @@ def saturation_run(antiwindup: bool):
 def outputs(tmp_path_factory):
     """Each ``diagrams/`` script's ``run(out, quick=True)``, once per session (the claims tier
     checks their numbers, the io tier their files)."""
-    from vtc_drake.reproduce import EXPERIMENTS, load_experiment
+    from vtc_drake.studies.reproduce import EXPERIMENTS, load_experiment
 
     root = tmp_path_factory.mktemp("diagrams")
     return {name: (root / name, load_experiment(name).run(root / name, quick=True))
@@ -128,11 +127,11 @@ def launch_chromium(pw):
 def brute_force_crossover_counts(L, n: int = 100_001) -> tuple[int, int]:
     """Phase and gain crossovers of a discrete SISO state-space loop counted on a plain
     ``n``-point grid of θ ∈ [1e-6, π] (no refinement): the oracle for
-    ``analysis.stability.loop_crossovers``. Phase crossovers: interior sign changes of
+    ``analysis.lti.stability.loop_crossovers``. Phase crossovers: interior sign changes of
     ``Im L`` with ``Re L < 0``, and θ = π when ``L(−1) < 0``."""
     import numpy as np
 
-    from analysis.lmi import ss_freqresp
+    from analysis.lti.lmi import ss_freqresp
 
     A, B, C, D = (np.asarray(x, float) for x in (L.A, L.B, L.C, L.D))
     theta = np.linspace(1e-6, np.pi, n)

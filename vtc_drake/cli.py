@@ -8,7 +8,7 @@ import sys
 
 import numpy as np
 
-from vtc_drake._io import progress_bar  # the commands' bars
+from vtc_drake.files import progress_bar  # the commands' bars
 
 __all__ = ["main"]
 
@@ -23,8 +23,9 @@ def _on_off(s: str) -> bool:
 
 
 def _scenario_from_args(args):
-    from vtc_drake.params import ConfigError, apply_overrides, coupling_kind, with_coupling
-    from vtc_drake.scenarios import get_scenario
+    from vtc_drake.config import apply_overrides, coupling_kind, with_coupling
+    from vtc_drake.config.scenarios import get_scenario
+    from vtc_drake.errors import ConfigError
 
     s = get_scenario(args.scenario)
     # a flag and a --set of the same field: which one was meant is not ours to guess
@@ -44,7 +45,7 @@ def _scenario_from_args(args):
                               "(add --coupling transparent)")
         s.coupling.eta = args.eta
     if args.passivity is not None:
-        from vtc_drake.params import PASSIVITY_KINDS
+        from vtc_drake.config import PASSIVITY_KINDS
 
         if args.passivity not in PASSIVITY_KINDS:
             raise ConfigError(f"--passivity={args.passivity!r} must be one of "
@@ -68,7 +69,7 @@ def _scenario_from_args(args):
 
 
 def _add_scenario_args(p):
-    from vtc_drake.scenarios import BUILTIN
+    from vtc_drake.config.scenarios import BUILTIN
 
     p.add_argument("scenario", help=f"built-in name ({', '.join(BUILTIN)}) or a YAML file")
     p.add_argument("--coupling", default=None, metavar="vc|transparent",
@@ -109,7 +110,7 @@ RUN_FILES = ("log.csv", "log.partial.csv", "scenario.yaml", "run.json")
 
 def passivity_summary(s, r) -> dict:
     """What ``run.json`` and the printout say of a passivated run (from its log)."""
-    from vtc_drake.ledger import energy_ledger, log_columns
+    from vtc_drake.measure.ledger import energy_ledger, log_columns
 
     L = energy_ledger(s, log_columns(r))
     worst = float((L["delivered"] - L["stored"][0]).max())
@@ -132,10 +133,11 @@ WAIT_TIMEOUT_S = 600.0
 
 
 def cmd_simulate(args) -> int:
-    from vtc_drake._io import OutputFolder, check_output_file
-    from vtc_drake.guard import SimulationStopped, interrupts_noted
-    from vtc_drake.params import ConfigError, save_scenario, scenario_warnings
-    from vtc_drake.simulate import check_size, simulate
+    from vtc_drake.config import save_scenario, scenario_warnings
+    from vtc_drake.errors import ConfigError
+    from vtc_drake.files import OutputFolder, check_output_file
+    from vtc_drake.loop.guard import SimulationStopped, interrupts_noted
+    from vtc_drake.loop.simulate import check_size, simulate
 
     s = _scenario_from_args(args)
     _compile_notice()
@@ -158,7 +160,7 @@ def cmd_simulate(args) -> int:
             html = folder.file(html.name)
         scene = meshcat = None
         if args.meshcat or html:
-            from vtc_drake.visualization import ArmScene, start_meshcat
+            from vtc_drake.output.visualization import ArmScene, start_meshcat
 
             meshcat = start_meshcat()
             scene = ArmScene(
@@ -169,7 +171,7 @@ def cmd_simulate(args) -> int:
                 view=args.view, hand_target=getattr(s.human, "kind", "") == "impedance",
             )
             if args.meshcat:
-                from vtc_drake.visualization import (
+                from vtc_drake.output.visualization import (
                     legend_entries,
                     replay_title,
                     wait_for_browser,
@@ -214,7 +216,7 @@ def cmd_simulate(args) -> int:
             r.to_csv(folder.file(name))
         save_scenario(s, folder.file("scenario.yaml"))
         if html is not None and folder.tmp in html.parents and stop is None:
-            from vtc_drake.visualization import record_result_html
+            from vtc_drake.output.visualization import record_result_html
 
             record_result_html(r, html, meshcat=meshcat, scene=scene)
             html = folder.final(html)
@@ -247,7 +249,7 @@ def cmd_simulate(args) -> int:
     if args.meshcat:
         print(f"wrote {folder.path / 'view.html'}")
     if html is not None:
-        from vtc_drake.visualization import record_result_html
+        from vtc_drake.output.visualization import record_result_html
 
         out = html if recorded else record_result_html(r, html, meshcat=meshcat, scene=scene)
         print(f"wrote {out}")
@@ -274,8 +276,9 @@ def _run_provenance(args) -> dict:
 
 def cmd_analyze(args) -> int:
     from analysis.report import analyze
-    from vtc_drake._io import OutputFolder
-    from vtc_drake.params import ConfigError, scenario_warnings
+    from vtc_drake.config import scenario_warnings
+    from vtc_drake.errors import ConfigError
+    from vtc_drake.files import OutputFolder
 
     s = _scenario_from_args(args)
     _compile_notice()
@@ -317,8 +320,8 @@ def cmd_compare(args) -> int:
     import json
 
     from analysis.report.compare import compare_html, compare_reports, compare_text
-    from vtc_drake._io import OutputFolder, atomic_write_text, to_jsonable
-    from vtc_drake.params import ConfigError
+    from vtc_drake.errors import ConfigError
+    from vtc_drake.files import OutputFolder, atomic_write_text, to_jsonable
 
     try:
         c = compare_reports(args.reports)
@@ -337,14 +340,14 @@ def cmd_compare(args) -> int:
 
 
 def cmd_play(args) -> int:
-    from vtc_drake._io import OutputFolder
-    from vtc_drake.params import save_scenario
-    from vtc_drake.play import play, write_events
-    from vtc_drake.visualization import start_meshcat
+    from vtc_drake.config import save_scenario
+    from vtc_drake.files import OutputFolder
+    from vtc_drake.output.visualization import start_meshcat
+    from vtc_drake.realtime.play import play, write_events
 
     s = _scenario_from_args(args)
     _compile_notice()
-    from vtc_drake.visualization import legend_entries, replay_title, write_live_page
+    from vtc_drake.output.visualization import legend_entries, replay_title, write_live_page
 
     with OutputFolder(args.out) as folder:
         meshcat = start_meshcat(args.port)
@@ -374,7 +377,7 @@ def cmd_play(args) -> int:
 
 
 def _host_port(text: str, flag: str) -> tuple[str, int]:
-    from vtc_drake.params import ConfigError
+    from vtc_drake.errors import ConfigError
 
     host, _, port = text.rpartition(":")
     try:
@@ -387,11 +390,11 @@ def _host_port(text: str, flag: str) -> tuple[str, int]:
 
 
 def cmd_serve(args) -> int:
-    """The servo against a device over UDP (vtc_drake.device_io)."""
+    """The servo against a device over UDP (vtc_drake.realtime.device_io)."""
     import json
 
-    from vtc_drake._io import OutputFolder
-    from vtc_drake.device_io import NetworkServo
+    from vtc_drake.files import OutputFolder
+    from vtc_drake.realtime.device_io import NetworkServo
 
     s = _scenario_from_args(args)
     _compile_notice()
@@ -408,7 +411,7 @@ def cmd_serve(args) -> int:
         lines = ["seq,t_device," + ",".join(f"tau_{i}" for i in range(s.num_joints))]
         lines += [f"{q},{t:.9f}," + ",".join(f"{x:.17g}" for x in tau)
                   for q, t, tau in servo.log]
-        from vtc_drake._io import atomic_write_text
+        from vtc_drake.files import atomic_write_text
 
         atomic_write_text(folder.file("servo_log.csv"), "\n".join(lines) + "\n")
         atomic_write_text(folder.file("timing.json"), json.dumps(stats, indent=1))
@@ -427,8 +430,8 @@ def cmd_device(args) -> int:
     """The stand-in device (the simulated Drake device) behind the UDP protocol."""
     import json
 
-    from vtc_drake._io import OutputFolder, atomic_write_text
-    from vtc_drake.device_io import StandInDevice
+    from vtc_drake.files import OutputFolder, atomic_write_text
+    from vtc_drake.realtime.device_io import StandInDevice
 
     s = _scenario_from_args(args)
     with OutputFolder(args.out) as folder:
@@ -454,11 +457,11 @@ def cmd_device(args) -> int:
 
 
 def cmd_reproduce(args) -> int:
-    from vtc_drake._io import OutputFolder
-    from vtc_drake.reproduce import reproduce
+    from vtc_drake.files import OutputFolder
+    from vtc_drake.studies.reproduce import reproduce
 
     _compile_notice()
-    from vtc_drake.reproduce import num_steps
+    from vtc_drake.studies.reproduce import num_steps
 
     with OutputFolder(args.out) as folder, progress_bar(
             "reproducing", num_steps(args.full)) as bar:
@@ -472,8 +475,8 @@ def cmd_reproduce(args) -> int:
 
 
 def cmd_sweep(args) -> int:
-    from vtc_drake.params import ConfigError
-    from vtc_drake.sweep import make_spec, run_sweep
+    from vtc_drake.errors import ConfigError
+    from vtc_drake.studies.sweep import make_spec, run_sweep
 
     s = _scenario_from_args(args)
     if not args.grid and not args.random:
@@ -543,7 +546,7 @@ def _file_uri(path) -> str:
 def _compile_notice() -> None:
     """Say so when the compiled kernels are about to be built (the first run after install or
     after an update of the equations)."""
-    from vtc_drake.kernels import cache_is_warm
+    from vtc_drake.servo.kernels import cache_is_warm
 
     if not cache_is_warm():
         print("vtc: compiling the servo's kernels (first run only; about 30 s)", file=sys.stderr,
@@ -622,7 +625,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="start the clock at once instead of when a browser connects")
     pp.set_defaults(func=cmd_play)
     pv = sub.add_parser("serve", help="run the servo tick against a device over UDP (one "
-                        "packet per tick each way; vtc_drake.device_io)", formatter_class=fmt)
+                        "packet per tick each way; vtc_drake.realtime.device_io)", formatter_class=fmt)
     _add_scenario_args(pv)
     pv.add_argument("--listen", default="127.0.0.1:9000", metavar="HOST:PORT",
                     help="where the device's STATE packets arrive")
@@ -668,7 +671,7 @@ def build_parser() -> argparse.ArgumentParser:
                      help="random draws per grid point (with --random)")
     psw.add_argument("--seed", type=int, default=0,
                      help="the draws' seed (draw j comes from numpy's default_rng([seed, j]))")
-    from vtc_drake.sweep import METRIC_SETS, METRICS
+    from vtc_drake.studies.sweep import METRIC_SETS, METRICS
 
     sets = ", ".join(f"{k} ({'+'.join(v)})" for k, v in METRIC_SETS.items())
     psw.add_argument("--metrics", default="simulation", metavar="NAMES",
@@ -708,11 +711,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     import os
-
-    from vtc_drake._io import OutputError
-    from vtc_drake.params import ConfigError
-
     import signal
+
+    from vtc_drake.errors import ConfigError
+    from vtc_drake.files import OutputError
 
     parser = build_parser()
     args = parser.parse_args(argv)

@@ -61,7 +61,7 @@ def loop_charts(Ls, T, margins=None, n: int = 400) -> tuple[str, str]:
     """Bode (magnitude in dB, phase in degrees) and Nyquist charts of the broken loops, the
     gain and phase crossovers of each (``margins``: per loop ``omega_gc``, ``omega_pc``)
     and the Nyquist frequency π/T marked."""
-    from analysis.lmi import ss_freqresp
+    from analysis.lti.lmi import ss_freqresp
 
     om = np.logspace(np.log10(0.1), np.log10(np.pi / T), n)  # rad/s
     bode, nyq = [], []
@@ -129,7 +129,7 @@ ZW_RANGE = [GREEN, YELLOW, GREY, ORANGE]
 
 def zwidth_chart(zw: dict, T: float, b_d, marks: list[dict], title: str) -> str:
     """The loop's Z-width: each wall ``(K, B)`` of the grid coloured by what the loop does
-    with it (:mod:`analysis.loop_zwidth`); the textbook boundary ``K = 2(b − B)/T`` of each
+    with it (:mod:`analysis.sampled_loop.loop_zwidth`); the textbook boundary ``K = 2(b − B)/T`` of each
     joint's damping drawn as a labelled reference line; ``marks`` (``K``, ``B``, ``label``,
     ``status``: the report's verdict for that point) as points coloured by their status."""
     K, B = zw["K"], zw["B"]

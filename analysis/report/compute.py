@@ -11,9 +11,10 @@ from typing import Any
 
 import numpy as np
 
-from analysis.equilibrium import find_equilibrium
-from analysis.linearize import LoopJacobians
-from analysis.loop_passivity import (
+from analysis.lti.passivity import colgate_function, min_device_damping
+from analysis.sampled_loop.equilibrium import find_equilibrium
+from analysis.sampled_loop.linearize import LoopJacobians
+from analysis.sampled_loop.loop_passivity import (
     colgate_index,
     environment_system,
     environment_tf,
@@ -23,8 +24,7 @@ from analysis.loop_passivity import (
     robust_stability,
     system_stability,
 )
-from analysis.passivity import colgate_function, min_device_damping
-from vtc_drake.params import Scenario
+from vtc_drake.config import Scenario
 
 __all__ = ["contact_setpoint", "contacts_at", "inputs_table", "THRESHOLDS",
            "linear_vs_nonlinear", "passivity_mechanism"]
@@ -45,7 +45,7 @@ def contact_setpoint(scenario: Scenario) -> list[float]:
     if scenario.human.kind != "impedance":
         return q0
     if scenario.objects:
-        from vtc_drake.geometry import first_contact, scenario_geometry
+        from vtc_drake.models.geometry import first_contact, scenario_geometry
 
         g = scenario_geometry(scenario)
         best, beyond = q0, 0.0
@@ -83,7 +83,7 @@ def contacts_at(eq) -> list[dict]:
                         "label": f"walls[{i}] on joint {w.joint}", "depth": float(d),
                         "force": float(eq.x[eq.names.index(f"proxy.lam{i}")])})
     if s.objects:
-        from vtc_drake.geometry import object_label, scenario_geometry
+        from vtc_drake.models.geometry import object_label, scenario_geometry
 
         g = scenario_geometry(s)
         nw = len(s.walls)
@@ -205,7 +205,7 @@ def step_stability(eq, J, s) -> tuple[dict, Any]:
 
 
 def step_eq2(s) -> dict:
-    from analysis.passivity import max_rate_jitter, vc_passivity_margins
+    from analysis.lti.passivity import max_rate_jitter, vc_passivity_margins
 
     B, K, bv = (np.diag(m) for m in s.coupling.matrices(s.num_joints))
     m2 = vc_passivity_margins(s.device.damping, B, K, bv, s.period)
@@ -233,7 +233,7 @@ def step_colgate(eq, J, s) -> tuple[dict, dict, Any]:
         bw = colgate_function(H, om)
     except ValueError as exc:
         return {"error": str(exc)}, es, None
-    from analysis.loop_passivity import static_stiffness
+    from analysis.sampled_loop.loop_passivity import static_stiffness
 
     static = static_stiffness(H)
     lm = r.lmi
@@ -251,7 +251,7 @@ def step_colgate(eq, J, s) -> tuple[dict, dict, Any]:
 def step_port(eq, J) -> tuple[dict, dict]:
     """The human port: its system's stability first; the lifted index only when it can
     certify something (a stable port system)."""
-    from analysis.linearize import lifted_port_model
+    from analysis.sampled_loop.linearize import lifted_port_model
 
     # the model the index is computed from (its one-period map is the port system's)
     ps = system_stability(lifted_port_model(eq, 4, jacobians=J))
@@ -273,7 +273,7 @@ def linear_vs_nonlinear(eq, jacobians, *, ticks: int = 300, tolerance: float = 0
     largest deviation of the device and proxy positions over ``ticks``, relative to each
     one's largest linear excursion. With geometric contacts this checks the contact rows'
     derivatives (the rate of the contact Jacobian) against what the loop does."""
-    from analysis.linearize import linearize_loop, nonlinear_response
+    from analysis.sampled_loop.linearize import linearize_loop, nonlinear_response
 
     sys_ = linearize_loop(eq.scenario, eq, jacobians=jacobians)
     n = eq.scenario.num_joints
@@ -312,7 +312,7 @@ def passivity_mechanism(s: Scenario, mechanism) -> dict:
     its own state (a level, a deficit): no linearisation covers it, and none is claimed. What
     the mechanism guarantees rests on one condition checked here: the standard coupling with
     the proxy damping the harvest leaves, ``(1 − harvest) b_v``, still meets paper eq (2)."""
-    from analysis.passivity import vc_passivity_margins
+    from analysis.lti.passivity import vc_passivity_margins
 
     n = s.num_joints
     B, K, bv = s.coupling.matrices(n)
@@ -331,7 +331,7 @@ def passivity_mechanism(s: Scenario, mechanism) -> dict:
                       "spends only what the level holds, the level is filled by a fraction of "
                       "b_v's dissipation, and with the rest of b_v the standard coupling meets "
                       "eq (2); so the hand never receives more than the loop held at t = 0 "
-                      "while the level stays ≥ 0 (vtc_drake.ledger checks a run's log)"),
+                      "while the level stays ≥ 0 (vtc_drake.measure.ledger checks a run's log)"),
         "harvest_keeps_eq2": ok,
         "eq2_with_harvest": {"device_margin": m.device_margin.tolist(),
                              "proxy_margin": m.proxy_margin.tolist()},
@@ -375,7 +375,7 @@ def step_zwidth(eq, s, hold: dict, colgate_status: str, n: int) -> dict:
     """The loop's Z-width at the analysed hold when it touches a joint wall, with the
     marks: each joint's coupling gains (coloured by the Colgate verdict) and the scenario's
     wall (by its own exact cell)."""
-    from analysis.loop_zwidth import contact_wall, loop_zwidth, wall_cell
+    from analysis.sampled_loop.loop_zwidth import contact_wall, loop_zwidth, wall_cell
 
     Bc, Kc, _ = s.coupling.matrices(s.num_joints)
     marks = [{"K": float(Kc[j, j]), "B": float(Bc[j, j]), "kind": "coupling",
@@ -410,7 +410,12 @@ def step_hands(s, qh, eq, J, K_range, say, loops: dict | None = None) -> tuple[d
     and the first hold of the other kind (free space / contact) the (K_h, B_h) region and
     its map. Each other converged hold is added to ``loops`` (name -> (label, eq, J, in
     contact)) for the export."""
-    from analysis.hand_stability import hand_loops, hand_region, stability_map, stiffness_intervals
+    from analysis.sampled_loop.hand_stability import (
+        hand_loops,
+        hand_region,
+        stability_map,
+        stiffness_intervals,
+    )
 
     holds, maps = [], []
     for h, e, loop in hand_loops(s, known={tuple(qh): (eq, J)}):
@@ -464,7 +469,7 @@ def step_hands(s, qh, eq, J, K_range, say, loops: dict | None = None) -> tuple[d
 def switched(scenario: Scenario, coupling: str | None) -> Scenario:
     """A copy of ``scenario`` with its coupling switched to ``coupling`` (a kind name; None
     keeps it): the scenario as the user asked for it, faults and mechanism kept."""
-    from vtc_drake.params import coupling_kind, with_coupling
+    from vtc_drake.config import coupling_kind, with_coupling
 
     s = copy.deepcopy(scenario)
     if coupling is not None:
@@ -477,7 +482,7 @@ def faults_off(scenario: Scenario, coupling: str | None):
     """The scenario as analysed: faults off (quantisation, noise and drops are not smooth),
     the coupling switched if asked, a passivity mechanism set aside (the linear analysis is
     of the un-passivated loop). Returns ``(s, mechanism, faults_ignored)``."""
-    from vtc_drake.params import DeviceFaults, NoPassivity
+    from vtc_drake.config import DeviceFaults, NoPassivity
 
     s = switched(scenario, coupling)
     faults_ignored = s.faults.any

@@ -12,8 +12,8 @@ import numpy as np
 from analysis.report import charts, compute
 from analysis.report.page import render_not_verified, render_report
 from analysis.report.verdicts import build_verdicts, consistency, verdict_sentences
-from vtc_drake._io import atomic_write_text, to_jsonable
-from vtc_drake.params import Scenario
+from vtc_drake.config import Scenario
+from vtc_drake.files import atomic_write_text, to_jsonable
 
 __all__ = ["analyze", "compute_report", "page_of", "NotVerified"]
 
@@ -48,7 +48,7 @@ def _not_verified(out: Path, rep: dict, error: str) -> dict:
 def _provenance(scenario: Scenario, out: Path, given: dict | None) -> dict:
     """What made this report: the command and overrides (as the caller gives them), the
     commit, versions and date; the scenario as analysed is written beside it."""
-    from vtc_drake.params import save_scenario
+    from vtc_drake.config import save_scenario
     from vtc_drake.provenance import provenance
 
     out.mkdir(parents=True, exist_ok=True)
@@ -129,7 +129,7 @@ def _geometry_gate(s, eq) -> str | None:
     """Why a contact from SceneGraph's query has no exact local model (None: all have)."""
     if not s.objects:
         return None
-    from vtc_drake.geometry import scenario_geometry
+    from vtc_drake.models.geometry import scenario_geometry
 
     g = scenario_geometry(s)
     if g.fast:
@@ -284,7 +284,7 @@ def _passivity_steps(rep, eq, J, s, say, times):
 def _export(rep, holds, out: Path, s) -> None:
     """The linear models at each hold analysed (``holds``: name -> (label, eq, J, in
     contact)), for python-control (``analysis.load_loop``)."""
-    from analysis.loop_export import hold_metadata, loop_models, save_loop
+    from analysis.sampled_loop.loop_export import hold_metadata, loop_models, save_loop
 
     models = {k: loop_models(e, jacobians=J) for k, (_, e, J, _) in holds.items()}
     meta = {k: hold_metadata(e, label, in_contact=c) for k, (label, e, _, c) in holds.items()}

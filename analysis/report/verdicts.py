@@ -127,7 +127,7 @@ def _colgate(rep: dict, cond: str, stable: bool, kind: str) -> dict:
                   cond_c)
     if "b_min" not in c:
         return _v(q, "not verified", c.get("error", "not computed"), cond_c)
-    from analysis.loop_passivity import negative_stiffness
+    from analysis.sampled_loop.loop_passivity import negative_stiffness
 
     k = np.asarray(c.get("static_stiffness_eigenvalues", [0.0]), float)
     if negative_stiffness(k):

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
 from conftest import contact_run, measured
 
 #: last 0.3 s of each of the contact task's three holds (quasi-static contact)

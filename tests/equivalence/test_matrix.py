@@ -5,7 +5,7 @@ continuous and sampled observers, saturation with and without wind-up, a force-p
 a moving start, several walls, 3 joints, a 7-joint URDF arm, and objects (the closed forms of
 a planar chain, and SceneGraph's query).
 
-The same equations run every way (``vtc_drake.equations`` plain or compiled; the compiled
+The same equations run every way (``vtc_drake.servo.equations`` plain or compiled; the compiled
 continuous half's expressions from the same model functions), so runs agree to rounding and
 integration tolerance. The hand is the one exception: the compiled human replays its
 trajectory as a C2 spline through samples at the period (the reference evaluates it exactly).
@@ -18,17 +18,22 @@ import functools
 import numpy as np
 import pytest
 
-from vtc_drake.diagram import build_diagram, resolve_choices, symbolic_supported
-from vtc_drake.params import Box, ConfigError, make_human, with_coupling
-from vtc_drake.scenarios import (
+from vtc_drake.config import Box, make_human, with_coupling
+from vtc_drake.config.scenarios import (
     contact_task,
     get_scenario,
     inertia_scaling,
     n_joint_contact_task,
     saturation,
 )
-from vtc_drake.simulate import make_simulator, _collect
-from vtc_drake.diagram import initialize_context
+from vtc_drake.errors import ConfigError
+from vtc_drake.loop.diagram import (
+    build_diagram,
+    initialize_context,
+    resolve_choices,
+    symbolic_supported,
+)
+from vtc_drake.loop.simulate import _collect, make_simulator
 
 
 def _cases():

@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 from conftest import brute_force_crossover_counts
 
-from vtc_drake.dynamics import planar_chain_urdf
-from vtc_drake.params import ArmConfig, paper_device_arm, paper_proxy_arm
-from vtc_drake.scenarios import contact_task, n_joint_contact_task
-from vtc_drake.simulate import simulate
+from vtc_drake.config import ArmConfig, paper_device_arm, paper_proxy_arm
+from vtc_drake.config.scenarios import contact_task, n_joint_contact_task
+from vtc_drake.loop.simulate import simulate
+from vtc_drake.models import planar_chain_urdf
 
 
 def test_urdf_device_and_proxy_reproduce_the_closed_form_loop(tmp_path):
@@ -51,7 +51,7 @@ def test_fast_backend_runs_the_device_as_a_multibody_plant_equal_to_the_referenc
     device's energy balance ½vᵀM(q)v |₀ᵗ = ∫F_hᵀv + ∫τᵀv − ∫vᵀb_d v."""
     from pydrake.multibody.plant import MultibodyPlant
 
-    from vtc_drake.diagram import build_diagram
+    from vtc_drake.loop.diagram import build_diagram
 
     kw = {"model_file": arm} if arm.endswith(".urdf") else {"n": 7}
     s = n_joint_contact_task(coupling="transparent", duration=0.6, **kw)
@@ -82,7 +82,7 @@ def test_fast_backend_runs_the_device_as_a_multibody_plant_equal_to_the_referenc
 
 
 def test_multibody_device_without_energy_tracking_has_the_bare_state():
-    from vtc_drake.diagram import build_diagram
+    from vtc_drake.loop.diagram import build_diagram
 
     s = n_joint_contact_task(model_file="arm7.urdf", duration=0.1)
     d = build_diagram(s, backend="fast", track_energy=False)
@@ -94,7 +94,7 @@ def test_inertia_scaled_impedances_keep_eq2_per_joint_and_a_fast_explicit_integr
     """Every joint's impedances scale with its inertia: Colgate's b_d > K T/2 + B holds
     joint by joint, joint 0 (the wall's) keeps the uniform values, and the run is the same
     contact task (the hand pushes joint 0 into the wall)."""
-    from vtc_drake.params import ConfigError
+    from vtc_drake.errors import ConfigError
 
     s = n_joint_contact_task(model_file="arm7.urdf", impedances="inertia", duration=2.0)
     u = n_joint_contact_task(model_file="arm7.urdf", duration=2.0)
@@ -135,12 +135,12 @@ def test_loop_analysis_of_urdf_arms_equals_the_closed_form_chains(kind, tmp_path
     checked against a brute-force sweep of each broken loop (every crossover found)."""
     import control as ct
 
-    from analysis.equilibrium import find_equilibrium
-    from analysis.linearize import LoopJacobians
-    from analysis.lmi import ss_freqresp
-    from analysis.loop_passivity import broken_loop, loop_stability
+    from analysis.lti.lmi import ss_freqresp
+    from analysis.lti.stability import loop_crossovers
     from analysis.report import contact_setpoint
-    from analysis.stability import loop_crossovers
+    from analysis.sampled_loop.equilibrium import find_equilibrium
+    from analysis.sampled_loop.linearize import LoopJacobians
+    from analysis.sampled_loop.loop_passivity import broken_loop, loop_stability
 
     closed = contact_task(kind)
     urdf = _urdf_twin(closed, tmp_path)

@@ -54,7 +54,7 @@ def test_a_report_records_its_inputs_reruns_identically_and_compares(tmp_path, c
     # another gain set (in process: the command line is tested above); compare names the
     # differing field and marks the better values
     from analysis.report import analyze
-    from vtc_drake.scenarios import contact_task
+    from vtc_drake.config.scenarios import contact_task
 
     analyze(contact_task("vc"), c, robust=False, boundary=False)
     printed = _main(["compare", a, c, "--out", tmp_path / "cmp"], capsys)
@@ -88,6 +88,6 @@ def test_a_simulate_folder_records_what_produced_it(tmp_path):
     assert p["overrides"] == ["coupling.K_vc=[0.2,0.1]"] and p["source"] == "contact-task"
     assert p["command"].startswith("vtc simulate contact-task") and p["versions"].startswith("vtc-drake")
     assert p["date_utc"] and p["scenario_file"] == "scenario.yaml"
-    from vtc_drake.params import load_scenario
+    from vtc_drake.config import load_scenario
 
     assert load_scenario(out / "scenario.yaml").coupling.K_vc == [0.2, 0.1]  # as run

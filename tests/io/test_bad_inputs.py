@@ -207,7 +207,7 @@ def test_a_scenario_that_is_not_a_yaml_file_is_named(tmp_path, capsys, where):
 def test_matrix_gains_are_accepted_as_documented_and_round_trip(tmp_path, capsys):
     """A full gain matrix in YAML (!GainMatrix) and on the command line (a nested list): the
     run's scenario.yaml holds it and loads back to the same scenario."""
-    from vtc_drake.params import load_scenario
+    from vtc_drake.config import load_scenario
 
     p = tmp_path / "m.yaml"
     p.write_text("duration: 0.05\ncoupling: !VirtualCoupling\n  K_vc: !GainMatrix {rows: "
@@ -475,9 +475,10 @@ def test_the_paper_defaults_give_no_warning(tmp_path, capsys):
 # ------------------------------------------------------------------ the Python API
 
 def test_api_type_errors_are_config_errors_naming_the_field():
-    from vtc_drake.params import ConfigError, Scenario, WallConfig
-    from vtc_drake.scenarios import contact_task
-    from vtc_drake.simulate import simulate
+    from vtc_drake.config import Scenario, WallConfig
+    from vtc_drake.config.scenarios import contact_task
+    from vtc_drake.errors import ConfigError
+    from vtc_drake.loop.simulate import simulate
 
     s = contact_task("vc")
     with pytest.raises(ConfigError, match="duration"):
@@ -507,13 +508,13 @@ def test_api_type_errors_are_config_errors_naming_the_field():
     (lambda m: m.Scenario(human=m.ImpedanceHand(waypoints=5)), "human.waypoints"),
     (lambda m: m.Scenario(faults=m.DeviceFaults(encoder_counts=2.5)), "faults.encoder_counts"),
     (lambda m: m.Scenario(coupling=m.VirtualCoupling(K_vc=np.ones((3, 3)))), "coupling.K_vc"),
-    (lambda m: __import__("vtc_drake.scenarios").scenarios.inertia_scaling(eta="abc"),
+    (lambda m: __import__("vtc_drake.config.scenarios").scenarios.inertia_scaling(eta="abc"),
      "coupling.eta"),
 ], ids=["onset-none", "walls-none", "walls-dicts", "device-none", "observer-str",
         "faults-none", "period-str", "duration-none", "human-none", "coupling-dict",
         "damping-str", "waypoints-int", "counts-float", "gain-wrong-shape", "eta-str"])
 def test_api_wrong_types_are_config_errors_naming_the_field(make, field):
-    import vtc_drake.params as m
+    import vtc_drake.config as m
 
     with pytest.raises(m.ConfigError) as e:
         make(m)
@@ -521,9 +522,9 @@ def test_api_wrong_types_are_config_errors_naming_the_field(make, field):
 
 
 def test_the_servo_tick_fails_safe_on_samples_that_are_not_vectors():
-    from vtc_drake.diagram import build_diagram
-    from vtc_drake.scenarios import contact_task
-    from vtc_drake.params import ConfigError
+    from vtc_drake.config.scenarios import contact_task
+    from vtc_drake.errors import ConfigError
+    from vtc_drake.loop.diagram import build_diagram
 
     servo = build_diagram(contact_task("vc"), backend="fast").GetSubsystemByName("servo")
     ctx = servo.CreateDefaultContext()
@@ -541,7 +542,7 @@ def test_the_servo_tick_fails_safe_on_samples_that_are_not_vectors():
 
 
 def test_api_numpy_values_are_what_they_hold():
-    import vtc_drake.params as m
+    import vtc_drake.config as m
 
     s = m.Scenario(period="1e-3", human=m.ImpedanceHand(
         waypoints=np.array([[0.0, 0, 0], [1.0, 1, 0]])),
@@ -554,9 +555,9 @@ def test_api_numpy_values_are_what_they_hold():
 
 
 def test_api_size_check_and_unlogged_runs():
-    from vtc_drake.params import ConfigError
-    from vtc_drake.scenarios import contact_task
-    from vtc_drake.simulate import MAX_LOG_TICKS, simulate
+    from vtc_drake.config.scenarios import contact_task
+    from vtc_drake.errors import ConfigError
+    from vtc_drake.loop.simulate import MAX_LOG_TICKS, simulate
 
     s = contact_task("vc")
     with pytest.raises(ConfigError, match="no-log"):
@@ -568,10 +569,10 @@ def test_api_size_check_and_unlogged_runs():
 
 
 def test_api_divergence_carries_the_partial_result():
-    from vtc_drake.guard import SimulationDiverged
-    from vtc_drake.params import apply_overrides
-    from vtc_drake.scenarios import contact_task
-    from vtc_drake.simulate import simulate
+    from vtc_drake.config import apply_overrides
+    from vtc_drake.config.scenarios import contact_task
+    from vtc_drake.loop.guard import SimulationDiverged
+    from vtc_drake.loop.simulate import simulate
 
     s = apply_overrides(contact_task("vc"), ["coupling.K_vc=[3000,3000]"])
     with pytest.raises(SimulationDiverged) as e:

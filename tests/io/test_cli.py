@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from vtc_drake.cli import main
-from vtc_drake.params import load_scenario
+from vtc_drake.config import load_scenario
 
 
 def test_simulate_writes_one_row_per_tick_with_the_documented_columns(tmp_path, capsys):
@@ -123,16 +123,15 @@ def test_the_compile_notice_follows_numbas_cache(tmp_path, monkeypatch):
     equations' source, not otherwise."""
     from pathlib import Path
 
-    from vtc_drake import equations, kernels
-
+    from vtc_drake.servo import equations, kernels
     pyc = tmp_path / "__pycache__"
     pyc.mkdir()
     src = tmp_path / "equations.py"
     src.write_text("# stand-in")
     monkeypatch.setattr(kernels._plain, "__file__", str(src))
     assert not kernels.cache_is_warm()
-    import sys
     import os
+    import sys
 
     tag = f"py{sys.version_info.major}{sys.version_info.minor}"
     cache = pyc / f"equations.servo_tick-1.{tag}.nbi"

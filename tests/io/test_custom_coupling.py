@@ -13,10 +13,11 @@ import numpy as np
 import pytest
 
 from vtc_drake.cli import main
-from vtc_drake.diagram import build_diagram, resolve_choices
-from vtc_drake.params import ConfigError, make_coupling, save_scenario
-from vtc_drake.scenarios import contact_task
-from vtc_drake.simulate import simulate
+from vtc_drake.config import make_coupling, save_scenario
+from vtc_drake.config.scenarios import contact_task
+from vtc_drake.errors import ConfigError
+from vtc_drake.loop.diagram import build_diagram, resolve_choices
+from vtc_drake.loop.simulate import simulate
 
 DIAGRAMS = Path(__file__).resolve().parents[2] / "diagrams"
 

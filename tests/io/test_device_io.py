@@ -10,7 +10,10 @@ import threading
 import numpy as np
 import pytest
 
-from vtc_drake.device_io import (
+from vtc_drake.config.scenarios import contact_task
+from vtc_drake.errors import ConfigError
+from vtc_drake.loop.simulate import simulate
+from vtc_drake.realtime.device_io import (
     NetworkServo,
     StandInDevice,
     pack_state,
@@ -18,9 +21,6 @@ from vtc_drake.device_io import (
     unpack_state,
     unpack_torque,
 )
-from vtc_drake.params import ConfigError
-from vtc_drake.scenarios import contact_task
-from vtc_drake.simulate import simulate
 
 
 def _pair(s, **device_kw):

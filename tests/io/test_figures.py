@@ -1,4 +1,4 @@
-"""Tests of vtc_drake.figures: offline SVG/PNG rendering, atomic writes, decimation."""
+"""Tests of vtc_drake.output.figures: offline SVG/PNG rendering, atomic writes, decimation."""
 
 from __future__ import annotations
 
@@ -7,8 +7,8 @@ import xml.etree.ElementTree as ET
 import numpy as np
 import pytest
 
-from vtc_drake import figures
-from vtc_drake.figures import (
+from vtc_drake.output import figures
+from vtc_drake.output.figures import (
     Panel,
     RefLine,
     Series,

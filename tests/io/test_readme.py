@@ -98,7 +98,7 @@ def test_the_readmes_claims_table_is_the_one_run_in_docs_claims_json():
     ``vtc reproduce``, every row holding), so its numbers come from one run."""
     import json
 
-    from vtc_drake.reproduce import EXPERIMENTS, claims_markdown
+    from vtc_drake.studies.reproduce import EXPERIMENTS, claims_markdown
 
     claims = json.loads((README.parent / "docs" / "claims.json").read_text())
     assert claims["quick"] is False and claims["provenance"]["commit"]
@@ -133,9 +133,9 @@ def _merged(base_text: str, fragment: str) -> str:
 
 @pytest.mark.parametrize("line,code", YAML, ids=[f"yaml-line{n}" for n, _ in YAML])
 def test_each_yaml_block_loads_as_a_scenario_and_simulates(line, code, tmp_path):
-    from vtc_drake.params import load_scenario
-    from vtc_drake.scenarios import BUILTIN, BUILTIN_DIR
-    from vtc_drake.simulate import simulate
+    from vtc_drake.config import load_scenario
+    from vtc_drake.config.scenarios import BUILTIN, BUILTIN_DIR
+    from vtc_drake.loop.simulate import simulate
 
     path = tmp_path / "readme.yaml"
     whole = bool(re.search(r"^name:", code, flags=re.M))  # else a fragment

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from analysis.report import analyze
-from vtc_drake.scenarios import contact_task
+from vtc_drake.config.scenarios import contact_task
 
 #: what must never reach a page: an unformatted value
 RAW = re.compile(r"\bNone\b|\bnan\b|\bNaN\b|\{'|np\.float|array\(")
@@ -23,7 +23,7 @@ def test_analyze_contact_task_writes_the_report_its_scenario_and_its_models(tmp_
     from pydrake.common.yaml import yaml_dump_typed
 
     from analysis import load_loop
-    from vtc_drake.params import load_scenario
+    from vtc_drake.config import load_scenario
 
     s = contact_task("vc")
     d = analyze(s, tmp_path)

@@ -1,7 +1,7 @@
 """Tests of the paper-reproduction layer: the diagrams/ scripts, reproduce() and its index page.
 
 Every script runs in ``quick`` mode (shortened simulations). Simulations are cached per process
-in :mod:`vtc_drake.experiments`, so the scripts sharing a run (figs 3 and 4, the reproduce
+in :mod:`vtc_drake.studies.experiments`, so the scripts sharing a run (figs 3 and 4, the reproduce
 index) simulate it once.
 """
 
@@ -13,9 +13,9 @@ from pathlib import Path
 import pytest
 from conftest import FIND_NODE_JS, SCENE_HELPERS_JS, launch_chromium
 
-from vtc_drake import experiments as ex
-from vtc_drake.reproduce import EXPERIMENTS, reproduce
-from vtc_drake.simulate import simulate
+from vtc_drake.loop.simulate import simulate
+from vtc_drake.studies import experiments as ex
+from vtc_drake.studies.reproduce import EXPERIMENTS, reproduce
 
 K_VC = 0.14  # paper, joint 1 (our joint 0)
 
@@ -278,9 +278,9 @@ def test_saved_recording_holds_device_and_proxy_arms_in_chromium(reproduced):
 def test_the_diagram_pictures_show_the_diagram_that_ran():
     """The experiments simulate with ``simulate``'s default, the fast backend: the picture is
     of that diagram (the fused servo), not of the reference systems."""
-    from vtc_drake.diagram import build_diagram
-    from vtc_drake.reproduce import diagram_svg
-    from vtc_drake.scenarios import contact_task
+    from vtc_drake.config.scenarios import contact_task
+    from vtc_drake.loop.diagram import build_diagram
+    from vtc_drake.studies.reproduce import diagram_svg
 
     s = contact_task("vc")
     svg = diagram_svg(s)

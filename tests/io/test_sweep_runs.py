@@ -16,8 +16,8 @@ import pandas as pd
 import pytest
 
 from vtc_drake.cli import main
-from vtc_drake.scenarios import get_scenario
-from vtc_drake.sweep import cases, make_spec, read_results, resolve_metrics, run_sweep
+from vtc_drake.config.scenarios import get_scenario
+from vtc_drake.studies.sweep import cases, make_spec, read_results, resolve_metrics, run_sweep
 
 #: the sweeps that simulate (the figures' tests below draw synthetic tables: not slow)
 slow = pytest.mark.slow
@@ -42,7 +42,7 @@ def _same(a: pd.DataFrame, b: pd.DataFrame) -> None:
 def client():
     from distributed import Client
 
-    from vtc_drake.sweep import local_cluster
+    from vtc_drake.studies.sweep import local_cluster
 
     cluster = local_cluster(2)
     c = Client(cluster)
@@ -130,7 +130,7 @@ def test_an_interrupted_sweep_resumes_with_only_the_missing_cases(mc_spec, seria
 def test_a_folder_holds_one_sweep(tmp_path):
     out = tmp_path / "one"
     run_sweep(_spec(duration=0.5), out, serial=True, figures=False)
-    from vtc_drake.params import ConfigError
+    from vtc_drake.errors import ConfigError
 
     with pytest.raises(ConfigError, match="holds another sweep \\(it differs in: grid"):
         run_sweep(_spec(grid=("human.stiffness=[0.5, 3.0]",), duration=0.5), out, serial=True)
@@ -318,7 +318,7 @@ def _table(spec, columns) -> pd.DataFrame:
 
 
 def _write(spec, table, out):
-    from vtc_drake.sweep_figures import write_figures
+    from vtc_drake.studies.sweep_figures import write_figures
 
     return write_figures(table, spec, out, resolve_metrics(spec.metrics))
 

@@ -1,4 +1,4 @@
-"""Tests of vtc_drake.visualization: the meshcat scene, its recording and the static HTML."""
+"""Tests of vtc_drake.output.visualization: the meshcat scene, its recording and the static HTML."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from conftest import FIND_NODE_JS, SCENE_HELPERS_JS, launch_chromium
 
-from vtc_drake.visualization import (
+from vtc_drake.output.visualization import (
     ArmScene,
     animate_live,
     planar_forward_kinematics,
@@ -240,9 +240,9 @@ def test_live_animation_follows_the_requested_realtime_rate(scene):
 # ------------------------------------------------------------------ geometric environments
 @pytest.fixture(scope="module")
 def elbow_html(tmp_path_factory):
-    from vtc_drake.scenarios import get_scenario
-    from vtc_drake.simulate import simulate
-    from vtc_drake.visualization import record_result_html
+    from vtc_drake.config.scenarios import get_scenario
+    from vtc_drake.loop.simulate import simulate
+    from vtc_drake.output.visualization import record_result_html
 
     s = get_scenario("elbow-contact")
     s.duration = 2.5
@@ -303,8 +303,8 @@ def test_objects_and_the_proxy_geometry_are_drawn_from_scenegraph_in_chromium(el
 def test_the_live_scene_draws_objects_and_contact_arrows_while_simulating(meshcat):
     """`simulate(..., meshcat=...)` with objects adds Drake's MeshcatVisualizer on the
     proxy's geometry and shows the contact arrow while the elbow presses the obstacle."""
-    from vtc_drake.scenarios import get_scenario
-    from vtc_drake.simulate import simulate
+    from vtc_drake.config.scenarios import get_scenario
+    from vtc_drake.loop.simulate import simulate
 
     meshcat.Delete()
     s = get_scenario("elbow-contact")
@@ -323,7 +323,7 @@ def test_a_replay_names_its_scenario_and_carries_a_legend_in_chromium(elbow_html
     """The replay's tab is titled with the scenario and coupling; a legend (top left, inside
     the window) names what is drawn; ``view="top"`` puts the camera straight above the arm's
     plane."""
-    from vtc_drake.visualization import replay_title
+    from vtc_drake.output.visualization import replay_title
 
     path, r = elbow_html
     sync_api = pytest.importorskip("playwright.sync_api", reason="playwright is not installed")
@@ -362,8 +362,8 @@ def test_a_replay_names_its_scenario_and_carries_a_legend_in_chromium(elbow_html
 def test_the_hand_target_is_drawn_when_asked_and_follows_its_samples(meshcat, tmp_path):
     """``hand_target``: a third arm at q_h; a recording takes q_h per sample (checked for
     shape); a scene without it draws none."""
-    from vtc_drake.scenarios import contact_task
-    from vtc_drake.visualization import hand_targets
+    from vtc_drake.config.scenarios import contact_task
+    from vtc_drake.output.visualization import hand_targets
 
     scene = ArmScene(meshcat, device_lengths=DEVICE_LENGTHS, proxy_lengths=PROXY_LENGTHS,
                      hand_target=True, prefix="withhand")
@@ -385,8 +385,8 @@ def test_the_hand_target_is_drawn_when_asked_and_follows_its_samples(meshcat, tm
 def test_the_live_scene_draws_the_hands_target_from_the_loop(meshcat, backend):
     """Live, the hand's target comes from the loop itself: the fast backend's trajectory
     source (which `vtc play` moves), or the scenario's trajectory at the time (python)."""
-    from vtc_drake.diagram import build_diagram
-    from vtc_drake.scenarios import contact_task
+    from vtc_drake.config.scenarios import contact_task
+    from vtc_drake.loop.diagram import build_diagram
     from vtc_drake.systems.human import HandTrajectory
 
     s = contact_task("vc")
@@ -419,7 +419,7 @@ def test_the_live_page_draws_the_scene_under_its_title_and_legend_in_chromium(tm
     """``write_live_page``: the title and the legend are a bar along the top, and the live
     scene (meshcat's page in an iframe) fills the window under it: the iframe and meshcat's
     canvas in it span the rest of the viewport, and what they show is not blank."""
-    from vtc_drake.visualization import legend_entries, write_live_page
+    from vtc_drake.output.visualization import legend_entries, write_live_page
 
     sync_api = pytest.importorskip("playwright.sync_api", reason="playwright is not installed")
     mc = start_meshcat()
@@ -467,8 +467,8 @@ def test_a_half_space_is_drawn_and_drakes_warning_about_it_is_not_passed_on(mesh
     HalfSpace" warning is not passed on; a scene without half-spaces draws none."""
     import logging
 
-    from vtc_drake.scenarios import get_scenario
-    from vtc_drake.visualization import GeometryScene
+    from vtc_drake.config.scenarios import get_scenario
+    from vtc_drake.output.visualization import GeometryScene
 
     meshcat.Delete()
     with caplog.at_level(logging.WARNING, logger="drake"):
@@ -487,9 +487,9 @@ def test_the_half_space_is_in_the_recording_and_drawn_in_chromium(tmp_path):
     """``vtc simulate tip-wall --html``'s page has the wall: a mesh at
     ``vtc/geometry_half_spaces/object0`` whose normal is the plane's, its face through the
     plane, and the screenshot shows it (the wall's pixels differ from the empty scene's)."""
-    from vtc_drake.scenarios import get_scenario
-    from vtc_drake.simulate import simulate
-    from vtc_drake.visualization import record_result_html
+    from vtc_drake.config.scenarios import get_scenario
+    from vtc_drake.loop.simulate import simulate
+    from vtc_drake.output.visualization import record_result_html
 
     sync_api = pytest.importorskip("playwright.sync_api", reason="playwright is not installed")
     s = get_scenario("tip-wall").replace(duration=2.5)

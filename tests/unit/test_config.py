@@ -7,11 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from vtc_drake.diagram import build_diagram
-from vtc_drake.dynamics import ClosedFormPlanarChain
-from vtc_drake.params import (
+from vtc_drake.config import (
     ArmConfig,
-    ConfigError,
     DeviceConfig,
     Scenario,
     TransparentCoupling,
@@ -21,7 +18,10 @@ from vtc_drake.params import (
     make_coupling,
     save_scenario,
 )
-from vtc_drake.scenarios import contact_task, get_scenario
+from vtc_drake.config.scenarios import contact_task, get_scenario
+from vtc_drake.errors import ConfigError
+from vtc_drake.loop.diagram import build_diagram
+from vtc_drake.models import ClosedFormPlanarChain
 from vtc_drake.systems.virtual_proxy import VirtualProxy
 
 

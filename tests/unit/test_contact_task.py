@@ -7,7 +7,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-
 #: last 0.3 s of each of the contact task's three holds (quasi-static contact)
 HOLD_WINDOWS = [(2.4, 2.7), (4.4, 4.7), (6.0, 6.3)]
 K_VC = np.array([0.14, 0.12])

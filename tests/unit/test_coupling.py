@@ -5,12 +5,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
 from conftest import contact_run
-from vtc_drake.dynamics import passive_decomposition
-from vtc_drake.params import paper_device_arm, paper_proxy_arm
+
+from vtc_drake.config import paper_device_arm, paper_proxy_arm
+from vtc_drake.models import passive_decomposition
+from vtc_drake.servo.layouts import proxy_layout
 from vtc_drake.systems.coupling import Coupling
-from vtc_drake.layouts import proxy_layout
 
 T = 1e-3
 B = np.diag([0.001, 0.0008])
@@ -107,8 +107,8 @@ def test_pd_forces_are_the_decoded_passive_decomposition_control(terms, eta):
 
 
 def test_pd_with_coupling_terms_keeps_contact_transparency():
-    from vtc_drake.scenarios import contact_task
-    from vtc_drake.simulate import simulate
+    from vtc_drake.config.scenarios import contact_task
+    from vtc_drake.loop.simulate import simulate
 
     s = contact_task("transparent")
     s.coupling.coupling_terms = True

@@ -1,4 +1,4 @@
-"""Oracle tests for vtc_drake.dynamics: manipulator models and the passive decomposition."""
+"""Oracle tests for vtc_drake.models: manipulator models and the passive decomposition."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import pytest
 from numpy.testing import assert_allclose
 from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoDiff
 
-from vtc_drake.dynamics import (
+from vtc_drake.models import (
     MODELS_DIR,
     PLANAR7_PARAMETERS,
     ClosedFormPlanarChain,

@@ -1,5 +1,5 @@
-"""The one source of the discrete half (:mod:`vtc_drake.equations`), run plainly and compiled
-(:mod:`vtc_drake.kernels`): both copies give the same floats, the plain copy gives exact
+"""The one source of the discrete half (:mod:`vtc_drake.servo.equations`), run plainly and compiled
+(:mod:`vtc_drake.servo.kernels`): both copies give the same floats, the plain copy gives exact
 AutoDiff gradients, and the pieces meet their closed forms (whole runs of every way of building
 the loop: tests/equivalence/test_matrix.py)."""
 
@@ -11,14 +11,14 @@ from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoD
 from scipy.linalg import expm as scipy_expm
 from scipy.linalg import solve_sylvester, sqrtm
 
-from vtc_drake import equations, kernels
-from vtc_drake.dynamics import ClosedFormPlanarChain
-from vtc_drake.layouts import ServoLayout, observer_layout, servo_options
-from vtc_drake.params import ConfigError
-from vtc_drake.scenarios import contact_task
-from vtc_drake.simulate import simulate
+from vtc_drake.config.scenarios import contact_task
+from vtc_drake.errors import ConfigError
+from vtc_drake.loop.simulate import simulate
+from vtc_drake.models import ClosedFormPlanarChain
+from vtc_drake.models.contact import Wall, wall_table
+from vtc_drake.servo import equations, kernels
+from vtc_drake.servo.layouts import ServoLayout, observer_layout, servo_options
 from vtc_drake.systems.haptic_servo import HapticServo
-from vtc_drake.systems.virtual_wall import Wall, wall_table
 
 RNG = np.random.default_rng(7)
 
@@ -199,7 +199,7 @@ def test_servo_tick_is_a_pure_function_a_hardware_loop_can_call():
     s = contact_task("transparent")
     s.duration = 0.2
     r = simulate(s, backend="fast")
-    from vtc_drake.diagram import build_diagram
+    from vtc_drake.loop.diagram import build_diagram
 
     servo = build_diagram(s, backend="fast", log=False).GetSubsystemByName("servo")
     ctx = servo.CreateDefaultContext()

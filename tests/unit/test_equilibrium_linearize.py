@@ -4,15 +4,15 @@ against the nonlinear Drake simulation)."""
 import numpy as np
 import pytest
 
-from analysis.equilibrium import find_equilibrium
-from analysis.linearize import (
+from analysis.sampled_loop.equilibrium import find_equilibrium
+from analysis.sampled_loop.linearize import (
     LoopJacobians,
     linearize_loop,
     nonlinear_response,
     period_map_jacobian,
     reduce_inert,
 )
-from vtc_drake.scenarios import contact_task
+from vtc_drake.config.scenarios import contact_task
 
 PUSH = [0.15, 0.0]
 
@@ -148,8 +148,8 @@ def test_stiff_hand_contact_hold_is_the_series_springs_rest_not_a_stuck_pulse(co
     never ends: its counter pushed to 1e7-1e16, where "minus one tick" rounds to itself; at
     K_h = 8 the rounding floor then grew with the counter and the false state was reported
     converged.)"""
-    from vtc_drake.params import apply_overrides
-    from vtc_drake.scenarios import get_scenario
+    from vtc_drake.config import apply_overrides
+    from vtc_drake.config.scenarios import get_scenario
 
     tag = "!TransparentCoupling {}" if coupling == "transparent" else "!VirtualCoupling {}"
     s = apply_overrides(get_scenario("contact-hold"),

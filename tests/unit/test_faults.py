@@ -10,9 +10,9 @@ import math
 import numpy as np
 import pytest
 
-from vtc_drake.params import apply_overrides
-from vtc_drake.scenarios import contact_task
-from vtc_drake.simulate import simulate
+from vtc_drake.config import apply_overrides
+from vtc_drake.config.scenarios import contact_task
+from vtc_drake.loop.simulate import simulate
 
 
 def _run(sets, duration=2.0, backend="fast", kind="vc"):
@@ -59,8 +59,8 @@ def test_a_torque_delay_of_d_ticks_applies_the_command_d_ticks_late(d):
 
 
 def test_the_encoder_rounds_to_its_counts_and_noise_has_its_spread():
+    from vtc_drake.config import DeviceFaults
     from vtc_drake.systems.device_faults import DeviceSensors, fault_draws
-    from vtc_drake.params import DeviceFaults
 
     f = DeviceFaults(encoder_counts=1000, velocity_noise=0.1, seed=3)
     noise, _ = fault_draws(f, 2, 20000)
@@ -93,7 +93,7 @@ def test_a_dropped_tick_holds_the_torque_and_the_proxy():
 
 
 def test_dropped_ticks_need_the_fused_servo():
-    from vtc_drake.params import ConfigError
+    from vtc_drake.errors import ConfigError
 
     with pytest.raises(ConfigError, match="faults.dropped_ticks"):
         _run(["faults.dropped_ticks=0.1"], backend="python")
@@ -118,7 +118,7 @@ def test_lees_variable_rate_bound_is_the_closed_form(gains):
     """eq (2) at T_k = T(1+j) after T_k−1 = T(1−j), multiplied out: the device side is
     K T j² − b_d j + (b_d − 2B − K T) ≥ 0 and the proxy side K T j² − 2(B + b_v) j +
     (2 b_v − K T) ≥ 0; the bound is their first positive root."""
-    from analysis.passivity import max_rate_jitter
+    from analysis.lti.passivity import max_rate_jitter
 
     T = 1e-3
     n = len(gains["b_d"])
@@ -174,14 +174,14 @@ def test_vc_meeting_lees_condition_never_creates_energy_at_a_variable_rate(jitte
     either with this human.)"""
     import test_vc_passivity as ledger
 
-    from analysis.passivity import max_rate_jitter
+    from analysis.lti.passivity import max_rate_jitter
 
     gains = dict(damping=[0.0025, 0.002], b_v=[0.0015, 0.0013], B_vc=[0.001, 0.0008],
                  K_vc=[0.14, 0.12])
     assert jitter < max_rate_jitter(gains["damping"], gains["B_vc"], gains["K_vc"],
                                     gains["b_v"], 1e-3)
 
-    from vtc_drake.params import DeviceFaults
+    from vtc_drake.config import DeviceFaults
 
     r, dissipated, stored = ledger.random_human_run(
         1, duration=6.0, faults=DeviceFaults(period_jitter=jitter), **gains)

@@ -9,8 +9,7 @@ import pytest
 from pydrake.common.schema import Transform
 from pydrake.math import RigidTransform, RollPitchYaw
 
-from vtc_drake.diagram import device_models
-from vtc_drake.params import (
+from vtc_drake.config import (
     ArmConfig,
     DeviceConfig,
     HalfSpace,
@@ -23,8 +22,9 @@ from vtc_drake.params import (
     WallConfig,
     with_coupling,
 )
-from vtc_drake.scenarios import get_scenario
-from vtc_drake.simulate import simulate
+from vtc_drake.config.scenarios import get_scenario
+from vtc_drake.loop.diagram import device_models
+from vtc_drake.loop.simulate import simulate
 
 GANTRY = """<?xml version="1.0"?>
 <robot name="gantry">
@@ -189,10 +189,10 @@ def test_cluttered_7dofs_holds_pinch_joint_0_and_rest_by_the_linear_analysis(cou
     mode decaying faster than 1/s (it slid off the untilted shelf at 2.2/s, VC's spectral
     radius 1.0022). At the rest VC's error is its closed form K_vc⁻¹ Jᵀλ and the transparent
     coupling's is zero, joint by joint."""
-    from analysis.equilibrium import find_equilibrium
-    from analysis.hand_stability import visited_holds
-    from analysis.loop_passivity import closed_loop
-    from vtc_drake.geometry import scenario_geometry
+    from analysis.sampled_loop.equilibrium import find_equilibrium
+    from analysis.sampled_loop.hand_stability import visited_holds
+    from analysis.sampled_loop.loop_passivity import closed_loop
+    from vtc_drake.models.geometry import scenario_geometry
 
     s = _cluttered(coupling)
     g = scenario_geometry(s)
@@ -282,7 +282,7 @@ def test_vc_meeting_eq2_never_creates_energy_among_objects():
     """VC with the paper's passive gains (eq (2)), a random passive hand and three objects
     (the tip and the elbow both hit them): the dissipated energy never goes below zero,
     beyond the sampled-data rounding."""
-    from analysis.passivity import vc_passivity_margins
+    from analysis.lti.passivity import vc_passivity_margins
 
     gains = dict(damping=[0.0025, 0.002], b_v=[0.0015, 0.0013], B_vc=[0.001, 0.0008],
                  K_vc=[0.14, 0.12])
@@ -312,9 +312,9 @@ def test_geometric_contact_equilibrium_and_its_linearisation_match_the_nonlinear
     contact rows' AutoDiff, so with the Jacobian's own rate, the geometric stiffness of a tip
     sliding on a tilted plane — predicts the nonlinear loop's response from a perturbed
     state."""
-    from analysis.equilibrium import find_equilibrium
-    from analysis.linearize import LoopJacobians, linearize_loop, nonlinear_response
     from analysis.report import contact_setpoint
+    from analysis.sampled_loop.equilibrium import find_equilibrium
+    from analysis.sampled_loop.linearize import LoopJacobians, linearize_loop, nonlinear_response
 
     s = get_scenario(name)
     s.coupling = with_coupling(s.coupling, kind)
@@ -344,7 +344,7 @@ def test_geometric_contact_equilibrium_and_its_linearisation_match_the_nonlinear
 def test_the_task_space_hand_is_jacobian_transpose_of_its_cartesian_spring():
     """``F_h = Jᵀ (K_h (x_h − x) − B_h J q̇)`` against the planar chain's closed-form tip and
     Jacobian (``x = Σ L_i (cos θ_i, sin θ_i)``, ``θ = cumsum(q)``)."""
-    from vtc_drake.params import paper_device_arm
+    from vtc_drake.config import paper_device_arm
     from vtc_drake.systems.human import HandTrajectory, TaskSpaceHuman
 
     arm = paper_device_arm()
@@ -370,7 +370,7 @@ def test_a_task_space_hand_brings_the_device_tip_to_its_target(backend):
     """In free space the loop comes to rest where the hand's spring is relaxed: the device's
     tip at the hand's target (reachable, away from singularities), on either backend; the hand's
     work is what the device meter integrates."""
-    from vtc_drake.params import TaskSpaceHand, paper_device_arm
+    from vtc_drake.config import TaskSpaceHand, paper_device_arm
     from vtc_drake.systems.human import HandTrajectory, TaskSpaceHuman
 
     target = [0.12, 0.14, 0.0]
@@ -387,7 +387,8 @@ def test_a_task_space_hand_brings_the_device_tip_to_its_target(backend):
 
 
 def test_task_space_hand_inputs_are_checked():
-    from vtc_drake.params import ConfigError, TaskSpaceHand, apply_overrides
+    from vtc_drake.config import TaskSpaceHand, apply_overrides
+    from vtc_drake.errors import ConfigError
 
     with pytest.raises(ConfigError, match=r"human.waypoints\[0\]"):
         Scenario(human=TaskSpaceHand(waypoints=[[0.0, 0.1, 0.2]])).validate()
@@ -401,8 +402,8 @@ def test_task_space_hand_inputs_are_checked():
 def test_the_servo_with_objects_fails_safe_on_a_non_finite_state(name):
     """A NaN in the proxy's state reaches neither SceneGraph nor the motors: the tick
     reports the bad input, holds the state and commands zero torque."""
-    from vtc_drake import kernels
-    from vtc_drake.diagram import build_diagram
+    from vtc_drake.loop.diagram import build_diagram
+    from vtc_drake.servo import kernels
 
     s = get_scenario(name)
     servo = build_diagram(s, backend="fast", log=False).GetSubsystemByName("servo")
@@ -425,7 +426,7 @@ def test_the_report_refuses_margins_when_the_linear_model_misses_the_contact(tmp
     contact. With the contact Jacobian's rate dropped from the rows (as SceneGraph's own rows
     would be), the check fails on `tip-wall` and the report is *not verified*; with it, the
     check passes and the margins are reported."""
-    import vtc_drake.geometry as geo
+    import vtc_drake.models.geometry as geo
     from analysis.report import analyze
 
     s = get_scenario("tip-wall")
@@ -453,11 +454,11 @@ def test_scenegraph_contacts_with_local_models_linearise_like_the_nonlinear_loop
     with the obstacle as a box: a line turning about the base meets a box at an edge). The
     rows' derivatives from the local models make the linear model follow the nonlinear loop
     (the analysis's own check, 2 %)."""
-    from analysis.equilibrium import find_equilibrium
-    from analysis.linearize import LoopJacobians
     from analysis.report import contact_setpoint, linear_vs_nonlinear
-    from vtc_drake.geometry import scenario_geometry
-    from vtc_drake.params import Box
+    from analysis.sampled_loop.equilibrium import find_equilibrium
+    from analysis.sampled_loop.linearize import LoopJacobians
+    from vtc_drake.config import Box
+    from vtc_drake.models.geometry import scenario_geometry
 
     if where == "face":
         s = get_scenario("tip-wall")

@@ -10,18 +10,11 @@ import pytest
 from pydrake.common.schema import Transform
 from pydrake.math import RigidTransform, RollPitchYaw
 
-from vtc_drake import kernels
-from vtc_drake.geometry import ProxyGeometry
-from vtc_drake.params import (
-    ArmConfig,
-    Box,
-    ConfigError,
-    Cylinder,
-    HalfSpace,
-    Mesh,
-    Sphere,
-)
-from vtc_drake.systems._common import model_terms
+from vtc_drake.config import ArmConfig, Box, Cylinder, HalfSpace, Mesh, Sphere
+from vtc_drake.errors import ConfigError
+from vtc_drake.models.geometry import ProxyGeometry
+from vtc_drake.servo import kernels
+from vtc_drake.systems.common import model_terms
 
 L1, L2, R = 1.0, 0.8, 0.03  # link lengths and the links' capsule radius
 
@@ -269,13 +262,21 @@ def test_half_space_support_points_equal_scenegraphs_penetration(kind):
     the half-space pairs are evaluated by the shape's support point instead. Where SceneGraph
     does answer (a penetration, ``ComputePointPairPenetration``), the two agree: depth,
     normal and the link's deepest point, for random poses."""
-    from pydrake.geometry import Box as DBox, Capsule as DCapsule, Cylinder as DCylinder
-    from pydrake.geometry import HalfSpace as DHalfSpace, ProximityProperties, SceneGraph
+    from pydrake.geometry import Box as DBox
+    from pydrake.geometry import Capsule as DCapsule
+    from pydrake.geometry import Cylinder as DCylinder
+    from pydrake.geometry import (
+        FramePoseVector,
+        GeometryFrame,
+        GeometryInstance,
+        ProximityProperties,
+        SceneGraph,
+    )
+    from pydrake.geometry import HalfSpace as DHalfSpace
     from pydrake.geometry import Sphere as DSphere
-    from pydrake.geometry import FramePoseVector, GeometryFrame, GeometryInstance
     from pydrake.math import RotationMatrix
 
-    from vtc_drake.geometry import _link_shape, _support
+    from vtc_drake.models.geometry import _link_shape, _support
 
     rng = np.random.default_rng({"sphere": 1, "capsule": 2, "cylinder": 3, "box": 4}[kind])
     shape = {"sphere": DSphere(0.1), "capsule": DCapsule(0.05, 0.3),
@@ -327,8 +328,7 @@ def test_the_compiled_planar_contacts_equal_scenegraphs(case):
     (``kernels.planar_contact_rows``) instead of SceneGraph's query: over random
     configurations the two give the same rows (depth, gradient, damping) to rounding, and
     the plain copy (the one AutoDiff runs) the same as the compiled one."""
-    from vtc_drake import equations
-
+    from vtc_drake.servo import equations
     n = 3 if case == "three-links" else 2
     objects = []
     if case in ("planes", "both", "three-links"):
@@ -362,7 +362,7 @@ def test_a_model_files_collision_elements_are_counted_and_the_count_is_stable():
     registered with a SceneGraph that must outlive the parse (it once did not: a crash)."""
     import gc
 
-    from vtc_drake.geometry import num_link_geometries
+    from vtc_drake.models.geometry import num_link_geometries
 
     for _ in range(5):
         assert num_link_geometries(ArmConfig(model_file="arm7.urdf")) == 7
@@ -417,7 +417,7 @@ def test_levers_bound_how_far_the_arm7_geometry_moves():
     """The oracle of the far-away skip: between any two configurations, the distance from a
     fixed probe to the proxy's nearest link geometry (SceneGraph's query) changes by no more
     than ``lever · |Δq|``; random pairs, near and far apart, probes all around the arm."""
-    from vtc_drake.scenarios import get_scenario
+    from vtc_drake.config.scenarios import get_scenario
 
     proxy = get_scenario("cluttered-7dof").proxy.arm
     rng = np.random.default_rng(7)
@@ -439,8 +439,8 @@ def test_levers_bound_how_far_the_arm7_geometry_moves():
 def test_the_far_away_skip_of_a_model_files_proxy_gives_fresh_query_rows():
     """cluttered-7dof's proxy moved towards its shelf and ball and back, in small random
     steps: the rows of the skipping geometry equal those of a fresh query at every step."""
-    from vtc_drake.geometry import scenario_geometry
-    from vtc_drake.scenarios import get_scenario
+    from vtc_drake.config.scenarios import get_scenario
+    from vtc_drake.models.geometry import scenario_geometry
 
     s = get_scenario("cluttered-7dof")
     g, fresh = scenario_geometry(s), scenario_geometry(s)
@@ -462,8 +462,7 @@ def test_the_far_away_skip_of_a_model_files_proxy_gives_fresh_query_rows():
 def test_a_sphere_centred_on_a_link_axis_pushes_across_the_link():
     """The closed forms' one singular case: the sphere's centre on the link's axis, where the
     normal is any direction across the link; it must be finite (and push out)."""
-    from vtc_drake import equations
-
+    from vtc_drake.servo import equations
     g = geometry([Sphere(radius=0.1, pose=pose([0.5, 0.0, 0.0]))])
     L, r, table, const, hc = g._fast
     for impl in (kernels, equations):

@@ -5,10 +5,15 @@ no hand stiffness is stable) agreeing with the K_h intervals at the dampings eit
 import numpy as np
 import pytest
 
-from analysis.equilibrium import find_equilibrium
-from analysis.hand_stability import HandLoop, hand_region, min_over_K, stiffness_intervals
-from analysis.linearize import nonlinear_response
-from vtc_drake.scenarios import contact_task
+from analysis.sampled_loop.equilibrium import find_equilibrium
+from analysis.sampled_loop.hand_stability import (
+    HandLoop,
+    hand_region,
+    min_over_K,
+    stiffness_intervals,
+)
+from analysis.sampled_loop.linearize import nonlinear_response
+from vtc_drake.config.scenarios import contact_task
 
 
 @pytest.fixture(scope="module")

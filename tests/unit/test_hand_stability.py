@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 from conftest import dominant_mode
 
-from analysis.equilibrium import find_equilibrium
-from analysis.hand_stability import HandLoop, stiffness_intervals, visited_holds
-from analysis.linearize import nonlinear_response, reduce_inert
-from analysis.loop_passivity import closed_loop
-from vtc_drake.scenarios import contact_task
+from analysis.sampled_loop.equilibrium import find_equilibrium
+from analysis.sampled_loop.hand_stability import HandLoop, stiffness_intervals, visited_holds
+from analysis.sampled_loop.linearize import nonlinear_response, reduce_inert
+from analysis.sampled_loop.loop_passivity import closed_loop
+from vtc_drake.config.scenarios import contact_task
 
 
 @pytest.fixture(scope="module")
@@ -110,8 +110,8 @@ def test_nonlinear_contact_hold_grows_or_decays_at_the_predicted_rate(pd_holds, 
 def test_eta_is_a_parameter_and_free_space_ignores_walls_it_does_not_touch():
     """Free space of the contact task at η = 0.65 (a wall present, not touched) has the
     boundary of the wall-less inertia-scaling scenario at η = 0.65, and η moves it."""
-    from analysis.hand_stability import stability_intervals
-    from vtc_drake.scenarios import inertia_scaling
+    from analysis.sampled_loop.hand_stability import stability_intervals
+    from vtc_drake.config.scenarios import inertia_scaling
 
     s = contact_task("transparent")
     free = visited_holds(s)[:1]

@@ -6,9 +6,10 @@ import numpy as np
 import pytest
 from conftest import dominant_mode
 
-from analysis.equilibrium import find_equilibrium
-from analysis.linearize import LoopJacobians, linearize_loop, nonlinear_response
-from analysis.loop_passivity import (
+from analysis.lti.passivity import min_device_damping
+from analysis.sampled_loop.equilibrium import find_equilibrium
+from analysis.sampled_loop.linearize import LoopJacobians, linearize_loop, nonlinear_response
+from analysis.sampled_loop.loop_passivity import (
     colgate_index,
     critical_mode,
     environment_tf,
@@ -17,9 +18,8 @@ from analysis.loop_passivity import (
     port_passivity_index,
     robust_stability,
 )
-from analysis.passivity import min_device_damping
-from vtc_drake.params import with_coupling
-from vtc_drake.scenarios import contact_task, inertia_scaling
+from vtc_drake.config import with_coupling
+from vtc_drake.config.scenarios import contact_task, inertia_scaling
 
 
 @pytest.fixture(scope="module")
@@ -152,11 +152,11 @@ def test_nonlinear_simulation_oscillates_at_the_predicted_frequency_and_rate(bou
 def test_pd_environment_lmi_and_sweep_agree_on_min_device_damping():
     """The pd environment has a lightly damped mode near the unit circle (|z| ≈ 0.9965); the
     KYP LMI must still agree with the sweep (it did not before input-normal balancing)."""
-    from analysis.equilibrium import find_equilibrium
-    from analysis.loop_passivity import environment_tf
-    from analysis.passivity import min_device_damping
+    from analysis.lti.passivity import min_device_damping
     from analysis.report import contact_setpoint
-    from vtc_drake.scenarios import contact_task
+    from analysis.sampled_loop.equilibrium import find_equilibrium
+    from analysis.sampled_loop.loop_passivity import environment_tf
+    from vtc_drake.config.scenarios import contact_task
 
     s = contact_task("transparent")
     eq = find_equilibrium(s, hand_setpoint=contact_setpoint(s))
@@ -171,9 +171,9 @@ def test_pd_environment_lmi_and_sweep_agree_on_min_device_damping():
 def test_passivity_index_dc_limit_is_the_low_frequency_response(fix, vc, pd):
     """The analytic z → 1 limit (Schur split of the impedance's pole at 1) against the lifted
     frequency response evaluated directly just above DC."""
-    from analysis.linearize import lifted_port_model
-    from analysis.lmi import ss_freqresp
-    from analysis.loop_passivity import lifted_index_dc_limit, minimal_realization
+    from analysis.lti.lmi import ss_freqresp
+    from analysis.sampled_loop.linearize import lifted_port_model
+    from analysis.sampled_loop.loop_passivity import lifted_index_dc_limit, minimal_realization
 
     e, J = vc if fix == "vc" else pd
     R = minimal_realization(lifted_port_model(e, 8, jacobians=J))
@@ -186,7 +186,7 @@ def test_passivity_index_dc_limit_is_the_low_frequency_response(fix, vc, pd):
 
 
 def test_port_index_convergence_in_N_is_reported_honestly():
-    from analysis.loop_passivity import port_passivity_study
+    from analysis.sampled_loop.loop_passivity import port_passivity_study
 
     for T, converges in ((1e-3, True), (0.5e-3, False)):
         s = contact_task("transparent")
@@ -210,9 +210,9 @@ def test_port_index_convergence_in_N_is_reported_honestly():
 def test_structured_methods_give_the_lmi_answers_on_a_three_joint_chain(kind):
     """The fast path (Lyapunov equations, SLICOT's H-infinity norm) against the LMIs it
     replaced, on a 3-joint chain: the same certificates, disk margins and verdicts."""
+    from analysis.lti.stability import lyapunov_certificate
     from analysis.report import contact_setpoint
-    from analysis.stability import lyapunov_certificate
-    from vtc_drake.scenarios import n_joint_contact_task
+    from vtc_drake.config.scenarios import n_joint_contact_task
 
     s = n_joint_contact_task(3, coupling=kind)
     e = find_equilibrium(s, hand_setpoint=contact_setpoint(s))
@@ -221,7 +221,7 @@ def test_structured_methods_give_the_lmi_answers_on_a_three_joint_chain(kind):
     fast = loop_stability(e, jacobians=J)
     slow = loop_stability(e, jacobians=J, disk_method="sweep+lmi")
     assert fast.stable == slow.stable and fast.lyapunov.ok
-    from analysis.loop_passivity import closed_loop, minimal_realization
+    from analysis.sampled_loop.loop_passivity import closed_loop, minimal_realization
 
     A = np.asarray(minimal_realization(closed_loop(e, J)).A)
     assert lyapunov_certificate(A, method="lmi").ok == lyapunov_certificate(A).ok

@@ -1,4 +1,4 @@
-"""The exported linear loop (analysis.loop_export): what is written is what is read back, to
+"""The exported linear loop (analysis.sampled_loop.loop_export): what is written is what is read back, to
 the bit, and what is read back is the loop the analysis analyses.
 
 Oracles: the loaded closed loop's spectral radius and the loaded broken loops' margins
@@ -17,19 +17,19 @@ import numpy as np
 import pytest
 
 from analysis import load_loop, save_loop
-from analysis.equilibrium import find_equilibrium
-from analysis.linearize import LoopJacobians, lifted_port_model
-from analysis.loop_export import hold_metadata, loop_models
-from analysis.loop_passivity import (
+from analysis.lti.stability import loop_margins
+from analysis.report import contact_setpoint
+from analysis.sampled_loop.equilibrium import find_equilibrium
+from analysis.sampled_loop.linearize import LoopJacobians, lifted_port_model
+from analysis.sampled_loop.loop_export import hold_metadata, loop_models
+from analysis.sampled_loop.loop_passivity import (
     lifted_index_sweep,
     loop_stability,
     minimal_realization,
     port_passivity_index,
 )
-from analysis.report import contact_setpoint
-from analysis.stability import loop_margins
-from vtc_drake import params as vparams
-from vtc_drake.scenarios import get_scenario
+from vtc_drake import config as vparams
+from vtc_drake.config.scenarios import get_scenario
 
 HOLD = "contact hold, hand set-point [2.75, 0] rad"  # spaces, commas, brackets: key encoding
 

@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from vtc_drake.dynamics import ClosedFormPlanarChain
-from vtc_drake import kernels
-from vtc_drake.layouts import proxy_layout
+from vtc_drake.models import ClosedFormPlanarChain
+from vtc_drake.servo import kernels
+from vtc_drake.servo.layouts import proxy_layout
 from vtc_drake.systems.virtual_proxy import (
     VirtualProxy,
     contact_row_size,

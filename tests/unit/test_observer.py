@@ -5,12 +5,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from conftest import saturation_run
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
 
-from conftest import saturation_run
-from vtc_drake.dynamics import ClosedFormPlanarChain
+from vtc_drake.models import ClosedFormPlanarChain
 from vtc_drake.systems.force_observer import (
     DiscreteForceObserver,
     ForceObserver,
@@ -130,8 +130,8 @@ def test_observer_rejects_bad_gain_shape():
 
 
 def test_unknown_observer_sampling_is_rejected_naming_the_field():
-    from vtc_drake.params import ConfigError
-    from vtc_drake.scenarios import contact_task
+    from vtc_drake.config.scenarios import contact_task
+    from vtc_drake.errors import ConfigError
 
     s = contact_task("transparent")
     s.observer.sampling = "sometimes"

@@ -3,14 +3,14 @@
 import numpy as np
 import pytest
 
-from analysis.observer_design import (
+from analysis.lti.observer_design import (
     chen_condition,
     design_observer,
     observer_condition_margin,
     simulate_error_dynamics,
 )
-from vtc_drake.dynamics import ClosedFormPlanarChain
-from vtc_drake.params import ObserverConfig, paper_device_arm
+from vtc_drake.config import ObserverConfig, paper_device_arm
+from vtc_drake.models import ClosedFormPlanarChain
 
 
 def test_chen_condition_matches_the_exact_lmi_boundary():

@@ -2,7 +2,7 @@
 
 The oracles: the ledger's entries rebuilt from the log's own torques and velocities (an
 independent reconstruction, not the servo's bookkeeping), the modular systems against the
-fused servo, the loop's energy balance (``vtc_drake.ledger``: what the hand received never
+fused servo, the loop's energy balance (``vtc_drake.measure.ledger``: what the hand received never
 exceeds what the loop held at the start), and the un-passivated coupling failing the same
 check where the analysis says it is not passive.
 """
@@ -12,21 +12,21 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from vtc_drake.diagram import device_models
-from vtc_drake.guard import SimulationStopped
-from vtc_drake.ledger import energy_ledger, log_columns, read_log
-from vtc_drake.params import (
-    ConfigError,
+from vtc_drake.config import (
     EnergyTank,
     ImpedanceHand,
     NoPassivity,
-    PoPc,
     OnsetConfig,
+    PoPc,
     WallConfig,
     load_scenario,
 )
-from vtc_drake.scenarios import contact_task
-from vtc_drake.simulate import simulate
+from vtc_drake.config.scenarios import contact_task
+from vtc_drake.errors import ConfigError
+from vtc_drake.loop.diagram import device_models
+from vtc_drake.loop.guard import SimulationStopped
+from vtc_drake.loop.simulate import simulate
+from vtc_drake.measure.ledger import energy_ledger, log_columns, read_log
 
 T = 1e-3
 

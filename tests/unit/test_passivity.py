@@ -1,17 +1,17 @@
-"""Tests of analysis.passivity and analysis.zwidth (Colgate's condition, paper eq (2))."""
+"""Tests of analysis.lti.passivity and analysis.lti.zwidth (Colgate's condition, paper eq (2))."""
 
 import control as ct
 import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from analysis.passivity import (
+from analysis.lti.passivity import (
     colgate_function,
     min_device_damping,
     min_device_damping_lmi,
     vc_passivity_margins,
 )
-from analysis.zwidth import wall, zwidth_boundary, zwidth_map
+from analysis.lti.zwidth import wall, zwidth_boundary, zwidth_map
 
 # Paper section 4 / docs/model.md, Parameters
 PAPER = {

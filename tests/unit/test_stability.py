@@ -1,11 +1,11 @@
-"""Tests of analysis.stability: known answers and LMI-vs-sweep cross-checks."""
+"""Tests of analysis.lti.stability: known answers and LMI-vs-sweep cross-checks."""
 
 import control as ct
 import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from analysis.stability import (
+from analysis.lti.stability import (
     common_lyapunov,
     disk_margin,
     hinf_norm_lmi,
@@ -171,8 +171,8 @@ def test_every_crossover_of_a_resonant_loop_matches_a_brute_force_sweep():
     them), each refined onto the exact crossing, and loop_margins reports the most critical."""
     from conftest import brute_force_crossover_counts
 
-    from analysis.lmi import ss_freqresp
-    from analysis.stability import loop_crossovers
+    from analysis.lti.lmi import ss_freqresp
+    from analysis.lti.stability import loop_crossovers
 
     z = ct.tf([1.0, 0.0], [1.0], T)
     L = 0.8 * z**-2
@@ -214,7 +214,7 @@ def _mu_by_unitary_search(M, n_phase=181):
 
 @pytest.mark.parametrize("n, seed", [(2, 0), (2, 1), (3, 2), (3, 3)])
 def test_d_scaled_mu_bound_equals_mu_for_up_to_three_blocks(n, seed):
-    from analysis.stability import _mu_upper_opt
+    from analysis.lti.stability import _mu_upper_opt
 
     rng = np.random.default_rng(seed)
     M = rng.normal(size=(n, n)) + 1j * rng.normal(size=(n, n))
@@ -225,7 +225,7 @@ def test_d_scaled_mu_bound_equals_mu_for_up_to_three_blocks(n, seed):
 
 
 def test_multiloop_disk_margin_of_decoupled_loops_is_the_smallest_single_loop_one():
-    from analysis.stability import disk_margin, multiloop_disk_margin
+    from analysis.lti.stability import disk_margin, multiloop_disk_margin
 
     T = 1e-3
     L1 = ct.tf([0.3, 0.1], [1.0, -0.9], T)

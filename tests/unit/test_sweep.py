@@ -9,9 +9,9 @@ import math
 import numpy as np
 import pytest
 
-from vtc_drake.params import ConfigError
-from vtc_drake.scenarios import get_scenario
-from vtc_drake.sweep import (
+from vtc_drake.config.scenarios import get_scenario
+from vtc_drake.errors import ConfigError
+from vtc_drake.studies.sweep import (
     GROWTH_TOLERANCE,
     METRICS,
     CaseData,
@@ -234,8 +234,8 @@ def test_hold_error_is_the_deepest_holds_and_final_error_the_rest_after_the_rele
 
 
 def test_created_energy_is_the_ledgers_and_torque_the_logs(contact_rows):
-    from vtc_drake.ledger import energy_ledger, log_columns
-    from vtc_drake.simulate import simulate
+    from vtc_drake.loop.simulate import simulate
+    from vtc_drake.measure.ledger import energy_ledger, log_columns
 
     s, (vc, _) = contact_rows
     r = simulate(s)

@@ -8,8 +8,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from vtc_drake import kernels
-from vtc_drake.dynamics import MODELS_DIR, MultibodyManipulator
+from vtc_drake.models import MODELS_DIR, MultibodyManipulator
+from vtc_drake.servo import kernels
 
 RNG = np.random.default_rng(11)
 
@@ -111,13 +111,13 @@ def test_terms_rejects_a_wrong_shape_naming_q():
 
 @pytest.mark.parametrize("name", ["arm7", "branched"])
 def test_generic_tree_terms_differentiate_the_kernel(name):
-    """The plain copy of the same code (vtc_drake.equations) equals the compiled kernel in float;
+    """The plain copy of the same code (vtc_drake.servo.equations) equals the compiled kernel in float;
     with q as AutoDiffXd its M has the
     kernel's ∂M/∂q as gradient, and its ∂M/∂q has the central differences of the kernel's
     partials as gradient (the second derivatives a linearisation needs)."""
     from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoDiff
 
-    from vtc_drake.equations import tree_terms as tree_terms_generic
+    from vtc_drake.servo.equations import tree_terms as tree_terms_generic
 
     model = models()[name]
     ti, anc, tf = model.kernel_tables()

@@ -5,9 +5,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from vtc_drake.diagram import device_models
-from vtc_drake.params import DeviceConfig, ImpedanceHand, Scenario, VirtualCoupling, WallConfig
-from vtc_drake.simulate import simulate
+from vtc_drake.config import DeviceConfig, ImpedanceHand, Scenario, VirtualCoupling, WallConfig
+from vtc_drake.loop.diagram import device_models
+from vtc_drake.loop.simulate import simulate
 
 
 def random_human_run(seed, *, damping, b_v, B_vc, K_vc, duration, faults=None):
@@ -52,7 +52,7 @@ def random_human_run(seed, *, damping, b_v, B_vc, K_vc, duration, faults=None):
 
 
 def test_vc_meeting_eq2_never_creates_energy_with_a_random_passive_human():
-    from analysis.passivity import vc_passivity_margins
+    from analysis.lti.passivity import vc_passivity_margins
 
     gains = dict(damping=[0.0025, 0.002], b_v=[0.0015, 0.0013], B_vc=[0.001, 0.0008],
                  K_vc=[0.14, 0.12])
@@ -68,7 +68,7 @@ def test_vc_meeting_eq2_never_creates_energy_with_a_random_passive_human():
 def test_the_same_check_catches_vc_violating_eq2():
     """The paper's stiffness with no damping anywhere violates eq (2): the sampled coupling
     then creates energy, and the check above sees it."""
-    from analysis.passivity import vc_passivity_margins
+    from analysis.lti.passivity import vc_passivity_margins
 
     gains = dict(damping=[0.0, 0.0], b_v=[0.0, 0.0], B_vc=[0.0, 0.0], K_vc=[0.14, 0.12])
     assert not vc_passivity_margins(gains["damping"], gains["B_vc"], gains["K_vc"],

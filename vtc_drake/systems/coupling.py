@@ -8,11 +8,12 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector_, LeafSystem_, ValueProducer
 from pydrake.systems.scalar_conversion import TemplateSystem
 
-from vtc_drake import kernels
-from vtc_drake.layouts import coupling_layout, proxy_layout
-from vtc_drake.equations import P_LEVEL, P_SCALE, passivity_size
-from vtc_drake.params import ConfigError, NoPassivity, coupling_kind
-from vtc_drake.systems._common import NO_TIME_DERIVATIVES, as_square, check_n, model_terms
+from vtc_drake.config import NoPassivity, coupling_kind
+from vtc_drake.errors import ConfigError
+from vtc_drake.servo import kernels
+from vtc_drake.servo.equations import P_LEVEL, P_SCALE, passivity_size
+from vtc_drake.servo.layouts import coupling_layout, proxy_layout
+from vtc_drake.systems.common import NO_TIME_DERIVATIVES, as_square, check_n, model_terms
 from vtc_drake.systems.virtual_proxy import contact_row_size, impedance_size, walls_from_rows
 
 __all__ = ["Coupling", "Coupling_", "VirtualCoupling", "TransparentCoupling"]
@@ -60,9 +61,9 @@ def Coupling_(ScalarT):
         Discrete state: ``[q1,k, q1,k−1, a_k, passivity]`` with ``a_k`` the part of τ1 fixed
         at t_k.
 
-        With ``passivity`` (an :class:`~vtc_drake.params.EnergyTank` or
-        :class:`~vtc_drake.params.PoPc`, transparent coupling only) the feedforward is
-        passivated by :func:`vtc_drake.equations.passivity_step`, which solves the proxy's step
+        With ``passivity`` (an :class:`~vtc_drake.config.EnergyTank` or
+        :class:`~vtc_drake.config.PoPc`, transparent coupling only) the feedforward is
+        passivated by :func:`vtc_drake.servo.equations.passivity_step`, which solves the proxy's step
         to know the feedforward's exact work on it: the system then has the input port
         ``contacts`` (the walls' rows, as the proxy takes them) and the output port
         ``passivity`` (the mechanism's state: level, scale, dampers and ledger, ``P_*``).

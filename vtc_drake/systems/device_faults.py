@@ -1,7 +1,7 @@
 """What a real device does to the servo's samples: encoder quantisation and velocity noise
-(:class:`~vtc_drake.params.DeviceFaults`; the torque delay is Drake's ``DiscreteTimeDelay``
-and dropped ticks are the fused servo's; see :func:`vtc_drake.diagram.add_sensors` and
-:func:`vtc_drake.diagram.add_torque_delay`)."""
+(:class:`~vtc_drake.config.DeviceFaults`; the torque delay is Drake's ``DiscreteTimeDelay``
+and dropped ticks are the fused servo's; see :func:`vtc_drake.loop.diagram.add_sensors` and
+:func:`vtc_drake.loop.diagram.add_torque_delay`)."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import math
 import numpy as np
 from pydrake.systems.framework import LeafSystem
 
-from vtc_drake.systems._common import NO_TIME_DERIVATIVES
+from vtc_drake.systems.common import NO_TIME_DERIVATIVES
 
 __all__ = ["DeviceSensors", "fault_draws", "jittered_tick_times"]
 

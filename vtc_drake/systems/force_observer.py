@@ -7,10 +7,10 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector_, LeafSystem_, ValueProducer
 from pydrake.systems.scalar_conversion import TemplateSystem
 
-from vtc_drake import kernels
-from vtc_drake.layouts import Layout, observer_layout
-from vtc_drake.params import ConfigError
-from vtc_drake.systems._common import NO_TIME_DERIVATIVES, as_square, as_vector, model_terms
+from vtc_drake.errors import ConfigError
+from vtc_drake.servo import kernels
+from vtc_drake.servo.layouts import Layout, observer_layout
+from vtc_drake.systems.common import NO_TIME_DERIVATIVES, as_square, as_vector, model_terms
 
 __all__ = [
     "DiscreteForceObserver",
@@ -122,9 +122,9 @@ ForceObserver = ForceObserver_[None]
 
 
 def sampled_observer_estimate(model, Y, damping, period, x, q, v, tau):
-    """One sample of the discrete-time observer (:func:`vtc_drake.equations.observer_sample`,
+    """One sample of the discrete-time observer (:func:`vtc_drake.servo.equations.observer_sample`,
     in the scalar type of the inputs): ``(d̂_k, p_k, c_k)`` from the state ``x``
-    (:func:`~vtc_drake.layouts.observer_layout`), the sample ``q, v`` at t_k and the applied
+    (:func:`~vtc_drake.servo.layouts.observer_layout`), the sample ``q, v`` at t_k and the applied
     torque ``tau`` held over ``[t_{k−1}, t_k)``, with the estimated model ``model``."""
     lay = observer_layout(len(q))
     M, dM = model_terms(model, q)
@@ -152,7 +152,7 @@ def DiscreteForceObserver_(ScalarT):
             output_ports:
             - human_torque_estimate
 
-        Discrete state: :func:`~vtc_drake.layouts.observer_layout`.
+        Discrete state: :func:`~vtc_drake.servo.layouts.observer_layout`.
         """
 
         if NO_TIME_DERIVATIVES is not None:  # no continuous state (systems._common)

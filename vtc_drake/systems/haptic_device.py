@@ -6,9 +6,9 @@ import numpy as np
 from pydrake.systems.framework import BasicVector_, LeafSystem_
 from pydrake.systems.scalar_conversion import TemplateSystem
 
-from vtc_drake.layouts import device_layout
-from vtc_drake.params import ConfigError
-from vtc_drake.systems._common import as_vector, clip
+from vtc_drake.errors import ConfigError
+from vtc_drake.servo.layouts import device_layout
+from vtc_drake.systems.common import as_vector, clip
 
 __all__ = ["HapticDevice", "HapticDevice_", "ENERGY_STATES", "device_derivatives",
            "device_powers"]

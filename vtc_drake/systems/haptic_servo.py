@@ -5,13 +5,13 @@ from __future__ import annotations
 import numpy as np
 from pydrake.systems.framework import BasicVector, LeafSystem
 
-from vtc_drake import kernels
-from vtc_drake.geometry import contact_table
-from vtc_drake.dynamics import ClosedFormPlanarChain
-from vtc_drake.layouts import ServoLayout, servo_options
-from vtc_drake.params import ConfigError, coupling_kind
-from vtc_drake.systems._common import NO_TIME_DERIVATIVES, as_square, as_vector, check_n, float_terms
-from vtc_drake.systems.virtual_wall import check_walls, wall_table
+from vtc_drake.config import coupling_kind
+from vtc_drake.errors import ConfigError, ServoFault
+from vtc_drake.models import ClosedFormPlanarChain
+from vtc_drake.models.contact import check_walls, contact_table, wall_table
+from vtc_drake.servo import kernels
+from vtc_drake.servo.layouts import ServoLayout, servo_options
+from vtc_drake.systems.common import NO_TIME_DERIVATIVES, as_square, as_vector, check_n, float_terms
 
 __all__ = ["FAULTS", "HapticServo", "ServoFault", "chain_tables"]
 
@@ -22,15 +22,13 @@ FAULTS = {kernels.FAULT_INPUT: "a non-finite sample or state",
 
 
 def passivity_options(passivity) -> dict:
-    """The servo options (:data:`~vtc_drake.layouts.SERVO_OPTIONS`) of a passivity config."""
+    """The servo options (:data:`~vtc_drake.servo.layouts.SERVO_OPTIONS`) of a passivity config."""
     return dict(passivity=passivity.mode, p_harvest=passivity.harvest,
                 p_capacity=passivity.capacity, p_reserve=passivity.reserve,
                 p_ramp=passivity.ramp, p_max_damping=passivity.max_damping,
                 p_max_device_damping=passivity.max_device_damping)
 
 
-class ServoFault(RuntimeError):
-    """A servo tick that failed safe (zero torque), raised by ``tick(..., strict=True)``."""
 
 
 def chain_tables(model) -> np.ndarray | None:
@@ -41,7 +39,7 @@ def chain_tables(model) -> np.ndarray | None:
 
 def _as_samples(a):
     """A sample as a 1-D float64 array (lists, ints, float32), or ``None`` when it cannot be
-    one (the tick then reports :data:`~vtc_drake.kernels.FAULT_SHAPE`)."""
+    one (the tick then reports :data:`~vtc_drake.servo.kernels.FAULT_SHAPE`)."""
     try:
         a = np.asarray(a, dtype=np.float64)
     except (TypeError, ValueError):
@@ -52,7 +50,7 @@ def _as_samples(a):
 class HapticServo(LeafSystem):
     """Coupling, virtual proxy (NPMI), virtual walls and (optionally) the sampled human-force
     observer fused into one discrete update at the servo period: one Python callback per tick
-    instead of a dozen, and the arithmetic in compiled kernels (:mod:`vtc_drake.kernels`).
+    instead of a dozen, and the arithmetic in compiled kernels (:mod:`vtc_drake.servo.kernels`).
 
     It is the fast stand-in for the modular :class:`~vtc_drake.systems.coupling.Coupling`,
     :class:`~vtc_drake.systems.virtual_proxy.VirtualProxy`,
@@ -80,14 +78,14 @@ class HapticServo(LeafSystem):
     (:meth:`tick_checked`), so a non-finite torque never reaches the motors.
 
     ``passivity`` passivates the transparent coupling's feedforward (an energy tank or a PO/PC,
-    :func:`vtc_drake.equations.passivity_step`); its state is the layout's
+    :func:`vtc_drake.servo.equations.passivity_step`); its state is the layout's
     ``coupling.passivity`` field.
 
     ``observer = (Y, b̂_d)`` gives the servo its own sampled observer (estimated device model).
     ``applied_torque`` feeds it (anti-wind-up; otherwise it reads the commanded torque, its own
     last output). ``human_force`` is the force the coupling uses with ``use_input_force``
     (default: when there is no own observer): the true human torque or a continuous
-    observer's estimate. ``state`` is the servo state (:class:`~vtc_drake.layouts.ServoLayout`): the
+    observer's estimate. ``state`` is the servo state (:class:`~vtc_drake.servo.layouts.ServoLayout`): the
     modular systems' states side by side.
     """
 
@@ -97,17 +95,17 @@ class HapticServo(LeafSystem):
                  device_state_size=None, dropped=None, tick_times=None, geometry=None,
                  passivity=None):
         super().__init__()
-        from vtc_drake.params import NoPassivity
+        from vtc_drake.config import NoPassivity
 
-        #: the feedforward's passivation (:class:`~vtc_drake.params.EnergyTank`,
-        #: :class:`~vtc_drake.params.PoPc`; None: none)
+        #: the feedforward's passivation (:class:`~vtc_drake.config.EnergyTank`,
+        #: :class:`~vtc_drake.config.PoPc`; None: none)
         self.passivity = NoPassivity() if passivity is None or kind != "transparent" \
             else passivity
-        #: the objects' contacts (:class:`~vtc_drake.geometry.ProxyGeometry`), or None: their
+        #: the objects' contacts (:class:`~vtc_drake.models.geometry.ProxyGeometry`), or None: their
         #: rows follow the walls', queried at the proxy's q_k every tick
         self.geometry = geometry
         #: the tick times t_k of a variable rate (None: every ``period``); the update is then a
-        #: forced event, which :func:`vtc_drake.guard.advance` fires at each t_k
+        #: forced event, which :func:`vtc_drake.loop.guard.advance` fires at each t_k
         self.tick_times = None if tick_times is None else np.asarray(tick_times, float)
         #: ticks that are missed (a bool per tick k; None: none): the update does nothing
         self.dropped = None if dropped is None else np.asarray(dropped, bool)
@@ -200,8 +198,8 @@ class HapticServo(LeafSystem):
                       tick_times=None, geometry=None) -> "HapticServo":
         """The servo of ``scenario`` (its coupling, walls, proxy start and, when sampled, its
         observer), with the estimated device model and the proxy model."""
-        from vtc_drake.geometry import scenario_geometry
-        from vtc_drake.systems.virtual_wall import Wall
+        from vtc_drake.models.contact import Wall
+        from vtc_drake.models.geometry import scenario_geometry
 
         s, n, T = scenario, scenario.num_joints, scenario.period
         if geometry is None:
@@ -226,7 +224,7 @@ class HapticServo(LeafSystem):
 
     def tick_checked(self, x, tau_prev, q1, v1, human_force, applied_torque, *, periods=None):
         """One servo period as a pure function that fails safe: ``(x_new, torque, fault)``
-        from the pre-tick state ``x`` (:class:`~vtc_drake.layouts.ServoLayout`), the torque
+        from the pre-tick state ``x`` (:class:`~vtc_drake.servo.layouts.ServoLayout`), the torque
         held over the last period and the samples at t_k. ``fault`` is 0, or one of
         :data:`FAULTS` (then the state is held and the torque is zero): a non-finite sample or
         state, a non-finite result, or a sample of the wrong length. ``periods`` ``(T_k,
@@ -240,7 +238,7 @@ class HapticServo(LeafSystem):
         return self._tick(*args, periods=periods)
 
     def _rows(self, q):
-        """The contact rows of this tick (:func:`~vtc_drake.geometry.contact_table`)."""
+        """The contact rows of this tick (:func:`~vtc_drake.models.geometry.contact_table`)."""
         return contact_table(self._walls, self.geometry, q)
 
     def _tick(self, x, tau_prev, q1, v1, human_force, applied_torque, *, periods=None):
@@ -275,7 +273,7 @@ class HapticServo(LeafSystem):
     def tick(self, x, tau_prev, q1, v1, human_force, applied_torque, *, strict=False):
         """:meth:`tick_checked` without the fault code: ``(x_new, torque)``, the torque zero
         and the state held on a fault; with ``strict``, a fault raises :class:`ServoFault`. A
-        sample of the wrong length always raises (a :class:`~vtc_drake.params.ConfigError`
+        sample of the wrong length always raises (a :class:`~vtc_drake.config.ConfigError`
         naming it)."""
         names = ("x", "tau_prev", "q1", "v1", "human_force", "applied_torque")
         sizes = (self.layout.size,) + (self.n,) * 5

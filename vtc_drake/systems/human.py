@@ -10,8 +10,8 @@ import numpy as np
 from pydrake.systems.framework import LeafSystem, LeafSystem_
 from pydrake.systems.scalar_conversion import TemplateSystem
 
-from vtc_drake.params import ConfigError
-from vtc_drake.systems._common import NO_TIME_DERIVATIVES, as_vector
+from vtc_drake.errors import ConfigError
+from vtc_drake.systems.common import NO_TIME_DERIVATIVES, as_vector
 
 __all__ = [
     "HandTrajectory",
@@ -225,7 +225,7 @@ class TaskSpaceHuman(LeafSystem):
         super().__init__()
         from pydrake.multibody.plant import MultibodyPlant
 
-        from vtc_drake.dynamics.multibody import add_arm
+        from vtc_drake.models.multibody import add_arm
 
         plant = MultibodyPlant(0.0)
         models = add_arm(plant, arm)

@@ -3,7 +3,7 @@
 The reference systems (:class:`~vtc_drake.systems.haptic_device.HapticDevice`, :class:`~vtc_drake.systems.force_observer.ForceObserver`, the human models) are
 Python LeafSystems: every derivative evaluation costs three Python callbacks. Here the same
 equations are written once as Drake symbolic expressions (from the same
-:class:`~vtc_drake.dynamics.ClosedFormPlanarChain`, evaluated on ``Expression`` arrays) and
+:class:`~vtc_drake.models.ClosedFormPlanarChain`, evaluated on ``Expression`` arrays) and
 evaluated by ``SymbolicVectorSystem`` (C++): the device is an ``Integrator`` holding
 ``[q, q̇, energies]`` fed by its stateless dynamics (:func:`device_dynamics_system`), with
 Drake's ``Saturation``, ``Multiplexer``, ``MatrixGain`` (the impedance hand) and a
@@ -12,7 +12,7 @@ trajectory sampled at the control period). ``tests/equivalence/test_matrix.py`` 
 both backends give the same run.
 
 Only closed-form planar chains with n ≤ 3 are compiled this way (the symbolic M⁻¹ grows fast
-with n). A ``MultibodyPlant`` arm (:class:`~vtc_drake.dynamics.MultibodyManipulator`) becomes a
+with n). A ``MultibodyPlant`` arm (:class:`~vtc_drake.models.MultibodyManipulator`) becomes a
 continuous ``MultibodyPlant`` in the diagram instead (:func:`add_multibody_device`): its
 articulated-body forward dynamics run in C++.
 """
@@ -35,7 +35,6 @@ from vtc_drake.systems.force_observer import observer_derivative
 from vtc_drake.systems.haptic_device import device_derivatives, device_powers
 from vtc_drake.systems.human import hand_impedance_gain
 
-
 __all__ = [
     "add_energy_meter",
     "add_multibody_device",
@@ -50,7 +49,7 @@ __all__ = [
 
 
 def supports(model) -> bool:
-    from vtc_drake.dynamics import ClosedFormPlanarChain
+    from vtc_drake.models import ClosedFormPlanarChain
 
     return isinstance(model, ClosedFormPlanarChain) and model.n <= 3
 
@@ -161,11 +160,11 @@ def add_multibody_device(builder, model, damping):
     :class:`~vtc_drake.systems.haptic_device.HapticDevice`).
 
     Returns ``(state port, applied-torque input, human-torque input)``. The model must be
-    unscaled (a plant's default parameters are); :func:`vtc_drake.diagram.initialize_context`
+    unscaled (a plant's default parameters are); :func:`vtc_drake.loop.diagram.initialize_context`
     sets the initial state."""
     from pydrake.systems.primitives import Adder
 
-    from vtc_drake.params import ConfigError
+    from vtc_drake.errors import ConfigError
 
     if model.scale != 1.0:
         raise ConfigError(f"add_multibody_device needs an unscaled model, got scale="

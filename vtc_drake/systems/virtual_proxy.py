@@ -7,10 +7,10 @@ import numpy as np
 from pydrake.systems.framework import BasicVector_, LeafSystem_
 from pydrake.systems.scalar_conversion import TemplateSystem
 
-from vtc_drake import kernels
-from vtc_drake.layouts import proxy_layout
-from vtc_drake.params import ConfigError
-from vtc_drake.systems._common import NO_TIME_DERIVATIVES, as_vector, model_terms
+from vtc_drake.errors import ConfigError
+from vtc_drake.servo import kernels
+from vtc_drake.servo.layouts import proxy_layout
+from vtc_drake.systems.common import NO_TIME_DERIVATIVES, as_vector, model_terms
 
 __all__ = [
     "VirtualProxy",
@@ -45,7 +45,7 @@ def walls_from_rows(rows, n: int):
 
 
 def npmi_step(model, T, q, nu, f0, D, K, walls=()):
-    """One NPMI step of ``model`` (:func:`vtc_drake.equations.npmi`, in the scalar type of
+    """One NPMI step of ``model`` (:func:`vtc_drake.servo.equations.npmi`, in the scalar type of
     the inputs) with every wall of ``walls``, a sequence of ``(J, g0, K_w, B_w, onset)``,
     engaged. Returns a dict with q_next, nu_next, w, tau, f_env, f_wall, lam, v."""
     q = np.asarray(q)
@@ -90,7 +90,7 @@ def VirtualProxy_(ScalarT):
             output_ports:
             - state
 
-        ``state`` is the discrete state, laid out by :func:`~vtc_drake.layouts.proxy_layout`.
+        ``state`` is the discrete state, laid out by :func:`~vtc_drake.servo.layouts.proxy_layout`.
         """
 
         if NO_TIME_DERIVATIVES is not None:  # no continuous state (systems._common)

@@ -2,81 +2,25 @@
 
 from __future__ import annotations
 
-import dataclasses as dc
-
 import numpy as np
 from pydrake.systems.framework import BasicVector_, LeafSystem_
 from pydrake.systems.scalar_conversion import TemplateSystem
 
-from vtc_drake import kernels
-from vtc_drake.geometry import contact_table
-from vtc_drake.layouts import proxy_layout, walls_layout
-from vtc_drake.params import ConfigError
-from vtc_drake.systems._common import NO_TIME_DERIVATIVES
+from vtc_drake.errors import ConfigError
+from vtc_drake.models.contact import check_walls, contact_table, wall_table
+from vtc_drake.servo import kernels
+from vtc_drake.servo.layouts import proxy_layout, walls_layout
+from vtc_drake.systems.common import NO_TIME_DERIVATIVES
 from vtc_drake.systems.virtual_proxy import contact_row_size
 
-__all__ = ["Wall", "VirtualWalls", "VirtualWalls_", "check_walls", "wall_table"]
-
-
-@dc.dataclass(frozen=True)
-class Wall:
-    """Inside when ``side · (q[joint] − position) > 0``; penalty
-    ``λ = stiffness · depth + damping · depth_rate``, applied only while ``λ > 0``."""
-
-    joint: int
-    position: float
-    side: int = 1
-    stiffness: float = 20.0
-    damping: float = 0.03
-    onset: bool = True
-    pulse_gain: float = 0.0
-    pulse_ticks: int = 0
-
-    @classmethod
-    def from_config(cls, cfg, period: float) -> "Wall":
-        o = cfg.onset
-        return cls(
-            joint=cfg.joint,
-            position=cfg.position,
-            side=cfg.side,
-            stiffness=cfg.stiffness,
-            damping=cfg.damping,
-            onset=o.enabled,
-            pulse_gain=o.pulse_gain if o.enabled else 0.0,
-            pulse_ticks=int(round(o.pulse_duration / period)) if o.enabled else 0,
-        )
-
-
-def check_walls(walls, n: int) -> tuple:
-    """The walls as a tuple, each checked against ``n`` joints (errors name the wall)."""
-    walls = tuple(walls)
-    for i, w in enumerate(walls):
-        if not 0 <= w.joint < n:
-            raise ConfigError(f"walls[{i}].joint={w.joint!r} must be in [0, {n})")
-        if w.side not in (1, -1):
-            raise ConfigError(f"walls[{i}].side={w.side!r} must be +1 or -1")
-        if w.stiffness < 0 or w.damping < 0:
-            raise ConfigError(f"walls[{i}] stiffness and damping must be >= 0")
-    return walls
-
-
-def wall_table(walls, n: int) -> np.ndarray:
-    """The walls as the float table of :func:`vtc_drake.equations.walls_engage` (one row per
-    wall; columns ``W_*`` of :mod:`vtc_drake.equations`)."""
-    walls = tuple(walls)
-    table = np.zeros((len(walls), kernels.W_J + n))
-    for j, w in enumerate(walls):
-        table[j, : kernels.W_J] = [w.side * w.position, w.stiffness, w.damping, float(w.onset),
-                                   w.pulse_gain, w.pulse_ticks, max(1, w.pulse_ticks)]
-        table[j, kernels.W_J + w.joint] = w.side
-    return np.ascontiguousarray(table)
+__all__ = ["VirtualWalls", "VirtualWalls_"]
 
 
 @TemplateSystem.define("VirtualWalls_")
 def VirtualWalls_(ScalarT):
     class Impl(LeafSystem_[ScalarT]):
         """The proxy's environment: joint-space walls and, with ``geometry``, the contacts
-        of its links with the objects (:class:`~vtc_drake.geometry.ProxyGeometry`, one row
+        of its links with the objects (:class:`~vtc_drake.models.geometry.ProxyGeometry`, one row
         per (object, link) pair after the walls), with contact-onset handling.
 
         At tick k, wall j is *engaged* for the step k→k+1 when the proxy touches it
@@ -115,7 +59,7 @@ def VirtualWalls_(ScalarT):
             self.walls = walls
             self.n = n
             self.period = float(period)
-            #: the objects' contacts (:class:`~vtc_drake.geometry.ProxyGeometry`), or None
+            #: the objects' contacts (:class:`~vtc_drake.models.geometry.ProxyGeometry`), or None
             self.geometry = geometry
             self._table = wall_table(walls, n)
             m = len(walls) + (0 if geometry is None else geometry.num_rows)
@@ -152,12 +96,12 @@ def VirtualWalls_(ScalarT):
         def _rows(self, q):
             """The contact rows at the proxy's ``q``: the walls', then the objects' (their
             gaps linearised at ``q``; with AutoDiff ``q`` they carry their derivatives,
-            :meth:`~vtc_drake.geometry.ProxyGeometry.rows_of_scalar`)."""
+            :meth:`~vtc_drake.models.geometry.ProxyGeometry.rows_of_scalar`)."""
             return contact_table(self._table, self.geometry, q)
 
         def _engagement(self, context):
             """``(rows, (J, engaged, onset, v_in))`` at this tick
-            (:func:`~vtc_drake.equations.walls_engage`)."""
+            (:func:`~vtc_drake.servo.equations.walls_engage`)."""
             x = self.proxy_state_input.Eval(context)
             xw = context.get_discrete_state(self._xd).CopyToVector()
             eq = kernels.impl(x, xw)

@@ -1,0 +1,1701 @@
+"""Configuration dataclasses: every parameter of a haptic scenario, with the paper's defaults.
+
+Each dataclass validates itself on construction (``__post_init__``) and raises
+:class:`ConfigError` (a ``ValueError``) whose message names the field path and the value, e.g.
+``device.arm.masses[1]=-0.1 must be > 0``. Scenarios load from YAML with Drake's
+``yaml_load_typed``; unknown keys are rejected.
+
+Units: SI throughout (kg, m, kg m^2, rad, N m, N m s, s). Per-joint quantities are lists with one
+entry per joint. The paper's values are in :func:`paper_device_arm`, :func:`paper_proxy_arm` and
+the defaults of :class:`CouplingConfig` / :class:`WallConfig` / :class:`ObserverConfig`.
+"""
+
+import copy
+import dataclasses as dc
+import math
+import os
+from pathlib import Path
+from typing import ClassVar, Optional, Union
+
+import numpy as np
+from pydrake.common.schema import Transform
+from pydrake.systems.analysis import SimulatorConfig
+
+from vtc_drake.errors import ConfigError
+
+__all__ = [
+    "ConfigError",
+    "ArmConfig",
+    "DeviceConfig",
+    "ProxyConfig",
+    "COUPLING_KINDS",
+    "EnergyTank",
+    "NoPassivity",
+    "PASSIVITY_KINDS",
+    "PassivityConfig",
+    "PoPc",
+    "CouplingConfig",
+    "CustomCoupling",
+    "TransparentCoupling",
+    "VirtualCoupling",
+    "coupling_kind",
+    "make_coupling",
+    "with_coupling",
+    "ObserverConfig",
+    "OnsetConfig",
+    "WallConfig",
+    "OBJECT_KINDS",
+    "ObjectConfig",
+    "HalfSpace",
+    "Box",
+    "Sphere",
+    "Cylinder",
+    "Capsule",
+    "Mesh",
+    "SineConfig",
+    "HUMAN_KINDS",
+    "ForceProfile",
+    "HumanConfig",
+    "ImpedanceHand",
+    "TaskSpaceHand",
+    "make_human",
+    "default_simulator_config",
+    "Scenario",
+    "paper_device_arm",
+    "paper_proxy_arm",
+    "apply_overrides",
+    "load_scenario",
+    "save_scenario",
+    "scenario_warnings",
+    "DeviceFaults",
+    "GainMatrix",
+]
+
+
+
+
+# ---------------------------------------------------------------------------------------------
+# validation helpers
+
+
+def _collect_errors(*checks) -> None:
+    """Run every check; raise one :class:`ConfigError` with all their messages."""
+    errors = []
+    for check in checks:
+        try:
+            check()
+        except ConfigError as e:
+            errors.append(str(e))
+    if errors:
+        raise ConfigError("\n".join(errors))
+
+
+def _finite(path: str, x) -> float:
+    if isinstance(x, (bool, np.bool_)):
+        raise ConfigError(f"{path}={x!r} must be a number, not true/false")
+    try:
+        v = float(x)
+    except (TypeError, ValueError):
+        raise ConfigError(f"{path}={x!r} must be a number") from None
+    if not math.isfinite(v):
+        raise ConfigError(f"{path}={x!r} must be finite")
+    return v
+
+
+def _positive(path: str, x) -> float:
+    v = _finite(path, x)
+    if v <= 0.0:
+        raise ConfigError(f"{path}={x!r} must be > 0")
+    return v
+
+
+def _nonneg(path: str, x) -> float:
+    v = _finite(path, x)
+    if v < 0.0:
+        raise ConfigError(f"{path}={x!r} must be >= 0")
+    return v
+
+
+def _vector(path: str, xs, n: int | None = None, check=_finite) -> list[float]:
+    if isinstance(xs, np.ndarray):
+        xs = xs.tolist()
+    if isinstance(xs, (str, bytes)) or not hasattr(xs, "__len__"):
+        raise ConfigError(f"{path}={xs!r} must be a list of numbers")
+    if n is not None and len(xs) != n:
+        raise ConfigError(f"{path}={list(xs)!r} must have {n} entries (one per joint), has {len(xs)}")
+    return [check(f"{path}[{i}]", x) for i, x in enumerate(xs)]
+
+
+@dc.dataclass
+class GainMatrix:
+    """A full n x n gain, where a per-joint list means the diagonal:
+    ``K_vc: !GainMatrix {rows: [[0.14, 0.01], [0.01, 0.12]]}`` (from Python a nested list or
+    an array works too; it is stored as this)."""
+
+    rows: list[list[float]] = dc.field(default_factory=list)
+
+
+#: a gain of the coupling: per-joint values (the diagonal) or a :class:`GainMatrix`
+Gain = Union[list[float], GainMatrix]
+
+
+def _as_gain(x):
+    """A gain in its stored form: a nested list or a 2-D array becomes a :class:`GainMatrix`,
+    an array a list."""
+    if isinstance(x, np.ndarray):
+        x = x.tolist()
+    if isinstance(x, (list, tuple)) and x and all(isinstance(r, (list, tuple, np.ndarray))
+                                                   for r in x):
+        return GainMatrix(rows=[[float(v) for v in r] for r in x])
+    return x
+
+
+def _matrix_or_diag(path: str, xs, n: int, *, psd: bool) -> np.ndarray:
+    """A gain given as a per-joint list (diagonal), as a :class:`GainMatrix` or as an n x n
+    nested list."""
+    if isinstance(xs, GainMatrix):
+        xs = xs.rows
+    if isinstance(xs, np.ndarray):
+        xs = xs.tolist()
+    if not isinstance(xs, (list, tuple)):
+        raise ConfigError(f"{path}={xs!r} must be {n} numbers (diagonal) or a {n}x{n} matrix")
+    if len(xs) == n and all(not hasattr(x, "__len__") for x in xs):
+        d = _vector(path, xs, n, _nonneg if psd else _finite)
+        return np.diag(d)
+    if len(xs) != n or any(not hasattr(r, "__len__") or len(r) != n for r in xs):
+        raise ConfigError(f"{path}={xs!r} must be {n} numbers (diagonal) or a {n}x{n} matrix")
+    K = np.array([[_finite(f"{path}[{i}][{j}]", x) for j, x in enumerate(r)] for i, r in enumerate(xs)])
+    if psd:
+        if not np.allclose(K, K.T, rtol=1e-12, atol=1e-15):
+            raise ConfigError(f"{path}={xs!r} must be symmetric")
+        lam = np.linalg.eigvalsh(K)
+        if lam[0] < -1e-12 * max(1.0, abs(lam[-1])):
+            raise ConfigError(f"{path}={xs!r} must be positive semidefinite (eigenvalues {lam})")
+    return K
+
+
+# ---------------------------------------------------------------------------------------------
+# arms
+
+
+@dc.dataclass
+class ArmConfig:
+    """A fixed-base serial arm: a closed-form planar chain or a URDF/SDFormat file.
+
+    Planar chain: ``masses``, ``inertias`` (about each link's centre of mass), ``lengths`` and
+    optionally ``coms`` (distance of the centre of mass from the proximal joint; empty: mid-link).
+    File: ``model_file`` (relative paths resolve against the YAML file's folder, or the packaged
+    ``vtc_drake/models`` folder); the link lists are then ignored except ``lengths`` for drawing.
+    """
+
+    masses: list[float] = dc.field(default_factory=list)
+    inertias: list[float] = dc.field(default_factory=list)
+    lengths: list[float] = dc.field(default_factory=list)
+    coms: list[float] = dc.field(default_factory=list)
+    model_file: str = ""
+
+    def validate(self, path: str) -> None:
+        if not isinstance(self.model_file, str):
+            raise ConfigError(f"{path}.model_file={self.model_file!r} must be a path (a string)")
+        for name in ("masses", "inertias", "lengths", "coms"):  # arrays are lists
+            v = getattr(self, name)
+            if isinstance(v, np.ndarray):
+                setattr(self, name, v.tolist())
+            elif not isinstance(v, (list, tuple)):
+                raise ConfigError(f"{path}.{name}={v!r} must be a list of numbers (one per "
+                                  "link)")
+        if self.model_file:
+            return
+        n = len(self.masses)
+        if n < 1:
+            raise ConfigError(f"{path}.masses={self.masses!r} must list at least one link")
+        _collect_errors(
+            lambda: _vector(f"{path}.masses", self.masses, n, _positive),
+            lambda: _vector(f"{path}.inertias", self.inertias, n, _nonneg),
+            lambda: _vector(f"{path}.lengths", self.lengths, n, _positive))
+        if self.coms:
+            _vector(f"{path}.coms", self.coms, n, _nonneg)
+            for i, (c, l) in enumerate(zip(self.coms, self.lengths)):
+                if c > l:
+                    raise ConfigError(f"{path}.coms[{i}]={c!r} must be <= lengths[{i}]={l!r}")
+        lam = np.linalg.eigvalsh(self.build().mass_matrix(np.zeros(n)))
+        if not lam[0] > 1e-12 * lam[-1] or not lam[0] > 1e-15:
+            raise ConfigError(f"{path}: the mass matrix is singular to working precision "
+                              f"(eigenvalues {lam[0]:.3g} .. {lam[-1]:.3g} kg m^2 at q = 0): "
+                              "give the links real masses and inertias")
+
+    @property
+    def num_joints(self) -> int:
+        if self.model_file:
+            return self.build().n
+        return len(self.masses)
+
+    def resolved_model_file(self) -> Path:
+        p = Path(os.path.expandvars(os.path.expanduser(self.model_file)))
+        if not p.is_absolute() and not p.exists():
+            packaged = Path(__file__).resolve().parents[1] / "models" / p
+            if packaged.exists():
+                p = packaged
+        if not p.exists():
+            raise ConfigError(f"model_file={self.model_file!r}: no such file")
+        return p
+
+    def build(self, scale: float = 1.0):
+        """The :class:`~vtc_drake.models.ManipulatorModel` of this arm (inertias x ``scale``)."""
+        from vtc_drake.models import ClosedFormPlanarChain, MultibodyManipulator
+
+        if self.model_file:
+            model = MultibodyManipulator.from_file(str(self.resolved_model_file()))
+        else:
+            model = ClosedFormPlanarChain(
+                masses=self.masses,
+                inertias=self.inertias,
+                lengths=self.lengths,
+                coms=self.coms or None,
+            )
+        return model if scale == 1.0 else model.scaled(scale)
+
+    def draw_lengths(self) -> list[float]:
+        """The link lengths a planar drawing uses: ``lengths`` when it has one per joint (a
+        model file's arm inherits the default list, which is then not its own), else 0.1 m."""
+        n = self.num_joints
+        if len(self.lengths) == n:
+            return list(self.lengths)
+        return [0.1] * n
+
+
+def paper_device_arm() -> ArmConfig:
+    """Phantom Omni, 2 of its 3 joints (paper sec. 4, least-squares estimate); mid-link COM."""
+    return ArmConfig(
+        masses=[0.05352, 0.03277], inertias=[8.2e-5, 2.1e-5], lengths=[0.1356, 0.0877]
+    )
+
+
+def paper_proxy_arm() -> ArmConfig:
+    """The paper's 2-link virtual proxy (sec. 4); mid-link COM."""
+    return ArmConfig(
+        masses=[0.00167, 0.001], inertias=[2.5589e-4, 6.4094e-5], lengths=[1.356, 0.877]
+    )
+
+
+# ---------------------------------------------------------------------------------------------
+# subsystems
+
+
+@dc.dataclass
+class DeviceConfig:
+    """The continuous-time haptic device.
+
+    ``damping`` is the physical joint damping b_d (never commanded, never saturated);
+    ``torque_limit`` the per-joint motor limit (``.inf`` for none). The couplings and the
+    observer use an *estimated* model: ``estimate_arm`` if given, else ``arm`` with every
+    inertia multiplied by ``inertia_estimate_scale`` (1.0 = perfect knowledge).
+    """
+
+    arm: ArmConfig = dc.field(default_factory=paper_device_arm)
+    damping: list[float] = dc.field(default_factory=lambda: [0.0025, 0.002])
+    torque_limit: list[float] = dc.field(default_factory=lambda: [math.inf, math.inf])
+    q0: list[float] = dc.field(default_factory=lambda: [0.0, 0.0])
+    v0: list[float] = dc.field(default_factory=lambda: [0.0, 0.0])
+    inertia_estimate_scale: float = 1.0
+    estimate_arm: Optional[ArmConfig] = None
+
+    def validate(self, path: str, n: int) -> None:
+        if not isinstance(self.arm, ArmConfig):
+            raise ConfigError(f"{path}.arm={self.arm!r} must be an ArmConfig")
+        self.arm.validate(f"{path}.arm")
+        _collect_errors(
+            lambda: _vector(f"{path}.damping", self.damping, n, _nonneg),
+            lambda: _vector(f"{path}.torque_limit", self.torque_limit, n, _lim),
+            lambda: _vector(f"{path}.q0", self.q0, n),
+            lambda: _vector(f"{path}.v0", self.v0, n),
+            lambda: _positive(f"{path}.inertia_estimate_scale", self.inertia_estimate_scale))
+        self.inertia_estimate_scale = float(self.inertia_estimate_scale)
+        if self.estimate_arm is not None:
+            self.estimate_arm.validate(f"{path}.estimate_arm")
+
+
+def _lim(path, x):
+    try:
+        v = float(x)
+    except (TypeError, ValueError):
+        raise ConfigError(f"{path}={x!r} must be a number") from None
+    if math.isnan(v) or v <= 0.0:
+        raise ConfigError(f"{path}={x!r} must be > 0 (use .inf for no limit)")
+    return v
+
+
+@dc.dataclass
+class ProxyConfig:
+    """The discrete-time virtual proxy (NPMI)."""
+
+    arm: ArmConfig = dc.field(default_factory=paper_proxy_arm)
+    q0: list[float] = dc.field(default_factory=lambda: [0.0, 0.0])
+    v0: list[float] = dc.field(default_factory=lambda: [0.0, 0.0])
+    #: the radius [m] of the capsule along each link of a planar chain, its collision geometry
+    #: with ``objects`` (a URDF/SDFormat proxy uses its own collision elements)
+    link_radius: float = 0.03
+    #: how far [m] from an object a link's contact is looked for at each tick (it must cover
+    #: what a link moves in one period, so that a contact is caught in the step it begins)
+    contact_margin: float = 0.05
+
+    def validate(self, path: str, n: int) -> None:
+        self.arm.validate(f"{path}.arm")
+        _collect_errors(
+            lambda: _vector(f"{path}.q0", self.q0, n),
+            lambda: _vector(f"{path}.v0", self.v0, n),
+            lambda: _positive(f"{path}.link_radius", self.link_radius),
+            lambda: _positive(f"{path}.contact_margin", self.contact_margin))
+        self.link_radius = float(self.link_radius)
+        self.contact_margin = float(self.contact_margin)
+
+
+@dc.dataclass
+class _CouplingGains:
+    """The spring-damper of paper eq (1): per-joint lists (diagonal) or n x n matrices,
+    symmetric positive semidefinite. ``B_vc`` and ``K_vc`` couple device and proxy, ``b_v`` is
+    the proxy's own damping."""
+
+    B_vc: Gain = dc.field(default_factory=lambda: [0.001, 0.0008])
+    K_vc: Gain = dc.field(default_factory=lambda: [0.14, 0.12])
+    b_v: Gain = dc.field(default_factory=lambda: [0.0015, 0.0013])
+
+    def _validate_gains(self, path: str, n: int) -> None:
+        for name in ("B_vc", "K_vc", "b_v"):
+            setattr(self, name, _as_gain(getattr(self, name)))
+            _matrix_or_diag(f"{path}.{name}", getattr(self, name), n, psd=True)
+
+    def matrices(self, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        return tuple(
+            _matrix_or_diag(f"coupling.{k}", getattr(self, k), n, psd=True)
+            for k in ("B_vc", "K_vc", "b_v")
+        )
+
+
+class _NotTransparent:
+    """What the transparent coupling has and the others do not: fixed, not configurable."""
+
+    @property
+    def eta(self) -> float:
+        return 1.0
+
+    @property
+    def coupling_terms(self) -> bool:
+        return False
+
+    @property
+    def human_force(self) -> str:
+        return "estimated"
+
+    @property
+    def passivity(self) -> "NoPassivity":
+        return NoPassivity()
+
+
+@dc.dataclass
+class VirtualCoupling(_NotTransparent, _CouplingGains):
+    """The standard virtual coupling (paper eq 1): a spring-damper between device and proxy.
+    YAML: ``coupling: !VirtualCoupling {K_vc: [...], ...}`` (the default)."""
+
+    kind: ClassVar[str] = "vc"
+
+    def validate(self, path: str, n: int) -> None:
+        self._validate_gains(path, n)
+
+
+@dc.dataclass
+class NoPassivity:
+    """The feedforward as the paper has it: not passivated. YAML: ``passivity:
+    !NoPassivity {}`` (the default). ``ledger: true`` keeps the feedforward as it is but logs
+    its energy ledger (the same columns as a mechanism's, the scale always 1)."""
+
+    kind: ClassVar[str] = "none"
+    ledger: bool = False
+
+    @property
+    def mode(self) -> int:
+        return 3 if self.ledger else 0  # equations.PASSIVITY_LEDGER / PASSIVITY_NONE
+
+    def validate(self, path: str) -> None:
+        if not isinstance(self.ledger, (bool, np.bool_)):
+            raise ConfigError(f"{path}.ledger={self.ledger!r} must be true or false")
+        self.ledger = bool(self.ledger)
+
+    @property
+    def harvest(self) -> float:
+        return 0.0
+
+    @property
+    def capacity(self) -> float:
+        return float("inf")
+
+    @property
+    def initial(self) -> float:
+        return 0.0
+
+    reserve = max_damping = max_device_damping = harvest
+    ramp = property(lambda self: 1.0)
+
+
+def _passivity_level(path: str, x) -> float:
+    v = float(x) if isinstance(x, (int, float)) and not isinstance(x, bool) else x
+    if isinstance(v, float) and math.isinf(v) and v > 0:
+        return v
+    return _nonneg(path, x)
+
+
+@dc.dataclass
+class _PassivityCommon:
+    #: the level [J] at t = 0 (the tank's charge, or the observer's initial credit)
+    initial: float = 0.005
+    #: the most [J] the level can hold (beyond it, harvested energy is let go: dissipated)
+    capacity: float = 0.02
+    #: the fraction of the proxy damping b_v's dissipation fed to the level; the guarantee
+    #: needs the standard coupling with ``(1 − harvest) b_v`` to meet eq (2) (``vtc analyze``
+    #: checks it)
+    harvest: float = 0.9
+
+    def _validate_common(self, path: str) -> None:
+        _collect_errors(
+            lambda: _nonneg(f"{path}.initial", self.initial),
+            lambda: _passivity_level(f"{path}.capacity", self.capacity),
+            lambda: _nonneg(f"{path}.harvest", self.harvest))
+        self.initial, self.capacity, self.harvest = (
+            float(self.initial), float(self.capacity), float(self.harvest))
+        if self.harvest > 1.0:
+            raise ConfigError(f"{path}.harvest={self.harvest!r} must be in [0, 1] (a fraction "
+                              "of the proxy damping's dissipation)")
+        if self.initial > self.capacity:
+            raise ConfigError(f"{path}.initial={self.initial!r} must be <= {path}.capacity="
+                              f"{self.capacity!r}")
+
+
+@dc.dataclass
+class EnergyTank(_PassivityCommon):
+    """An energy tank (a fictitious flywheel) pays for the feedforward's work: filled by a
+    fraction of the proxy damping's dissipation, drained by the feedforward's positive work;
+    when it cannot pay, the feedforward is scaled down (to zero when empty), so it never
+    spends what the tank does not hold (:func:`vtc_drake.servo.equations.passivity_step`). YAML:
+    ``passivity: !EnergyTank {initial: 0.005, capacity: 0.02, harvest: 0.9}``."""
+
+    kind: ClassVar[str] = "tank"
+    mode: ClassVar[int] = 1
+    #: the level [J] the scaling keeps in the tank: it covers the error of predicting the
+    #: coming tick's work from the last velocities
+    reserve: float = 1e-4
+    #: the feedforward fades out linearly as the level falls over this band [J] above the
+    #: reserve (> 0: a continuous scale, no chattering)
+    ramp: float = 1e-3
+
+    def validate(self, path: str) -> None:
+        self._validate_common(path)
+        _collect_errors(lambda: _nonneg(f"{path}.reserve", self.reserve),
+                        lambda: _positive(f"{path}.ramp", self.ramp))
+        self.reserve, self.ramp = float(self.reserve), float(self.ramp)
+
+    @property
+    def max_damping(self) -> float:
+        return 0.0
+
+    @property
+    def max_device_damping(self) -> float:
+        return 0.0
+
+
+@dc.dataclass
+class PoPc(_PassivityCommon):
+    """Hannaford and Ryu's time-domain passivity observer and controller at the feedforward's
+    port: the observer sums the feedforward's net work (and the harvest, and what the PC has
+    dissipated); while the sum is negative, variable dampers dissipate the deficit: on the
+    device (a fraction of its momentum per tick, at most ``max_device_damping``), then on the
+    proxy (at most ``max_damping`` [N m s/rad]); at the bounds the deficit is paid over more
+    ticks, and the loop is not passive until it is. YAML: ``passivity: !PoPc {max_damping:
+    1.0}``."""
+
+    kind: ClassVar[str] = "po_pc"
+    mode: ClassVar[int] = 2
+    initial: float = 0.0
+    #: the most damping [N m s/rad] the PC puts on the proxy (``.inf``: no bound; the NPMI
+    #: takes it implicitly, stable at any value)
+    max_damping: float = 1.0
+    #: the most momentum fraction per tick the PC's device damper removes, ``γ`` in
+    #: ``−γ (M̂1/T) v1`` (< 2 for a stable sampled damper; ≤ 1 does not overshoot; with an
+    #: inertia estimate ×c the fraction is γ·c, and γ·c < 2 is checked)
+    max_device_damping: float = 0.5
+
+    def validate(self, path: str) -> None:
+        self._validate_common(path)
+        self.max_damping = _passivity_level(f"{path}.max_damping", self.max_damping)
+        self.max_device_damping = _nonneg(f"{path}.max_device_damping",
+                                          self.max_device_damping)
+        if self.max_device_damping >= 2.0:
+            raise ConfigError(f"{path}.max_device_damping={self.max_device_damping!r} must be "
+                              "< 2 (a sampled damper removing twice the momentum per tick is "
+                              "unstable; with an inertia estimate ×c, γ·c < 2)")
+
+    @property
+    def reserve(self) -> float:
+        return 0.0
+
+    @property
+    def ramp(self) -> float:
+        return 1.0
+
+
+#: a passivity mechanism of the transparent coupling: one of the tagged variants
+PassivityConfig = Union[NoPassivity, EnergyTank, PoPc]
+#: the mechanisms by ``kind`` (the CLI's ``--passivity``)
+PASSIVITY_KINDS = {"none": NoPassivity, "tank": EnergyTank, "po_pc": PoPc}
+
+
+@dc.dataclass
+class TransparentCoupling(_CouplingGains):
+    """The transparent coupling: the passive decomposition of the device-proxy pair (paper
+    eqs 16-19) with the spring-damper of eq (1) on the shape system. YAML:
+    ``coupling: !TransparentCoupling {eta: 0.65, ...}``.
+
+    ``eta`` scales the apparent inertia of the coordinated device+proxy; ``coupling_terms``
+    adds the C_LE/C_EL terms (the paper omits them); ``human_force`` is the F1 fed to the
+    feedforward: ``"estimated"`` (the observer) or ``"true"`` (an ideal force sensor).
+    """
+
+    kind: ClassVar[str] = "transparent"
+    eta: float = 1.0
+    coupling_terms: bool = False
+    human_force: str = "estimated"
+    #: the feedforward's passivation: ``!NoPassivity {}``, ``!EnergyTank {...}`` or
+    #: ``!PoPc {...}``
+    passivity: PassivityConfig = dc.field(default_factory=NoPassivity)
+
+    def validate(self, path: str, n: int) -> None:
+        self._validate_gains(path, n)
+        if not isinstance(self.passivity, tuple(PASSIVITY_KINDS.values())):
+            raise ConfigError(f"{path}.passivity={self.passivity!r} must be one of "
+                              f"{', '.join('!' + c.__name__ for c in PASSIVITY_KINDS.values())}")
+        self.passivity.validate(f"{path}.passivity")
+        self.eta = _positive(f"{path}.eta", self.eta)
+        if not isinstance(self.coupling_terms, (bool, np.bool_)):
+            raise ConfigError(f"{path}.coupling_terms={self.coupling_terms!r} must be true or "
+                              "false")
+        if self.human_force not in ("estimated", "true"):
+            raise ConfigError(
+                f"{path}.human_force={self.human_force!r} must be 'estimated' or 'true'"
+            )
+
+
+@dc.dataclass
+class CustomCoupling(_NotTransparent, _CouplingGains):
+    """A coupling of your own: ``system`` names a function ``"package.module:function"``
+    called as ``function(config, device_model, proxy_model, period, num_walls,
+    device_state_size)`` that returns a Drake ``LeafSystem`` with the ports of
+    :class:`~vtc_drake.systems.coupling.Coupling` (see ``docs/architecture.md``). The gains
+    and ``parameters`` are passed through in ``config``; the analysis linearises the system
+    by scalar conversion, so make it scalar-convertible (``TemplateSystem``). YAML:
+    ``coupling: !CustomCoupling {system: mypkg.mod:make, parameters: {gain: 2.0}}``."""
+
+    kind: ClassVar[str] = "custom"
+    system: str = ""
+    parameters: dict[str, float] = dc.field(default_factory=dict)
+
+    def validate(self, path: str, n: int) -> None:
+        self._validate_gains(path, n)
+        if ":" not in self.system:
+            raise ConfigError(f"{path}.system={self.system!r} must be 'package.module:function'")
+        for k, v in self.parameters.items():
+            _finite(f"{path}.parameters.{k}", v)
+
+    def factory(self):
+        """The function ``system`` names (imported)."""
+        import importlib
+
+        mod, _, fn = self.system.partition(":")
+        try:
+            f = getattr(importlib.import_module(mod), fn)
+        except (ImportError, AttributeError) as e:
+            raise ConfigError(f"coupling.system={self.system!r}: {e}") from None
+        if not callable(f):
+            raise ConfigError(f"coupling.system={self.system!r} is not callable")
+        return f
+
+
+#: a coupling config: one of the tagged variants
+CouplingConfig = Union[VirtualCoupling, TransparentCoupling, CustomCoupling]
+#: coupling kinds (``coupling.kind``, the CLI's ``--coupling``) and their configs
+COUPLING_KINDS = {"vc": VirtualCoupling, "transparent": TransparentCoupling,
+                  "custom": CustomCoupling}
+_OLD_KINDS = {"pd": "transparent"}
+
+
+def coupling_kind(kind: str, path: str = "coupling.kind") -> str:
+    """``kind`` checked, with the old spelling named: 'pd' (passive decomposition, which reads
+    as proportional-derivative) is now 'transparent'."""
+    if kind in _OLD_KINDS:
+        raise ConfigError(f"{path}={kind!r} is now {_OLD_KINDS[kind]!r} (the transparent, "
+                          "passive-decomposition coupling; 'pd' reads as proportional-derivative)")
+    if kind not in COUPLING_KINDS:
+        raise ConfigError(f"{path}={kind!r} must be one of {tuple(COUPLING_KINDS)}")
+    return kind
+
+
+def make_coupling(kind: str = "vc", **fields) -> CouplingConfig:
+    """The coupling config of ``kind`` ('vc', 'transparent', 'custom') with ``fields``."""
+    cls = COUPLING_KINDS[coupling_kind(kind)]
+    names = {f.name for f in dc.fields(cls)}
+    bad = sorted(set(fields) - names)
+    if bad:
+        raise ConfigError(f"coupling {kind!r} has no field(s) {bad}")
+    return cls(**fields)
+
+
+def with_coupling(c: CouplingConfig, kind: str, **fields) -> CouplingConfig:
+    """A coupling of ``kind`` with the gains (and, between transparent configs, the other
+    fields) of ``c``, updated by ``fields``."""
+    base = {k: copy.deepcopy(getattr(c, k)) for k in ("B_vc", "K_vc", "b_v")}
+    if kind == c.kind:
+        base = {f.name: copy.deepcopy(getattr(c, f.name)) for f in dc.fields(c)}
+    base.update(fields)
+    return make_coupling(kind, **base)
+
+
+@dc.dataclass
+class ObserverConfig:
+    """Human-force disturbance observer (Chen et al. 2000; paper eqs 23-26).
+
+    ``p = Y q̇``, ``L = Y M^{-1}``. ``gain`` empty: Chen's two-link choice
+    ``Y = c [[1, 0], [1, 1]]`` for n = 2 and ``Y = c I`` otherwise; or an explicit n x n ``Y``
+    (e.g. from :func:`analysis.lti.observer_design.design_observer`). ``antiwindup``: feed the
+    observer the applied (saturated) torque (True, the paper's fix) or the commanded one.
+    ``sampling``: ``"discrete"`` (default: run at the servo period from the device samples,
+    as a haptic servo runs it; the exact zero-order-hold discretisation of the error dynamics,
+    :class:`~vtc_drake.systems.force_observer.DiscreteForceObserver`) or ``"continuous"`` (the
+    paper's continuous-time observer, integrated with the device; its fast pole on the light
+    distal joint makes the integrator take about twice the steps).
+    """
+
+    c: float = 0.035
+    gain: list[list[float]] = dc.field(default_factory=list)
+    antiwindup: bool = True
+    sampling: str = "discrete"
+
+    def validate(self, path: str, n: int) -> None:
+        if isinstance(self.gain, np.ndarray):  # an array is its rows
+            self.gain = self.gain.tolist()
+        self.c = _positive(f"{path}.c", self.c)
+        if self.sampling not in ("continuous", "discrete"):
+            raise ConfigError(
+                f"{path}.sampling={self.sampling!r} must be 'continuous' or 'discrete'")
+        if self.gain:
+            _matrix_or_diag(f"{path}.gain", self.gain, n, psd=False)
+
+    def gain_matrix(self, n: int) -> np.ndarray:
+        if len(self.gain):
+            return _matrix_or_diag("observer.gain", self.gain, n, psd=False)
+        if n == 2:
+            return self.c * np.array([[1.0, 0.0], [1.0, 1.0]])
+        return self.c * np.eye(n)
+
+
+@dc.dataclass
+class OnsetConfig:
+    """Impulsive contact onset (Constantinescu et al. 2005).
+
+    At the tick where contact begins, an inelastic impulse removes the proxy's approach
+    velocity, and the device receives a torque pulse ``-side * pulse_gain * v_approach`` for
+    ``pulse_duration`` seconds (rounded to whole ticks). ``enabled: false`` turns both off.
+    """
+
+    enabled: bool = True
+    pulse_gain: float = 0.02
+    pulse_duration: float = 0.01
+
+    def validate(self, path: str) -> None:
+        _nonneg(f"{path}.pulse_gain", self.pulse_gain)
+        _nonneg(f"{path}.pulse_duration", self.pulse_duration)
+
+
+@dc.dataclass
+class WallConfig:
+    """A unilateral joint-space wall on the proxy: inside when ``side * (q[joint] - position) > 0``.
+
+    ``side`` is ``+1`` (the wall occupies q > position, the paper's wall) or ``-1``. The penalty
+    ``stiffness * depth + damping * depth_rate`` only pushes out, never pulls.
+    """
+
+    joint: int = 0
+    position: float = 0.75
+    side: int = 1
+    stiffness: float = 20.0
+    damping: float = 0.03
+    onset: OnsetConfig = dc.field(default_factory=OnsetConfig)
+
+    def validate(self, path: str, n: int) -> None:
+        if isinstance(self.joint, np.integer):  # a numpy index is an index
+            self.joint = int(self.joint)
+        if isinstance(self.joint, bool) or not isinstance(self.joint, int) or \
+                not 0 <= self.joint < n:
+            raise ConfigError(f"{path}.joint={self.joint!r} must be a joint index in [0, {n})")
+        _finite(f"{path}.position", self.position)
+        if self.side not in (1, -1):
+            raise ConfigError(f"{path}.side={self.side!r} must be +1 or -1")
+        _nonneg(f"{path}.stiffness", self.stiffness)
+        _nonneg(f"{path}.damping", self.damping)
+        if not isinstance(self.onset, OnsetConfig):
+            raise ConfigError(f"{path}.onset={self.onset!r} must be an OnsetConfig (YAML: a "
+                              "mapping {enabled: ..., ...})")
+        self.onset.validate(f"{path}.onset")
+
+
+# ---------------------------------------------------------------------------------------------
+# the environment's objects (geometry in the proxy's world; vtc_drake.models.geometry builds them in
+# Drake's SceneGraph)
+#: the object classes by YAML tag (``objects: [!Box {...}, ...]``)
+OBJECT_KINDS: dict = {}
+
+
+def _pose_rigid(path: str, pose):
+    """The pose as a ``RigidTransform`` (a random pose is refused: a scenario is one run)."""
+    if not isinstance(pose, Transform):
+        raise ConfigError(f"{path}={pose!r} must be a pose (YAML: {{translation: [x, y, z], "
+                          "rotation: !Rpy {deg: [r, p, y]}}})")
+    if pose.base_frame not in (None, "", "world"):
+        raise ConfigError(f"{path}.base_frame={pose.base_frame!r}: objects are posed in the "
+                          "world frame (leave base_frame out)")
+    try:
+        X = pose.GetDeterministicValue()
+    except Exception as e:  # a Gaussian/uniform pose, or a bad rotation
+        raise ConfigError(f"{path}: {' '.join(str(e).split())} (an object's pose must be "
+                          "one fixed value)") from None
+    if not np.all(np.isfinite(X.GetAsMatrix4())):
+        raise ConfigError(f"{path}={pose!r} must be finite")
+    return X
+
+
+@dc.dataclass
+class _EnvObject:
+    """An object fixed in the proxy's world, touched by any part of the proxy's links.
+
+    ``pose`` is the object's frame in the world (Drake's ``Transform`` schema:
+    ``{translation: [x, y, z], rotation: !Rpy {deg: [r, p, y]}}``). The contact law is a
+    penalty at the deepest point of each (object, link) pair, with the parameters named as in
+    Drake's ``ProximityProperties`` (group ``material``): the normal force is
+    ``k d (1 + c ḋ)`` with ``k = point_contact_stiffness`` [N/m], ``c =
+    hunt_crossley_dissipation`` [s/m] and ``d`` the penetration depth, and it only pushes.
+    ``onset``: the inelastic impulse along the normal when contact begins, and the device pulse
+    ``−pulse_gain · ḋ · Jᵀ`` (``pulse_gain`` in N s/m here, the gap rate ``ḋ`` in m/s).
+    """
+
+    name: str = ""
+    pose: Transform = dc.field(default_factory=Transform)
+    point_contact_stiffness: float = 20.0
+    hunt_crossley_dissipation: float = 0.0
+    onset: OnsetConfig = dc.field(default_factory=OnsetConfig)
+
+    def validate(self, path: str) -> None:
+        if not isinstance(self.name, str):
+            raise ConfigError(f"{path}.name={self.name!r} must be a string")
+        _collect_errors(
+            lambda: _pose_rigid(f"{path}.pose", self.pose),
+            lambda: _nonneg(f"{path}.point_contact_stiffness", self.point_contact_stiffness),
+            lambda: _nonneg(f"{path}.hunt_crossley_dissipation",
+                            self.hunt_crossley_dissipation),
+            lambda: self._check_shape(path),
+            lambda: (self.onset.validate(f"{path}.onset") if isinstance(self.onset, OnsetConfig)
+                     else _raise(f"{path}.onset={self.onset!r} must be an OnsetConfig (YAML: a "
+                                 "mapping {enabled: ..., ...})")))
+        self.point_contact_stiffness = float(self.point_contact_stiffness)
+        self.hunt_crossley_dissipation = float(self.hunt_crossley_dissipation)
+
+    def _check_shape(self, path: str) -> None:
+        pass
+
+    @property
+    def rigid_pose(self):
+        return _pose_rigid("pose", self.pose)
+
+
+def _raise(msg):
+    raise ConfigError(msg)
+
+
+@dc.dataclass
+class HalfSpace(_EnvObject):
+    """A Cartesian wall: the half-space ``z ≤ 0`` of its pose (Drake's convention), so its
+    outward normal is the pose's z axis."""
+
+    kind: ClassVar[str] = "half_space"
+
+
+@dc.dataclass
+class Box(_EnvObject):
+    """A box of edge lengths ``size`` [m] centred on its pose."""
+
+    kind: ClassVar[str] = "box"
+    size: list[float] = dc.field(default_factory=lambda: [0.2, 0.2, 0.2])
+
+    def _check_shape(self, path):
+        self.size = _vector(f"{path}.size", self.size, 3, _positive)
+
+
+@dc.dataclass
+class Sphere(_EnvObject):
+    kind: ClassVar[str] = "sphere"
+    radius: float = 0.1
+
+    def _check_shape(self, path):
+        self.radius = _positive(f"{path}.radius", self.radius)
+
+
+@dc.dataclass
+class _AlongZ(_EnvObject):
+    """A round shape along its pose's z axis: ``radius`` and ``length`` [m]."""
+
+    radius: float = 0.1
+    length: float = 0.2
+
+    def _check_shape(self, path):
+        self.radius = _positive(f"{path}.radius", self.radius)
+        self.length = _positive(f"{path}.length", self.length)
+
+
+@dc.dataclass
+class Cylinder(_AlongZ):
+    """A cylinder along its pose's z axis."""
+
+    kind: ClassVar[str] = "cylinder"
+
+
+@dc.dataclass
+class Capsule(_AlongZ):
+    """A capsule along its pose's z axis (``length`` between the centres of its end caps)."""
+
+    kind: ClassVar[str] = "capsule"
+
+
+@dc.dataclass
+class Mesh(_EnvObject):
+    """The convex hull of an OBJ mesh (``file``, relative paths resolve against the YAML
+    file's folder), scaled by ``scale``."""
+
+    kind: ClassVar[str] = "mesh"
+    file: str = ""
+    scale: float = 1.0
+
+    def _check_shape(self, path):
+        if not isinstance(self.file, str) or not self.file:
+            raise ConfigError(f"{path}.file={self.file!r} must name an OBJ file")
+        p = Path(os.path.expandvars(os.path.expanduser(self.file)))
+        if not p.is_file():
+            raise ConfigError(f"{path}.file={self.file!r}: no such file")
+        if p.suffix.lower() != ".obj":
+            raise ConfigError(f"{path}.file={self.file!r} must be an OBJ file (.obj)")
+        self.scale = _positive(f"{path}.scale", self.scale)
+
+
+ObjectConfig = Union[HalfSpace, Box, Sphere, Cylinder, Capsule, Mesh]
+OBJECT_KINDS.update({c.kind: c for c in (HalfSpace, Box, Sphere, Cylinder, Capsule, Mesh)})
+
+
+@dc.dataclass
+class SineConfig:
+    """A sinusoid added to the intended trajectory of an impedance hand (``human:
+    !ImpedanceHand {sine: {...}}``) or to a force profile (``!ForceProfile``):
+    ``amplitude[i] * sin(2 pi frequency (t - start))`` between ``start`` and ``stop``, faded in
+    and out over ``ramp`` seconds (smooth, so the motion starts and ends at rest)."""
+
+    amplitude: list[float] = dc.field(default_factory=list)
+    frequency: float = 1.5
+    start: float = 0.5
+    stop: float = 7.0
+    ramp: float = 0.5
+
+    def validate(self, path: str, n: int) -> None:
+        _vector(f"{path}.amplitude", self.amplitude, n)
+        _positive(f"{path}.frequency", self.frequency)
+        _nonneg(f"{path}.start", self.start)
+        _finite(f"{path}.stop", self.stop)
+        _nonneg(f"{path}.ramp", self.ramp)
+        if self.stop < self.start + 2 * self.ramp:
+            raise ConfigError(
+                f"{path}.stop={self.stop!r} must be >= start + 2 * ramp = "
+                f"{self.start + 2 * self.ramp!r}"
+            )
+
+
+@dc.dataclass
+class _HandPath:
+    """What the human does over time: ``waypoints`` (each ``[t, x_0, ..., x_{n-1}]``) joined by
+    minimum-jerk segments (held between equal waypoints), plus an optional ``sine``."""
+
+    waypoints: list[list[float]] = dc.field(default_factory=lambda: [[0.0, 0.0, 0.0]])
+    sine: Optional[SineConfig] = None
+
+    def _validate_path(self, path: str, n: int) -> None:
+        if isinstance(self.waypoints, np.ndarray):  # an array of rows is a list of rows
+            self.waypoints = self.waypoints.tolist()
+        if not isinstance(self.waypoints, (list, tuple)):
+            raise ConfigError(f"{path}.waypoints={self.waypoints!r} must be a list of "
+                              f"[t, q_0, ..., q_{n - 1}] rows")
+        if not self.waypoints:
+            raise ConfigError(f"{path}.waypoints=[] must have at least one waypoint")
+        t_prev = -math.inf
+        for i, w in enumerate(self.waypoints):
+            _vector(f"{path}.waypoints[{i}]", w, n + 1)
+            if w[0] < t_prev:
+                raise ConfigError(
+                    f"{path}.waypoints[{i}][0]={w[0]!r} must not be before the previous "
+                    f"waypoint's time {t_prev!r}"
+                )
+            t_prev = w[0]
+        if self.sine is not None:
+            self.sine.validate(f"{path}.sine", n)
+
+
+@dc.dataclass
+class ImpedanceHand(_HandPath):
+    """A hand with joint-space impedance (the default human; the paper used a person):
+    ``F1 = K_h (q_h(t) − q1) − B_h q̇1`` with ``stiffness`` K_h and ``damping`` B_h (per
+    joint), the intended hand trajectory ``q_h`` through the waypoints ``[t, q_0, ...]``.
+    YAML: ``human: !ImpedanceHand {...}`` (or untagged)."""
+
+    kind: ClassVar[str] = "impedance"
+    stiffness: list[float] = dc.field(default_factory=lambda: [0.1, 0.1])
+    damping: list[float] = dc.field(default_factory=lambda: [0.02, 0.02])
+
+    def validate(self, path: str, n: int) -> None:
+        _vector(f"{path}.stiffness", self.stiffness, n, _nonneg)
+        _vector(f"{path}.damping", self.damping, n, _nonneg)
+        self._validate_path(path, n)
+
+
+@dc.dataclass
+class ForceProfile(_HandPath):
+    """A pure force-profile human: the waypoints are torques ``[t, F_0, ...]``.
+    YAML: ``human: !ForceProfile {waypoints: [...]}``."""
+
+    kind: ClassVar[str] = "force"
+
+    def validate(self, path: str, n: int) -> None:
+        self._validate_path(path, n)
+
+
+@dc.dataclass
+class TaskSpaceHand(_HandPath):
+    """A hand holding the device's end effector with a Cartesian impedance:
+    ``F_h = Jᵀ (K_h (x_h(t) − x) − B_h ẋ)``, ``x`` the world position of a point of the
+    device's last link, ``J`` its translational Jacobian (``ẋ = J q̇``), ``stiffness`` K_h
+    [N/m] and ``damping`` B_h [N s/m] per world axis (x, y, z), the hand's path ``x_h`` through
+    the waypoints ``[t, x, y, z]`` (metres, the device's world frame). ``point`` is the
+    handle in the last link's frame (empty: a planar chain's tip, ``[length, 0, 0]``; a model
+    file's last body's origin). YAML: ``human: !TaskSpaceHand {...}``."""
+
+    kind: ClassVar[str] = "task_space"
+    stiffness: list[float] = dc.field(default_factory=lambda: [20.0, 20.0, 20.0])
+    damping: list[float] = dc.field(default_factory=lambda: [2.0, 2.0, 2.0])
+    point: list[float] = dc.field(default_factory=list)
+    waypoints: list[list[float]] = dc.field(default_factory=lambda: [[0.0, 0.2, 0.0, 0.0]])
+
+    def validate(self, path: str, n: int) -> None:
+        _collect_errors(
+            lambda: _vector(f"{path}.stiffness", self.stiffness, 3, _nonneg),
+            lambda: _vector(f"{path}.damping", self.damping, 3, _nonneg),
+            lambda: self.point and _vector(f"{path}.point", self.point, 3))
+        if self.sine is not None:
+            raise ConfigError(f"{path}.sine: a task-space hand has no sine (give waypoints)")
+        self._validate_path(path, 3)
+
+
+#: a human config: one of the tagged variants
+HumanConfig = Union[ImpedanceHand, ForceProfile, TaskSpaceHand]
+HUMAN_KINDS = {"impedance": ImpedanceHand, "force": ForceProfile, "task_space": TaskSpaceHand}
+
+
+def make_human(kind: str = "impedance", **fields) -> HumanConfig:
+    """The human config of ``kind`` ('impedance', 'force') with ``fields``."""
+    if kind not in HUMAN_KINDS:
+        raise ConfigError(f"human.kind={kind!r} must be one of {tuple(HUMAN_KINDS)}")
+    cls = HUMAN_KINDS[kind]
+    bad = sorted(set(fields) - {f.name for f in dc.fields(cls)})
+    if bad:
+        raise ConfigError(f"human {kind!r} has no field(s) {bad}")
+    return cls(**fields)
+
+
+def default_simulator_config() -> "SimulatorConfig":
+    """Drake's ``SimulatorConfig`` with our defaults: error-controlled RK3 at accuracy 1e-4,
+    steps of at most one period (1 ms).
+
+    It keeps the device within 1e-6 rad of a tight-tolerance (RK5, 1e-12) run of the contact
+    task (``benchmarks/run.py`` measures it) with about 1.5 steps per period: the human's
+    damping on the light distal joint is a fast pole (≈ 260 rad/s). Fixed-step RK3 at one
+    period (``use_error_control: false``) is 1e-5 rad (VC) to 3e-3 rad (transparent) off.
+    With a continuous observer (``observer.sampling``), use accuracy 1e-5.
+    """
+    from pydrake.systems.analysis import SimulatorConfig
+
+    return SimulatorConfig(integration_scheme="runge_kutta3", max_step_size=1e-3,
+                           accuracy=1e-4, use_error_control=True)
+
+
+def _validate_simulator(path: str, c, period: float) -> None:
+    from pydrake.systems.analysis import GetIntegrationSchemes
+
+    if c.integration_scheme not in GetIntegrationSchemes():
+        raise ConfigError(f"{path}.integration_scheme={c.integration_scheme!r} must be one of "
+                          f"{sorted(GetIntegrationSchemes())}")
+    _positive(f"{path}.max_step_size", c.max_step_size)
+    _positive(f"{path}.accuracy", c.accuracy)
+    _nonneg(f"{path}.target_realtime_rate", c.target_realtime_rate)
+    if c.start_time != 0.0:
+        raise ConfigError(f"{path}.start_time={c.start_time!r} must be 0 (runs start at rest "
+                          "at t = 0)")
+
+
+# ---------------------------------------------------------------------------------------------
+# faults a real device has
+
+
+@dc.dataclass
+class DeviceFaults:
+    """What a real device does to the servo's samples and commands (every fault off by
+    default).
+
+    ``encoder_counts``: counts per revolution of each joint's encoder (0: exact positions);
+    the servo samples ``q`` rounded to ``2π/encoder_counts``. ``velocity_noise``: the standard
+    deviation (rad/s) of white noise on each sampled velocity (the observer reads it).
+    ``torque_delay``: ticks between computing a torque command and the motor applying it.
+    ``dropped_ticks``: the probability that a tick is missed (the servo does not run; its
+    torque and the proxy are held until the next tick); the fused servo runs it.
+    ``period_jitter``: a variable servo rate, each period ``T_k = T (1 + u_k)`` with ``u_k``
+    uniform in ``[−j, j]`` (the servo knows its clock: the proxy steps ``T_k``, the device
+    velocity and the observer span ``T_{k−1}``; paper eq 1 at a variable rate, checked by
+    Lee's condition, :func:`analysis.lti.passivity.max_rate_jitter`); the fused servo runs it.
+    ``seed`` draws the noise, the dropped ticks and the periods. The devices' continuous physics, the human and the
+    log see the true state.
+    """
+
+    encoder_counts: int = 0
+    velocity_noise: float = 0.0
+    torque_delay: int = 0
+    dropped_ticks: float = 0.0
+    period_jitter: float = 0.0
+    seed: int = 0
+
+    def validate(self, path: str) -> None:
+        for name in ("encoder_counts", "torque_delay", "seed"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0:
+                raise ConfigError(f"{path}.{name}={v!r} must be a whole number >= 0")
+        if self.torque_delay > 1000:
+            raise ConfigError(f"{path}.torque_delay={self.torque_delay!r} must be <= 1000 ticks")
+        _nonneg(f"{path}.velocity_noise", self.velocity_noise)
+        d = _finite(f"{path}.dropped_ticks", self.dropped_ticks)
+        if not 0.0 <= d < 1.0:
+            raise ConfigError(f"{path}.dropped_ticks={self.dropped_ticks!r} must be in [0, 1)")
+        j = _finite(f"{path}.period_jitter", self.period_jitter)
+        if not 0.0 <= j < 1.0:
+            raise ConfigError(f"{path}.period_jitter={self.period_jitter!r} must be in [0, 1)")
+
+    @property
+    def sensing(self) -> bool:
+        return self.encoder_counts > 0 or self.velocity_noise > 0
+
+    @property
+    def any(self) -> bool:
+        return (self.sensing or self.torque_delay > 0 or self.dropped_ticks > 0
+                or self.period_jitter > 0)
+
+
+# ---------------------------------------------------------------------------------------------
+# the scenario
+
+
+@dc.dataclass
+class Scenario:
+    """Everything needed to build and simulate one haptic interaction."""
+
+    name: str = "custom"
+    period: float = 1e-3
+    duration: float = 8.0
+    device: DeviceConfig = dc.field(default_factory=DeviceConfig)
+    proxy: ProxyConfig = dc.field(default_factory=ProxyConfig)
+    coupling: CouplingConfig = dc.field(default_factory=VirtualCoupling)
+    observer: ObserverConfig = dc.field(default_factory=ObserverConfig)
+    walls: list[WallConfig] = dc.field(default_factory=list)
+    #: objects in the proxy's world (:data:`ObjectConfig`), touched by any part of its links
+    objects: list[ObjectConfig] = dc.field(default_factory=list)
+    human: HumanConfig = dc.field(default_factory=ImpedanceHand)
+    simulator: SimulatorConfig = dc.field(default_factory=default_simulator_config)
+    faults: DeviceFaults = dc.field(default_factory=DeviceFaults)
+
+    def __post_init__(self):
+        self.validate()
+
+    def __eq__(self, other) -> bool:
+        """Equal when they write the same YAML (Drake's ``SimulatorConfig`` has no ``==``)."""
+        if not isinstance(other, Scenario):
+            return NotImplemented
+        from pydrake.common.yaml import yaml_dump_typed
+
+        return yaml_dump_typed(self) == yaml_dump_typed(other)
+
+    @property
+    def num_joints(self) -> int:
+        return self.device.arm.num_joints
+
+    @property
+    def num_contact_rows(self) -> int:
+        """The proxy's contact rows: one per wall, then one per (object, link geometry) pair
+        (:mod:`vtc_drake.models.geometry`)."""
+        if not self.objects:
+            return len(self.walls)
+        from vtc_drake.models.geometry import num_link_geometries
+
+        return len(self.walls) + len(self.objects) * num_link_geometries(self.proxy.arm)
+
+    @property
+    def num_ticks(self) -> int:
+        return int(round(self.duration / self.period))
+
+    def validate(self) -> "Scenario":
+        """Check every field; raise one :class:`ConfigError` that names every bad one (one
+        line each; the arms first, since the others are checked against their joint count)."""
+        errors: list[str] = []
+
+        def check(fn, *args):
+            try:
+                fn(*args)
+            except ConfigError as e:
+                errors.append(str(e))
+
+        for name, cls in (("device", DeviceConfig), ("proxy", ProxyConfig),
+                          ("observer", ObserverConfig), ("faults", DeviceFaults)):
+            if not isinstance(getattr(self, name), cls):
+                errors.append(f"{name}={getattr(self, name)!r} must be a {cls.__name__} "
+                              "(YAML: a mapping of its fields)")
+        if not isinstance(self.walls, list) or not all(
+                isinstance(w, WallConfig) for w in self.walls):
+            errors.append(f"walls={self.walls!r} must be a list of WallConfig (YAML: a list of "
+                          "mappings)")
+        if errors:  # the rest reads these
+            raise ConfigError("\n".join(errors))
+        for name in ("period", "duration"):  # a number given as a string is that number
+            try:
+                setattr(self, name, _positive(name, getattr(self, name)))
+            except ConfigError as e:
+                errors.append(str(e))
+        if not errors and self.duration < self.period:
+            errors.append(f"duration={self.duration!r} must be >= period={self.period!r}")
+        arm_errors = len(errors)
+        check(self.device.arm.validate, "device.arm")
+        check(self.proxy.arm.validate, "proxy.arm")
+        if len(errors) > arm_errors:  # the rest is checked against the joint count
+            raise ConfigError("\n".join(errors))
+        n = self.device.arm.num_joints
+        n2 = self.proxy.arm.num_joints
+        if n2 != n:
+            raise ConfigError(
+                f"proxy.arm has {n2} joints but device.arm has {n}: the coupling needs "
+                "kinematically similar device and proxy (same joint count)"
+            )
+        check(self.device.validate, "device", n)
+        if self.device.estimate_arm is not None and self.device.estimate_arm.num_joints != n:
+            errors.append(
+                f"device.estimate_arm has {self.device.estimate_arm.num_joints} joints, "
+                f"device.arm has {n}"
+            )
+        check(self.proxy.validate, "proxy", n)
+        if not isinstance(self.coupling, tuple(COUPLING_KINDS.values())):
+            errors.append(f"coupling={self.coupling!r} must be one of "
+                          f"{[c.__name__ for c in COUPLING_KINDS.values()]}")
+        else:
+            check(self.coupling.validate, "coupling", n)
+            pas = getattr(self.coupling, "passivity", None)
+            c = self.device.inertia_estimate_scale
+            if isinstance(pas, PoPc) and isinstance(c, (int, float)) and \
+                    self.device.estimate_arm is None and pas.max_device_damping * c >= 2.0:
+                errors.append(
+                    f"coupling.passivity.max_device_damping={pas.max_device_damping!r} with "
+                    f"device.inertia_estimate_scale={c!r}: the PC's device damper removes "
+                    "γ·c of the momentum per tick, and γ·c must be < 2 for a stable sampled "
+                    "damper")
+        check(self.observer.validate, "observer", n)
+        for i, w in enumerate(self.walls):
+            check(w.validate, f"walls[{i}]", n)
+        if not isinstance(self.objects, list):
+            errors.append(f"objects={self.objects!r} must be a list of objects (YAML: a list of "
+                          f"tagged mappings, one of {[c.__name__ for c in OBJECT_KINDS.values()]})")
+        else:
+            labels = {}
+            for i, o in enumerate(self.objects):
+                if not isinstance(o, tuple(OBJECT_KINDS.values())):
+                    errors.append(f"objects[{i}]={o!r} must be one of "
+                                  f"{[c.__name__ for c in OBJECT_KINDS.values()]}")
+                    continue
+                check(o.validate, f"objects[{i}]")
+                label = o.name if isinstance(o.name, str) and o.name else f"{o.kind}{i}"
+                if any(c in label for c in ",\n\r\"") or label != label.strip():
+                    errors.append(f"objects[{i}].name={o.name!r}: a name is a log column "
+                                  "prefix, without commas, quotes or line breaks")
+                elif label in labels:
+                    errors.append(f"objects[{i}].name={o.name!r} is the name of "
+                                  f"objects[{labels[label]}] too: each object's log columns "
+                                  "need their own name")
+                labels.setdefault(label, i)
+        if not isinstance(self.human, tuple(HUMAN_KINDS.values())):
+            errors.append(f"human={self.human!r} must be one of "
+                          f"{[c.__name__ for c in HUMAN_KINDS.values()]}")
+        else:
+            check(self.human.validate, "human", n)
+        check(_validate_simulator, "simulator", self.simulator, self.period)
+        check(self.faults.validate, "faults")
+        if errors:
+            raise ConfigError("\n".join(errors))
+        if self.objects:  # the geometry itself: every link's collision shape, and the start
+            from vtc_drake.models.geometry import check_scenario_geometry
+
+            check_scenario_geometry(self)
+        return self
+
+    def replace(self, **changes) -> "Scenario":
+        """A validated copy with top-level fields replaced (nested: pass a new dataclass)."""
+        return dc.replace(self, **changes)
+
+
+def scenario_warnings(s: Scenario) -> list[str]:
+    """Where the physics is at risk, or an option does nothing: one line each.
+
+    * the paper's eq (2) (passivity of the standard coupling's spring and damper against the
+      device damping b_d and the proxy damping b_v), per joint, and Colgate's condition of the
+      coupling as an environment (``b_d ≥ K_vc T/2 + B_vc``) when even that fails;
+    * observer settings changed from their defaults that the loop never reads (the standard
+      coupling, or the transparent one fed the true human force, only log the estimate);
+    * a device inertia estimate for the standard coupling (only the observer uses it).
+    """
+    from analysis.lti.passivity import vc_passivity_margins
+
+    out = []
+    n, T = s.num_joints, s.period
+    c = s.coupling
+    B, K, bv = (np.diag(m) if np.ndim(m) == 2 else m for m in c.matrices(n))
+    offdiag = any(np.ndim(m) == 2 and np.any(m - np.diag(np.diag(m))) for m in c.matrices(n))
+    if not offdiag:
+        m = vc_passivity_margins(s.device.damping, B, K, bv, T)
+        for j in range(n):
+            if not m.device_ok[j]:
+                need = s.device.damping[j] - m.device_margin[j]
+                colgate = K[j] * T / 2 + B[j]
+                tail = ("" if s.device.damping[j] >= colgate else
+                        f"; Colgate's b_d >= K_vc T/2 + B_vc = {colgate:.3g} fails too")
+                out.append(f"eq (2) fails on joint {j}: device.damping[{j}] = "
+                           f"{s.device.damping[j]:.3g} < 2 B_vc + K_vc T = {need:.3g} N m s "
+                           f"(the coupling is not guaranteed passive{tail})")
+            if not m.proxy_ok[j]:
+                need = bv[j] - m.proxy_margin[j]
+                out.append(f"eq (2) fails on joint {j}: coupling.b_v[{j}] = {bv[j]:.3g} < "
+                           f"K_vc T/2 = {need:.3g} N m s (the proxy side is not guaranteed "
+                           "passive)")
+    if c.kind == "vc" or (c.kind == "transparent" and c.human_force == "true"):
+        why = ("the standard coupling" if c.kind == "vc"
+               else "the transparent coupling fed the true human force")
+        d = ObserverConfig()
+        changed = [f for f in ("c", "gain", "antiwindup")
+                   if getattr(s.observer, f) != getattr(d, f)]
+        if changed:
+            out.append(f"observer.{', observer.'.join(changed)} has no effect on the loop: "
+                       f"{why} does not use the force estimate (it is only logged)")
+        if c.kind == "vc" and s.device.inertia_estimate_scale != 1.0:
+            out.append("device.inertia_estimate_scale has no effect on the loop: the standard "
+                       "coupling does not use the device model (only the logged observer does)")
+    return out
+
+
+def _yaml_tree(text: str, where: str):
+    """The YAML document as plain data (tagged mappings get a ``"!"`` entry with the tag),
+    for the checks ``yaml_load_typed`` does not make: malformed YAML and duplicate keys
+    (both errors naming the line), and the spellings of earlier versions."""
+    import yaml
+
+    base = getattr(yaml, "CSafeLoader", yaml.SafeLoader)  # libyaml's parser when installed
+
+    class Loader(base):
+        pass
+
+    def mapping(loader, node):
+        loader.flatten_mapping(node)
+        out = {}
+        for kn, vn in node.value:
+            k = loader.construct_object(kn, deep=True)
+            if k in out:
+                raise ConfigError(f"{where}: line {kn.start_mark.line + 1}: key {k!r} appears "
+                                  "twice")
+            out[k] = loader.construct_object(vn, deep=True)
+        return out
+
+    def tagged(loader, suffix, node):
+        if isinstance(node, yaml.MappingNode):
+            d = mapping(loader, node)
+            d["!"] = suffix
+            return d
+        if isinstance(node, yaml.SequenceNode):
+            return loader.construct_sequence(node, deep=True)
+        return loader.construct_scalar(node)
+
+    Loader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, mapping)
+    Loader.add_multi_constructor("!", tagged)
+    try:
+        _check_expansion(yaml.compose(text, Loader=base), where)
+        return yaml.load(text, Loader=Loader)
+    except yaml.YAMLError as e:
+        raise ConfigError(f"{where}: not valid YAML: {' '.join(str(e).split())}") from None
+
+
+#: the most values a scenario's YAML may expand to (aliases repeat what they name)
+MAX_YAML_NODES = 1_000_000
+
+
+def _check_expansion(root, where: str) -> None:
+    """Refuse a document whose aliases expand it past :data:`MAX_YAML_NODES` values (a
+    "billion laughs" file is a few kB that expands to gigabytes)."""
+    import yaml
+
+    size: dict[int, int] = {}
+
+    def count(node) -> int:
+        k = id(node)
+        if k in size:
+            return size[k]
+        size[k] = 1  # a cycle counts once
+        if isinstance(node, yaml.SequenceNode):
+            total = 1 + sum(count(c) for c in node.value)
+        elif isinstance(node, yaml.MappingNode):
+            total = 1 + sum(count(a) + count(b) for a, b in node.value)
+        else:
+            total = 1
+        size[k] = total
+        return total
+
+    if root is not None and count(root) > MAX_YAML_NODES:
+        raise ConfigError(f"{where}: its aliases expand to {count(root):.3g} values (more than "
+                          f"{MAX_YAML_NODES}): not a scenario")
+
+
+def _check_spellings(tree, where: str) -> None:
+    """Name the current spelling for what earlier versions wrote."""
+    if not isinstance(tree, dict):
+        raise ConfigError(f"{where}: a scenario is a mapping of fields, got {type(tree).__name__}")
+    if "integrator" in tree:
+        raise ConfigError(
+            f"{where}: 'integrator:' is now 'simulator:', Drake's SimulatorConfig "
+            "(integration_scheme, max_step_size, accuracy, use_error_control)")
+    h = tree.get("human")
+    if isinstance(h, dict) and "!" not in h and "kind" in h:
+        tag = {"impedance": "ImpedanceHand", "force": "ForceProfile"}.get(h["kind"],
+                                                                           "ImpedanceHand")
+        raise ConfigError(f"{where}: human.kind={h['kind']!r}: humans are tagged now: write "
+                          f"'human: !{tag} {{...}}' without 'kind'")
+    c = tree.get("coupling")
+    if isinstance(c, dict) and "!" not in c and "kind" in c:
+        kind = c["kind"]
+        if kind in _OLD_KINDS:
+            coupling_kind(kind)
+        tag = {"vc": "VirtualCoupling", "transparent": "TransparentCoupling",
+               "custom": "CustomCoupling"}.get(kind, "VirtualCoupling")
+        raise ConfigError(f"{where}: coupling.kind={kind!r}: couplings are tagged now: write "
+                          f"'coupling: !{tag} {{...}}' without 'kind'")
+
+
+def _check_types(node, tp, path: str, errors: list) -> None:
+    """Each value of the YAML tree against the dataclass field's type, named by its path
+    (``yaml_load_typed``'s own messages name neither the field nor the file's line)."""
+    import typing
+
+    def bad(what):
+        errors.append(f"{path}={node!r} must be {what}")
+
+    origin, args = typing.get_origin(tp), typing.get_args(tp)
+    number = isinstance(node, (int, float)) and not isinstance(node, bool)
+    if isinstance(node, str):  # YAML 1.1 reads 1e-9 (no dot) as a string; Drake takes it
+        try:
+            float(node)
+            number = True
+        except ValueError:
+            pass
+    if tp is float:
+        if not number:
+            bad("a number")
+    elif tp is int:
+        if not (isinstance(node, int) and not isinstance(node, bool)):
+            bad("a whole number")
+    elif tp is bool:
+        if not isinstance(node, bool):
+            bad("true or false")
+    elif tp is str:
+        if not isinstance(node, str):
+            bad("a string")
+    elif origin is list:
+        if not isinstance(node, list):
+            bad("a list" + (" (one entry per joint)" if args and args[0] is float else ""))
+            return
+        for i, item in enumerate(node):
+            if args and args[0] is float and isinstance(item, list) and path.split(".")[-1] in (
+                    "B_vc", "K_vc", "b_v"):
+                errors.append(f"{path}: a full matrix is written '!GainMatrix {{rows: "
+                              f"{node}}}' (a plain list is the per-joint diagonal)")
+                return
+            _check_types(item, args[0] if args else typing.Any, f"{path}[{i}]", errors)
+    elif origin is typing.Union:
+        if node is None and type(None) in args:
+            return
+        classes = [a for a in args if dc.is_dataclass(a)]
+        lists = [a for a in args if typing.get_origin(a) is list]
+        if isinstance(node, list) and lists:
+            _check_types(node, lists[0], path, errors)
+        elif isinstance(node, dict) and "!" in node:
+            named = [c for c in classes if c.__name__ == node["!"]]
+            if named:
+                _check_types(node, named[0], path, errors)
+            elif classes:
+                errors.append(f"{path}: !{node['!']} is not one of "
+                              f"{', '.join('!' + c.__name__ for c in classes)}")
+        elif len(classes) == 1:
+            _check_types(node, classes[0], path, errors)
+    elif dc.is_dataclass(tp):
+        if not isinstance(node, dict):
+            bad("a mapping of fields")
+            return
+        hints = typing.get_type_hints(tp)
+        for k, v in node.items():
+            if k != "!" and k in hints:
+                _check_types(v, hints[k], f"{path}.{k}" if path else str(k), errors)
+
+
+def _loaded(text: str, where: str, defaults=None) -> Scenario:
+    from pydrake.common.yaml import yaml_load_typed
+
+    tree = _yaml_tree(text, where)
+    _check_spellings(tree, where)
+    errors: list[str] = []
+    _check_types(tree, Scenario, "", errors)
+    if errors:
+        raise ConfigError("\n".join(f"{where}: {e}" for e in errors))
+    try:
+        if defaults is None:
+            return yaml_load_typed(schema=Scenario, data=text)
+        return yaml_load_typed(schema=Scenario, data=text, defaults=defaults)
+    except ConfigError:
+        raise
+    except (RuntimeError, ValueError, TypeError) as e:  # Drake: unknown keys, type errors
+        raise ConfigError(f"{where}: {' '.join(str(e).split())}") from None
+
+
+#: the largest scenario file read: a scenario is a page of YAML; 512 kB hold a hand trajectory
+#: of about 20 000 waypoints, which Drake's YAML reader (pure Python) takes ~10 s to read
+MAX_SCENARIO_BYTES = 512 * 1024
+
+
+def load_scenario(path: str | os.PathLike) -> Scenario:
+    """Load a :class:`Scenario` from a YAML file (unknown keys are an error).
+
+    Missing keys take the dataclass defaults (the paper's parameters). Variants are tagged
+    (``coupling: !TransparentCoupling {...}``). A relative ``model_file`` resolves against the
+    YAML file's folder.
+    """
+    if not isinstance(path, (str, os.PathLike)):
+        raise ConfigError(f"scenario file {path!r} must be a path")
+    p = Path(path)
+    if p.is_dir():
+        raise ConfigError(f"scenario file {str(path)!r} is a folder, not a YAML file")
+    if not p.exists():
+        raise ConfigError(f"scenario file {str(path)!r}: no such file")
+    if not p.is_file():
+        raise ConfigError(f"scenario file {str(path)!r} is not a regular file (a device or a "
+                          "pipe)")
+    if p.stat().st_size > MAX_SCENARIO_BYTES:
+        raise ConfigError(f"scenario file {str(path)!r} is {p.stat().st_size / 1024:.0f} kB; "
+                          f"a scenario is at most {MAX_SCENARIO_BYTES // 1024} kB of YAML")
+    try:
+        text = p.read_text()
+    except (OSError, UnicodeDecodeError) as e:
+        raise ConfigError(f"scenario file {str(path)!r}: {e}") from None
+    s = _loaded(text, str(p))
+    for o in s.objects:
+        if isinstance(o, Mesh) and o.file and not Path(o.file).is_absolute():
+            cand = p.parent / o.file
+            if cand.exists():
+                o.file = str(cand)
+    for arm in (s.device.arm, s.proxy.arm, s.device.estimate_arm):
+        if arm is not None and arm.model_file and not Path(arm.model_file).is_absolute():
+            cand = p.parent / arm.model_file
+            if cand.exists():
+                arm.model_file = str(cand)
+    return s.validate()
+
+
+def apply_overrides(s: Scenario, items) -> Scenario:
+    """A copy of ``s`` with ``PATH=VALUE`` overrides applied, e.g. ``coupling.eta=0.8``,
+    ``walls[0].position=0.7``, ``human.stiffness=[0.2, 0.1]``; a tagged value switches a
+    variant: ``coupling=!TransparentCoupling {eta: 0.8}`` (its other fields keep the current
+    values where the variants share them). VALUE is YAML. Errors name the override."""
+    if isinstance(items, str):  # one override
+        items = [items]
+    if not isinstance(s, Scenario):
+        raise ConfigError(f"apply_overrides: {s!r} is not a Scenario")
+    items = list(items)
+    try:  # the types checked once for consecutive plain overrides (a sweep's case has several)
+        return _apply_overrides(s, items, one_by_one=False)
+    except _RecheckOneByOne:
+        return _apply_overrides(s, items, one_by_one=True)
+
+
+def _apply_overrides(s: Scenario, items: list, *, one_by_one: bool) -> Scenario:
+    import yaml
+
+    s = copy.deepcopy(s)
+    pending = []  # plain overrides assigned since the last type check
+    for item in items:
+        path, eq, text = item.partition("=")
+        path, text = path.strip(), text.strip()
+        if not eq or not path:
+            raise ConfigError(f"--set {item!r} must be PATH=VALUE (e.g. coupling.eta=0.8)")
+        if text.startswith("!"):
+            s = _type_checked(s, pending)
+            keys = path.split(".")
+            if any("[" in k for k in keys):
+                raise ConfigError(f"--set {item!r}: a tagged value needs a path of field names")
+            if keys == ["coupling"]:  # keep the gains across a switch of variant
+                tree = _yaml_tree(text, f"--set {item!r}")
+                if isinstance(tree, dict) and tree.get("!") in {
+                        c.__name__ for c in COUPLING_KINDS.values()}:
+                    cls = next(c for c in COUPLING_KINDS.values() if c.__name__ == tree["!"])
+                    gains = {k: getattr(s.coupling, k) for k in ("B_vc", "K_vc", "b_v")}
+                    s.coupling = make_coupling(cls.kind, **gains)
+            doc = "".join(f"{'  ' * d}{k}:\n" for d, k in enumerate(keys[:-1]))
+            doc += f"{'  ' * (len(keys) - 1)}{keys[-1]}: {text}\n"
+            s = _loaded(doc, f"--set {item!r}", defaults=s)
+            continue
+        try:
+            value = _yaml_value(text)
+        except yaml.YAMLError as e:
+            raise ConfigError(f"--set {item!r}: not valid YAML: {' '.join(str(e).split())}") \
+                from None
+        obj, tokens = s, _path_tokens(path, item)
+        for tok in tokens[:-1]:
+            obj = _step(obj, tok, item)
+        _assign(obj, tokens[-1], value, item)
+        pending.append((item, path, value))
+        if one_by_one:
+            s = _type_checked(s, pending)
+    return _type_checked(s, pending).validate()
+
+
+def _type_checked(s: Scenario, pending: list) -> Scenario:
+    """``s`` re-read through YAML, the types checked as a file's would be, for the plain
+    overrides ``pending`` (``(item, path, value)``, cleared) assigned since the last check."""
+    from pydrake.common.yaml import yaml_dump_typed
+
+    if not pending:
+        return s
+    todo = list(pending)
+    pending.clear()
+    try:
+        return _loaded(yaml_dump_typed(s), f"--set {todo[-1][0]!r}")
+    except (ValueError, TypeError, RuntimeError, AttributeError) as e:
+        if len(todo) > 1:
+            raise _RecheckOneByOne() from None
+        item, path, value = todo[0]
+        if isinstance(e, ConfigError):
+            raise
+        raise ConfigError(f"--set {item!r}: {value!r} has the wrong type for {path} "
+                          f"({' '.join(str(e).split())[:120]})") from None
+
+
+class _RecheckOneByOne(Exception):
+    """Several overrides checked at once failed: check them one at a time to name the one."""
+
+
+def _yaml_value(text: str):
+    """A YAML value, with numbers as YAML 1.2 reads them (PyYAML takes ``1e-5`` for a
+    string)."""
+    import yaml
+
+    value = yaml.safe_load(text) if text else ""
+
+    def num(v):
+        if isinstance(v, str):
+            try:
+                return float(v) if any(c in v for c in ".eEn") else int(v)
+            except ValueError:
+                return v
+        if isinstance(v, list):
+            return [num(x) for x in v]
+        return v
+
+    return num(value)
+
+
+def _path_tokens(path: str, item: str) -> list:
+    import re
+
+    tokens = []
+    for part in path.split("."):
+        m = re.fullmatch(r"([A-Za-z_]\w*)((?:\[\d+\])*)", part)
+        if not m:
+            raise ConfigError(f"--set {item!r}: {part!r} is not a field name (or name[index])")
+        tokens.append(m.group(1))
+        tokens += [int(x) for x in re.findall(r"\[(\d+)\]", m.group(2))]
+    return tokens
+
+
+def _field_names(obj) -> list[str] | None:
+    if dc.is_dataclass(obj):
+        return [f.name for f in dc.fields(obj)]
+    fields = getattr(type(obj), "__fields__", None)  # Drake's bound config structs
+    return [f.name for f in fields] if fields is not None else None
+
+
+def _step(obj, tok, item):
+    if isinstance(tok, int):
+        if not isinstance(obj, list) or not 0 <= tok < len(obj):
+            raise ConfigError(f"--set {item!r}: index [{tok}] is out of range")
+        return obj[tok]
+    names = _field_names(obj)
+    if names is None:
+        raise ConfigError(f"--set {item!r}: cannot look up {tok!r} in a {type(obj).__name__}")
+    if tok not in names:
+        raise ConfigError(f"--set {item!r}: {type(obj).__name__} has no field {tok!r} "
+                          f"(fields: {', '.join(names)})")
+    return getattr(obj, tok)
+
+
+def _assign(obj, tok, value, item):
+    if isinstance(tok, int):
+        _step(obj, tok, item)
+        obj[tok] = value
+        return
+    _step(obj, tok, item)
+    if isinstance(obj, _CouplingGains) and tok in ("B_vc", "K_vc", "b_v"):
+        value = _as_gain(value)  # a nested list is the matrix form
+    if dc.is_dataclass(obj) and not isinstance(value, GainMatrix):
+        import typing
+
+        hint = typing.get_type_hints(type(obj)).get(tok)
+        errors: list[str] = []
+        if hint is not None:
+            _check_types(value, hint, tok, errors)
+        if errors:
+            raise ConfigError(f"--set {item!r}: {errors[0]}")
+    try:
+        setattr(obj, tok, value)
+    except (TypeError, ValueError) as e:  # a Drake config struct checks the type itself
+        want = "a number" if "float" in str(e) else "another type"
+        raise ConfigError(f"--set {item!r}: {value!r} is not a valid "
+                          f"{type(obj).__name__}.{tok} (it takes {want})") from None
+
+
+def save_scenario(s: Scenario, path: str | os.PathLike) -> Path:
+    """Write a scenario as YAML (atomically)."""
+    from pydrake.common.yaml import yaml_dump_typed
+
+    from vtc_drake.files import atomic_write_text
+
+    return atomic_write_text(Path(path), yaml_dump_typed(s))

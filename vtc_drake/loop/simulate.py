@@ -1,0 +1,375 @@
+"""Simulate a scenario and return the log as plain numpy arrays (one row per tick)."""
+
+from __future__ import annotations
+
+import dataclasses as dc
+import time
+from pathlib import Path
+
+import numpy as np
+from pydrake.systems.analysis import ApplySimulatorConfig, Simulator
+
+from vtc_drake.config import Scenario
+from vtc_drake.errors import ConfigError
+from vtc_drake.files import atomic_write_text
+from vtc_drake.loop.diagram import LOGGED_PORTS, build_diagram, initialize_context
+from vtc_drake.loop.guard import (
+    SimulationStopped,
+    advance,
+    advance_scheduled,
+    configure_integrator,
+    scheduled_servo,
+)
+from vtc_drake.servo.layouts import proxy_layout
+
+__all__ = ["SimulationResult", "simulate", "make_simulator", "check_size", "CSV_COLUMNS",
+           "MAX_LOG_TICKS", "MAX_TICKS"]
+
+#: the most ticks a logged run keeps (each costs ~0.5 kB in memory and ~0.8 kB of CSV)
+MAX_LOG_TICKS = 500_000
+#: the most ticks any run may take (about 10 minutes at the fast backend's ~20 000 ticks/s; a
+#: longer run is a sweep of shorter ones)
+MAX_TICKS = 10_000_000
+
+
+def check_size(scenario: Scenario, *, log: bool = True, where: str = "duration") -> None:
+    """A :class:`ConfigError` before any work when ``duration/period`` is more ticks than the
+    log (:data:`MAX_LOG_TICKS`) or a run (:data:`MAX_TICKS`) holds."""
+    N = scenario.duration / scenario.period
+    if log and N > MAX_LOG_TICKS:
+        raise ConfigError(
+            f"{where}={scenario.duration:g} s at period={scenario.period:g} s is {N:.3g} ticks; "
+            f"the log holds at most {MAX_LOG_TICKS} (shorten it, or run without the log: "
+            "--no-log, simulate(log=False))")
+    if N > MAX_TICKS:
+        raise ConfigError(
+            f"{where}={scenario.duration:g} s at period={scenario.period:g} s is {N:.3g} ticks; "
+            f"a run takes at most {MAX_TICKS} (shorten it or lengthen the period)")
+
+#: per-joint columns of the CSV log, in order (then proxy_energy, contact)
+CSV_COLUMNS = (
+    "q_device",
+    "qd_device",
+    "q_proxy",
+    "v_proxy",
+    "tau_device",
+    "tau_device_cmd",
+    "tau_proxy",
+    "f_env",
+    "f_human",
+    "f_human_est",
+)
+
+
+@dc.dataclass
+class SimulationResult:
+    """One row per tick k = 0..N (t = kT). Arrays are (N+1, n) unless noted.
+
+    ``q_proxy`` is q2,k; ``v_proxy`` the representative velocity (q2,k+1 − q2,k)/T;
+    ``tau_device`` the applied motor torque over [t_k, t_k+1) (after saturation, without the
+    physical damping); ``tau_device_cmd`` the commanded one; ``tau_proxy`` the coupling torque
+    T2,k; ``f_env`` every environment force on the proxy over step k→k+1 (onset impulse as its
+    equivalent force); ``proxy_energy`` (N+1,) the kinetic energy κ_k; ``contact`` (N+1,) 1
+    while any wall is touched over step k→k+1. ``energy`` holds the device's energy integrals
+    (``human_work``, ``motor_work``, ``dissipated``) at t_k when tracked. ``status`` is
+    ``"complete"`` or, for the partial result of a stopped run, why it stopped
+    (``stop_reason`` the message).
+    """
+
+    scenario: Scenario
+    t: np.ndarray
+    q_device: np.ndarray
+    qd_device: np.ndarray
+    q_proxy: np.ndarray
+    v_proxy: np.ndarray
+    tau_device: np.ndarray
+    tau_device_cmd: np.ndarray
+    tau_proxy: np.ndarray
+    f_env: np.ndarray
+    f_human: np.ndarray
+    f_human_est: np.ndarray
+    proxy_energy: np.ndarray
+    contact: np.ndarray
+    wall_force: np.ndarray
+    energy: dict
+    wall_time: float = 0.0
+    #: "complete", or why the run stopped early ("diverged", "interrupted", "timed out")
+    status: str = "complete"
+    stop_reason: str = ""
+    #: the state where the run ended (``t``, device/proxy position and velocity, ...)
+    final: dict = dc.field(default_factory=dict)
+    #: (N+1, rows) each contact row's normal force over step k→k+1 (walls, then the
+    #: (object, link) pairs of :mod:`vtc_drake.models.geometry`)
+    contact_force: np.ndarray | None = None
+    #: with a passivity mechanism (the transparent coupling's ``passivity``): per tick k, the
+    #: columns of :data:`~vtc_drake.servo.layouts.PASSIVITY_COLUMNS` after tick k's settlement (the
+    #: level and the ledger through t_k, the scale and PC damping of tick k)
+    passivity: dict = dc.field(default_factory=dict)
+    #: the environment's columns, computed from ``q_proxy`` and ``contact_force`` when first
+    #: read (:attr:`objects`, :attr:`env_energy`)
+    _environment: dict | None = dc.field(default=None, repr=False, compare=False)
+
+    def _env(self) -> dict:
+        if self._environment is None:
+            self._environment = _environment(self.scenario, self.q_proxy, self.contact_force)
+        return self._environment
+
+    @property
+    def objects(self) -> dict:
+        """With ``objects``: per object its force on the proxy (world frame), deepest
+        penetration and the link touched, per tick (:func:`vtc_drake.models.geometry.environment_log`;
+        computed from the log when first read); else empty."""
+        return self._env()["objects"]
+
+    @property
+    def env_energy(self) -> np.ndarray | None:
+        """With ``objects``: (N+1,) the environment's spring energy at q_k (walls and
+        objects); else None."""
+        return self._env()["env_energy"]
+
+    @property
+    def n(self) -> int:
+        return self.q_device.shape[1]
+
+    @property
+    def error(self) -> np.ndarray:
+        """Coordination error q_device − q_proxy."""
+        return self.q_device - self.q_proxy
+
+    def columns(self) -> list[str]:
+        cols = ["t"]
+        for name in CSV_COLUMNS:
+            cols += [f"{name}_{i}" for i in range(self.n)]
+        cols += ["proxy_energy", "contact"]
+        cols += [f"device_{k}" for k in self.energy]  # the device's energy integrals
+        cols += list(self.passivity)
+        if self.objects:  # the environment's columns (with objects)
+            cols.append("env_energy")
+            for label in self.objects:
+                cols += [f"{label}_{c}" for c in ("fx", "fy", "fz", "depth", "link")]
+        return cols
+
+    def table(self) -> np.ndarray:
+        parts = [self.t[:, None]] + [getattr(self, c) for c in CSV_COLUMNS]
+        parts += [self.proxy_energy[:, None], self.contact[:, None]]
+        parts += [v[:, None] for v in self.energy.values()]
+        parts += [v[:, None] for v in self.passivity.values()]
+        if self.objects:
+            parts.append(self.env_energy[:, None])
+            for o in self.objects.values():
+                parts += [o["force"], o["depth"][:, None], o["link"][:, None]]
+        return np.hstack(parts)
+
+    def finite_rows(self) -> "SimulationResult":
+        """The leading ticks whose every logged quantity is finite (a diverged run's partial
+        log ends where the first non-finite value would be)."""
+        bad = ~np.isfinite(self.table()).all(axis=1)
+        if not bad.any():
+            return self
+        k = int(np.argmax(bad))
+        cut = {f.name: getattr(self, f.name)[:k] for f in dc.fields(self)
+               if isinstance(getattr(self, f.name), np.ndarray)}
+        cut["energy"] = {key: v[:k] for key, v in self.energy.items()}
+        cut["passivity"] = {key: v[:k] for key, v in self.passivity.items()}
+        cut["_environment"] = None
+        return dc.replace(self, **cut)
+
+    def to_csv(self, path) -> Path:
+        """Write the log (header + one row per tick), atomically."""
+        rows = self.table()
+        lines = [",".join(self.columns())]
+        kinds = ["%.17g"] * rows.shape[1]
+        kinds[self.columns().index("contact")] = "%d"
+        for i, c in enumerate(self.columns()):
+            if self.objects and c.endswith("_link"):
+                kinds[i] = "%d"
+        fmt = ",".join(kinds)
+        lines += [fmt % tuple(r) for r in rows]
+        return atomic_write_text(Path(path), "\n".join(lines) + "\n")
+
+
+def make_simulator(diagram, scenario: Scenario) -> Simulator:
+    """A Simulator configured by the scenario's ``simulator`` (Drake's ``SimulatorConfig``,
+    applied by ``ApplySimulatorConfig``)."""
+    sim = Simulator(diagram)
+    try:
+        ApplySimulatorConfig(scenario.simulator, sim)
+    except RuntimeError as e:  # an unknown scheme; validate() names it first
+        raise ConfigError(f"simulator: {e}") from None
+    configure_integrator(sim, scenario)
+    return sim
+
+
+def simulate(scenario: Scenario, *, duration: float | None = None, meshcat=None,
+             realtime_rate: float = 0.0, scene=None, backend: str = "auto",
+             continuous: str | None = None, servo: str | None = None,
+             log: bool = True, tick_times=None) -> SimulationResult:
+    """Simulate ``scenario`` for ``duration`` (default ``scenario.duration``) seconds.
+
+    How the loop is built: ``continuous`` (``"reference"``, ``"compiled"``, ``"plant"``) and
+    ``servo`` (``"modular"``, ``"fused"``), see :func:`~vtc_drake.loop.diagram.build_diagram`;
+    ``backend`` names the usual pairs: ``"fast"`` (= ``"auto"``, the default: the fastest
+    continuous half the arms allow and the fused servo), ``"python"`` (reference + modular:
+    the systems the analysis linearises), ``"symbolic"`` (compiled + modular). Every way
+    agrees with the reference to rounding and integration tolerance
+    (``tests/equivalence/test_matrix.py``).
+
+    The run is guarded (:mod:`vtc_drake.loop.guard`): a loop that runs away raises
+    :class:`~vtc_drake.loop.guard.SimulationDiverged` and a Ctrl-C
+    :class:`~vtc_drake.loop.guard.SimulationInterrupted`, each carrying the ticks logged before it
+    as a partial result (``.result``, ``status`` not ``"complete"``). ``log=False`` keeps no
+    per-tick log (the result has no rows; ``final`` holds the last state): for runs longer
+    than :data:`MAX_LOG_TICKS`. ``tick_times`` runs the servo at those times (a variable
+    rate: a hardware log's, say; ``faults.period_jitter`` draws them), the rows then at the
+    ticks (``t``).
+    """
+    if not isinstance(scenario, Scenario):
+        raise ConfigError(f"simulate: scenario={scenario!r} must be a Scenario (a built-in one: "
+                          "vtc_drake.config.scenarios.get_scenario(name))")
+    if duration is not None:
+        from vtc_drake.config.schema import _finite
+
+        duration = _finite("duration", duration)
+        if not duration > 0:
+            raise ConfigError(f"duration={duration!r} must be > 0")
+        scenario = dc.replace(scenario, duration=float(duration))
+    check_size(scenario, log=log)
+    if backend == "auto":
+        backend = "fast"
+    diagram = build_diagram(scenario, meshcat=meshcat, scene=scene, backend=backend,
+                            continuous=continuous, servo=servo, log=log, tick_times=tick_times)
+    scheduled = scheduled_servo(diagram)
+    sim = make_simulator(diagram, scenario)
+    initialize_context(diagram, sim.get_mutable_context(), scenario)
+    if realtime_rate > 0:
+        sim.set_target_realtime_rate(realtime_rate)
+    T = scenario.period
+    N = scenario.num_ticks
+    t0 = time.perf_counter()
+    sim.Initialize()
+    if scheduled is not None:
+        N = len(scheduled.tick_times) - 2
+    try:
+        if scheduled is None:
+            advance(sim, diagram, scenario, (N + 1) * T)
+        else:
+            advance_scheduled(sim, diagram, scenario)
+    except SimulationStopped as stop:
+        stop.result = _collect(diagram, sim.get_context(), scenario, N,
+                               time.perf_counter() - t0, stopped=stop, log=log).finite_rows()
+        raise
+    wall = time.perf_counter() - t0
+    return _collect(diagram, sim.get_context(), scenario, N, wall, log=log)
+
+
+def _final_state(diagram, context, scenario) -> dict:
+    from vtc_drake.loop.guard import Watch
+
+    got = {"t": float(context.get_time())}
+    for _, quantity, _, values, _ in Watch(diagram, scenario).read(context):
+        got[quantity.replace(" ", "_").replace("-", "_")] = np.asarray(values, float).tolist()
+    return got
+
+
+def _collect(diagram, context, scenario, N, wall, stopped=None, log=True) -> SimulationResult:
+    """The result of ticks 0..N from the loggers; for a run ``stopped`` early, of every tick
+    whose row is complete (its post-tick quantities logged), marked with the stop. Without
+    the log (``log=False``): no rows, the final state only."""
+    n = scenario.num_joints
+    final = _final_state(diagram, context, scenario)
+    if not log:
+        z, z1 = np.zeros((0, n)), np.zeros(0)
+        return SimulationResult(
+            scenario, z1, *([z] * 10), z1, np.zeros(0, int), z,
+            {}, wall, "complete" if stopped is None else stopped.status,
+            "" if stopped is None else str(stopped), final)
+    logs = {}
+    from vtc_drake.systems.haptic_device import ENERGY_STATES
+
+    tracked = diagram.HasSubsystemNamed("energy")
+    if diagram.HasSubsystemNamed("servo"):
+        # the fused servo: one log [device state, servo state, human, command, applied,
+        # (a continuous observer's d̂), (energies)] (diagram.add_loggers)
+        servo = diagram.GetSubsystemByName("servo")
+        data = diagram.GetSubsystemByName("log").FindLog(context).data().T
+        ss, S, ne = 2 * n, servo.layout.size, len(ENERGY_STATES) if tracked else 0
+        o = ss + S
+        logs["log_device"] = data[:, :ss]
+        logs["log_proxy"] = data[:, ss:o]
+        logs["log_human"] = data[:, o : o + n]
+        logs["log_command"] = data[:, o + n : o + 2 * n]
+        logs["log_applied"] = data[:, o + 2 * n : o + 3 * n]
+        if ne:
+            logs["log_energy"] = data[:, data.shape[1] - ne :]
+        if data.shape[1] > o + 3 * n + ne:
+            logs["log_observer"] = data[:, o + 3 * n : o + 4 * n]
+        else:
+            # the servo's own observer: d̂_k is in the state after tick k, logged at t_{k+1}
+            d_hat = servo.layout.observer.d_hat.start
+            logs["log_observer"] = data[1:, ss + d_hat : ss + d_hat + n]
+        lay = servo.layout.proxy
+        pas = servo.layout.coupling.passivity
+        if pas.stop > pas.start:
+            logs["log_passivity"] = data[:, ss + pas.start : ss + pas.stop]
+    else:
+        for name in LOGGED_PORTS:
+            if diagram.HasSubsystemNamed(name):
+                logs[name] = diagram.GetSubsystemByName(name).FindLog(context).data().T.copy()
+        lay = proxy_layout(n, scenario.num_contact_rows)
+    if stopped is not None:  # the ticks whose every quantity was logged
+        N = max(min(d.shape[0] - (1 if name == "log_observer" else 2)
+                    for name, d in logs.items()), -1)
+    for name, d in logs.items():
+        need = N + 1 if name == "log_observer" else N + 2
+        if d.shape[0] < need:
+            raise RuntimeError(f"{name} logged {d.shape[0]} samples, expected {need}")
+        logs[name] = np.array(d[: N + 2])
+    dev, prx = logs["log_device"], logs["log_proxy"]
+    nu = prx[: N + 1, lay.nu]
+    lam = prx[1 : N + 2, lay.lam]
+    energy = {}
+    if "log_energy" in logs:
+        for i, name in enumerate(ENERGY_STATES):
+            energy[name] = logs["log_energy"][: N + 1, i]
+    passivity = {}
+    if "log_passivity" in logs:  # the state after tick k, logged at t_k+1
+        from vtc_drake.servo.layouts import PASSIVITY_COLUMNS
+
+        for name, i in PASSIVITY_COLUMNS.items():
+            passivity[name] = logs["log_passivity"][1 : N + 2, i]
+    T = scenario.period
+    servo = diagram.GetSubsystemByName("servo") if diagram.HasSubsystemNamed("servo") else None
+    times = getattr(servo, "tick_times", None)
+    return SimulationResult(
+        scenario=scenario,
+        t=np.arange(N + 1) * T if times is None else np.array(times[: N + 1]),
+        q_device=dev[: N + 1, :n],
+        qd_device=dev[: N + 1, n : 2 * n],
+        q_proxy=prx[: N + 1, lay.q],
+        v_proxy=prx[1 : N + 2, lay.v_rep],
+        tau_device=logs["log_applied"][1 : N + 2],
+        tau_device_cmd=logs["log_command"][1 : N + 2],
+        tau_proxy=prx[1 : N + 2, lay.tau],
+        f_env=prx[1 : N + 2, lay.f_env],
+        f_human=logs["log_human"][: N + 1],
+        f_human_est=logs["log_observer"][: N + 1],
+        proxy_energy=0.5 * np.einsum("ki,ki->k", nu, nu),
+        contact=(lam > 0).any(axis=1).astype(int) if lam.shape[1] else np.zeros(N + 1, int),
+        wall_force=prx[1 : N + 2, lay.f_wall],
+        energy=energy,
+        wall_time=wall,
+        status="complete" if stopped is None else stopped.status,
+        stop_reason="" if stopped is None else str(stopped),
+        final=final,
+        contact_force=lam,
+        passivity=passivity,
+    )
+
+
+def _environment(scenario, q_proxy, lam) -> dict:
+    if not scenario.objects or lam is None:
+        return {"objects": {}, "env_energy": None}
+    from vtc_drake.models.geometry import environment_log
+
+    objects, energy = environment_log(scenario, q_proxy, lam)
+    return {"objects": objects, "env_energy": energy}

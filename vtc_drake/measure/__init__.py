@@ -1,0 +1,1 @@
+"""Measurements on a run: the energy ledger, holds and fits."""

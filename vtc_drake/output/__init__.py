@@ -1,0 +1,1 @@
+"""Output: figures and meshcat scenes (live and recorded)."""

@@ -1,0 +1,1 @@
+"""Real time: playing the loop live, and a device on the network."""

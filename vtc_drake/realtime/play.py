@@ -1,0 +1,194 @@
+"""``vtc play``: move the hand and tune the coupling live, in meshcat, in real time.
+
+The scenario's loop (the fast backend: the fused servo) runs at real time in a live meshcat
+scene. Meshcat sliders set the hand's target, one per joint (the hand's impedance pulls the
+device towards it: a new value is reached along a 0.3 s ramp), and tune the coupling: K_vc and
+B_vc as factors of the scenario's, η, and the coupling itself (0: the standard virtual
+coupling, 1: the transparent one). The clock starts when a browser has connected (unless
+``wait=False``); the run says when it cannot keep up with real time; it ends at ``duration`` or
+on Ctrl-C, and what was played is written: ``log.csv`` (the simulation's log), ``events.csv``
+(each slider change: time, control, value) and ``scenario.yaml``.
+
+The sliders act on the running servo's own parameter arrays (the compiled tick reads them at
+every tick), and the hand's target through its ``TrajectorySource``, between chunks of
+``CHUNK`` seconds of simulated time.
+"""
+
+from __future__ import annotations
+
+import dataclasses as dc
+import time
+from pathlib import Path
+
+import numpy as np
+
+from vtc_drake.config import Scenario
+from vtc_drake.errors import ConfigError
+
+__all__ = ["CHUNK", "PlayResult", "play", "slider_names"]
+
+#: simulated seconds between two readings of the sliders
+CHUNK = 0.02
+#: how long a new hand target takes to be reached [s]
+RAMP = 0.3
+
+
+def slider_names(scenario: Scenario) -> dict[str, str]:
+    """The sliders, by role: ``hand0..``, ``K``, ``B``, ``eta``, ``transparent``."""
+    n = scenario.num_joints
+    names = {f"hand{j}": f"hand target q{j} [rad]" for j in range(n)}
+    names.update({"K": "K_vc × (the scenario's)", "B": "B_vc × (the scenario's)",
+                  "eta": "η (transparent)", "transparent": "coupling (0 VC / 1 transparent)"})
+    return names
+
+
+@dc.dataclass
+class PlayResult:
+    """What :func:`play` returns: the simulation's result, the slider events ``(t, control,
+    value)``, the real-time factor achieved and how the run ended."""
+
+    result: object
+    events: list
+    realtime_factor: float
+    status: str
+    lagged_s: float
+
+
+def play(scenario: Scenario, meshcat, *, duration: float | None = None, wait: bool = True,
+         wait_timeout: float = 600.0, say=print, page=None) -> PlayResult:
+    """Run ``scenario`` live in ``meshcat`` (module docstring) until ``duration`` simulated
+    seconds (default the scenario's) or Ctrl-C. ``page(scene)``, when given, writes a page
+    around the live scene (a title and a legend) and returns its path, which is announced."""
+    from pydrake.systems.analysis import Simulator
+    from pydrake.trajectories import PiecewisePolynomial
+
+    from vtc_drake.config import ImpedanceHand
+    from vtc_drake.loop.diagram import build_diagram, initialize_context
+    from vtc_drake.loop.guard import Watch, _check, _SigintFlag, configure_integrator
+    from vtc_drake.loop.simulate import _collect, check_size
+
+    s = scenario
+    if not isinstance(s.human, ImpedanceHand):
+        raise ConfigError(f"vtc play moves an impedance hand in joint space; this scenario's "
+                          f"human is {type(s.human).__name__} (human: !ImpedanceHand)")
+    if s.objects:
+        raise ConfigError("vtc play draws planar arms and joint walls; a scenario with objects "
+                          "is not supported yet")
+    T_end = float(s.duration if duration is None else duration)
+    if not T_end > 0:
+        raise ConfigError(f"duration={duration!r} must be > 0")
+    s = s.replace(duration=T_end)
+    check_size(s)
+    n = s.num_joints
+    diagram = build_diagram(s, meshcat=meshcat, backend="fast")
+    if not diagram.HasSubsystemNamed("servo") or not diagram.HasSubsystemNamed(
+            "hand_trajectory"):
+        raise ConfigError("vtc play needs the fused servo and a hand trajectory source (the "
+                          "fast backend of a joint-space impedance hand)")
+    servo = diagram.GetSubsystemByName("servo")
+    source = diagram.GetSubsystemByName("hand_trajectory")
+    names = slider_names(s)
+    q0 = np.asarray(s.human.waypoints[0][1:], float)
+    for j in range(n):
+        meshcat.AddSlider(names[f"hand{j}"], -np.pi, np.pi, 0.01, float(q0[j]))
+    meshcat.AddSlider(names["K"], 0.1, 3.0, 0.01, 1.0)
+    meshcat.AddSlider(names["B"], 0.0, 3.0, 0.01, 1.0)
+    meshcat.AddSlider(names["eta"], 0.3, 2.0, 0.01, float(s.coupling.eta))
+    meshcat.AddSlider(names["transparent"], 0.0, 1.0, 1.0,
+                      1.0 if s.coupling.kind == "transparent" else 0.0)
+    base_B, base_K = servo._mats[0].copy(), servo._mats[1].copy()
+    opts = servo._opts
+
+    sim = Simulator(diagram)
+    sim.set_target_realtime_rate(1.0)
+    configure_integrator(sim, s)
+    ctx = sim.get_mutable_context()
+    initialize_context(diagram, ctx, s)
+    src_ctx = source.GetMyMutableContextFromRoot(ctx)
+
+    def hold(t0, q_from, q_to):
+        """The hand's target from now on: a ramp from ``q_from`` to ``q_to`` over RAMP s,
+        then held."""
+        times = [t0, t0 + RAMP, t0 + RAMP + 1e6]
+        values = np.column_stack([q_from, q_to, q_to])
+        source.UpdateTrajectory(PiecewisePolynomial.FirstOrderHold(times, values))
+
+    def current_target(t):
+        return np.asarray(source.get_output_port().Eval(src_ctx)[:n], float)
+
+    hold(0.0, q0, q0)
+    if page is not None:
+        view = Path(page(diagram.GetSubsystemByName("visualizer")._scene))
+        say(f"vtc play: the scene with its title and legend: {view.resolve().as_uri()} (kept "
+            "with the log at the end)")
+    if wait:
+        say(f"vtc play: open {meshcat.web_url()} (the clock starts when a browser connects)")
+        t_wait = time.monotonic()
+        while meshcat.GetNumActiveConnections() == 0:
+            if time.monotonic() - t_wait > wait_timeout:
+                raise ConfigError(f"no browser connected to {meshcat.web_url()} within "
+                                  f"{wait_timeout:g} s")
+            time.sleep(0.05)
+    say(f"vtc play: running {s.name} in real time for {T_end:g} s (Ctrl-C stops it and "
+        "keeps the log)")
+    events: list = []
+    last = {k: meshcat.GetSliderValue(v) for k, v in names.items()}
+    watch = Watch(diagram, s)
+    status = "complete"
+    lagged = 0.0
+    wall0 = time.perf_counter()
+    sim.Initialize()
+    t = 0.0
+    chunk = 0
+    next_lag_report = 1.0
+    with _SigintFlag() as flag:
+        try:
+            while t < T_end:
+                chunk += 1
+                t = min(chunk * CHUNK, T_end)
+                sim.AdvanceTo(t)
+                now = {k: meshcat.GetSliderValue(v) for k, v in names.items()}
+                changed = [k for k in now if now[k] != last[k]]
+                for k in changed:
+                    events.append((t, names[k], float(now[k])))
+                if any(k.startswith("hand") for k in changed):
+                    new = np.array([now[f"hand{j}"] for j in range(n)])
+                    hold(t, current_target(t), new)
+                if "K" in changed:
+                    servo._mats[1][:] = base_K * now["K"]
+                if "B" in changed:
+                    servo._mats[0][:] = base_B * now["B"]
+                if "eta" in changed:
+                    opts[0]["eta"] = now["eta"]
+                if "transparent" in changed:
+                    opts[0]["transparent"] = now["transparent"] >= 0.5
+                last = now
+                behind = (time.perf_counter() - wall0) - t
+                if behind > 0.1 and t >= next_lag_report:
+                    say(f"vtc play: cannot keep up with real time: {behind:.2f} s behind at "
+                        f"t = {t:.1f} s")
+                    next_lag_report = t + 1.0
+                lagged = max(lagged, behind)
+                _check(watch, ctx, flag)
+        except Exception as e:  # noqa: BLE001 - a stop of the guard: keep what was played
+            from vtc_drake.loop.guard import SimulationInterrupted, SimulationStopped
+
+            if not isinstance(e, SimulationStopped):
+                raise
+            status = "interrupted" if isinstance(e, SimulationInterrupted) else e.status
+            say(f"vtc play: {e}")
+    wall = time.perf_counter() - wall0
+    t_done = ctx.get_time()
+    samples = diagram.GetSubsystemByName("log").FindLog(ctx).num_samples()
+    N = samples - 2  # the rows whose post-tick state was logged too (simulate's convention)
+    result = _collect(diagram, ctx, s.replace(duration=max(t_done, s.period)), max(N, 0), wall)
+    meshcat.DeleteAddedControls()
+    return PlayResult(result=result, events=events, realtime_factor=t_done / wall if wall else 0,
+                      status=status, lagged_s=max(lagged, 0.0))
+
+
+def write_events(events, path: Path) -> Path:
+    from vtc_drake.files import atomic_write_text
+
+    lines = ["t,control,value"] + [f"{t:.6f},{name},{value:.17g}" for t, name, value in events]
+    return atomic_write_text(Path(path), "\n".join(lines) + "\n")

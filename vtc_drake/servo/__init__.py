@@ -1,0 +1,1 @@
+"""The servo: its equations written once (plain and compiled), and the state layouts."""

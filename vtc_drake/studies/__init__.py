@@ -1,0 +1,1 @@
+"""Studies: the paper's experiments, their claims, ``vtc reproduce`` and sweeps."""
