@@ -32,7 +32,7 @@ def progress_bar(desc: str, total: int | None = None, *, unit: str = "step", ini
 TMP_TAG = ".vtc-tmp-"
 
 
-def _tmp_prefix(name: str) -> str:
+def tmp_prefix(name: str) -> str:
     return f".{name}{TMP_TAG}{os.getpid()}-"
 
 
@@ -109,7 +109,7 @@ def atomic_write_bytes(path: Path | str, data: bytes) -> Path:
     """Write ``data`` to ``path`` so that readers see the old file or the whole new one."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=_tmp_prefix(path.name), suffix=".tmp", dir=path.parent)
+    fd, tmp = tempfile.mkstemp(prefix=tmp_prefix(path.name), suffix=".tmp", dir=path.parent)
     try:
         with os.fdopen(fd, "wb") as f:
             f.write(data)
@@ -208,7 +208,7 @@ class OutputFolder:
         try:
             p.parent.mkdir(parents=True, exist_ok=True)
             clean_stale(p.parent)
-            self.tmp = Path(tempfile.mkdtemp(prefix=_tmp_prefix(p.name), dir=p.parent))
+            self.tmp = Path(tempfile.mkdtemp(prefix=tmp_prefix(p.name), dir=p.parent))
         except OSError as e:
             raise OutputError(f"{what}={str(p)!r} cannot be created: {e.strerror}") from None
         self.done = False
@@ -231,7 +231,7 @@ class OutputFolder:
         os.chmod(self.tmp, 0o777 & ~_umask())
         old = None
         if self.path.exists():
-            old = Path(tempfile.mkdtemp(prefix=_tmp_prefix(self.path.name) + "old-",
+            old = Path(tempfile.mkdtemp(prefix=tmp_prefix(self.path.name) + "old-",
                                         dir=self.path.parent))
             os.rmdir(old)
             os.rename(self.path, old)

@@ -90,7 +90,7 @@ def _collect_errors(*checks) -> None:
         raise ConfigError("\n".join(errors))
 
 
-def _finite(path: str, x) -> float:
+def finite(path: str, x) -> float:
     if isinstance(x, (bool, np.bool_)):
         raise ConfigError(f"{path}={x!r} must be a number, not true/false")
     try:
@@ -103,20 +103,20 @@ def _finite(path: str, x) -> float:
 
 
 def _positive(path: str, x) -> float:
-    v = _finite(path, x)
+    v = finite(path, x)
     if v <= 0.0:
         raise ConfigError(f"{path}={x!r} must be > 0")
     return v
 
 
 def _nonneg(path: str, x) -> float:
-    v = _finite(path, x)
+    v = finite(path, x)
     if v < 0.0:
         raise ConfigError(f"{path}={x!r} must be >= 0")
     return v
 
 
-def _vector(path: str, xs, n: int | None = None, check=_finite) -> list[float]:
+def _vector(path: str, xs, n: int | None = None, check=finite) -> list[float]:
     if isinstance(xs, np.ndarray):
         xs = xs.tolist()
     if isinstance(xs, (str, bytes)) or not hasattr(xs, "__len__"):
@@ -160,11 +160,11 @@ def _matrix_or_diag(path: str, xs, n: int, *, psd: bool) -> np.ndarray:
     if not isinstance(xs, (list, tuple)):
         raise ConfigError(f"{path}={xs!r} must be {n} numbers (diagonal) or a {n}x{n} matrix")
     if len(xs) == n and all(not hasattr(x, "__len__") for x in xs):
-        d = _vector(path, xs, n, _nonneg if psd else _finite)
+        d = _vector(path, xs, n, _nonneg if psd else finite)
         return np.diag(d)
     if len(xs) != n or any(not hasattr(r, "__len__") or len(r) != n for r in xs):
         raise ConfigError(f"{path}={xs!r} must be {n} numbers (diagonal) or a {n}x{n} matrix")
-    K = np.array([[_finite(f"{path}[{i}][{j}]", x) for j, x in enumerate(r)] for i, r in enumerate(xs)])
+    K = np.array([[finite(f"{path}[{i}][{j}]", x) for j, x in enumerate(r)] for i, r in enumerate(xs)])
     if psd:
         if not np.allclose(K, K.T, rtol=1e-12, atol=1e-15):
             raise ConfigError(f"{path}={xs!r} must be symmetric")
@@ -602,7 +602,7 @@ class CustomCoupling(_NotTransparent, _CouplingGains):
         if ":" not in self.system:
             raise ConfigError(f"{path}.system={self.system!r} must be 'package.module:function'")
         for k, v in self.parameters.items():
-            _finite(f"{path}.parameters.{k}", v)
+            finite(f"{path}.parameters.{k}", v)
 
     def factory(self):
         """The function ``system`` names (imported)."""
@@ -734,7 +734,7 @@ class WallConfig:
         if isinstance(self.joint, bool) or not isinstance(self.joint, int) or \
                 not 0 <= self.joint < n:
             raise ConfigError(f"{path}.joint={self.joint!r} must be a joint index in [0, {n})")
-        _finite(f"{path}.position", self.position)
+        finite(f"{path}.position", self.position)
         if self.side not in (1, -1):
             raise ConfigError(f"{path}.side={self.side!r} must be +1 or -1")
         _nonneg(f"{path}.stiffness", self.stiffness)
@@ -912,7 +912,7 @@ class SineConfig:
         _vector(f"{path}.amplitude", self.amplitude, n)
         _positive(f"{path}.frequency", self.frequency)
         _nonneg(f"{path}.start", self.start)
-        _finite(f"{path}.stop", self.stop)
+        finite(f"{path}.stop", self.stop)
         _nonneg(f"{path}.ramp", self.ramp)
         if self.stop < self.start + 2 * self.ramp:
             raise ConfigError(
@@ -1088,10 +1088,10 @@ class DeviceFaults:
         if self.torque_delay > 1000:
             raise ConfigError(f"{path}.torque_delay={self.torque_delay!r} must be <= 1000 ticks")
         _nonneg(f"{path}.velocity_noise", self.velocity_noise)
-        d = _finite(f"{path}.dropped_ticks", self.dropped_ticks)
+        d = finite(f"{path}.dropped_ticks", self.dropped_ticks)
         if not 0.0 <= d < 1.0:
             raise ConfigError(f"{path}.dropped_ticks={self.dropped_ticks!r} must be in [0, 1)")
-        j = _finite(f"{path}.period_jitter", self.period_jitter)
+        j = finite(f"{path}.period_jitter", self.period_jitter)
         if not 0.0 <= j < 1.0:
             raise ConfigError(f"{path}.period_jitter={self.period_jitter!r} must be in [0, 1)")
 
@@ -1469,7 +1469,7 @@ def _check_types(node, tp, path: str, errors: list) -> None:
                 _check_types(v, hints[k], f"{path}.{k}" if path else str(k), errors)
 
 
-def _loaded(text: str, where: str, defaults=None) -> Scenario:
+def parse_scenario(text: str, where: str, defaults=None) -> Scenario:
     from pydrake.common.yaml import yaml_load_typed
 
     tree = _yaml_tree(text, where)
@@ -1517,7 +1517,7 @@ def load_scenario(path: str | os.PathLike) -> Scenario:
         text = p.read_text()
     except (OSError, UnicodeDecodeError) as e:
         raise ConfigError(f"scenario file {str(path)!r}: {e}") from None
-    s = _loaded(text, str(p))
+    s = parse_scenario(text, str(p))
     for o in s.objects:
         if isinstance(o, Mesh) and o.file and not Path(o.file).is_absolute():
             cand = p.parent / o.file
@@ -1571,16 +1571,16 @@ def _apply_overrides(s: Scenario, items: list, *, one_by_one: bool) -> Scenario:
                     s.coupling = make_coupling(cls.kind, **gains)
             doc = "".join(f"{'  ' * d}{k}:\n" for d, k in enumerate(keys[:-1]))
             doc += f"{'  ' * (len(keys) - 1)}{keys[-1]}: {text}\n"
-            s = _loaded(doc, f"--set {item!r}", defaults=s)
+            s = parse_scenario(doc, f"--set {item!r}", defaults=s)
             continue
         try:
-            value = _yaml_value(text)
+            value = yaml_value(text)
         except yaml.YAMLError as e:
             raise ConfigError(f"--set {item!r}: not valid YAML: {' '.join(str(e).split())}") \
                 from None
-        obj, tokens = s, _path_tokens(path, item)
+        obj, tokens = s, path_tokens(path, item)
         for tok in tokens[:-1]:
-            obj = _step(obj, tok, item)
+            obj = path_step(obj, tok, item)
         _assign(obj, tokens[-1], value, item)
         pending.append((item, path, value))
         if one_by_one:
@@ -1598,7 +1598,7 @@ def _type_checked(s: Scenario, pending: list) -> Scenario:
     todo = list(pending)
     pending.clear()
     try:
-        return _loaded(yaml_dump_typed(s), f"--set {todo[-1][0]!r}")
+        return parse_scenario(yaml_dump_typed(s), f"--set {todo[-1][0]!r}")
     except (ValueError, TypeError, RuntimeError, AttributeError) as e:
         if len(todo) > 1:
             raise _RecheckOneByOne() from None
@@ -1613,7 +1613,7 @@ class _RecheckOneByOne(Exception):
     """Several overrides checked at once failed: check them one at a time to name the one."""
 
 
-def _yaml_value(text: str):
+def yaml_value(text: str):
     """A YAML value, with numbers as YAML 1.2 reads them (PyYAML takes ``1e-5`` for a
     string)."""
     import yaml
@@ -1633,7 +1633,7 @@ def _yaml_value(text: str):
     return num(value)
 
 
-def _path_tokens(path: str, item: str) -> list:
+def path_tokens(path: str, item: str) -> list:
     import re
 
     tokens = []
@@ -1653,7 +1653,7 @@ def _field_names(obj) -> list[str] | None:
     return [f.name for f in fields] if fields is not None else None
 
 
-def _step(obj, tok, item):
+def path_step(obj, tok, item):
     if isinstance(tok, int):
         if not isinstance(obj, list) or not 0 <= tok < len(obj):
             raise ConfigError(f"--set {item!r}: index [{tok}] is out of range")
@@ -1669,10 +1669,10 @@ def _step(obj, tok, item):
 
 def _assign(obj, tok, value, item):
     if isinstance(tok, int):
-        _step(obj, tok, item)
+        path_step(obj, tok, item)
         obj[tok] = value
         return
-    _step(obj, tok, item)
+    path_step(obj, tok, item)
     if isinstance(obj, _CouplingGains) and tok in ("B_vc", "K_vc", "b_v"):
         value = _as_gain(value)  # a nested list is the matrix form
     if dc.is_dataclass(obj) and not isinstance(value, GainMatrix):

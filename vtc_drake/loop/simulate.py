@@ -227,9 +227,9 @@ def simulate(scenario: Scenario, *, duration: float | None = None, meshcat=None,
         raise ConfigError(f"simulate: scenario={scenario!r} must be a Scenario (a built-in one: "
                           "vtc_drake.config.scenarios.get_scenario(name))")
     if duration is not None:
-        from vtc_drake.config.schema import _finite
+        from vtc_drake.config.schema import finite
 
-        duration = _finite("duration", duration)
+        duration = finite("duration", duration)
         if not duration > 0:
             raise ConfigError(f"duration={duration!r} must be > 0")
         scenario = dc.replace(scenario, duration=float(duration))

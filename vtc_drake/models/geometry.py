@@ -63,7 +63,7 @@ from vtc_drake.config import Box, Capsule, Cylinder, HalfSpace, Mesh, Sphere
 from vtc_drake.errors import ConfigError
 from vtc_drake.servo import kernels
 
-__all__ = ["Contact", "ProxyGeometry", "check_scenario_geometry", "contact_table",
+__all__ = ["Contact", "ProxyGeometry", "check_scenario_geometry",
            "environment_log",
            "first_contact",
            "num_link_geometries", "scenario_geometry"]

@@ -168,9 +168,9 @@ class SweepSpec:
         key = self.fingerprint()
         s = _BASE.get(key)
         if s is None:
-            from vtc_drake.config.schema import _loaded
+            from vtc_drake.config.schema import parse_scenario
 
-            s = _loaded(self.scenario_yaml, f"sweep {self.name!r}: the base scenario")
+            s = parse_scenario(self.scenario_yaml, f"sweep {self.name!r}: the base scenario")
             s.validate()
             _BASE.clear()
             _BASE[key] = s
@@ -223,11 +223,11 @@ def _split_top(text: str) -> list[str]:
 
 def _resolve(s: Scenario, path: str, item: str):
     """The base scenario's value at ``path`` (the errors name the item)."""
-    from vtc_drake.config.schema import _path_tokens, _step
+    from vtc_drake.config.schema import path_tokens, path_step
 
     obj = s
-    for tok in _path_tokens(path, item):
-        obj = _step(obj, tok, item)
+    for tok in path_tokens(path, item):
+        obj = path_step(obj, tok, item)
     return obj
 
 
@@ -237,12 +237,12 @@ def _is_number_list(v) -> bool:
 
 
 def _label(text: str):
-    from vtc_drake.config.schema import _yaml_value
+    from vtc_drake.config.schema import yaml_value
 
     if text.startswith("!"):
         return text.split()[0][1:].split("{")[0]  # the variant's name
     try:
-        v = _yaml_value(text)
+        v = yaml_value(text)
     except Exception:  # noqa: BLE001 - not YAML: the text is the label
         return text
     if isinstance(v, bool) or not isinstance(v, (int, float)):
@@ -360,7 +360,7 @@ def make_spec(scenario: Scenario, *, grid: Sequence[str] = (), random: Sequence[
     against ``scenario`` (clear errors before any work)."""
     from pydrake.common.yaml import yaml_dump_typed
 
-    from vtc_drake.config.schema import _finite
+    from vtc_drake.config.schema import finite
 
     if not isinstance(scenario, Scenario):
         raise ConfigError(f"sweep: scenario={scenario!r} must be a Scenario")
@@ -382,7 +382,7 @@ def make_spec(scenario: Scenario, *, grid: Sequence[str] = (), random: Sequence[
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise ConfigError(f"--seed={seed!r} must be an integer >= 0")
     if duration is not None:
-        duration = _finite("--duration", duration)
+        duration = finite("--duration", duration)
         if not duration > 0:
             raise ConfigError(f"--duration={duration!r} must be > 0")
     resolve_metrics(metrics)  # the names are checked here
@@ -815,7 +815,7 @@ def _write_table(rows_or_df, path: Path, spec: SweepSpec | None = None) -> Path:
     import pyarrow as pa
     import pyarrow.parquet as pq
 
-    from vtc_drake.files import _tmp_prefix
+    from vtc_drake.files import tmp_prefix
 
     df = rows_or_df if isinstance(rows_or_df, pd.DataFrame) else pd.DataFrame(rows_or_df)
     table = pa.Table.from_pandas(df, preserve_index=False)
@@ -826,7 +826,7 @@ def _write_table(rows_or_df, path: Path, spec: SweepSpec | None = None) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     import tempfile
 
-    fd, tmp = tempfile.mkstemp(prefix=_tmp_prefix(path.name), dir=path.parent)
+    fd, tmp = tempfile.mkstemp(prefix=tmp_prefix(path.name), dir=path.parent)
     os.close(fd)
     try:
         pq.write_table(table, tmp)
