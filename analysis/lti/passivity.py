@@ -488,9 +488,9 @@ def _input_normal(A, B, C0, C1):
     """Similarity transform to input-normal coordinates (controllability Gramian = I).
 
     The KYP LMI is invariant under a change of state coordinates, but its conditioning is not:
-    a lightly damped mode near the unit circle (the pd + observer loop) left Clarabel failing
-    and SCS inaccurate in the raw coordinates. Returns the data unchanged when A is not stable
-    or the Gramian is numerically singular.
+    a lightly damped mode near the unit circle (the transparent coupling + observer loop) left
+    Clarabel failing and SCS inaccurate in the raw coordinates. Returns the data unchanged when
+    A is not stable or the Gramian is numerically singular.
     """
     if A.shape[0] == 0 or np.abs(np.linalg.eigvals(A)).max() >= 1.0:
         return A, B, C0, C1

@@ -30,6 +30,7 @@ __all__ = [
     "DiskMargin",
     "LoopMargins",
     "common_lyapunov",
+    "critical_mode",
     "disk_margin",
     "hinf_norm_exact",
     "hinf_norm_lmi",
@@ -74,6 +75,20 @@ def spectral_radius(sys: Any) -> float:
         return float(np.max(np.abs(p))) if p.size else 0.0
     A = _as_A(sys, "sys")
     return float(np.max(np.abs(np.linalg.eigvals(A)))) if A.size else 0.0
+
+
+def critical_mode(A: np.ndarray, T: float) -> dict:
+    """The largest-modulus eigenvalue of the one-period matrix ``A`` (period ``T`` s):
+    modulus, angle, frequency (rad/s), rate (1/s)."""
+    lam = np.linalg.eigvals(A)
+    i = int(np.argmax(np.abs(lam) + 1e-12 * np.abs(np.angle(lam))))
+    z = lam[i]
+    return {
+        "eigenvalue": [float(z.real), float(z.imag)],
+        "modulus": float(abs(z)),
+        "frequency_rad_s": float(abs(np.angle(z)) / T),
+        "rate_per_s": float(np.log(abs(z)) / T) if abs(z) > 0 else float("-inf"),
+    }
 
 
 def _check_P(P: np.ndarray, A_list, rho: float) -> tuple[float, list[float]]:

@@ -1,6 +1,6 @@
 """Stability of the loop against the hand's impedance, at every equilibrium a scenario visits.
 
-A haptic loop that is stable with one hand may not be with a stiffer one: the transparent (pd)
+A haptic loop that is stable with one hand may not be with a stiffer one: the transparent
 coupling's feedforward is not passive, so the human's stiffness ``K_h`` and damping ``B_h``
 decide. And the answer is not a single threshold: at a contact hold the loop can be unstable,
 then stable again, then unstable as ``K_h`` grows. This module finds **every** stable interval.
@@ -30,6 +30,7 @@ from typing import Sequence
 import numpy as np
 from scipy.optimize import brentq, minimize_scalar
 
+from analysis.lti.stability import critical_mode
 from analysis.sampled_loop.equilibrium import Equilibrium, find_equilibrium
 from analysis.sampled_loop.linearize import LoopJacobians, inert_states
 from vtc_drake.config import Scenario
@@ -214,8 +215,6 @@ class HandLoop:
         return float(np.max(np.abs(np.linalg.eigvals(self.A(K, B)))))
 
     def critical(self, K, B) -> dict:
-        from analysis.sampled_loop.loop_passivity import critical_mode
-
         return critical_mode(self.A(K, B), self.T)
 
     def scenario_for(self, K: float, B: float | None = None) -> tuple[Scenario, list[float]]:

@@ -5,8 +5,8 @@ tools of :mod:`analysis.lti.passivity` and :mod:`analysis.lti.stability`:
 
 * :func:`environment_tf` — the sampled environment ``τ_k = −H(z) y_k`` the device sees through
   the coupling (device position samples to minus the commanded torque), for
-  :func:`~analysis.lti.passivity.min_device_damping` (Colgate). The pd coupling fits this form only
-  with its human-force estimate frozen (the observer cut out).
+  :func:`~analysis.lti.passivity.min_device_damping` (Colgate). The transparent coupling fits
+  this form only with its human-force estimate frozen (the observer cut out).
 * :func:`port_passivity_index` — passivity at the human's port (torque in, device velocity
   out) of the whole loop, observer and feedforward included, from the fast-sampled (lifted)
   model of :func:`~analysis.sampled_loop.linearize.lifted_port_model` and the discrete KYP LMI with supply
@@ -47,6 +47,7 @@ from analysis.lti.lmi import (
 from analysis.lti.passivity import min_device_damping
 from analysis.lti.stability import (
     common_lyapunov,
+    critical_mode,
     disk_margin,
     loop_margins,
     lyapunov_certificate,
@@ -54,6 +55,7 @@ from analysis.lti.stability import (
     spectral_radius,
 )
 from analysis.sampled_loop.equilibrium import Equilibrium, find_equilibrium
+from analysis.sampled_loop.hand_stability import HandLoop, stiffness_intervals
 from analysis.sampled_loop.linearize import LoopJacobians, lifted_port_model, linearize_loop
 from vtc_drake.config import Scenario
 
@@ -214,8 +216,9 @@ def environment_tf(equilibrium: Equilibrium, *, jacobians: LoopJacobians | None 
     """``H(z)`` with ``τ_k = −H(z) y_k``: device position samples to minus the held command.
 
     The coupling's reading of the device position is cut and driven by ``y_k``; its reading of
-    the human force (pd) is cut too, i.e. the estimate is frozen at its equilibrium value. The
-    device and the observer drop out; what is left is coupling + proxy + walls, minimal.
+    the human force (the transparent coupling's) is cut too, i.e. the estimate is frozen at its
+    equilibrium value. The device and the observer drop out; what is left is coupling + proxy +
+    walls, minimal.
     """
     sys = linearize_loop(
         equilibrium.scenario, equilibrium, inputs=("device_position",),
@@ -542,21 +545,6 @@ def closed_loop(equilibrium, jacobians=None) -> ct.StateSpace:
     return sys
 
 
-
-
-def critical_mode(A: np.ndarray, T: float) -> dict:
-    """The largest-modulus eigenvalue: modulus, angle, frequency (rad/s), rate (1/s)."""
-    lam = np.linalg.eigvals(A)
-    i = int(np.argmax(np.abs(lam) + 1e-12 * np.abs(np.angle(lam))))
-    z = lam[i]
-    return {
-        "eigenvalue": [float(z.real), float(z.imag)],
-        "modulus": float(abs(z)),
-        "frequency_rad_s": float(abs(np.angle(z)) / T),
-        "rate_per_s": float(np.log(abs(z)) / T) if abs(z) > 0 else float("-inf"),
-    }
-
-
 @dc.dataclass
 class LoopStability:
     spectral_radius: float
@@ -721,8 +709,6 @@ def robust_stability(
     among them) — the true parameter dependence is nonlinear, so this is a sampled check. A
     scale whose equilibrium does not converge gives vertices marked not verified, never used.
     """
-    from analysis.sampled_loop.hand_stability import HandLoop
-
     verts, As = [], []
     for sc in inertia_scales:
         s = copy.deepcopy(scenario)
@@ -805,8 +791,6 @@ def human_stiffness_boundary(
     them all; use it when stability may return at larger ``K_h``). Raises if the loop is stable
     on the whole range, or if the equilibrium did not converge.
     """
-    from analysis.sampled_loop.hand_stability import HandLoop, stiffness_intervals
-
     qh = list(scenario.device.q0) if hand_setpoint is None else list(hand_setpoint)
     eq = find_equilibrium(scenario, hand_setpoint=qh)
     if not eq.converged:

@@ -29,7 +29,7 @@ def vc():
 
 
 @pytest.fixture(scope="module")
-def pd():
+def tc():
     e = find_equilibrium(contact_task("transparent"), hand_setpoint=[1.75, 0.0])
     return e, LoopJacobians(e)
 
@@ -64,8 +64,8 @@ def test_lifted_kyp_lmi_matches_its_frequency_sweep(vc):
     assert p.index == pytest.approx(p.index_sweep, rel=1e-3)
 
 
-def test_pd_human_port_is_not_passive(pd):
-    e, J = pd
+def test_transparent_human_port_is_not_passive(tc):
+    e, J = tc
     p = port_passivity_index(e, 8, jacobians=J)
     assert not p.passive
     assert p.index > 1.0  # orders of magnitude above b_d: far from passive
@@ -75,8 +75,8 @@ def test_pd_human_port_is_not_passive(pd):
 
 
 @pytest.mark.parametrize("fix", ["vc", "transparent"])
-def test_paper_gains_loop_is_stable_with_a_verified_lyapunov_certificate(fix, vc, pd):
-    e, J = vc if fix == "vc" else pd
+def test_paper_gains_loop_is_stable_with_a_verified_lyapunov_certificate(fix, vc, tc):
+    e, J = vc if fix == "vc" else tc
     st = loop_stability(e, jacobians=J, solvers=("CLARABEL",))
     assert st.stable and st.spectral_radius < 1
     assert st.lyapunov.ok
@@ -102,7 +102,7 @@ def test_sampled_robust_grid_is_stable_for_vc():
         assert r.common_lyapunov.verified
 
 
-def _free_pd(K):
+def _free_tc(K):
     s = inertia_scaling(1.0)
     s.human.sine = None
     s.human.stiffness = [K, K]
@@ -111,14 +111,14 @@ def _free_pd(K):
 
 @pytest.fixture(scope="module")
 def boundary():
-    return human_stiffness_boundary(_free_pd(0.1), hand_setpoint=[0.0, 0.0], K_hi=2.0)
+    return human_stiffness_boundary(_free_tc(0.1), hand_setpoint=[0.0, 0.0], K_hi=2.0)
 
 
-def test_pd_human_stiffness_boundary_in_the_documented_range(boundary):
+def test_transparent_human_stiffness_boundary_in_the_documented_range(boundary):
     assert 0.15 < boundary.K_critical < 0.4
     assert 5.0 < boundary.frequency_rad_s < 12.0
     # VC stays stable far beyond it
-    s = _free_pd(1.0)
+    s = _free_tc(1.0)
     s.coupling = with_coupling(s.coupling, "vc")
     e = find_equilibrium(s, hand_setpoint=[0.0, 0.0])
     assert loop_stability(e, disk_method="sweep").stable
@@ -128,7 +128,7 @@ def test_pd_human_stiffness_boundary_in_the_documented_range(boundary):
 @pytest.mark.parametrize("factor", [1.6, 0.6])
 def test_nonlinear_simulation_oscillates_at_the_predicted_frequency_and_rate(boundary, factor):
     K = factor * boundary.K_critical
-    e = find_equilibrium(_free_pd(K), hand_setpoint=[0.0, 0.0])
+    e = find_equilibrium(_free_tc(K), hand_setpoint=[0.0, 0.0])
     sys = linearize_loop(e.scenario, e, include_human=True)
     A = np.asarray(sys.A)
     T = e.scenario.period
@@ -149,8 +149,8 @@ def test_nonlinear_simulation_oscillates_at_the_predicted_frequency_and_rate(bou
         assert pred["rate_per_s"] < 0 and np.max(np.abs(y[-300:])) < np.max(np.abs(y[:300]))
 
 
-def test_pd_environment_lmi_and_sweep_agree_on_min_device_damping():
-    """The pd environment has a lightly damped mode near the unit circle (|z| ≈ 0.9965); the
+def test_transparent_environment_lmi_and_sweep_agree_on_min_device_damping():
+    """The transparent coupling's environment has a lightly damped mode near the unit circle (|z| ≈ 0.9965); the
     KYP LMI must still agree with the sweep (it did not before input-normal balancing)."""
     from analysis.lti.passivity import min_device_damping
     from analysis.report import contact_setpoint
@@ -163,19 +163,19 @@ def test_pd_environment_lmi_and_sweep_agree_on_min_device_damping():
     r = min_device_damping(environment_tf(eq), method="both")
     assert r.lmi.status == "optimal" and r.verified
     assert abs(r.b_lmi - r.b_sweep) <= 0.01 * r.b_sweep
-    # and the paper's b_d does not satisfy it: PD's feedforward is not passive
+    # and the paper's b_d does not satisfy it: the transparent coupling's feedforward is not passive
     assert r.b_min > 0.0025
 
 
 @pytest.mark.parametrize("fix", ["vc", "transparent"])
-def test_passivity_index_dc_limit_is_the_low_frequency_response(fix, vc, pd):
+def test_passivity_index_dc_limit_is_the_low_frequency_response(fix, vc, tc):
     """The analytic z → 1 limit (Schur split of the impedance's pole at 1) against the lifted
     frequency response evaluated directly just above DC."""
     from analysis.lti.lmi import ss_freqresp
     from analysis.sampled_loop.linearize import lifted_port_model
     from analysis.sampled_loop.loop_passivity import lifted_index_dc_limit, minimal_realization
 
-    e, J = vc if fix == "vc" else pd
+    e, J = vc if fix == "vc" else tc
     R = minimal_realization(lifted_port_model(e, 8, jacobians=J))
     A, B, C, D = (np.asarray(m, float) for m in (R.A, R.B, R.C, R.D))
     lim = lifted_index_dc_limit(A, B, C, D)
@@ -196,7 +196,7 @@ def test_port_index_convergence_in_N_is_reported_honestly():
         st = port_passivity_study(e)
         assert st["converged"] is converges, st["sentence"]
         assert not st["passive"] and st["verified"]  # every N says "not passive"
-        if converges:  # PD at 1 ms: finite, worst at DC (not at a grid edge)
+        if converges:  # transparent at 1 ms: finite, worst at DC (not at a grid edge)
             assert st["omega_worst"] == 0.0 and 50.0 < st["index"] < 100.0
         else:
             assert "not converged" in st["sentence"]
