@@ -175,55 +175,17 @@ def compute_report(scenario: Scenario, *, coupling: str | None = None, robust: b
             "analyse the loop with a joint-space hand (human: !ImpedanceHand), whose "
             "stiffness near a configuration q is Jᵀ K_h J"))
     times: dict[str, float] = {}
-    say("equilibrium and the sampled-data model")
-    eq, J, times["equilibrium_and_model"] = compute.equilibrium(s, qh, deadline)
-    rep["equilibrium"] = eq.as_dict()
-    if not eq.converged:
-        err = (f"the equilibrium with the hand at {qh} did not converge (residuals "
-               f"{eq.residual_continuous:.3g}, {eq.residual_discrete:.3g}): no linear "
-               "analysis is reported")
-        if eq.info.get("settle_stopped"):
-            err += f"; the settling simulation stopped: {eq.info['settle_stopped']}"
-        raise NotVerified(rep, err)
-    rep["hold"] = compute.hold_of(eq, qh)
-    rep["conditions"] = compute.conditions(s, rep["hold"])
-    why = _geometry_gate(s, eq)
-    if why:
-        raise NotVerified(rep, why)
-    if s.objects:  # the contact rows' derivatives, checked against the nonlinear loop
-        say("the linear model against the nonlinear loop at the contact")
-        t0 = time.perf_counter()
-        chk = rep["linear_vs_nonlinear"] = compute.linear_vs_nonlinear(eq, J)
-        times["linear_vs_nonlinear"] = time.perf_counter() - t0
-        if not chk["agrees"]:
-            raise NotVerified(rep, (
-                f"the linear model misses the nonlinear loop at this contact by "
-                f"{100 * chk['worst_relative']:.1f} % ({chk['worst_variable']}, over "
-                f"{chk['ticks']} ticks from a small velocity kick; the check allows "
-                f"{100 * chk['tolerance']:g} %): no margin from it is verified"))
+    eq, J = _checked_equilibrium(rep, s, qh, say, times, deadline)
     st = _stability_steps(rep, eq, J, s, say, times)
     _passivity_steps(rep, eq, J, s, say, times)
     rep["eq2"] = compute.step_eq2(s)
     # the verdicts once (the Z-width marks take Colgate's), again with everything
     rep["verdicts"] = build_verdicts(rep)
-    say("the loop's Z-width: walls (K, B) through the coupling")
-    t0 = time.perf_counter()
-    rep["zwidth"] = compute.step_zwidth(eq, s, rep["hold"], rep["verdicts"]["colgate"]["status"],
-                                        zwidth_n)
-    times["zwidth"] = time.perf_counter() - t0
+    _zwidth_step(rep, eq, s, say, times, zwidth_n)
     if robust:
-        say("robust stability: a sampled grid of inertia estimates and hand impedances")
-        t0 = time.perf_counter()
-        rep["robust"] = compute.step_robust(s, qh)
-        times["robust"] = time.perf_counter() - t0
-    maps: list = []
+        _robust_step(rep, s, qh, say, times)
     holds = {"analysed": (rep["hold"]["label"], eq, J, rep["hold"]["in_contact"])}
-    if boundary:
-        t0 = time.perf_counter()
-        rep["hand_stiffness"], maps = compute.step_hands(s, qh, eq, J, K_range, say,
-                                                         loops=holds)
-        rep["hand_stiffness_maps"] = maps
-        times["hand_stiffness"] = time.perf_counter() - t0
+    maps = _hands_step(rep, s, qh, eq, J, K_range, say, times, holds) if boundary else []
     rep["verdicts"] = build_verdicts(rep)
     rep["verdict_sentences"] = verdict_sentences(rep["verdicts"], rep["conditions"]["loop"])
     rep["consistency"] = consistency(rep)
@@ -279,6 +241,64 @@ def _passivity_steps(rep, eq, J, s, say, times):
     t0 = time.perf_counter()
     rep["port_system"], rep["port_passivity"] = compute.step_port(eq, J)
     times["port_passivity"] = time.perf_counter() - t0
+
+
+def _checked_equilibrium(rep, s, qh, say, times, deadline):
+    """The equilibrium and its sampled-data model ``(eq, J)``, with ``rep``'s equilibrium,
+    hold and conditions; :class:`NotVerified` when it did not converge, a contact has no local
+    model, or the linear model misses the nonlinear loop at a contact."""
+    say("equilibrium and the sampled-data model")
+    eq, J, times["equilibrium_and_model"] = compute.equilibrium(s, qh, deadline)
+    rep["equilibrium"] = eq.as_dict()
+    if not eq.converged:
+        err = (f"the equilibrium with the hand at {qh} did not converge (residuals "
+               f"{eq.residual_continuous:.3g}, {eq.residual_discrete:.3g}): no linear "
+               "analysis is reported")
+        if eq.info.get("settle_stopped"):
+            err += f"; the settling simulation stopped: {eq.info['settle_stopped']}"
+        raise NotVerified(rep, err)
+    rep["hold"] = compute.hold_of(eq, qh)
+    rep["conditions"] = compute.conditions(s, rep["hold"])
+    why = _geometry_gate(s, eq)
+    if why:
+        raise NotVerified(rep, why)
+    if s.objects:  # the contact rows' derivatives, checked against the nonlinear loop
+        say("the linear model against the nonlinear loop at the contact")
+        t0 = time.perf_counter()
+        chk = rep["linear_vs_nonlinear"] = compute.linear_vs_nonlinear(eq, J)
+        times["linear_vs_nonlinear"] = time.perf_counter() - t0
+        if not chk["agrees"]:
+            raise NotVerified(rep, (
+                f"the linear model misses the nonlinear loop at this contact by "
+                f"{100 * chk['worst_relative']:.1f} % ({chk['worst_variable']}, over "
+                f"{chk['ticks']} ticks from a small velocity kick; the check allows "
+                f"{100 * chk['tolerance']:g} %): no margin from it is verified"))
+    return eq, J
+
+
+def _zwidth_step(rep, eq, s, say, times, zwidth_n):
+    say("the loop's Z-width: walls (K, B) through the coupling")
+    t0 = time.perf_counter()
+    rep["zwidth"] = compute.step_zwidth(eq, s, rep["hold"], rep["verdicts"]["colgate"]["status"],
+                                        zwidth_n)
+    times["zwidth"] = time.perf_counter() - t0
+
+
+def _robust_step(rep, s, qh, say, times):
+    say("robust stability: a sampled grid of inertia estimates and hand impedances")
+    t0 = time.perf_counter()
+    rep["robust"] = compute.step_robust(s, qh)
+    times["robust"] = time.perf_counter() - t0
+
+
+def _hands_step(rep, s, qh, eq, J, K_range, say, times, holds) -> list:
+    """Every hold's stable hand-stiffness intervals and regions; the maps (``holds`` gains the
+    holds analysed, for the export)."""
+    t0 = time.perf_counter()
+    rep["hand_stiffness"], maps = compute.step_hands(s, qh, eq, J, K_range, say, loops=holds)
+    rep["hand_stiffness_maps"] = maps
+    times["hand_stiffness"] = time.perf_counter() - t0
+    return maps
 
 
 def _export(rep, holds, out: Path, s) -> None:
