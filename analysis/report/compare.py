@@ -6,14 +6,13 @@ better value marked."""
 from __future__ import annotations
 
 import json
-from html import escape
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import yaml
 
-from analysis.report.page import fmt
+from analysis.report.page import fmt, render_template
 
 __all__ = ["load_report", "compare_reports", "compare_html", "compare_text", "METRICS"]
 
@@ -206,34 +205,22 @@ def compare_text(c: dict) -> str:
 
 
 def compare_html(c: dict) -> str:
-    """The comparison as one page."""
-    e = escape
-    heads = "".join(f"<th>[{i}] <a href='{e(Path(n).resolve().as_uri())}/report.html'>"
-                    f"{e(n)}</a></th>" for i, n in enumerate(c["reports"]))
-
-    def table(title, rows):
-        return (f"<h2>{e(title)}</h2><table><tr><th></th>{heads}</tr>" + "".join(rows)
-                + "</table>")
-
-    ins = [f"<tr><th>{e(r['what'])}</th>" + "".join(f"<td>{e(str(v))}</td>" for v in r["values"])
-           + "</tr>" for r in c["inputs"]]
-    ins += [f"<tr><th><code>{e(r['path'])}</code></th>" + "".join(
-        f"<td>{e(fmt(v))}</td>" for v in r["values"]) + "</tr>" for r in c["fields"]]
-    if not ins:
-        ins = [f"<tr><th>all inputs</th><td colspan='{len(c['reports'])}'>identical</td></tr>"]
+    """The comparison as one page (``templates/compare.html.j2``, autoescaped; every value
+    formatted here)."""
     css = {"yes": "yes", "no": "no"}
-    ver = [f"<tr><th>{e(v['question'])}</th>" + "".join(
-        f"<td><span class='{css.get(s, 'na')}'>{e(s)}</span></td>" for s in v["statuses"])
-        + "</tr>" for v in c["verdicts"]]
-    num = [f"<tr><th>{e(n['row'])} <small>({n['better']} is better)</small></th>" + "".join(
-        f"<td{' class=best' if n['best'] == i else ''}>{e(fmt(v, 6, 'n/a'))}"
-        f"{' ★' if n['best'] == i else ''}</td>" for i, v in enumerate(n["values"])) + "</tr>"
-        for n in c["numbers"]]
-    return ("<!doctype html><html><head><meta charset='utf-8'><title>vtc compare</title><style>"
-            "body{font-family:sans-serif;max-width:1100px;margin:auto}table{border-collapse:"
-            "collapse}td,th{border:1px solid #ccc;padding:3px 8px;text-align:left}"
-            ".yes{color:#fff;background:#009E73;padding:1px 6px}.no{color:#fff;background:"
-            "#D55E00;padding:1px 6px}.na{background:#ddd;padding:1px 6px}td.best{background:"
-            "#e3f4ec;font-weight:bold}</style></head><body><h1>Reports compared</h1>"
-            + table("Inputs that differ", ins) + table("Verdicts", ver)
-            + table("Numbers (★ the better value of each row)", num) + "</body></html>")
+    ctx = {
+        "reports": [{"name": n, "href": f"{Path(n).resolve().as_uri()}/report.html"}
+                    for n in c["reports"]],
+        "inputs": [{"what": r["what"], "code": False, "cells": [str(v) for v in r["values"]]}
+                   for r in c["inputs"]]
+        + [{"what": r["path"], "code": True, "cells": [fmt(v) for v in r["values"]]}
+           for r in c["fields"]],
+        "verdicts": [{"question": v["question"],
+                      "statuses": [{"css": css.get(s, "na"), "text": s} for s in v["statuses"]]}
+                     for v in c["verdicts"]],
+        "numbers": [{"row": n["row"], "better": n["better"],
+                     "cells": [{"text": fmt(v, 6, "n/a"), "best": n["best"] == i}
+                                for i, v in enumerate(n["values"])]}
+                    for n in c["numbers"]],
+    }
+    return render_template("compare.html.j2", **ctx)

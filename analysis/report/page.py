@@ -8,11 +8,16 @@ from pathlib import Path
 import jinja2
 import numpy as np
 
-__all__ = ["fmt", "render_report", "render_not_verified"]
+__all__ = ["fmt", "render_report", "render_not_verified", "render_template"]
 
 _ENV = jinja2.Environment(
     loader=jinja2.FileSystemLoader(str(Path(__file__).parent / "templates")),
     autoescape=True, undefined=jinja2.StrictUndefined, trim_blocks=True, lstrip_blocks=True)
+
+
+def render_template(name: str, **ctx) -> str:
+    """One of ``templates/`` rendered (autoescaped, an undefined name an error)."""
+    return _ENV.get_template(name).render(**ctx)
 
 
 def fmt(v, p: int = 4, none: str = "not defined") -> str:
@@ -275,7 +280,7 @@ def render_report(rep: dict, figs: dict, *, title: str) -> str:
         "times": [(k, f"{v:.3g}") for k, v in rep["times_s"].items()],
         "figs": figs,
     }
-    return _ENV.get_template("report.html.j2").render(**ctx)
+    return render_template("report.html.j2", **ctx)
 
 
 def render_not_verified(error: str) -> str:
