@@ -22,7 +22,7 @@ def _on_off(s: str) -> bool:
     raise argparse.ArgumentTypeError(f"--antiwindup={s!r} must be 'on' or 'off'")
 
 
-def _scenario_from_args(args):
+def _scenario_from_args(args, *, validate: bool = True):
     from vtc_drake.config import apply_overrides, coupling_kind, with_coupling
     from vtc_drake.config.scenarios import get_scenario
     from vtc_drake.errors import ConfigError
@@ -65,7 +65,7 @@ def _scenario_from_args(args):
         if not args.duration > 0:
             raise ConfigError(f"--duration={args.duration!r} must be > 0")
         s = dc.replace(s, duration=args.duration)
-    return s.validate()
+    return s.validate() if validate else s
 
 
 def _add_scenario_args(p):
@@ -133,13 +133,16 @@ WAIT_TIMEOUT_S = 600.0
 
 
 def cmd_simulate(args) -> int:
-    from vtc_drake.config import save_scenario, scenario_warnings
     from vtc_drake.errors import ConfigError
     from vtc_drake.files import OutputFolder, check_output_file
-    from vtc_drake.loop.guard import SimulationStopped, interrupts_noted
-    from vtc_drake.loop.simulate import check_size, simulate
+    from vtc_drake.loop.guard import interrupts_noted
+    from vtc_drake.loop.simulate import check_size
+    from vtc_drake.plan import resolve, scenario_warnings
 
-    s = _scenario_from_args(args)
+    plan = resolve(_scenario_from_args(args, validate=False),
+                   backend="fast" if args.backend == "auto" else args.backend,
+                   continuous=args.continuous, servo=args.servo)
+    s = plan.scenario
     _compile_notice()
     log = not args.no_log
     check_size(s, log=log, where="--duration")
@@ -158,79 +161,107 @@ def cmd_simulate(args) -> int:
                 raise ConfigError(f"--html={str(html)!r} would overwrite the run's "
                                   f"{html.name}: give another name")
             html = folder.file(html.name)
-        scene = meshcat = None
-        if args.meshcat or html:
-            from vtc_drake.output.visualization import ArmScene, start_meshcat
+        meshcat, scene = _simulate_scene(args, s, folder, html)
+        code, r, html, recorded, info = _simulate_run(args, plan, folder, log, html, meshcat,
+                                                      scene)
+        if code is not None:
+            return code
+    return _simulate_report(args, s, r, info, folder, log, html, recorded, meshcat, scene)
 
-            meshcat = start_meshcat()
-            scene = ArmScene(
-                meshcat,
-                device_lengths=s.device.arm.draw_lengths(),
-                proxy_lengths=s.proxy.arm.draw_lengths(),
-                walls=[(w.joint, w.position, w.side) for w in s.walls],
-                view=args.view, hand_target=getattr(s.human, "kind", "") == "impedance",
-            )
-            if args.meshcat:
-                from vtc_drake.output.visualization import (
-                    legend_entries,
-                    replay_title,
-                    wait_for_browser,
-                    write_live_page,
-                )
 
-                objects = bool(s.objects)
-                live = write_live_page(meshcat, "live: " + replay_title(s),
-                                       legend_entries(scene, objects),
-                                       copy_to=folder.file("view.html"))
-                print(f"meshcat: {meshcat.web_url()} (with a title and a legend: "
-                      f"{live.resolve().as_uri()}; a copy is kept in "
-                      f"{folder.path} at the end)", flush=True)
-                if args.no_wait:
-                    print("vtc simulate: not waiting for a browser (--no-wait): the run "
-                          "starts now", flush=True)
-                else:
-                    print(f"vtc simulate: waiting for a browser: open {meshcat.web_url()} or "
-                          "the page above (the run starts when one connects; --no-wait starts "
-                          "it at once)", flush=True)
-                    try:
-                        wait_for_browser(meshcat, timeout=WAIT_TIMEOUT_S)
-                    except TimeoutError as e:
-                        raise ConfigError(f"{e} (--no-wait starts without one)") from None
-                    print("vtc simulate: a browser connected", flush=True)
-        stop = None
-        print(f"simulating {s.name} ({s.coupling.kind}, {s.duration:g} s, {s.num_ticks} "
-              "ticks; Ctrl-C stops it and keeps the log so far)", flush=True)
-        try:
-            r = simulate(s, scene=scene if args.meshcat else None,
-                         realtime_rate=1.0 if args.meshcat else 0.0, backend=args.backend,
-                         continuous=args.continuous, servo=args.servo, log=log)
-        except SimulationStopped as e:
-            stop, r = e, e.result
-        info = {"command": "simulate", "scenario": s.name, "coupling": s.coupling.kind,
-                "duration_s": s.duration, "ticks_logged": len(r.t), "final": r.final,
-                "provenance": _run_provenance(args)}
-        if r.passivity and len(r.t):
-            info["passivity"] = passivity_summary(s, r)
-        name = "log.csv" if stop is None else "log.partial.csv"
+def _simulate_scene(args, s, folder, html):
+    """The meshcat scene of ``vtc simulate`` (live with ``--meshcat``, recorded for
+    ``--html``): ``(meshcat, scene)``, both None without either."""
+    from vtc_drake.errors import ConfigError
+
+    if not (args.meshcat or html):
+        return None, None
+    from vtc_drake.output.visualization import ArmScene, start_meshcat
+
+    meshcat = start_meshcat()
+    scene = ArmScene(
+        meshcat,
+        device_lengths=s.device.arm.draw_lengths(),
+        proxy_lengths=s.proxy.arm.draw_lengths(),
+        walls=[(w.joint, w.position, w.side) for w in s.walls],
+        view=args.view, hand_target=getattr(s.human, "kind", "") == "impedance",
+    )
+    if not args.meshcat:
+        return meshcat, scene
+    from vtc_drake.output.visualization import (
+        legend_entries,
+        replay_title,
+        wait_for_browser,
+        write_live_page,
+    )
+
+    live = write_live_page(meshcat, "live: " + replay_title(s),
+                           legend_entries(scene, bool(s.objects)),
+                           copy_to=folder.file("view.html"))
+    print(f"meshcat: {meshcat.web_url()} (with a title and a legend: "
+          f"{live.resolve().as_uri()}; a copy is kept in "
+          f"{folder.path} at the end)", flush=True)
+    if args.no_wait:
+        print("vtc simulate: not waiting for a browser (--no-wait): the run "
+              "starts now", flush=True)
+        return meshcat, scene
+    print(f"vtc simulate: waiting for a browser: open {meshcat.web_url()} or "
+          "the page above (the run starts when one connects; --no-wait starts "
+          "it at once)", flush=True)
+    try:
+        wait_for_browser(meshcat, timeout=WAIT_TIMEOUT_S)
+    except TimeoutError as e:
+        raise ConfigError(f"{e} (--no-wait starts without one)") from None
+    print("vtc simulate: a browser connected", flush=True)
+    return meshcat, scene
+
+
+def _simulate_run(args, plan, folder, log, html, meshcat, scene):
+    """Run the plan of ``vtc simulate`` and write the run's folder: ``(exit code of a stopped
+    run or None, result, html path, whether it was recorded, the run's record)``."""
+    from vtc_drake.config import save_scenario
+    from vtc_drake.loop.guard import SimulationStopped
+    from vtc_drake.loop.simulate import simulate
+
+    s = plan.scenario
+    stop = None
+    print(f"simulating {s.name} ({s.coupling.kind}, {s.duration:g} s, {s.num_ticks} "
+          "ticks; Ctrl-C stops it and keeps the log so far)", flush=True)
+    try:
+        r = simulate(plan, scene=scene if args.meshcat else None,
+                     realtime_rate=1.0 if args.meshcat else 0.0, log=log)
+    except SimulationStopped as e:
+        stop, r = e, e.result
+    info = {"command": "simulate", "scenario": s.name, "coupling": s.coupling.kind,
+            "duration_s": s.duration, "ticks_logged": len(r.t), "final": r.final,
+            "provenance": _run_provenance(args)}
+    if r.passivity and len(r.t):
+        info["passivity"] = passivity_summary(s, r)
+    name = "log.csv" if stop is None else "log.partial.csv"
+    if log:
+        r.to_csv(folder.file(name))
+    save_scenario(s, folder.file("scenario.yaml"))
+    if html is not None and folder.tmp in html.parents and stop is None:
+        from vtc_drake.output.visualization import record_result_html
+
+        record_result_html(r, html, meshcat=meshcat, scene=scene)
+        html = folder.final(html)
+        recorded = True
+    else:
+        recorded = False
+    if stop is not None:
+        folder.commit(status=stop.status, reason=str(stop), stopped_at_s=stop.time, **info)
+        print(f"vtc: error: {stop}", file=sys.stderr)
         if log:
-            r.to_csv(folder.file(name))
-        save_scenario(s, folder.file("scenario.yaml"))
-        if html is not None and folder.tmp in html.parents and stop is None:
-            from vtc_drake.output.visualization import record_result_html
+            print(f"vtc: the {len(r.t)} ticks before it are in {folder.path / name} "
+                  f"(partial; {folder.path / 'run.json'} says why)", file=sys.stderr)
+        return _stopped_exit(stop), r, html, recorded, info
+    folder.commit(**info)
+    return None, r, html, recorded, info
 
-            record_result_html(r, html, meshcat=meshcat, scene=scene)
-            html = folder.final(html)
-            recorded = True
-        else:
-            recorded = False
-        if stop is not None:
-            folder.commit(status=stop.status, reason=str(stop), stopped_at_s=stop.time, **info)
-            print(f"vtc: error: {stop}", file=sys.stderr)
-            if log:
-                print(f"vtc: the {len(r.t)} ticks before it are in {folder.path / name} "
-                      f"(partial; {folder.path / 'run.json'} says why)", file=sys.stderr)
-            return _stopped_exit(stop)
-        folder.commit(**info)
+
+def _simulate_report(args, s, r, info, folder, log, html, recorded, meshcat, scene) -> int:
+    """What ``vtc simulate`` says once its folder is in place."""
     print(f"simulated {s.name} ({s.coupling.kind}, {s.duration:g} s, {s.num_ticks} ticks) "
           f"in {r.wall_time:.2f} s wall")
     if "passivity" in info:
@@ -276,7 +307,7 @@ def _run_provenance(args) -> dict:
 
 def cmd_analyze(args) -> int:
     from analysis.report import analyze
-    from vtc_drake.config import scenario_warnings
+    from vtc_drake.plan import scenario_warnings
     from vtc_drake.errors import ConfigError
     from vtc_drake.files import OutputFolder
 

@@ -29,6 +29,7 @@ from scipy.optimize import root
 from vtc_drake.config import Scenario, make_human
 from vtc_drake.errors import ConfigError
 from vtc_drake.loop.diagram import build_diagram
+from vtc_drake.plan import num_contact_rows
 
 __all__ = [
     "Equilibrium",
@@ -60,7 +61,7 @@ class LoopStateMap:
 
     def __init__(self, diagram, scenario: Scenario):
         n = scenario.num_joints
-        m = scenario.num_contact_rows
+        m = num_contact_rows(scenario)
         ctx = diagram.CreateDefaultContext()
         self.nc = ctx.num_continuous_states()
         self.names: list[str] = []

@@ -36,6 +36,7 @@ from scipy.linalg import expm
 
 from analysis.sampled_loop.equilibrium import Equilibrium, LoopStateMap
 from vtc_drake.loop.diagram import build_diagram
+from vtc_drake.plan import num_contact_rows
 from vtc_drake.servo.layouts import proxy_layout
 
 __all__ = [
@@ -229,7 +230,7 @@ class LoopJacobians:
 
     def _select(self, outputs: Sequence[str]) -> tuple[np.ndarray, list[str]]:
         n = self.n
-        lay = proxy_layout(n, self.scenario.num_contact_rows)
+        lay = proxy_layout(n, num_contact_rows(self.scenario))
         rows, names = [], []
         for nm in outputs:
             if nm == "coordination_error":

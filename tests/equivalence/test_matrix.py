@@ -27,13 +27,9 @@ from vtc_drake.config.scenarios import (
     saturation,
 )
 from vtc_drake.errors import ConfigError
-from vtc_drake.loop.diagram import (
-    build_diagram,
-    initialize_context,
-    resolve_choices,
-    symbolic_supported,
-)
+from vtc_drake.loop.diagram import build_diagram, initialize_context
 from vtc_drake.loop.simulate import _collect, make_simulator
+from vtc_drake.plan import resolve_choices, symbolic_supported
 
 
 def _cases():

@@ -11,6 +11,7 @@ from vtc_drake.config import ArmConfig, paper_device_arm, paper_proxy_arm
 from vtc_drake.config.scenarios import contact_task, n_joint_contact_task
 from vtc_drake.loop.simulate import simulate
 from vtc_drake.models import planar_chain_urdf
+from vtc_drake.plan import arm_model
 
 
 def test_urdf_device_and_proxy_reproduce_the_closed_form_loop(tmp_path):
@@ -67,7 +68,7 @@ def test_fast_backend_runs_the_device_as_a_multibody_plant_equal_to_the_referenc
         x, y = getattr(a, key), getattr(b, key)
         assert np.abs(x - y).max() <= 1e-7 * max(1.0, np.abs(x).max()), key
     assert set(a.energy) == set(b.energy) == {"human_work", "motor_work", "dissipated"}
-    model = s.device.arm.build()
+    model = arm_model(s.device.arm, "device.arm")
     for r in (a, b):
         for k in (0, len(r.t) // 2, len(r.t) - 1):
             np.testing.assert_allclose(r.energy["human_work"][k], a.energy["human_work"][k],
@@ -99,7 +100,7 @@ def test_inertia_scaled_impedances_keep_eq2_per_joint_and_a_fast_explicit_integr
     s = n_joint_contact_task(model_file="arm7.urdf", impedances="inertia", duration=2.0)
     u = n_joint_contact_task(model_file="arm7.urdf", duration=2.0)
     T = s.period
-    M = np.diag(s.device.arm.build().mass_matrix(np.zeros(7)))
+    M = np.diag(arm_model(s.device.arm, "device.arm").mass_matrix(np.zeros(7)))
     b = np.asarray(s.device.damping)
     np.testing.assert_allclose(b / b[0], M / M[0], rtol=1e-12)
     assert (b > np.asarray(s.coupling.K_vc) * T / 2 + np.asarray(s.coupling.B_vc)).all()

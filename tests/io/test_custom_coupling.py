@@ -16,8 +16,9 @@ from vtc_drake.cli import main
 from vtc_drake.config import make_coupling, save_scenario
 from vtc_drake.config.scenarios import contact_task
 from vtc_drake.errors import ConfigError
-from vtc_drake.loop.diagram import build_diagram, resolve_choices
+from vtc_drake.loop.diagram import build_diagram
 from vtc_drake.loop.simulate import simulate
+from vtc_drake.plan import resolve_choices
 
 DIAGRAMS = Path(__file__).resolve().parents[2] / "diagrams"
 

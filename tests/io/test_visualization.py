@@ -387,7 +387,7 @@ def test_the_live_scene_draws_the_hands_target_from_the_loop(meshcat, backend):
     source (which `vtc play` moves), or the scenario's trajectory at the time (python)."""
     from vtc_drake.config.scenarios import contact_task
     from vtc_drake.loop.diagram import build_diagram
-    from vtc_drake.systems.human import HandTrajectory
+    from vtc_drake.models.hand import HandTrajectory
 
     s = contact_task("vc")
     d = build_diagram(s, meshcat=meshcat, backend=backend)

@@ -9,6 +9,7 @@ from conftest import contact_run
 
 from vtc_drake.config import paper_device_arm, paper_proxy_arm
 from vtc_drake.models import passive_decomposition
+from vtc_drake.plan import arm_model
 from vtc_drake.servo.layouts import proxy_layout
 from vtc_drake.systems.coupling import Coupling
 
@@ -21,7 +22,7 @@ BV = np.diag([0.0015, 0.0013])
 def setup(kind, eta=1.0, terms=False, seed=0):
     rng = np.random.default_rng(seed)
     dev = paper_device_arm().build(scale=1.2)  # an estimate, not the true device
-    prx = paper_proxy_arm().build()
+    prx = arm_model(paper_proxy_arm(), "arm")
     c = Coupling(kind, dev, prx, T, B, K, BV, eta=eta, coupling_terms=terms, num_walls=1,
                  device_state_size=4)
     ctx = c.CreateDefaultContext()

@@ -60,7 +60,8 @@ def test_a_torque_delay_of_d_ticks_applies_the_command_d_ticks_late(d):
 
 def test_the_encoder_rounds_to_its_counts_and_noise_has_its_spread():
     from vtc_drake.config import DeviceFaults
-    from vtc_drake.systems.device_faults import DeviceSensors, fault_draws
+    from vtc_drake.plan import fault_draws
+    from vtc_drake.systems.device_faults import DeviceSensors
 
     f = DeviceFaults(encoder_counts=1000, velocity_noise=0.1, seed=3)
     noise, _ = fault_draws(f, 2, 20000)
@@ -77,7 +78,7 @@ def test_the_encoder_rounds_to_its_counts_and_noise_has_its_spread():
 
 
 def test_a_dropped_tick_holds_the_torque_and_the_proxy():
-    from vtc_drake.systems.device_faults import fault_draws
+    from vtc_drake.plan import fault_draws
 
     s = apply_overrides(contact_task("vc"), ["faults.dropped_ticks=0.1", "faults.seed=7"])
     r = simulate(s, duration=2.0)

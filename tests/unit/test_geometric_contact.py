@@ -23,8 +23,8 @@ from vtc_drake.config import (
     with_coupling,
 )
 from vtc_drake.config.scenarios import get_scenario
-from vtc_drake.loop.diagram import device_models
 from vtc_drake.loop.simulate import simulate
+from vtc_drake.plan import arm_models as device_models
 
 GANTRY = """<?xml version="1.0"?>
 <robot name="gantry">
@@ -345,7 +345,8 @@ def test_the_task_space_hand_is_jacobian_transpose_of_its_cartesian_spring():
     """``F_h = Jᵀ (K_h (x_h − x) − B_h J q̇)`` against the planar chain's closed-form tip and
     Jacobian (``x = Σ L_i (cos θ_i, sin θ_i)``, ``θ = cumsum(q)``)."""
     from vtc_drake.config import paper_device_arm
-    from vtc_drake.systems.human import HandTrajectory, TaskSpaceHuman
+    from vtc_drake.models.hand import HandTrajectory
+    from vtc_drake.systems.human import TaskSpaceHuman
 
     arm = paper_device_arm()
     L = np.array(arm.lengths)
@@ -371,7 +372,8 @@ def test_a_task_space_hand_brings_the_device_tip_to_its_target(backend):
     tip at the hand's target (reachable, away from singularities), on either backend; the hand's
     work is what the device meter integrates."""
     from vtc_drake.config import TaskSpaceHand, paper_device_arm
-    from vtc_drake.systems.human import HandTrajectory, TaskSpaceHuman
+    from vtc_drake.models.hand import HandTrajectory
+    from vtc_drake.systems.human import TaskSpaceHuman
 
     target = [0.12, 0.14, 0.0]
     s = Scenario(name="task-space-hand", duration=8.0,

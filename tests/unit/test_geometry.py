@@ -13,6 +13,7 @@ from pydrake.math import RigidTransform, RollPitchYaw
 from vtc_drake.config import ArmConfig, Box, Cylinder, HalfSpace, Mesh, Sphere
 from vtc_drake.errors import ConfigError
 from vtc_drake.models.geometry import ProxyGeometry
+from vtc_drake.plan import arm_model
 from vtc_drake.servo import kernels
 from vtc_drake.systems.common import model_terms
 
@@ -192,7 +193,7 @@ def test_npmi_energy_identity_with_many_moving_contacts():
         Box(size=[0.3, 0.3, 0.3], pose=pose([1.0, 0.95, 0.0]), point_contact_stiffness=250.0),
     ]
     g = geometry(objects, n=3, margin=0.1)
-    model = arm(3).build()
+    model = arm_model(arm(3), "arm")
     n, T = 3, 1e-3
     q = np.array([0.2, 0.3, 0.1])
     nu = np.zeros(n)

@@ -11,10 +11,11 @@ from analysis.lti.observer_design import (
 )
 from vtc_drake.config import ObserverConfig, paper_device_arm
 from vtc_drake.models import ClosedFormPlanarChain
+from vtc_drake.plan import arm_model
 
 
 def test_chen_condition_matches_the_exact_lmi_boundary():
-    m = paper_device_arm().build()
+    m = arm_model(paper_device_arm(), "arm")
     X = m.two_link_constants()[3]
     qd2 = 10.0
     ok = chen_condition(m, qd2, 1.01 * X * qd2)
@@ -35,7 +36,7 @@ def _traj(n, seed, qamp, vmax):
 @pytest.mark.parametrize("n", [2, 3])
 def test_designed_gain_makes_error_dynamics_converge_on_random_trajectories(n):
     if n == 2:
-        m = paper_device_arm().build()
+        m = arm_model(paper_device_arm(), "arm")
     else:
         m = ClosedFormPlanarChain(masses=[0.05, 0.04, 0.03], inertias=[8e-5, 5e-5, 2e-5],
                                   lengths=[0.13, 0.1, 0.08])
@@ -56,7 +57,7 @@ def test_designed_gain_makes_error_dynamics_converge_on_random_trajectories(n):
 
 
 def test_condition_fails_for_a_gain_below_the_velocity_term():
-    m = paper_device_arm().build()
+    m = arm_model(paper_device_arm(), "arm")
     X = m.two_link_constants()[3]
     Y = 0.5 * X * 10.0 * np.array([[1.0, 0.0], [1.0, 1.0]])
     q = np.array([[0.0, np.pi / 2]])

@@ -23,10 +23,10 @@ from vtc_drake.config import (
 )
 from vtc_drake.config.scenarios import contact_task
 from vtc_drake.errors import ConfigError
-from vtc_drake.loop.diagram import device_models
 from vtc_drake.loop.guard import SimulationStopped
 from vtc_drake.loop.simulate import simulate
 from vtc_drake.measure.ledger import energy_ledger, log_columns, read_log
+from vtc_drake.plan import arm_models as device_models
 
 T = 1e-3
 

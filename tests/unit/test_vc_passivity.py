@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 
 from vtc_drake.config import DeviceConfig, ImpedanceHand, Scenario, VirtualCoupling, WallConfig
-from vtc_drake.loop.diagram import device_models
 from vtc_drake.loop.simulate import simulate
+from vtc_drake.plan import arm_models as device_models
 
 
 def random_human_run(seed, *, damping, b_v, B_vc, K_vc, duration, faults=None):

@@ -53,7 +53,6 @@ from vtc_drake.config.schema import (
     paper_device_arm,
     paper_proxy_arm,
     save_scenario,
-    scenario_warnings,
     with_coupling,
 )
 
@@ -104,6 +103,5 @@ __all__ = [
     "paper_device_arm",
     "paper_proxy_arm",
     "save_scenario",
-    "scenario_warnings",
     "with_coupling",
 ]

@@ -12,6 +12,7 @@ the defaults of :class:`CouplingConfig` / :class:`WallConfig` / :class:`Observer
 
 import copy
 import dataclasses as dc
+import functools
 import math
 import os
 from pathlib import Path
@@ -66,7 +67,6 @@ __all__ = [
     "apply_overrides",
     "load_scenario",
     "save_scenario",
-    "scenario_warnings",
     "DeviceFaults",
     "GainMatrix",
 ]
@@ -178,6 +178,26 @@ def _matrix_or_diag(path: str, xs, n: int, *, psd: bool) -> np.ndarray:
 # arms
 
 
+#: the degrees of freedom of each joint type of URDF and SDFormat (Drake's parsers)
+_JOINT_DOFS = {"revolute": 1, "continuous": 1, "prismatic": 1, "screw": 1, "universal": 2,
+               "revolute2": 2, "planar": 3, "ball": 3, "floating": 6, "fixed": 0}
+
+
+@functools.lru_cache(maxsize=32)
+def _file_joint_count(path: str, mtime_ns: int) -> int:
+    """The movable joints of a URDF/SDFormat file, from its XML (once per version of the
+    file): the config layer sizes its per-joint lists without building the model."""
+    import xml.etree.ElementTree as ET
+
+    try:
+        root = ET.parse(path).getroot()
+    except (ET.ParseError, OSError) as e:
+        raise ConfigError(f"model_file={path!r}: not readable XML ({e})") from None
+    joints = root.iter("joint")
+    return sum(_JOINT_DOFS.get(j.get("type", ""), 0) for j in joints
+               if j.get("type") is not None)
+
+
 @dc.dataclass
 class ArmConfig:
     """A fixed-base serial arm: a closed-form planar chain or a URDF/SDFormat file.
@@ -205,6 +225,10 @@ class ArmConfig:
                 raise ConfigError(f"{path}.{name}={v!r} must be a list of numbers (one per "
                                   "link)")
         if self.model_file:
+            if self.num_joints < 1:  # resolves the file (an error names it) and reads it
+                raise ConfigError(f"{path}.model_file={self.model_file!r}: no movable joint "
+                                  "in the file (a URDF/SDFormat arm has revolute or "
+                                  "prismatic joints)")
             return
         n = len(self.masses)
         if n < 1:
@@ -218,16 +242,14 @@ class ArmConfig:
             for i, (c, l) in enumerate(zip(self.coms, self.lengths)):
                 if c > l:
                     raise ConfigError(f"{path}.coms[{i}]={c!r} must be <= lengths[{i}]={l!r}")
-        lam = np.linalg.eigvalsh(self.build().mass_matrix(np.zeros(n)))
-        if not lam[0] > 1e-12 * lam[-1] or not lam[0] > 1e-15:
-            raise ConfigError(f"{path}: the mass matrix is singular to working precision "
-                              f"(eigenvalues {lam[0]:.3g} .. {lam[-1]:.3g} kg m^2 at q = 0): "
-                              "give the links real masses and inertias")
 
     @property
     def num_joints(self) -> int:
+        """The joint count: a planar chain's links, a model file's movable joints (counted in
+        its XML; :func:`vtc_drake.plan.resolve` checks the count against the built model)."""
         if self.model_file:
-            return self.build().n
+            path = self.resolved_model_file()
+            return _file_joint_count(str(path), path.stat().st_mtime_ns)
         return len(self.masses)
 
     def resolved_model_file(self) -> Path:
@@ -239,21 +261,6 @@ class ArmConfig:
         if not p.exists():
             raise ConfigError(f"model_file={self.model_file!r}: no such file")
         return p
-
-    def build(self, scale: float = 1.0):
-        """The :class:`~vtc_drake.models.ManipulatorModel` of this arm (inertias x ``scale``)."""
-        from vtc_drake.models import ClosedFormPlanarChain, MultibodyManipulator
-
-        if self.model_file:
-            model = MultibodyManipulator.from_file(str(self.resolved_model_file()))
-        else:
-            model = ClosedFormPlanarChain(
-                masses=self.masses,
-                inertias=self.inertias,
-                lengths=self.lengths,
-                coms=self.coms or None,
-            )
-        return model if scale == 1.0 else model.scaled(scale)
 
     def draw_lengths(self) -> list[float]:
         """The link lengths a planar drawing uses: ``lengths`` when it has one per joint (a
@@ -1127,9 +1134,6 @@ class Scenario:
     simulator: SimulatorConfig = dc.field(default_factory=default_simulator_config)
     faults: DeviceFaults = dc.field(default_factory=DeviceFaults)
 
-    def __post_init__(self):
-        self.validate()
-
     def __eq__(self, other) -> bool:
         """Equal when they write the same YAML (Drake's ``SimulatorConfig`` has no ``==``)."""
         if not isinstance(other, Scenario):
@@ -1141,16 +1145,6 @@ class Scenario:
     @property
     def num_joints(self) -> int:
         return self.device.arm.num_joints
-
-    @property
-    def num_contact_rows(self) -> int:
-        """The proxy's contact rows: one per wall, then one per (object, link geometry) pair
-        (:mod:`vtc_drake.models.geometry`)."""
-        if not self.objects:
-            return len(self.walls)
-        from vtc_drake.models.geometry import num_link_geometries
-
-        return len(self.walls) + len(self.objects) * num_link_geometries(self.proxy.arm)
 
     @property
     def num_ticks(self) -> int:
@@ -1250,10 +1244,6 @@ class Scenario:
         check(self.faults.validate, "faults")
         if errors:
             raise ConfigError("\n".join(errors))
-        if self.objects:  # the geometry itself: every link's collision shape, and the start
-            from vtc_drake.models.geometry import check_scenario_geometry
-
-            check_scenario_geometry(self)
         return self
 
     def replace(self, **changes) -> "Scenario":
@@ -1261,52 +1251,6 @@ class Scenario:
         return dc.replace(self, **changes)
 
 
-def scenario_warnings(s: Scenario) -> list[str]:
-    """Where the physics is at risk, or an option does nothing: one line each.
-
-    * the paper's eq (2) (passivity of the standard coupling's spring and damper against the
-      device damping b_d and the proxy damping b_v), per joint, and Colgate's condition of the
-      coupling as an environment (``b_d ≥ K_vc T/2 + B_vc``) when even that fails;
-    * observer settings changed from their defaults that the loop never reads (the standard
-      coupling, or the transparent one fed the true human force, only log the estimate);
-    * a device inertia estimate for the standard coupling (only the observer uses it).
-    """
-    from analysis.lti.passivity import vc_passivity_margins
-
-    out = []
-    n, T = s.num_joints, s.period
-    c = s.coupling
-    B, K, bv = (np.diag(m) if np.ndim(m) == 2 else m for m in c.matrices(n))
-    offdiag = any(np.ndim(m) == 2 and np.any(m - np.diag(np.diag(m))) for m in c.matrices(n))
-    if not offdiag:
-        m = vc_passivity_margins(s.device.damping, B, K, bv, T)
-        for j in range(n):
-            if not m.device_ok[j]:
-                need = s.device.damping[j] - m.device_margin[j]
-                colgate = K[j] * T / 2 + B[j]
-                tail = ("" if s.device.damping[j] >= colgate else
-                        f"; Colgate's b_d >= K_vc T/2 + B_vc = {colgate:.3g} fails too")
-                out.append(f"eq (2) fails on joint {j}: device.damping[{j}] = "
-                           f"{s.device.damping[j]:.3g} < 2 B_vc + K_vc T = {need:.3g} N m s "
-                           f"(the coupling is not guaranteed passive{tail})")
-            if not m.proxy_ok[j]:
-                need = bv[j] - m.proxy_margin[j]
-                out.append(f"eq (2) fails on joint {j}: coupling.b_v[{j}] = {bv[j]:.3g} < "
-                           f"K_vc T/2 = {need:.3g} N m s (the proxy side is not guaranteed "
-                           "passive)")
-    if c.kind == "vc" or (c.kind == "transparent" and c.human_force == "true"):
-        why = ("the standard coupling" if c.kind == "vc"
-               else "the transparent coupling fed the true human force")
-        d = ObserverConfig()
-        changed = [f for f in ("c", "gain", "antiwindup")
-                   if getattr(s.observer, f) != getattr(d, f)]
-        if changed:
-            out.append(f"observer.{', observer.'.join(changed)} has no effect on the loop: "
-                       f"{why} does not use the force estimate (it is only logged)")
-        if c.kind == "vc" and s.device.inertia_estimate_scale != 1.0:
-            out.append("device.inertia_estimate_scale has no effect on the loop: the standard "
-                       "coupling does not use the device model (only the logged observer does)")
-    return out
 
 
 def _yaml_tree(text: str, where: str):
@@ -1528,7 +1472,7 @@ def load_scenario(path: str | os.PathLike) -> Scenario:
             cand = p.parent / arm.model_file
             if cand.exists():
                 arm.model_file = str(cand)
-    return s.validate()
+    return s
 
 
 def apply_overrides(s: Scenario, items) -> Scenario:
@@ -1585,7 +1529,7 @@ def _apply_overrides(s: Scenario, items: list, *, one_by_one: bool) -> Scenario:
         pending.append((item, path, value))
         if one_by_one:
             s = _type_checked(s, pending)
-    return _type_checked(s, pending).validate()
+    return _type_checked(s, pending)
 
 
 def _type_checked(s: Scenario, pending: list) -> Scenario:

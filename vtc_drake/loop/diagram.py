@@ -15,22 +15,18 @@ from pydrake.systems.primitives import (
 
 from vtc_drake.config import Scenario
 from vtc_drake.errors import ConfigError
-from vtc_drake.models.contact import Wall
+from vtc_drake.plan import LoopPlan, plan_of, plant_device
 from vtc_drake.systems.coupling import Coupling
 from vtc_drake.systems.force_observer import DiscreteForceObserver, ForceObserver
 from vtc_drake.systems.haptic_device import ENERGY_STATES, HapticDevice
 from vtc_drake.systems.haptic_servo import HapticServo
-from vtc_drake.systems.human import ForceProfileHuman, HandTrajectory, ImpedanceHuman
+from vtc_drake.systems.human import ForceProfileHuman, ImpedanceHuman
 from vtc_drake.systems.virtual_proxy import VirtualProxy
 from vtc_drake.systems.virtual_wall import VirtualWalls
 
 __all__ = [
-    "BACKENDS",
-    "CONTINUOUS",
     "COUPLING_PORTS",
-    "SERVOS",
     "make_coupling_system",
-    "tick_schedule",
     "add_continuous_observer",
     "add_device",
     "add_fused_servo",
@@ -38,18 +34,12 @@ __all__ = [
     "add_loggers",
     "add_modular_servo",
     "add_visualizer",
-    "resolve_choices",
     "LOGGED_PORTS",
     "build_device_diagram",
     "build_diagram",
-    "device_models",
     "initialize_context",
-    "multibody_device_model",
-    "symbolic_supported",
 ]
 
-#: ``build_diagram`` backends
-BACKENDS = ("python", "symbolic", "fast")
 
 #: logger system name -> (system name, output port name)
 LOGGED_PORTS = {
@@ -64,119 +54,14 @@ LOGGED_PORTS = {
 }
 
 
-def device_models(scenario: Scenario):
-    """(true device model, the estimate the coupling and observer use, proxy model)."""
-    dev = scenario.device
-    true_model = dev.arm.build()
-    if dev.estimate_arm is not None:
-        est = dev.estimate_arm.build()
-    else:
-        est = dev.arm.build(scale=dev.inertia_estimate_scale)
-    return true_model, est, scenario.proxy.arm.build()
-
-
-def symbolic_supported(scenario: Scenario) -> bool:
-    """Whether the continuous half of ``scenario`` can be compiled (closed-form planar chains
-    with n <= 3; the estimated model only matters for a continuous observer)."""
-    from vtc_drake.systems.symbolic_backend import supports
-
-    true_model, est_model, _ = device_models(scenario)
-    return supports(true_model) and (
-        scenario.observer.sampling == "discrete" or supports(est_model))
-
-
-def multibody_device_model(scenario: Scenario):
-    """The ``MultibodyManipulator`` the fast backend runs as a continuous ``MultibodyPlant``
-    device, or None: a URDF/SDFormat arm itself, and a planar chain too long for the symbolic
-    backend (n > 3) as the URDF of the same chain (:func:`~vtc_drake.models.planar_chain_urdf`;
-    its ``M`` equals the closed form to rounding)."""
-    return _plant_device(device_models(scenario)[0], symbolic_supported(scenario))
-
-
-def _plant_device(model, symbolic_ok: bool):
-    from vtc_drake.models import ClosedFormPlanarChain, MultibodyManipulator
-
-    if isinstance(model, MultibodyManipulator):
-        return model
-    if isinstance(model, ClosedFormPlanarChain) and not symbolic_ok:
-        return MultibodyManipulator.from_planar_chain(model.masses, model.inertias,
-                                                      model.lengths, model.coms)
-    return None
-
-
-#: the continuous half: Python reference LeafSystems, compiled Drake systems built from the
-#: same equations (closed-form chains, n <= 3), or the device as a ``MultibodyPlant``
-CONTINUOUS = ("reference", "compiled", "plant")
-#: the discrete half: one LeafSystem per element, or all of them fused into one HapticServo
-SERVOS = ("modular", "fused")
-
-
-def resolve_choices(scenario: Scenario, backend: str = "python", continuous: str | None = None,
-                    servo: str | None = None, *,
-                    variable_rate: bool = False) -> tuple[str, str]:
-    """``(continuous, servo)`` for a scenario: the two independent choices of
-    :func:`build_diagram`, from ``backend`` (``"python"`` = reference + modular,
-    ``"symbolic"`` = compiled + modular, ``"fast"`` = the fastest continuous half the arms
-    allow + fused) unless given."""
-    if backend not in BACKENDS:
-        raise ConfigError(f"backend={backend!r} must be one of {BACKENDS}")
-    custom = scenario.coupling.kind == "custom"
-    if servo is None and not variable_rate:  # a coupling of one's own: the modular servo
-        servo = "fused" if backend == "fast" and not custom else "modular"
-    if servo == "fused" and custom:
-        raise ConfigError("servo='fused' runs the built-in couplings; a CustomCoupling "
-                          "needs servo='modular'")
-    if variable_rate and servo is None:
-        servo = "fused" if not custom else "modular"
-    if variable_rate and servo != "fused":
-        raise ConfigError("a variable servo rate (faults.period_jitter, tick_times) runs in "
-                          f"the fused servo (servo='fused'); this loop's servo is {servo!r}"
-                          + (" (a CustomCoupling)" if custom else ""))
-    if variable_rate and scenario.faults.torque_delay:
-        raise ConfigError(f"faults.torque_delay={scenario.faults.torque_delay!r} with a "
-                          "variable servo rate is not supported (the delay line samples at "
-                          "the constant period)")
-    if scenario.faults.dropped_ticks > 0 and servo != "fused":
-        raise ConfigError(f"faults.dropped_ticks={scenario.faults.dropped_ticks!r} runs in the "
-                          "fused servo (servo='fused', the default backend); this loop's servo "
-                          f"is {servo!r}" + (" (a CustomCoupling)" if custom else ""))
-    if continuous is None:
-        if backend == "python":
-            continuous = "reference"
-        elif backend == "symbolic":
-            continuous = "compiled"
-        elif symbolic_supported(scenario):
-            continuous = "compiled"
-        else:
-            continuous = "plant" if _plant_device(device_models(scenario)[0], False) else \
-                "reference"
-    if continuous not in CONTINUOUS:
-        raise ConfigError(f"continuous={continuous!r} must be one of {CONTINUOUS}")
-    if servo not in SERVOS:
-        raise ConfigError(f"servo={servo!r} must be one of {SERVOS}")
-    if continuous == "compiled" and not symbolic_supported(scenario):
-        raise ConfigError(
-            "backend='symbolic' (continuous='compiled') needs closed-form planar chains with "
-            "n <= 3; use backend='python' or 'fast' for this arm")
-    if continuous == "plant" and _plant_device(device_models(scenario)[0], False) is None:
-        raise ConfigError("continuous='plant' needs a URDF/SDFormat arm or a planar chain")
-    return continuous, servo
-
-
 @dc.dataclass
 class _Loop:
-    """What the steps of :func:`build_diagram` share: the scenario decoded once, and the
-    loop's signals as they are added."""
+    """What the steps of :func:`build_diagram` share: the plan (the scenario decoded once),
+    and the loop's signals as they are added."""
 
-    scenario: Scenario
-    continuous: str
-    servo: str
+    plan: LoopPlan
     track_energy: bool
     builder: DiagramBuilder
-    n: int = 0
-    period: float = 0.0
-    models: tuple = ()
-    traj: object = None
     observer_gain: object = None  # Y of the observer
     device_state: object = None  # [q, v, energies]
     energy: object = None  # the device's energy integrals (ENERGY_STATES)
@@ -188,21 +73,22 @@ class _Loop:
     observer_torque_in: object = None
     device_torque: object = None  # the commanded torque (the servo's output)
     device_state_measured: object = None  # what the servo samples (add_sensors)
-    tick_times: object = None  # a variable rate's tick times (None: every period)
     proxy_state: object = None
     proxy_layout: object = None
-    geometry: object = None  # the objects' contacts (vtc_drake.models.geometry.ProxyGeometry)
+    servo_as: str | None = None  # the device diagram's own choice of how the human is built
 
     def __post_init__(self):
-        from vtc_drake.models.geometry import scenario_geometry
+        self.observer_gain = self.plan.observer_gain
 
-        s = self.scenario
-        self.n = s.num_joints
-        self.period = s.period
-        self.geometry = scenario_geometry(s)
-        self.models = device_models(s)
-        self.traj = HandTrajectory(s.human.waypoints, s.human.sine)
-        self.observer_gain = s.observer.gain_matrix(self.n)
+    scenario = property(lambda self: self.plan.scenario)
+    continuous = property(lambda self: self.plan.continuous)
+    servo = property(lambda self: self.servo_as or self.plan.servo)
+    n = property(lambda self: self.plan.n)
+    period = property(lambda self: self.plan.period)
+    models = property(lambda self: self.plan.models)
+    traj = property(lambda self: self.plan.hand)
+    geometry = property(lambda self: self.plan.geometry)
+    tick_times = property(lambda self: self.plan.tick_times)
 
     @property
     def discrete_observer(self) -> bool:
@@ -215,30 +101,12 @@ class _Loop:
         self.builder.Connect(a, b)
 
 
-def tick_schedule(scenario: Scenario, tick_times=None):
-    """The tick times of a variable-rate loop: ``tick_times`` as given (checked), or drawn
-    from ``faults.period_jitter``; ``None`` for the constant rate. The times start at 0,
-    increase, and end with the first tick past ``duration``."""
-    if tick_times is None:
-        j = scenario.faults.period_jitter
-        if not j:
-            return None
-        from vtc_drake.systems.device_faults import jittered_tick_times
-
-        return jittered_tick_times(scenario.period, scenario.duration, j, scenario.faults.seed)
-    t = np.asarray(tick_times, float).reshape(-1)
-    if len(t) < 2 or not np.isfinite(t).all() or t[0] != 0.0 or not (np.diff(t) > 0).all():
-        raise ConfigError(f"tick_times (length {len(t)}) must start at 0 and increase")
-    if t[-1] <= scenario.duration:
-        raise ConfigError(f"tick_times end at {t[-1]:g} s: they must reach past "
-                          f"duration={scenario.duration:g} s")
-    return t
-
-
-def build_diagram(scenario: Scenario, *, meshcat=None, track_energy: bool = True,
+def build_diagram(scenario: Scenario | LoopPlan, *, meshcat=None, track_energy: bool = True,
                   log: bool = True, scene=None, backend: str = "python",
                   continuous: str | None = None, servo: str | None = None, tick_times=None):
-    """Build the sampled-data haptic loop of ``scenario`` as a Drake ``Diagram``.
+    """Build the sampled-data haptic loop of ``scenario`` as a Drake ``Diagram``: from its
+    :class:`~vtc_drake.plan.LoopPlan` (resolved here from a Scenario, with the choices below;
+    a plan carries its own).
 
     Two independent choices (:func:`resolve_choices`; ``backend`` names common pairs):
 
@@ -265,12 +133,10 @@ def build_diagram(scenario: Scenario, *, meshcat=None, track_energy: bool = True
     compiled or plant continuous half, call :func:`initialize_context` on a new context
     (``simulate`` does).
     """
-    scenario.validate()
-    schedule = tick_schedule(scenario, tick_times)
-    continuous, servo = resolve_choices(scenario, backend, continuous, servo,
-                                        variable_rate=schedule is not None)
-    loop = _Loop(scenario, continuous, servo, track_energy, DiagramBuilder())
-    loop.tick_times = schedule
+    plan = plan_of(scenario, backend=backend, continuous=continuous, servo=servo,
+                   tick_times=tick_times)
+    loop = _Loop(plan, track_energy, DiagramBuilder())
+    servo = plan.servo
     add_device(loop)
     add_human(loop)
     if track_energy:
@@ -287,7 +153,7 @@ def build_diagram(scenario: Scenario, *, meshcat=None, track_energy: bool = True
     if meshcat is not None or scene is not None:
         add_visualizer(loop, meshcat, scene)
     diagram = loop.builder.Build()
-    diagram.set_name(f"haptic_loop[{scenario.name}]")
+    diagram.set_name(f"haptic_loop[{plan.scenario.name}]")
     return diagram
 
 
@@ -297,8 +163,8 @@ def build_device_diagram(scenario: Scenario):
     (the command held over each period), output ports ``device_state`` ``[q, v]``,
     ``applied_torque`` (after saturation) and ``human_torque``. What
     :class:`~vtc_drake.realtime.device_io.StandInDevice` runs."""
-    continuous, _ = resolve_choices(scenario, "fast", None, None)
-    loop = _Loop(scenario, continuous, "fused", False, DiagramBuilder())
+    plan = plan_of(scenario, backend="fast")
+    loop = _Loop(plan, False, DiagramBuilder(), servo_as="fused")
     add_device(loop)
     add_human(loop)
     b = loop.builder
@@ -307,7 +173,7 @@ def build_device_diagram(scenario: Scenario):
     b.ExportOutput(loop.applied_torque, "applied_torque")
     b.ExportOutput(loop.human_torque, "human_torque")
     diagram = b.Build()
-    diagram.set_name(f"device[{scenario.name}]")
+    diagram.set_name(f"device[{plan.scenario.name}]")
     return diagram
 
 
@@ -329,7 +195,7 @@ def add_device(loop: _Loop) -> None:
     loop.applied_torque = sat.get_output_port()
     loop.torque_in = sat.get_input_port()
     if loop.continuous == "plant":  # its forward dynamics in C++
-        plant_model = _plant_device(true_model, False)
+        plant_model = plant_device(true_model, False)
         loop.device_state, tau_in, human_in = sb.add_multibody_device(
             loop.builder, plant_model, dev.damping)
         loop.connect(sat.get_output_port(), tau_in)
@@ -430,10 +296,7 @@ def _observer_torque(loop: _Loop):
 def add_fused_servo(loop: _Loop) -> None:
     """The whole discrete half as one :class:`HapticServo`."""
     cc = loop.scenario.coupling
-    _, est_model, proxy_model = loop.models
-    servo = loop.add("servo", HapticServo.from_scenario(
-        loop.scenario, est_model, proxy_model, tick_times=loop.tick_times,
-        geometry=loop.geometry))
+    servo = loop.add("servo", HapticServo.from_plan(loop.plan))
     loop.device_torque = servo.GetOutputPort("device_torque")
     loop.connect(loop.device_state_measured, servo.GetInputPort("device_state"))
     loop.connect(loop.applied_torque, servo.GetInputPort("applied_torque"))
@@ -455,10 +318,10 @@ def add_sensors(loop: _Loop) -> None:
     loop.device_state_measured = loop.device_state
     if not f.sensing:
         return
-    from vtc_drake.systems.device_faults import DeviceSensors, fault_draws
+    from vtc_drake.systems.device_faults import DeviceSensors
 
-    noise, _ = fault_draws(f, loop.n, loop.scenario.num_ticks + 2)
-    sensors = loop.add("sensors", DeviceSensors(loop.n, loop.period, f.encoder_counts, noise))
+    sensors = loop.add("sensors", DeviceSensors(loop.n, loop.period, f.encoder_counts,
+                                                loop.plan.velocity_noise))
     loop.connect(loop.device_state, sensors.GetInputPort("device_state"))
     loop.device_state_measured = sensors.GetOutputPort("measured_state")
 
@@ -492,9 +355,9 @@ def add_modular_servo(loop: _Loop) -> None:
         loop.connect(loop.device_state_measured, observer.GetInputPort("device_state"))
         loop.estimate = observer.GetOutputPort("human_torque_estimate")
         loop.observer_torque_in = observer.GetInputPort("torque")
-    m = s.num_contact_rows
+    m = loop.plan.num_contact_rows
     coupling = loop.add("coupling", make_coupling_system(
-        s, est_model, proxy_model))
+        s, est_model, proxy_model, num_contact_rows=m))
     proxy = loop.add("proxy", VirtualProxy(proxy_model, T, s.proxy.q0, s.proxy.v0, m))
     loop.device_torque = coupling.GetOutputPort("device_torque")
     loop.connect(_observer_torque(loop), loop.observer_torque_in)
@@ -505,8 +368,7 @@ def add_modular_servo(loop: _Loop) -> None:
     loop.connect(coupling.GetOutputPort("proxy_impedance"),
                  proxy.GetInputPort("coupling_impedance"))
     if m:
-        walls = loop.add("walls", VirtualWalls([Wall.from_config(w, T) for w in s.walls], n, T,
-                                               loop.geometry))
+        walls = loop.add("walls", VirtualWalls(loop.plan.walls, n, T, loop.geometry))
         loop.connect(proxy.GetOutputPort("state"), walls.GetInputPort("proxy_state"))
         loop.connect(walls.GetOutputPort("contacts"), proxy.GetInputPort("contacts"))
         loop.connect(walls.GetOutputPort("device_pulse"), coupling.GetInputPort("device_pulse"))
@@ -528,14 +390,26 @@ COUPLING_PORTS = (("input", ("device_state", "proxy_state", "human_force", "devi
                   ("output", ("proxy_impedance", "device_torque")))
 
 
-def make_coupling_system(scenario: Scenario, device_model, proxy_model):
+def device_models(scenario: Scenario):
+    """(true device model, the estimate the coupling and observer use, proxy model): the
+    plan's :func:`~vtc_drake.plan.arm_models`."""
+    from vtc_drake.plan import arm_models
+
+    return tuple(arm_models(scenario))
+
+
+def make_coupling_system(scenario: Scenario, device_model, proxy_model, *,
+                         num_contact_rows: int | None = None):
     """The coupling ``LeafSystem`` of ``scenario.coupling``: :class:`Coupling` for the built-in
     kinds; for a :class:`~vtc_drake.config.CustomCoupling` the system its function returns,
     called as ``function(config, device_model, proxy_model, period, num_walls,
     device_state_size)`` (the device state is ``[q, v]``: ``2 n``), checked for the ports of
-    :data:`COUPLING_PORTS`."""
+    :data:`COUPLING_PORTS`. ``num_contact_rows`` is the plan's (counted from the scenario when
+    not given)."""
+    from vtc_drake.plan import num_contact_rows as count_rows
+
     cc, n, T = scenario.coupling, scenario.num_joints, scenario.period
-    m = scenario.num_contact_rows
+    m = count_rows(scenario) if num_contact_rows is None else num_contact_rows
     if cc.kind != "custom":
         B_vc, K_vc, b_v = cc.matrices(n)
         return Coupling(cc.kind, device_model, proxy_model, T, B_vc, K_vc, b_v, eta=cc.eta,

@@ -34,6 +34,7 @@ from vtc_drake.errors import (
     SimulationStopped,
     SimulationTimedOut,
 )
+from vtc_drake.plan import num_contact_rows
 
 __all__ = [
     "CHUNK_TICKS",
@@ -127,7 +128,7 @@ class Watch:
                 self._estimate = lambda ctx: port.Eval(servo.GetMyContextFromRoot(ctx))[d_hat]
         else:
             proxy = diagram.GetSubsystemByName("proxy")
-            lay = proxy_layout(n, scenario.num_contact_rows)
+            lay = proxy_layout(n, num_contact_rows(scenario))
             port = proxy.GetOutputPort("state")
             self._proxy = lambda ctx: port.Eval(proxy.GetMyContextFromRoot(ctx))
         self._lay = lay

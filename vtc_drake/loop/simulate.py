@@ -10,6 +10,7 @@ import numpy as np
 from pydrake.systems.analysis import ApplySimulatorConfig, Simulator
 
 from vtc_drake.config import Scenario
+from vtc_drake.config.schema import finite
 from vtc_drake.errors import ConfigError
 from vtc_drake.files import atomic_write_text
 from vtc_drake.loop.diagram import LOGGED_PORTS, build_diagram, initialize_context
@@ -20,6 +21,7 @@ from vtc_drake.loop.guard import (
     configure_integrator,
     scheduled_servo,
 )
+from vtc_drake.plan import LoopPlan, num_contact_rows, plan_of
 from vtc_drake.servo.layouts import proxy_layout
 
 __all__ = ["SimulationResult", "simulate", "make_simulator", "check_size", "CSV_COLUMNS",
@@ -200,11 +202,12 @@ def make_simulator(diagram, scenario: Scenario) -> Simulator:
     return sim
 
 
-def simulate(scenario: Scenario, *, duration: float | None = None, meshcat=None,
+def simulate(scenario: Scenario | LoopPlan, *, duration: float | None = None, meshcat=None,
              realtime_rate: float = 0.0, scene=None, backend: str = "auto",
              continuous: str | None = None, servo: str | None = None,
              log: bool = True, tick_times=None) -> SimulationResult:
-    """Simulate ``scenario`` for ``duration`` (default ``scenario.duration``) seconds.
+    """Simulate ``scenario`` (or its :class:`~vtc_drake.plan.LoopPlan`, resolved once) for
+    ``duration`` (default ``scenario.duration``) seconds.
 
     How the loop is built: ``continuous`` (``"reference"``, ``"compiled"``, ``"plant"``) and
     ``servo`` (``"modular"``, ``"fused"``), see :func:`~vtc_drake.loop.diagram.build_diagram`;
@@ -223,21 +226,21 @@ def simulate(scenario: Scenario, *, duration: float | None = None, meshcat=None,
     rate: a hardware log's, say; ``faults.period_jitter`` draws them), the rows then at the
     ticks (``t``).
     """
-    if not isinstance(scenario, Scenario):
+    if isinstance(scenario, LoopPlan) and duration is not None:
+        scenario = scenario.scenario  # resolved again below, with the duration
+    if not isinstance(scenario, (Scenario, LoopPlan)):
         raise ConfigError(f"simulate: scenario={scenario!r} must be a Scenario (a built-in one: "
-                          "vtc_drake.config.scenarios.get_scenario(name))")
+                          "vtc_drake.config.scenarios.get_scenario(name)) or its LoopPlan")
     if duration is not None:
-        from vtc_drake.config.schema import finite
-
         duration = finite("duration", duration)
         if not duration > 0:
             raise ConfigError(f"duration={duration!r} must be > 0")
         scenario = dc.replace(scenario, duration=float(duration))
+    plan = plan_of(scenario, backend="fast" if backend == "auto" else backend,
+                   continuous=continuous, servo=servo, tick_times=tick_times)
+    scenario = plan.scenario
     check_size(scenario, log=log)
-    if backend == "auto":
-        backend = "fast"
-    diagram = build_diagram(scenario, meshcat=meshcat, scene=scene, backend=backend,
-                            continuous=continuous, servo=servo, log=log, tick_times=tick_times)
+    diagram = build_diagram(plan, meshcat=meshcat, scene=scene, log=log)
     scheduled = scheduled_servo(diagram)
     sim = make_simulator(diagram, scenario)
     initialize_context(diagram, sim.get_mutable_context(), scenario)
@@ -315,7 +318,7 @@ def _collect(diagram, context, scenario, N, wall, stopped=None, log=True) -> Sim
         for name in LOGGED_PORTS:
             if diagram.HasSubsystemNamed(name):
                 logs[name] = diagram.GetSubsystemByName(name).FindLog(context).data().T.copy()
-        lay = proxy_layout(n, scenario.num_contact_rows)
+        lay = proxy_layout(n, num_contact_rows(scenario))
     if stopped is not None:  # the ticks whose every quantity was logged
         N = max(min(d.shape[0] - (1 if name == "log_observer" else 2)
                     for name, d in logs.items()), -1)

@@ -50,7 +50,7 @@ def energy_ledger(scenario, cols: dict) -> dict:
     stored), ``feedforward``, its settled work (device + proxy). Needs
     the device's energy integrals in the log (``device_human_work``: logged when tracked, the
     default)."""
-    from vtc_drake.loop.diagram import device_models
+    from vtc_drake.plan import arm_models
 
     n = scenario.num_joints
     if "device_human_work" not in cols:
@@ -58,7 +58,7 @@ def energy_ledger(scenario, cols: dict) -> dict:
                          "device's energy (build_diagram(track_energy=True), the default)")
     q1, v1 = _joints(cols, "q_device", n), _joints(cols, "qd_device", n)
     q2 = _joints(cols, "q_proxy", n)
-    dev = device_models(scenario)[0]
+    dev = arm_models(scenario).device
     kin = np.array([0.5 * v @ np.asarray(dev.mass_matrix(q), float) @ v
                     for q, v in zip(q1, v1)])
     K = scenario.coupling.matrices(n)[1]

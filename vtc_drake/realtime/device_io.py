@@ -107,10 +107,10 @@ class NetworkServo:
     the compiled kernels), then :meth:`run`."""
 
     def __init__(self, scenario: Scenario, *, bind=("127.0.0.1", 0), device=None):
-        from vtc_drake.loop.diagram import device_models
+        from vtc_drake.plan import arm_models
         from vtc_drake.systems.haptic_servo import HapticServo
 
-        _, est, proxy = device_models(scenario)
+        _, est, proxy = arm_models(scenario)
         self.scenario = scenario
         self.servo = HapticServo.from_scenario(scenario, est, proxy)
         ctx = self.servo.CreateDefaultContext()

@@ -12,30 +12,7 @@ from pydrake.systems.framework import LeafSystem
 
 from vtc_drake.systems.common import NO_TIME_DERIVATIVES
 
-__all__ = ["DeviceSensors", "fault_draws", "jittered_tick_times"]
-
-
-def fault_draws(faults, n: int, ticks: int):
-    """The velocity noise ``(ticks, n)`` (rad/s) and the dropped-tick mask ``(ticks,)`` of
-    ``faults``, drawn from its seed (the same scenario gives the same faults)."""
-    rng = np.random.default_rng(faults.seed)
-    noise = (faults.velocity_noise * rng.standard_normal((ticks, n))
-             if faults.velocity_noise > 0 else np.zeros((ticks, n)))
-    dropped = (rng.random(ticks) < faults.dropped_ticks if faults.dropped_ticks > 0
-               else np.zeros(ticks, bool))
-    dropped[0] = False  # the first tick always runs (it primes the servo)
-    return noise, dropped
-
-
-def jittered_tick_times(period: float, duration: float, jitter: float, seed: int):
-    """Tick times ``t_0 = 0, t_k+1 = t_k + T (1 + u_k)``, ``u_k`` uniform in ``[−j, j]``:
-    the ticks up to ``duration`` and the first one past it (where the last tick's row is
-    logged). Drawn from its own stream of ``seed`` (the noise and the drops keep theirs)."""
-    rng = np.random.default_rng([seed, 1])
-    times = [0.0]
-    while len(times) < 2 or times[-1] <= duration:
-        times.append(times[-1] + period * (1.0 + jitter * (2.0 * rng.random() - 1.0)))
-    return np.array(times)
+__all__ = ["DeviceSensors"]
 
 
 class DeviceSensors(LeafSystem):

@@ -209,7 +209,7 @@ class HapticServo(LeafSystem):
         B_vc, K_vc, b_v = cc.matrices(n)
         dropped = None
         if s.faults.dropped_ticks > 0:
-            from vtc_drake.systems.device_faults import fault_draws
+            from vtc_drake.plan import fault_draws
 
             dropped = fault_draws(s.faults, n, s.num_ticks + 2)[1]
         return cls(cc.kind, device_model, proxy_model, T, B_vc, K_vc, b_v,
@@ -221,6 +221,25 @@ class HapticServo(LeafSystem):
                    use_input_force=cc.human_force == "true" or not sampled,
                    device_state_size=device_state_size, dropped=dropped,
                    tick_times=tick_times, geometry=geometry, passivity=cc.passivity)
+
+    @classmethod
+    def from_plan(cls, plan, *, device_state_size: int | None = None) -> "HapticServo":
+        """The servo of a :class:`~vtc_drake.plan.LoopPlan`: its coupling, walls, geometry,
+        proxy start, the observer when sampled, the dropped ticks and the tick times, with the
+        plan's estimated device model and proxy model (nothing decoded again)."""
+        s, n = plan.scenario, plan.n
+        cc, dev = s.coupling, s.device
+        sampled = s.observer.sampling == "discrete"
+        B_vc, K_vc, b_v = cc.matrices(n)
+        return cls(cc.kind, plan.models.estimate, plan.models.proxy, plan.period, B_vc, K_vc,
+                   b_v, plan.walls, eta=cc.eta, coupling_terms=cc.coupling_terms, q1_0=dev.q0,
+                   proxy_q0=s.proxy.q0, proxy_v0=s.proxy.v0,
+                   observer=(plan.observer_gain, dev.damping) if sampled else None,
+                   antiwindup=s.observer.antiwindup,
+                   use_input_force=cc.human_force == "true" or not sampled,
+                   device_state_size=device_state_size,
+                   dropped=plan.dropped if s.faults.dropped_ticks > 0 else None,
+                   tick_times=plan.tick_times, geometry=plan.geometry, passivity=cc.passivity)
 
     def tick_checked(self, x, tau_prev, q1, v1, human_force, applied_torque, *, periods=None):
         """One servo period as a pure function that fails safe: ``(x_new, torque, fault)``

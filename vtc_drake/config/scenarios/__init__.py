@@ -118,6 +118,7 @@ def n_joint_contact_task(n: int = 7, *, model_file: str = "", coupling: str = "v
     """
     from vtc_drake.config import ArmConfig, ProxyConfig
     from vtc_drake.models import PLANAR7_PARAMETERS
+    from vtc_drake.plan import arm_model
 
     if impedances not in ("uniform", "inertia"):
         raise ConfigError(f"impedances={impedances!r} must be 'uniform' or 'inertia'")
@@ -137,7 +138,7 @@ def n_joint_contact_task(n: int = 7, *, model_file: str = "", coupling: str = "v
     zeros = [0.0] * n
     scale = np.ones(n)
     if impedances == "inertia":
-        d = np.diag(dev_arm.build().mass_matrix(np.zeros(n)))
+        d = np.diag(arm_model(dev_arm, "device.arm").mass_matrix(np.zeros(n)))
         scale = d / d[0]
     sc = [float(x) for x in scale]
     wp = [[t, q] + [0.0] * (n - 1) for t, q in

@@ -1,0 +1,389 @@
+"""The plan: a scenario validated once and decoded into everything the loop is built from.
+
+:func:`resolve` is the edge between configuration and the loop. It checks the scenario's
+values once (:meth:`~vtc_drake.config.Scenario.validate`, then what needs a model: the arms'
+mass matrices, a model file's joint count, the objects against the proxy's start), builds each
+arm model once, and returns a frozen :class:`LoopPlan`:
+
+* the device, estimate and proxy models;
+* the walls as the servo's rows, the objects' geometry, the number of contact rows;
+* the hand's trajectory and the observer's gain matrix;
+* the fault draws (velocity noise, dropped ticks) and, at a variable rate, the tick times;
+* the choice of the continuous half and of the servo.
+
+The diagram builder, the simulation, the equilibrium search and the live player read the
+plan; none of them re-checks the scenario. A caller that holds a :class:`Scenario` passes it
+to :func:`resolve` (or to a function that takes either, which resolves it).
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses as dc
+
+import numpy as np
+
+from vtc_drake.config import ObserverConfig, Scenario
+from vtc_drake.errors import ConfigError
+from vtc_drake.models import ClosedFormPlanarChain, ManipulatorModel, MultibodyManipulator
+from vtc_drake.models.contact import Wall, wall_table
+from vtc_drake.models.hand import HandTrajectory
+
+__all__ = [
+    "BACKENDS",
+    "CONTINUOUS",
+    "SERVOS",
+    "ArmModels",
+    "LoopPlan",
+    "arm_model",
+    "arm_models",
+    "compilable",
+    "fault_draws",
+    "jittered_tick_times",
+    "num_contact_rows",
+    "plant_device",
+    "plan_of",
+    "resolve",
+    "resolve_choices",
+    "scenario_warnings",
+    "symbolic_supported",
+    "tick_schedule",
+]
+
+#: the usual pairs of choices: reference + modular, compiled + modular, fastest + fused
+BACKENDS = ("python", "symbolic", "fast")
+#: the continuous half: Python reference LeafSystems, compiled Drake systems built from the
+#: same equations (closed-form chains, n <= 3), or the device as a ``MultibodyPlant``
+CONTINUOUS = ("reference", "compiled", "plant")
+#: the discrete half: one LeafSystem per element, or all of them fused into one HapticServo
+SERVOS = ("modular", "fused")
+
+
+@dc.dataclass(frozen=True)
+class ArmModels:
+    """The three arm models of a loop: the true device, the estimate the coupling and the
+    observer use, and the proxy."""
+
+    device: ManipulatorModel
+    estimate: ManipulatorModel
+    proxy: ManipulatorModel
+
+    def __iter__(self):  # (device, estimate, proxy), as the old triple
+        return iter((self.device, self.estimate, self.proxy))
+
+    def __getitem__(self, i):
+        return (self.device, self.estimate, self.proxy)[i]
+
+
+@dc.dataclass(frozen=True)
+class LoopPlan:
+    """A scenario resolved: validated once, every decoded object built once (frozen; the
+    arrays are read-only). ``scenario`` is the plan's own validated copy: read it, do not
+    change it."""
+
+    scenario: Scenario
+    n: int
+    period: float
+    num_ticks: int
+    models: ArmModels
+    walls: tuple
+    wall_rows: np.ndarray
+    num_contact_rows: int
+    geometry: object  # vtc_drake.models.geometry.ProxyGeometry, or None without objects
+    hand: HandTrajectory
+    observer_gain: np.ndarray
+    velocity_noise: np.ndarray  # (ticks, n) rad/s, the sensor noise of each tick
+    dropped: np.ndarray  # (ticks,) bool, the ticks the fused servo skips
+    tick_times: np.ndarray | None  # a variable rate's tick times (None: every period)
+    continuous: str
+    servo: str
+
+    @property
+    def variable_rate(self) -> bool:
+        return self.tick_times is not None
+
+
+def arm_model(arm, path: str, scale: float = 1.0) -> ManipulatorModel:
+    """The :class:`~vtc_drake.models.ManipulatorModel` of an :class:`~vtc_drake.config.ArmConfig`
+    (inertias x ``scale``), checked: a planar chain's mass matrix must be regular at q = 0, a
+    model file's joint count must be what its XML says. Errors name ``path``."""
+    if arm.model_file:
+        model = MultibodyManipulator.from_file(str(arm.resolved_model_file()))
+        if model.n != arm.num_joints:
+            raise ConfigError(f"{path}.model_file={arm.model_file!r}: Drake finds {model.n} "
+                              f"degrees of freedom, its joints list {arm.num_joints}")
+    else:
+        model = ClosedFormPlanarChain(masses=arm.masses, inertias=arm.inertias,
+                                      lengths=arm.lengths, coms=arm.coms or None)
+        lam = np.linalg.eigvalsh(model.mass_matrix(np.zeros(model.n)))
+        if not lam[0] > 1e-12 * lam[-1] or not lam[0] > 1e-15:
+            raise ConfigError(f"{path}: the mass matrix is singular to working precision "
+                              f"(eigenvalues {lam[0]:.3g} .. {lam[-1]:.3g} kg m^2 at q = 0): "
+                              "give the links real masses and inertias")
+    return model if scale == 1.0 else model.scaled(scale)
+
+
+def arm_models(s: Scenario) -> ArmModels:
+    """The device, estimate and proxy models of ``s``, each built once (the estimate is the
+    device model scaled when no ``estimate_arm`` is given)."""
+    dev = s.device
+    true_model = arm_model(dev.arm, "device.arm")
+    if dev.estimate_arm is not None:
+        est = arm_model(dev.estimate_arm, "device.estimate_arm")
+    elif dev.inertia_estimate_scale == 1.0:
+        est = true_model
+    else:
+        est = true_model.scaled(dev.inertia_estimate_scale)
+    return ArmModels(true_model, est, arm_model(s.proxy.arm, "proxy.arm"))
+
+
+def compilable(model) -> bool:
+    """Whether the compiled continuous half can run ``model`` (a closed-form planar chain of
+    at most 3 joints)."""
+    return isinstance(model, ClosedFormPlanarChain) and model.n <= 3
+
+
+def symbolic_supported(s: Scenario, models: ArmModels | None = None) -> bool:
+    """Whether the continuous half of ``s`` can be compiled (closed-form planar chains with
+    n <= 3; the estimated model only matters for a continuous observer)."""
+    models = models if models is not None else arm_models(s)
+    return compilable(models.device) and (
+        s.observer.sampling == "discrete" or compilable(models.estimate))
+
+
+def plant_device(model, symbolic_ok: bool):
+    """The ``MultibodyManipulator`` the fast backend runs as a continuous ``MultibodyPlant``
+    device, or None: a URDF/SDFormat arm itself, and a planar chain the compiled half cannot
+    run as the URDF of the same chain (its ``M`` equals the closed form to rounding)."""
+    if isinstance(model, MultibodyManipulator):
+        return model
+    if isinstance(model, ClosedFormPlanarChain) and not symbolic_ok:
+        return MultibodyManipulator.from_planar_chain(model.masses, model.inertias,
+                                                      model.lengths, model.coms)
+    return None
+
+
+def resolve_choices(scenario: Scenario, backend: str = "python", continuous: str | None = None,
+                    servo: str | None = None, *, variable_rate: bool = False,
+                    models: ArmModels | None = None) -> tuple[str, str]:
+    """``(continuous, servo)`` for a scenario: the two independent choices of the diagram
+    builder, from ``backend`` (``"python"`` = reference + modular, ``"symbolic"`` = compiled +
+    modular, ``"fast"`` = the fastest continuous half the arms allow + fused) unless given."""
+    if backend not in BACKENDS:
+        raise ConfigError(f"backend={backend!r} must be one of {BACKENDS}")
+    models = models if models is not None else arm_models(scenario)
+    servo = _servo_choice(scenario, backend, servo, variable_rate)
+    symbolic = symbolic_supported(scenario, models)
+    if continuous is None:
+        if backend == "python":
+            continuous = "reference"
+        elif backend == "symbolic" or symbolic:
+            continuous = "compiled"
+        else:
+            continuous = "plant" if plant_device(models.device, False) else "reference"
+    if continuous not in CONTINUOUS:
+        raise ConfigError(f"continuous={continuous!r} must be one of {CONTINUOUS}")
+    if continuous == "compiled" and not symbolic:
+        raise ConfigError(
+            "backend='symbolic' (continuous='compiled') needs closed-form planar chains with "
+            "n <= 3; use backend='python' or 'fast' for this arm")
+    if continuous == "plant" and plant_device(models.device, False) is None:
+        raise ConfigError("continuous='plant' needs a URDF/SDFormat arm or a planar chain")
+    return continuous, servo
+
+
+def _servo_choice(scenario: Scenario, backend: str, servo, variable_rate: bool) -> str:
+    custom = scenario.coupling.kind == "custom"
+    if servo is None and not variable_rate:  # a coupling of one's own: the modular servo
+        servo = "fused" if backend == "fast" and not custom else "modular"
+    if servo == "fused" and custom:
+        raise ConfigError("servo='fused' runs the built-in couplings; a CustomCoupling "
+                          "needs servo='modular'")
+    if variable_rate and servo is None:
+        servo = "fused" if not custom else "modular"
+    if variable_rate and servo != "fused":
+        raise ConfigError("a variable servo rate (faults.period_jitter, tick_times) runs in "
+                          f"the fused servo (servo='fused'); this loop's servo is {servo!r}"
+                          + (" (a CustomCoupling)" if custom else ""))
+    if variable_rate and scenario.faults.torque_delay:
+        raise ConfigError(f"faults.torque_delay={scenario.faults.torque_delay!r} with a "
+                          "variable servo rate is not supported (the delay line samples at "
+                          "the constant period)")
+    if scenario.faults.dropped_ticks > 0 and servo != "fused":
+        raise ConfigError(f"faults.dropped_ticks={scenario.faults.dropped_ticks!r} runs in the "
+                          "fused servo (servo='fused', the default backend); this loop's servo "
+                          f"is {servo!r}" + (" (a CustomCoupling)" if custom else ""))
+    if servo not in SERVOS:
+        raise ConfigError(f"servo={servo!r} must be one of {SERVOS}")
+    return servo
+
+
+def fault_draws(faults, n: int, ticks: int):
+    """The velocity noise ``(ticks, n)`` (rad/s) and the dropped-tick mask ``(ticks,)`` of
+    ``faults``, drawn from its seed (the same scenario gives the same faults)."""
+    rng = np.random.default_rng(faults.seed)
+    noise = (faults.velocity_noise * rng.standard_normal((ticks, n))
+             if faults.velocity_noise > 0 else np.zeros((ticks, n)))
+    dropped = (rng.random(ticks) < faults.dropped_ticks if faults.dropped_ticks > 0
+               else np.zeros(ticks, bool))
+    dropped[0] = False  # the first tick always runs (it primes the servo)
+    return noise, dropped
+
+
+def jittered_tick_times(period: float, duration: float, jitter: float, seed: int):
+    """Tick times ``t_0 = 0, t_k+1 = t_k + T (1 + u_k)``, ``u_k`` uniform in ``[−j, j]``:
+    the ticks up to ``duration`` and the first one past it (where the last tick's row is
+    logged). Drawn from its own stream of ``seed`` (the noise and the drops keep theirs)."""
+    rng = np.random.default_rng([seed, 1])
+    times = [0.0]
+    while len(times) < 2 or times[-1] <= duration:
+        times.append(times[-1] + period * (1.0 + jitter * (2.0 * rng.random() - 1.0)))
+    return np.array(times)
+
+
+def tick_schedule(scenario: Scenario, tick_times=None):
+    """The tick times of a variable-rate loop: ``tick_times`` as given (checked), or drawn
+    from ``faults.period_jitter``; ``None`` for the constant rate. The times start at 0,
+    increase, and end with the first tick past ``duration``."""
+    if tick_times is None:
+        j = scenario.faults.period_jitter
+        if not j:
+            return None
+        return jittered_tick_times(scenario.period, scenario.duration, j, scenario.faults.seed)
+    t = np.asarray(tick_times, float).reshape(-1)
+    if len(t) < 2 or not np.isfinite(t).all() or t[0] != 0.0 or not (np.diff(t) > 0).all():
+        raise ConfigError(f"tick_times (length {len(t)}) must start at 0 and increase")
+    if t[-1] <= scenario.duration:
+        raise ConfigError(f"tick_times end at {t[-1]:g} s: they must reach past "
+                          f"duration={scenario.duration:g} s")
+    return t
+
+
+def num_contact_rows(s: Scenario) -> int:
+    """The proxy's contact rows: one per wall, then one per (object, link geometry) pair
+    (:mod:`vtc_drake.models.geometry`)."""
+    if not s.objects:
+        return len(s.walls)
+    from vtc_drake.models.geometry import num_link_geometries
+
+    return len(s.walls) + len(s.objects) * num_link_geometries(s.proxy.arm)
+
+
+def _checked_geometry(s: Scenario):
+    """The objects' :class:`~vtc_drake.models.geometry.ProxyGeometry` (None without
+    objects), checked: none overlaps the proxy at its start (errors name the object)."""
+    if not s.objects:
+        return None
+    from vtc_drake.models.geometry import object_label, scenario_geometry
+
+    g = scenario_geometry(s)
+    bad = [c for c in g.contacts(s.proxy.q0) if c.depth > 0.0]
+    if bad:
+        raise ConfigError("\n".join(
+            f"objects[{c.obj}] ({object_label(c.obj, s.objects[c.obj])}) overlaps the proxy's "
+            f"{c.link} at the start (proxy.q0 = {list(s.proxy.q0)}): depth {c.depth:.3g} m; "
+            "move the object or the start" for c in bad))
+    return g
+
+def scenario_warnings(s: Scenario) -> list[str]:
+    """Where the physics is at risk, or an option does nothing: one line each.
+
+    * the paper's eq (2) (passivity of the standard coupling's spring and damper against the
+      device damping b_d and the proxy damping b_v), per joint, and Colgate's condition of the
+      coupling as an environment (``b_d ≥ K_vc T/2 + B_vc``) when even that fails;
+    * observer settings changed from their defaults that the loop never reads (the standard
+      coupling, or the transparent one fed the true human force, only log the estimate);
+    * a device inertia estimate for the standard coupling (only the observer uses it).
+    """
+    from analysis.lti.passivity import vc_passivity_margins
+
+    out = []
+    n, T = s.num_joints, s.period
+    c = s.coupling
+    B, K, bv = (np.diag(m) if np.ndim(m) == 2 else m for m in c.matrices(n))
+    offdiag = any(np.ndim(m) == 2 and np.any(m - np.diag(np.diag(m))) for m in c.matrices(n))
+    if not offdiag:
+        m = vc_passivity_margins(s.device.damping, B, K, bv, T)
+        for j in range(n):
+            if not m.device_ok[j]:
+                need = s.device.damping[j] - m.device_margin[j]
+                colgate = K[j] * T / 2 + B[j]
+                tail = ("" if s.device.damping[j] >= colgate else
+                        f"; Colgate's b_d >= K_vc T/2 + B_vc = {colgate:.3g} fails too")
+                out.append(f"eq (2) fails on joint {j}: device.damping[{j}] = "
+                           f"{s.device.damping[j]:.3g} < 2 B_vc + K_vc T = {need:.3g} N m s "
+                           f"(the coupling is not guaranteed passive{tail})")
+            if not m.proxy_ok[j]:
+                need = bv[j] - m.proxy_margin[j]
+                out.append(f"eq (2) fails on joint {j}: coupling.b_v[{j}] = {bv[j]:.3g} < "
+                           f"K_vc T/2 = {need:.3g} N m s (the proxy side is not guaranteed "
+                           "passive)")
+    if c.kind == "vc" or (c.kind == "transparent" and c.human_force == "true"):
+        why = ("the standard coupling" if c.kind == "vc"
+               else "the transparent coupling fed the true human force")
+        d = ObserverConfig()
+        changed = [f for f in ("c", "gain", "antiwindup")
+                   if getattr(s.observer, f) != getattr(d, f)]
+        if changed:
+            out.append(f"observer.{', observer.'.join(changed)} has no effect on the loop: "
+                       f"{why} does not use the force estimate (it is only logged)")
+        if c.kind == "vc" and s.device.inertia_estimate_scale != 1.0:
+            out.append("device.inertia_estimate_scale has no effect on the loop: the standard "
+                       "coupling does not use the device model (only the logged observer does)")
+    return out
+
+
+def _frozen(a: np.ndarray) -> np.ndarray:
+    a = np.array(a, copy=True)
+    a.flags.writeable = False
+    return a
+
+
+def resolve(scenario: Scenario, *, backend: str = "python", continuous: str | None = None,
+            servo: str | None = None, tick_times=None) -> LoopPlan:
+    """Validate ``scenario`` once and decode it into a :class:`LoopPlan` (the arguments are
+    those of the diagram builder: ``backend`` names the usual pairs of ``continuous`` and
+    ``servo``; ``tick_times`` runs the servo at those times). The scenario itself is not
+    changed: the plan holds a validated copy. Raises
+    :class:`~vtc_drake.errors.ConfigError` naming every bad field."""
+    if isinstance(scenario, LoopPlan):
+        raise ConfigError("resolve: this is a plan already (pass its scenario to resolve it "
+                          "again with other choices)")
+    if not isinstance(scenario, Scenario):
+        raise ConfigError(f"scenario={scenario!r} must be a Scenario (a built-in one: "
+                          "vtc_drake.scenarios.get_scenario(name))")
+    s = copy.deepcopy(scenario).validate()
+    models = arm_models(s)
+    geometry = _checked_geometry(s)
+    schedule = tick_schedule(s, tick_times)
+    continuous, servo = resolve_choices(s, backend, continuous, servo,
+                                        variable_rate=schedule is not None, models=models)
+    n = models.device.n
+    walls = tuple(Wall.from_config(w, s.period) for w in s.walls)
+    f = s.faults  # drawn only when a fault uses them (a long run's table is large)
+    noise, dropped = (fault_draws(f, n, s.num_ticks + 2)
+                      if f.velocity_noise > 0 or f.dropped_ticks > 0
+                      else (np.zeros((0, n)), np.zeros(0, bool)))
+    return LoopPlan(
+        scenario=s, n=n, period=float(s.period), num_ticks=s.num_ticks, models=models,
+        walls=walls, wall_rows=_frozen(wall_table(walls, n)),
+        num_contact_rows=num_contact_rows(s),
+        geometry=geometry, hand=HandTrajectory(s.human.waypoints, s.human.sine),
+        observer_gain=_frozen(s.observer.gain_matrix(n)),
+        velocity_noise=_frozen(noise), dropped=_frozen(dropped),
+        tick_times=None if schedule is None else _frozen(schedule),
+        continuous=continuous, servo=servo)
+
+
+def plan_of(x, **choices) -> LoopPlan:
+    """``x`` if it is a :class:`LoopPlan` (then ``choices`` must be unset or agree with it),
+    else :func:`resolve` of the scenario ``x`` with ``choices``."""
+    if not isinstance(x, LoopPlan):
+        return resolve(x, **choices)
+    for k in ("continuous", "servo"):
+        if choices.get(k) is not None and choices[k] != getattr(x, k):
+            raise ConfigError(f"{k}={choices[k]!r}: this plan was resolved with "
+                              f"{k}={getattr(x, k)!r} (resolve the scenario again)")
+    if choices.get("tick_times") is not None:
+        raise ConfigError("tick_times: give them to resolve(), which checks them")
+    return x
