@@ -592,6 +592,19 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--version", action="version", version=version_string())
     sub = p.add_subparsers(dest="command", required=True)
+    _parser_simulate(sub, fmt)
+    _parser_analyze(sub, fmt)
+    _parser_compare(sub, fmt)
+    _parser_play(sub, fmt)
+    _parser_serve(sub, fmt)
+    _parser_device(sub, fmt)
+    _parser_sweep(sub, fmt)
+    _parser_reproduce(sub, fmt)
+    return p
+
+
+def _parser_simulate(sub, fmt) -> None:
+    """``vtc simulate``'s arguments."""
     ps = sub.add_parser("simulate", help="simulate a scenario and write DIR/log.csv",
                         formatter_class=fmt)
     _add_scenario_args(ps)
@@ -623,6 +636,10 @@ def build_parser() -> argparse.ArgumentParser:
                     help="keep no per-tick log (for runs longer than the log holds: "
                     "DIR/run.json keeps the final state)")
     ps.set_defaults(func=cmd_simulate)
+
+
+def _parser_analyze(sub, fmt) -> None:
+    """``vtc analyze``'s arguments."""
     pa = sub.add_parser("analyze", help="passivity/stability report: DIR/report.html, .json",
                         formatter_class=fmt)
     _add_scenario_args(pa)
@@ -636,6 +653,10 @@ def build_parser() -> argparse.ArgumentParser:
                     help="a first look: skip the sampled robust grid and the hand-stiffness "
                     "intervals")
     pa.set_defaults(func=cmd_analyze)
+
+
+def _parser_compare(sub, fmt) -> None:
+    """``vtc compare``'s arguments."""
     pc = sub.add_parser("compare", help="reports of vtc analyze side by side: what differs in "
                         "the inputs, every verdict, every number with the better one marked",
                         formatter_class=fmt)
@@ -644,6 +665,10 @@ def build_parser() -> argparse.ArgumentParser:
     pc.add_argument("--out", default="out/compare", metavar="DIR",
                     help="the folder of the comparison (compare.html, compare.json, run.json)")
     pc.set_defaults(func=cmd_compare)
+
+
+def _parser_play(sub, fmt) -> None:
+    """``vtc play``'s arguments."""
     pp = sub.add_parser("play", help="move the hand and tune the coupling live in meshcat, "
                         "in real time: DIR/log.csv, DIR/events.csv", formatter_class=fmt)
     _add_scenario_args(pp)
@@ -655,6 +680,10 @@ def build_parser() -> argparse.ArgumentParser:
     pp.add_argument("--no-wait", action="store_true",
                     help="start the clock at once instead of when a browser connects")
     pp.set_defaults(func=cmd_play)
+
+
+def _parser_serve(sub, fmt) -> None:
+    """``vtc serve``'s arguments."""
     pv = sub.add_parser("serve", help="run the servo tick against a device over UDP (one "
                         "packet per tick each way; vtc_drake.realtime.device_io)", formatter_class=fmt)
     _add_scenario_args(pv)
@@ -667,6 +696,10 @@ def build_parser() -> argparse.ArgumentParser:
     pv.add_argument("--out", default="out/serve", metavar="DIR",
                     help="the folder of servo_log.csv and timing.json")
     pv.set_defaults(func=cmd_serve)
+
+
+def _parser_device(sub, fmt) -> None:
+    """``vtc device``'s arguments."""
     pdv = sub.add_parser("device", help="the stand-in device: the simulated Drake device "
                          "behind the UDP protocol, at 1 kHz in real time", formatter_class=fmt)
     _add_scenario_args(pdv)
@@ -679,6 +712,10 @@ def build_parser() -> argparse.ArgumentParser:
     pdv.add_argument("--out", default="out/device", metavar="DIR",
                      help="the folder of device_log.csv and timing.json")
     pdv.set_defaults(func=cmd_device)
+
+
+def _parser_sweep(sub, fmt) -> None:
+    """``vtc sweep``'s arguments."""
     psw = sub.add_parser(
         "sweep", formatter_class=fmt,
         help="run a scenario over a grid of fields and/or random draws (Monte Carlo), on Dask: "
@@ -724,6 +761,10 @@ def build_parser() -> argparse.ArgumentParser:
     psw.add_argument("--no-figures", action="store_true",
                      help="write the table and sweep.json only (no figures, no index.html)")
     psw.set_defaults(func=cmd_sweep)
+
+
+def _parser_reproduce(sub, fmt) -> None:
+    """``vtc reproduce``'s arguments."""
     pr = sub.add_parser("reproduce", help="run every experiment of the paper: DIR/index.html",
                         formatter_class=fmt)
     pr.add_argument("--out", default="out/reproduce", metavar="DIR",
@@ -737,8 +778,6 @@ def build_parser() -> argparse.ArgumentParser:
                          "(K_h, B_h) and of VC over its gains (K_vc, B_vc): sweeps of 192 and "
                          "28 cases on a Dask LocalCluster (about 2.5 minutes on 2 cores)")
     pr.set_defaults(func=cmd_reproduce)
-    return p
-
 
 def main(argv=None) -> int:
     import os

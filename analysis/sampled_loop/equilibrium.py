@@ -344,6 +344,37 @@ def _initial_guess(s: Scenario, push, hand_setpoint) -> np.ndarray:
 _PULSE = re.compile(r"(^|\.)pulse(_left|\d+)$")
 
 
+def _settled_state(s: Scenario, q0, settle: float, deadline):
+    """Where the loop of ``s`` is after ``settle`` seconds from rest at ``q0`` (device and
+    proxy both): ``(state, None)``, or ``(initial state, why)`` when the settling run ran away
+    or out of time."""
+    from pydrake.systems.analysis import Simulator
+
+    from vtc_drake.loop.guard import (
+        SimulationDiverged,
+        SimulationTimedOut,
+        advance,
+        configure_integrator,
+    )
+
+    s0 = copy.deepcopy(s)
+    s0.device.q0 = q0.tolist()
+    s0.proxy.q0 = q0.tolist()
+    s0.device.v0 = [0.0] * s.num_joints
+    s0.proxy.v0 = [0.0] * s.num_joints
+    d0 = build_diagram(s0, track_energy=False, log=False)
+    sm = LoopStateMap(d0, s0)
+    sim = Simulator(d0)
+    configure_integrator(sim, s0)
+    x_init = sm.get(sim.get_context())
+    sim.Initialize()
+    try:
+        advance(sim, d0, s0, settle, deadline=deadline)
+        return sm.get(sim.get_context()), None
+    except (SimulationDiverged, SimulationTimedOut) as e:
+        return x_init, str(e)
+
+
 def find_equilibrium(
     scenario: Scenario,
     *,
@@ -382,35 +413,9 @@ def find_equilibrium(
     Equilibrium
         ``converged`` says whether ``tol`` was met (it is not raised on).
     """
-    from pydrake.systems.analysis import Simulator
-
     s = constant_human_scenario(scenario, push=push, hand_setpoint=hand_setpoint)
     q0 = np.asarray(start, float) if start is not None else _initial_guess(s, push, hand_setpoint)
-    s0 = copy.deepcopy(s)
-    s0.device.q0 = q0.tolist()
-    s0.proxy.q0 = q0.tolist()
-    s0.device.v0 = [0.0] * s.num_joints
-    s0.proxy.v0 = [0.0] * s.num_joints
-    s0.validate()
-    d0 = build_diagram(s0, track_energy=False, log=False)
-    sm = LoopStateMap(d0, s0)
-    from vtc_drake.loop.guard import (
-        SimulationDiverged,
-        SimulationTimedOut,
-        advance,
-        configure_integrator,
-    )
-
-    sim = Simulator(d0)
-    configure_integrator(sim, s0)
-    x_init = sm.get(sim.get_context())
-    sim.Initialize()
-    stopped = None
-    try:
-        advance(sim, d0, s0, settle, deadline=deadline)
-        x_start = sm.get(sim.get_context())
-    except (SimulationDiverged, SimulationTimedOut) as e:
-        stopped, x_start = str(e), x_init
+    x_start, stopped = _settled_state(s, q0, settle, deadline)
     # the equilibrium belongs to s (same structure; q0 only sets the initial state)
     d = build_diagram(s, track_energy=False, log=False)
     sm = LoopStateMap(d, s)
