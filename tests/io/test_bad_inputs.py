@@ -479,6 +479,7 @@ def test_api_type_errors_are_config_errors_naming_the_field():
     from vtc_drake.config.scenarios import contact_task
     from vtc_drake.errors import ConfigError
     from vtc_drake.loop.simulate import simulate
+    from vtc_drake.plan import resolve
 
     s = contact_task("vc")
     with pytest.raises(ConfigError, match="duration"):
@@ -486,11 +487,11 @@ def test_api_type_errors_are_config_errors_naming_the_field():
     with pytest.raises(ConfigError, match="duration"):
         simulate(s, duration=-1.0)
     with pytest.raises(ConfigError, match="period"):
-        Scenario(period="fast")
+        resolve(Scenario(period="fast"))
     with pytest.raises(ConfigError, match="walls"):
-        Scenario(walls=[WallConfig(joint=7, position=0.5)])
+        resolve(Scenario(walls=[WallConfig(joint=7, position=0.5)]))
     w = WallConfig(joint=np.int64(1), position=np.float64(0.4))  # numpy scalars are fine
-    Scenario(walls=[w])
+    resolve(Scenario(walls=[w]))
 
 
 @pytest.mark.parametrize("make,field", [
@@ -508,16 +509,17 @@ def test_api_type_errors_are_config_errors_naming_the_field():
     (lambda m: m.Scenario(human=m.ImpedanceHand(waypoints=5)), "human.waypoints"),
     (lambda m: m.Scenario(faults=m.DeviceFaults(encoder_counts=2.5)), "faults.encoder_counts"),
     (lambda m: m.Scenario(coupling=m.VirtualCoupling(K_vc=np.ones((3, 3)))), "coupling.K_vc"),
-    (lambda m: __import__("vtc_drake.config.scenarios").scenarios.inertia_scaling(eta="abc"),
-     "coupling.eta"),
+    (lambda m: __import__("vtc_drake.config.scenarios").config.scenarios.inertia_scaling(
+        eta="abc"), "coupling.eta"),
 ], ids=["onset-none", "walls-none", "walls-dicts", "device-none", "observer-str",
         "faults-none", "period-str", "duration-none", "human-none", "coupling-dict",
         "damping-str", "waypoints-int", "counts-float", "gain-wrong-shape", "eta-str"])
 def test_api_wrong_types_are_config_errors_naming_the_field(make, field):
     import vtc_drake.config as m
+    from vtc_drake.plan import resolve
 
     with pytest.raises(m.ConfigError) as e:
-        make(m)
+        resolve(make(m))
     assert str(e.value).startswith(field), str(e.value)
 
 
@@ -543,12 +545,15 @@ def test_the_servo_tick_fails_safe_on_samples_that_are_not_vectors():
 
 def test_api_numpy_values_are_what_they_hold():
     import vtc_drake.config as m
+    from vtc_drake.plan import resolve
 
-    s = m.Scenario(period="1e-3", human=m.ImpedanceHand(
+    given = m.Scenario(period="1e-3", human=m.ImpedanceHand(
         waypoints=np.array([[0.0, 0, 0], [1.0, 1, 0]])),
         coupling=m.VirtualCoupling(K_vc=np.diag([0.14, 0.12])),
         faults=m.DeviceFaults(encoder_counts=np.int64(1024)),
         observer=m.ObserverConfig(gain=0.035 * np.eye(2)))
+    s = resolve(given).scenario  # the validated copy holds the normalised values
+    assert given.period == "1e-3"  # the scenario given is left as given
     assert s.period == 1e-3 and s.human.waypoints == [[0.0, 0, 0], [1.0, 1, 0]]
     assert np.array_equal(s.coupling.matrices(2)[1], np.diag([0.14, 0.12]))
     assert np.array_equal(s.observer.gain_matrix(2), 0.035 * np.eye(2))

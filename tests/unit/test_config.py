@@ -1,4 +1,8 @@
-"""Bad input fails early, with an error that names the field and the value."""
+"""Bad input fails early, with an error that names the field and the value.
+
+A scenario is plain data: constructing, loading (beyond syntax and types), overriding or
+replacing one checks no values; :func:`vtc_drake.plan.resolve` (or ``Scenario.validate``, the
+config layer alone) does."""
 
 from __future__ import annotations
 
@@ -22,19 +26,20 @@ from vtc_drake.config.scenarios import contact_task, get_scenario
 from vtc_drake.errors import ConfigError
 from vtc_drake.loop.diagram import build_diagram
 from vtc_drake.models import ClosedFormPlanarChain
+from vtc_drake.plan import resolve
 from vtc_drake.systems.virtual_proxy import VirtualProxy
 
 
 def test_negative_mass_is_rejected_naming_the_field():
     with pytest.raises(ConfigError, match=r"device\.arm\.masses\[1\]=-0\.1 must be > 0"):
-        Scenario(device=DeviceConfig(arm=ArmConfig(masses=[0.05, -0.1], inertias=[1e-5, 1e-5],
-                                                   lengths=[0.1, 0.1])))
+        resolve(Scenario(device=DeviceConfig(arm=ArmConfig(
+            masses=[0.05, -0.1], inertias=[1e-5, 1e-5], lengths=[0.1, 0.1]))))
 
 
 def test_inertia_not_positive_definite_is_rejected():
     # a proxy gain matrix that is not PSD, and a mass matrix that is singular
     with pytest.raises(ConfigError, match=r"coupling\.K_vc=.*positive semidefinite"):
-        Scenario(coupling=VirtualCoupling(K_vc=[[0.1, 0.5], [0.5, 0.1]]))
+        resolve(Scenario(coupling=VirtualCoupling(K_vc=[[0.1, 0.5], [0.5, 0.1]])))
     with pytest.raises(ValueError, match="masses"):
         ClosedFormPlanarChain(masses=[1.0, 0.0], inertias=[0.1, 0.0], lengths=[1.0, 1.0])
     with pytest.raises(ValueError, match="inertias"):
@@ -51,7 +56,7 @@ def test_mismatched_joint_counts_between_device_and_proxy_are_rejected():
 @pytest.mark.parametrize("T", [0.0, -1e-3, math.nan])
 def test_non_positive_or_nan_period_is_rejected(T):
     with pytest.raises(ConfigError, match="period="):
-        contact_task().replace(period=T)
+        resolve(contact_task().replace(period=T))
     model = ClosedFormPlanarChain(masses=[1.0], inertias=[0.1], lengths=[1.0])
     with pytest.raises(ConfigError, match="period="):
         VirtualProxy(model, T)
@@ -60,17 +65,17 @@ def test_non_positive_or_nan_period_is_rejected(T):
 @pytest.mark.parametrize("eta", [0.0, -0.5])
 def test_non_positive_eta_is_rejected(eta):
     with pytest.raises(ConfigError, match=r"coupling\.eta="):
-        Scenario(coupling=TransparentCoupling(eta=eta))
+        resolve(Scenario(coupling=TransparentCoupling(eta=eta)))
 
 
 def test_nan_gain_is_rejected():
     with pytest.raises(ConfigError, match=r"coupling\.B_vc\[1\]=nan must be finite"):
-        Scenario(coupling=VirtualCoupling(B_vc=[0.001, float("nan")]))
+        resolve(Scenario(coupling=VirtualCoupling(B_vc=[0.001, float("nan")])))
 
 
 def test_wrong_gain_length_is_rejected():
     with pytest.raises(ConfigError, match=r"coupling\.K_vc"):
-        Scenario(coupling=VirtualCoupling(K_vc=[0.1, 0.2, 0.3]))
+        resolve(Scenario(coupling=VirtualCoupling(K_vc=[0.1, 0.2, 0.3])))
 
 
 def test_unknown_yaml_key_is_rejected(tmp_path):
@@ -83,8 +88,9 @@ def test_unknown_yaml_key_is_rejected(tmp_path):
 def test_bad_yaml_value_names_the_file(tmp_path):
     p = tmp_path / "s.yaml"
     p.write_text("period: -1\n")
+    s = load_scenario(p)  # well-formed and well-typed: the value is checked by resolve
     with pytest.raises(ConfigError, match="period=-1"):
-        load_scenario(p)
+        resolve(s)
 
 
 def test_missing_file_is_reported():
@@ -203,7 +209,10 @@ def test_overrides_set_fields_switch_variants_and_name_bad_paths():
     for bad, msg in [("coupling.eta=0.8", "VirtualCoupling has no field 'eta'"),
                      ("walls[3].position=1", r"index \[3\] is out of range"),
                      ("period=abc", "period=.abc. must be a number"),
-                     ("period=-1", "period=-1.0 must be > 0"),
                      ("coupling", "must be PATH=VALUE")]:
         with pytest.raises(ConfigError, match=msg):
             apply_overrides(contact_task("vc"), [bad])
+    # a well-typed bad value is set as given; resolve names it
+    bad_value = apply_overrides(contact_task("vc"), ["period=-1"])
+    with pytest.raises(ConfigError, match="period=-1.0 must be > 0"):
+        resolve(bad_value)
