@@ -6,11 +6,11 @@ needs a model (an arm built from its parameters, the geometry of the objects) is
 by :func:`vtc_drake.plan.resolve`.
 """
 
+from vtc_drake.config.checks import Gain, GainMatrix, finite
+from vtc_drake.config.overrides import apply_overrides, path_step, path_tokens, yaml_value
 from vtc_drake.config.schema import (
     COUPLING_KINDS,
     HUMAN_KINDS,
-    MAX_SCENARIO_BYTES,
-    MAX_YAML_NODES,
     OBJECT_KINDS,
     PASSIVITY_KINDS,
     ArmConfig,
@@ -24,8 +24,6 @@ from vtc_drake.config.schema import (
     DeviceFaults,
     EnergyTank,
     ForceProfile,
-    Gain,
-    GainMatrix,
     HalfSpace,
     HumanConfig,
     ImpedanceHand,
@@ -44,19 +42,28 @@ from vtc_drake.config.schema import (
     TransparentCoupling,
     VirtualCoupling,
     WallConfig,
-    apply_overrides,
     coupling_kind,
     default_simulator_config,
-    load_scenario,
     make_coupling,
     make_human,
     paper_device_arm,
     paper_proxy_arm,
-    save_scenario,
     with_coupling,
+)
+from vtc_drake.config.yaml_io import (
+    MAX_SCENARIO_BYTES,
+    MAX_YAML_NODES,
+    load_scenario,
+    parse_scenario,
+    save_scenario,
 )
 
 __all__ = [
+    "yaml_value",
+    "path_tokens",
+    "path_step",
+    "parse_scenario",
+    "finite",
     "COUPLING_KINDS",
     "HUMAN_KINDS",
     "MAX_SCENARIO_BYTES",

@@ -1,9 +1,10 @@
 """Configuration dataclasses: every parameter of a haptic scenario, with the paper's defaults.
 
-Each dataclass validates itself on construction (``__post_init__``) and raises
-:class:`ConfigError` (a ``ValueError``) whose message names the field path and the value, e.g.
-``device.arm.masses[1]=-0.1 must be > 0``. Scenarios load from YAML with Drake's
-``yaml_load_typed``; unknown keys are rejected.
+The dataclasses are plain data, as Drake's YAML loader fills them (``yaml_load_typed``; the
+files are read by :mod:`vtc_drake.config.yaml_io`). :meth:`Scenario.validate` checks every
+value and raises :class:`ConfigError` (a ``ValueError``) whose message names the field path
+and the value, e.g. ``device.arm.masses[1]=-0.1 must be > 0``; :func:`vtc_drake.plan.resolve`
+calls it once, on its own copy, and adds the checks that need a model.
 
 Units: SI throughout (kg, m, kg m^2, rad, N m, N m s, s). Per-joint quantities are lists with one
 entry per joint. The paper's values are in :func:`paper_device_arm`, :func:`paper_proxy_arm` and
@@ -22,6 +23,16 @@ import numpy as np
 from pydrake.common.schema import Transform
 from pydrake.systems.analysis import SimulatorConfig
 
+from vtc_drake.config.checks import (
+    Gain,
+    as_gain,
+    collect_errors,
+    finite,
+    matrix_or_diag,
+    nonneg,
+    positive,
+    vector,
+)
 from vtc_drake.errors import ConfigError
 
 __all__ = [
@@ -64,114 +75,8 @@ __all__ = [
     "Scenario",
     "paper_device_arm",
     "paper_proxy_arm",
-    "apply_overrides",
-    "load_scenario",
-    "save_scenario",
     "DeviceFaults",
-    "GainMatrix",
 ]
-
-
-
-
-# ---------------------------------------------------------------------------------------------
-# validation helpers
-
-
-def _collect_errors(*checks) -> None:
-    """Run every check; raise one :class:`ConfigError` with all their messages."""
-    errors = []
-    for check in checks:
-        try:
-            check()
-        except ConfigError as e:
-            errors.append(str(e))
-    if errors:
-        raise ConfigError("\n".join(errors))
-
-
-def finite(path: str, x) -> float:
-    if isinstance(x, (bool, np.bool_)):
-        raise ConfigError(f"{path}={x!r} must be a number, not true/false")
-    try:
-        v = float(x)
-    except (TypeError, ValueError):
-        raise ConfigError(f"{path}={x!r} must be a number") from None
-    if not math.isfinite(v):
-        raise ConfigError(f"{path}={x!r} must be finite")
-    return v
-
-
-def _positive(path: str, x) -> float:
-    v = finite(path, x)
-    if v <= 0.0:
-        raise ConfigError(f"{path}={x!r} must be > 0")
-    return v
-
-
-def _nonneg(path: str, x) -> float:
-    v = finite(path, x)
-    if v < 0.0:
-        raise ConfigError(f"{path}={x!r} must be >= 0")
-    return v
-
-
-def _vector(path: str, xs, n: int | None = None, check=finite) -> list[float]:
-    if isinstance(xs, np.ndarray):
-        xs = xs.tolist()
-    if isinstance(xs, (str, bytes)) or not hasattr(xs, "__len__"):
-        raise ConfigError(f"{path}={xs!r} must be a list of numbers")
-    if n is not None and len(xs) != n:
-        raise ConfigError(f"{path}={list(xs)!r} must have {n} entries (one per joint), has {len(xs)}")
-    return [check(f"{path}[{i}]", x) for i, x in enumerate(xs)]
-
-
-@dc.dataclass
-class GainMatrix:
-    """A full n x n gain, where a per-joint list means the diagonal:
-    ``K_vc: !GainMatrix {rows: [[0.14, 0.01], [0.01, 0.12]]}`` (from Python a nested list or
-    an array works too; it is stored as this)."""
-
-    rows: list[list[float]] = dc.field(default_factory=list)
-
-
-#: a gain of the coupling: per-joint values (the diagonal) or a :class:`GainMatrix`
-Gain = Union[list[float], GainMatrix]
-
-
-def _as_gain(x):
-    """A gain in its stored form: a nested list or a 2-D array becomes a :class:`GainMatrix`,
-    an array a list."""
-    if isinstance(x, np.ndarray):
-        x = x.tolist()
-    if isinstance(x, (list, tuple)) and x and all(isinstance(r, (list, tuple, np.ndarray))
-                                                   for r in x):
-        return GainMatrix(rows=[[float(v) for v in r] for r in x])
-    return x
-
-
-def _matrix_or_diag(path: str, xs, n: int, *, psd: bool) -> np.ndarray:
-    """A gain given as a per-joint list (diagonal), as a :class:`GainMatrix` or as an n x n
-    nested list."""
-    if isinstance(xs, GainMatrix):
-        xs = xs.rows
-    if isinstance(xs, np.ndarray):
-        xs = xs.tolist()
-    if not isinstance(xs, (list, tuple)):
-        raise ConfigError(f"{path}={xs!r} must be {n} numbers (diagonal) or a {n}x{n} matrix")
-    if len(xs) == n and all(not hasattr(x, "__len__") for x in xs):
-        d = _vector(path, xs, n, _nonneg if psd else finite)
-        return np.diag(d)
-    if len(xs) != n or any(not hasattr(r, "__len__") or len(r) != n for r in xs):
-        raise ConfigError(f"{path}={xs!r} must be {n} numbers (diagonal) or a {n}x{n} matrix")
-    K = np.array([[finite(f"{path}[{i}][{j}]", x) for j, x in enumerate(r)] for i, r in enumerate(xs)])
-    if psd:
-        if not np.allclose(K, K.T, rtol=1e-12, atol=1e-15):
-            raise ConfigError(f"{path}={xs!r} must be symmetric")
-        lam = np.linalg.eigvalsh(K)
-        if lam[0] < -1e-12 * max(1.0, abs(lam[-1])):
-            raise ConfigError(f"{path}={xs!r} must be positive semidefinite (eigenvalues {lam})")
-    return K
 
 
 # ---------------------------------------------------------------------------------------------
@@ -233,12 +138,12 @@ class ArmConfig:
         n = len(self.masses)
         if n < 1:
             raise ConfigError(f"{path}.masses={self.masses!r} must list at least one link")
-        _collect_errors(
-            lambda: _vector(f"{path}.masses", self.masses, n, _positive),
-            lambda: _vector(f"{path}.inertias", self.inertias, n, _nonneg),
-            lambda: _vector(f"{path}.lengths", self.lengths, n, _positive))
+        collect_errors(
+            lambda: vector(f"{path}.masses", self.masses, n, positive),
+            lambda: vector(f"{path}.inertias", self.inertias, n, nonneg),
+            lambda: vector(f"{path}.lengths", self.lengths, n, positive))
         if self.coms:
-            _vector(f"{path}.coms", self.coms, n, _nonneg)
+            vector(f"{path}.coms", self.coms, n, nonneg)
             for i, (c, l) in enumerate(zip(self.coms, self.lengths)):
                 if c > l:
                     raise ConfigError(f"{path}.coms[{i}]={c!r} must be <= lengths[{i}]={l!r}")
@@ -311,12 +216,12 @@ class DeviceConfig:
         if not isinstance(self.arm, ArmConfig):
             raise ConfigError(f"{path}.arm={self.arm!r} must be an ArmConfig")
         self.arm.validate(f"{path}.arm")
-        _collect_errors(
-            lambda: _vector(f"{path}.damping", self.damping, n, _nonneg),
-            lambda: _vector(f"{path}.torque_limit", self.torque_limit, n, _lim),
-            lambda: _vector(f"{path}.q0", self.q0, n),
-            lambda: _vector(f"{path}.v0", self.v0, n),
-            lambda: _positive(f"{path}.inertia_estimate_scale", self.inertia_estimate_scale))
+        collect_errors(
+            lambda: vector(f"{path}.damping", self.damping, n, nonneg),
+            lambda: vector(f"{path}.torque_limit", self.torque_limit, n, _lim),
+            lambda: vector(f"{path}.q0", self.q0, n),
+            lambda: vector(f"{path}.v0", self.v0, n),
+            lambda: positive(f"{path}.inertia_estimate_scale", self.inertia_estimate_scale))
         self.inertia_estimate_scale = float(self.inertia_estimate_scale)
         if self.estimate_arm is not None:
             self.estimate_arm.validate(f"{path}.estimate_arm")
@@ -348,17 +253,17 @@ class ProxyConfig:
 
     def validate(self, path: str, n: int) -> None:
         self.arm.validate(f"{path}.arm")
-        _collect_errors(
-            lambda: _vector(f"{path}.q0", self.q0, n),
-            lambda: _vector(f"{path}.v0", self.v0, n),
-            lambda: _positive(f"{path}.link_radius", self.link_radius),
-            lambda: _positive(f"{path}.contact_margin", self.contact_margin))
+        collect_errors(
+            lambda: vector(f"{path}.q0", self.q0, n),
+            lambda: vector(f"{path}.v0", self.v0, n),
+            lambda: positive(f"{path}.link_radius", self.link_radius),
+            lambda: positive(f"{path}.contact_margin", self.contact_margin))
         self.link_radius = float(self.link_radius)
         self.contact_margin = float(self.contact_margin)
 
 
 @dc.dataclass
-class _CouplingGains:
+class CouplingGains:
     """The spring-damper of paper eq (1): per-joint lists (diagonal) or n x n matrices,
     symmetric positive semidefinite. ``B_vc`` and ``K_vc`` couple device and proxy, ``b_v`` is
     the proxy's own damping."""
@@ -369,12 +274,12 @@ class _CouplingGains:
 
     def _validate_gains(self, path: str, n: int) -> None:
         for name in ("B_vc", "K_vc", "b_v"):
-            setattr(self, name, _as_gain(getattr(self, name)))
-            _matrix_or_diag(f"{path}.{name}", getattr(self, name), n, psd=True)
+            setattr(self, name, as_gain(getattr(self, name)))
+            matrix_or_diag(f"{path}.{name}", getattr(self, name), n, psd=True)
 
     def matrices(self, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         return tuple(
-            _matrix_or_diag(f"coupling.{k}", getattr(self, k), n, psd=True)
+            matrix_or_diag(f"coupling.{k}", getattr(self, k), n, psd=True)
             for k in ("B_vc", "K_vc", "b_v")
         )
 
@@ -400,7 +305,7 @@ class _NotTransparent:
 
 
 @dc.dataclass
-class VirtualCoupling(_NotTransparent, _CouplingGains):
+class VirtualCoupling(_NotTransparent, CouplingGains):
     """The standard virtual coupling (paper eq 1): a spring-damper between device and proxy.
     YAML: ``coupling: !VirtualCoupling {K_vc: [...], ...}`` (the default)."""
 
@@ -448,7 +353,7 @@ def _passivity_level(path: str, x) -> float:
     v = float(x) if isinstance(x, (int, float)) and not isinstance(x, bool) else x
     if isinstance(v, float) and math.isinf(v) and v > 0:
         return v
-    return _nonneg(path, x)
+    return nonneg(path, x)
 
 
 @dc.dataclass
@@ -463,10 +368,10 @@ class _PassivityCommon:
     harvest: float = 0.9
 
     def _validate_common(self, path: str) -> None:
-        _collect_errors(
-            lambda: _nonneg(f"{path}.initial", self.initial),
+        collect_errors(
+            lambda: nonneg(f"{path}.initial", self.initial),
             lambda: _passivity_level(f"{path}.capacity", self.capacity),
-            lambda: _nonneg(f"{path}.harvest", self.harvest))
+            lambda: nonneg(f"{path}.harvest", self.harvest))
         self.initial, self.capacity, self.harvest = (
             float(self.initial), float(self.capacity), float(self.harvest))
         if self.harvest > 1.0:
@@ -496,8 +401,8 @@ class EnergyTank(_PassivityCommon):
 
     def validate(self, path: str) -> None:
         self._validate_common(path)
-        _collect_errors(lambda: _nonneg(f"{path}.reserve", self.reserve),
-                        lambda: _positive(f"{path}.ramp", self.ramp))
+        collect_errors(lambda: nonneg(f"{path}.reserve", self.reserve),
+                        lambda: positive(f"{path}.ramp", self.ramp))
         self.reserve, self.ramp = float(self.reserve), float(self.ramp)
 
     @property
@@ -533,7 +438,7 @@ class PoPc(_PassivityCommon):
     def validate(self, path: str) -> None:
         self._validate_common(path)
         self.max_damping = _passivity_level(f"{path}.max_damping", self.max_damping)
-        self.max_device_damping = _nonneg(f"{path}.max_device_damping",
+        self.max_device_damping = nonneg(f"{path}.max_device_damping",
                                           self.max_device_damping)
         if self.max_device_damping >= 2.0:
             raise ConfigError(f"{path}.max_device_damping={self.max_device_damping!r} must be "
@@ -556,7 +461,7 @@ PASSIVITY_KINDS = {"none": NoPassivity, "tank": EnergyTank, "po_pc": PoPc}
 
 
 @dc.dataclass
-class TransparentCoupling(_CouplingGains):
+class TransparentCoupling(CouplingGains):
     """The transparent coupling: the passive decomposition of the device-proxy pair (paper
     eqs 16-19) with the spring-damper of eq (1) on the shape system. YAML:
     ``coupling: !TransparentCoupling {eta: 0.65, ...}``.
@@ -580,7 +485,7 @@ class TransparentCoupling(_CouplingGains):
             raise ConfigError(f"{path}.passivity={self.passivity!r} must be one of "
                               f"{', '.join('!' + c.__name__ for c in PASSIVITY_KINDS.values())}")
         self.passivity.validate(f"{path}.passivity")
-        self.eta = _positive(f"{path}.eta", self.eta)
+        self.eta = positive(f"{path}.eta", self.eta)
         if not isinstance(self.coupling_terms, (bool, np.bool_)):
             raise ConfigError(f"{path}.coupling_terms={self.coupling_terms!r} must be true or "
                               "false")
@@ -591,7 +496,7 @@ class TransparentCoupling(_CouplingGains):
 
 
 @dc.dataclass
-class CustomCoupling(_NotTransparent, _CouplingGains):
+class CustomCoupling(_NotTransparent, CouplingGains):
     """A coupling of your own: ``system`` names a function ``"package.module:function"``
     called as ``function(config, device_model, proxy_model, period, num_walls,
     device_state_size)`` that returns a Drake ``LeafSystem`` with the ports of
@@ -630,14 +535,14 @@ CouplingConfig = Union[VirtualCoupling, TransparentCoupling, CustomCoupling]
 #: coupling kinds (``coupling.kind``, the CLI's ``--coupling``) and their configs
 COUPLING_KINDS = {"vc": VirtualCoupling, "transparent": TransparentCoupling,
                   "custom": CustomCoupling}
-_OLD_KINDS = {"pd": "transparent"}
+OLD_KINDS = {"pd": "transparent"}
 
 
 def coupling_kind(kind: str, path: str = "coupling.kind") -> str:
     """``kind`` checked, with the old spelling named: 'pd' (passive decomposition, which reads
     as proportional-derivative) is now 'transparent'."""
-    if kind in _OLD_KINDS:
-        raise ConfigError(f"{path}={kind!r} is now {_OLD_KINDS[kind]!r} (the transparent, "
+    if kind in OLD_KINDS:
+        raise ConfigError(f"{path}={kind!r} is now {OLD_KINDS[kind]!r} (the transparent, "
                           "passive-decomposition coupling; 'pd' reads as proportional-derivative)")
     if kind not in COUPLING_KINDS:
         raise ConfigError(f"{path}={kind!r} must be one of {tuple(COUPLING_KINDS)}")
@@ -687,16 +592,16 @@ class ObserverConfig:
     def validate(self, path: str, n: int) -> None:
         if isinstance(self.gain, np.ndarray):  # an array is its rows
             self.gain = self.gain.tolist()
-        self.c = _positive(f"{path}.c", self.c)
+        self.c = positive(f"{path}.c", self.c)
         if self.sampling not in ("continuous", "discrete"):
             raise ConfigError(
                 f"{path}.sampling={self.sampling!r} must be 'continuous' or 'discrete'")
         if self.gain:
-            _matrix_or_diag(f"{path}.gain", self.gain, n, psd=False)
+            matrix_or_diag(f"{path}.gain", self.gain, n, psd=False)
 
     def gain_matrix(self, n: int) -> np.ndarray:
         if len(self.gain):
-            return _matrix_or_diag("observer.gain", self.gain, n, psd=False)
+            return matrix_or_diag("observer.gain", self.gain, n, psd=False)
         if n == 2:
             return self.c * np.array([[1.0, 0.0], [1.0, 1.0]])
         return self.c * np.eye(n)
@@ -716,8 +621,8 @@ class OnsetConfig:
     pulse_duration: float = 0.01
 
     def validate(self, path: str) -> None:
-        _nonneg(f"{path}.pulse_gain", self.pulse_gain)
-        _nonneg(f"{path}.pulse_duration", self.pulse_duration)
+        nonneg(f"{path}.pulse_gain", self.pulse_gain)
+        nonneg(f"{path}.pulse_duration", self.pulse_duration)
 
 
 @dc.dataclass
@@ -744,8 +649,8 @@ class WallConfig:
         finite(f"{path}.position", self.position)
         if self.side not in (1, -1):
             raise ConfigError(f"{path}.side={self.side!r} must be +1 or -1")
-        _nonneg(f"{path}.stiffness", self.stiffness)
-        _nonneg(f"{path}.damping", self.damping)
+        nonneg(f"{path}.stiffness", self.stiffness)
+        nonneg(f"{path}.damping", self.damping)
         if not isinstance(self.onset, OnsetConfig):
             raise ConfigError(f"{path}.onset={self.onset!r} must be an OnsetConfig (YAML: a "
                               "mapping {enabled: ..., ...})")
@@ -800,10 +705,10 @@ class _EnvObject:
     def validate(self, path: str) -> None:
         if not isinstance(self.name, str):
             raise ConfigError(f"{path}.name={self.name!r} must be a string")
-        _collect_errors(
+        collect_errors(
             lambda: _pose_rigid(f"{path}.pose", self.pose),
-            lambda: _nonneg(f"{path}.point_contact_stiffness", self.point_contact_stiffness),
-            lambda: _nonneg(f"{path}.hunt_crossley_dissipation",
+            lambda: nonneg(f"{path}.point_contact_stiffness", self.point_contact_stiffness),
+            lambda: nonneg(f"{path}.hunt_crossley_dissipation",
                             self.hunt_crossley_dissipation),
             lambda: self._check_shape(path),
             lambda: (self.onset.validate(f"{path}.onset") if isinstance(self.onset, OnsetConfig)
@@ -840,7 +745,7 @@ class Box(_EnvObject):
     size: list[float] = dc.field(default_factory=lambda: [0.2, 0.2, 0.2])
 
     def _check_shape(self, path):
-        self.size = _vector(f"{path}.size", self.size, 3, _positive)
+        self.size = vector(f"{path}.size", self.size, 3, positive)
 
 
 @dc.dataclass
@@ -849,7 +754,7 @@ class Sphere(_EnvObject):
     radius: float = 0.1
 
     def _check_shape(self, path):
-        self.radius = _positive(f"{path}.radius", self.radius)
+        self.radius = positive(f"{path}.radius", self.radius)
 
 
 @dc.dataclass
@@ -860,8 +765,8 @@ class _AlongZ(_EnvObject):
     length: float = 0.2
 
     def _check_shape(self, path):
-        self.radius = _positive(f"{path}.radius", self.radius)
-        self.length = _positive(f"{path}.length", self.length)
+        self.radius = positive(f"{path}.radius", self.radius)
+        self.length = positive(f"{path}.length", self.length)
 
 
 @dc.dataclass
@@ -895,7 +800,7 @@ class Mesh(_EnvObject):
             raise ConfigError(f"{path}.file={self.file!r}: no such file")
         if p.suffix.lower() != ".obj":
             raise ConfigError(f"{path}.file={self.file!r} must be an OBJ file (.obj)")
-        self.scale = _positive(f"{path}.scale", self.scale)
+        self.scale = positive(f"{path}.scale", self.scale)
 
 
 ObjectConfig = Union[HalfSpace, Box, Sphere, Cylinder, Capsule, Mesh]
@@ -916,11 +821,11 @@ class SineConfig:
     ramp: float = 0.5
 
     def validate(self, path: str, n: int) -> None:
-        _vector(f"{path}.amplitude", self.amplitude, n)
-        _positive(f"{path}.frequency", self.frequency)
-        _nonneg(f"{path}.start", self.start)
+        vector(f"{path}.amplitude", self.amplitude, n)
+        positive(f"{path}.frequency", self.frequency)
+        nonneg(f"{path}.start", self.start)
         finite(f"{path}.stop", self.stop)
-        _nonneg(f"{path}.ramp", self.ramp)
+        nonneg(f"{path}.ramp", self.ramp)
         if self.stop < self.start + 2 * self.ramp:
             raise ConfigError(
                 f"{path}.stop={self.stop!r} must be >= start + 2 * ramp = "
@@ -946,7 +851,7 @@ class _HandPath:
             raise ConfigError(f"{path}.waypoints=[] must have at least one waypoint")
         t_prev = -math.inf
         for i, w in enumerate(self.waypoints):
-            _vector(f"{path}.waypoints[{i}]", w, n + 1)
+            vector(f"{path}.waypoints[{i}]", w, n + 1)
             if w[0] < t_prev:
                 raise ConfigError(
                     f"{path}.waypoints[{i}][0]={w[0]!r} must not be before the previous "
@@ -969,8 +874,8 @@ class ImpedanceHand(_HandPath):
     damping: list[float] = dc.field(default_factory=lambda: [0.02, 0.02])
 
     def validate(self, path: str, n: int) -> None:
-        _vector(f"{path}.stiffness", self.stiffness, n, _nonneg)
-        _vector(f"{path}.damping", self.damping, n, _nonneg)
+        vector(f"{path}.stiffness", self.stiffness, n, nonneg)
+        vector(f"{path}.damping", self.damping, n, nonneg)
         self._validate_path(path, n)
 
 
@@ -1002,10 +907,10 @@ class TaskSpaceHand(_HandPath):
     waypoints: list[list[float]] = dc.field(default_factory=lambda: [[0.0, 0.2, 0.0, 0.0]])
 
     def validate(self, path: str, n: int) -> None:
-        _collect_errors(
-            lambda: _vector(f"{path}.stiffness", self.stiffness, 3, _nonneg),
-            lambda: _vector(f"{path}.damping", self.damping, 3, _nonneg),
-            lambda: self.point and _vector(f"{path}.point", self.point, 3))
+        collect_errors(
+            lambda: vector(f"{path}.stiffness", self.stiffness, 3, nonneg),
+            lambda: vector(f"{path}.damping", self.damping, 3, nonneg),
+            lambda: self.point and vector(f"{path}.point", self.point, 3))
         if self.sine is not None:
             raise ConfigError(f"{path}.sine: a task-space hand has no sine (give waypoints)")
         self._validate_path(path, 3)
@@ -1049,9 +954,9 @@ def _validate_simulator(path: str, c, period: float) -> None:
     if c.integration_scheme not in GetIntegrationSchemes():
         raise ConfigError(f"{path}.integration_scheme={c.integration_scheme!r} must be one of "
                           f"{sorted(GetIntegrationSchemes())}")
-    _positive(f"{path}.max_step_size", c.max_step_size)
-    _positive(f"{path}.accuracy", c.accuracy)
-    _nonneg(f"{path}.target_realtime_rate", c.target_realtime_rate)
+    positive(f"{path}.max_step_size", c.max_step_size)
+    positive(f"{path}.accuracy", c.accuracy)
+    nonneg(f"{path}.target_realtime_rate", c.target_realtime_rate)
     if c.start_time != 0.0:
         raise ConfigError(f"{path}.start_time={c.start_time!r} must be 0 (runs start at rest "
                           "at t = 0)")
@@ -1094,7 +999,7 @@ class DeviceFaults:
                 raise ConfigError(f"{path}.{name}={v!r} must be a whole number >= 0")
         if self.torque_delay > 1000:
             raise ConfigError(f"{path}.torque_delay={self.torque_delay!r} must be <= 1000 ticks")
-        _nonneg(f"{path}.velocity_noise", self.velocity_noise)
+        nonneg(f"{path}.velocity_noise", self.velocity_noise)
         d = finite(f"{path}.dropped_ticks", self.dropped_ticks)
         if not 0.0 <= d < 1.0:
             raise ConfigError(f"{path}.dropped_ticks={self.dropped_ticks!r} must be in [0, 1)")
@@ -1174,7 +1079,7 @@ class Scenario:
             raise ConfigError("\n".join(errors))
         for name in ("period", "duration"):  # a number given as a string is that number
             try:
-                setattr(self, name, _positive(name, getattr(self, name)))
+                setattr(self, name, positive(name, getattr(self, name)))
             except ConfigError as e:
                 errors.append(str(e))
         if not errors and self.duration < self.period:
@@ -1249,397 +1154,3 @@ class Scenario:
     def replace(self, **changes) -> "Scenario":
         """A validated copy with top-level fields replaced (nested: pass a new dataclass)."""
         return dc.replace(self, **changes)
-
-
-
-
-def _yaml_tree(text: str, where: str):
-    """The YAML document as plain data (tagged mappings get a ``"!"`` entry with the tag),
-    for the checks ``yaml_load_typed`` does not make: malformed YAML and duplicate keys
-    (both errors naming the line), and the spellings of earlier versions."""
-    import yaml
-
-    base = getattr(yaml, "CSafeLoader", yaml.SafeLoader)  # libyaml's parser when installed
-
-    class Loader(base):
-        pass
-
-    def mapping(loader, node):
-        loader.flatten_mapping(node)
-        out = {}
-        for kn, vn in node.value:
-            k = loader.construct_object(kn, deep=True)
-            if k in out:
-                raise ConfigError(f"{where}: line {kn.start_mark.line + 1}: key {k!r} appears "
-                                  "twice")
-            out[k] = loader.construct_object(vn, deep=True)
-        return out
-
-    def tagged(loader, suffix, node):
-        if isinstance(node, yaml.MappingNode):
-            d = mapping(loader, node)
-            d["!"] = suffix
-            return d
-        if isinstance(node, yaml.SequenceNode):
-            return loader.construct_sequence(node, deep=True)
-        return loader.construct_scalar(node)
-
-    Loader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, mapping)
-    Loader.add_multi_constructor("!", tagged)
-    try:
-        _check_expansion(yaml.compose(text, Loader=base), where)
-        return yaml.load(text, Loader=Loader)
-    except yaml.YAMLError as e:
-        raise ConfigError(f"{where}: not valid YAML: {' '.join(str(e).split())}") from None
-
-
-#: the most values a scenario's YAML may expand to (aliases repeat what they name)
-MAX_YAML_NODES = 1_000_000
-
-
-def _check_expansion(root, where: str) -> None:
-    """Refuse a document whose aliases expand it past :data:`MAX_YAML_NODES` values (a
-    "billion laughs" file is a few kB that expands to gigabytes)."""
-    import yaml
-
-    size: dict[int, int] = {}
-
-    def count(node) -> int:
-        k = id(node)
-        if k in size:
-            return size[k]
-        size[k] = 1  # a cycle counts once
-        if isinstance(node, yaml.SequenceNode):
-            total = 1 + sum(count(c) for c in node.value)
-        elif isinstance(node, yaml.MappingNode):
-            total = 1 + sum(count(a) + count(b) for a, b in node.value)
-        else:
-            total = 1
-        size[k] = total
-        return total
-
-    if root is not None and count(root) > MAX_YAML_NODES:
-        raise ConfigError(f"{where}: its aliases expand to {count(root):.3g} values (more than "
-                          f"{MAX_YAML_NODES}): not a scenario")
-
-
-def _check_spellings(tree, where: str) -> None:
-    """Name the current spelling for what earlier versions wrote."""
-    if not isinstance(tree, dict):
-        raise ConfigError(f"{where}: a scenario is a mapping of fields, got {type(tree).__name__}")
-    if "integrator" in tree:
-        raise ConfigError(
-            f"{where}: 'integrator:' is now 'simulator:', Drake's SimulatorConfig "
-            "(integration_scheme, max_step_size, accuracy, use_error_control)")
-    h = tree.get("human")
-    if isinstance(h, dict) and "!" not in h and "kind" in h:
-        tag = {"impedance": "ImpedanceHand", "force": "ForceProfile"}.get(h["kind"],
-                                                                           "ImpedanceHand")
-        raise ConfigError(f"{where}: human.kind={h['kind']!r}: humans are tagged now: write "
-                          f"'human: !{tag} {{...}}' without 'kind'")
-    c = tree.get("coupling")
-    if isinstance(c, dict) and "!" not in c and "kind" in c:
-        kind = c["kind"]
-        if kind in _OLD_KINDS:
-            coupling_kind(kind)
-        tag = {"vc": "VirtualCoupling", "transparent": "TransparentCoupling",
-               "custom": "CustomCoupling"}.get(kind, "VirtualCoupling")
-        raise ConfigError(f"{where}: coupling.kind={kind!r}: couplings are tagged now: write "
-                          f"'coupling: !{tag} {{...}}' without 'kind'")
-
-
-def _check_types(node, tp, path: str, errors: list) -> None:
-    """Each value of the YAML tree against the dataclass field's type, named by its path
-    (``yaml_load_typed``'s own messages name neither the field nor the file's line)."""
-    import typing
-
-    def bad(what):
-        errors.append(f"{path}={node!r} must be {what}")
-
-    origin, args = typing.get_origin(tp), typing.get_args(tp)
-    number = isinstance(node, (int, float)) and not isinstance(node, bool)
-    if isinstance(node, str):  # YAML 1.1 reads 1e-9 (no dot) as a string; Drake takes it
-        try:
-            float(node)
-            number = True
-        except ValueError:
-            pass
-    if tp is float:
-        if not number:
-            bad("a number")
-    elif tp is int:
-        if not (isinstance(node, int) and not isinstance(node, bool)):
-            bad("a whole number")
-    elif tp is bool:
-        if not isinstance(node, bool):
-            bad("true or false")
-    elif tp is str:
-        if not isinstance(node, str):
-            bad("a string")
-    elif origin is list:
-        if not isinstance(node, list):
-            bad("a list" + (" (one entry per joint)" if args and args[0] is float else ""))
-            return
-        for i, item in enumerate(node):
-            if args and args[0] is float and isinstance(item, list) and path.split(".")[-1] in (
-                    "B_vc", "K_vc", "b_v"):
-                errors.append(f"{path}: a full matrix is written '!GainMatrix {{rows: "
-                              f"{node}}}' (a plain list is the per-joint diagonal)")
-                return
-            _check_types(item, args[0] if args else typing.Any, f"{path}[{i}]", errors)
-    elif origin is typing.Union:
-        if node is None and type(None) in args:
-            return
-        classes = [a for a in args if dc.is_dataclass(a)]
-        lists = [a for a in args if typing.get_origin(a) is list]
-        if isinstance(node, list) and lists:
-            _check_types(node, lists[0], path, errors)
-        elif isinstance(node, dict) and "!" in node:
-            named = [c for c in classes if c.__name__ == node["!"]]
-            if named:
-                _check_types(node, named[0], path, errors)
-            elif classes:
-                errors.append(f"{path}: !{node['!']} is not one of "
-                              f"{', '.join('!' + c.__name__ for c in classes)}")
-        elif len(classes) == 1:
-            _check_types(node, classes[0], path, errors)
-    elif dc.is_dataclass(tp):
-        if not isinstance(node, dict):
-            bad("a mapping of fields")
-            return
-        hints = typing.get_type_hints(tp)
-        for k, v in node.items():
-            if k != "!" and k in hints:
-                _check_types(v, hints[k], f"{path}.{k}" if path else str(k), errors)
-
-
-def parse_scenario(text: str, where: str, defaults=None) -> Scenario:
-    from pydrake.common.yaml import yaml_load_typed
-
-    tree = _yaml_tree(text, where)
-    _check_spellings(tree, where)
-    errors: list[str] = []
-    _check_types(tree, Scenario, "", errors)
-    if errors:
-        raise ConfigError("\n".join(f"{where}: {e}" for e in errors))
-    try:
-        if defaults is None:
-            return yaml_load_typed(schema=Scenario, data=text)
-        return yaml_load_typed(schema=Scenario, data=text, defaults=defaults)
-    except ConfigError:
-        raise
-    except (RuntimeError, ValueError, TypeError) as e:  # Drake: unknown keys, type errors
-        raise ConfigError(f"{where}: {' '.join(str(e).split())}") from None
-
-
-#: the largest scenario file read: a scenario is a page of YAML; 512 kB hold a hand trajectory
-#: of about 20 000 waypoints, which Drake's YAML reader (pure Python) takes ~10 s to read
-MAX_SCENARIO_BYTES = 512 * 1024
-
-
-def load_scenario(path: str | os.PathLike) -> Scenario:
-    """Load a :class:`Scenario` from a YAML file (unknown keys are an error).
-
-    Missing keys take the dataclass defaults (the paper's parameters). Variants are tagged
-    (``coupling: !TransparentCoupling {...}``). A relative ``model_file`` resolves against the
-    YAML file's folder.
-    """
-    if not isinstance(path, (str, os.PathLike)):
-        raise ConfigError(f"scenario file {path!r} must be a path")
-    p = Path(path)
-    if p.is_dir():
-        raise ConfigError(f"scenario file {str(path)!r} is a folder, not a YAML file")
-    if not p.exists():
-        raise ConfigError(f"scenario file {str(path)!r}: no such file")
-    if not p.is_file():
-        raise ConfigError(f"scenario file {str(path)!r} is not a regular file (a device or a "
-                          "pipe)")
-    if p.stat().st_size > MAX_SCENARIO_BYTES:
-        raise ConfigError(f"scenario file {str(path)!r} is {p.stat().st_size / 1024:.0f} kB; "
-                          f"a scenario is at most {MAX_SCENARIO_BYTES // 1024} kB of YAML")
-    try:
-        text = p.read_text()
-    except (OSError, UnicodeDecodeError) as e:
-        raise ConfigError(f"scenario file {str(path)!r}: {e}") from None
-    s = parse_scenario(text, str(p))
-    for o in s.objects:
-        if isinstance(o, Mesh) and o.file and not Path(o.file).is_absolute():
-            cand = p.parent / o.file
-            if cand.exists():
-                o.file = str(cand)
-    for arm in (s.device.arm, s.proxy.arm, s.device.estimate_arm):
-        if arm is not None and arm.model_file and not Path(arm.model_file).is_absolute():
-            cand = p.parent / arm.model_file
-            if cand.exists():
-                arm.model_file = str(cand)
-    return s
-
-
-def apply_overrides(s: Scenario, items) -> Scenario:
-    """A copy of ``s`` with ``PATH=VALUE`` overrides applied, e.g. ``coupling.eta=0.8``,
-    ``walls[0].position=0.7``, ``human.stiffness=[0.2, 0.1]``; a tagged value switches a
-    variant: ``coupling=!TransparentCoupling {eta: 0.8}`` (its other fields keep the current
-    values where the variants share them). VALUE is YAML. Errors name the override."""
-    if isinstance(items, str):  # one override
-        items = [items]
-    if not isinstance(s, Scenario):
-        raise ConfigError(f"apply_overrides: {s!r} is not a Scenario")
-    items = list(items)
-    try:  # the types checked once for consecutive plain overrides (a sweep's case has several)
-        return _apply_overrides(s, items, one_by_one=False)
-    except _RecheckOneByOne:
-        return _apply_overrides(s, items, one_by_one=True)
-
-
-def _apply_overrides(s: Scenario, items: list, *, one_by_one: bool) -> Scenario:
-    import yaml
-
-    s = copy.deepcopy(s)
-    pending = []  # plain overrides assigned since the last type check
-    for item in items:
-        path, eq, text = item.partition("=")
-        path, text = path.strip(), text.strip()
-        if not eq or not path:
-            raise ConfigError(f"--set {item!r} must be PATH=VALUE (e.g. coupling.eta=0.8)")
-        if text.startswith("!"):
-            s = _type_checked(s, pending)
-            keys = path.split(".")
-            if any("[" in k for k in keys):
-                raise ConfigError(f"--set {item!r}: a tagged value needs a path of field names")
-            if keys == ["coupling"]:  # keep the gains across a switch of variant
-                tree = _yaml_tree(text, f"--set {item!r}")
-                if isinstance(tree, dict) and tree.get("!") in {
-                        c.__name__ for c in COUPLING_KINDS.values()}:
-                    cls = next(c for c in COUPLING_KINDS.values() if c.__name__ == tree["!"])
-                    gains = {k: getattr(s.coupling, k) for k in ("B_vc", "K_vc", "b_v")}
-                    s.coupling = make_coupling(cls.kind, **gains)
-            doc = "".join(f"{'  ' * d}{k}:\n" for d, k in enumerate(keys[:-1]))
-            doc += f"{'  ' * (len(keys) - 1)}{keys[-1]}: {text}\n"
-            s = parse_scenario(doc, f"--set {item!r}", defaults=s)
-            continue
-        try:
-            value = yaml_value(text)
-        except yaml.YAMLError as e:
-            raise ConfigError(f"--set {item!r}: not valid YAML: {' '.join(str(e).split())}") \
-                from None
-        obj, tokens = s, path_tokens(path, item)
-        for tok in tokens[:-1]:
-            obj = path_step(obj, tok, item)
-        _assign(obj, tokens[-1], value, item)
-        pending.append((item, path, value))
-        if one_by_one:
-            s = _type_checked(s, pending)
-    return _type_checked(s, pending)
-
-
-def _type_checked(s: Scenario, pending: list) -> Scenario:
-    """``s`` re-read through YAML, the types checked as a file's would be, for the plain
-    overrides ``pending`` (``(item, path, value)``, cleared) assigned since the last check."""
-    from pydrake.common.yaml import yaml_dump_typed
-
-    if not pending:
-        return s
-    todo = list(pending)
-    pending.clear()
-    try:
-        return parse_scenario(yaml_dump_typed(s), f"--set {todo[-1][0]!r}")
-    except (ValueError, TypeError, RuntimeError, AttributeError) as e:
-        if len(todo) > 1:
-            raise _RecheckOneByOne() from None
-        item, path, value = todo[0]
-        if isinstance(e, ConfigError):
-            raise
-        raise ConfigError(f"--set {item!r}: {value!r} has the wrong type for {path} "
-                          f"({' '.join(str(e).split())[:120]})") from None
-
-
-class _RecheckOneByOne(Exception):
-    """Several overrides checked at once failed: check them one at a time to name the one."""
-
-
-def yaml_value(text: str):
-    """A YAML value, with numbers as YAML 1.2 reads them (PyYAML takes ``1e-5`` for a
-    string)."""
-    import yaml
-
-    value = yaml.safe_load(text) if text else ""
-
-    def num(v):
-        if isinstance(v, str):
-            try:
-                return float(v) if any(c in v for c in ".eEn") else int(v)
-            except ValueError:
-                return v
-        if isinstance(v, list):
-            return [num(x) for x in v]
-        return v
-
-    return num(value)
-
-
-def path_tokens(path: str, item: str) -> list:
-    import re
-
-    tokens = []
-    for part in path.split("."):
-        m = re.fullmatch(r"([A-Za-z_]\w*)((?:\[\d+\])*)", part)
-        if not m:
-            raise ConfigError(f"--set {item!r}: {part!r} is not a field name (or name[index])")
-        tokens.append(m.group(1))
-        tokens += [int(x) for x in re.findall(r"\[(\d+)\]", m.group(2))]
-    return tokens
-
-
-def _field_names(obj) -> list[str] | None:
-    if dc.is_dataclass(obj):
-        return [f.name for f in dc.fields(obj)]
-    fields = getattr(type(obj), "__fields__", None)  # Drake's bound config structs
-    return [f.name for f in fields] if fields is not None else None
-
-
-def path_step(obj, tok, item):
-    if isinstance(tok, int):
-        if not isinstance(obj, list) or not 0 <= tok < len(obj):
-            raise ConfigError(f"--set {item!r}: index [{tok}] is out of range")
-        return obj[tok]
-    names = _field_names(obj)
-    if names is None:
-        raise ConfigError(f"--set {item!r}: cannot look up {tok!r} in a {type(obj).__name__}")
-    if tok not in names:
-        raise ConfigError(f"--set {item!r}: {type(obj).__name__} has no field {tok!r} "
-                          f"(fields: {', '.join(names)})")
-    return getattr(obj, tok)
-
-
-def _assign(obj, tok, value, item):
-    if isinstance(tok, int):
-        path_step(obj, tok, item)
-        obj[tok] = value
-        return
-    path_step(obj, tok, item)
-    if isinstance(obj, _CouplingGains) and tok in ("B_vc", "K_vc", "b_v"):
-        value = _as_gain(value)  # a nested list is the matrix form
-    if dc.is_dataclass(obj) and not isinstance(value, GainMatrix):
-        import typing
-
-        hint = typing.get_type_hints(type(obj)).get(tok)
-        errors: list[str] = []
-        if hint is not None:
-            _check_types(value, hint, tok, errors)
-        if errors:
-            raise ConfigError(f"--set {item!r}: {errors[0]}")
-    try:
-        setattr(obj, tok, value)
-    except (TypeError, ValueError) as e:  # a Drake config struct checks the type itself
-        want = "a number" if "float" in str(e) else "another type"
-        raise ConfigError(f"--set {item!r}: {value!r} is not a valid "
-                          f"{type(obj).__name__}.{tok} (it takes {want})") from None
-
-
-def save_scenario(s: Scenario, path: str | os.PathLike) -> Path:
-    """Write a scenario as YAML (atomically)."""
-    from pydrake.common.yaml import yaml_dump_typed
-
-    from vtc_drake.files import atomic_write_text
-
-    return atomic_write_text(Path(path), yaml_dump_typed(s))

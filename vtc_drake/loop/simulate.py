@@ -10,7 +10,7 @@ import numpy as np
 from pydrake.systems.analysis import ApplySimulatorConfig, Simulator
 
 from vtc_drake.config import Scenario
-from vtc_drake.config.schema import finite
+from vtc_drake.config import finite
 from vtc_drake.errors import ConfigError
 from vtc_drake.files import atomic_write_text
 from vtc_drake.loop.diagram import LOGGED_PORTS, build_diagram, initialize_context
