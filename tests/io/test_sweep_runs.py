@@ -199,7 +199,8 @@ def test_monte_carlo_histograms(tmp_path):
     assert _bars(tmp_path / "mc" / "figures" / "hist_stable.svg") == {
         ("stable", "all draws"): 0, ("not stable", "all draws"): 0,
         ("not judged", "all draws"): 6}
-    m = s.table["device.arm.masses[0]"].to_numpy() / get_scenario("contact-hold").device.arm.masses[0]
+    m0 = get_scenario("contact-hold").device.arm.masses[0]
+    m = s.table["device.arm.masses[0]"].to_numpy() / m0
     assert np.all(m > 0.5) and np.all(m < 1.5) and len(set(m)) == 6
 
 
@@ -318,7 +319,7 @@ def _table(spec, columns) -> pd.DataFrame:
 
 
 def _write(spec, table, out):
-    from vtc_drake.studies.sweep_figures import write_figures
+    from vtc_drake.studies.sweep import write_figures
 
     return write_figures(table, spec, out, resolve_metrics(spec.metrics))
 
@@ -381,22 +382,22 @@ def test_a_verdict_over_the_draws_is_counted_and_a_histograms_ticks_are_legible(
     spec = _spec(grid=("coupling=[!VirtualCoupling {}, !TransparentCoupling {}]",),
                  random=("device.arm.masses*=normal(1, 0.1)",), samples=5,
                  metrics=("stability", "torque"))
-    pd_stable = [True, False, False, None, True]
+    tc_stable = [True, False, False, None, True]
     table = _table(spec, {
         "bounded": lambda v, j: True, "decay_ratio": lambda v, j: 0.5,
         "growth_rate": lambda v, j: -1.0 - 0.1 * j, "settled": lambda v, j: False,
-        "stable": lambda v, j: True if v["coupling"] == "VirtualCoupling" else pd_stable[j],
+        "stable": lambda v, j: True if v["coupling"] == "VirtualCoupling" else tc_stable[j],
         "peak_torque": lambda v, j: 0.1 + 0.013 * j, "saturation_time": lambda v, j: 0.0})
     figs = _write(spec, table, tmp_path)
     assert "figures/hist_stable.svg" in figs and "figures/hist_bounded.svg" in figs
-    vc, pd_ = "coupling = VirtualCoupling", "coupling = TransparentCoupling"
+    vc, tc = "coupling = VirtualCoupling", "coupling = TransparentCoupling"
     assert _bars(tmp_path / "figures" / "hist_stable.svg") == {
         ("stable", vc): 5, ("not stable", vc): 0, ("not judged", vc): 0,
-        ("stable", pd_): 2, ("not stable", pd_): 2, ("not judged", pd_): 1}
+        ("stable", tc): 2, ("not stable", tc): 2, ("not judged", tc): 1}
     axes = _axis_labels(tmp_path / "figures" / "hist_stable.svg")
     assert axes["simulated verdict"] == [["stable", "not stable", "not judged"]]
     assert _bars(tmp_path / "figures" / "hist_bounded.svg") == {
-        ("bounded", vc): 5, ("diverged", vc): 0, ("bounded", pd_): 5, ("diverged", pd_): 0}
+        ("bounded", vc): 5, ("diverged", vc): 0, ("bounded", tc): 5, ("diverged", tc): 0}
     axes = _axis_labels(tmp_path / "figures" / "hist_saturation_time.svg")
     assert axes["time in saturation [s]"] == [["0"], ["0"]]
     for f in ("hist_peak_torque", "hist_growth_rate", "hist_saturation_time"):

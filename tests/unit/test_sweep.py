@@ -15,10 +15,10 @@ from vtc_drake.studies.sweep import (
     GROWTH_TOLERANCE,
     METRICS,
     CaseData,
-    _growth,
     case_scenario,
     cases,
     contact_holds,
+    envelope_growth,
     make_spec,
     parse_grid,
     parse_random,
@@ -55,9 +55,9 @@ def test_a_number_on_a_per_joint_list_sets_every_joint(hold):
 def test_a_variant_axis_switches_the_coupling_and_keeps_the_swept_gain(hold):
     spec = make_spec(hold, grid=["coupling.K_vc=[0.2]",
                                  "coupling=[!VirtualCoupling {}, !TransparentCoupling {eta: 0.8}]"])
-    vc, pd = [case_scenario(spec, c) for c in cases(spec)]
-    assert (vc.coupling.kind, pd.coupling.kind) == ("vc", "transparent")
-    assert pd.coupling.eta == 0.8 and pd.coupling.K_vc == [0.2, 0.2] == vc.coupling.K_vc
+    vc, tc = [case_scenario(spec, c) for c in cases(spec)]
+    assert (vc.coupling.kind, tc.coupling.kind) == ("vc", "transparent")
+    assert tc.coupling.eta == 0.8 and tc.coupling.K_vc == [0.2, 0.2] == vc.coupling.K_vc
     assert [dict(c.values)["coupling"] for c in cases(spec)] == [
         "VirtualCoupling", "TransparentCoupling"]
 
@@ -73,7 +73,8 @@ def test_the_grid_is_the_product_first_axis_slowest_and_keys_are_unique(hold):
 
 def test_draws_are_numpys_per_sample_streams_the_same_at_every_grid_point(hold):
     spec = make_spec(hold, grid=["human.stiffness=[1.0, 2.0]"],
-                     random=["device.arm.masses*=normal(1, 0.1)", "walls[0].damping=uniform(0.01, 0.05)"],
+                     random=["device.arm.masses*=normal(1, 0.1)",
+                             "walls[0].damping=uniform(0.01, 0.05)"],
                      samples=4, seed=7)
     cs = cases(spec)
     assert len(cs) == 8
@@ -136,10 +137,10 @@ def test_growth_fit_recovers_an_exact_exponential_envelope():
     t = np.arange(0, 4, T)
     for a in (-2.0, -0.3, 0.0, 0.5):
         v = np.exp(a * t) * np.abs(np.sin(2 * np.pi * 7 * t))
-        rate, settled, ratio, sep = _growth(t, v, T)
+        rate, settled, ratio, sep = envelope_growth(t, v, T)
         assert rate == pytest.approx(a, abs=0.02) and not settled
         assert ratio == pytest.approx(np.exp(a * sep), rel=0.05)  # the thirds' peaks
-    rate, settled, _, _ = _growth(t, 1e-3 * np.exp(-20 * t), T)  # down to rounding
+    rate, settled, _, _ = envelope_growth(t, 1e-3 * np.exp(-20 * t), T)  # down to rounding
     assert settled and rate == pytest.approx(-20, rel=0.02)
 
 
@@ -150,7 +151,7 @@ def test_a_bursting_oscillation_is_not_stable_though_its_fit_falls():
     t = np.arange(0, 4.5, T)
     burst = np.where((t % 0.5) < 0.25, 1000.0, 10.0) * np.exp(-0.3 * (t % 0.5))
     burst[-800:] = 1000.0 * np.exp(-0.3 * (t[-800:] - t[-800]))  # one last big burst
-    rate, _, ratio, sep = _growth(t, burst * np.abs(np.sin(2 * np.pi * 50 * t)), T)
+    rate, _, ratio, sep = envelope_growth(t, burst * np.abs(np.sin(2 * np.pi * 50 * t)), T)
     assert ratio > np.exp(-GROWTH_TOLERANCE * sep)
 
 
@@ -216,20 +217,20 @@ def contact_rows():
 
 
 def test_error_per_torque_is_one_over_K_vc_for_vc_and_near_zero_for_transparent(contact_rows):
-    s, (vc, pd) = contact_rows
-    assert vc["status"] == pd["status"] == "ok"
+    s, (vc, tc) = contact_rows
+    assert vc["status"] == tc["status"] == "ok"
     assert vc["error_per_torque"] == pytest.approx(1 / s.coupling.K_vc[0], rel=0.03)
-    assert abs(pd["error_per_torque"]) < 0.05 * vc["error_per_torque"]
+    assert abs(tc["error_per_torque"]) < 0.05 * vc["error_per_torque"]
 
 
 def test_hold_error_is_the_deepest_holds_and_final_error_the_rest_after_the_release(contact_rows):
     """contact-task: the largest hold error is the 2.75 rad hold's, the series springs' statics
     for VC; ~0 for the transparent coupling (the coordination it is made for). The last tenth
     of the run is 2.5 s after the hand's release, out of contact: no longer the hold's error."""
-    s, (vc, pd) = contact_rows
+    s, (vc, tc) = contact_rows
     assert s.coupling.kind == "vc"
     assert vc["hold_error"] == pytest.approx(_series_springs_error(s, 2.75), rel=1e-4)
-    assert pd["hold_error"] < 0.02 * vc["hold_error"]
+    assert tc["hold_error"] < 0.02 * vc["hold_error"]
     assert vc["final_error"] < 0.05 * vc["hold_error"]
 
 

@@ -15,11 +15,14 @@ Monte Carlo study's metrics, and ``index.html``.
 * **Histograms** (random draws): each metric's distribution over the draws, a colour per
   value of a non-numeric grid axis; a verdict (a boolean column: ``stable``, ``bounded``,
   ``linear_stable``, ...) is a bar chart of how many draws it is true, false or empty for.
+
+``index.html`` is rendered from ``templates/index.html.j2`` (Jinja2, autoescaped): the sweep's
+definition and counts, its metrics' docs, the failed cases and the figures.
 """
 
 from __future__ import annotations
 
-import html
+import functools
 import json
 import math
 from pathlib import Path
@@ -27,9 +30,10 @@ from typing import Any
 
 import numpy as np
 
-from vtc_drake.studies.sweep import GROWTH_TOLERANCE
+from .metrics import GROWTH_TOLERANCE
 
-__all__ = ["write_figures", "agreement", "is_bool_column", "UNITS", "TITLES", "BOOL_LABELS"]
+__all__ = ["write_figures", "write_index", "index_rows", "agreement", "is_bool_column", "UNITS",
+           "TITLES", "BOOL_LABELS"]
 
 #: axis titles' units by a field's last name
 UNITS = {
@@ -145,7 +149,7 @@ def write_figures(table, spec, out: Path, metrics) -> list[str]:
     for name, chart, caption in charts:
         paths = save_figure(chart, out / "figures" / name)
         figs.append((str(paths[0].relative_to(out)), caption))
-    _write_index(table, spec, out, metrics, figs)
+    write_index(table, spec, out, metrics, figs)
     return [f for f, _ in figs]
 
 
@@ -419,10 +423,18 @@ def _histograms(table, rest, cols) -> list[tuple[str, Any, str]]:
     return charts
 
 
-def _write_index(table, spec, out: Path, metrics, figs) -> Path:
-    from vtc_drake.files import atomic_write_text
+@functools.cache
+def _templates():
+    import jinja2
 
-    e = html.escape
+    return jinja2.Environment(
+        loader=jinja2.FileSystemLoader(str(Path(__file__).parent / "templates")),
+        autoescape=True, undefined=jinja2.StrictUndefined, trim_blocks=True,
+        lstrip_blocks=True)
+
+
+def index_rows(table, spec) -> list[tuple[str, str]]:
+    """The page's summary table: (what, its value) as text, every number formatted here."""
     n = len(table)
     nfail = int((table["status"] != "ok").sum()) if n else 0
     rows = [("scenario", spec.name), ("cases", f"{spec.num_cases} ({n} in the table)"),
@@ -441,30 +453,22 @@ def _write_index(table, spec, out: Path, metrics, figs) -> Path:
         rows.append(("wall time per case", f"median {np.nanmedian(table['wall_time']):.3g} s"))
     ag = agreement(table)
     if ag:
+        dis = ", ".join(map(str, ag["disagree_cases"][:20]))
         rows.append(("simulated vs linear verdict", f"agree on {ag['agree']} of {ag['cases']} "
-                     "cases" + (f" (disagree: cases {', '.join(map(str, ag['disagree_cases'][:20]))})"
-                                if ag["disagree_cases"] else "")))
-    parts = ["<!doctype html><html><head><meta charset='utf-8'>",
-             f"<title>sweep: {e(spec.name)}</title><style>body{{font-family:sans-serif;"
-             "max-width:1100px;margin:2em auto} td,th{padding:2px 10px;text-align:left;"
-             "vertical-align:top} img{max-width:100%}</style></head><body>",
-             f"<h1>Sweep of {e(spec.name)}</h1><table>"]
-    parts += [f"<tr><th>{e(k)}</th><td>{e(v)}</td></tr>" for k, v in rows]
-    parts.append("</table><h2>Metrics</h2><table>")
-    parts += [f"<tr><th>{e(m.name)}</th><td>{e(', '.join(m.columns))}</td><td>{e(m.doc)}</td>"
-              "</tr>" for m in metrics]
-    parts.append("</table>")
-    if nfail:
-        parts.append("<h2>Failed cases</h2><table><tr><th>case</th><th>error</th></tr>")
-        for c, err in zip(table.loc[table["status"] != "ok", "case"][:50],
-                          table.loc[table["status"] != "ok", "error"][:50]):
-            parts.append(f"<tr><td>{int(c)}</td><td>{e(str(err))}</td></tr>")
-        parts.append("</table>")
-    parts.append("<h2>Figures</h2>")
-    for rel, cap in figs:
-        parts.append(f"<figure><img src='{e(rel)}' alt='{e(cap)}'><figcaption>{e(cap)}"
-                     "</figcaption></figure>")
-    parts.append("<h2>The table</h2><p><code>results.parquet</code>, one row per case: "
-                 "<code>import pandas; df = pandas.read_parquet('results.parquet')</code> "
-                 "(or <code>vtc_drake.studies.sweep.read_results(DIR)</code>).</p></body></html>")
-    return atomic_write_text(out / "index.html", "\n".join(parts))
+                     "cases" + (f" (disagree: cases {dis})" if ag["disagree_cases"] else "")))
+    return rows
+
+
+def write_index(table, spec, out: Path, metrics, figs) -> Path:
+    """``out/index.html`` from its template (autoescaped): the summary, the metrics and their
+    docs, the failed cases (the first 50), the figures ``figs`` ((path, caption) pairs)."""
+    from vtc_drake.files import atomic_write_text
+
+    failed = []
+    if len(table):
+        bad = table[table["status"] != "ok"].head(50)
+        failed = [(int(c), str(err)) for c, err in zip(bad["case"], bad["error"])]
+    page = _templates().get_template("index.html.j2").render(
+        name=spec.name, rows=index_rows(table, spec), metrics=list(metrics), failed=failed,
+        figures=list(figs))
+    return atomic_write_text(Path(out) / "index.html", page)
