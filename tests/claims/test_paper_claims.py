@@ -5,7 +5,7 @@ the transparent coupling's is ~0, even with a wrong device inertia estimate, and
 is smaller with the true human force. Inertia scaling (fig 5): the apparent inertia is η M_L.
 Saturation (figs 6-7): without anti-wind-up the observer winds up and the proxy sinks into the
 wall. The contact claims are checked on the full contact task, the others on the numbers the
-``diagrams/`` scripts publish (``vtc reproduce``'s claims).
+experiments of :mod:`vtc_drake.studies.paper` publish (``vtc reproduce``'s claims).
 """
 
 from __future__ import annotations

@@ -93,7 +93,7 @@ def test_scatter_svg_shows_titles_data_names_and_reference_line(tmp_path):
     tau = np.linspace(0.0, 1.0, 50)
     k_vc = 40.0
     chart = scatter_figure(
-        [Series("VC", tau, tau / k_vc), Series("PD", tau, 0 * tau)],
+        [Series("VC", tau, tau / k_vc), Series("transparent", tau, 0 * tau)],
         x_title="contact torque [N m]",
         y_title="coordination error [rad]",
         title="Error vs torque",
@@ -105,7 +105,7 @@ def test_scatter_svg_shows_titles_data_names_and_reference_line(tmp_path):
         "contact torque [N m]",
         "coordination error [rad]",
         "VC",
-        "PD",
+        "transparent",
         "slope 1/K_vc",
     ):
         assert expected in text

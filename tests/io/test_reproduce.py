@@ -1,6 +1,7 @@
-"""Tests of the paper-reproduction layer: the diagrams/ scripts, reproduce() and its index page.
+"""Tests of the paper-reproduction layer: the experiments registered in
+:mod:`vtc_drake.studies.paper`, their ``diagrams/`` scripts, reproduce() and its index page.
 
-Every script runs in ``quick`` mode (shortened simulations). Simulations are cached per process
+Every experiment runs in ``quick`` mode (shortened simulations). Simulations are cached per process
 in :mod:`vtc_drake.studies.experiments`, so the scripts sharing a run (figs 3 and 4, the reproduce
 index) simulate it once.
 """
@@ -8,6 +9,7 @@ index) simulate it once.
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import pytest
@@ -15,7 +17,12 @@ from conftest import FIND_NODE_JS, SCENE_HELPERS_JS, launch_chromium
 
 from vtc_drake.loop.simulate import simulate
 from vtc_drake.studies import experiments as ex
+from vtc_drake.studies import paper
 from vtc_drake.studies.reproduce import EXPERIMENTS, reproduce
+
+#: the transparent coupling's old short name, which no key or label uses
+PD = re.compile(r"\bPD\b")
+PD_KEY = re.compile(r"(^|_)pd(_|$)", re.IGNORECASE)
 
 K_VC = 0.14  # paper, joint 1 (our joint 0)
 
@@ -55,7 +62,7 @@ def test_each_script_writes_svg_and_png_figures_and_its_json(outputs, name):
     assert not [p for p in out.iterdir() if p.name.endswith(".tmp")]
 
 
-@pytest.mark.parametrize("name", list(EXPERIMENTS))
+@pytest.mark.parametrize("name", [*EXPERIMENTS, *paper.STUDIES])
 def test_each_script_runs_from_the_command_line_help(name):
     import subprocess
     import sys
@@ -171,34 +178,70 @@ def test_claims_and_index_record_what_made_them(reproduced):
 
 
 def test_the_index_and_every_figure_name_the_transparent_coupling_never_pd(reproduced):
-    """"PD" is the code's short key of the transparent coupling (the runs' labels); what a
-    user reads says "transparent": the index (titles, claims, replays, analyses), the
-    figures' texts (titles, legends, axes) and the claims in claims.json."""
-    import re
-
+    """What a user reads says "transparent", never "PD": the index (titles, claims, replays,
+    analyses), the figures' texts (titles, legends, axes), the claims in claims.json, the
+    progress lines; and no key of claims.json (its numbers, each experiment's measurements)."""
     out, index, lines = reproduced
-    pd = re.compile(r"\bPD\b")
     page = re.sub(r"<[^>]+>", " ", index.read_text())
-    assert not pd.findall(page), [m.group(0) for m in re.finditer(r".{40}\bPD\b.{40}", page)]
+    assert not PD.findall(page), [m.group(0) for m in re.finditer(r".{40}\bPD\b.{40}", page)]
     assert "transparent" in page
     svgs = sorted(out.rglob("*.svg"))
     assert len(svgs) >= 8
     for svg in svgs:
         texts = " ".join(re.findall(r"<text[^>]*>([^<]*)</text>", svg.read_text()))
-        assert not pd.findall(texts), (svg.relative_to(out), texts[:300])
-    claims = json.loads((out / "claims.json").read_text())["claims"]
-    for row in claims:
+        assert not PD.findall(texts), (svg.relative_to(out), texts[:300])
+    claims = json.loads((out / "claims.json").read_text())
+    for row in claims["claims"]:
         for key in ("claim", "expected", "criterion", "measured"):
-            assert not pd.findall(row[key]), row
-    assert not [x for x in lines if pd.search(x)]
+            assert not PD.findall(row[key]), row
+    assert not _pd_keys(claims)
+    assert "transparent_error_per_torque" in claims["numbers"]
+    assert not [x for x in lines if PD.search(x)]
     assert not [x for x in lines if ".vtc-tmp" in x]
 
 
-def test_experiment_titles_and_shown_labels_say_transparent():
-    assert not [t for t in EXPERIMENTS.values() if "PD" in t.split()]
-    assert ex.shown("PD with true F1") == "transparent with true F1"
-    assert ex.shown("VC vs. PD") == "VC vs. transparent"
-    assert ex.shown("PO/PC") == "PO/PC" and ex.shown("PDE") == "PDE"
+def _pd_keys(x, where: str = "") -> list[str]:
+    """The paths of the keys of a JSON tree that spell the transparent coupling "PD"/"pd"."""
+    if isinstance(x, dict):
+        return [p for k, v in x.items()
+                for p in ([f"{where}/{k}"] if PD_KEY.search(k) or PD.search(k) else [])
+                + _pd_keys(v, f"{where}/{k}")]
+    if isinstance(x, list):
+        return [p for i, v in enumerate(x) for p in _pd_keys(v, f"{where}/{i}")]
+    return []
+
+
+def test_the_runs_labels_and_the_measured_keys_say_transparent(outputs):
+    """The code's own keys: each experiment's runs (their labels name the replays and the
+    figures' series) and its measured numbers."""
+    for name, (_out, res) in outputs.items():
+        assert not [k for k in res["runs"] if PD.search(k) or PD_KEY.search(k)], name
+        assert not _pd_keys(ex._jsonable(res["measured"])), name
+    assert "transparent" in outputs["contact_task"][1]["runs"]
+
+
+def test_docs_claims_json_has_no_pd_key():
+    """The stored full run (the README's table) uses the same keys."""
+    claims = json.loads((Path(__file__).resolve().parents[2] / "docs" / "claims.json")
+                        .read_text())
+    assert not _pd_keys(claims)
+
+
+def test_the_experiments_are_registered_in_the_package_in_order():
+    """reproduce runs the modules of :mod:`vtc_drake.studies.paper` (no file loaded by its
+    path); each has the name it is registered under and a title, none saying "PD"."""
+    from vtc_drake.studies.reproduce import FULL_STUDY, load_experiment
+
+    assert list(EXPERIMENTS) == list(paper.EXPERIMENTS)
+    for name, module in {**paper.EXPERIMENTS, **paper.STUDIES}.items():
+        assert module.__name__ == f"vtc_drake.studies.paper.{name}"
+        assert load_experiment(name) is module
+        assert module.NAME == name and callable(module.run)
+        assert not PD.search(module.TITLE)
+    assert EXPERIMENTS == {k: m.TITLE for k, m in paper.EXPERIMENTS.items()}
+    assert FULL_STUDY == ("stability_map", paper.STUDIES["stability_map"].TITLE)
+    with pytest.raises(KeyError, match="no experiment 'nope'"):
+        load_experiment("nope")
 
 
 # ------------------------------------------------------------------ browser

@@ -1,12 +1,14 @@
 """Shared logic of the paper's experiments (Kim & Lee, WHC 2013, sec. 4, figs 3-7).
 
-The scripts in ``diagrams/`` stay short by calling these helpers: scenario variants (full length
-or ``quick``), a per-process simulation cache (a scenario is simulated once however many
-figures use it; the simulation is deterministic, so this changes nothing), the measurements
-each experiment reports (steady coordination error per unit contact torque, apparent inertia by
-least squares, peak observer estimate, wall penetration) and figure/JSON output.
+The experiments of :mod:`vtc_drake.studies.paper` stay short by calling these helpers:
+scenario variants (full length or ``quick``), a per-process simulation cache (a scenario is
+simulated once however many figures use it; the simulation is deterministic, so this changes
+nothing), the measurements each experiment reports (steady coordination error per unit contact
+torque, apparent inertia by least squares, peak observer estimate, wall penetration) and
+figure/JSON output.
 
-The measurements are defined here, one function each. Joint 0 is the joint in contact with the paper's wall.
+The measurements are defined here, one function each. Joint 0 is the joint in contact with the
+paper's wall.
 """
 
 from __future__ import annotations
@@ -15,7 +17,6 @@ import copy
 import dataclasses as dc
 import json
 import math
-import re
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -47,7 +48,6 @@ __all__ = [
     "save_figures",
     "scenario_key",
     "script_main",
-    "shown",
     "shaking_window",
     "steady_error_fit",
     "time_panels",
@@ -97,8 +97,8 @@ def contact_scenario(coupling: str = "vc", *, quick: bool = False,
 
 
 def inertia_scenario(eta: float, *, quick: bool = False) -> Scenario:
-    """Free shaking of joint 0 with pd coupling and inertia scaling ``eta`` (fig 5): the
-    built-in ``inertia-scaling`` (0.5 Hz, 1 rad), shortened when ``quick``."""
+    """Free shaking of joint 0 with the transparent coupling and inertia scaling ``eta``
+    (fig 5): the built-in ``inertia-scaling`` (0.5 Hz, 1 rad), shortened when ``quick``."""
     s = inertia_scaling(eta)
     if quick:
         s.human.sine = dc.replace(s.human.sine, start=0.2, stop=3.4, ramp=0.4)
@@ -318,39 +318,8 @@ def phases(r: SimulationResult, *, label: str = "", holds: bool = True,
     return out
 
 
-#: the code's short key of the transparent (passive-decomposition) coupling in the runs'
-#: labels ("PD"), which a user never sees: :func:`shown`
-_CODE_KEY = re.compile(r"\bPD\b")
-
-
-def shown(text: str) -> str:
-    """A label as a figure or a page shows it: the transparent coupling named so, never by the
-    code's key "PD" (``"PD with true F1"`` → ``"transparent with true F1"``)."""
-    return _CODE_KEY.sub("transparent", text)
-
-
-def _shown_spec(x: Any) -> Any:
-    """:func:`shown` on every text of a Vega-Lite spec (titles, legends, the series' names in
-    the inline data)."""
-    if isinstance(x, str):
-        return shown(x)
-    if isinstance(x, dict):
-        return {k: _shown_spec(v) for k, v in x.items()}
-    if isinstance(x, list):
-        return [_shown_spec(v) for v in x]
-    return x
-
-
 def save_figures(chart, out_dir: Path, name: str) -> list[str]:
-    """Write ``out_dir/name.svg`` and ``.png``; the file names written. The figure's texts are
-    :func:`shown` (the runs' labels are the code's keys)."""
-    spec = chart.to_dict()
-    relabelled = _shown_spec(spec)
-    title = relabelled.get("title")
-    if isinstance(title, dict) and isinstance(title.get("text"), str) and title["text"]:
-        title["text"] = title["text"][0].upper() + title["text"][1:]  # a title's first word
-    if relabelled != spec:
-        chart = type(chart).from_dict(relabelled)
+    """Write ``out_dir/name.svg`` and ``.png``; the file names written."""
     return [p.name for p in save_figure(chart, Path(out_dir) / name)]
 
 
@@ -364,8 +333,9 @@ def write_json(path: Path, data: dict) -> Path:
 
 
 def script_main(run, name: str, doc: str | None, argv=None) -> dict:
-    """The command line of a ``diagrams/`` script: ``--out DIR`` (default ``out/<name>``) and
-    ``--quick``; runs ``run(out, quick=...)`` and prints what it wrote and measured."""
+    """The command line of a ``diagrams/`` script (an experiment of
+    :mod:`vtc_drake.studies.paper`): ``--out DIR`` (default ``out/<name>``) and ``--quick``; runs
+    ``run(out, quick=...)`` and prints what it wrote and measured."""
     import argparse
 
     p = argparse.ArgumentParser(description=(doc or "").strip().splitlines()[0] if doc else None)

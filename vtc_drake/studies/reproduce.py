@@ -1,16 +1,16 @@
 """Reproduce the paper's experiments in one call: ``reproduce(out_dir)`` (``vtc reproduce``).
 
-Runs every script of ``diagrams/`` (figs 3-7 of Kim & Lee, WHC 2013, and one experiment beyond
-the paper), saves a self-contained meshcat replay of each simulated run, a picture of each
-experiment's Drake diagram, the formal analysis report of the contact task with both couplings,
-and writes ``index.html`` (figures, replays, diagrams, reports and a table of the paper's claims
-with the numbers measured in this run) and ``claims.json`` (the same numbers, the wall time).
+Runs every experiment registered in :mod:`vtc_drake.studies.paper` (figs 3-7 of Kim & Lee,
+WHC 2013, and the experiments beyond the paper), saves a self-contained meshcat replay of each
+simulated run, a picture of each experiment's Drake diagram, the formal analysis report of the
+contact task with both couplings, and writes ``index.html`` (figures, replays, diagrams, reports
+and a table of the paper's claims with the numbers measured in this run, from
+``templates/index.html.j2``) and ``claims.json`` (the same numbers, the wall time).
 """
 
 from __future__ import annotations
 
 import html
-import importlib.util
 import shutil
 import subprocess
 import time
@@ -18,46 +18,34 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import jinja2
+
 from vtc_drake.files import atomic_write_bytes, atomic_write_text
 from vtc_drake.studies import experiments as ex
+from vtc_drake.studies import paper
 
 __all__ = [
-    "DIAGRAMS_DIR",
     "EXPERIMENTS",
+    "FULL_STUDY",
     "claims_markdown",
     "claims_table",
     "diagram_svg",
+    "index_html",
     "load_experiment",
     "num_steps",
     "provenance",
     "reproduce",
 ]
 
-#: the folder of the experiment scripts
-DIAGRAMS_DIR = Path(__file__).resolve().parents[2] / "diagrams"
-
-#: script name -> title shown in the index, in order
-EXPERIMENTS = {
-    "contact_task": "Fig. 3 — contact task, VC vs. transparent",
-    "error_vs_torque": "Fig. 4 — coordination error vs. contact torque",
-    "inertia_scaling": "Fig. 5 — inertia scaling in free shaking",
-    "saturation": "Figs. 6-7 — torque saturation without/with anti-wind-up",
-    "beyond_paper": "Beyond the paper — the transparent coupling with a ±30 % device inertia "
-                    "estimate",
-    "geometric_contact": "Beyond the paper — contact anywhere on the links (SceneGraph objects)",
-    "passivity": "Beyond the paper — the transparent coupling passivated (energy tank, PO/PC)",
-}
+#: experiment name -> title shown in the index, in order (the registry
+#: :data:`vtc_drake.studies.paper.EXPERIMENTS`)
+EXPERIMENTS = {name: m.TITLE for name, m in paper.EXPERIMENTS.items()}
 
 
 def load_experiment(name: str):
-    """Import ``diagrams/<name>.py`` as a module (it exposes ``run(out_dir, quick=False)``)."""
-    path = DIAGRAMS_DIR / f"{name}.py"
-    if not path.is_file():
-        raise FileNotFoundError(f"experiment script {str(path)!r} not found")
-    spec = importlib.util.spec_from_file_location(f"vtc_diagrams_{name}", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    """The registered module of experiment (or study) ``name``: its ``run(out_dir,
+    quick=False)`` (:func:`vtc_drake.studies.paper.get`)."""
+    return paper.get(name)
 
 
 # ------------------------------------------------------------------------------ diagram pictures
@@ -126,12 +114,13 @@ def claims_table(m: dict[str, dict]) -> tuple[list[dict], dict]:
         "vc_error_per_torque": c["vc_slope"],
         "vc_error_per_torque_expected": c["vc_slope_expected"],
         "vc_error_per_torque_rel_error": c["vc_slope"] * c["K_vc"] - 1.0,
-        "pd_error_per_torque": c["pd_slope"],
+        "transparent_error_per_torque": c["transparent_slope"],
         "reference_torque": tau,
         "vc_steady_error_at_reference_torque": c["vc_slope"] * tau,
-        "pd_steady_error_at_reference_torque": c["pd_slope"] * tau,
-        "pd_transient_error_estimated_force": c["pd_max_abs_error_estimated_force"],
-        "pd_transient_error_true_force": c["pd_max_abs_error_true_force"],
+        "transparent_steady_error_at_reference_torque": c["transparent_slope"] * tau,
+        "transparent_transient_error_estimated_force":
+            c["transparent_max_abs_error_estimated_force"],
+        "transparent_transient_error_true_force": c["transparent_max_abs_error_true_force"],
         "apparent_inertia": i["apparent_inertia"],
         "expected_inertia": i["expected_inertia"],
         "inertia_ratio_065_to_1": i["inertia_ratio_065_to_1"],
@@ -144,7 +133,7 @@ def claims_table(m: dict[str, dict]) -> tuple[list[dict], dict]:
         "error_after_release_without_antiwindup": s["without"]["max_abs_error_after_release"],
         "error_after_release_with_antiwindup": s["with"]["max_abs_error_after_release"],
         "after_release_window_s": s["with"]["after_release_window_s"],
-        "pd_error_per_torque_wrong_estimate": b["pd_slope"],
+        "transparent_error_per_torque_wrong_estimate": b["transparent_slope"],
     }
     n = numbers
     rows = [
@@ -155,20 +144,21 @@ def claims_table(m: dict[str, dict]) -> tuple[list[dict], dict]:
              abs(n["vc_error_per_torque_rel_error"]) < 0.05,
              criterion='|slope·K_vc − 1| < 5 %'),
         _row("Transparent: steady error per unit contact torque", "≈ 0 (≪ VC)",
-             f"{n['pd_error_per_torque']:.4f} rad/(N m)",
-             abs(n["pd_error_per_torque"]) < 0.1 * abs(n["vc_error_per_torque"]),
+             f"{n['transparent_error_per_torque']:.4f} rad/(N m)",
+             abs(n["transparent_error_per_torque"]) < 0.1 * abs(n["vc_error_per_torque"]),
              criterion="|transparent slope| < 10 % of VC's"),
         _row(f"Steady error at the same contact torque ({tau:.3f} N m)", "VC ≫ transparent ≈ 0",
              f"VC {n['vc_steady_error_at_reference_torque']:.4f} rad, "
-             f"transparent {n['pd_steady_error_at_reference_torque']:.4f} rad",
-             abs(n["pd_steady_error_at_reference_torque"])
+             f"transparent {n['transparent_steady_error_at_reference_torque']:.4f} rad",
+             abs(n["transparent_steady_error_at_reference_torque"])
              < 0.1 * abs(n["vc_steady_error_at_reference_torque"]),
              criterion="|transparent error| < 10 % of VC's"),
         _row("Transparent: transient error, estimated vs. true human torque",
              "deviation from observer lag; smaller with the true torque",
-             f"max |e|: estimated {n['pd_transient_error_estimated_force']:.4f} rad, "
-             f"true {n['pd_transient_error_true_force']:.4f} rad",
-             n["pd_transient_error_true_force"] < n["pd_transient_error_estimated_force"],
+             f"max |e|: estimated {n['transparent_transient_error_estimated_force']:.4f} rad, "
+             f"true {n['transparent_transient_error_true_force']:.4f} rad",
+             n["transparent_transient_error_true_force"]
+             < n["transparent_transient_error_estimated_force"],
              criterion='true-torque max |e| < estimated-torque max |e|'),
         _row("Inertia scaling: apparent inertia η = 0.65 / η = 1 (same shaking)", "0.65",
              f"{n['inertia_ratio_065_to_1']:.3f} (human torque RMS ratio "
@@ -205,42 +195,50 @@ def claims_table(m: dict[str, dict]) -> tuple[list[dict], dict]:
         _row("Beyond: transparent steady error per torque with device inertia estimate "
              "× 0.7 / 1 / 1.3",
              "≈ 0 whatever the estimate (F_L = 0 at static contact)",
-             ", ".join(f"×{k}: {v:.4f}" for k, v in n["pd_error_per_torque_wrong_estimate"].items())
+             ", ".join(f"×{k}: {v:.4f}"
+                       for k, v in n["transparent_error_per_torque_wrong_estimate"].items())
              + " rad/(N m)",
              all(abs(v) < 0.1 * abs(n["vc_error_per_torque"])
-                 for v in n["pd_error_per_torque_wrong_estimate"].values()),
+                 for v in n["transparent_error_per_torque_wrong_estimate"].values()),
              criterion="each |slope| < 10 % of VC's"),
     ]
     if g is not None:
-        holds = [(name, h) for name, v in g.items() for h in v["holds"]]
-        ratio = {f"{name} {h['window'][0]:g}-{h['window'][1]:g} s":
-                 h["vc_error"] / h["vc_closed_form"] for name, h in holds}
-        pd_ratio = {f"{name} {h['window'][0]:g}-{h['window'][1]:g} s":
-                    h["pd_error"] / h["vc_error"] for name, h in holds}
-        numbers["geometric_vc_error_over_closed_form"] = ratio
-        numbers["geometric_pd_error_over_vc_error"] = pd_ratio
-        in_contact = all(h["vc_in_contact"] == 1.0 and h["pd_in_contact"] == 1.0
-                         for _, h in holds)
-        rows += [
-            _row("Geometric contact, VC: error at the contact point along its normal, over "
-                 "J K_vc⁻¹ Jᵀ λ (at each hold)", "1 (the static balance through the contact "
-                 "Jacobians)",
-                 ", ".join(f"{k}: {v:.4f}" for k, v in ratio.items()),
-                 in_contact and all(abs(v - 1.0) < 0.05 for v in ratio.values()),
-             criterion='all in contact, each within 5 % of 1'),
-            _row("Geometric contact, transparent: the same error over VC's", "≈ 0 (≪ 1)",
-                 ", ".join(f"{k}: {v:+.4f}" for k, v in pd_ratio.items()),
-                 in_contact and all(abs(v) < 0.1 for v in pd_ratio.values()),
-             criterion='all in contact, each |ratio| < 0.1'),
-        ]
+        rows += geometric_rows(g, numbers)
     p = m.get("passivity")
     if p is not None:
         rows += passivity_rows(p, numbers)
     return rows, numbers
 
 
+def geometric_rows(g: dict, numbers: dict) -> list[dict]:
+    """The claims of contact anywhere on the links
+    (:mod:`vtc_drake.studies.paper.geometric_contact`)."""
+    holds = [(name, h) for name, v in g.items() for h in v["holds"]]
+    ratio = {f"{name} {h['window'][0]:g}-{h['window'][1]:g} s":
+             h["vc_error"] / h["vc_closed_form"] for name, h in holds}
+    tr_ratio = {f"{name} {h['window'][0]:g}-{h['window'][1]:g} s":
+                h["transparent_error"] / h["vc_error"] for name, h in holds}
+    numbers["geometric_vc_error_over_closed_form"] = ratio
+    numbers["geometric_transparent_error_over_vc_error"] = tr_ratio
+    in_contact = all(h["vc_in_contact"] == 1.0 and h["transparent_in_contact"] == 1.0
+                     for _, h in holds)
+    return [
+        _row("Geometric contact, VC: error at the contact point along its normal, over "
+             "J K_vc⁻¹ Jᵀ λ (at each hold)", "1 (the static balance through the contact "
+             "Jacobians)",
+             ", ".join(f"{k}: {v:.4f}" for k, v in ratio.items()),
+             in_contact and all(abs(v - 1.0) < 0.05 for v in ratio.values()),
+             criterion='all in contact, each within 5 % of 1'),
+        _row("Geometric contact, transparent: the same error over VC's", "≈ 0 (≪ 1)",
+             ", ".join(f"{k}: {v:+.4f}" for k, v in tr_ratio.items()),
+             in_contact and all(abs(v) < 0.1 for v in tr_ratio.values()),
+             criterion='all in contact, each |ratio| < 0.1'),
+    ]
+
+
 def passivity_rows(p: dict, numbers: dict) -> list[dict]:
-    """The claims of the passivated transparent coupling (``diagrams/passivity.py``)."""
+    """The claims of the passivated transparent coupling
+    (:mod:`vtc_drake.studies.paper.passivity`)."""
     f = p["stiff_free_space"]
     bare, tank, popc = f["un-passivated"], f["tank"], f["PO/PC"]
     K = p["stiff_hand_N_m_per_rad"]
@@ -329,16 +327,9 @@ def claims_markdown(claims: dict) -> str:
 
 # ------------------------------------------------------------------------------ index page
 
-_CSS = """
-body { font-family: Liberation Sans, Arial, sans-serif; max-width: 1100px; margin: 2em auto;
-       padding: 0 1em; color: #222; }
-table { border-collapse: collapse; margin: 1em 0; }
-th, td { border: 1px solid #ccc; padding: 4px 8px; text-align: left; vertical-align: top; }
-th { background: #f3f3f3; }
-td.ok { color: #08660f; font-weight: bold; } td.bad { color: #b00; font-weight: bold; }
-figure { margin: 1em 0; } img.fig { max-width: 100%; border: 1px solid #eee; }
-img.diagram { max-width: 100%; border: 1px solid #eee; }
-"""
+_ENV = jinja2.Environment(
+    loader=jinja2.FileSystemLoader(str(Path(__file__).parent / "templates")),
+    autoescape=True, undefined=jinja2.StrictUndefined, trim_blocks=True, lstrip_blocks=True)
 
 
 def provenance() -> dict:
@@ -348,57 +339,19 @@ def provenance() -> dict:
     return _p()
 
 
-def _index_html(title: str, rows, sections, diagrams, reports, wall: float, quick: bool,
-                prov: dict | None = None) -> str:
-    e = html.escape
+def index_html(title: str, rows, sections, diagrams, reports, wall: float, quick: bool,
+               prov: dict | None = None) -> str:
+    """The index page (``templates/index.html.j2``, autoescaped): the verdicts of the formal
+    analyses (``reports``: label -> (path, sentences)), the claims table (``rows``,
+    :func:`claims_table`), each experiment's section (its figures, replays and JSON), the Drake
+    diagrams' pictures (``diagrams``: label -> path) and what made the run (``prov``)."""
     prov = prov or {}
     made = (f"commit {prov.get('commit') or 'unknown (not a git checkout)'}"
             + (" with uncommitted changes" if prov.get("uncommitted_changes") else "")
             + f"; {prov.get('versions', '')}; {prov.get('date_utc', '')}")
-    out = [f"<!doctype html><html><head><meta charset='utf-8'><title>{e(title)}</title>"
-           f"<style>{_CSS}</style></head><body><h1>{e(title)}</h1>",
-           f"<p>{'Quick (shortened) run' if quick else 'Full run'}; wall time {wall:.1f} s. "
-           "Numbers: <a href='claims.json'>claims.json</a>.</p>",
-           f"<p id='provenance'>Made from {e(made)}.</p>",
-           "<h2 id='verdicts'>Verdicts of the formal analysis</h2>",
-           "".join(f"<h3><a class='report' href='{e(p)}'>{e(label)}</a></h3><ul>"
-                   + "".join(f"<li>{e(x)}</li>" for x in sents) + "</ul>"
-                   for label, (p, sents) in reports.items()),
-           "<h2 id='claims'>The paper's claims, measured in this run</h2>",
-           "<table id='claims-table'><thead><tr><th>claim</th><th>expected</th>"
-           "<th>holds when</th><th>measured</th><th>holds</th></tr></thead><tbody>"]
-    for r in rows:
-        ok = r["holds"]
-        cls, txt = ("ok", "yes") if ok else ("bad", "no")
-        out.append(f"<tr><td>{e(r['claim'])}</td><td>{e(r['expected'])}</td>"
-                   f"<td>{e(r.get('criterion', ''))}</td>"
-                   f"<td>{e(r['measured'])}</td><td class='{cls}'>{txt}</td></tr>")
-    out.append("</tbody></table>")
-    for sec in sections:
-        out.append(f"<h2 id='{e(sec['name'])}'>{e(sec['title'])}</h2>")
-        out.append(f"<p>Measured numbers: <a href='{e(sec['json'])}'>{e(sec['json'])}</a></p>")
-        if sec.get("pages"):
-            links = ", ".join(f"<a class='sweep' href='{e(p)}'>{e(p)}</a>"
-                              for p in sec["pages"])
-            out.append(f"<p>{e(sec.get('note', ''))}. The sweeps' pages (their tables, every "
-                       f"map): {links}</p>")
-        for fig in sec["figures"]:
-            out.append(f"<figure><img class='fig' src='{e(fig)}' alt='{e(fig)}'>"
-                       f"<figcaption><a href='{e(fig)}'>{e(fig)}</a> "
-                       f"(<a href='{e(fig[:-4])}.png'>PNG</a>)</figcaption></figure>")
-        if sec["recordings"]:
-            out.append("<p>Meshcat replays (open, then Animations → play): "
-                       + ", ".join(f"<a class='recording' href='{e(p)}'>{e(k)}</a>"
-                                   for k, p in sec["recordings"].items()) + "</p>")
-    out.append("<h2 id='diagrams'>Drake diagrams</h2>")
-    for label, p in diagrams.items():
-        out.append(f"<figure><img class='diagram' src='{e(p)}' alt='{e(label)}'>"
-                   f"<figcaption>{e(label)}</figcaption></figure>")
-    out.append("<h2 id='analysis'>Formal analysis reports</h2><ul>")
-    for label, (p, _) in reports.items():
-        out.append(f"<li><a class='report' href='{e(p)}'>{e(label)}</a></li>")
-    out.append("</ul></body></html>\n")
-    return "\n".join(out)
+    return _ENV.get_template("index.html.j2").render(
+        title=title, rows=rows, sections=sections, diagrams=diagrams, reports=reports,
+        wall=wall, quick=quick, made=made)
 
 
 # ------------------------------------------------------------------------------ the run
@@ -409,10 +362,9 @@ def _index_html(title: str, rows, sections, diagrams, reports, wall: float, quic
 NUM_ANALYSES = 4
 
 
-#: the study ``reproduce(full=True)`` adds (a sweep on Dask; minutes, not in the default run)
-FULL_STUDY = ("stability_map", "Beyond the paper — nonlinear stability maps against the "
-              "linear boundary: both couplings over the hand's impedance (K_h, B_h), VC over "
-              "its gains (K_vc, B_vc) (sweeps)")
+#: the study ``reproduce(full=True)`` adds (a sweep on Dask; minutes, not in the default run):
+#: (name, title) of :data:`vtc_drake.studies.paper.STUDIES`
+FULL_STUDY = (paper.stability_map.NAME, paper.stability_map.TITLE)
 
 
 def num_steps(full: bool = False) -> int:
@@ -421,39 +373,15 @@ def num_steps(full: bool = False) -> int:
     return len(EXPERIMENTS) + 1 + NUM_ANALYSES + int(full) + 1
 
 
-def reproduce(out_dir, *, quick: bool = False, full: bool = False,
-              progress: Callable[[str], Any] | None = print,
-              on_step: Callable[[], Any] | None = None) -> Path:
-    """Run every experiment and write ``out_dir/index.html`` (returned) and ``claims.json``.
-
-    ``quick`` shortens every simulation (tests, first look). ``full`` adds the study of
-    :data:`FULL_STUDY` (a sweep on a Dask LocalCluster). ``progress`` receives one line per
-    step with the elapsed wall time (None: silent); ``on_step`` is called as each of the
-    :func:`num_steps` steps ends (a progress bar's ``update``).
-    """
-    step = on_step or (lambda: None)
-    from analysis.report import analyze
+def _record_and_draw(results: dict, out: Path, say) -> tuple[list[dict], dict[str, str]]:
+    """A meshcat replay of each run (once per distinct scenario) and a picture of each
+    experiment's diagram: (the experiments' index sections, label -> diagram picture)."""
     from vtc_drake.output.visualization import start_meshcat
-
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    t0 = time.perf_counter()
-
-    def say(msg: str) -> None:
-        if progress is not None:
-            progress(f"[{time.perf_counter() - t0:7.1f} s] {msg}")
-
-    results, sections = {}, []
-    for name in EXPERIMENTS:
-        say(f"{name}: simulating and plotting")
-        res = load_experiment(name).run(out / name, quick=quick)
-        results[name] = res
-        say(f"{name}: wrote {len(res['figures'])} figure files, {Path(res['json']).name}")
-        step()
 
     meshcat = start_meshcat()
     recorded: dict[str, str] = {}  # scenario key -> relative path (runs shared by experiments)
     diagrams: dict[str, str] = {}
+    sections = []
     for name, res in results.items():
         recs = {}
         for k, (label, r) in enumerate(res["runs"].items()):
@@ -462,8 +390,8 @@ def reproduce(out_dir, *, quick: bool = False, full: bool = False,
                 rel = f"recordings/{name}_{k}.html"
                 ex.record_recording(r, out / rel, meshcat)
                 recorded[key] = rel
-                say(f"{name}: recorded '{ex.shown(label)}' -> {rel}")
-            recs[ex.shown(label)] = recorded[key]
+                say(f"{name}: recorded '{label}' -> {rel}")
+            recs[label] = recorded[key]
         first = next(iter(res["runs"].values())).scenario
         if name != "error_vs_torque":
             rel = f"diagrams/{name}.svg"
@@ -477,13 +405,18 @@ def reproduce(out_dir, *, quick: bool = False, full: bool = False,
         })
     meshcat.Delete()
     meshcat.DeleteRecording()
-    step()
+    return sections, diagrams
+
+
+def _analyses(results: dict, out: Path, quick: bool, say, step) -> dict:
+    """The formal analyses (:data:`NUM_ANALYSES` steps): label -> (report path, verdicts)."""
+    from analysis.report import analyze
 
     reports = {}
     contact = results["contact_task"]["runs"]
     todo = [(f"contact task, {label} coupling", k, r.scenario, k)
             for label, k, r in (("VC", "vc", contact["VC"]),
-                                ("transparent", "transparent", contact["PD"]))]
+                                ("transparent", "transparent", contact["transparent"]))]
     shaking = next(iter(results["inertia_scaling"]["runs"].values())).scenario
     todo.append((f"inertia scaling (free space), transparent coupling, "
                  f"η = {shaking.coupling.eta:g}", "transparent", shaking, "inertia_scaling"))
@@ -501,28 +434,63 @@ def reproduce(out_dir, *, quick: bool = False, full: bool = False,
     assert len(todo) <= NUM_ANALYSES
     for _ in range(NUM_ANALYSES - len(todo)):
         step()
+    return reports
 
-    study = None
+
+def _full_study(out: Path, quick: bool, say) -> dict:
+    """The study of :data:`FULL_STUDY` (a sweep on a Dask LocalCluster): its index section."""
+    name, title = FULL_STUDY
+    say(f"{name}: the sweep")
+    study = load_experiment(name).run(out / name, quick=quick)
+    m = study["measured"]
+    say(f"{name}: {m['cases']} cases, simulated and linear verdicts agree on {m['agree']} "
+        f"of {m['compared']}")
+    return {
+        "name": name, "title": title, "recordings": {},
+        "json": str(Path(study["json"]).relative_to(out)),
+        "figures": [f"{name}/{f}" for f in study["figures"] if f.endswith(".svg")],
+        "pages": [f"{name}/{p}" for p in study["pages"]],
+        "note": (f"Over the hand's impedance, {m['cases']} cases: the simulated and the "
+                 f"linear verdict agree on {m['agree']} of {m['compared']}"
+                 + (f" (they differ at {len(m['disagree'])}: see the JSON)"
+                    if m["disagree"] else "")
+                 + (f"; over the coupling's gains, {m['gains']['cases']} cases: they agree "
+                    f"on {m['gains']['agree']} of {m['gains']['compared']}"
+                    if "gains" in m else "")),
+    }
+
+
+def reproduce(out_dir, *, quick: bool = False, full: bool = False,
+              progress: Callable[[str], Any] | None = print,
+              on_step: Callable[[], Any] | None = None) -> Path:
+    """Run every experiment and write ``out_dir/index.html`` (returned) and ``claims.json``.
+
+    ``quick`` shortens every simulation (tests, first look). ``full`` adds the study of
+    :data:`FULL_STUDY` (a sweep on a Dask LocalCluster). ``progress`` receives one line per
+    step with the elapsed wall time (None: silent); ``on_step`` is called as each of the
+    :func:`num_steps` steps ends (a progress bar's ``update``).
+    """
+    step = on_step or (lambda: None)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+
+    def say(msg: str) -> None:
+        if progress is not None:
+            progress(f"[{time.perf_counter() - t0:7.1f} s] {msg}")
+
+    results = {}
+    for name, experiment in paper.EXPERIMENTS.items():
+        say(f"{name}: simulating and plotting")
+        res = experiment.run(out / name, quick=quick)
+        results[name] = res
+        say(f"{name}: wrote {len(res['figures'])} figure files, {Path(res['json']).name}")
+        step()
+    sections, diagrams = _record_and_draw(results, out, say)
+    step()
+    reports = _analyses(results, out, quick, say, step)
     if full:
-        name, title = FULL_STUDY
-        say(f"{name}: the sweep")
-        study = load_experiment(name).run(out / name, quick=quick)
-        m = study["measured"]
-        say(f"{name}: {m['cases']} cases, simulated and linear verdicts agree on {m['agree']} "
-            f"of {m['compared']}")
-        sections.append({
-            "name": name, "title": title, "recordings": {},
-            "json": str(Path(study["json"]).relative_to(out)),
-            "figures": [f"{name}/{f}" for f in study["figures"] if f.endswith(".svg")],
-            "pages": [f"{name}/{p}" for p in study["pages"]],
-            "note": (f"Over the hand's impedance, {m['cases']} cases: the simulated and the "
-                     f"linear verdict agree on {m['agree']} of {m['compared']}"
-                     + (f" (they differ at {len(m['disagree'])}: see the JSON)"
-                        if m["disagree"] else "")
-                     + (f"; over the coupling's gains, {m['gains']['cases']} cases: they agree "
-                        f"on {m['gains']['agree']} of {m['gains']['compared']}"
-                        if "gains" in m else "")),
-        })
+        sections.append(_full_study(out, quick, say))
         step()
 
     rows, numbers = claims_table({k: v["measured"] for k, v in results.items()})
@@ -532,12 +500,10 @@ def reproduce(out_dir, *, quick: bool = False, full: bool = False,
               "numbers": numbers, "experiments": {k: v["measured"] for k, v in results.items()}}
     ex.write_json(out / "claims.json", claims)
     index = out / "index.html"
-    atomic_write_bytes(index, _index_html(
+    atomic_write_bytes(index, index_html(
         "Kim & Lee (WHC 2013), reproduced with Drake", rows, sections, diagrams, reports, wall,
         quick, prov).encode("utf-8"))
     # the file's name only: ``out_dir`` is where the run is written, not where it ends up
     say(f"wrote {index.name} ({sum(bool(r['holds']) for r in rows)}/{len(rows)} claims hold)")
     step()
     return index
-
-
