@@ -27,12 +27,12 @@ from vtc_drake.loop.simulate import CSV_COLUMNS, simulate  # noqa: E402
 
 CASES = {
     "contact_vc": lambda: contact_task("vc"),
-    "contact_pd": lambda: contact_task("transparent"),
+    "contact_transparent": lambda: contact_task("transparent"),
     "inertia": inertia_scaling,
     "sat_aw": lambda: saturation(True),
     "sat_noaw": lambda: saturation(False),
     "planar7_vc": lambda: n_joint_contact_task(7, coupling="vc", duration=1.0),
-    "planar7_pd": lambda: n_joint_contact_task(7, coupling="transparent", duration=1.0),
+    "planar7_transparent": lambda: n_joint_contact_task(7, coupling="transparent", duration=1.0),
 }
 SIGNALS = CSV_COLUMNS + ("proxy_energy", "contact", "wall_force")
 

@@ -119,7 +119,7 @@ def _tick_scenario(n):
 
 
 def bench_tick(n, repeat, N=5000):
-    """Cost of one tick's discrete work (PD coupling + proxy NPMI step + observer sample, with
+    """Cost of one tick's discrete work (transparent coupling + proxy NPMI step + observer sample, with
     the contact task's walls), three ways: ``servo_tick_us`` the pure function a hardware loop
     would call (:meth:`HapticServo.tick`), ``servo_update_us`` the same through Drake's discrete
     update of the fused system, and ``modular_update_us`` the reference modular systems'

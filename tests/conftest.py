@@ -70,7 +70,7 @@ def vc_contact():
 
 
 @pytest.fixture(scope="session")
-def pd_contact():
+def tc_contact():
     return contact_run("transparent")
 
 

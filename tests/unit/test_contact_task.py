@@ -22,8 +22,8 @@ def test_vc_contact_torques_differ_between_holds(vc_contact):
     assert np.ptp(taus) > 0.02  # several force levels, as the issue asks
 
 
-def test_contact_task_proxy_stays_near_the_wall_and_contact_flag_matches(vc_contact, pd_contact):
-    for r in (vc_contact, pd_contact):
+def test_contact_task_proxy_stays_near_the_wall_and_contact_flag_matches(vc_contact, tc_contact):
+    for r in (vc_contact, tc_contact):
         inside = r.q_proxy[:, 0] - 0.75
         # 20 N m/rad wall, ~0.2 N m: ~0.01 rad static; the onset transient goes deeper
         assert inside.max() < 0.04
@@ -34,10 +34,10 @@ def test_contact_task_proxy_stays_near_the_wall_and_contact_flag_matches(vc_cont
         assert np.all(r.f_env[touching, 0] <= 0.0)
 
 
-def test_scenarios_start_at_rest_and_settle_after_release(vc_contact, pd_contact):
+def test_scenarios_start_at_rest_and_settle_after_release(vc_contact, tc_contact):
     # VC's proxy rings on the coupling spring (damping b_v + B_vc only: zeta ~ 0.05), so it
-    # settles more slowly than PD; both are well below their peak speed by the end.
-    for r, frac in ((vc_contact, 0.1), (pd_contact, 0.02)):
+    # settles more slowly than the transparent coupling; both are well below their peak speed by the end.
+    for r, frac in ((vc_contact, 0.1), (tc_contact, 0.02)):
         assert np.abs(r.qd_device[0]).max() == 0.0
         peak = np.abs(r.qd_device[:, 0]).max()
         end = np.abs(r.qd_device[r.t > r.t[-1] - 0.5]).max()

@@ -1,5 +1,5 @@
-"""The couplings' algebra against independent formulas: VC is paper eq (1); PD is the decoded
-passive-decomposition control (16)-(17) with the spring/damper of (1), C_LE/C_EL on or off."""
+"""The couplings' algebra against independent formulas: VC is paper eq (1); the transparent
+coupling is the decoded passive-decomposition control (16)-(17) with the spring/damper of (1), C_LE/C_EL on or off."""
 
 from __future__ import annotations
 

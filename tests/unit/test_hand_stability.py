@@ -18,7 +18,7 @@ from vtc_drake.config.scenarios import contact_task
 
 
 @pytest.fixture(scope="module")
-def pd_holds():
+def tc_holds():
     s = contact_task("transparent")
     out = {}
     for h in visited_holds(s):
@@ -36,8 +36,8 @@ def test_visited_holds_of_the_contact_task():
 
 @pytest.mark.parametrize("where", [(0.0, 0.0), (2.75, 0.0)], ids=["free", "contact"])
 @pytest.mark.parametrize("K, B", [(0.05, 0.01), (2.0, 0.02)])
-def test_hand_loop_equals_the_loop_linearised_anew(pd_holds, where, K, B):
-    _, loop = pd_holds[where]
+def test_hand_loop_equals_the_loop_linearised_anew(tc_holds, where, K, B):
+    _, loop = tc_holds[where]
     s, qh = loop.scenario_for(K, B)
     e = find_equilibrium(s, hand_setpoint=qh)
     assert e.converged
@@ -49,8 +49,8 @@ def test_hand_loop_equals_the_loop_linearised_anew(pd_holds, where, K, B):
     assert max(abs(np.abs(lam).max() - np.abs(lam_new).max()), 0.0) < 1e-10
 
 
-def test_contact_hold_is_stable_on_two_intervals_and_brute_force_agrees(pd_holds):
-    h, loop = pd_holds[(2.75, 0.0)]
+def test_contact_hold_is_stable_on_two_intervals_and_brute_force_agrees(tc_holds):
+    h, loop = tc_holds[(2.75, 0.0)]
     si = stiffness_intervals(loop, hold=h.label, K_range=(0.0, 20.0))
     assert si.converged and si.in_contact
     # not one threshold: stable, unstable, stable again, unstable again as K_h grows
@@ -63,7 +63,7 @@ def test_contact_hold_is_stable_on_two_intervals_and_brute_force_agrees(pd_holds
     near = np.array([min(abs(k - c["K"]) for c in si.crossings) < 1e-5 for k in K])
     assert np.array_equal(stable[~near], inside[~near])
     # and free space has one boundary, the 7 rad/s mode
-    hf, lf = pd_holds[(0.0, 0.0)]
+    hf, lf = tc_holds[(0.0, 0.0)]
     sf = stiffness_intervals(lf, hold=hf.label, K_range=(0.0, 5.0))
     assert len(sf.stable) == 1 and len(sf.crossings) == 1
     assert 0.2 < sf.crossings[0]["K"] < 0.4
@@ -81,8 +81,8 @@ def test_vc_is_stable_for_every_hand_stiffness_in_contact_and_free_space():
 @pytest.mark.slow
 @pytest.mark.parametrize("K", [1.0, 2.2, 4.7, 18.0],
                          ids=["stable", "unstable", "stable-again", "unstable-again"])
-def test_nonlinear_contact_hold_grows_or_decays_at_the_predicted_rate(pd_holds, K):
-    _, loop = pd_holds[(2.75, 0.0)]
+def test_nonlinear_contact_hold_grows_or_decays_at_the_predicted_rate(tc_holds, K):
+    _, loop = tc_holds[(2.75, 0.0)]
     s, qh = loop.scenario_for(K)
     e = find_equilibrium(s, hand_setpoint=qh)
     assert e.converged
