@@ -138,29 +138,50 @@ class SimulationResult:
         """Coordination error q_device − q_proxy."""
         return self.q_device - self.q_proxy
 
-    def columns(self) -> list[str]:
-        cols = ["t"]
+    def _log(self) -> tuple[dict, set]:
+        """The log's columns by name, in order (1-D arrays, views where they can be), and the
+        names of the integer ones (``contact``, the objects' ``*_link``)."""
+        cols = {"t": self.t}
         for name in CSV_COLUMNS:
-            cols += [f"{name}_{i}" for i in range(self.n)]
-        cols += ["proxy_energy", "contact"]
-        cols += [f"device_{k}" for k in self.energy]  # the device's energy integrals
-        cols += list(self.passivity)
+            a = getattr(self, name)
+            cols.update({f"{name}_{i}": a[:, i] for i in range(self.n)})
+        cols["proxy_energy"] = self.proxy_energy
+        cols["contact"] = self.contact
+        ints = {"contact"}
+        cols.update({f"device_{k}": v for k, v in self.energy.items()})  # energy integrals
+        cols.update(self.passivity)
         if self.objects:  # the environment's columns (with objects)
-            cols.append("env_energy")
-            for label in self.objects:
-                cols += [f"{label}_{c}" for c in ("fx", "fy", "fz", "depth", "link")]
-        return cols
+            cols["env_energy"] = self.env_energy
+            for label, o in self.objects.items():
+                cols.update({f"{label}_f{x}": o["force"][:, j] for j, x in enumerate("xyz")})
+                cols[f"{label}_depth"] = o["depth"]
+                cols[f"{label}_link"] = o["link"]
+                ints.add(f"{label}_link")
+        return cols, ints
+
+    def columns(self) -> list[str]:
+        """The log's column names, in order (the header of ``log.csv``)."""
+        return list(self._log()[0])
 
     def table(self) -> np.ndarray:
-        parts = [self.t[:, None]] + [getattr(self, c) for c in CSV_COLUMNS]
-        parts += [self.proxy_energy[:, None], self.contact[:, None]]
-        parts += [v[:, None] for v in self.energy.values()]
-        parts += [v[:, None] for v in self.passivity.values()]
-        if self.objects:
-            parts.append(self.env_energy[:, None])
-            for o in self.objects.values():
-                parts += [o["force"], o["depth"][:, None], o["link"][:, None]]
-        return np.hstack(parts)
+        """The log as one float array, (N+1, len(columns()))."""
+        return np.column_stack([np.asarray(v, float) for v in self._log()[0].values()])
+
+    def frame(self) -> "pandas.DataFrame":
+        """The log as a DataFrame: one row per tick, the columns of :meth:`columns` in order;
+        ``contact`` and the objects' ``*_link`` as integers (int64), the rest floats."""
+        import pandas as pd
+
+        cols, ints = self._log()
+        data = {}
+        for name, v in cols.items():
+            v = np.asarray(v)
+            if name in ints and v.dtype.kind != "i":
+                if not np.isfinite(v).all():
+                    raise ValueError(f"the log's integer column {name} is not finite")
+                v = v.astype(np.int64)
+            data[name] = v
+        return pd.DataFrame(data, columns=list(cols))
 
     def finite_rows(self) -> "SimulationResult":
         """The leading ticks whose every logged quantity is finite (a diverged run's partial
@@ -177,17 +198,11 @@ class SimulationResult:
         return dc.replace(self, **cut)
 
     def to_csv(self, path) -> Path:
-        """Write the log (header + one row per tick), atomically."""
-        rows = self.table()
-        lines = [",".join(self.columns())]
-        kinds = ["%.17g"] * rows.shape[1]
-        kinds[self.columns().index("contact")] = "%d"
-        for i, c in enumerate(self.columns()):
-            if self.objects and c.endswith("_link"):
-                kinds[i] = "%d"
-        fmt = ",".join(kinds)
-        lines += [fmt % tuple(r) for r in rows]
-        return atomic_write_text(Path(path), "\n".join(lines) + "\n")
+        """Write :meth:`frame` (header + one row per tick), atomically: floats ``%.17g``
+        (exact on reading back), integers as integers, ``\\n`` line ends."""
+        text = self.frame().to_csv(index=False, float_format="%.17g", na_rep="nan",
+                                   lineterminator="\n")
+        return atomic_write_text(Path(path), text)
 
 
 def make_simulator(diagram, scenario: Scenario) -> Simulator:
