@@ -439,12 +439,21 @@ def cmd_serve(args) -> int:
         finally:
             servo.close()
         stats = servo.stats.summary()
-        lines = ["seq,t_device," + ",".join(f"tau_{i}" for i in range(s.num_joints))]
-        lines += [f"{q},{t:.9f}," + ",".join(f"{x:.17g}" for x in tau)
-                  for q, t, tau in servo.log]
+        import pandas as pd
+
         from vtc_drake.files import atomic_write_text
 
-        atomic_write_text(folder.file("servo_log.csv"), "\n".join(lines) + "\n")
+        n = s.num_joints
+        seq, t_dev, tau = zip(*servo.log) if servo.log else ((), (), ())
+        tau = np.asarray(tau, dtype=float).reshape(-1, n)
+        log = pd.DataFrame({"seq": np.asarray(seq, dtype=np.int64),
+                            "t_device": np.asarray(t_dev, dtype=float),
+                            **{f"tau_{i}": tau[:, i] for i in range(n)}})
+        # written: t_device to the ns (%.9f), the torques exact (%.17g)
+        log["t_device"] = log["t_device"].map("{:.9f}".format)
+        atomic_write_text(folder.file("servo_log.csv"),
+                          log.to_csv(index=False, float_format="%.17g", na_rep="nan",
+                                     lineterminator="\n"))
         atomic_write_text(folder.file("timing.json"), json.dumps(stats, indent=1))
         folder.commit(command="serve", scenario=s.name,
                       provenance=_run_provenance(args), ticks=stats["ticks"])
@@ -473,11 +482,20 @@ def cmd_device(args) -> int:
         finally:
             dev.close()
         stats = dev.stats.summary()
-        lines = ["t," + ",".join(f"q_{i}" for i in range(s.num_joints))
-                 + "," + ",".join(f"tau_{i}" for i in range(s.num_joints))]
-        lines += [f"{t:.9f}," + ",".join(f"{x:.17g}" for x in (*q, *tau))
-                  for t, q, tau in zip(dev.t, dev.q, dev.tau_held)]
-        atomic_write_text(folder.file("device_log.csv"), "\n".join(lines) + "\n")
+        import pandas as pd
+
+        n = s.num_joints
+        k = min(len(dev.t), len(dev.q), len(dev.tau_held))  # the ticks with all three
+        q = np.asarray(dev.q[:k], dtype=float).reshape(-1, n)
+        tau = np.asarray(dev.tau_held[:k], dtype=float).reshape(-1, n)
+        log = pd.DataFrame({"t": np.asarray(dev.t[:k], dtype=float),
+                            **{f"q_{i}": q[:, i] for i in range(n)},
+                            **{f"tau_{i}": tau[:, i] for i in range(n)}})
+        # written: t to the ns (%.9f), q and tau exact (%.17g)
+        log["t"] = log["t"].map("{:.9f}".format)
+        atomic_write_text(folder.file("device_log.csv"),
+                          log.to_csv(index=False, float_format="%.17g", na_rep="nan",
+                                     lineterminator="\n"))
         atomic_write_text(folder.file("timing.json"), json.dumps(stats, indent=1))
         folder.commit(command="device", scenario=s.name,
                       provenance=_run_provenance(args), ticks=stats["ticks"])

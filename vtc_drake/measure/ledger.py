@@ -23,13 +23,14 @@ def log_columns(result) -> dict:
 
 
 def read_log(path) -> dict:
-    """The columns of a ``log.csv`` by name."""
-    from pathlib import Path
+    """The columns of a ``log.csv`` by name, float arrays (as :func:`log_columns`); read with
+    ``pandas.read_csv`` at round-trip precision, so every ``%.17g`` value is the one written."""
+    import pandas as pd
 
-    lines = Path(path).read_text().splitlines()
-    names = lines[0].split(",")
-    data = np.loadtxt(lines[1:], delimiter=",", ndmin=2)
-    return {nm: data[:, i] for i, nm in enumerate(names)}
+    # pandas >= 3.1 always parses at round-trip precision (and deprecates the argument)
+    old = tuple(int(x) for x in pd.__version__.split(".")[:2] if x.isdigit()) < (3, 1)
+    frame = pd.read_csv(path, **({"float_precision": "round_trip"} if old else {}))
+    return {nm: frame[nm].to_numpy(dtype=float) for nm in frame.columns}
 
 
 def _joints(cols: dict, name: str, n: int) -> np.ndarray:
