@@ -9,10 +9,19 @@ the new venv (``deps.pth``, written after the wheel is installed, so pip sees on
 venv): a path line only adds the folder, it runs none of that folder's ``.pth`` files, so the
 editable install of the checkout there is not loaded. So a data file missing from the package
 data (a scenario, a URDF, a template) fails here.
+
+The paper is reproduced once per session, by this install: :func:`installed_run` (``vtc
+reproduce --quick --full``), whose folder ``tests/io/test_reproduce.py`` checks too (its
+``reproduced`` fixture). The build, the install and the run are each made once per session by
+a function of this module (:func:`built`, :func:`installed`, :func:`installed_run`), not by
+fixtures, so that both test modules share them: a fixture is seen only by the module defining
+it (and below), and a ``tests/io/conftest.py`` would take the module name ``conftest`` from
+``tests/conftest.py``, whose helpers the io tests import (``from conftest import ...``).
 """
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import shutil
@@ -20,6 +29,7 @@ import subprocess
 import sys
 import sysconfig
 import zipfile
+from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
@@ -56,51 +66,139 @@ def _run(cmd, **kw) -> subprocess.CompletedProcess:
     return res
 
 
-@pytest.mark.slow
-def test_vtc_reproduce_runs_from_a_wheel_installed_in_a_fresh_venv(tmp_path):
-    src = _copy_sources(tmp_path / "src")
-    wheels = tmp_path / "wheels"
-    _run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q",
-          "-w", wheels, src], cwd=tmp_path, timeout=600)
-    (wheel,) = wheels.glob("vtc_drake-*.whl")
-    names = set(zipfile.ZipFile(wheel).namelist())
-    assert not [p for p in PACKAGE_DATA if p not in names], sorted(names)
-    data = {f.relative_to(src).as_posix() for pkg in ("vtc_drake", "analysis")
-            for f in (src / pkg).rglob("*") if f.is_file() and f.suffix != ".py"}
-    assert not sorted(data - names)  # every data file of the packages is package data
-    assert "vtc_drake/studies/paper/contact_task.py" in names
-    assert not [n for n in names if n.startswith(("diagrams/", "tests/"))]
+def _once_per_session(make):
+    """``make(tmp_path_factory)`` run once per session (the factory is the session's): later
+    calls return its result, or raise its error again (a failed build is not retried by each
+    test that needs it)."""
+    done: dict[int, tuple[bool, object]] = {}
 
-    venv = tmp_path / "venv"
+    @functools.wraps(make)
+    def once(tmp_path_factory):
+        key = id(tmp_path_factory)
+        if key not in done:
+            try:
+                done[key] = (True, make(tmp_path_factory))
+            except Exception as exc:
+                done[key] = (False, exc)
+                raise
+        ok, value = done[key]
+        if not ok:
+            raise value
+        return value
+
+    return once
+
+
+@dataclass(frozen=True)
+class Built:
+    src: Path  #: the copy of the sources the wheel is built from
+    wheel: Path
+
+
+@dataclass(frozen=True)
+class Installed:
+    wheel: Path
+    venv: Path
+    site: Path  #: the new venv's site-packages, where the wheel is installed
+    env: dict  #: the environment of every command run in the new venv
+    where: list  #: ``vtc_drake``'s, ``analysis``'s and ``vtc_drake.studies.paper``'s files
+
+    @property
+    def python(self) -> Path:
+        return self.venv / "bin" / "python"
+
+
+@dataclass(frozen=True)
+class Run:
+    work: Path  #: the empty folder (not the checkout) ``vtc reproduce`` ran in
+    out: Path  #: its ``--out``
+    stdout: str
+    stderr: str
+
+
+@_once_per_session
+def built(tmp_path_factory) -> Built:
+    """The wheel of a copy of this tree (``pip wheel --no-deps``), once per session."""
+    tmp = tmp_path_factory.mktemp("wheel")
+    src = _copy_sources(tmp / "src")
+    wheels = tmp / "wheels"
+    _run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q",
+          "-w", wheels, src], cwd=tmp, timeout=600)
+    (wheel,) = wheels.glob("vtc_drake-*.whl")
+    return Built(src, wheel)
+
+
+@_once_per_session
+def installed(tmp_path_factory) -> Installed:
+    """:func:`built`'s wheel installed (``--no-deps``, no index) in a new venv whose
+    ``deps.pth`` adds this project's site-packages; once per session."""
+    wheel = built(tmp_path_factory).wheel
+    tmp = tmp_path_factory.mktemp("venv")
+    venv = tmp / "venv"
     _run([sys.executable, "-m", "venv", venv], timeout=300)
     py = venv / "bin" / "python"
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "VIRTUAL_ENV")}
     env["PATH"] = f"{venv / 'bin'}{os.pathsep}{env.get('PATH', '')}"
     _run([py, "-m", "pip", "install", "--no-deps", "--no-index", "-q", wheel], env=env,
-         cwd=tmp_path, timeout=300)
+         cwd=tmp, timeout=300)
     site = Path(_run([py, "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
-                     env=env, cwd=tmp_path).stdout.strip())
-    assert site.is_relative_to(venv)
+                     env=env, cwd=tmp).stdout.strip())
     (site / "deps.pth").write_text(sysconfig.get_paths()["purelib"] + "\n")
-
-    work = tmp_path / "elsewhere"
-    work.mkdir()
+    probe = tmp_path_factory.mktemp("probe")  # an empty folder, not the checkout
     where = _run([py, "-c", "import analysis, vtc_drake, vtc_drake.studies.paper as p; "
                   "print(vtc_drake.__file__); print(analysis.__file__); print(p.__file__)"],
-                 env=env, cwd=work).stdout.split()
-    assert len(where) == 3
-    for f in where:
-        assert Path(f).resolve().is_relative_to(site.resolve()), where
-        assert not Path(f).resolve().is_relative_to(ROOT), where
+                 env=env, cwd=probe).stdout.split()
+    return Installed(wheel, venv, site, env, where)
 
+
+@_once_per_session
+def installed_run(tmp_path_factory) -> Run:
+    """``vtc reproduce --quick --full --out rep`` by :func:`installed`'s ``vtc``, run in an empty
+    folder outside the checkout; once per session."""
+    inst = installed(tmp_path_factory)
+    work = tmp_path_factory.mktemp("elsewhere")
     out = work / "rep"
-    res = _run([venv / "bin" / "vtc", "reproduce", "--quick", "--out", out], env=env, cwd=work,
-               timeout=1200)
-    assert (out / "index.html").is_file(), res.stdout[-2000:]
-    claims = json.loads((out / "claims.json").read_text())
-    assert claims["quick"] is True and len(claims["claims"]) >= 8
+    res = _run([inst.venv / "bin" / "vtc", "reproduce", "--quick", "--full", "--out", out],
+               env=inst.env, cwd=work, timeout=1800)
+    return Run(work, out, res.stdout, res.stderr)
+
+
+# ------------------------------------------------------------------ the wheel
+
+
+@pytest.mark.slow
+def test_the_wheel_holds_every_data_file_of_the_packages_and_nothing_else(tmp_path_factory):
+    b = built(tmp_path_factory)
+    names = set(zipfile.ZipFile(b.wheel).namelist())
+    assert not [p for p in PACKAGE_DATA if p not in names], sorted(names)
+    data = {f.relative_to(b.src).as_posix() for pkg in ("vtc_drake", "analysis")
+            for f in (b.src / pkg).rglob("*") if f.is_file() and f.suffix != ".py"}
+    assert not sorted(data - names)  # every data file of the packages is package data
+    assert "vtc_drake/studies/paper/contact_task.py" in names
+    assert not [n for n in names if n.startswith(("diagrams/", "tests/"))]
+
+
+@pytest.mark.slow
+def test_the_fresh_venv_imports_the_wheel_not_the_checkout(tmp_path_factory):
+    inst = installed(tmp_path_factory)
+    assert inst.site.is_relative_to(inst.venv)
+    assert len(inst.where) == 3
+    for f in inst.where:
+        assert Path(f).resolve().is_relative_to(inst.site.resolve()), inst.where
+        assert not Path(f).resolve().is_relative_to(ROOT), inst.where
+
+
+# ------------------------------------------------------------------ its run
+
+
+@pytest.mark.slow
+def test_vtc_reproduce_runs_from_the_installed_wheel_and_its_claims_hold(tmp_path_factory):
+    run = installed_run(tmp_path_factory)
+    assert (run.out / "index.html").is_file(), run.stdout[-2000:]
+    claims = json.loads((run.out / "claims.json").read_text())
+    assert claims["quick"] is True and claims["full"] is True and len(claims["claims"]) >= 8
     assert all(r["holds"] for r in claims["claims"]), [r for r in claims["claims"]
                                                        if not r["holds"]]
-    page = (out / "index.html").read_text()
+    page = (run.out / "index.html").read_text()
     assert "claims-table" in page and "contact_task/fig3_contact_task.svg" in page
-    assert sorted(os.listdir(work)) == ["rep"]  # nothing written beside it
+    assert sorted(os.listdir(run.work)) == ["rep"]  # nothing written beside it

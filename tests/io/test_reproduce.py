@@ -2,8 +2,10 @@
 :mod:`vtc_drake.studies.paper`, their ``diagrams/`` scripts, reproduce() and its index page.
 
 Every experiment runs in ``quick`` mode (shortened simulations). Simulations are cached per process
-in :mod:`vtc_drake.studies.experiments`, so the scripts sharing a run (figs 3 and 4, the reproduce
-index) simulate it once.
+in :mod:`vtc_drake.studies.experiments`, so the scripts sharing a run (figs 3 and 4) simulate it
+once. The paper is reproduced once per session, by the wheel of ``tests/io/test_install.py``
+installed in a fresh venv (``vtc reproduce --quick --full``, in its own process, from a folder
+outside the checkout): the ``reproduced`` tests read that run's folder, and are slow.
 """
 
 from __future__ import annotations
@@ -14,11 +16,12 @@ from pathlib import Path
 
 import pytest
 from conftest import FIND_NODE_JS, SCENE_HELPERS_JS, launch_chromium
+from test_install import installed_run
 
 from vtc_drake.loop.simulate import simulate
 from vtc_drake.studies import experiments as ex
 from vtc_drake.studies import paper
-from vtc_drake.studies.reproduce import EXPERIMENTS, reproduce
+from vtc_drake.studies.reproduce import EXPERIMENTS
 
 #: the transparent coupling's old short name, which no key or label uses
 PD = re.compile(r"\bPD\b")
@@ -28,16 +31,21 @@ K_VC = 0.14  # paper, joint 1 (our joint 0)
 
 
 @pytest.fixture(scope="module")
-def reproduced(tmp_path_factory, outputs):
-    out = tmp_path_factory.mktemp("reproduce")
-    lines: list[str] = []
-    index = reproduce(out, quick=True, full=True, progress=lines.append)
-    return out, index, lines
+def reproduced(tmp_path_factory):
+    """``vtc reproduce --quick --full --out DIR`` by the installed wheel
+    (:func:`test_install.installed_run`, once per session): (DIR, the index page it printed,
+    its progress lines). Its stdout is the progress lines, then ``wrote INDEX`` and ``open
+    URI``."""
+    run = installed_run(tmp_path_factory)
+    *lines, wrote, opened = run.stdout.splitlines()
+    assert wrote.startswith("wrote ") and opened.startswith("open "), run.stdout[-2000:]
+    return run.out, Path(wrote.removeprefix("wrote ")), lines
 
 
+@pytest.mark.slow
 def test_reproduce_progress_names_no_temporary_folder(reproduced):
-    """Its progress lines (the last one names the page) never point into the ``.vtc-tmp-…``
-    folder the run is written in before it is swapped into place."""
+    """Its progress lines (the last one names the page) and the page it prints never point
+    into the ``.vtc-tmp-…`` folder the run is written in before it is swapped into place."""
     out, index, lines = reproduced
     assert lines and not [ln for ln in lines if ".vtc-tmp" in ln]
     assert Path(index).is_file() and ".vtc-tmp" not in str(index)
@@ -91,6 +99,7 @@ def test_same_scenario_simulated_twice_gives_byte_identical_logs(tmp_path):
 # ------------------------------------------------------------------ reproduce and its index
 
 
+@pytest.mark.slow
 def test_reproduce_writes_index_linking_every_figure_recording_diagram_and_report(reproduced):
     out, index, lines = reproduced
     assert index == out / "index.html"
@@ -116,6 +125,7 @@ def test_reproduce_writes_index_linking_every_figure_recording_diagram_and_repor
     assert len(lines) >= len(EXPERIMENTS) + 4
 
 
+@pytest.mark.slow
 def test_full_adds_the_stability_map_whose_verdicts_agree_with_the_linear_analysis(reproduced):
     """The built-in study (quick: K_h 0.5, 2.5, 6 × B_h 0, 0.05 × both couplings): every case
     ran, the simulated and linear verdicts agree on each, the transparent coupling is
@@ -140,6 +150,7 @@ def test_full_adds_the_stability_map_whose_verdicts_agree_with_the_linear_analys
     assert json.loads((out / "claims.json").read_text())["full"] is True
 
 
+@pytest.mark.slow
 def test_claims_json_holds_the_measured_numbers_and_wall_time(reproduced):
     out, _index, _lines = reproduced
     c = json.loads((out / "claims.json").read_text())
@@ -154,29 +165,55 @@ def test_claims_json_holds_the_measured_numbers_and_wall_time(reproduced):
     assert all(row["criterion"] for row in c["claims"])  # each says what it is tested against
 
 
+@pytest.mark.slow
 def test_claims_and_index_record_what_made_them(reproduced):
-    """The commit of this checkout, the Drake version and the date, in claims.json and on the
-    index page."""
+    """The Drake version and the date, in claims.json and on the index page; the commit is
+    unknown (the run is an installed wheel's, not a git checkout's) and the page says so. (A
+    checkout's commit: ``test_a_checkouts_provenance_names_its_commit_on_the_index``.)"""
     import datetime
-    import subprocess
     from importlib.metadata import version
 
     out, index, _lines = reproduced
     prov = json.loads((out / "claims.json").read_text())["provenance"]
-    root = Path(__file__).resolve().parents[2]
-    head = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True,
-                          text=True, check=False).stdout.strip()
-    if head:  # a git checkout (CI's clean clone is one)
-        assert prov["commit"] == head
+    assert prov["commit"] is None and prov["uncommitted_changes"] is None
     assert prov["drake"] == version("drake")
     when = datetime.datetime.fromisoformat(prov["date_utc"])
     assert abs((datetime.datetime.now(datetime.timezone.utc) - when).total_seconds()) < 3600
     page = index.read_text()
     assert f"drake {version('drake')}" in page and prov["date_utc"] in page
-    if head:
-        assert head in page
+    assert "commit unknown (not a git checkout)" in page
 
 
+def test_a_checkouts_provenance_names_its_commit_on_the_index():
+    """Run from this checkout, reproduce's provenance is its commit (and whether it had
+    uncommitted changes), the Drake version and the date; the index page names them."""
+    import datetime
+    import subprocess
+    from importlib.metadata import version
+
+    from vtc_drake.studies.reproduce import index_html, provenance
+
+    root = Path(__file__).resolve().parents[2]
+
+    def head():
+        return subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"],
+                              capture_output=True, text=True, check=False).stdout.strip()
+
+    before = head()
+    prov = provenance()
+    heads = {before, head()}  # a commit may land in between (a shared working tree)
+    if before:  # a git checkout (CI's clean clone is one)
+        assert prov["commit"] in heads and isinstance(prov["uncommitted_changes"], bool)
+    assert prov["drake"] == version("drake")
+    when = datetime.datetime.fromisoformat(prov["date_utc"])
+    assert abs((datetime.datetime.now(datetime.UTC) - when).total_seconds()) < 3600
+    page = index_html("t", [], [], {}, {}, 1.0, True, prov)
+    assert f"drake {version('drake')}" in page and prov["date_utc"] in page
+    if before:
+        assert f"commit {prov['commit']}" in page
+
+
+@pytest.mark.slow
 def test_the_index_and_every_figure_name_the_transparent_coupling_never_pd(reproduced):
     """What a user reads says "transparent", never "PD": the index (titles, claims, replays,
     analyses), the figures' texts (titles, legends, axes), the claims in claims.json, the
