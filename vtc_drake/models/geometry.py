@@ -160,6 +160,19 @@ def object_label(i: int, o) -> str:
     return o.name or f"{o.kind}{i}"
 
 
+def _add_visualizer(builder, sg, meshcat, prefix):
+    """Drake's own drawing of the SceneGraph ``sg`` (its proximity geometry: what is touched)
+    in ``meshcat``, under ``prefix``."""
+    from pydrake.geometry import MeshcatVisualizer, MeshcatVisualizerParams, Role
+
+    params = MeshcatVisualizerParams()
+    params.role = Role.kProximity
+    params.prefix = prefix
+    params.delete_on_initialization_event = False
+    params.default_color = Rgba(1.0, 0.55, 0.10, 0.6)
+    return MeshcatVisualizer.AddToBuilder(builder, sg, meshcat, params)
+
+
 class ProxyGeometry:
     """The proxy's links and the scenario's objects in one SceneGraph (module docstring).
 
@@ -178,6 +191,49 @@ class ProxyGeometry:
         builder = DiagramBuilder()
         plant, sg = AddMultibodyPlantSceneGraph(builder, 0.0)
         add_arm(plant, arm)
+        links = self._register_geometry(plant, arm, link_radius)
+        plant.Finalize()
+        self.plant, self.scene_graph = plant, sg
+        self.visualizer = None
+        if meshcat is not None:  # Drake's own drawing of this SceneGraph (what is touched)
+            self.visualizer = _add_visualizer(builder, sg, meshcat, meshcat_prefix)
+        self._diagram = builder.Build()
+        self._context = self._diagram.CreateDefaultContext()
+        self._pc = plant.GetMyContextFromRoot(self._context)
+        self._sgc = sg.GetMyContextFromRoot(self._context)
+        inspector = sg.model_inspector()
+        if arm.model_file:  # the file's own collision elements
+            links = [g for b in range(1, plant.num_bodies())
+                     for g in plant.GetCollisionGeometriesForBody(plant.get_body(BodyIndex(b)))]
+        if not links:
+            raise ConfigError(f"proxy.arm.model_file={arm.model_file!r} has no collision "
+                              "elements: the objects need the proxy's collision geometry")
+        self._index_links(links, inspector)
+        self._row_constants(period)
+        self._world = plant.world_frame()
+        #: rows from the compiled closed forms where they apply (False: always SceneGraph)
+        self.use_fast = True
+        self._inert = self._const.copy()  # returned as is: never written (numba would
+        # type a read-only array anew)
+        self._solids = len(self.objects) > len(self._planes)
+        #: how far [m] contacts are watched for, beyond the margin, to skip queries when far
+        self.watch = 4.0 * self.margin
+        #: per joint, a bound [m/rad] on how fast any point of the link geometry moves with
+        #: it (:meth:`levers`): no link point moves farther than ``lever @ |Δq|``
+        self.lever = self.levers()
+        self._bounded = bool(np.isfinite(self.lever).all())  # else every tick is queried
+        self._free_at, self._free_slack = None, 0.0
+        # a planar chain among half-spaces and spheres: the closed forms, compiled
+        # (kernels.planar_contact_rows; equal to SceneGraph's answer, tests/unit/test_geometry)
+        self._fast = None
+        if not arm.model_file and all(isinstance(o, (HalfSpace, Sphere)) for o in self.objects):
+            self._fast = self._closed_form_tables(arm, link_radius)
+
+    # ------------------------------------------------------------------ building the scene
+    def _register_geometry(self, plant, arm, link_radius):
+        """Register a planar chain's link capsules (returned: their ids; none for a model
+        file, whose own collision elements are the links) and every object (``_object_ids``)
+        with ``plant``."""
         links = []
         if not arm.model_file:  # a capsule along each link, from its joint to the next
             for i, L in enumerate(arm.lengths):
@@ -201,29 +257,13 @@ class ProxyGeometry:
             except RuntimeError as e:  # an unreadable mesh
                 raise ConfigError(f"objects[{i}]: {' '.join(str(e).split())}") from None
             self._object_ids.append(gid)
-        plant.Finalize()
-        self.plant, self.scene_graph = plant, sg
-        self.visualizer = None
-        if meshcat is not None:  # Drake's own drawing of this SceneGraph (what is touched)
-            from pydrake.geometry import MeshcatVisualizer, MeshcatVisualizerParams, Role
+        return links
 
-            params = MeshcatVisualizerParams()
-            params.role = Role.kProximity
-            params.prefix = meshcat_prefix
-            params.delete_on_initialization_event = False
-            params.default_color = Rgba(1.0, 0.55, 0.10, 0.6)
-            self.visualizer = MeshcatVisualizer.AddToBuilder(builder, sg, meshcat, params)
-        self._diagram = builder.Build()
-        self._context = self._diagram.CreateDefaultContext()
-        self._pc = plant.GetMyContextFromRoot(self._context)
-        self._sgc = sg.GetMyContextFromRoot(self._context)
-        inspector = sg.model_inspector()
-        if arm.model_file:  # the file's own collision elements
-            links = [g for b in range(1, plant.num_bodies())
-                     for g in plant.GetCollisionGeometriesForBody(plant.get_body(BodyIndex(b)))]
-        if not links:
-            raise ConfigError(f"proxy.arm.model_file={arm.model_file!r} has no collision "
-                              "elements: the objects need the proxy's collision geometry")
+    def _index_links(self, links, inspector):
+        """The link geometries ``links``: their poses, shapes, bodies, names and pairs with the
+        objects, and the collision filters (links only against objects, half-spaces out of the
+        distance query)."""
+        plant, sg = self.plant, self.scene_graph
         self._link_ids = links
         self._num_links = len(links)
         self._X_BG = []
@@ -261,7 +301,10 @@ class ProxyGeometry:
         self.pairs = [(i, j) for i in range(len(self.objects)) for j in range(len(links))]
         nl = len(links)
         self._pair_of = lambda oi, li: oi * nl + li
-        # the constant columns of each pair's row
+
+    def _row_constants(self, period):
+        """The constant columns of each pair's row (``_const``), its stiffness and its
+        Hunt-Crossley dissipation."""
         m = len(self.pairs)
         self.num_rows = m
         self._const = np.zeros((m, kernels.W_J + self.n))
@@ -274,34 +317,21 @@ class ProxyGeometry:
         self._stiff = self._const[:, kernels.W_K].copy()
         self._hc = np.array([self.objects[oi].hunt_crossley_dissipation
                              for oi, _ in self.pairs])
-        self._world = plant.world_frame()
-        #: rows from the compiled closed forms where they apply (False: always SceneGraph)
-        self.use_fast = True
-        self._inert = self._const.copy()  # returned as is: never written (numba would
-        # type a read-only array anew)
-        self._solids = len(self.objects) > len(self._planes)
-        #: how far [m] contacts are watched for, beyond the margin, to skip queries when far
-        self.watch = 4.0 * self.margin
-        #: per joint, a bound [m/rad] on how fast any point of the link geometry moves with
-        #: it (:meth:`levers`): no link point moves farther than ``lever @ |Δq|``
-        self.lever = self.levers()
-        self._bounded = bool(np.isfinite(self.lever).all())  # else every tick is queried
-        self._free_at, self._free_slack = None, 0.0
-        # a planar chain among half-spaces and spheres: the closed forms, compiled
-        # (kernels.planar_contact_rows; equal to SceneGraph's answer, tests/unit/test_geometry)
-        self._fast = None
-        if not arm.model_file and all(isinstance(o, (HalfSpace, Sphere)) for o in self.objects):
-            table = np.zeros((len(self.objects), 5))
-            for i, o in enumerate(self.objects):
-                X = o.rigid_pose
-                if isinstance(o, HalfSpace):
-                    u = X.rotation().matrix()[:, 2]
-                    table[i] = [kernels.OBJ_PLANE, *u, u @ X.translation()]
-                else:
-                    table[i] = [kernels.OBJ_SPHERE, *X.translation(), o.radius]
-            self._fast = (np.asarray(arm.lengths, float), float(link_radius),
-                          np.ascontiguousarray(table), np.ascontiguousarray(self._const),
-                          np.ascontiguousarray(self._hc, dtype=float))
+
+    def _closed_form_tables(self, arm, link_radius):
+        """The arguments of :func:`kernels.planar_contact_rows` but ``q`` and the margin, for a
+        planar chain among half-spaces and spheres."""
+        table = np.zeros((len(self.objects), 5))
+        for i, o in enumerate(self.objects):
+            X = o.rigid_pose
+            if isinstance(o, HalfSpace):
+                u = X.rotation().matrix()[:, 2]
+                table[i] = [kernels.OBJ_PLANE, *u, u @ X.translation()]
+            else:
+                table[i] = [kernels.OBJ_SPHERE, *X.translation(), o.radius]
+        return (np.asarray(arm.lengths, float), float(link_radius),
+                np.ascontiguousarray(table), np.ascontiguousarray(self._const),
+                np.ascontiguousarray(self._hc, dtype=float))
 
     # ------------------------------------------------------------------ the queries
     def _query(self, q, points: bool = True):

@@ -694,6 +694,34 @@ def heatmap_figure(
     -------
     altair.LayerChart
     """
+    x, y, z_arr, is_bool, is_cat, overlay, boundary = _heatmap_inputs(
+        x, y, z, x_title, y_title, title, overlay_lines, bool_labels, x_scale, y_scale,
+        boundary, categories, panel_title, grid_axes)
+    xe, ye, xs, ys, x_axis, y_axis = _heatmap_axes(x, y, x_title, y_title, x_scale, y_scale,
+                                                   grid_axes)
+    cells_data, missing = _heatmap_cells(xe, ye, z_arr, is_bool, is_cat, bool_labels, categories)
+    z_field, z_scale, zc = _heatmap_colour(is_bool, is_cat, bool_labels, categories, z_title,
+                                           z_domain, z_mid, z_symlog, legend)
+    aria = {"aria": False} if grid_axes else {}  # a cell's would be its band's indices
+    layers = _heatmap_cell_layers(cells_data, missing, is_bool or is_cat, z_field, z_scale, zc,
+                                  z_title, x_title, y_title, xs, ys, x_axis, y_axis, aria)
+    layers += _heatmap_line_layers(overlay, boundary, boundary_name, xe, ye, xs, ys, legend,
+                                   aria)
+    chart = (
+        alt.layer(*layers)
+        .resolve_scale(color="independent", stroke="independent", strokeDash="independent")
+        .properties(width=FIGURE_WIDTH if title else 330, height=int(height))
+    )
+    if not title and panel_title:
+        return chart.properties(title=alt.TitleParams(text=panel_title, fontSize=13,
+                                                      anchor="start"))
+    return _finish(chart, title, subtitle)
+
+
+def _heatmap_inputs(x, y, z, x_title, y_title, title, overlay_lines, bool_labels, x_scale,
+                    y_scale, boundary, categories, panel_title, grid_axes):
+    """:func:`heatmap_figure`'s arguments checked: ``(x, y, z, is_bool, is_cat, overlay,
+    boundary)``, ``z`` as bool, str (``is_cat``) or float."""
     x = _as_finite_1d(x, "x")
     y = _as_finite_1d(y, "y")
     z_arr = np.asarray(z)
@@ -740,13 +768,32 @@ def heatmap_figure(
         if boundary.shape != z_arr.shape or boundary.dtype.kind not in "bf":
             raise ValueError(f"boundary must be a boolean array (or 0/1 with NaN where "
                              f"unknown) of shape {z_arr.shape}")
+    return x, y, z_arr, is_bool, is_cat, overlay, boundary
 
+
+def _heatmap_axes(x, y, x_title, y_title, x_scale, y_scale, grid_axes):
+    """A heat map's cell edges and its axes' scales: ``(xe, ye, xs, ys, x_axis, y_axis)``."""
     if grid_axes:  # a band per value: the cells' edges are half-way between the indices
         xe, ye = np.arange(x.size + 1) - 0.5, np.arange(y.size + 1) - 0.5
     else:
         xe = _cell_edges(x, x_scale == "log")
         ye = _cell_edges(y, y_scale == "log")
-    jj, ii = np.meshgrid(np.arange(x.size), np.arange(y.size))
+    if grid_axes:
+        xs, x_axis = _band_axis(grid_labels(x), x_title)
+        ys, y_axis = _band_axis(grid_labels(y), y_title)
+    else:
+        xs = alt.Scale(type=x_scale, domain=[float(xe[0]), float(xe[-1])], nice=False,
+                       zero=False)
+        ys = alt.Scale(type=y_scale, domain=[float(ye[0]), float(ye[-1])], nice=False,
+                       zero=False)
+        x_axis = y_axis = alt.Undefined
+    return xe, ye, xs, ys, x_axis, y_axis
+
+
+def _heatmap_cells(xe, ye, z_arr, is_bool, is_cat, bool_labels, categories):
+    """A heat map's cells as inline data, ``(cells, missing)``: ``missing`` the NaN cells of a
+    float ``z`` (None when there is none)."""
+    jj, ii = np.meshgrid(np.arange(xe.size - 1), np.arange(ye.size - 1))
     jj, ii = jj.ravel(), ii.ravel()
     columns = {"x0": xe[jj], "x1": xe[jj + 1], "y0": ye[ii], "y1": ye[ii + 1]}
     missing = None
@@ -765,15 +812,12 @@ def heatmap_figure(
         cells_data = _inline_csv({k: v[ok] for k, v in {**columns, "z": z_arr.ravel()}.items()})
         if not ok.all():
             missing = _inline_csv({k: v[~ok] for k, v in columns.items()})
-    if grid_axes:
-        xs, x_axis = _band_axis(grid_labels(x), x_title)
-        ys, y_axis = _band_axis(grid_labels(y), y_title)
-    else:
-        xs = alt.Scale(type=x_scale, domain=[float(xe[0]), float(xe[-1])], nice=False,
-                       zero=False)
-        ys = alt.Scale(type=y_scale, domain=[float(ye[0]), float(ye[-1])], nice=False,
-                       zero=False)
-        x_axis = y_axis = alt.Undefined
+    return cells_data, missing
+
+
+def _heatmap_colour(is_bool, is_cat, bool_labels, categories, z_title, z_domain, z_mid,
+                    z_symlog, legend):
+    """A heat map's colour: ``(z_field, z_scale, colour encoding)``."""
     if is_bool or is_cat:
         z_field = "series:N"  # the labels (column "series" of the inline CSV)
         if is_bool:
@@ -799,6 +843,13 @@ def heatmap_figure(
             z_scale = alt.Scale(scheme="viridis", **kw)
         zc = alt.Color(z_field, title=z_title or None, scale=z_scale,
                        legend=_gradient_legend() if legend else None)
+    return z_field, z_scale, zc
+
+
+def _heatmap_cell_layers(cells_data, missing, labelled, z_field, z_scale, zc, z_title, x_title,
+                         y_title, xs, ys, x_axis, y_axis, aria):
+    """A heat map's layers of cells (``labelled``: a bool or string ``z``), the NaN cells'
+    grey last."""
     # The cells are stroked in their own fill colour: without it, anti-aliasing leaves white
     # seams between neighbouring rectangles. A quantitative z's outlines are a layer of their
     # own: a stroke on the cells' mark, of the same scale, would merge its legend with the
@@ -806,8 +857,7 @@ def heatmap_figure(
     enc = dict(x=alt.X("x0:Q", title=x_title, scale=xs, axis=x_axis), x2="x1:Q",
                y=alt.Y("y0:Q", title=y_title, scale=ys, axis=y_axis), y2="y1:Q")
     zs = alt.Stroke(z_field, scale=z_scale, title=z_title or None, legend=None)
-    aria = {"aria": False} if grid_axes else {}  # a cell's would be its band's indices
-    if is_bool or is_cat:
+    if labelled:
         layers = [alt.Chart(cells_data).mark_rect(strokeWidth=0.6, **aria).encode(
             stroke=zs, color=zc, **enc)]
     else:
@@ -820,6 +870,13 @@ def heatmap_figure(
                                          **aria)
             .encode(x=alt.X("x0:Q", scale=xs), x2="x1:Q", y=alt.Y("y0:Q", scale=ys), y2="y1:Q")
         )
+    return layers
+
+
+def _heatmap_line_layers(overlay, boundary, boundary_name, xe, ye, xs, ys, legend, aria):
+    """A heat map's layers of curves: the ``overlay`` lines, then the ``boundary`` between
+    cells (none without either)."""
+    layers = []
     names = [s.name for s in overlay]
     colours = {s.name: ["#000000", "#0072B2", "#D55E00", "#CC79A7"][k % 4]
                for k, s in enumerate(overlay)}
@@ -860,15 +917,7 @@ def heatmap_figure(
                 x=alt.X("x0:Q", scale=xs), x2="x1:Q", y=alt.Y("y0:Q", scale=ys), y2="y1:Q",
                 stroke=stroke)
         )
-    chart = (
-        alt.layer(*layers)
-        .resolve_scale(color="independent", stroke="independent", strokeDash="independent")
-        .properties(width=FIGURE_WIDTH if title else 330, height=int(height))
-    )
-    if not title and panel_title:
-        return chart.properties(title=alt.TitleParams(text=panel_title, fontSize=13,
-                                                      anchor="start"))
-    return _finish(chart, title, subtitle)
+    return layers
 
 
 def _boundary_segments(b: np.ndarray, xe: np.ndarray, ye: np.ndarray) -> dict:

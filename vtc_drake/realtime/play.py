@@ -60,12 +60,57 @@ def play(scenario: Scenario, meshcat, *, duration: float | None = None, wait: bo
     seconds (default the scenario's) or Ctrl-C. ``page(scene)``, when given, writes a page
     around the live scene (a title and a legend) and returns its path, which is announced."""
     from pydrake.systems.analysis import Simulator
-    from pydrake.trajectories import PiecewisePolynomial
 
-    from vtc_drake.config import ImpedanceHand
     from vtc_drake.loop.diagram import build_diagram, initialize_context
-    from vtc_drake.loop.guard import Watch, _check, _SigintFlag, configure_integrator
-    from vtc_drake.loop.simulate import _collect, check_size
+    from vtc_drake.loop.guard import configure_integrator
+    from vtc_drake.loop.simulate import _collect
+
+    s, T_end = _playable(scenario, duration)
+    n = s.num_joints
+    diagram = build_diagram(s, meshcat=meshcat, backend="fast")
+    if not diagram.HasSubsystemNamed("servo") or not diagram.HasSubsystemNamed(
+            "hand_trajectory"):
+        raise ConfigError("vtc play needs the fused servo and a hand trajectory source (the "
+                          "fast backend of a joint-space impedance hand)")
+    servo = diagram.GetSubsystemByName("servo")
+    source = diagram.GetSubsystemByName("hand_trajectory")
+    names = slider_names(s)
+    q0 = np.asarray(s.human.waypoints[0][1:], float)
+    _add_sliders(meshcat, names, s, q0)
+    controls = _Controls(servo, source, names, n)
+
+    sim = Simulator(diagram)
+    sim.set_target_realtime_rate(1.0)
+    configure_integrator(sim, s)
+    ctx = sim.get_mutable_context()
+    initialize_context(diagram, ctx, s)
+    controls.src_ctx = source.GetMyMutableContextFromRoot(ctx)
+
+    controls.hold(0.0, q0, q0)
+    if page is not None:
+        view = Path(page(diagram.GetSubsystemByName("visualizer")._scene))
+        say(f"vtc play: the scene with its title and legend: {view.resolve().as_uri()} (kept "
+            "with the log at the end)")
+    if wait:
+        _wait_for_browser(meshcat, wait_timeout, say)
+    say(f"vtc play: running {s.name} in real time for {T_end:g} s (Ctrl-C stops it and "
+        "keeps the log)")
+    events, status, lagged, wall = _run_live(sim, diagram, ctx, s, T_end, meshcat, controls,
+                                             say)
+    t_done = ctx.get_time()
+    samples = diagram.GetSubsystemByName("log").FindLog(ctx).num_samples()
+    N = samples - 2  # the rows whose post-tick state was logged too (simulate's convention)
+    result = _collect(diagram, ctx, s.replace(duration=max(t_done, s.period)), max(N, 0), wall)
+    meshcat.DeleteAddedControls()
+    return PlayResult(result=result, events=events, realtime_factor=t_done / wall if wall else 0,
+                      status=status, lagged_s=max(lagged, 0.0))
+
+
+def _playable(scenario: Scenario, duration):
+    """``(scenario, T_end)``: the scenario to play, for ``duration`` (default its own), checked
+    for what :func:`play` draws and drives."""
+    from vtc_drake.config import ImpedanceHand
+    from vtc_drake.loop.simulate import check_size
 
     s = scenario
     if not isinstance(s.human, ImpedanceHand):
@@ -79,58 +124,80 @@ def play(scenario: Scenario, meshcat, *, duration: float | None = None, wait: bo
         raise ConfigError(f"duration={duration!r} must be > 0")
     s = s.replace(duration=T_end)
     check_size(s)
-    n = s.num_joints
-    diagram = build_diagram(s, meshcat=meshcat, backend="fast")
-    if not diagram.HasSubsystemNamed("servo") or not diagram.HasSubsystemNamed(
-            "hand_trajectory"):
-        raise ConfigError("vtc play needs the fused servo and a hand trajectory source (the "
-                          "fast backend of a joint-space impedance hand)")
-    servo = diagram.GetSubsystemByName("servo")
-    source = diagram.GetSubsystemByName("hand_trajectory")
-    names = slider_names(s)
-    q0 = np.asarray(s.human.waypoints[0][1:], float)
-    for j in range(n):
+    return s, T_end
+
+
+def _add_sliders(meshcat, names, s, q0) -> None:
+    """The sliders of :func:`slider_names`, at the hand's first target ``q0`` and the
+    scenario's coupling."""
+    for j in range(s.num_joints):
         meshcat.AddSlider(names[f"hand{j}"], -np.pi, np.pi, 0.01, float(q0[j]))
     meshcat.AddSlider(names["K"], 0.1, 3.0, 0.01, 1.0)
     meshcat.AddSlider(names["B"], 0.0, 3.0, 0.01, 1.0)
     meshcat.AddSlider(names["eta"], 0.3, 2.0, 0.01, float(s.coupling.eta))
     meshcat.AddSlider(names["transparent"], 0.0, 1.0, 1.0,
                       1.0 if s.coupling.kind == "transparent" else 0.0)
-    base_B, base_K = servo._mats[0].copy(), servo._mats[1].copy()
-    opts = servo._opts
 
-    sim = Simulator(diagram)
-    sim.set_target_realtime_rate(1.0)
-    configure_integrator(sim, s)
-    ctx = sim.get_mutable_context()
-    initialize_context(diagram, ctx, s)
-    src_ctx = source.GetMyMutableContextFromRoot(ctx)
 
-    def hold(t0, q_from, q_to):
+class _Controls:
+    """What the sliders act on: the hand's target (the ``TrajectorySource``; ``src_ctx`` its
+    context) and the running servo's parameter arrays."""
+
+    def __init__(self, servo, source, names, n):
+        self.servo, self.source, self.names, self.n = servo, source, names, n
+        self.base_B, self.base_K = servo._mats[0].copy(), servo._mats[1].copy()
+        self.opts = servo._opts
+        self.src_ctx = None
+
+    def hold(self, t0, q_from, q_to):
         """The hand's target from now on: a ramp from ``q_from`` to ``q_to`` over RAMP s,
         then held."""
+        from pydrake.trajectories import PiecewisePolynomial
+
         times = [t0, t0 + RAMP, t0 + RAMP + 1e6]
         values = np.column_stack([q_from, q_to, q_to])
-        source.UpdateTrajectory(PiecewisePolynomial.FirstOrderHold(times, values))
+        self.source.UpdateTrajectory(PiecewisePolynomial.FirstOrderHold(times, values))
 
-    def current_target(t):
-        return np.asarray(source.get_output_port().Eval(src_ctx)[:n], float)
+    def current_target(self, t):
+        return np.asarray(self.source.get_output_port().Eval(self.src_ctx)[: self.n], float)
 
-    hold(0.0, q0, q0)
-    if page is not None:
-        view = Path(page(diagram.GetSubsystemByName("visualizer")._scene))
-        say(f"vtc play: the scene with its title and legend: {view.resolve().as_uri()} (kept "
-            "with the log at the end)")
-    if wait:
-        say(f"vtc play: open {meshcat.web_url()} (the clock starts when a browser connects)")
-        t_wait = time.monotonic()
-        while meshcat.GetNumActiveConnections() == 0:
-            if time.monotonic() - t_wait > wait_timeout:
-                raise ConfigError(f"no browser connected to {meshcat.web_url()} within "
-                                  f"{wait_timeout:g} s")
-            time.sleep(0.05)
-    say(f"vtc play: running {s.name} in real time for {T_end:g} s (Ctrl-C stops it and "
-        "keeps the log)")
+    def apply(self, t, now, changed):
+        """The sliders ``changed`` at ``t``, at their values ``now``."""
+        if any(k.startswith("hand") for k in changed):
+            new = np.array([now[f"hand{j}"] for j in range(self.n)])
+            self.hold(t, self.current_target(t), new)
+        if "K" in changed:
+            self.servo._mats[1][:] = self.base_K * now["K"]
+        if "B" in changed:
+            self.servo._mats[0][:] = self.base_B * now["B"]
+        if "eta" in changed:
+            self.opts[0]["eta"] = now["eta"]
+        if "transparent" in changed:
+            self.opts[0]["transparent"] = now["transparent"] >= 0.5
+
+
+def _wait_for_browser(meshcat, wait_timeout, say) -> None:
+    say(f"vtc play: open {meshcat.web_url()} (the clock starts when a browser connects)")
+    t_wait = time.monotonic()
+    while meshcat.GetNumActiveConnections() == 0:
+        if time.monotonic() - t_wait > wait_timeout:
+            raise ConfigError(f"no browser connected to {meshcat.web_url()} within "
+                              f"{wait_timeout:g} s")
+        time.sleep(0.05)
+
+
+def _run_live(sim, diagram, ctx, s, T_end, meshcat, controls, say):
+    """Advance ``sim`` in chunks of CHUNK s to ``T_end`` (or a stop of the guard: Ctrl-C, a
+    fault), reading the sliders between chunks: ``(events, status, lagged, wall)``."""
+    from vtc_drake.loop.guard import (
+        SimulationInterrupted,
+        SimulationStopped,
+        Watch,
+        _check,
+        _SigintFlag,
+    )
+
+    names = controls.names
     events: list = []
     last = {k: meshcat.GetSliderValue(v) for k, v in names.items()}
     watch = Watch(diagram, s)
@@ -151,17 +218,7 @@ def play(scenario: Scenario, meshcat, *, duration: float | None = None, wait: bo
                 changed = [k for k in now if now[k] != last[k]]
                 for k in changed:
                     events.append((t, names[k], float(now[k])))
-                if any(k.startswith("hand") for k in changed):
-                    new = np.array([now[f"hand{j}"] for j in range(n)])
-                    hold(t, current_target(t), new)
-                if "K" in changed:
-                    servo._mats[1][:] = base_K * now["K"]
-                if "B" in changed:
-                    servo._mats[0][:] = base_B * now["B"]
-                if "eta" in changed:
-                    opts[0]["eta"] = now["eta"]
-                if "transparent" in changed:
-                    opts[0]["transparent"] = now["transparent"] >= 0.5
+                controls.apply(t, now, changed)
                 last = now
                 behind = (time.perf_counter() - wall0) - t
                 if behind > 0.1 and t >= next_lag_report:
@@ -171,20 +228,11 @@ def play(scenario: Scenario, meshcat, *, duration: float | None = None, wait: bo
                 lagged = max(lagged, behind)
                 _check(watch, ctx, flag)
         except Exception as e:  # noqa: BLE001 - a stop of the guard: keep what was played
-            from vtc_drake.loop.guard import SimulationInterrupted, SimulationStopped
-
             if not isinstance(e, SimulationStopped):
                 raise
             status = "interrupted" if isinstance(e, SimulationInterrupted) else e.status
             say(f"vtc play: {e}")
-    wall = time.perf_counter() - wall0
-    t_done = ctx.get_time()
-    samples = diagram.GetSubsystemByName("log").FindLog(ctx).num_samples()
-    N = samples - 2  # the rows whose post-tick state was logged too (simulate's convention)
-    result = _collect(diagram, ctx, s.replace(duration=max(t_done, s.period)), max(N, 0), wall)
-    meshcat.DeleteAddedControls()
-    return PlayResult(result=result, events=events, realtime_factor=t_done / wall if wall else 0,
-                      status=status, lagged_s=max(lagged, 0.0))
+    return events, status, lagged, time.perf_counter() - wall0
 
 
 def write_events(events, path: Path) -> Path:

@@ -526,6 +526,48 @@ def tree_terms(ti, anc, tf, q):
     * ``∂M_ab/∂q_k = S_aᵀ (S_k ×_f I^C_k S_b − I^C_k (S_k ×ₘ S_b))`` when ``a ⪯ b ⪯ k``,
     * and zero otherwise (``q_k`` moves all of the term rigidly, or none of it).
     """
+    n = q.shape[0]
+    z = 0.0 * q[0]
+    S, row_of, IC = _tree_twists_inertias(ti, anc, tf, q)
+    # M_ab = S_aᵀ I^C_b S_b for a ⪯ b (joint a moves joint b's body: anc[row of b, a])
+    M = zeros2(n, n, z)
+    F = zeros2(n, 6, z)
+    for b in range(n):
+        _mv6(IC[b], S[b], F[b])
+        for a in range(n):
+            if anc[row_of[b], a] == 1:
+                M[a, b] = M[b, a] = _dot6(S[a], F[b])
+    dM = zeros3(n, n, n, z)
+    g = zeros1(6, z)
+    h = zeros1(6, z)
+    t = zeros1(6, z)
+    for k in range(n):
+        rk = row_of[k]
+        D = dM[k]
+        for b in range(n):
+            rb = row_of[b]
+            if b != k and anc[rb, k] == 1:  # k ≺ b: S_b and I^C_b ride on q_k
+                _crf(S[k], F[b], g)
+                for a in range(n):
+                    if anc[rk, a] == 1:  # a ⪯ k
+                        D[a, b] = D[b, a] = _dot6(S[a], g)
+            elif anc[rk, b] == 1:  # b ⪯ k: only the part of I^C_b that q_k moves
+                _mv6(IC[k], S[b], t)
+                _crf(S[k], t, g)
+                _crm(S[k], S[b], t)
+                _mv6(IC[k], t, h)
+                for x in range(6):
+                    g[x] = g[x] - (h[x])
+                for a in range(n):
+                    if anc[rb, a] == 1:  # a ⪯ b
+                        D[a, b] = D[b, a] = _dot6(S[a], g)
+    return M, dM
+
+
+def _tree_twists_inertias(ti, anc, tf, q):
+    """:func:`tree_terms`' kinematics at ``q``: ``(S, row_of, IC)``, each joint's twist at the
+    world origin, the table row of its body and the composite spatial inertia of what it
+    moves."""
     nb = ti.shape[0]
     n = q.shape[0]
     z = 0.0 * q[0]
@@ -605,40 +647,7 @@ def tree_terms(ti, anc, tf, q):
                     G[3 + y, x] = G[3 + y, x] + mcx[x, y]
                 G[x, x] = G[x, x] + m * cc
                 G[3 + x, 3 + x] = G[3 + x, 3 + x] + m
-    # M_ab = S_aᵀ I^C_b S_b for a ⪯ b (joint a moves joint b's body: anc[row of b, a])
-    M = zeros2(n, n, z)
-    F = zeros2(n, 6, z)
-    for b in range(n):
-        _mv6(IC[b], S[b], F[b])
-        for a in range(n):
-            if anc[row_of[b], a] == 1:
-                M[a, b] = M[b, a] = _dot6(S[a], F[b])
-    dM = zeros3(n, n, n, z)
-    g = zeros1(6, z)
-    h = zeros1(6, z)
-    t = zeros1(6, z)
-    for k in range(n):
-        rk = row_of[k]
-        D = dM[k]
-        for b in range(n):
-            rb = row_of[b]
-            if b != k and anc[rb, k] == 1:  # k ≺ b: S_b and I^C_b ride on q_k
-                _crf(S[k], F[b], g)
-                for a in range(n):
-                    if anc[rk, a] == 1:  # a ⪯ k
-                        D[a, b] = D[b, a] = _dot6(S[a], g)
-            elif anc[rk, b] == 1:  # b ⪯ k: only the part of I^C_b that q_k moves
-                _mv6(IC[k], S[b], t)
-                _crf(S[k], t, g)
-                _crm(S[k], S[b], t)
-                _mv6(IC[k], t, h)
-                for x in range(6):
-                    g[x] = g[x] - (h[x])
-                for a in range(n):
-                    if anc[rb, a] == 1:  # a ⪯ b
-                        D[a, b] = D[b, a] = _dot6(S[a], g)
-    return M, dM
-
+    return S, row_of, IC
 
 
 # ---------------------------------------------------------------- the proxy: NPMI step
@@ -701,30 +710,8 @@ def npmi(M, dM, T, q, nu, f0, D, K, J, g0, Kw, Bw, engaged, onset):
         for j in range(m):
             if impulse[j]:
                 k += 1
-        if k > 0:
-            big = zeros2(n + k, n + k, z)
-            rhs = zeros1(n + k, z)
-            for r in range(n):
-                rhs[r] = b[r]
-                for c in range(n):
-                    big[r, c] = A[r, c]
-            i = 0
-            for j in range(m):
-                if impulse[j]:
-                    Jv = z
-                    for c in range(n):
-                        big[c, n + i] = z + J[j, c]
-                        big[n + i, c] = z + J[j, c]
-                        Jv = Jv + J[j, c] * v[c]
-                    rhs[n + i] = 0.5 * Jv
-                    i += 1
-            sol = solve_vec(big, rhs)
-            w = sol[:n].copy()
-            i = 0
-            for j in range(m):
-                if impulse[j]:
-                    mu[j] = sol[n + i]
-                    i += 1
+        if k > 0:  # an onset: the constraints J v_{k+1} = 0 too
+            w = _npmi_impulse_solve(A, b, J, v, impulse, mu, k, z)
         else:
             w = solve_vec(A, b)
         changed = False
@@ -768,6 +755,37 @@ def npmi(M, dM, T, q, nu, f0, D, K, J, g0, Kw, Bw, engaged, onset):
         tau[i] = acc_t
         f_env[i] = f_env[i] + f_wall[i]
     return q_next, nu_next, w, tau, f_env, f_wall, normal
+
+
+def _npmi_impulse_solve(A, b, J, v, impulse, mu, k, z):
+    """The velocity ``w`` of :func:`npmi`'s step from ``A w = b`` and, for each of the ``k``
+    walls in ``impulse``, the constraint ``J v_{k+1} = 0`` (multipliers written to ``mu``)."""
+    n = A.shape[0]
+    m = impulse.shape[0]
+    big = zeros2(n + k, n + k, z)
+    rhs = zeros1(n + k, z)
+    for r in range(n):
+        rhs[r] = b[r]
+        for c in range(n):
+            big[r, c] = A[r, c]
+    i = 0
+    for j in range(m):
+        if impulse[j]:
+            Jv = z
+            for c in range(n):
+                big[c, n + i] = z + J[j, c]
+                big[n + i, c] = z + J[j, c]
+                Jv = Jv + J[j, c] * v[c]
+            rhs[n + i] = 0.5 * Jv
+            i += 1
+    sol = solve_vec(big, rhs)
+    w = sol[:n].copy()
+    i = 0
+    for j in range(m):
+        if impulse[j]:
+            mu[j] = sol[n + i]
+            i += 1
+    return w
 
 
 def proxy_momentum(M, v):
@@ -920,55 +938,20 @@ def passivity_step(mode, harvest, capacity, reserve, ramp, max_damping, max_devi
     """
     n = q1.shape[0]
     z = 0.0 * q1[0]
-    o_pc = P_FF1 + n
-    e_dev = z
-    pc_dev = z
-    for i in range(n):
-        e_dev = e_dev + P[P_FF1 + i] * (q1[i] - q1_last[i])
-        pc_dev = pc_dev - P[o_pc + i] * (q1[i] - q1_last[i])
-    level = P[P_LEVEL] + harvest * P[P_PEND_DAMPING] + P[P_PEND_PC] + pc_dev - P[P_PEND_FF] \
-        - e_dev
-    if level > capacity:
-        level = z + capacity
-    # the coming tick, at full feedforward
-    e1 = z  # the device's part at s = 1, predicted; charged at DEVICE_MARGIN times its
-    for i in range(n):  # size whatever its sign (a predicted credit may turn out a spend)
-        e1 = e1 + a_ff[i] * (q1[i] - q1_last[i]) * (T / Tp)
-    if e1 < 0.0:
-        e1 = -e1
-    e1 = DEVICE_MARGIN * e1
+    level, e_dev, pc_dev, e1 = _passivity_settle(harvest, capacity, T, Tp, q1, q1_last, P,
+                                                 a_ff, z)
     f0, D = _impedance(f0_vc, D_vc, f0_ff, D_ff, 1.0 + z, z)
     step = npmi(M2, dM2, T, q2, nu, f0, D, K, J, g0, Kw, Bw, engaged, onset)
     s = 1.0 + z
     alpha = z
     gamma = z
     if mode == PASSIVITY_TANK:
-        budget = level - reserve
-        s_max = (level - reserve) / ramp
-        if s_max > P[P_SCALE] + SCALE_RISE:  # the scale recovers gradually
-            s_max = P[P_SCALE] + SCALE_RISE
-        if s_max > 1.0:
-            s_max = 1.0 + z
-        if s_max < 0.0:
-            s_max = z
+        budget, s_max = _tank_bounds(level, reserve, ramp, P[P_SCALE], z)
         e2, _ = _proxy_flows(T, bv, f0_ff, D_ff, 1.0 + z, step[2])
         if not (s_max >= 1.0 and e1 + e2 <= budget):
             f0, D = _impedance(f0_vc, D_vc, f0_ff, D_ff, z, z)
             step0 = npmi(M2, dM2, T, q2, nu, f0, D, K, J, g0, Kw, Bw, engaged, onset)
-            w0 = step0[2]
-            w1 = step[2]
-            lo = z
-            hi = s_max
-            for _ in range(60):  # the largest s whose (interpolated) work fits the budget
-                mid = 0.5 * (lo + hi)
-                e2m, hm = _proxy_flows(T, bv, f0_ff, D_ff, mid, w0 + mid * (w1 - w0))
-                if mid * e1 + e2m <= budget:
-                    lo = mid
-                else:
-                    hi = mid
-            s = lo
-            if budget < 0.0:
-                s = z
+            s = _tank_bisect(T, bv, f0_ff, D_ff, e1, budget, s_max, step0[2], step[2], z)
             for attempt in range(2):  # the exact step at s; over the budget (a contact
                 if s <= 0.0:  # changed, or the C terms make w(s) not linear): once more, less
                     break
@@ -990,30 +973,116 @@ def passivity_step(mode, harvest, capacity, reserve, ramp, max_damping, max_devi
         e2, h2 = _proxy_flows(T, bv, f0_ff, D_ff, 1.0 + z, step[2])
         deficit = -(level + harvest * h2 - e2)
         if deficit > PC_DEADBAND:  # first the device's damper, then the proxy's
-            kin2 = z  # v1ᵀ M̂1 v1
-            for i in range(n):
-                for j in range(n):
-                    kin2 = kin2 + v1[i] * M1[i, j] * v1[j]
-            if kin2 > 0.0:  # a still device: nothing to damp
-                gamma = z + max_device_damping
-                if deficit / kin2 < max_device_damping:
-                    gamma = deficit / kin2
-                deficit = deficit - gamma * kin2
+            gamma, deficit = _pc_device_damping(n, deficit, max_device_damping, v1, M1, z)
         if deficit > PC_DEADBAND:
-            w = step[2]
-            ww = z
-            for i in range(n):
-                ww = ww + w[i] * w[i]
-            if T * ww > 0.0:  # a still proxy: nothing to damp (and no ∞ · 0)
-                alpha = z + max_damping
-                if deficit / (T * ww) < max_damping:
-                    alpha = deficit / (T * ww)
+            alpha, moving = _pc_proxy_damping(n, deficit, max_damping, T, step[2], z)
+            if moving:  # a still proxy: nothing to damp (and no ∞ · 0)
                 f0, D = _impedance(f0_vc, D_vc, f0_ff, D_ff, 1.0 + z, alpha)
                 step = npmi(M2, dM2, T, q2, nu, f0, D, K, J, g0, Kw, Bw, engaged, onset)
     e2, h = _proxy_flows(T, bv, f0_ff, D_ff, s, step[2])
+    a, P_new = _passivity_state(n, T, P, level, s, alpha, gamma, e_dev, pc_dev, e2, h, step[2],
+                                a_vc, a_ff, M1, v1, z)
+    return f0, D, a, P_new, step
+
+
+def _passivity_settle(harvest, capacity, T, Tp, q1, q1_last, P, a_ff, z):
+    """:func:`passivity_step`'s settlement at t_k: ``(level, e_dev, pc_dev, e1)``, the level
+    (capped at ``capacity``), the work of tick k−1's feedforward and PC torques on the device
+    over [t_k−1, t_k], and the device's part of the feedforward's work over the coming tick at
+    full feedforward, predicted and charged at :data:`DEVICE_MARGIN` times its size."""
+    n = q1.shape[0]
+    o_pc = P_FF1 + n
+    e_dev = z
+    pc_dev = z
+    for i in range(n):
+        e_dev = e_dev + P[P_FF1 + i] * (q1[i] - q1_last[i])
+        pc_dev = pc_dev - P[o_pc + i] * (q1[i] - q1_last[i])
+    level = P[P_LEVEL] + harvest * P[P_PEND_DAMPING] + P[P_PEND_PC] + pc_dev - P[P_PEND_FF] \
+        - e_dev
+    if level > capacity:
+        level = z + capacity
+    # the coming tick, at full feedforward
+    e1 = z  # the device's part at s = 1, predicted; charged at DEVICE_MARGIN times its
+    for i in range(n):  # size whatever its sign (a predicted credit may turn out a spend)
+        e1 = e1 + a_ff[i] * (q1[i] - q1_last[i]) * (T / Tp)
+    if e1 < 0.0:
+        e1 = -e1
+    e1 = DEVICE_MARGIN * e1
+    return level, e_dev, pc_dev, e1
+
+
+def _tank_bounds(level, reserve, ramp, scale_prev, z):
+    """The tank's budget over the coming tick and the largest scale its level allows (the
+    ramp, and a rise of at most :data:`SCALE_RISE` from ``scale_prev``), in [0, 1]."""
+    budget = level - reserve
+    s_max = (level - reserve) / ramp
+    if s_max > scale_prev + SCALE_RISE:  # the scale recovers gradually
+        s_max = scale_prev + SCALE_RISE
+    if s_max > 1.0:
+        s_max = 1.0 + z
+    if s_max < 0.0:
+        s_max = z
+    return budget, s_max
+
+
+def _tank_bisect(T, bv, f0_ff, D_ff, e1, budget, s_max, w0, w1, z):
+    """The largest scale in [0, ``s_max``] whose work fits the ``budget`` (0 when it is
+    negative), the proxy's step velocity interpolated between ``w0`` (s = 0) and ``w1``
+    (s = 1)."""
+    lo = z
+    hi = s_max
+    for _ in range(60):  # the largest s whose (interpolated) work fits the budget
+        mid = 0.5 * (lo + hi)
+        e2m, hm = _proxy_flows(T, bv, f0_ff, D_ff, mid, w0 + mid * (w1 - w0))
+        if mid * e1 + e2m <= budget:
+            lo = mid
+        else:
+            hi = mid
+    s = lo
+    if budget < 0.0:
+        s = z
+    return s
+
+
+def _pc_device_damping(n, deficit, max_device_damping, v1, M1, z):
+    """The PC's device damping ``γ`` for ``deficit`` (at most ``max_device_damping``; zero
+    for a still device) and the deficit it leaves: ``(gamma, deficit)``."""
+    gamma = z
+    kin2 = z  # v1ᵀ M̂1 v1
+    for i in range(n):
+        for j in range(n):
+            kin2 = kin2 + v1[i] * M1[i, j] * v1[j]
+    if kin2 > 0.0:  # a still device: nothing to damp
+        gamma = z + max_device_damping
+        if deficit / kin2 < max_device_damping:
+            gamma = deficit / kin2
+        deficit = deficit - gamma * kin2
+    return gamma, deficit
+
+
+def _pc_proxy_damping(n, deficit, max_damping, T, w, z):
+    """``(alpha, moving)``: the PC's proxy damping ``α`` for ``deficit`` at the step velocity
+    ``w`` (at most ``max_damping``), and whether the proxy moves (else ``α`` is zero)."""
+    alpha = z
     ww = z
     for i in range(n):
-        ww = ww + step[2][i] * step[2][i]
+        ww = ww + w[i] * w[i]
+    moving = T * ww > 0.0
+    if moving:
+        alpha = z + max_damping
+        if deficit / (T * ww) < max_damping:
+            alpha = deficit / (T * ww)
+    return alpha, moving
+
+
+def _passivity_state(n, T, P, level, s, alpha, gamma, e_dev, pc_dev, e2, h, w, a_vc, a_ff,
+                     M1, v1, z):
+    """:func:`passivity_step`'s device torque ``a`` and new passivity state ``P_new`` (``P_*``),
+    with ``w`` the proxy's step velocity."""
+    o_pc = P_FF1 + n
+    ww = z
+    for i in range(n):
+        ww = ww + w[i] * w[i]
     a = zeros1(n, z)
     P_new = P.copy()
     for i in range(n):
@@ -1034,7 +1103,7 @@ def passivity_step(mode, harvest, capacity, reserve, ramp, max_damping, max_devi
     P_new[P_PEND_FF] = e2
     P_new[P_PEND_DAMPING] = h
     P_new[P_PEND_PC] = T * alpha * ww
-    return f0, D, a, P_new, step
+    return a, P_new
 
 
 # ---------------------------------------------------------------- the walls

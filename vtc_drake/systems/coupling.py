@@ -19,9 +19,119 @@ from vtc_drake.systems.virtual_proxy import contact_row_size, impedance_size, wa
 __all__ = ["Coupling", "Coupling_", "VirtualCoupling", "TransparentCoupling"]
 
 
+class _CouplingCalcs:
+    """What :class:`Coupling_` computes, the same for every scalar type: its parameters, the
+    work done once per tick (a cache entry, from the pre-tick context), the state update and
+    the device torque."""
+
+    def _set_parameters(self, kind, device_model, proxy_model, period, B_vc, K_vc, b_v, eta,
+                        coupling_terms, q1_0, num_walls, device_state_size, passivity):
+        """The parameters of :meth:`Coupling_._construct`, checked and stored; returns ``n`` and
+        the initial passivity state ``P0``."""
+        if kind not in ("vc", "transparent"):
+            coupling_kind(kind)  # names the current spelling of an old one
+            raise ConfigError(f"coupling kind={kind!r} must be 'vc' or 'transparent'")
+        n = device_model.n
+        check_n("proxy model", proxy_model, n)
+        if not period > 0:
+            raise ConfigError(f"period={period!r} must be > 0")
+        if not eta > 0:
+            raise ConfigError(f"eta={eta!r} must be > 0")
+        self.kind = kind
+        self.n = n
+        self.period = float(period)
+        self._dev = device_model
+        self._prx = proxy_model
+        self.B_vc = as_square("B_vc", B_vc, n)
+        self.K_vc = as_square("K_vc", K_vc, n)
+        self.b_v = as_square("b_v", b_v, n)
+        self.eta = float(eta)
+        self.coupling_terms = bool(coupling_terms)
+        self._q1_0 = np.zeros(n) if q1_0 is None else np.asarray(q1_0, float)
+        self.num_walls = int(num_walls)
+        self._lay = proxy_layout(n, self.num_walls)
+        #: the feedforward's passivation (``passivity`` of the transparent coupling)
+        self.passivity = NoPassivity() if passivity is None or kind != "transparent" \
+            else passivity
+        self._own = self.layout = coupling_layout(n, self.passivity.mode)
+        P0 = np.zeros(passivity_size(n, self.passivity.mode))
+        if self.passivity.mode:
+            P0[P_LEVEL] = self.passivity.initial
+            P0[P_SCALE] = 1.0
+        # stand-ins for what the standard coupling does not read (typed as the real ones)
+        self._none = (np.zeros(n), np.zeros((n, n)), np.zeros((n, n, n)))
+        self._device_state_size = 2 * n if device_state_size is None \
+            else int(device_state_size)
+        return n, P0
+
+    @property
+    def device_model(self):
+        """The device model the coupling believes in (an estimate)."""
+        return self._dev
+
+    # ---- the work done once per tick, from the pre-tick context
+    def _calc_work(self, context, value):
+        """The cache entry: the coupling's work at t_k from the pre-tick context,
+        ``[f0, D, K_vc, a, passivity]``."""
+        n, lay = self.n, self._lay
+        xd = context.get_discrete_state(self._xd).CopyToVector()
+        q1 = self.device_state_input.Eval(context)[:n]
+        xp = self.proxy_state_input.Eval(context)
+        q2 = xp[lay.q]
+        transparent = self.kind == "transparent"
+        if transparent:
+            F1 = self.human_force_input.Eval(context)
+            M1, dM1 = model_terms(self._dev, q1)
+            M2, dM2 = model_terms(self._prx, q2)
+        else:  # not read by the standard coupling
+            F1, M1, dM1 = self._none
+            M2, dM2 = M1, dM1
+        eq = kernels.impl(xd, q1, xp, F1, M1, M2)
+        args = (transparent, self.coupling_terms, self.period, self.B_vc, self.K_vc,
+                self.b_v, self.eta, q1, xd[self._own.q1], q2, xp[lay.v_rep], F1,
+                xp[lay.f_wall], M1, dM1, M2, dM2)
+        P = xd[self._own.passivity]
+        if self.passivity.mode:  # the proxy's step is part of it: solved here too
+            parts = eq.coupling_parts(*args)
+            p = self.passivity
+            rows = self.contacts_input.Eval(context).reshape(self.num_walls, n + 5)
+            J, g0, Kw, Bw, engaged, onset = walls_from_rows(rows, n)
+            f0, D, a, P, _ = eq.passivity_step(
+                p.mode, p.harvest, p.capacity, p.reserve, p.ramp, p.max_damping,
+                p.max_device_damping, self.period, self.period, self.b_v, self.K_vc, q1,
+                xd[self._own.q1], self.device_state_input.Eval(context)[n : 2 * n], M1, P,
+                *parts, M2, dM2, q2, xp[lay.nu], xp[lay.v_rep], J, g0, Kw, Bw, engaged,
+                onset)
+        else:
+            f0, D, a = eq.coupling_work(*args)
+        value.set_value(np.concatenate([f0, D.reshape(-1), self.K_vc.reshape(-1), a, P]))
+
+    def _calc_impedance(self, context, output):
+        output.SetFromVector(self._work.Eval(context)[: impedance_size(self.n)])
+
+    def _update(self, context, discrete_state):
+        n = self.n
+        xd = context.get_discrete_state(self._xd).CopyToVector()
+        q1 = self.device_state_input.Eval(context)[:n]
+        a_P = self._work.Eval(context)[impedance_size(n) :]  # [a, passivity]
+        discrete_state.get_mutable_vector(self._xd).SetFromVector(
+            np.concatenate([q1, xd[:n], a_P])
+        )
+
+    def _calc_device_torque(self, context, output):
+        n, lay = self.n, self._lay
+        xd = context.get_discrete_state(self._xd).CopyToVector()
+        xp = self.proxy_state_input.Eval(context)
+        q_bar = 0.5 * (xp[lay.q] + xp[lay.q_prev])
+        tau = xd[self._own.a] + self.K_vc @ q_bar + self.device_pulse_input.Eval(context)
+        if tau.dtype != object and not np.isfinite(tau).all():
+            tau = np.zeros(n)  # fail safe, as the fused servo (the guard reports why)
+        output.SetFromVector(tau)
+
+
 @TemplateSystem.define("Coupling_")
 def Coupling_(ScalarT):
-    class Impl(LeafSystem_[ScalarT]):
+    class Impl(_CouplingCalcs, LeafSystem_[ScalarT]):
         """Hybrid-time coupling between the continuous device and the discrete proxy.
 
         ``kind="vc"`` (paper eq 1), with ``ẏ_k = (q1,k − q1,k−1)/T``::
@@ -72,70 +182,22 @@ def Coupling_(ScalarT):
         if NO_TIME_DERIVATIVES is not None:  # no continuous state (systems._common)
             DoCalcTimeDerivatives = NO_TIME_DERIVATIVES
 
-        def _construct(
-            self,
-            kind,
-            device_model,
-            proxy_model,
-            period,
-            B_vc,
-            K_vc,
-            b_v,
-            *,
-            eta=1.0,
-            coupling_terms=False,
-            q1_0=None,
-            num_walls=0,
-            device_state_size=None,
-            passivity=None,
-            converter=None,
-        ):
+        def _construct(self, kind, device_model, proxy_model, period, B_vc, K_vc, b_v, *,
+                       eta=1.0, coupling_terms=False, q1_0=None, num_walls=0,
+                       device_state_size=None, passivity=None, converter=None):
             LeafSystem_[ScalarT].__init__(self, converter)
-            if kind not in ("vc", "transparent"):
-                coupling_kind(kind)  # names the current spelling of an old one
-                raise ConfigError(f"coupling kind={kind!r} must be 'vc' or 'transparent'")
-            n = device_model.n
-            check_n("proxy model", proxy_model, n)
-            if not period > 0:
-                raise ConfigError(f"period={period!r} must be > 0")
-            if not eta > 0:
-                raise ConfigError(f"eta={eta!r} must be > 0")
-            self.kind = kind
-            self.n = n
-            self.period = float(period)
-            self._dev = device_model
-            self._prx = proxy_model
-            self.B_vc = as_square("B_vc", B_vc, n)
-            self.K_vc = as_square("K_vc", K_vc, n)
-            self.b_v = as_square("b_v", b_v, n)
-            self.eta = float(eta)
-            self.coupling_terms = bool(coupling_terms)
-            self._q1_0 = np.zeros(n) if q1_0 is None else np.asarray(q1_0, float)
-            self.num_walls = int(num_walls)
-            self._lay = proxy_layout(n, self.num_walls)
-            #: the feedforward's passivation (``passivity`` of the transparent coupling)
-            self.passivity = NoPassivity() if passivity is None or kind != "transparent" \
-                else passivity
-            self._own = self.layout = coupling_layout(n, self.passivity.mode)
-            P0 = np.zeros(passivity_size(n, self.passivity.mode))
-            if self.passivity.mode:
-                P0[P_LEVEL] = self.passivity.initial
-                P0[P_SCALE] = 1.0
-            # stand-ins for what the standard coupling does not read (typed as the real ones)
-            self._none = (np.zeros(n), np.zeros((n, n)), np.zeros((n, n, n)))
-            self._device_state_size = 2 * n if device_state_size is None else int(device_state_size)
+            n, P0 = self._set_parameters(kind, device_model, proxy_model, period, B_vc, K_vc,
+                                         b_v, eta, coupling_terms, q1_0, num_walls,
+                                         device_state_size, passivity)
             self._xd = self.DeclareDiscreteState(
-                BasicVector_[ScalarT](np.concatenate([self._q1_0, self._q1_0, np.zeros(n), P0]))
-            )
-            self.device_state_input = self.DeclareVectorInputPort("device_state", self._device_state_size)
+                BasicVector_[ScalarT](np.concatenate([self._q1_0, self._q1_0, np.zeros(n), P0])))
+            self.device_state_input = self.DeclareVectorInputPort("device_state",
+                                                                  self._device_state_size)
             self.proxy_state_input = self.DeclareVectorInputPort("proxy_state", self._lay.size)
             self.human_force_input = self.DeclareVectorInputPort("human_force", n)
             self.device_pulse_input = self.DeclareVectorInputPort("device_pulse", n)
-            tickets = {
-                self.xd_ticket(),
-                self.device_state_input.ticket(),
-                self.proxy_state_input.ticket(),
-            }
+            tickets = {self.xd_ticket(), self.device_state_input.ticket(),
+                       self.proxy_state_input.ticket()}
             if kind == "transparent":
                 tickets.add(self.human_force_input.ticket())
             if self.passivity.mode:
@@ -145,30 +207,16 @@ def Coupling_(ScalarT):
                     "contacts", self.num_walls * contact_row_size(n))
                 tickets.add(self.contacts_input.ticket())
             self._work = self.DeclareCacheEntry(
-                description="coupling work at t_k",
-                value_producer=ValueProducer(
-                    allocate=lambda: AbstractValue.Make(
-                        np.zeros(impedance_size(n) + n + P0.size)),
-                    calc=self._calc_work,
-                ),
-                prerequisites_of_calc=tickets,
-            )
+                description="coupling work at t_k", value_producer=ValueProducer(
+                    allocate=lambda: AbstractValue.Make(np.zeros(impedance_size(n) + n + P0.size)),
+                    calc=self._calc_work), prerequisites_of_calc=tickets)
             self.proxy_impedance_output = self.DeclareVectorOutputPort(
-                "proxy_impedance",
-                impedance_size(n),
-                self._calc_impedance,
-                prerequisites_of_calc={self._work.ticket()},
-            )
+                "proxy_impedance", impedance_size(n), self._calc_impedance,
+                prerequisites_of_calc={self._work.ticket()})
             self.device_torque_output = self.DeclareVectorOutputPort(
-                "device_torque",
-                n,
-                self._calc_device_torque,
-                prerequisites_of_calc={
-                    self.xd_ticket(),
-                    self.proxy_state_input.ticket(),
-                    self.device_pulse_input.ticket(),
-                },
-            )
+                "device_torque", n, self._calc_device_torque,
+                prerequisites_of_calc={self.xd_ticket(), self.proxy_state_input.ticket(),
+                                       self.device_pulse_input.ticket()})
             if self.passivity.mode:
                 own = self._own
                 self.passivity_output = self.DeclareVectorOutputPort(
@@ -176,90 +224,16 @@ def Coupling_(ScalarT):
                     lambda context, out: out.SetFromVector(
                         context.get_discrete_state(self._xd).CopyToVector()[own.passivity]),
                     prerequisites_of_calc={self.xd_ticket()})
-            self.DeclarePeriodicDiscreteUpdateEvent(
-                period_sec=self.period, offset_sec=0.0, update=self._update
-            )
+            self.DeclarePeriodicDiscreteUpdateEvent(period_sec=self.period, offset_sec=0.0,
+                                                    update=self._update)
 
         def _construct_copy(self, other, converter=None):
             Impl._construct(
-                self,
-                other.kind,
-                other._dev,
-                other._prx,
-                other.period,
-                other.B_vc,
-                other.K_vc,
-                other.b_v,
-                eta=other.eta,
-                coupling_terms=other.coupling_terms,
-                q1_0=other._q1_0,
-                num_walls=other.num_walls,
-                device_state_size=other._device_state_size,
-                passivity=other.passivity,
-                converter=converter,
-            )
-
-        @property
-        def device_model(self):
-            """The device model the coupling believes in (an estimate)."""
-            return self._dev
-
-        # ---- the work done once per tick, from the pre-tick context
-        def _calc_work(self, context, value):
-            n, lay = self.n, self._lay
-            xd = context.get_discrete_state(self._xd).CopyToVector()
-            q1 = self.device_state_input.Eval(context)[:n]
-            xp = self.proxy_state_input.Eval(context)
-            q2 = xp[lay.q]
-            transparent = self.kind == "transparent"
-            if transparent:
-                F1 = self.human_force_input.Eval(context)
-                M1, dM1 = model_terms(self._dev, q1)
-                M2, dM2 = model_terms(self._prx, q2)
-            else:  # not read by the standard coupling
-                F1, M1, dM1 = self._none
-                M2, dM2 = M1, dM1
-            eq = kernels.impl(xd, q1, xp, F1, M1, M2)
-            args = (transparent, self.coupling_terms, self.period, self.B_vc, self.K_vc,
-                    self.b_v, self.eta, q1, xd[self._own.q1], q2, xp[lay.v_rep], F1,
-                    xp[lay.f_wall], M1, dM1, M2, dM2)
-            P = xd[self._own.passivity]
-            if self.passivity.mode:  # the proxy's step is part of it: solved here too
-                parts = eq.coupling_parts(*args)
-                p = self.passivity
-                rows = self.contacts_input.Eval(context).reshape(self.num_walls, n + 5)
-                J, g0, Kw, Bw, engaged, onset = walls_from_rows(rows, n)
-                f0, D, a, P, _ = eq.passivity_step(
-                    p.mode, p.harvest, p.capacity, p.reserve, p.ramp, p.max_damping,
-                    p.max_device_damping, self.period, self.period, self.b_v, self.K_vc, q1,
-                    xd[self._own.q1], self.device_state_input.Eval(context)[n : 2 * n], M1, P,
-                    *parts, M2, dM2, q2, xp[lay.nu], xp[lay.v_rep], J, g0, Kw, Bw, engaged,
-                    onset)
-            else:
-                f0, D, a = eq.coupling_work(*args)
-            value.set_value(np.concatenate([f0, D.reshape(-1), self.K_vc.reshape(-1), a, P]))
-
-        def _calc_impedance(self, context, output):
-            output.SetFromVector(self._work.Eval(context)[: impedance_size(self.n)])
-
-        def _update(self, context, discrete_state):
-            n = self.n
-            xd = context.get_discrete_state(self._xd).CopyToVector()
-            q1 = self.device_state_input.Eval(context)[:n]
-            a_P = self._work.Eval(context)[impedance_size(n) :]  # [a, passivity]
-            discrete_state.get_mutable_vector(self._xd).SetFromVector(
-                np.concatenate([q1, xd[:n], a_P])
-            )
-
-        def _calc_device_torque(self, context, output):
-            n, lay = self.n, self._lay
-            xd = context.get_discrete_state(self._xd).CopyToVector()
-            xp = self.proxy_state_input.Eval(context)
-            q_bar = 0.5 * (xp[lay.q] + xp[lay.q_prev])
-            tau = xd[self._own.a] + self.K_vc @ q_bar + self.device_pulse_input.Eval(context)
-            if tau.dtype != object and not np.isfinite(tau).all():
-                tau = np.zeros(n)  # fail safe, as the fused servo (the guard reports why)
-            output.SetFromVector(tau)
+                self, other.kind, other._dev, other._prx, other.period, other.B_vc, other.K_vc,
+                other.b_v, eta=other.eta, coupling_terms=other.coupling_terms,
+                q1_0=other._q1_0, num_walls=other.num_walls,
+                device_state_size=other._device_state_size, passivity=other.passivity,
+                converter=converter)
 
     return Impl
 
