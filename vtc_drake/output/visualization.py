@@ -38,6 +38,7 @@ Typical use::
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 import time
@@ -609,6 +610,21 @@ def legend_entries(scene: "ArmScene", objects: bool = False) -> list[tuple[str, 
     return out
 
 
+@functools.cache
+def _templates():
+    """The pages' Jinja2 templates (``templates/``, autoescaped, an undefined name an error)."""
+    import jinja2
+
+    return jinja2.Environment(
+        loader=jinja2.FileSystemLoader(str(Path(__file__).parent / "templates")),
+        autoescape=True, undefined=jinja2.StrictUndefined, trim_blocks=True,
+        lstrip_blocks=True)
+
+
+def _render(name: str, **ctx) -> str:
+    return _templates().get_template(name).render(**ctx)
+
+
 def live_page(url: str, title: str, entries: Sequence[tuple[str, str]]) -> str:
     """A page showing the live meshcat scene at ``url`` (an iframe) under ``title``, with the
     legend of :func:`with_legend`: Drake's live page has no room for either.
@@ -616,27 +632,7 @@ def live_page(url: str, title: str, entries: Sequence[tuple[str, str]]) -> str:
     The title and the legend are a bar along the top; the scene fills the rest of the window
     (a column flex layout over the whole viewport, so the iframe never falls back to a
     browser's default 300 × 150 px)."""
-    import html as _html
-
-    e = _html.escape
-    items = "".join(
-        f"<span class='vtc-item'><span class='vtc-swatch' style='background:{c}'></span>"
-        f"{e(label)}</span>" for label, c in entries)
-    return ("<!doctype html><html><head><meta charset='utf-8'>"
-            f"<title>{e(title)}</title><style>"
-            "html,body{height:100%;margin:0;overflow:hidden}"
-            "body{display:flex;flex-direction:column;font:12px sans-serif;color:#222}"
-            "#vtc-legend{flex:0 0 auto;display:flex;flex-wrap:wrap;align-items:center;"
-            "gap:4px 16px;padding:6px 10px;background:#f4f4f4;border-bottom:1px solid #999}"
-            "#vtc-legend .vtc-title{font-weight:bold;margin-right:8px}"
-            ".vtc-swatch{display:inline-block;width:14px;height:10px;margin-right:6px;"
-            "border:1px solid #555;vertical-align:-1px}"
-            "#vtc-live{flex:1 1 auto;display:block;width:100%;height:100%;min-height:0;"
-            "border:0}"
-            "</style></head><body>"
-            f"<div id='vtc-legend'><span class='vtc-title'>{e(title)}</span>{items}</div>"
-            f"<iframe id='vtc-live' src='{e(url)}' title='{e(title)}'></iframe>"
-            "</body></html>")
+    return _render("live.html.j2", url=url, title=title, entries=list(entries))
 
 
 def write_live_page(meshcat: Meshcat, title: str, entries: Sequence[tuple[str, str]],
@@ -677,21 +673,13 @@ def wait_for_browser(meshcat: Meshcat, *, timeout: float = 600.0, poll: float = 
 def with_legend(page: str, title: str, entries: Sequence[tuple[str, str]]) -> str:
     """A meshcat page with ``title`` as its <title> and a legend box (top left) listing
     ``entries``."""
-    import html as _html
-
-    e = _html.escape
-    items = "".join(
-        f"<div><span style='display:inline-block;width:14px;height:10px;margin-right:6px;"
-        f"background:{c};border:1px solid #555'></span>{e(label)}</div>" for label, c in entries)
-    box = (f"<div id='vtc-legend' style='position:fixed;top:8px;left:8px;z-index:1000;"
-           "background:rgba(255,255,255,0.88);padding:6px 10px;border:1px solid #999;"
-           "font:12px sans-serif;color:#222'>"
-           f"<div style='font-weight:bold;margin-bottom:3px'>{e(title)}</div>{items}</div>")
+    box = _render("legend.html.j2", title=title, entries=list(entries))
+    head = _render("title.html.j2", title=title)
     if "<title>" in page:
         start, stop = page.index("<title>"), page.index("</title>") + len("</title>")
-        page = page[:start] + f"<title>{e(title)}</title>" + page[stop:]
+        page = page[:start] + head + page[stop:]
     else:
-        page = page.replace("<head>", f"<head><title>{e(title)}</title>", 1)
+        page = page.replace("<head>", "<head>" + head, 1)
     i = page.rfind("</body>")
     return page[:i] + box + page[i:] if i >= 0 else page + box
 
