@@ -842,6 +842,13 @@ def main(argv=None) -> int:
     finally:
         if old_term is not None:
             signal.signal(signal.SIGTERM, old_term)
+        # a meshcat scene can be held in a reference cycle (a scene and the systems drawing
+        # it); collected here, on this thread, since Drake's Meshcat must be destroyed on the
+        # thread that made it (a later collection on another thread, such as the device
+        # bridge's, aborts the process)
+        import gc
+
+        gc.collect()
 
 
 def _raise_interrupt(signum, frame):

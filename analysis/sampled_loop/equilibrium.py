@@ -293,16 +293,14 @@ class Equilibrium:
         sm = LoopStateMap(d, self.scenario)
         ctx = d.CreateDefaultContext()
         sm.set(ctx, self.x)
-        return d.GetSubsystemByName("coupling").GetOutputPort("device_torque").Eval(
-            d.GetSubsystemContext(d.GetSubsystemByName("coupling"), ctx))
+        return d.GetOutputPort("device_torque").Eval(ctx)
 
     def human_torque(self) -> np.ndarray:
         d = build_diagram(self.scenario, track_energy=False, log=False)
         sm = LoopStateMap(d, self.scenario)
         ctx = d.CreateDefaultContext()
         sm.set(ctx, self.x)
-        h = d.GetSubsystemByName("human")
-        return h.GetOutputPort("human_torque").Eval(d.GetSubsystemContext(h, ctx))
+        return d.GetOutputPort("human_torque").Eval(ctx)
 
     def as_dict(self) -> dict:
         return {

@@ -27,8 +27,8 @@ from vtc_drake.config.scenarios import (
     saturation,
 )
 from vtc_drake.errors import ConfigError
-from vtc_drake.loop.diagram import build_diagram, initialize_context
-from vtc_drake.loop.simulate import _collect, make_simulator
+from vtc_drake.loop.diagram import build_diagram, build_loop, initialize_context
+from vtc_drake.loop.simulate import collect_result, make_simulator
 from vtc_drake.plan import resolve_choices, symbolic_supported
 
 
@@ -98,12 +98,13 @@ KEYS = ("q_device", "qd_device", "q_proxy", "v_proxy", "tau_device", "tau_device
 def run(case: str, continuous: str, servo: str):
     s = _cases()[case]
     s = s.replace(duration=DURATION.get(case, 1.5))
-    d = build_diagram(s, continuous=continuous, servo=servo)
+    built = build_loop(s, continuous=continuous, servo=servo)
+    d = built.diagram
     sim = make_simulator(d, s)
     initialize_context(d, sim.get_mutable_context(), s)
     sim.Initialize()
     sim.AdvanceTo((s.num_ticks + 1) * s.period)
-    return _collect(d, sim.get_context(), s, s.num_ticks, 0.0)
+    return collect_result(built, sim.get_context(), s.num_ticks, 0.0)
 
 
 @pytest.mark.parametrize(("case", "choice"), PAIRS,

@@ -21,7 +21,7 @@ BV = np.diag([0.0015, 0.0013])
 
 def setup(kind, eta=1.0, terms=False, seed=0):
     rng = np.random.default_rng(seed)
-    dev = paper_device_arm().build(scale=1.2)  # an estimate, not the true device
+    dev = arm_model(paper_device_arm(), "arm", scale=1.2)  # an estimate, not the true device
     prx = arm_model(paper_proxy_arm(), "arm")
     c = Coupling(kind, dev, prx, T, B, K, BV, eta=eta, coupling_terms=terms, num_walls=1,
                  device_state_size=4)

@@ -34,24 +34,14 @@ __all__ = [
     "add_loggers",
     "add_modular_servo",
     "add_visualizer",
-    "LOGGED_PORTS",
+    "LOOP_PORTS",
+    "BuiltLoop",
+    "build_loop",
+    "add_exports",
     "build_device_diagram",
     "build_diagram",
     "initialize_context",
 ]
-
-
-#: logger system name -> (system name, output port name)
-LOGGED_PORTS = {
-    "log_device": ("device", "state"),
-    "log_proxy": ("proxy", "state"),
-    "log_observer": ("observer", "human_torque_estimate"),
-    "log_human": ("human", "human_torque"),
-    "log_command": ("coupling", "device_torque"),
-    "log_applied": ("device", "applied_torque"),
-    "log_energy": ("energy", "y0"),
-    "log_passivity": ("coupling", "passivity"),
-}
 
 
 @dc.dataclass
@@ -76,6 +66,13 @@ class _Loop:
     proxy_state: object = None
     proxy_layout: object = None
     servo_as: str | None = None  # the device diagram's own choice of how the human is built
+    passivity: object = None  # the passivity mechanism's columns (a port), when there is one
+    fault: object = None  # the fused servo's fault code (a port)
+    servo_system: object = None  # the fused HapticServo
+    exported: dict = dc.field(default_factory=dict)  # LOOP_PORTS name -> the port exported
+    estimate_lag: int = 0  # ticks the exported estimate trails the modular observer's
+    logger: object = None
+    hand_source: object = None  # the compiled hand's TrajectorySource
 
     def __post_init__(self):
         self.observer_gain = self.plan.observer_gain
@@ -101,9 +98,10 @@ class _Loop:
         self.builder.Connect(a, b)
 
 
-def build_diagram(scenario: Scenario | LoopPlan, *, meshcat=None, track_energy: bool = True,
+def build_loop(scenario: Scenario | LoopPlan, *, meshcat=None, track_energy: bool = True,
                   log: bool = True, scene=None, backend: str = "python",
-                  continuous: str | None = None, servo: str | None = None, tick_times=None):
+                  continuous: str | None = None, servo: str | None = None,
+                  tick_times=None) -> "BuiltLoop":
     """Build the sampled-data haptic loop of ``scenario`` as a Drake ``Diagram``: from its
     :class:`~vtc_drake.plan.LoopPlan` (resolved here from a Scenario, with the choices below;
     a plan carries its own).
@@ -126,12 +124,13 @@ def build_diagram(scenario: Scenario | LoopPlan, *, meshcat=None, track_energy: 
       ``"fused"`` all of them as one ``servo`` (:class:`HapticServo`, compiled kernels). The
       human is compiled whenever the servo is fused or the continuous half compiled.
 
-    Both servos give the commanded torque and the proxy's state (``device_torque``,
-    ``proxy_state`` of :class:`_Loop`), so logging and drawing are one path. With ``log``,
-    loggers sample every period (:data:`LOGGED_PORTS`; one multiplexed ``log`` for the fused
-    servo). With ``meshcat``, a ``visualizer`` draws device, proxy and walls live. With a
-    compiled or plant continuous half, call :func:`initialize_context` on a new context
-    (``simulate`` does).
+    Whichever way it is built, the diagram exports the output ports of :data:`LOOP_PORTS`
+    (the same names, sizes and meaning for both servos); callers read the loop through them.
+    With ``log``, one logger samples them every period (:class:`BuiltLoop`'s ``log_layout``
+    names its columns). With ``meshcat``, a ``visualizer`` draws device, proxy and walls live.
+    With a compiled or plant continuous half, call :func:`initialize_context` on a new context
+    (``simulate`` does). Returns the :class:`BuiltLoop`: the diagram and the handles of the
+    systems a caller drives (the fused servo, the hand's trajectory source, the logger).
     """
     plan = plan_of(scenario, backend=backend, continuous=continuous, servo=servo,
                    tick_times=tick_times)
@@ -148,13 +147,43 @@ def build_diagram(scenario: Scenario | LoopPlan, *, meshcat=None, track_energy: 
     else:
         add_modular_servo(loop)
     add_torque_delay(loop)
+    add_exports(loop)
     if log:
         add_loggers(loop)
+    visualizer = None
     if meshcat is not None or scene is not None:
-        add_visualizer(loop, meshcat, scene)
+        visualizer = add_visualizer(loop, meshcat, scene)
     diagram = loop.builder.Build()
     diagram.set_name(f"haptic_loop[{plan.scenario.name}]")
-    return diagram
+    return BuiltLoop(
+        diagram=diagram, plan=plan, servo=loop.servo_system,
+        hand_source=loop.hand_source,
+        visualizer=visualizer, logger=loop.logger,
+        log_layout=_log_layout(loop) if log else {}, estimate_lag=loop.estimate_lag)
+
+
+def build_diagram(scenario: Scenario | LoopPlan, **kw):
+    """The Drake ``Diagram`` of :func:`build_loop` (the same arguments): the loop, its output
+    ports those of :data:`LOOP_PORTS`."""
+    return build_loop(scenario, **kw).diagram
+
+
+@dc.dataclass(frozen=True)
+class BuiltLoop:
+    """A built loop: the diagram, the plan it was built from, and stored handles of the
+    systems a caller drives (so no caller looks a system up by its name). ``log_layout``
+    maps each logged port of :data:`LOOP_PORTS` to its columns of the logger's data;
+    ``estimate_lag`` is 1 when the exported estimate is the fused servo's own (its state
+    after tick k, read at t_k+1), 0 when it is an observer's output at t_k."""
+
+    diagram: object
+    plan: LoopPlan
+    servo: object  # the fused HapticServo, or None
+    hand_source: object  # the hand's TrajectorySource (compiled hands), or None
+    visualizer: object  # the LiveVisualizer, or None
+    logger: object  # the VectorLogSink of the exported ports, or None
+    log_layout: dict
+    estimate_lag: int = 0
 
 
 def build_device_diagram(scenario: Scenario):
@@ -236,7 +265,8 @@ def add_human(loop: _Loop) -> None:
         loop.human_torque = human.GetOutputPort("human_torque")
         loop.connect(loop.device_state, human.GetInputPort("device_state"))
     elif loop.continuous == "compiled" or loop.servo == "fused":
-        loop.human_torque = _compiled_human(loop.builder, s, loop.traj, loop.device_state)
+        loop.human_torque, loop.hand_source = _compiled_human(loop.builder, s, loop.traj,
+                                                              loop.device_state)
     else:
         if h.kind == "impedance":
             human = ImpedanceHuman(h.stiffness, h.damping, loop.traj)
@@ -297,6 +327,8 @@ def add_fused_servo(loop: _Loop) -> None:
     """The whole discrete half as one :class:`HapticServo`."""
     cc = loop.scenario.coupling
     servo = loop.add("servo", HapticServo.from_plan(loop.plan))
+    loop.servo_system = servo
+    loop.fault = servo.GetOutputPort("fault")
     loop.device_torque = servo.GetOutputPort("device_torque")
     loop.connect(loop.device_state_measured, servo.GetInputPort("device_state"))
     loop.connect(loop.applied_torque, servo.GetInputPort("applied_torque"))
@@ -381,6 +413,8 @@ def add_modular_servo(loop: _Loop) -> None:
         contacts = none.get_output_port()
     if coupling.HasInputPort("contacts"):  # a passivated coupling solves the proxy's step
         loop.connect(contacts, coupling.GetInputPort("contacts"))
+    if coupling.HasOutputPort("passivity"):
+        loop.passivity = coupling.GetOutputPort("passivity")
     loop.proxy_state = proxy.GetOutputPort("state")
     loop.proxy_layout = proxy.layout
 
@@ -432,45 +466,91 @@ def make_coupling_system(scenario: Scenario, device_model, proxy_model, *,
     return system
 
 
-def add_loggers(loop: _Loop) -> None:
-    """Loggers sampling every period: one per signal of :data:`LOGGED_PORTS` for the modular
-    servo, one multiplexed ``log`` for the fused one (a logger per signal costs ~2 µs a tick
-    each), read back by :func:`vtc_drake.loop.simulate.simulate`."""
-    T = loop.period
-    if loop.servo == "fused":
-        signals = [loop.device_state, loop.proxy_state, loop.human_torque, loop.device_torque,
-                   loop.applied_torque]
-        if not loop.discrete_observer:
-            signals.append(loop.estimate)
-        if loop.energy is not None:
-            signals.append(loop.energy)
-        mux = loop.add("log_mux", Multiplexer([p.size() for p in signals]))
-        for i, port in enumerate(signals):
-            loop.connect(port, mux.get_input_port(i))
-        if loop.tick_times is None:
-            LogVectorOutput(mux.get_output_port(), loop.builder, T).set_name("log")
-        else:  # sampled at each tick by the scheduled advance (guard.advance)
-            from pydrake.systems.framework import TriggerType
+#: the output ports every built loop exports, in order, with their meaning; both servos export
+#: the same ones (``energy`` with ``track_energy``, ``passivity`` with a passivity mechanism)
+LOOP_PORTS = {
+    "device_state": "the device's [q, v] (2n)",
+    "proxy_state": "the proxy's state, in proxy_layout(n, m) (servo.layouts)",
+    "device_torque": "the commanded torque (n), held over each period",
+    "applied_torque": "the torque the motors apply, after saturation (n)",
+    "human_torque": "the hand's torque on the device (n)",
+    "human_torque_estimate": "the observer's estimate of it (n); see BuiltLoop.estimate_lag",
+    "energy": "the device's energy integrals (haptic_device.ENERGY_STATES)",
+    "passivity": "the passivity mechanism's columns (servo.layouts.PASSIVITY_COLUMNS)",
+    "fault": "the fused servo's fault code (1); the modular servo checks nothing: 0",
+}
 
-            LogVectorOutput(mux.get_output_port(), loop.builder,
-                            {TriggerType.kForced}).set_name("log")
-        return
-    logged = {
-        "log_device": loop.device_state,
-        "log_proxy": loop.proxy_state,
-        "log_observer": loop.estimate,
-        "log_human": loop.human_torque,
-        "log_command": loop.device_torque,
-        "log_applied": loop.applied_torque,
-    }
-    if loop.energy is not None:
-        logged["log_energy"] = loop.energy
-    if loop.builder.HasSubsystemNamed("coupling"):
-        coupling = loop.builder.GetSubsystemByName("coupling")
-        if coupling.HasOutputPort("passivity"):
-            logged["log_passivity"] = coupling.GetOutputPort("passivity")
-    for name, port in logged.items():
-        LogVectorOutput(port, loop.builder, T).set_name(name)
+
+def _selection(loop: _Loop, name: str, port, part: slice, size: int):
+    """A stateless ``MatrixGain`` picking ``part`` of ``port`` (C++: no Python callback)."""
+    from pydrake.systems.primitives import MatrixGain
+
+    D = np.zeros((part.stop - part.start, size))
+    D[np.arange(D.shape[0]), np.arange(part.start, part.stop)] = 1.0
+    pick = loop.add(name, MatrixGain(D))
+    loop.connect(port, pick.get_input_port())
+    return pick.get_output_port()
+
+
+def add_exports(loop: _Loop) -> None:
+    """The ports of :data:`LOOP_PORTS`, exported under their names: the fused servo's state
+    sliced into the proxy's part, the sampled observer's estimate and the passivity
+    columns (stateless selections), the modular servo's ports as they are."""
+    b = loop.builder
+    proxy_state, estimate, passivity = loop.proxy_state, loop.estimate, loop.passivity
+    fault = loop.fault
+    servo = loop.servo_system
+    if servo is not None:
+        lay, S = servo.layout, servo.layout.size
+        p = slice(lay.proxy.offset, lay.proxy.offset + lay.proxy.size)
+        proxy_state = _selection(loop, "proxy_state_of_servo", loop.proxy_state, p, S)
+        if loop.discrete_observer:  # the servo's own observer: d̂_k in the state after tick k
+            d = lay.observer.d_hat
+            estimate = _selection(loop, "estimate_of_servo", loop.proxy_state,
+                                  slice(d.start, d.stop), S)
+            loop.estimate_lag = 1
+        pas = lay.coupling.passivity
+        if pas.stop > pas.start:
+            passivity = _selection(loop, "passivity_of_servo", loop.proxy_state,
+                                   slice(pas.start, pas.stop), S)
+    if fault is None:
+        fault = loop.add("no_fault_check", ConstantVectorSource(np.zeros(1))).get_output_port()
+    ports = {"device_state": loop.device_state, "proxy_state": proxy_state,
+             "device_torque": loop.device_torque, "applied_torque": loop.applied_torque,
+             "human_torque": loop.human_torque, "human_torque_estimate": estimate,
+             "energy": loop.energy, "passivity": passivity, "fault": fault}
+    for name in LOOP_PORTS:
+        if ports[name] is not None:
+            b.ExportOutput(ports[name], name)
+            loop.exported[name] = ports[name]
+
+
+def _log_layout(loop: _Loop) -> dict:
+    out, o = {}, 0
+    for name, port in loop.exported.items():
+        if name == "fault":
+            continue
+        out[name] = slice(o, o + port.size())
+        o += port.size()
+    return out
+
+
+def add_loggers(loop: _Loop) -> None:
+    """One logger, ``log``, of the exported ports (:data:`LOOP_PORTS`, the fault code aside)
+    sampling every period, or at each tick of a variable rate (the scheduled advance forces
+    it); a logger per signal costs ~2 µs a tick each."""
+    names = [k for k in loop.exported if k != "fault"]
+    mux = loop.add("log_mux", Multiplexer([loop.exported[k].size() for k in names]))
+    for i, k in enumerate(names):
+        loop.connect(loop.exported[k], mux.get_input_port(i))
+    if loop.tick_times is None:
+        logger = LogVectorOutput(mux.get_output_port(), loop.builder, loop.period)
+    else:  # sampled at each tick by the scheduled advance (guard.advance_scheduled)
+        from pydrake.systems.framework import TriggerType
+
+        logger = LogVectorOutput(mux.get_output_port(), loop.builder, {TriggerType.kForced})
+    logger.set_name("log")
+    loop.logger = logger
 
 
 def add_visualizer(loop: _Loop, meshcat, scene) -> None:
@@ -478,9 +558,7 @@ def add_visualizer(loop: _Loop, meshcat, scene) -> None:
     from vtc_drake.output.visualization import ArmScene, LiveVisualizer
 
     s = loop.scenario
-    b = loop.builder
-    source = b.GetSubsystemByName("hand_trajectory") if b.HasSubsystemNamed(
-        "hand_trajectory") else None
+    source = loop.hand_source
     joint_hand = getattr(s.human, "kind", "") == "impedance"
     if scene is None:
         scene = ArmScene(
@@ -507,17 +585,18 @@ def add_visualizer(loop: _Loop, meshcat, scene) -> None:
     loop.connect(loop.proxy_state, vis.GetInputPort("proxy_state"))
     if hand == "port":
         loop.connect(source.get_output_port(), vis.GetInputPort("hand_target"))
+    return vis
 
 
 def _compiled_human(builder, scenario, traj, device_state):
-    """The human as Drake primitives (``TrajectorySource`` + ``MatrixGain``); returns its
-    torque port."""
+    """The human as Drake primitives (``TrajectorySource`` + ``MatrixGain``): ``(its torque
+    port, the hand target's TrajectorySource or None)``."""
     from vtc_drake.systems import symbolic_backend as sb
 
     h, n = scenario.human, scenario.num_joints
     src = sb.hand_trajectory_source(traj, scenario.duration + scenario.period, scenario.period)
     if h.kind != "impedance":
-        return builder.AddNamedSystem("human", src).get_output_port()
+        return builder.AddNamedSystem("human", src).get_output_port(), None
     hand = builder.AddNamedSystem("hand_trajectory", src)
     h_in = builder.AddNamedSystem("human_input", sb.multiplexer([n, 2 * n]))
     human = builder.AddNamedSystem(
@@ -525,7 +604,7 @@ def _compiled_human(builder, scenario, traj, device_state):
     builder.Connect(hand.get_output_port(), h_in.get_input_port(0))
     builder.Connect(device_state, h_in.get_input_port(1))
     builder.Connect(h_in.get_output_port(), human.get_input_port())
-    return human.get_output_port()
+    return human.get_output_port(), hand
 
 
 def initialize_context(diagram, context, scenario: Scenario) -> None:

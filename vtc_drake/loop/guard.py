@@ -46,7 +46,6 @@ __all__ = [
     "Watch",
     "advance",
     "advance_scheduled",
-    "scheduled_servo",
     "configure_integrator",
     "coupling_summary",
     "interrupts_noted",
@@ -101,46 +100,24 @@ class Watch:
         self.diagram, self.scenario = diagram, scenario
         n = self.n = scenario.num_joints
         self.v_max = 2.0 * math.pi / scenario.period
-        if diagram.HasSubsystemNamed("device_plant"):
-            plant = diagram.GetSubsystemByName("device_plant")
-            self._device = lambda ctx: plant.GetPositionsAndVelocities(
-                plant.GetMyContextFromRoot(ctx))
-        else:
-            dev = diagram.GetSubsystemByName("device")
-            self._device = lambda ctx: dev.GetMyContextFromRoot(
-                ctx).get_continuous_state_vector().CopyToVector()[: 2 * n]
-        self._fault = None
-        self._estimate = None
-        if diagram.HasSubsystemNamed("observer"):
-            obs = diagram.GetSubsystemByName("observer")
-            est = (obs.GetOutputPort("human_torque_estimate")
-                   if obs.HasOutputPort("human_torque_estimate") else obs.get_output_port(0))
-            self._estimate = lambda ctx: est.Eval(obs.GetMyContextFromRoot(ctx))
-        if diagram.HasSubsystemNamed("servo"):
-            servo = diagram.GetSubsystemByName("servo")
-            lay = servo.layout.proxy
-            port = servo.GetOutputPort("state")
-            fault = servo.GetOutputPort("fault")
-            self._proxy = lambda ctx: port.Eval(servo.GetMyContextFromRoot(ctx))
-            self._fault = lambda ctx: int(fault.Eval(servo.GetMyContextFromRoot(ctx))[0])
-            if servo.layout.observer.size and self._estimate is None:
-                d_hat = slice(servo.layout.observer.d_hat.start, servo.layout.observer.d_hat.stop)
-                self._estimate = lambda ctx: port.Eval(servo.GetMyContextFromRoot(ctx))[d_hat]
-        else:
-            proxy = diagram.GetSubsystemByName("proxy")
-            lay = proxy_layout(n, num_contact_rows(scenario))
-            port = proxy.GetOutputPort("state")
-            self._proxy = lambda ctx: port.Eval(proxy.GetMyContextFromRoot(ctx))
-        self._lay = lay
+        # the loop's exported ports (diagram.LOOP_PORTS), the same for every way it is built
+        device = diagram.GetOutputPort("device_state")
+        proxy = diagram.GetOutputPort("proxy_state")
+        fault = diagram.GetOutputPort("fault")
+        est = diagram.GetOutputPort("human_torque_estimate")
+        self._device = device.Eval
+        self._proxy = proxy.Eval
+        self._estimate = est.Eval
+        self._fault = lambda ctx: int(fault.Eval(ctx)[0])
+        self._lay = proxy_layout(n, num_contact_rows(scenario))
 
     def read(self, context):
         n, inf, lay = self.n, math.inf, self._lay
         x1 = np.asarray(self._device(context), float)
         x2 = np.asarray(self._proxy(context), float)
         # the observer first: a runaway estimate is the cause of what follows it
-        est = [] if self._estimate is None else [
-            ("observer", "human-force estimate", "N m", np.asarray(self._estimate(context), float),
-             inf)]
+        est = [("observer", "human-force estimate", "N m",
+                np.asarray(self._estimate(context), float), inf)]
         return est + [("device", "device position", "rad", x1[:n], inf),
                 ("device", "device velocity", "rad/s", x1[n : 2 * n], self.v_max),
                 ("proxy", "proxy position", "rad", x2[lay.q], inf),
@@ -148,7 +125,7 @@ class Watch:
                 ("coupling", "coupling force", "N m", x2[lay.tau], inf)]
 
     def fault(self, context) -> int:
-        return 0 if self._fault is None else self._fault(context)
+        return self._fault(context)
 
     def worst(self, context):
         """The watched quantity nearest to (or past) its bound, as ``(ratio, entry, joint)``;
@@ -236,13 +213,13 @@ def configure_integrator(sim, scenario) -> None:
         integ.set_throw_on_minimum_step_size_violation(True)
 
 
-class _SigintFlag:
+class SigintFlag:
     """While active in the main thread: the first SIGINT sets ``raised``, a second one raises
     ``KeyboardInterrupt`` at once. Nested blocks share the outermost flag (the CLI holds one
     over a whole command, so a Ctrl-C while the diagram is built stops the run at its first
     check)."""
 
-    active: "_SigintFlag | None" = None
+    active: "SigintFlag | None" = None
 
     def __init__(self):
         self.raised = False
@@ -255,26 +232,26 @@ class _SigintFlag:
         self.raised = True
 
     def __enter__(self):
-        if _SigintFlag.active is not None:
-            self._outer = _SigintFlag.active
+        if SigintFlag.active is not None:
+            self._outer = SigintFlag.active
             return self._outer
         if (threading.current_thread() is threading.main_thread()
                 and signal.getsignal(signal.SIGINT) is signal.default_int_handler):
             self._old = signal.signal(signal.SIGINT, self._handler)
-            _SigintFlag.active = self
+            SigintFlag.active = self
         return self
 
     def __exit__(self, *exc):
         if self._outer is None and self._old is not None:
             signal.signal(signal.SIGINT, self._old)
-            _SigintFlag.active = None
+            SigintFlag.active = None
         return False
 
 
 def interrupts_noted():
     """A block (the CLI's whole command) in which a first Ctrl-C is noted, not raised: the
     run under way stops at its next check (:class:`SimulationInterrupted`)."""
-    return _SigintFlag()
+    return SigintFlag()
 
 
 @contextlib.contextmanager
@@ -295,7 +272,7 @@ def _stops(watch: Watch, ctx):
         raise
 
 
-def _check(watch: Watch, ctx, flag) -> None:
+def check_between_chunks(watch: Watch, ctx, flag) -> None:
     """Between chunks: the watched quantities, then a noted Ctrl-C."""
     bad = watch.check(ctx)
     if bad is not None:
@@ -317,36 +294,27 @@ def advance(sim, diagram, scenario, t_end: float, *, watch: Watch | None = None,
     watch = watch or Watch(diagram, scenario)
     ctx = sim.get_context()
     h = chunk_ticks * scenario.period
-    with _SigintFlag() as flag:
+    with SigintFlag() as flag:
         t = ctx.get_time()
         while t < t_end:
             t = min(t + h, t_end)
             with _stops(watch, ctx):
                 sim.AdvanceTo(t)
-            _check(watch, ctx, flag)
+            check_between_chunks(watch, ctx, flag)
             if deadline is not None and _time.perf_counter() > deadline:
                 raise SimulationTimedOut(
                     f"did not finish: the wall-clock budget ran out at t = {ctx.get_time():.6g} s"
                     f" ({coupling_summary(scenario)})", ctx.get_time())
 
 
-def scheduled_servo(diagram):
-    """The fused servo of a variable-rate diagram (its ``tick_times`` set), else ``None``."""
-    if diagram.HasSubsystemNamed("servo"):
-        servo = diagram.GetSubsystemByName("servo")
-        if getattr(servo, "tick_times", None) is not None:
-            return servo
-    return None
-
-
-def advance_scheduled(sim, diagram, scenario, *, watch: Watch | None = None,
+def advance_scheduled(sim, diagram, scenario, servo, *, watch: Watch | None = None,
                       chunk_ticks: int = CHUNK_TICKS) -> None:
-    """Run a variable-rate loop through its tick times (:func:`scheduled_servo`): at each
+    """Run a variable-rate loop through the tick times of its fused ``servo`` (the
+    :class:`~vtc_drake.loop.diagram.BuiltLoop`'s; ``servo.tick_times`` set): at each
     t_k, integrate to it, log (the loggers' forced publish: the pre-tick row) and tick (the
     servo's forced discrete update); at the time past the last tick, log once more. The same
     order as the periodic events of a constant rate, and the same guard as :func:`advance`.
     """
-    servo = scheduled_servo(diagram)
     times = servo.tick_times
     watch = watch or Watch(diagram, scenario)
     ctx = sim.get_mutable_context()
@@ -360,7 +328,7 @@ def advance_scheduled(sim, diagram, scenario, *, watch: Watch | None = None,
         for lg in loggers:
             lg.ForcedPublish(lg.GetMyContextFromRoot(ctx))
 
-    with _SigintFlag() as flag:
+    with SigintFlag() as flag:
         for k, t in enumerate(times):
             with _stops(watch, ctx):
                 sim.AdvanceTo(t)
@@ -370,4 +338,4 @@ def advance_scheduled(sim, diagram, scenario, *, watch: Watch | None = None,
                 servo.CalcForcedDiscreteVariableUpdate(sctx, values)
                 sctx.SetDiscreteState(values)
             if k % chunk_ticks == 0:
-                _check(watch, ctx, flag)
+                check_between_chunks(watch, ctx, flag)

@@ -13,15 +13,14 @@ from vtc_drake.config import Scenario
 from vtc_drake.config import finite
 from vtc_drake.errors import ConfigError
 from vtc_drake.files import atomic_write_text
-from vtc_drake.loop.diagram import LOGGED_PORTS, build_diagram, initialize_context
+from vtc_drake.loop.diagram import build_loop, initialize_context
 from vtc_drake.loop.guard import (
     SimulationStopped,
     advance,
     advance_scheduled,
     configure_integrator,
-    scheduled_servo,
 )
-from vtc_drake.plan import LoopPlan, num_contact_rows, plan_of
+from vtc_drake.plan import LoopPlan, plan_of
 from vtc_drake.servo.layouts import proxy_layout
 
 __all__ = ["SimulationResult", "simulate", "make_simulator", "check_size", "CSV_COLUMNS",
@@ -167,7 +166,7 @@ class SimulationResult:
         """The log as one float array, (N+1, len(columns()))."""
         return np.column_stack([np.asarray(v, float) for v in self._log()[0].values()])
 
-    def frame(self) -> "pandas.DataFrame":
+    def frame(self) -> "pd.DataFrame":  # noqa: F821 (pandas, imported when called)
         """The log as a DataFrame: one row per tick, the columns of :meth:`columns` in order;
         ``contact`` and the objects' ``*_link`` as integers (int64), the rest floats."""
         import pandas as pd
@@ -255,8 +254,9 @@ def simulate(scenario: Scenario | LoopPlan, *, duration: float | None = None, me
                    continuous=continuous, servo=servo, tick_times=tick_times)
     scenario = plan.scenario
     check_size(scenario, log=log)
-    diagram = build_diagram(plan, meshcat=meshcat, scene=scene, log=log)
-    scheduled = scheduled_servo(diagram)
+    built = build_loop(plan, meshcat=meshcat, scene=scene, log=log)
+    diagram = built.diagram
+    scheduled = built.servo if built.plan.tick_times is not None else None
     sim = make_simulator(diagram, scenario)
     initialize_context(diagram, sim.get_mutable_context(), scenario)
     if realtime_rate > 0:
@@ -271,13 +271,13 @@ def simulate(scenario: Scenario | LoopPlan, *, duration: float | None = None, me
         if scheduled is None:
             advance(sim, diagram, scenario, (N + 1) * T)
         else:
-            advance_scheduled(sim, diagram, scenario)
+            advance_scheduled(sim, diagram, scenario, scheduled)
     except SimulationStopped as stop:
-        stop.result = _collect(diagram, sim.get_context(), scenario, N,
-                               time.perf_counter() - t0, stopped=stop, log=log).finite_rows()
+        stop.result = collect_result(built, sim.get_context(), N, time.perf_counter() - t0,
+                                     stopped=stop).finite_rows()
         raise
     wall = time.perf_counter() - t0
-    return _collect(diagram, sim.get_context(), scenario, N, wall, log=log)
+    return collect_result(built, sim.get_context(), N, wall)
 
 
 def _final_state(diagram, context, scenario) -> dict:
@@ -289,75 +289,52 @@ def _final_state(diagram, context, scenario) -> dict:
     return got
 
 
-def _collect(diagram, context, scenario, N, wall, stopped=None, log=True) -> SimulationResult:
-    """The result of ticks 0..N from the loggers; for a run ``stopped`` early, of every tick
-    whose row is complete (its post-tick quantities logged), marked with the stop. Without
-    the log (``log=False``): no rows, the final state only."""
+def collect_result(built, context, N, wall, stopped=None) -> SimulationResult:
+    """The result of ticks 0..N of a :class:`~vtc_drake.loop.diagram.BuiltLoop` run in
+    ``context``, read from its logger by port name (``log_layout``); for a run ``stopped``
+    early, of every tick whose row is complete (its post-tick quantities logged), marked with
+    the stop. Without the logger (``log=False``): no rows, the final state only."""
+    scenario, diagram = built.plan.scenario, built.diagram
     n = scenario.num_joints
     final = _final_state(diagram, context, scenario)
-    if not log:
+    if built.logger is None:
         z, z1 = np.zeros((0, n)), np.zeros(0)
         return SimulationResult(
             scenario, z1, *([z] * 10), z1, np.zeros(0, int), z,
             {}, wall, "complete" if stopped is None else stopped.status,
             "" if stopped is None else str(stopped), final)
-    logs = {}
     from vtc_drake.systems.haptic_device import ENERGY_STATES
 
-    tracked = diagram.HasSubsystemNamed("energy")
-    if diagram.HasSubsystemNamed("servo"):
-        # the fused servo: one log [device state, servo state, human, command, applied,
-        # (a continuous observer's d̂), (energies)] (diagram.add_loggers)
-        servo = diagram.GetSubsystemByName("servo")
-        data = diagram.GetSubsystemByName("log").FindLog(context).data().T
-        ss, S, ne = 2 * n, servo.layout.size, len(ENERGY_STATES) if tracked else 0
-        o = ss + S
-        logs["log_device"] = data[:, :ss]
-        logs["log_proxy"] = data[:, ss:o]
-        logs["log_human"] = data[:, o : o + n]
-        logs["log_command"] = data[:, o + n : o + 2 * n]
-        logs["log_applied"] = data[:, o + 2 * n : o + 3 * n]
-        if ne:
-            logs["log_energy"] = data[:, data.shape[1] - ne :]
-        if data.shape[1] > o + 3 * n + ne:
-            logs["log_observer"] = data[:, o + 3 * n : o + 4 * n]
-        else:
-            # the servo's own observer: d̂_k is in the state after tick k, logged at t_{k+1}
-            d_hat = servo.layout.observer.d_hat.start
-            logs["log_observer"] = data[1:, ss + d_hat : ss + d_hat + n]
-        lay = servo.layout.proxy
-        pas = servo.layout.coupling.passivity
-        if pas.stop > pas.start:
-            logs["log_passivity"] = data[:, ss + pas.start : ss + pas.stop]
-    else:
-        for name in LOGGED_PORTS:
-            if diagram.HasSubsystemNamed(name):
-                logs[name] = diagram.GetSubsystemByName(name).FindLog(context).data().T.copy()
-        lay = proxy_layout(n, num_contact_rows(scenario))
+    data = built.logger.FindLog(context).data().T
+    logs = {name: data[:, sl] for name, sl in built.log_layout.items()}
+    lag = {"human_torque_estimate": built.estimate_lag}
+    for name, k in lag.items():  # a port that trails by k ticks: row j holds tick j − k
+        if name in logs and k:
+            logs[name] = logs[name][k:]
+    lay = proxy_layout(n, built.plan.num_contact_rows)
     if stopped is not None:  # the ticks whose every quantity was logged
-        N = max(min(d.shape[0] - (1 if name == "log_observer" else 2)
+        N = max(min(d.shape[0] - (1 if name == "human_torque_estimate" else 2)
                     for name, d in logs.items()), -1)
     for name, d in logs.items():
-        need = N + 1 if name == "log_observer" else N + 2
+        need = N + 1 if name == "human_torque_estimate" else N + 2
         if d.shape[0] < need:
             raise RuntimeError(f"{name} logged {d.shape[0]} samples, expected {need}")
         logs[name] = np.array(d[: N + 2])
-    dev, prx = logs["log_device"], logs["log_proxy"]
+    dev, prx = logs["device_state"], logs["proxy_state"]
     nu = prx[: N + 1, lay.nu]
     lam = prx[1 : N + 2, lay.lam]
     energy = {}
-    if "log_energy" in logs:
+    if "energy" in logs:
         for i, name in enumerate(ENERGY_STATES):
-            energy[name] = logs["log_energy"][: N + 1, i]
+            energy[name] = logs["energy"][: N + 1, i]
     passivity = {}
-    if "log_passivity" in logs:  # the state after tick k, logged at t_k+1
+    if "passivity" in logs:  # the state after tick k, logged at t_k+1
         from vtc_drake.servo.layouts import PASSIVITY_COLUMNS
 
         for name, i in PASSIVITY_COLUMNS.items():
-            passivity[name] = logs["log_passivity"][1 : N + 2, i]
+            passivity[name] = logs["passivity"][1 : N + 2, i]
     T = scenario.period
-    servo = diagram.GetSubsystemByName("servo") if diagram.HasSubsystemNamed("servo") else None
-    times = getattr(servo, "tick_times", None)
+    times = built.plan.tick_times
     return SimulationResult(
         scenario=scenario,
         t=np.arange(N + 1) * T if times is None else np.array(times[: N + 1]),
@@ -365,12 +342,12 @@ def _collect(diagram, context, scenario, N, wall, stopped=None, log=True) -> Sim
         qd_device=dev[: N + 1, n : 2 * n],
         q_proxy=prx[: N + 1, lay.q],
         v_proxy=prx[1 : N + 2, lay.v_rep],
-        tau_device=logs["log_applied"][1 : N + 2],
-        tau_device_cmd=logs["log_command"][1 : N + 2],
+        tau_device=logs["applied_torque"][1 : N + 2],
+        tau_device_cmd=logs["device_torque"][1 : N + 2],
         tau_proxy=prx[1 : N + 2, lay.tau],
         f_env=prx[1 : N + 2, lay.f_env],
-        f_human=logs["log_human"][: N + 1],
-        f_human_est=logs["log_observer"][: N + 1],
+        f_human=logs["human_torque"][: N + 1],
+        f_human_est=logs["human_torque_estimate"][: N + 1],
         proxy_energy=0.5 * np.einsum("ki,ki->k", nu, nu),
         contact=(lam > 0).any(axis=1).astype(int) if lam.shape[1] else np.zeros(N + 1, int),
         wall_force=prx[1 : N + 2, lay.f_wall],

@@ -871,6 +871,11 @@ class LiveVisualizer(LeafSystem):
     if NO_TIME_DERIVATIVES is not None:  # no continuous state (systems._common)
         DoCalcTimeDerivatives = NO_TIME_DERIVATIVES
 
+    @property
+    def scene(self) -> "ArmScene":
+        """The :class:`ArmScene` it draws on."""
+        return self._scene
+
     def __init__(self, scene: ArmScene, n: int, device_state_size: int, proxy_layout,
                  *, period: float = 1.0 / 30.0, geometry_scene: "GeometryScene | None" = None,
                  hand=None):

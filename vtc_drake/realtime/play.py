@@ -61,19 +61,17 @@ def play(scenario: Scenario, meshcat, *, duration: float | None = None, wait: bo
     around the live scene (a title and a legend) and returns its path, which is announced."""
     from pydrake.systems.analysis import Simulator
 
-    from vtc_drake.loop.diagram import build_diagram, initialize_context
+    from vtc_drake.loop.diagram import build_loop, initialize_context
     from vtc_drake.loop.guard import configure_integrator
-    from vtc_drake.loop.simulate import _collect
+    from vtc_drake.loop.simulate import collect_result
 
     s, T_end = _playable(scenario, duration)
     n = s.num_joints
-    diagram = build_diagram(s, meshcat=meshcat, backend="fast")
-    if not diagram.HasSubsystemNamed("servo") or not diagram.HasSubsystemNamed(
-            "hand_trajectory"):
+    built = build_loop(s, meshcat=meshcat, backend="fast")
+    diagram, servo, source = built.diagram, built.servo, built.hand_source
+    if servo is None or source is None:
         raise ConfigError("vtc play needs the fused servo and a hand trajectory source (the "
                           "fast backend of a joint-space impedance hand)")
-    servo = diagram.GetSubsystemByName("servo")
-    source = diagram.GetSubsystemByName("hand_trajectory")
     names = slider_names(s)
     q0 = np.asarray(s.human.waypoints[0][1:], float)
     _add_sliders(meshcat, names, s, q0)
@@ -88,7 +86,7 @@ def play(scenario: Scenario, meshcat, *, duration: float | None = None, wait: bo
 
     controls.hold(0.0, q0, q0)
     if page is not None:
-        view = Path(page(diagram.GetSubsystemByName("visualizer")._scene))
+        view = Path(page(built.visualizer.scene))
         say(f"vtc play: the scene with its title and legend: {view.resolve().as_uri()} (kept "
             "with the log at the end)")
     if wait:
@@ -98,9 +96,9 @@ def play(scenario: Scenario, meshcat, *, duration: float | None = None, wait: bo
     events, status, lagged, wall = _run_live(sim, diagram, ctx, s, T_end, meshcat, controls,
                                              say)
     t_done = ctx.get_time()
-    samples = diagram.GetSubsystemByName("log").FindLog(ctx).num_samples()
+    samples = built.logger.FindLog(ctx).num_samples()
     N = samples - 2  # the rows whose post-tick state was logged too (simulate's convention)
-    result = _collect(diagram, ctx, s.replace(duration=max(t_done, s.period)), max(N, 0), wall)
+    result = collect_result(built, ctx, max(N, 0), wall)
     meshcat.DeleteAddedControls()
     return PlayResult(result=result, events=events, realtime_factor=t_done / wall if wall else 0,
                       status=status, lagged_s=max(lagged, 0.0))
@@ -145,8 +143,8 @@ class _Controls:
 
     def __init__(self, servo, source, names, n):
         self.servo, self.source, self.names, self.n = servo, source, names, n
-        self.base_B, self.base_K = servo._mats[0].copy(), servo._mats[1].copy()
-        self.opts = servo._opts
+        gains = servo.gains()
+        self.base_B, self.base_K = gains["B_vc"], gains["K_vc"]
         self.src_ctx = None
 
     def hold(self, t0, q_from, q_to):
@@ -167,13 +165,13 @@ class _Controls:
             new = np.array([now[f"hand{j}"] for j in range(self.n)])
             self.hold(t, self.current_target(t), new)
         if "K" in changed:
-            self.servo._mats[1][:] = self.base_K * now["K"]
+            self.servo.retune(K_vc=self.base_K * now["K"])
         if "B" in changed:
-            self.servo._mats[0][:] = self.base_B * now["B"]
+            self.servo.retune(B_vc=self.base_B * now["B"])
         if "eta" in changed:
-            self.opts[0]["eta"] = now["eta"]
+            self.servo.retune(eta=now["eta"])
         if "transparent" in changed:
-            self.opts[0]["transparent"] = now["transparent"] >= 0.5
+            self.servo.retune(transparent=now["transparent"] >= 0.5)
 
 
 def _wait_for_browser(meshcat, wait_timeout, say) -> None:
@@ -193,8 +191,8 @@ def _run_live(sim, diagram, ctx, s, T_end, meshcat, controls, say):
         SimulationInterrupted,
         SimulationStopped,
         Watch,
-        _check,
-        _SigintFlag,
+        check_between_chunks,
+        SigintFlag,
     )
 
     names = controls.names
@@ -208,7 +206,7 @@ def _run_live(sim, diagram, ctx, s, T_end, meshcat, controls, say):
     t = 0.0
     chunk = 0
     next_lag_report = 1.0
-    with _SigintFlag() as flag:
+    with SigintFlag() as flag:
         try:
             while t < T_end:
                 chunk += 1
@@ -226,7 +224,7 @@ def _run_live(sim, diagram, ctx, s, T_end, meshcat, controls, say):
                         f"t = {t:.1f} s")
                     next_lag_report = t + 1.0
                 lagged = max(lagged, behind)
-                _check(watch, ctx, flag)
+                check_between_chunks(watch, ctx, flag)
         except Exception as e:  # noqa: BLE001 - a stop of the guard: keep what was played
             if not isinstance(e, SimulationStopped):
                 raise

@@ -241,6 +241,27 @@ class HapticServo(LeafSystem):
                    dropped=plan.dropped if s.faults.dropped_ticks > 0 else None,
                    tick_times=plan.tick_times, geometry=plan.geometry, passivity=cc.passivity)
 
+    def gains(self) -> dict:
+        """The coupling's running gains: ``B_vc``, ``K_vc``, ``b_v`` (n x n copies), ``eta`` and
+        ``transparent``."""
+        return {"B_vc": self._mats[0].copy(), "K_vc": self._mats[1].copy(),
+                "b_v": self._mats[2].copy(), "eta": float(self._opts[0]["eta"]),
+                "transparent": bool(self._opts[0]["transparent"])}
+
+    def retune(self, *, B_vc=None, K_vc=None, eta=None, transparent=None) -> None:
+        """Change the coupling's gains while it runs (``vtc play``'s sliders): the arrays the
+        compiled tick reads at every tick are written in place, so the next tick uses them.
+        ``B_vc``/``K_vc`` as n x n matrices (a vector is the diagonal)."""
+        n = self.n
+        if B_vc is not None:
+            self._mats[0][:] = as_square("B_vc", B_vc, n)
+        if K_vc is not None:
+            self._mats[1][:] = as_square("K_vc", K_vc, n)
+        if eta is not None:
+            self._opts[0]["eta"] = float(eta)
+        if transparent is not None:
+            self._opts[0]["transparent"] = bool(transparent)
+
     def tick_checked(self, x, tau_prev, q1, v1, human_force, applied_torque, *, periods=None):
         """One servo period as a pure function that fails safe: ``(x_new, torque, fault)``
         from the pre-tick state ``x`` (:class:`~vtc_drake.servo.layouts.ServoLayout`), the torque
