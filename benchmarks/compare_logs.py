@@ -17,7 +17,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from vtc_drake.config.scenarios import (  # noqa: E402
+from vtc_drake.scenarios import (  # noqa: E402
     contact_task,
     inertia_scaling,
     n_joint_contact_task,

@@ -28,7 +28,7 @@ def plain(s):
 
 
 def main(argv=None):
-    from vtc_drake.config.scenarios import contact_task
+    from vtc_drake.scenarios import contact_task
     from vtc_drake.loop.simulate import simulate
 
     ap = argparse.ArgumentParser(description=__doc__)

@@ -23,7 +23,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from vtc_drake.config.scenarios import contact_task, n_joint_contact_task  # noqa: E402
+from vtc_drake.scenarios import contact_task, n_joint_contact_task  # noqa: E402
 from vtc_drake.files import atomic_write_text  # noqa: E402
 from vtc_drake.loop.simulate import simulate  # noqa: E402
 
@@ -73,7 +73,7 @@ def bench_geometric(repeat, duration):
     """Issue 14's targets: the 2-joint ``tip-wall`` (≥ 15× real time) and ``cluttered-7dof``
     (≥ 4×), each interleaved with today's joint-wall contact task of the same duration in the
     same run (min of ``repeat``: a shared machine only ever slows a run down)."""
-    from vtc_drake.config.scenarios import get_scenario
+    from vtc_drake.scenarios import get_scenario
 
     cases = {"contact-task (joint wall)": contact_task("vc"),
              "tip-wall": get_scenario("tip-wall"), "cluttered-7dof": get_scenario("cluttered-7dof")}

@@ -27,7 +27,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from vtc_drake.config.scenarios import get_scenario  # noqa: E402
+from vtc_drake.scenarios import get_scenario  # noqa: E402
 from vtc_drake.files import atomic_write_text  # noqa: E402
 from vtc_drake.studies.sweep import (  # noqa: E402
     cases,

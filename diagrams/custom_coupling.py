@@ -135,7 +135,7 @@ def make(config, device_model, proxy_model, period, num_walls, device_state_size
 
 def run(out_dir, quick: bool = False) -> dict:
     from vtc_drake.config import make_coupling
-    from vtc_drake.config.scenarios import contact_task
+    from vtc_drake.scenarios import contact_task
     from vtc_drake.loop.simulate import simulate
 
     sys.path.insert(0, str(Path(__file__).resolve().parent))

@@ -12,7 +12,7 @@ import functools
 
 import pytest
 
-from vtc_drake.config.scenarios import contact_task, saturation
+from vtc_drake.scenarios import contact_task, saturation
 from vtc_drake.loop.simulate import simulate
 
 TIERS = ("unit", "equivalence", "claims", "io")

@@ -24,7 +24,7 @@ def _on_off(s: str) -> bool:
 
 def _scenario_from_args(args, *, validate: bool = True):
     from vtc_drake.config import apply_overrides, coupling_kind, with_coupling
-    from vtc_drake.config.scenarios import get_scenario
+    from vtc_drake.scenarios import get_scenario
     from vtc_drake.errors import ConfigError
 
     s = get_scenario(args.scenario)
@@ -69,7 +69,7 @@ def _scenario_from_args(args, *, validate: bool = True):
 
 
 def _add_scenario_args(p):
-    from vtc_drake.config.scenarios import BUILTIN
+    from vtc_drake.scenarios import BUILTIN
 
     p.add_argument("scenario", help=f"built-in name ({', '.join(BUILTIN)}) or a YAML file")
     p.add_argument("--coupling", default=None, metavar="vc|transparent",

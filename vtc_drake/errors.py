@@ -46,7 +46,7 @@ class SimulationDiverged(SimulationStopped):
 
 
 class SimulationTimedOut(SimulationStopped):
-    """The wall-clock budget given to :func:`advance` ran out."""
+    """The wall-clock budget given to :func:`~vtc_drake.loop.guard.advance` ran out."""
 
     status = "timed out"
 

@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 from vtc_drake.config import Box, make_human, with_coupling
-from vtc_drake.config.scenarios import (
+from vtc_drake.scenarios import (
     contact_task,
     get_scenario,
     inertia_scaling,

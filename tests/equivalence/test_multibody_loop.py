@@ -8,7 +8,7 @@ import pytest
 from conftest import brute_force_crossover_counts
 
 from vtc_drake.config import ArmConfig, paper_device_arm, paper_proxy_arm
-from vtc_drake.config.scenarios import contact_task, n_joint_contact_task
+from vtc_drake.scenarios import contact_task, n_joint_contact_task
 from vtc_drake.loop.simulate import simulate
 from vtc_drake.models import planar_chain_urdf
 from vtc_drake.plan import arm_model

@@ -54,7 +54,7 @@ def test_a_report_records_its_inputs_reruns_identically_and_compares(tmp_path, c
     # another gain set (in process: the command line is tested above); compare names the
     # differing field and marks the better values
     from analysis.report import analyze
-    from vtc_drake.config.scenarios import contact_task
+    from vtc_drake.scenarios import contact_task
 
     analyze(contact_task("vc"), c, robust=False, boundary=False)
     printed = _main(["compare", a, c, "--out", tmp_path / "cmp"], capsys)

@@ -476,7 +476,7 @@ def test_the_paper_defaults_give_no_warning(tmp_path, capsys):
 
 def test_api_type_errors_are_config_errors_naming_the_field():
     from vtc_drake.config import Scenario, WallConfig
-    from vtc_drake.config.scenarios import contact_task
+    from vtc_drake.scenarios import contact_task
     from vtc_drake.errors import ConfigError
     from vtc_drake.loop.simulate import simulate
     from vtc_drake.plan import resolve
@@ -509,7 +509,7 @@ def test_api_type_errors_are_config_errors_naming_the_field():
     (lambda m: m.Scenario(human=m.ImpedanceHand(waypoints=5)), "human.waypoints"),
     (lambda m: m.Scenario(faults=m.DeviceFaults(encoder_counts=2.5)), "faults.encoder_counts"),
     (lambda m: m.Scenario(coupling=m.VirtualCoupling(K_vc=np.ones((3, 3)))), "coupling.K_vc"),
-    (lambda m: __import__("vtc_drake.config.scenarios").config.scenarios.inertia_scaling(
+    (lambda m: __import__("vtc_drake.scenarios").scenarios.inertia_scaling(
         eta="abc"), "coupling.eta"),
 ], ids=["onset-none", "walls-none", "walls-dicts", "device-none", "observer-str",
         "faults-none", "period-str", "duration-none", "human-none", "coupling-dict",
@@ -524,7 +524,7 @@ def test_api_wrong_types_are_config_errors_naming_the_field(make, field):
 
 
 def test_the_servo_tick_fails_safe_on_samples_that_are_not_vectors():
-    from vtc_drake.config.scenarios import contact_task
+    from vtc_drake.scenarios import contact_task
     from vtc_drake.errors import ConfigError
     from vtc_drake.loop.diagram import build_diagram
 
@@ -560,7 +560,7 @@ def test_api_numpy_values_are_what_they_hold():
 
 
 def test_api_size_check_and_unlogged_runs():
-    from vtc_drake.config.scenarios import contact_task
+    from vtc_drake.scenarios import contact_task
     from vtc_drake.errors import ConfigError
     from vtc_drake.loop.simulate import MAX_LOG_TICKS, simulate
 
@@ -575,7 +575,7 @@ def test_api_size_check_and_unlogged_runs():
 
 def test_api_divergence_carries_the_partial_result():
     from vtc_drake.config import apply_overrides
-    from vtc_drake.config.scenarios import contact_task
+    from vtc_drake.scenarios import contact_task
     from vtc_drake.loop.guard import SimulationDiverged
     from vtc_drake.loop.simulate import simulate
 

@@ -14,7 +14,7 @@ import pytest
 
 from vtc_drake.cli import main
 from vtc_drake.config import make_coupling, save_scenario
-from vtc_drake.config.scenarios import contact_task
+from vtc_drake.scenarios import contact_task
 from vtc_drake.errors import ConfigError
 from vtc_drake.loop.diagram import build_diagram
 from vtc_drake.loop.simulate import simulate

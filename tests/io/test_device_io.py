@@ -10,7 +10,7 @@ import threading
 import numpy as np
 import pytest
 
-from vtc_drake.config.scenarios import contact_task
+from vtc_drake.scenarios import contact_task
 from vtc_drake.errors import ConfigError
 from vtc_drake.loop.simulate import simulate
 from vtc_drake.realtime.device_io import (

@@ -15,7 +15,7 @@ reproduce --quick --full``), whose folder ``tests/io/test_reproduce.py`` checks 
 ``reproduced`` fixture). The build, the install and the run are each made once per session by
 a function of this module (:func:`built`, :func:`installed`, :func:`installed_run`), not by
 fixtures, so that both test modules share them: a fixture is seen only by the module defining
-it (and below), and a ``tests/io/conftest.py`` would take the module name ``conftest`` from
+it (and below), and a conftest module in ``tests/io`` would take the module name ``conftest`` from
 ``tests/conftest.py``, whose helpers the io tests import (``from conftest import ...``).
 """
 
@@ -39,8 +39,8 @@ ROOT = Path(__file__).resolve().parents[2]
 #: files of the wheel each experiment or page needs (package data)
 PACKAGE_DATA = ["vtc_drake/studies/templates/index.html.j2",
                 "analysis/report/templates/report.html.j2",
-                "vtc_drake/config/scenarios/contact-task.yaml",
-                "vtc_drake/config/scenarios/cluttered-7dof.yaml",
+                "vtc_drake/scenarios/contact-task.yaml",
+                "vtc_drake/scenarios/cluttered-7dof.yaml",
                 "vtc_drake/models/arm7.urdf"]
 
 

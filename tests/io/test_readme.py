@@ -134,7 +134,7 @@ def _merged(base_text: str, fragment: str) -> str:
 @pytest.mark.parametrize("line,code", YAML, ids=[f"yaml-line{n}" for n, _ in YAML])
 def test_each_yaml_block_loads_as_a_scenario_and_simulates(line, code, tmp_path):
     from vtc_drake.config import load_scenario
-    from vtc_drake.config.scenarios import BUILTIN, BUILTIN_DIR
+    from vtc_drake.scenarios import BUILTIN, BUILTIN_DIR
     from vtc_drake.loop.simulate import simulate
 
     path = tmp_path / "readme.yaml"

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from analysis.report import analyze
-from vtc_drake.config.scenarios import contact_task
+from vtc_drake.scenarios import contact_task
 
 #: what must never reach a page: an unformatted value
 RAW = re.compile(r"\bNone\b|\bnan\b|\bNaN\b|\{'|np\.float|array\(")

@@ -358,7 +358,7 @@ def test_saved_recording_holds_device_and_proxy_arms_in_chromium(reproduced):
 def test_the_diagram_pictures_show_the_diagram_that_ran():
     """The experiments simulate with ``simulate``'s default, the fast backend: the picture is
     of that diagram (the fused servo), not of the reference systems."""
-    from vtc_drake.config.scenarios import contact_task
+    from vtc_drake.scenarios import contact_task
     from vtc_drake.loop.diagram import build_diagram
     from vtc_drake.studies.reproduce import diagram_svg
 

@@ -16,7 +16,7 @@ import pandas as pd
 import pytest
 
 from vtc_drake.cli import main
-from vtc_drake.config.scenarios import get_scenario
+from vtc_drake.scenarios import get_scenario
 from vtc_drake.studies.sweep import cases, make_spec, read_results, resolve_metrics, run_sweep
 
 #: the sweeps that simulate (the figures' tests below draw synthetic tables: not slow)

@@ -11,7 +11,7 @@ import pytest
 
 from analysis.report.run import NotVerified, compute_report, page_of
 from vtc_drake.config import EnergyTank, NoPassivity, PoPc, with_coupling
-from vtc_drake.config.scenarios import BUILTIN, get_scenario
+from vtc_drake.scenarios import BUILTIN, get_scenario
 
 RAW = re.compile(r"\bNone\b|\bnan\b|\bNaN\b|\{'|np\.float|array\(")
 PAIRS = [("vc", None), ("transparent", None), ("transparent", "tank"), ("transparent", "po_pc")]

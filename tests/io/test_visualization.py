@@ -240,7 +240,7 @@ def test_live_animation_follows_the_requested_realtime_rate(scene):
 # ------------------------------------------------------------------ geometric environments
 @pytest.fixture(scope="module")
 def elbow_html(tmp_path_factory):
-    from vtc_drake.config.scenarios import get_scenario
+    from vtc_drake.scenarios import get_scenario
     from vtc_drake.loop.simulate import simulate
     from vtc_drake.output.visualization import record_result_html
 
@@ -303,7 +303,7 @@ def test_objects_and_the_proxy_geometry_are_drawn_from_scenegraph_in_chromium(el
 def test_the_live_scene_draws_objects_and_contact_arrows_while_simulating(meshcat):
     """`simulate(..., meshcat=...)` with objects adds Drake's MeshcatVisualizer on the
     proxy's geometry and shows the contact arrow while the elbow presses the obstacle."""
-    from vtc_drake.config.scenarios import get_scenario
+    from vtc_drake.scenarios import get_scenario
     from vtc_drake.loop.simulate import simulate
 
     meshcat.Delete()
@@ -362,7 +362,7 @@ def test_a_replay_names_its_scenario_and_carries_a_legend_in_chromium(elbow_html
 def test_the_hand_target_is_drawn_when_asked_and_follows_its_samples(meshcat, tmp_path):
     """``hand_target``: a third arm at q_h; a recording takes q_h per sample (checked for
     shape); a scene without it draws none."""
-    from vtc_drake.config.scenarios import contact_task
+    from vtc_drake.scenarios import contact_task
     from vtc_drake.output.visualization import hand_targets
 
     scene = ArmScene(meshcat, device_lengths=DEVICE_LENGTHS, proxy_lengths=PROXY_LENGTHS,
@@ -385,7 +385,7 @@ def test_the_hand_target_is_drawn_when_asked_and_follows_its_samples(meshcat, tm
 def test_the_live_scene_draws_the_hands_target_from_the_loop(meshcat, backend):
     """Live, the hand's target comes from the loop itself: the fast backend's trajectory
     source (which `vtc play` moves), or the scenario's trajectory at the time (python)."""
-    from vtc_drake.config.scenarios import contact_task
+    from vtc_drake.scenarios import contact_task
     from vtc_drake.loop.diagram import build_diagram
     from vtc_drake.models.hand import HandTrajectory
 
@@ -467,7 +467,7 @@ def test_a_half_space_is_drawn_and_drakes_warning_about_it_is_not_passed_on(mesh
     HalfSpace" warning is not passed on; a scene without half-spaces draws none."""
     import logging
 
-    from vtc_drake.config.scenarios import get_scenario
+    from vtc_drake.scenarios import get_scenario
     from vtc_drake.output.visualization import GeometryScene
 
     meshcat.Delete()
@@ -487,7 +487,7 @@ def test_the_half_space_is_in_the_recording_and_drawn_in_chromium(tmp_path):
     """``vtc simulate tip-wall --html``'s page has the wall: a mesh at
     ``vtc/geometry_half_spaces/object0`` whose normal is the plane's, its face through the
     plane, and the screenshot shows it (the wall's pixels differ from the empty scene's)."""
-    from vtc_drake.config.scenarios import get_scenario
+    from vtc_drake.scenarios import get_scenario
     from vtc_drake.loop.simulate import simulate
     from vtc_drake.output.visualization import record_result_html
 

@@ -22,7 +22,7 @@ from vtc_drake.config import (
     make_coupling,
     save_scenario,
 )
-from vtc_drake.config.scenarios import contact_task, get_scenario
+from vtc_drake.scenarios import contact_task, get_scenario
 from vtc_drake.errors import ConfigError
 from vtc_drake.loop.diagram import build_diagram
 from vtc_drake.models import ClosedFormPlanarChain

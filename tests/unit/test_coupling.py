@@ -108,7 +108,7 @@ def test_pd_forces_are_the_decoded_passive_decomposition_control(terms, eta):
 
 
 def test_pd_with_coupling_terms_keeps_contact_transparency():
-    from vtc_drake.config.scenarios import contact_task
+    from vtc_drake.scenarios import contact_task
     from vtc_drake.loop.simulate import simulate
 
     s = contact_task("transparent")

@@ -11,7 +11,7 @@ from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoD
 from scipy.linalg import expm as scipy_expm
 from scipy.linalg import solve_sylvester, sqrtm
 
-from vtc_drake.config.scenarios import contact_task
+from vtc_drake.scenarios import contact_task
 from vtc_drake.errors import ConfigError
 from vtc_drake.loop.simulate import simulate
 from vtc_drake.models import ClosedFormPlanarChain

@@ -12,7 +12,7 @@ from analysis.sampled_loop.linearize import (
     period_map_jacobian,
     reduce_inert,
 )
-from vtc_drake.config.scenarios import contact_task
+from vtc_drake.scenarios import contact_task
 
 PUSH = [0.15, 0.0]
 
@@ -149,7 +149,7 @@ def test_stiff_hand_contact_hold_is_the_series_springs_rest_not_a_stuck_pulse(co
     K_h = 8 the rounding floor then grew with the counter and the false state was reported
     converged.)"""
     from vtc_drake.config import apply_overrides
-    from vtc_drake.config.scenarios import get_scenario
+    from vtc_drake.scenarios import get_scenario
 
     tag = "!TransparentCoupling {}" if coupling == "transparent" else "!VirtualCoupling {}"
     s = apply_overrides(get_scenario("contact-hold"),

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from vtc_drake.config import apply_overrides
-from vtc_drake.config.scenarios import contact_task
+from vtc_drake.scenarios import contact_task
 from vtc_drake.loop.simulate import simulate
 
 

@@ -22,7 +22,7 @@ from vtc_drake.config import (
     WallConfig,
     with_coupling,
 )
-from vtc_drake.config.scenarios import get_scenario
+from vtc_drake.scenarios import get_scenario
 from vtc_drake.loop.simulate import simulate
 from vtc_drake.plan import arm_models as device_models
 

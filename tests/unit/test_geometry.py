@@ -418,7 +418,7 @@ def test_levers_bound_how_far_the_arm7_geometry_moves():
     """The oracle of the far-away skip: between any two configurations, the distance from a
     fixed probe to the proxy's nearest link geometry (SceneGraph's query) changes by no more
     than ``lever · |Δq|``; random pairs, near and far apart, probes all around the arm."""
-    from vtc_drake.config.scenarios import get_scenario
+    from vtc_drake.scenarios import get_scenario
 
     proxy = get_scenario("cluttered-7dof").proxy.arm
     rng = np.random.default_rng(7)
@@ -440,7 +440,7 @@ def test_levers_bound_how_far_the_arm7_geometry_moves():
 def test_the_far_away_skip_of_a_model_files_proxy_gives_fresh_query_rows():
     """cluttered-7dof's proxy moved towards its shelf and ball and back, in small random
     steps: the rows of the skipping geometry equal those of a fresh query at every step."""
-    from vtc_drake.config.scenarios import get_scenario
+    from vtc_drake.scenarios import get_scenario
     from vtc_drake.models.geometry import scenario_geometry
 
     s = get_scenario("cluttered-7dof")

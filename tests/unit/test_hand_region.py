@@ -13,7 +13,7 @@ from analysis.sampled_loop.hand_stability import (
     stiffness_intervals,
 )
 from analysis.sampled_loop.linearize import nonlinear_response
-from vtc_drake.config.scenarios import contact_task
+from vtc_drake.scenarios import contact_task
 
 
 @pytest.fixture(scope="module")

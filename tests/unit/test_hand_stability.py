@@ -14,7 +14,7 @@ from analysis.sampled_loop.equilibrium import find_equilibrium
 from analysis.sampled_loop.hand_stability import HandLoop, stiffness_intervals, visited_holds
 from analysis.sampled_loop.linearize import nonlinear_response, reduce_inert
 from analysis.sampled_loop.loop_passivity import closed_loop
-from vtc_drake.config.scenarios import contact_task
+from vtc_drake.scenarios import contact_task
 
 
 @pytest.fixture(scope="module")
@@ -111,7 +111,7 @@ def test_eta_is_a_parameter_and_free_space_ignores_walls_it_does_not_touch():
     """Free space of the contact task at η = 0.65 (a wall present, not touched) has the
     boundary of the wall-less inertia-scaling scenario at η = 0.65, and η moves it."""
     from analysis.sampled_loop.hand_stability import stability_intervals
-    from vtc_drake.config.scenarios import inertia_scaling
+    from vtc_drake.scenarios import inertia_scaling
 
     s = contact_task("transparent")
     free = visited_holds(s)[:1]

@@ -19,7 +19,7 @@ from analysis.sampled_loop.loop_passivity import (
     robust_stability,
 )
 from vtc_drake.config import with_coupling
-from vtc_drake.config.scenarios import contact_task, inertia_scaling
+from vtc_drake.scenarios import contact_task, inertia_scaling
 
 
 @pytest.fixture(scope="module")
@@ -156,7 +156,7 @@ def test_transparent_environment_lmi_and_sweep_agree_on_min_device_damping():
     from analysis.report import contact_setpoint
     from analysis.sampled_loop.equilibrium import find_equilibrium
     from analysis.sampled_loop.loop_passivity import environment_tf
-    from vtc_drake.config.scenarios import contact_task
+    from vtc_drake.scenarios import contact_task
 
     s = contact_task("transparent")
     eq = find_equilibrium(s, hand_setpoint=contact_setpoint(s))
@@ -212,7 +212,7 @@ def test_structured_methods_give_the_lmi_answers_on_a_three_joint_chain(kind):
     replaced, on a 3-joint chain: the same certificates, disk margins and verdicts."""
     from analysis.lti.stability import lyapunov_certificate
     from analysis.report import contact_setpoint
-    from vtc_drake.config.scenarios import n_joint_contact_task
+    from vtc_drake.scenarios import n_joint_contact_task
 
     s = n_joint_contact_task(3, coupling=kind)
     e = find_equilibrium(s, hand_setpoint=contact_setpoint(s))

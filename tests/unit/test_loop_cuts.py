@@ -15,7 +15,7 @@ from scipy.optimize import linear_sum_assignment
 from analysis.sampled_loop.equilibrium import find_equilibrium
 from analysis.sampled_loop.linearize import LoopJacobians
 from analysis.sampled_loop.loop_passivity import broken_loop, closed_loop, hold_state_of_full_loop
-from vtc_drake.config.scenarios import contact_task
+from vtc_drake.scenarios import contact_task
 
 
 def _closed(L):

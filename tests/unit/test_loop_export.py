@@ -29,7 +29,7 @@ from analysis.sampled_loop.loop_passivity import (
     port_passivity_index,
 )
 from vtc_drake import config as vparams
-from vtc_drake.config.scenarios import get_scenario
+from vtc_drake.scenarios import get_scenario
 
 HOLD = "contact hold, hand set-point [2.75, 0] rad"  # spaces, commas, brackets: key encoding
 

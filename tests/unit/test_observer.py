@@ -130,7 +130,7 @@ def test_observer_rejects_bad_gain_shape():
 
 
 def test_unknown_observer_sampling_is_rejected_naming_the_field():
-    from vtc_drake.config.scenarios import contact_task
+    from vtc_drake.scenarios import contact_task
     from vtc_drake.errors import ConfigError
 
     s = contact_task("transparent")

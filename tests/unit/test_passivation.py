@@ -21,7 +21,7 @@ from vtc_drake.config import (
     WallConfig,
     load_scenario,
 )
-from vtc_drake.config.scenarios import contact_task
+from vtc_drake.scenarios import contact_task
 from vtc_drake.errors import ConfigError
 from vtc_drake.loop.guard import SimulationStopped
 from vtc_drake.loop.simulate import simulate

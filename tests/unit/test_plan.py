@@ -12,7 +12,7 @@ from vtc_drake.config import ArmConfig, Scenario
 from vtc_drake.errors import ConfigError
 from vtc_drake.models import ClosedFormPlanarChain, MultibodyManipulator
 from vtc_drake.plan import LoopPlan, arm_model, resolve
-from vtc_drake.config.scenarios import contact_task, n_joint_contact_task
+from vtc_drake.scenarios import contact_task, n_joint_contact_task
 
 pytestmark = pytest.mark.unit
 

@@ -9,7 +9,7 @@ import functools
 import numpy as np
 import pytest
 
-from vtc_drake.config.scenarios import contact_task, n_joint_contact_task
+from vtc_drake.scenarios import contact_task, n_joint_contact_task
 from vtc_drake.errors import ConfigError
 from vtc_drake.loop.diagram import build_diagram
 from vtc_drake.systems.haptic_servo import FAULTS, ServoFault

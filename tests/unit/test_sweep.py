@@ -9,7 +9,7 @@ import math
 import numpy as np
 import pytest
 
-from vtc_drake.config.scenarios import get_scenario
+from vtc_drake.scenarios import get_scenario
 from vtc_drake.errors import ConfigError
 from vtc_drake.studies.sweep import (
     GROWTH_TOLERANCE,

@@ -139,7 +139,7 @@ def test_the_scenario_written_beside_a_report_carries_the_coupling_asked_for():
     transparent one switched to VC included), its faults and other fields as given."""
     from analysis.report.compute import switched
     from vtc_drake.config import EnergyTank
-    from vtc_drake.config.scenarios import contact_task
+    from vtc_drake.scenarios import contact_task
 
     s = contact_task("transparent")
     s.coupling.passivity = EnergyTank()

@@ -106,19 +106,19 @@ def build_loop(scenario: Scenario | LoopPlan, *, meshcat=None, track_energy: boo
     :class:`~vtc_drake.plan.LoopPlan` (resolved here from a Scenario, with the choices below;
     a plan carries its own).
 
-    Two independent choices (:func:`resolve_choices`; ``backend`` names common pairs):
+    Two independent choices (:func:`~vtc_drake.plan.resolve_choices`; ``backend`` names common pairs):
 
-    * ``continuous`` (:data:`CONTINUOUS`): ``"reference"`` the Python LeafSystems
+    * ``continuous`` (:data:`~vtc_drake.plan.CONTINUOUS`): ``"reference"`` the Python LeafSystems
       ``device`` (:class:`HapticDevice`), ``observer`` (:class:`ForceObserver`) and ``human``;
       ``"compiled"`` Drake systems built from the same equations
       (:mod:`vtc_drake.systems.symbolic_backend`: ``device`` an ``Integrator`` of
       ``device_dynamics``, the hand a ``TrajectorySource`` and a ``MatrixGain``);
       ``"plant"`` the device as a continuous ``MultibodyPlant`` (``device_plant``, with
       ``device_damping``, ``device_force``) for URDF arms and long chains
-      (:func:`multibody_device_model`). The device state is ``[q, v]`` in every case; with
+      (:func:`~vtc_drake.plan.plant_device`). The device state is ``[q, v]`` in every case; with
       ``track_energy``, the energy integrals are their own system ``energy``
       (:data:`~vtc_drake.systems.haptic_device.ENERGY_STATES`).
-    * ``servo`` (:data:`SERVOS`): ``"modular"`` the discrete systems ``coupling``
+    * ``servo`` (:data:`~vtc_drake.plan.SERVOS`): ``"modular"`` the discrete systems ``coupling``
       (:class:`Coupling`), ``proxy`` (:class:`VirtualProxy`), ``walls`` (:class:`VirtualWalls`,
       absent without walls) and, when sampled, ``observer`` (:class:`DiscreteForceObserver`);
       ``"fused"`` all of them as one ``servo`` (:class:`HapticServo`, compiled kernels). The

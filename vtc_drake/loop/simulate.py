@@ -244,7 +244,7 @@ def simulate(scenario: Scenario | LoopPlan, *, duration: float | None = None, me
         scenario = scenario.scenario  # resolved again below, with the duration
     if not isinstance(scenario, (Scenario, LoopPlan)):
         raise ConfigError(f"simulate: scenario={scenario!r} must be a Scenario (a built-in one: "
-                          "vtc_drake.config.scenarios.get_scenario(name)) or its LoopPlan")
+                          "vtc_drake.scenarios.get_scenario(name)) or its LoopPlan")
     if duration is not None:
         duration = finite("duration", duration)
         if not duration > 0:

@@ -77,7 +77,7 @@ def wall_table(walls, n: int) -> np.ndarray:
 
 def contact_table(walls: np.ndarray, geometry: "ProxyGeometry | None", q) -> np.ndarray:
     """The contact rows of one tick, as both servos take them: the walls' constant rows, then
-    the objects' at the proxy's ``q`` (:meth:`ProxyGeometry.rows_of_scalar`, so AutoDiff
+    the objects' at the proxy's ``q`` (:meth:`~vtc_drake.models.geometry.ProxyGeometry.rows_of_scalar`, so AutoDiff
     ``q`` gives rows with derivatives). ``q`` None gives inert object rows; so does a
     non-finite ``q`` on SceneGraph's path (no query at NaN). The closed forms take a NaN
     ``q`` to NaN rows, which the servo tick's own input check refuses before any arithmetic.

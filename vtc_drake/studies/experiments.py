@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from vtc_drake.config import Scenario
-from vtc_drake.config.scenarios import contact_task, inertia_scaling, saturation
+from vtc_drake.scenarios import contact_task, inertia_scaling, saturation
 from vtc_drake.errors import ConfigError
 from vtc_drake.files import atomic_write_text, to_jsonable
 from vtc_drake.loop.simulate import SimulationResult, simulate

@@ -26,7 +26,7 @@ class _CouplingCalcs:
 
     def _set_parameters(self, kind, device_model, proxy_model, period, B_vc, K_vc, b_v, eta,
                         coupling_terms, q1_0, num_walls, device_state_size, passivity):
-        """The parameters of :meth:`Coupling_._construct`, checked and stored; returns ``n`` and
+        """The parameters of ``Coupling_._construct``, checked and stored; returns ``n`` and
         the initial passivity state ``P0``."""
         if kind not in ("vc", "transparent"):
             coupling_kind(kind)  # names the current spelling of an old one

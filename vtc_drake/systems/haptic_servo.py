@@ -278,7 +278,7 @@ class HapticServo(LeafSystem):
         return self._tick(*args, periods=periods)
 
     def _rows(self, q):
-        """The contact rows of this tick (:func:`~vtc_drake.models.geometry.contact_table`)."""
+        """The contact rows of this tick (:func:`~vtc_drake.models.contact.contact_table`)."""
         return contact_table(self._walls, self.geometry, q)
 
     def _tick(self, x, tau_prev, q1, v1, human_force, applied_torque, *, periods=None):

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from vtc_drake.config import with_coupling
-from vtc_drake.config.scenarios import get_scenario
+from vtc_drake.scenarios import get_scenario
 from vtc_drake.models.geometry import scenario_geometry
 from vtc_drake.output.figures import Panel, Series, time_series_figure
 from vtc_drake.servo import kernels

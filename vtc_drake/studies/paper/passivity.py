@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from vtc_drake.config import EnergyTank, ImpedanceHand, NoPassivity, PoPc
-from vtc_drake.config.scenarios import contact_task
+from vtc_drake.scenarios import contact_task
 from vtc_drake.loop.guard import SimulationStopped
 from vtc_drake.loop.simulate import simulate
 from vtc_drake.measure.ledger import energy_ledger, log_columns

@@ -41,7 +41,7 @@ QUICK_GAINS = ["coupling.K_vc=[0.1, 100.0]", "coupling.B_vc=[0.0, 0.1]"]
 
 
 def spec(quick: bool = False, which: str = "hand"):
-    from vtc_drake.config.scenarios import get_scenario
+    from vtc_drake.scenarios import get_scenario
     from vtc_drake.studies.sweep import make_spec
 
     if which == "hand":

@@ -6,14 +6,14 @@ grid point. Each case is simulated and/or analysed, and its metrics become one r
 Parquet table, with its parameters, seed, status and wall time; a case that fails is a row
 with its error. The package's modules, each depending only on those before it:
 
-* :mod:`.metrics`: the metric registry (:data:`METRICS`, :func:`register_metric`) and the
+* :mod:`~vtc_drake.studies.sweep.metrics`: the metric registry (:data:`METRICS`, :func:`register_metric`) and the
   built-in metrics;
-* :mod:`.spec`: the definition (:class:`SweepSpec`, its axes, draws and cases; the
+* :mod:`~vtc_drake.studies.sweep.spec`: the definition (:class:`SweepSpec`, its axes, draws and cases; the
   ``--grid`` and ``--random`` languages, the seeding of the draws);
-* :mod:`.store`: the sweep's folder (``results.parquet``, ``sweep.json``, the parts of an
+* :mod:`~vtc_drake.studies.sweep.store`: the sweep's folder (``results.parquet``, ``sweep.json``, the parts of an
   unfinished sweep; :func:`read_results`);
-* :mod:`.figures`: the figures and ``index.html`` (a Jinja2 template);
-* :mod:`.runner`: one case's row, a batch (a Dask task), the whole sweep (:func:`run_sweep`:
+* :mod:`~vtc_drake.studies.sweep.figures`: the figures and ``index.html`` (a Jinja2 template);
+* :mod:`~vtc_drake.studies.sweep.runner`: one case's row, a batch (a Dask task), the whole sweep (:func:`run_sweep`:
   a Dask ``LocalCluster``, a running scheduler, or this process), resumable.
 """
 

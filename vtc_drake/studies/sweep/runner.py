@@ -1,7 +1,7 @@
 """Running a sweep's cases: one case's row, a batch of them (a Dask task), the whole sweep.
 
-Each case is simulated and/or analysed, and its metrics (:mod:`.metrics`) become one row of
-the sweep's table (:mod:`.store`), with its parameters, seed, status and wall time; a case
+Each case is simulated and/or analysed, and its metrics (:mod:`~vtc_drake.studies.sweep.metrics`) become one row of
+the sweep's table (:mod:`~vtc_drake.studies.sweep.store`), with its parameters, seed, status and wall time; a case
 that fails is a row with its error.
 
 Where it runs (:func:`run_sweep`): a Dask ``LocalCluster`` of ``workers`` processes (default),
