@@ -27,6 +27,7 @@ from vtc_drake.loop.guard import SimulationStopped
 from vtc_drake.loop.simulate import simulate
 from vtc_drake.measure.ledger import energy_ledger, log_columns, read_log
 from vtc_drake.plan import arm_models as device_models
+from vtc_drake.plan import resolve
 
 T = 1e-3
 
@@ -299,8 +300,9 @@ def test_a_hand_in_the_contact_band_destabilises_the_bare_coupling_and_either_me
 def test_bad_passivity_settings_name_their_field(tmp_path, text, field):
     f = tmp_path / "s.yaml"
     f.write_text(f"coupling: !TransparentCoupling\n  passivity: {text}\n")
+    s = load_scenario(f)  # parsed; the values are checked by the plan
     with pytest.raises(ConfigError, match=field.replace(".", r"\.")):
-        load_scenario(f)
+        resolve(s)
 
 
 def test_the_standard_coupling_has_no_passivity_setting(tmp_path):
@@ -372,7 +374,7 @@ def test_the_pcs_device_damper_is_checked_against_the_inertia_estimate(tmp_path)
     f.write_text("device: {inertia_estimate_scale: 1.6}\ncoupling: !TransparentCoupling\n"
                  "  passivity: !PoPc {max_device_damping: 1.5}\n")
     with pytest.raises(ConfigError, match="max_device_damping.*inertia_estimate_scale"):
-        load_scenario(f)
+        resolve(load_scenario(f))
     f.write_text("device: {inertia_estimate_scale: 1.6}\ncoupling: !TransparentCoupling\n"
                  "  passivity: !PoPc {max_device_damping: 0.5}\n")
-    load_scenario(f)
+    resolve(load_scenario(f))

@@ -1,7 +1,8 @@
 """The checks every config field is made of: one value, a per-joint list, a gain matrix.
-Each raises :class:`~vtc_drake.errors.ConfigError` naming the field's path and the value."""
+Each raises :class:`~vtc_drake.errors.ConfigError` naming the field's path and the value.
 
-from __future__ import annotations
+No ``from __future__ import annotations`` here: Drake's YAML loader reads the dataclasses'
+field types (``GainMatrix.rows``) as objects, not strings."""
 
 import dataclasses as dc
 import math

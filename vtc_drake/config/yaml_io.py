@@ -196,7 +196,8 @@ def parse_scenario(text: str, where: str, defaults=None) -> Scenario:
         return yaml_load_typed(schema=Scenario, data=text, defaults=defaults)
     except ConfigError:
         raise
-    except (RuntimeError, ValueError, TypeError) as e:  # Drake: unknown keys, type errors
+    except (RuntimeError, ValueError, TypeError, AssertionError) as e:  # Drake: unknown keys,
+        # type errors (a mapping where a list is due fails an assertion of its loader)
         raise ConfigError(f"{where}: {' '.join(str(e).split())}") from None
 
 
