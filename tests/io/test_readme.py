@@ -5,13 +5,19 @@
 * each ```yaml block through the project's own loader (``load_scenario``: Drake's
   ``yaml_load_typed``, tagged variants, the schema's checks), a whole scenario as it is, a
   fragment (no ``name:``) in place of those keys of a built-in scenario, then simulated briefly;
-* each ``vtc ...`` command of the ```bash blocks and of the indented command blocks as a
-  subprocess of the installed ``vtc``, in a temporary folder, bounded (short durations, small
-  grids; see :func:`bounded`). A command that fails fails its block's test with its output.
+* each ``vtc ...`` command of the ```bash blocks and of the indented command blocks, in a
+  temporary folder, bounded (short durations, small grids; see :func:`bounded`): the first one
+  of each block (and each background one, ``... &``, which runs while the next one does) as a
+  subprocess of the installed ``vtc``, so the console entry point is run as the README shows
+  it; the others in this process, through ``vtc_drake.cli.main`` (each subprocess pays the
+  interpreter, the imports and the kernels' loading, seconds). A command that fails fails its
+  block's test with its output.
 """
 
 from __future__ import annotations
 
+import contextlib
+import io
 import os
 import re
 import shlex
@@ -267,6 +273,32 @@ def _run(argv, cwd, env, timeout=240):
     return res
 
 
+def _run_in_process(argv, cwd) -> None:
+    """``argv`` (``vtc ...``) through ``vtc_drake.cli.main`` in this process, in ``cwd``, its
+    stdin empty (as a subprocess's ``DEVNULL``) and its output captured for the message; the
+    environment is the caller's (:func:`test_each_command_block_runs` sets the subprocesses'
+    one in ``os.environ``)."""
+    from vtc_drake.cli import main
+
+    out, err, here = io.StringIO(), io.StringIO(), os.getcwd()
+    with open(os.devnull) as devnull:
+        stdin = sys.stdin
+        try:
+            os.chdir(cwd)
+            sys.stdin = devnull
+            with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+                try:
+                    code = main(argv[1:])
+                except SystemExit as e:  # argparse's --version (0) or a usage error (2)
+                    code = e.code if isinstance(e.code, int) else (0 if e.code is None else 1)
+        finally:
+            sys.stdin = stdin
+            os.chdir(here)
+    assert code == 0, (
+        f"`{shlex.join(argv)}` (in process) exited {code}\nstderr:\n{err.getvalue()}\n"
+        f"stdout (end):\n{out.getvalue()[-2000:]}")
+
+
 def _start(argv, cwd, env) -> subprocess.Popen:
     """``argv`` in the background; a servo once it answers (what the README's comment
     says: ``vtc serve`` warms the kernels up, then answers)."""
@@ -282,7 +314,9 @@ def _start(argv, cwd, env) -> subprocess.Popen:
 
 def _run_block(code: str, cwd: Path, env: dict) -> int:
     """The block's commands, bounded; a background command is waited for after the next
-    foreground one. The number of commands run."""
+    foreground one. The first command run and each background one as a subprocess of the
+    installed ``vtc``, the others in this process (:func:`_run_in_process`). The number of
+    commands run."""
     vtc = shutil.which("vtc", path=str(BIN))
     assert vtc, f"no vtc beside {sys.executable}"
     port, ran, background = _free_port(), 0, []
@@ -295,7 +329,10 @@ def _run_block(code: str, cwd: Path, env: dict) -> int:
             if bg:
                 background.append((argv, _start(argv, cwd, env)))
                 continue
-            _run(argv, cwd, env)
+            if ran == 1:  # the console entry point, as the README shows it
+                _run(argv, cwd, env)
+            else:
+                _run_in_process(argv, cwd)
             for a, p in background:
                 printed, _ = p.communicate(timeout=60)
                 assert p.returncode == 0, f"`{shlex.join(a)}` exited {p.returncode}:\n{printed}"
@@ -316,12 +353,15 @@ COMMAND_IDS = [f"{'bash' if i < N_BASH else 'indented'}-line{n}"
 
 @pytest.mark.slow
 @pytest.mark.parametrize("line,code", COMMANDS, ids=COMMAND_IDS)
-def test_each_command_block_runs(line, code, tmp_path):
+def test_each_command_block_runs(line, code, tmp_path, monkeypatch):
     """Each ``vtc`` command of the block, bounded (:func:`bounded`), in a temporary folder
-    holding the README's scenario as ``my_scenario.yaml``."""
+    holding the README's scenario as ``my_scenario.yaml``; the commands run in this process
+    see the subprocesses' environment."""
     (tmp_path / "my_scenario.yaml").write_text(SCENARIO_YAML)
     env = dict(os.environ, PATH=f"{BIN}{os.pathsep}{os.environ.get('PATH', '')}")
     env.pop("VTC_PROGRESS", None)
+    monkeypatch.setenv("PATH", env["PATH"])
+    monkeypatch.delenv("VTC_PROGRESS", raising=False)
     ran = _run_block(code, tmp_path, env)
     if not ran:  # every command skipped, each for its reason
         reasons = [skipped for *_, skipped in commands(code)]
