@@ -25,7 +25,7 @@ def test_a_slider_moved_in_the_browser_moves_the_hand_and_is_logged(tmp_path):
     sync_api = pytest.importorskip("playwright.sync_api", reason="playwright is not installed")
     port, out = _free_port(), tmp_path / "play"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "vtc_drake.cli", "play", "contact-task", "--duration", "6",
+        [sys.executable, "-m", "vtc_drake.cli", "play", "contact-task", "--duration", "10",
          "--port", str(port), "--out", str(out)],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
@@ -71,7 +71,9 @@ def test_a_slider_moved_in_the_browser_moves_the_hand_and_is_logged(tmp_path):
     header = (out / "log.csv").read_text().splitlines()[0].split(",")
     t, q0 = data[:, header.index("t")], data[:, header.index("q_device_0")]
     assert abs(q0[t < t_change]).max() < 0.05  # at rest before the change
-    assert t_change < 5.0 and q0[-1] > 0.3  # the hand's impedance pulled it towards 0.6
+    # at least 1 s of the 10 s after the change (a loaded machine takes seconds to move the
+    # slider): the hand's impedance pulled the device towards 0.6
+    assert t_change < 9.0 and q0[-1] > 0.3
     run = json.loads((out / "run.json").read_text())
     assert run["status"] == "complete" and 0.8 < run["realtime_factor"] < 1.05
 

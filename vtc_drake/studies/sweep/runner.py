@@ -320,7 +320,9 @@ def local_cluster(n: int, **kw):
     """A Dask ``LocalCluster`` for sweeps: ``n`` worker processes of one thread each (a case
     is one single-threaded simulation), the dashboard on a free port, the workers' statistical
     profiler off (it samples every worker's stack every 10 ms: about a tenth of a case's
-    time on this machine)."""
+    time on this machine), and its logs silenced but for critical ones: a case's own failure
+    is its row, and at Ctrl-C a worker whose heartbeat meets the closing scheduler would
+    otherwise print Dask's traceback to the user's terminal."""
     import logging
 
     import dask
@@ -328,7 +330,7 @@ def local_cluster(n: int, **kw):
 
     with dask.config.set({"distributed.worker.profile.enabled": False}):
         return LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                            dashboard_address=":0", silence_logs=logging.ERROR, **kw)
+                            dashboard_address=":0", silence_logs=logging.CRITICAL, **kw)
 
 
 def _close(client, cluster) -> None:
