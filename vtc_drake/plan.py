@@ -26,15 +26,19 @@ import numpy as np
 from vtc_drake.config import ObserverConfig, Scenario
 from vtc_drake.errors import ConfigError
 from vtc_drake.models import ClosedFormPlanarChain, ManipulatorModel, MultibodyManipulator
-from vtc_drake.models.contact import Wall, wall_table
+from vtc_drake.models.contact import Wall, check_walls, wall_table
 from vtc_drake.models.hand import HandTrajectory
+from vtc_drake.systems.common import as_square, as_vector
 
 __all__ = [
     "BACKENDS",
     "CONTINUOUS",
     "SERVOS",
     "ArmModels",
+    "CouplingParams",
     "LoopPlan",
+    "ObserverParams",
+    "ServoParams",
     "arm_model",
     "arm_models",
     "compilable",
@@ -76,6 +80,139 @@ class ArmModels:
 
 
 @dc.dataclass(frozen=True)
+class CouplingParams:
+    """What a built-in coupling (:class:`~vtc_drake.systems.coupling.Coupling`, and the
+    coupling part of the fused servo) runs with, checked once by :meth:`make` (frozen; the
+    arrays are read-only n x n / (n,) floats). ``passivity`` is the transparent coupling's
+    passivation (:class:`~vtc_drake.config.NoPassivity` for the standard one);
+    ``num_walls`` the proxy's contact rows."""
+
+    kind: str
+    period: float
+    B_vc: np.ndarray
+    K_vc: np.ndarray
+    b_v: np.ndarray
+    eta: float
+    coupling_terms: bool
+    q1_0: np.ndarray
+    num_walls: int
+    passivity: object
+
+    @property
+    def n(self) -> int:
+        return self.B_vc.shape[0]
+
+    @classmethod
+    def make(cls, kind, n: int, period, B_vc, K_vc, b_v, *, eta=1.0, coupling_terms=False,
+             q1_0=None, num_walls=0, passivity=None) -> "CouplingParams":
+        """The parameters, checked (:class:`~vtc_drake.errors.ConfigError` naming the bad
+        one): ``kind`` ``"vc"`` or ``"transparent"``, ``period`` and ``eta`` > 0, the gains a
+        scalar, a per-joint vector (the diagonal) or an n x n matrix, ``q1_0`` (n,)."""
+        from vtc_drake.config import NoPassivity, coupling_kind
+
+        if kind not in ("vc", "transparent"):
+            coupling_kind(kind)  # names the current spelling of an old one
+            raise ConfigError(f"coupling kind={kind!r} must be 'vc' or 'transparent' "
+                              "(the built-in couplings)")
+        if not period > 0:
+            raise ConfigError(f"period={period!r} must be > 0")
+        if not eta > 0:
+            raise ConfigError(f"eta={eta!r} must be > 0")
+        return cls(
+            kind=kind, period=float(period), B_vc=_frozen(as_square("B_vc", B_vc, n)),
+            K_vc=_frozen(as_square("K_vc", K_vc, n)), b_v=_frozen(as_square("b_v", b_v, n)),
+            eta=float(eta), coupling_terms=bool(coupling_terms),
+            q1_0=_frozen(np.zeros(n) if q1_0 is None else as_vector("device.q0", q1_0, n)),
+            num_walls=int(num_walls),
+            passivity=NoPassivity() if passivity is None or kind != "transparent"
+            else passivity)
+
+
+@dc.dataclass(frozen=True)
+class ObserverParams:
+    """The fused servo's own sampled observer: gain ``Y`` (n x n), the device damping
+    ``b̂_d`` (n,) and whether it reads the applied torque (anti-wind-up)."""
+
+    Y: np.ndarray
+    damping: np.ndarray
+    antiwindup: bool = True
+
+
+@dc.dataclass(frozen=True)
+class ServoParams:
+    """What the fused servo (:class:`~vtc_drake.systems.haptic_servo.HapticServo`) runs with
+    beyond its coupling's :class:`CouplingParams`: the proxy's start, its own sampled observer
+    (or None), whether the coupling reads the ``human_force`` input, the walls, the dropped
+    ticks (a bool per tick, or None) and a variable rate's tick times (or None). Checked once
+    by :meth:`make`."""
+
+    coupling: CouplingParams
+    proxy_q0: np.ndarray
+    proxy_v0: np.ndarray
+    observer: ObserverParams | None
+    use_input_force: bool
+    walls: tuple
+    dropped: np.ndarray | None
+    tick_times: np.ndarray | None
+
+    @property
+    def n(self) -> int:
+        return self.coupling.n
+
+    @classmethod
+    def make(cls, coupling: CouplingParams, walls=(), *, proxy_q0=None, proxy_v0=None,
+             observer=None, antiwindup=True, use_input_force=None, dropped=None,
+             tick_times=None) -> "ServoParams":
+        """The parameters, checked: ``observer = (Y, b̂_d)`` or None; ``use_input_force``
+        defaults to "when there is no own observer" (one of them is needed)."""
+        n = coupling.n
+        own = observer is not None
+        use_input_force = (not own) if use_input_force is None else bool(use_input_force)
+        if not (own or use_input_force):
+            raise ConfigError("HapticServo needs an observer or use_input_force=True")
+        if own:
+            Y, b_obs = observer
+            observer = ObserverParams(_frozen(as_square("observer gain", Y, n)),
+                                      _frozen(as_vector("observer damping", b_obs, n)),
+                                      bool(antiwindup))
+        vec = (lambda name, x: _frozen(np.zeros(n) if x is None else as_vector(name, x, n)))
+        return cls(coupling=coupling, proxy_q0=vec("proxy.q0", proxy_q0),
+                   proxy_v0=vec("proxy.v0", proxy_v0), observer=observer,
+                   use_input_force=use_input_force, walls=check_walls(walls, n),
+                   dropped=None if dropped is None else _frozen(np.asarray(dropped, bool)),
+                   tick_times=None if tick_times is None
+                   else _frozen(np.asarray(tick_times, float)))
+
+
+def coupling_params(s: Scenario, n: int, num_walls: int) -> CouplingParams | None:
+    """The :class:`CouplingParams` of a validated scenario's built-in coupling (None for a
+    ``CustomCoupling``)."""
+    cc = s.coupling
+    if cc.kind == "custom":
+        return None
+    B_vc, K_vc, b_v = cc.matrices(n)
+    return CouplingParams.make(cc.kind, n, s.period, B_vc, K_vc, b_v, eta=cc.eta,
+                               coupling_terms=cc.coupling_terms, q1_0=s.device.q0,
+                               num_walls=num_walls, passivity=cc.passivity)
+
+
+def servo_params(s: Scenario, coupling: CouplingParams, walls, *, observer_gain=None,
+                 dropped=None, tick_times=None) -> ServoParams:
+    """The fused servo's :class:`ServoParams` of a validated scenario (its own observer when
+    the observer is sampled; ``observer_gain`` the plan's gain matrix)."""
+    n = coupling.n
+    sampled = s.observer.sampling == "discrete"
+    if sampled and observer_gain is None:
+        observer_gain = s.observer.gain_matrix(n)
+    return ServoParams.make(
+        coupling, walls, proxy_q0=s.proxy.q0, proxy_v0=s.proxy.v0,
+        observer=(observer_gain, s.device.damping) if sampled else None,
+        antiwindup=s.observer.antiwindup,
+        use_input_force=s.coupling.human_force == "true" or not sampled,
+        dropped=dropped if s.faults.dropped_ticks > 0 else None, tick_times=tick_times)
+
+
+@dc.dataclass(frozen=True)
 class LoopPlan:
     """A scenario resolved: validated once, every decoded object built once (frozen; the
     arrays are read-only). ``scenario`` is the plan's own validated copy: read it, do not
@@ -97,6 +234,10 @@ class LoopPlan:
     tick_times: np.ndarray | None  # a variable rate's tick times (None: every period)
     continuous: str
     servo: str
+    #: the built-in coupling's parameters (None for a ``CustomCoupling``)
+    coupling_params: CouplingParams | None = None
+    #: the fused servo's parameters (None for a ``CustomCoupling``)
+    servo_params: ServoParams | None = None
 
     @property
     def variable_rate(self) -> bool:
@@ -364,15 +505,20 @@ def resolve(scenario: Scenario, *, backend: str = "python", continuous: str | No
     noise, dropped = (fault_draws(f, n, s.num_ticks + 2)
                       if f.velocity_noise > 0 or f.dropped_ticks > 0
                       else (np.zeros((0, n)), np.zeros(0, bool)))
+    gain = _frozen(s.observer.gain_matrix(n))
+    rows = num_contact_rows(s)
+    cparams = coupling_params(s, n, rows)
+    sparams = None if cparams is None else servo_params(
+        s, cparams, walls, observer_gain=gain, dropped=dropped, tick_times=schedule)
     return LoopPlan(
         scenario=s, n=n, period=float(s.period), num_ticks=s.num_ticks, models=models,
         walls=walls, wall_rows=_frozen(wall_table(walls, n)),
-        num_contact_rows=num_contact_rows(s),
+        num_contact_rows=rows,
         geometry=geometry, hand=HandTrajectory(s.human.waypoints, s.human.sine),
-        observer_gain=_frozen(s.observer.gain_matrix(n)),
+        observer_gain=gain,
         velocity_noise=_frozen(noise), dropped=_frozen(dropped),
         tick_times=None if schedule is None else _frozen(schedule),
-        continuous=continuous, servo=servo)
+        continuous=continuous, servo=servo, coupling_params=cparams, servo_params=sparams)
 
 
 def plan_of(x, **choices) -> LoopPlan:

@@ -9,7 +9,7 @@ from conftest import contact_run
 
 from vtc_drake.config import paper_device_arm, paper_proxy_arm
 from vtc_drake.models import passive_decomposition
-from vtc_drake.plan import arm_model
+from vtc_drake.plan import CouplingParams, arm_model
 from vtc_drake.servo.layouts import proxy_layout
 from vtc_drake.systems.coupling import Coupling
 
@@ -23,8 +23,9 @@ def setup(kind, eta=1.0, terms=False, seed=0):
     rng = np.random.default_rng(seed)
     dev = arm_model(paper_device_arm(), "arm", scale=1.2)  # an estimate, not the true device
     prx = arm_model(paper_proxy_arm(), "arm")
-    c = Coupling(kind, dev, prx, T, B, K, BV, eta=eta, coupling_terms=terms, num_walls=1,
-                 device_state_size=4)
+    params = CouplingParams.make(kind, 2, T, B, K, BV, eta=eta, coupling_terms=terms,
+                                 num_walls=1)
+    c = Coupling(params, dev, prx, device_state_size=4)
     ctx = c.CreateDefaultContext()
     lay = proxy_layout(2, 1)
     q1_prev = rng.normal(0, 0.5, 2)

@@ -16,6 +16,7 @@ from vtc_drake.errors import ConfigError
 from vtc_drake.loop.simulate import simulate
 from vtc_drake.models import ClosedFormPlanarChain
 from vtc_drake.models.contact import Wall, wall_table
+from vtc_drake.plan import CouplingParams, ServoParams
 from vtc_drake.servo import equations, kernels
 from vtc_drake.servo.layouts import ServoLayout, observer_layout, servo_options
 from vtc_drake.systems.haptic_servo import HapticServo
@@ -211,16 +212,25 @@ def test_servo_tick_is_a_pure_function_a_hardware_loop_can_call():
 
 
 def test_servo_rejects_bad_parameters_naming_them():
+    """The checks run when the parameters are made (the plan's layer), not in the system."""
     m = chain(2)
+
+    def servo(kind="vc", period=1e-3, B_vc=1, walls=(), *, eta=1.0, **kw):
+        c = CouplingParams.make(kind, 2, period, B_vc, 1, 1, eta=eta)
+        return HapticServo(ServoParams.make(c, walls, **kw), m, m)
+
+    assert servo().n == 2
     with pytest.raises(ConfigError, match="kind='x'"):
-        HapticServo("x", m, m, 1e-3, 1, 1, 1)
+        servo("x")
     with pytest.raises(ConfigError, match="period=0"):
-        HapticServo("vc", m, m, 0.0, 1, 1, 1)
+        servo(period=0.0)
     with pytest.raises(ConfigError, match="eta=-1"):
-        HapticServo("transparent", m, m, 1e-3, 1, 1, 1, eta=-1.0)
+        servo("transparent", eta=-1.0)
     with pytest.raises(ConfigError, match=r"walls\[0\].joint=5"):
-        HapticServo("vc", m, m, 1e-3, 1, 1, 1, [Wall(joint=5, position=0.0)])
+        servo(walls=[Wall(joint=5, position=0.0)])
     with pytest.raises(ConfigError, match="B_vc has shape"):
-        HapticServo("vc", m, m, 1e-3, np.ones(3), 1, 1)
+        servo(B_vc=np.ones(3))
     with pytest.raises(ConfigError, match="observer or use_input_force"):
-        HapticServo("vc", m, m, 1e-3, 1, 1, 1, use_input_force=False)
+        servo(use_input_force=False)
+    with pytest.raises(ConfigError, match="proxy model has 3 joints"):
+        HapticServo(ServoParams.make(CouplingParams.make("vc", 2, 1e-3, 1, 1, 1)), m, chain(3))

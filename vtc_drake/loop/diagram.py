@@ -388,8 +388,7 @@ def add_modular_servo(loop: _Loop) -> None:
         loop.estimate = observer.GetOutputPort("human_torque_estimate")
         loop.observer_torque_in = observer.GetInputPort("torque")
     m = loop.plan.num_contact_rows
-    coupling = loop.add("coupling", make_coupling_system(
-        s, est_model, proxy_model, num_contact_rows=m))
+    coupling = loop.add("coupling", make_coupling_system(loop.plan, est_model, proxy_model))
     proxy = loop.add("proxy", VirtualProxy(proxy_model, T, s.proxy.q0, s.proxy.v0, m))
     loop.device_torque = coupling.GetOutputPort("device_torque")
     loop.connect(_observer_torque(loop), loop.observer_torque_in)
@@ -432,23 +431,31 @@ def device_models(scenario: Scenario):
     return tuple(arm_models(scenario))
 
 
-def make_coupling_system(scenario: Scenario, device_model, proxy_model, *,
+def make_coupling_system(scenario, device_model, proxy_model, *,
                          num_contact_rows: int | None = None):
-    """The coupling ``LeafSystem`` of ``scenario.coupling``: :class:`Coupling` for the built-in
-    kinds; for a :class:`~vtc_drake.config.CustomCoupling` the system its function returns,
-    called as ``function(config, device_model, proxy_model, period, num_walls,
+    """The coupling ``LeafSystem`` of a plan (:class:`~vtc_drake.plan.LoopPlan`) or of a
+    validated ``scenario``: :class:`Coupling` with the plan's ``coupling_params`` for the
+    built-in kinds; for a :class:`~vtc_drake.config.CustomCoupling` the system its function
+    returns, called as ``function(config, device_model, proxy_model, period, num_walls,
     device_state_size)`` (the device state is ``[q, v]``: ``2 n``), checked for the ports of
     :data:`COUPLING_PORTS`. ``num_contact_rows`` is the plan's (counted from the scenario when
     not given)."""
+    from vtc_drake.plan import LoopPlan, coupling_params
     from vtc_drake.plan import num_contact_rows as count_rows
 
+    plan = scenario if isinstance(scenario, LoopPlan) else None
+    if plan is not None:
+        scenario = plan.scenario
     cc, n, T = scenario.coupling, scenario.num_joints, scenario.period
-    m = count_rows(scenario) if num_contact_rows is None else num_contact_rows
+    if num_contact_rows is not None:
+        m = num_contact_rows
+    else:
+        m = plan.num_contact_rows if plan is not None else count_rows(scenario)
     if cc.kind != "custom":
-        B_vc, K_vc, b_v = cc.matrices(n)
-        return Coupling(cc.kind, device_model, proxy_model, T, B_vc, K_vc, b_v, eta=cc.eta,
-                        coupling_terms=cc.coupling_terms, q1_0=scenario.device.q0,
-                        num_walls=m, passivity=cc.passivity)
+        params = plan.coupling_params if plan is not None and (
+            num_contact_rows is None or num_contact_rows == plan.num_contact_rows) \
+            else coupling_params(scenario, n, m)
+        return Coupling(params, device_model, proxy_model)
     try:
         system = cc.factory()(cc, device_model, proxy_model, T, m, 2 * n)
     except ConfigError:

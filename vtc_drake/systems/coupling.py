@@ -8,8 +8,6 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector_, LeafSystem_, ValueProducer
 from pydrake.systems.scalar_conversion import TemplateSystem
 
-from vtc_drake.config import NoPassivity, coupling_kind
-from vtc_drake.errors import ConfigError
 from vtc_drake.servo import kernels
 from vtc_drake.servo.equations import P_LEVEL, P_SCALE, passivity_size
 from vtc_drake.servo.layouts import coupling_layout, proxy_layout
@@ -24,35 +22,27 @@ class _CouplingCalcs:
     work done once per tick (a cache entry, from the pre-tick context), the state update and
     the device torque."""
 
-    def _set_parameters(self, kind, device_model, proxy_model, period, B_vc, K_vc, b_v, eta,
-                        coupling_terms, q1_0, num_walls, device_state_size, passivity):
-        """The parameters of ``Coupling_._construct``, checked and stored; returns ``n`` and
-        the initial passivity state ``P0``."""
-        if kind not in ("vc", "transparent"):
-            coupling_kind(kind)  # names the current spelling of an old one
-            raise ConfigError(f"coupling kind={kind!r} must be 'vc' or 'transparent'")
-        n = device_model.n
+    def _set_parameters(self, params, device_model, proxy_model, device_state_size):
+        """Store the checked :class:`~vtc_drake.plan.CouplingParams` of ``Coupling_._construct``
+        (the models must have its ``n`` joints); returns ``n`` and the initial passivity
+        state ``P0``."""
+        n = params.n
+        check_n("device model", device_model, n)
         check_n("proxy model", proxy_model, n)
-        if not period > 0:
-            raise ConfigError(f"period={period!r} must be > 0")
-        if not eta > 0:
-            raise ConfigError(f"eta={eta!r} must be > 0")
-        self.kind = kind
+        self.params = params
+        self.kind = params.kind
         self.n = n
-        self.period = float(period)
+        self.period = params.period
         self._dev = device_model
         self._prx = proxy_model
-        self.B_vc = as_square("B_vc", B_vc, n)
-        self.K_vc = as_square("K_vc", K_vc, n)
-        self.b_v = as_square("b_v", b_v, n)
-        self.eta = float(eta)
-        self.coupling_terms = bool(coupling_terms)
-        self._q1_0 = np.zeros(n) if q1_0 is None else np.asarray(q1_0, float)
-        self.num_walls = int(num_walls)
+        self.B_vc, self.K_vc, self.b_v = params.B_vc, params.K_vc, params.b_v
+        self.eta = params.eta
+        self.coupling_terms = params.coupling_terms
+        self._q1_0 = params.q1_0
+        self.num_walls = params.num_walls
         self._lay = proxy_layout(n, self.num_walls)
         #: the feedforward's passivation (``passivity`` of the transparent coupling)
-        self.passivity = NoPassivity() if passivity is None or kind != "transparent" \
-            else passivity
+        self.passivity = params.passivity
         self._own = self.layout = coupling_layout(n, self.passivity.mode)
         P0 = np.zeros(passivity_size(n, self.passivity.mode))
         if self.passivity.mode:
@@ -132,7 +122,10 @@ class _CouplingCalcs:
 @TemplateSystem.define("Coupling_")
 def Coupling_(ScalarT):
     class Impl(_CouplingCalcs, LeafSystem_[ScalarT]):
-        """Hybrid-time coupling between the continuous device and the discrete proxy.
+        """Hybrid-time coupling between the continuous device and the discrete proxy:
+        ``Coupling(params, device_model, proxy_model, *, device_state_size=None)`` with
+        ``params`` a checked :class:`~vtc_drake.plan.CouplingParams` (``plan.coupling_params``)
+        and the estimated device model and the proxy model.
 
         ``kind="vc"`` (paper eq 1), with ``ẏ_k = (q1,k − q1,k−1)/T``::
 
@@ -182,13 +175,11 @@ def Coupling_(ScalarT):
         if NO_TIME_DERIVATIVES is not None:  # no continuous state (systems._common)
             DoCalcTimeDerivatives = NO_TIME_DERIVATIVES
 
-        def _construct(self, kind, device_model, proxy_model, period, B_vc, K_vc, b_v, *,
-                       eta=1.0, coupling_terms=False, q1_0=None, num_walls=0,
-                       device_state_size=None, passivity=None, converter=None):
+        def _construct(self, params, device_model, proxy_model, *, device_state_size=None,
+                       converter=None):
             LeafSystem_[ScalarT].__init__(self, converter)
-            n, P0 = self._set_parameters(kind, device_model, proxy_model, period, B_vc, K_vc,
-                                         b_v, eta, coupling_terms, q1_0, num_walls,
-                                         device_state_size, passivity)
+            n, P0 = self._set_parameters(params, device_model, proxy_model, device_state_size)
+            kind = params.kind
             self._xd = self.DeclareDiscreteState(
                 BasicVector_[ScalarT](np.concatenate([self._q1_0, self._q1_0, np.zeros(n), P0])))
             self.device_state_input = self.DeclareVectorInputPort("device_state",
@@ -228,12 +219,8 @@ def Coupling_(ScalarT):
                                                     update=self._update)
 
         def _construct_copy(self, other, converter=None):
-            Impl._construct(
-                self, other.kind, other._dev, other._prx, other.period, other.B_vc, other.K_vc,
-                other.b_v, eta=other.eta, coupling_terms=other.coupling_terms,
-                q1_0=other._q1_0, num_walls=other.num_walls,
-                device_state_size=other._device_state_size, passivity=other.passivity,
-                converter=converter)
+            Impl._construct(self, other.params, other._dev, other._prx,
+                            device_state_size=other._device_state_size, converter=converter)
 
     return Impl
 
@@ -241,11 +228,21 @@ def Coupling_(ScalarT):
 Coupling = Coupling_[None]
 
 
+def _of_kind(kind, device_model, proxy_model, period, B_vc, K_vc, b_v, device_state_size=None,
+             **kw):
+    from vtc_drake.plan import CouplingParams
+
+    params = CouplingParams.make(kind, device_model.n, period, B_vc, K_vc, b_v, **kw)
+    return Coupling(params, device_model, proxy_model, device_state_size=device_state_size)
+
+
 def VirtualCoupling(device_model, proxy_model, period, B_vc, K_vc, b_v, **kw):
-    """The standard virtual coupling (paper eq 1)."""
-    return Coupling("vc", device_model, proxy_model, period, B_vc, K_vc, b_v, **kw)
+    """The standard virtual coupling (paper eq 1); ``kw`` those of
+    :meth:`~vtc_drake.plan.CouplingParams.make`, and ``device_state_size``."""
+    return _of_kind("vc", device_model, proxy_model, period, B_vc, K_vc, b_v, **kw)
 
 
 def TransparentCoupling(device_model, proxy_model, period, B_vc, K_vc, b_v, *, eta=1.0, **kw):
     """The passive-decomposition coupling (paper eqs 18-19) with inertia scaling ``eta``."""
-    return Coupling("transparent", device_model, proxy_model, period, B_vc, K_vc, b_v, eta=eta, **kw)
+    return _of_kind("transparent", device_model, proxy_model, period, B_vc, K_vc, b_v, eta=eta,
+                    **kw)

@@ -5,13 +5,12 @@ from __future__ import annotations
 import numpy as np
 from pydrake.systems.framework import BasicVector, LeafSystem
 
-from vtc_drake.config import coupling_kind
 from vtc_drake.errors import ConfigError, ServoFault
 from vtc_drake.models import ClosedFormPlanarChain
-from vtc_drake.models.contact import check_walls, contact_table, wall_table
+from vtc_drake.models.contact import contact_table, wall_table
 from vtc_drake.servo import kernels
 from vtc_drake.servo.layouts import ServoLayout, servo_options
-from vtc_drake.systems.common import NO_TIME_DERIVATIVES, as_square, as_vector, check_n, float_terms
+from vtc_drake.systems.common import NO_TIME_DERIVATIVES, as_square, check_n, float_terms
 
 __all__ = ["FAULTS", "HapticServo", "ServoFault", "chain_tables"]
 
@@ -89,64 +88,49 @@ class HapticServo(LeafSystem):
     modular systems' states side by side.
     """
 
-    def __init__(self, kind, device_model, proxy_model, period, B_vc, K_vc, b_v, walls=(), *,
-                 eta=1.0, coupling_terms=False, q1_0=None, proxy_q0=None, proxy_v0=None,
-                 observer=None, antiwindup=True, use_input_force=None,
-                 device_state_size=None, dropped=None, tick_times=None, geometry=None,
-                 passivity=None):
+    def __init__(self, params, device_model, proxy_model, *, device_state_size=None,
+                 geometry=None):
         super().__init__()
-        from vtc_drake.config import NoPassivity
-
+        #: the checked :class:`~vtc_drake.plan.ServoParams` this servo runs with
+        self.params = params
+        c = params.coupling
+        kind = c.kind
         #: the feedforward's passivation (:class:`~vtc_drake.config.EnergyTank`,
-        #: :class:`~vtc_drake.config.PoPc`; None: none)
-        self.passivity = NoPassivity() if passivity is None or kind != "transparent" \
-            else passivity
+        #: :class:`~vtc_drake.config.PoPc`; :class:`~vtc_drake.config.NoPassivity`: none)
+        self.passivity = c.passivity
         #: the objects' contacts (:class:`~vtc_drake.models.geometry.ProxyGeometry`), or None: their
         #: rows follow the walls', queried at the proxy's q_k every tick
         self.geometry = geometry
         #: the tick times t_k of a variable rate (None: every ``period``); the update is then a
         #: forced event, which :func:`vtc_drake.loop.guard.advance` fires at each t_k
-        self.tick_times = None if tick_times is None else np.asarray(tick_times, float)
+        self.tick_times = params.tick_times
         #: ticks that are missed (a bool per tick k; None: none): the update does nothing
-        self.dropped = None if dropped is None else np.asarray(dropped, bool)
-        if kind not in ("vc", "transparent"):
-            coupling_kind(kind)  # names the current spelling of an old one
-            raise ConfigError(f"coupling kind={kind!r} must be 'vc' or 'transparent' "
-                              "(the fused servo runs the built-in couplings)")
-        if not period > 0:
-            raise ConfigError(f"period={period!r} must be > 0")
-        if not eta > 0:
-            raise ConfigError(f"eta={eta!r} must be > 0")
-        n = device_model.n
+        self.dropped = params.dropped
+        n = params.n
+        check_n("device model", device_model, n)
         check_n("proxy model", proxy_model, n)
-        self.n, self.kind, self.period = n, kind, float(period)
+        self.n, self.kind, self.period = n, kind, c.period
         T = self.period
-        walls = check_walls(walls, n)
+        walls = params.walls
         if geometry is not None and geometry.n != n:
             raise ConfigError(f"the geometry's proxy has {geometry.n} joints, not {n}")
         m = len(walls) + (0 if geometry is None else geometry.num_rows)
         self.walls = walls
         self._device_state_size = 2 * n if device_state_size is None else int(device_state_size)
-        self._antiwindup = bool(antiwindup)
-        self._own_observer = observer is not None
-        self._use_input_force = (not self._own_observer) if use_input_force is None \
-            else bool(use_input_force)
-        if not (self._own_observer or self._use_input_force):
-            raise ConfigError("HapticServo needs an observer or use_input_force=True")
-        if observer is not None:
-            Y, b_obs = observer
-            Y = as_square("observer gain", Y, n)
-            b_obs = as_vector("observer damping", b_obs, n)
+        obs = params.observer
+        self._antiwindup = True if obs is None else obs.antiwindup
+        self._own_observer = obs is not None
+        self._use_input_force = params.use_input_force
+        if obs is not None:
+            Y, b_obs = obs.Y, obs.damping
         else:
             Y, b_obs = np.zeros((n, n)), np.zeros(n)
         self._opts = servo_options(transparent=kind == "transparent",
-                                   coupling_terms=bool(coupling_terms), period=T,
-                                   eta=float(eta), own_observer=self._own_observer,
+                                   coupling_terms=c.coupling_terms, period=T,
+                                   eta=c.eta, own_observer=self._own_observer,
                                    input_force=self._use_input_force,
                                    **passivity_options(self.passivity))
-        self._mats = np.ascontiguousarray(np.stack([
-            as_square("B_vc", B_vc, n), as_square("K_vc", K_vc, n), as_square("b_v", b_v, n),
-            Y]))
+        self._mats = np.ascontiguousarray(np.stack([c.B_vc, c.K_vc, c.b_v, Y]))
         self._b_obs = np.ascontiguousarray(b_obs, dtype=float)
         self._walls = wall_table(walls, n)
         self._zero = np.zeros(n)
@@ -154,9 +138,7 @@ class HapticServo(LeafSystem):
         self._chain2 = chain_tables(proxy_model)
         self._terms1 = float_terms(device_model)
         self._terms2 = float_terms(proxy_model)
-        q1_0 = np.zeros(n) if q1_0 is None else as_vector("device.q0", q1_0, n)
-        pq0 = np.zeros(n) if proxy_q0 is None else as_vector("proxy.q0", proxy_q0, n)
-        pv0 = np.zeros(n) if proxy_v0 is None else as_vector("proxy.v0", proxy_v0, n)
+        q1_0, pq0, pv0 = c.q1_0, params.proxy_q0, params.proxy_v0
         lay = self.layout = ServoLayout(n, m, self.passivity.mode)
         self._at = lay.at
         self.proxy_layout = lay.proxy
@@ -173,7 +155,7 @@ class HapticServo(LeafSystem):
             x0[lay.coupling.start("passivity") + kernels.P_LEVEL] = self.passivity.initial
             x0[lay.coupling.start("passivity") + kernels.P_SCALE] = 1.0
         # the torque before the first tick: what the modular coupling outputs (a = 0, q̄ = q0)
-        tau0 = as_square("K_vc", K_vc, n) @ pq0
+        tau0 = c.K_vc @ pq0
         self._xs = self.DeclareDiscreteState(BasicVector(x0))
         self._xt = self.DeclareDiscreteState(BasicVector(tau0))
         self.device_state_input = self.DeclareVectorInputPort("device_state", self._device_state_size)
@@ -193,53 +175,32 @@ class HapticServo(LeafSystem):
         DoCalcTimeDerivatives = NO_TIME_DERIVATIVES
 
     @classmethod
-    def from_scenario(cls, scenario, device_model, proxy_model, *,
+    def from_scenario(cls, scenario, device_model=None, proxy_model=None, *,
                       device_state_size: int | None = None,
                       tick_times=None, geometry=None) -> "HapticServo":
-        """The servo of ``scenario`` (its coupling, walls, proxy start and, when sampled, its
-        observer), with the estimated device model and the proxy model."""
-        from vtc_drake.models.contact import Wall
-        from vtc_drake.models.geometry import scenario_geometry
+        """The servo of ``scenario``: :meth:`from_plan` of its plan
+        (:func:`~vtc_drake.plan.resolve` with the fused servo and ``tick_times``), with the
+        given estimated device model and proxy model (default: the plan's) and ``geometry``
+        (default: the plan's)."""
+        from vtc_drake.plan import resolve
 
-        s, n, T = scenario, scenario.num_joints, scenario.period
-        if geometry is None:
-            geometry = scenario_geometry(s)
-        cc, dev = s.coupling, s.device
-        sampled = s.observer.sampling == "discrete"
-        B_vc, K_vc, b_v = cc.matrices(n)
-        dropped = None
-        if s.faults.dropped_ticks > 0:
-            from vtc_drake.plan import fault_draws
-
-            dropped = fault_draws(s.faults, n, s.num_ticks + 2)[1]
-        return cls(cc.kind, device_model, proxy_model, T, B_vc, K_vc, b_v,
-                   [Wall.from_config(w, T) for w in s.walls], eta=cc.eta,
-                   coupling_terms=cc.coupling_terms, q1_0=dev.q0, proxy_q0=s.proxy.q0,
-                   proxy_v0=s.proxy.v0,
-                   observer=(s.observer.gain_matrix(n), dev.damping) if sampled else None,
-                   antiwindup=s.observer.antiwindup,
-                   use_input_force=cc.human_force == "true" or not sampled,
-                   device_state_size=device_state_size, dropped=dropped,
-                   tick_times=tick_times, geometry=geometry, passivity=cc.passivity)
+        plan = resolve(scenario, backend="fast", servo="fused", tick_times=tick_times)
+        return cls(plan.servo_params,
+                   plan.models.estimate if device_model is None else device_model,
+                   plan.models.proxy if proxy_model is None else proxy_model,
+                   device_state_size=device_state_size,
+                   geometry=plan.geometry if geometry is None else geometry)
 
     @classmethod
     def from_plan(cls, plan, *, device_state_size: int | None = None) -> "HapticServo":
-        """The servo of a :class:`~vtc_drake.plan.LoopPlan`: its coupling, walls, geometry,
-        proxy start, the observer when sampled, the dropped ticks and the tick times, with the
-        plan's estimated device model and proxy model (nothing decoded again)."""
-        s, n = plan.scenario, plan.n
-        cc, dev = s.coupling, s.device
-        sampled = s.observer.sampling == "discrete"
-        B_vc, K_vc, b_v = cc.matrices(n)
-        return cls(cc.kind, plan.models.estimate, plan.models.proxy, plan.period, B_vc, K_vc,
-                   b_v, plan.walls, eta=cc.eta, coupling_terms=cc.coupling_terms, q1_0=dev.q0,
-                   proxy_q0=s.proxy.q0, proxy_v0=s.proxy.v0,
-                   observer=(plan.observer_gain, dev.damping) if sampled else None,
-                   antiwindup=s.observer.antiwindup,
-                   use_input_force=cc.human_force == "true" or not sampled,
-                   device_state_size=device_state_size,
-                   dropped=plan.dropped if s.faults.dropped_ticks > 0 else None,
-                   tick_times=plan.tick_times, geometry=plan.geometry, passivity=cc.passivity)
+        """The servo of a :class:`~vtc_drake.plan.LoopPlan`: its ``servo_params`` (coupling,
+        walls, proxy start, the observer when sampled, the dropped ticks and the tick times),
+        geometry, estimated device model and proxy model (nothing decoded again)."""
+        if plan.servo_params is None:
+            raise ConfigError("the fused servo runs the built-in couplings; a CustomCoupling "
+                              "needs servo='modular'")
+        return cls(plan.servo_params, plan.models.estimate, plan.models.proxy,
+                   device_state_size=device_state_size, geometry=plan.geometry)
 
     def gains(self) -> dict:
         """The coupling's running gains: ``B_vc``, ``K_vc``, ``b_v`` (n x n copies), ``eta`` and
