@@ -35,10 +35,12 @@ class _CouplingCalcs:
         self.period = params.period
         self._dev = device_model
         self._prx = proxy_model
-        self.B_vc, self.K_vc, self.b_v = params.B_vc, params.K_vc, params.b_v
+        # writable copies: a read-only array is another numba type (another compiled kernel)
+        self.B_vc, self.K_vc, self.b_v = (np.array(a) for a in (params.B_vc, params.K_vc,
+                                                                 params.b_v))
         self.eta = params.eta
         self.coupling_terms = params.coupling_terms
-        self._q1_0 = params.q1_0
+        self._q1_0 = np.array(params.q1_0)
         self.num_walls = params.num_walls
         self._lay = proxy_layout(n, self.num_walls)
         #: the feedforward's passivation (``passivity`` of the transparent coupling)

@@ -131,7 +131,8 @@ class HapticServo(LeafSystem):
                                    input_force=self._use_input_force,
                                    **passivity_options(self.passivity))
         self._mats = np.ascontiguousarray(np.stack([c.B_vc, c.K_vc, c.b_v, Y]))
-        self._b_obs = np.ascontiguousarray(b_obs, dtype=float)
+        # a writable copy: a read-only array is another numba type (another compiled kernel)
+        self._b_obs = np.array(b_obs, dtype=float, order="C")
         self._walls = wall_table(walls, n)
         self._zero = np.zeros(n)
         self._chain1 = chain_tables(device_model)
