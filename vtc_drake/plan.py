@@ -28,7 +28,6 @@ from vtc_drake.errors import ConfigError
 from vtc_drake.models import ClosedFormPlanarChain, ManipulatorModel, MultibodyManipulator
 from vtc_drake.models.contact import Wall, check_walls, wall_table
 from vtc_drake.models.hand import HandTrajectory
-from vtc_drake.systems.common import as_square, as_vector
 
 __all__ = [
     "BACKENDS",
@@ -40,6 +39,8 @@ __all__ = [
     "ObserverParams",
     "ServoParams",
     "arm_model",
+    "as_square",
+    "as_vector",
     "arm_models",
     "compilable",
     "fault_draws",
@@ -61,6 +62,31 @@ BACKENDS = ("python", "symbolic", "fast")
 CONTINUOUS = ("reference", "compiled", "plant")
 #: the discrete half: one LeafSystem per element, or all of them fused into one HapticServo
 SERVOS = ("modular", "fused")
+
+
+def as_vector(name: str, x, n: int) -> np.ndarray:
+    a = np.asarray(x, dtype=float).reshape(-1)
+    if a.shape != (n,):
+        raise ConfigError(f"{name} has shape {np.shape(x)}, expected ({n},)")
+    if np.isnan(a).any():
+        raise ConfigError(f"{name}={a.tolist()!r} contains NaN")
+    return a
+
+
+def as_square(name: str, x, n: int) -> np.ndarray:
+    """A gain given as a scalar, a per-joint vector (diagonal) or an n x n matrix."""
+    a = np.asarray(x, dtype=float)
+    if a.ndim == 0:
+        a = a * np.eye(n)
+    elif a.ndim == 1:
+        if a.shape != (n,):
+            raise ConfigError(f"{name} has shape {a.shape}, expected ({n},) or ({n}, {n})")
+        a = np.diag(a)
+    if a.shape != (n, n):
+        raise ConfigError(f"{name} has shape {a.shape}, expected ({n}, {n})")
+    if not np.isfinite(a).all():
+        raise ConfigError(f"{name}={a.tolist()!r} must be finite")
+    return a
 
 
 @dc.dataclass(frozen=True)

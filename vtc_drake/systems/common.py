@@ -6,7 +6,7 @@ import numpy as np
 
 from vtc_drake.errors import ConfigError
 
-__all__ = ["as_vector", "as_square", "clip", "check_n", "float_terms", "model_terms",
+__all__ = ["clip", "check_n", "float_terms", "model_terms",
            "NO_TIME_DERIVATIVES"]
 
 
@@ -32,31 +32,6 @@ def _no_time_derivatives(self, context, derivatives) -> None:
 #: 2-joint task's wall time on Drake 1.58. An empty override costs a Python call instead
 #: (cheaper there; under pybind11 the lookup is cheap and the override is left out).
 NO_TIME_DERIVATIVES = _no_time_derivatives if _pydrake_binds_with_nanobind() else None
-
-
-def as_vector(name: str, x, n: int) -> np.ndarray:
-    a = np.asarray(x, dtype=float).reshape(-1)
-    if a.shape != (n,):
-        raise ConfigError(f"{name} has shape {np.shape(x)}, expected ({n},)")
-    if np.isnan(a).any():
-        raise ConfigError(f"{name}={a.tolist()!r} contains NaN")
-    return a
-
-
-def as_square(name: str, x, n: int) -> np.ndarray:
-    """A gain given as a scalar, a per-joint vector (diagonal) or an n x n matrix."""
-    a = np.asarray(x, dtype=float)
-    if a.ndim == 0:
-        a = a * np.eye(n)
-    elif a.ndim == 1:
-        if a.shape != (n,):
-            raise ConfigError(f"{name} has shape {a.shape}, expected ({n},) or ({n}, {n})")
-        a = np.diag(a)
-    if a.shape != (n, n):
-        raise ConfigError(f"{name} has shape {a.shape}, expected ({n}, {n})")
-    if not np.isfinite(a).all():
-        raise ConfigError(f"{name}={a.tolist()!r} must be finite")
-    return a
 
 
 def clip(x: np.ndarray, lim: np.ndarray) -> np.ndarray:

@@ -11,7 +11,7 @@ from pydrake.systems.scalar_conversion import TemplateSystem
 from vtc_drake.servo import kernels
 from vtc_drake.servo.equations import P_LEVEL, P_SCALE, passivity_size
 from vtc_drake.servo.layouts import coupling_layout, proxy_layout
-from vtc_drake.systems.common import NO_TIME_DERIVATIVES, as_square, check_n, model_terms
+from vtc_drake.systems.common import NO_TIME_DERIVATIVES, check_n, model_terms
 from vtc_drake.systems.virtual_proxy import contact_row_size, impedance_size, walls_from_rows
 
 __all__ = ["Coupling", "Coupling_", "VirtualCoupling", "TransparentCoupling"]

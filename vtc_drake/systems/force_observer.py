@@ -8,9 +8,10 @@ from pydrake.systems.framework import BasicVector_, LeafSystem_, ValueProducer
 from pydrake.systems.scalar_conversion import TemplateSystem
 
 from vtc_drake.errors import ConfigError
+from vtc_drake.plan import as_square, as_vector
 from vtc_drake.servo import kernels
 from vtc_drake.servo.layouts import Layout, observer_layout
-from vtc_drake.systems.common import NO_TIME_DERIVATIVES, as_square, as_vector, model_terms
+from vtc_drake.systems.common import NO_TIME_DERIVATIVES, model_terms
 
 __all__ = [
     "DiscreteForceObserver",

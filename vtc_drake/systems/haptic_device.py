@@ -7,8 +7,9 @@ from pydrake.systems.framework import BasicVector_, LeafSystem_
 from pydrake.systems.scalar_conversion import TemplateSystem
 
 from vtc_drake.errors import ConfigError
+from vtc_drake.plan import as_vector
 from vtc_drake.servo.layouts import device_layout
-from vtc_drake.systems.common import as_vector, clip
+from vtc_drake.systems.common import clip
 
 __all__ = ["HapticDevice", "HapticDevice_", "ENERGY_STATES", "device_derivatives",
            "device_powers"]

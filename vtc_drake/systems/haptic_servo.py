@@ -8,9 +8,10 @@ from pydrake.systems.framework import BasicVector, LeafSystem
 from vtc_drake.errors import ConfigError, ServoFault
 from vtc_drake.models import ClosedFormPlanarChain
 from vtc_drake.models.contact import contact_table, wall_table
+from vtc_drake.plan import as_square
 from vtc_drake.servo import kernels
 from vtc_drake.servo.layouts import ServoLayout, servo_options
-from vtc_drake.systems.common import NO_TIME_DERIVATIVES, as_square, check_n, float_terms
+from vtc_drake.systems.common import NO_TIME_DERIVATIVES, check_n, float_terms
 
 __all__ = ["FAULTS", "HapticServo", "ServoFault", "chain_tables"]
 

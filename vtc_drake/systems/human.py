@@ -3,14 +3,14 @@ and a pure force profile."""
 
 from __future__ import annotations
 
-
 import numpy as np
 from pydrake.systems.framework import LeafSystem, LeafSystem_
 from pydrake.systems.scalar_conversion import TemplateSystem
 
 from vtc_drake.errors import ConfigError
 from vtc_drake.models.hand import HandTrajectory
-from vtc_drake.systems.common import NO_TIME_DERIVATIVES, as_vector
+from vtc_drake.plan import as_vector
+from vtc_drake.systems.common import NO_TIME_DERIVATIVES
 
 __all__ = [
     "HandTrajectory",

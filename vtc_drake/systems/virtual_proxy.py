@@ -8,9 +8,10 @@ from pydrake.systems.framework import BasicVector_, LeafSystem_
 from pydrake.systems.scalar_conversion import TemplateSystem
 
 from vtc_drake.errors import ConfigError
+from vtc_drake.plan import as_vector
 from vtc_drake.servo import kernels
 from vtc_drake.servo.layouts import proxy_layout
-from vtc_drake.systems.common import NO_TIME_DERIVATIVES, as_vector, model_terms
+from vtc_drake.systems.common import NO_TIME_DERIVATIVES, model_terms
 
 __all__ = [
     "VirtualProxy",
