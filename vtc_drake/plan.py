@@ -441,16 +441,12 @@ def _checked_geometry(s: Scenario):
     objects), checked: none overlaps the proxy at its start (errors name the object)."""
     if not s.objects:
         return None
-    from vtc_drake.models.geometry import object_label, scenario_geometry
+    from vtc_drake.models.geometry import check_start_clear, scenario_geometry
 
     g = scenario_geometry(s)
-    bad = [c for c in g.contacts(s.proxy.q0) if c.depth > 0.0]
-    if bad:
-        raise ConfigError("\n".join(
-            f"objects[{c.obj}] ({object_label(c.obj, s.objects[c.obj])}) overlaps the proxy's "
-            f"{c.link} at the start (proxy.q0 = {list(s.proxy.q0)}): depth {c.depth:.3g} m; "
-            "move the object or the start" for c in bad))
+    check_start_clear(g, s)
     return g
+
 
 def scenario_warnings(s: Scenario) -> list[str]:
     """Where the physics is at risk, or an option does nothing: one line each.

@@ -5,19 +5,17 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import jinja2
 import numpy as np
+
+from vtc_drake.output.pages import render
 
 __all__ = ["fmt", "render_report", "render_not_verified", "render_template"]
 
-_ENV = jinja2.Environment(
-    loader=jinja2.FileSystemLoader(str(Path(__file__).parent / "templates")),
-    autoescape=True, undefined=jinja2.StrictUndefined, trim_blocks=True, lstrip_blocks=True)
 
 
 def render_template(name: str, **ctx) -> str:
     """One of ``templates/`` rendered (autoescaped, an undefined name an error)."""
-    return _ENV.get_template(name).render(**ctx)
+    return render(Path(__file__).parent / "templates", name, **ctx)
 
 
 def fmt(v, p: int = 4, none: str = "not defined") -> str:

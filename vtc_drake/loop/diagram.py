@@ -423,14 +423,6 @@ COUPLING_PORTS = (("input", ("device_state", "proxy_state", "human_force", "devi
                   ("output", ("proxy_impedance", "device_torque")))
 
 
-def device_models(scenario: Scenario):
-    """(true device model, the estimate the coupling and observer use, proxy model): the
-    plan's :func:`~vtc_drake.plan.arm_models`."""
-    from vtc_drake.plan import arm_models
-
-    return tuple(arm_models(scenario))
-
-
 def make_coupling_system(scenario, device_model, proxy_model, *,
                          num_contact_rows: int | None = None):
     """The coupling ``LeafSystem`` of a plan (:class:`~vtc_drake.plan.LoopPlan`) or of a

@@ -63,7 +63,7 @@ from vtc_drake.config import Box, Capsule, Cylinder, HalfSpace, Mesh, Sphere
 from vtc_drake.errors import ConfigError
 from vtc_drake.servo import kernels
 
-__all__ = ["Contact", "ProxyGeometry", "check_scenario_geometry",
+__all__ = ["Contact", "ProxyGeometry", "check_start_clear",
            "environment_log",
            "first_contact",
            "num_link_geometries", "scenario_geometry"]
@@ -781,10 +781,9 @@ def scenario_geometry(s) -> ProxyGeometry | None:
                          margin=s.proxy.contact_margin, period=s.period)
 
 
-def check_scenario_geometry(s) -> None:
-    """The objects build in SceneGraph, and none overlaps the proxy at its start: errors name
-    the object."""
-    g = scenario_geometry(s)
+def check_start_clear(g: ProxyGeometry, s) -> None:
+    """None of the objects of ``g`` (the scenario ``s``'s geometry) overlaps the proxy at its
+    start: errors name the object."""
     bad = [c for c in g.contacts(s.proxy.q0) if c.depth > 0.0]
     if bad:
         raise ConfigError("\n".join(

@@ -38,7 +38,6 @@ Typical use::
 
 from __future__ import annotations
 
-import functools
 import math
 import os
 import time
@@ -610,19 +609,10 @@ def legend_entries(scene: "ArmScene", objects: bool = False) -> list[tuple[str, 
     return out
 
 
-@functools.cache
-def _templates():
-    """The pages' Jinja2 templates (``templates/``, autoescaped, an undefined name an error)."""
-    import jinja2
-
-    return jinja2.Environment(
-        loader=jinja2.FileSystemLoader(str(Path(__file__).parent / "templates")),
-        autoescape=True, undefined=jinja2.StrictUndefined, trim_blocks=True,
-        lstrip_blocks=True)
-
-
 def _render(name: str, **ctx) -> str:
-    return _templates().get_template(name).render(**ctx)
+    from vtc_drake.output.pages import render
+
+    return render(Path(__file__).parent / "templates", name, **ctx)
 
 
 def live_page(url: str, title: str, entries: Sequence[tuple[str, str]]) -> str:

@@ -214,9 +214,9 @@ def steady_error_fit(r: SimulationResult, *, wall: int = 0) -> dict[str, Any]:
 
 def locked_inertia(scenario: Scenario, q: Sequence[float] | None = None) -> np.ndarray:
     """M_L = M1 + M2 of the true device and the proxy at ``q`` (default the start) [kg m^2]."""
-    from vtc_drake.loop.diagram import device_models
+    from vtc_drake.plan import arm_models
 
-    true_model, _est, proxy_model = device_models(scenario)
+    true_model, _est, proxy_model = arm_models(scenario)
     q = np.asarray(scenario.device.q0 if q is None else q, dtype=float)
     return true_model.mass_matrix(q) + proxy_model.mass_matrix(q)
 

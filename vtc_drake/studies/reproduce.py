@@ -18,9 +18,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-import jinja2
-
 from vtc_drake.files import atomic_write_bytes, atomic_write_text
+from vtc_drake.output.pages import render
 from vtc_drake.studies import experiments as ex
 from vtc_drake.studies import paper
 
@@ -327,9 +326,6 @@ def claims_markdown(claims: dict) -> str:
 
 # ------------------------------------------------------------------------------ index page
 
-_ENV = jinja2.Environment(
-    loader=jinja2.FileSystemLoader(str(Path(__file__).parent / "templates")),
-    autoescape=True, undefined=jinja2.StrictUndefined, trim_blocks=True, lstrip_blocks=True)
 
 
 def provenance() -> dict:
@@ -349,7 +345,7 @@ def index_html(title: str, rows, sections, diagrams, reports, wall: float, quick
     made = (f"commit {prov.get('commit') or 'unknown (not a git checkout)'}"
             + (" with uncommitted changes" if prov.get("uncommitted_changes") else "")
             + f"; {prov.get('versions', '')}; {prov.get('date_utc', '')}")
-    return _ENV.get_template("index.html.j2").render(
+    return render(Path(__file__).parent / "templates", "index.html.j2",
         title=title, rows=rows, sections=sections, diagrams=diagrams, reports=reports,
         wall=wall, quick=quick, made=made)
 

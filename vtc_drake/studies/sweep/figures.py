@@ -22,13 +22,14 @@ definition and counts, its metrics' docs, the failed cases and the figures.
 
 from __future__ import annotations
 
-import functools
 import json
 import math
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from vtc_drake.output.pages import render
 
 from .metrics import GROWTH_TOLERANCE
 
@@ -423,16 +424,6 @@ def _histograms(table, rest, cols) -> list[tuple[str, Any, str]]:
     return charts
 
 
-@functools.cache
-def _templates():
-    import jinja2
-
-    return jinja2.Environment(
-        loader=jinja2.FileSystemLoader(str(Path(__file__).parent / "templates")),
-        autoescape=True, undefined=jinja2.StrictUndefined, trim_blocks=True,
-        lstrip_blocks=True)
-
-
 def index_rows(table, spec) -> list[tuple[str, str]]:
     """The page's summary table: (what, its value) as text, every number formatted here."""
     n = len(table)
@@ -468,7 +459,7 @@ def write_index(table, spec, out: Path, metrics, figs) -> Path:
     if len(table):
         bad = table[table["status"] != "ok"].head(50)
         failed = [(int(c), str(err)) for c, err in zip(bad["case"], bad["error"])]
-    page = _templates().get_template("index.html.j2").render(
+    page = render(Path(__file__).parent / "templates", "index.html.j2",
         name=spec.name, rows=index_rows(table, spec), metrics=list(metrics), failed=failed,
         figures=list(figs))
     return atomic_write_text(Path(out) / "index.html", page)
