@@ -7,6 +7,17 @@ by :func:`vtc_drake.plan.resolve`.
 """
 
 from vtc_drake.config.checks import Gain, GainMatrix, finite
+from vtc_drake.config.device import (
+    ActuatorConfig,
+    BackwardDifference,
+    DiscreteEstimator,
+    EncoderSensing,
+    FilteredDifference,
+    FrictionConfig,
+    IdealSensing,
+    SensingConfig,
+    VelocityEstimator,
+)
 from vtc_drake.config.overrides import apply_overrides, path_step, path_tokens, yaml_value
 from vtc_drake.config.schema import (
     COUPLING_KINDS,
@@ -111,4 +122,13 @@ __all__ = [
     "paper_proxy_arm",
     "save_scenario",
     "with_coupling",
+    "ActuatorConfig",
+    "BackwardDifference",
+    "DiscreteEstimator",
+    "EncoderSensing",
+    "FilteredDifference",
+    "FrictionConfig",
+    "IdealSensing",
+    "SensingConfig",
+    "VelocityEstimator",
 ]

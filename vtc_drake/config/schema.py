@@ -33,6 +33,14 @@ from vtc_drake.config.checks import (
     positive,
     vector,
 )
+from vtc_drake.config.device import (
+    ActuatorConfig,
+    EncoderSensing,
+    FrictionConfig,
+    IdealSensing,
+    SENSING_KINDS,
+    SensingConfig,
+)
 from vtc_drake.errors import ConfigError
 
 __all__ = [
@@ -76,6 +84,11 @@ __all__ = [
     "paper_device_arm",
     "paper_proxy_arm",
     "DeviceFaults",
+    "ActuatorConfig",
+    "EncoderSensing",
+    "FrictionConfig",
+    "IdealSensing",
+    "SensingConfig",
 ]
 
 
@@ -211,8 +224,13 @@ class DeviceConfig:
     v0: list[float] = dc.field(default_factory=lambda: [0.0, 0.0])
     inertia_estimate_scale: float = 1.0
     estimate_arm: Optional[ArmConfig] = None
+    sensing: SensingConfig = dc.field(default_factory=IdealSensing)
+    friction: FrictionConfig = dc.field(default_factory=FrictionConfig)
+    gravity: list[float] = dc.field(default_factory=list)
+    gravity_compensation: bool = True
+    actuator: ActuatorConfig = dc.field(default_factory=ActuatorConfig)
 
-    def validate(self, path: str, n: int) -> None:
+    def validate(self, path: str, n: int, period: float | None = None) -> None:
         if not isinstance(self.arm, ArmConfig):
             raise ConfigError(f"{path}.arm={self.arm!r} must be an ArmConfig")
         self.arm.validate(f"{path}.arm")
@@ -225,6 +243,50 @@ class DeviceConfig:
         self.inertia_estimate_scale = float(self.inertia_estimate_scale)
         if self.estimate_arm is not None:
             self.estimate_arm.validate(f"{path}.estimate_arm")
+        self.validate_as_built(path, n, period)
+
+    def validate_as_built(self, path: str, n: int, period: float | None) -> None:
+        """The device as built: sensing, friction, gravity, actuator."""
+        checks = []
+        if not isinstance(self.sensing, tuple(SENSING_KINDS.values())):
+            checks.append(lambda: _raise(f"{path}.sensing={self.sensing!r} must be one of "
+                                         f"{[c.__name__ for c in SENSING_KINDS.values()]}"))
+        else:
+            checks.append(lambda: self.sensing.validate(f"{path}.sensing", period))
+        for name, cls in (("friction", FrictionConfig), ("actuator", ActuatorConfig)):
+            if not isinstance(getattr(self, name), cls):
+                checks.append(lambda name=name, cls=cls: _raise(
+                    f"{path}.{name}={getattr(self, name)!r} must be a {cls.__name__} (YAML: "
+                    "a mapping of its fields)"))
+        if isinstance(self.friction, FrictionConfig):
+            checks.append(lambda: self.friction.validate(f"{path}.friction", n))
+        if isinstance(self.actuator, ActuatorConfig):
+            checks.append(lambda: self.actuator.validate(f"{path}.actuator",
+                                                         self.torque_limit))
+        checks.append(self._validate_gravity(path))
+        collect_errors(*checks)
+
+    def _validate_gravity(self, path: str):
+        def check():
+            if self.gravity:
+                g = vector(f"{path}.gravity", self.gravity)
+                if len(g) != 3:
+                    raise ConfigError(f"{path}.gravity={list(self.gravity)!r} must be a 3-vector "
+                                      "(m/s², in the device's base frame), has "
+                                      f"{len(g)} entries")
+                self.gravity = g
+            if not isinstance(self.gravity_compensation, (bool, np.bool_)):
+                raise ConfigError(f"{path}.gravity_compensation={self.gravity_compensation!r}"
+                                  " must be true or false")
+        return check
+
+    @property
+    def has_gravity(self) -> bool:
+        return bool(self.gravity) and any(g != 0.0 for g in self.gravity)
+
+
+def _raise(message: str):
+    raise ConfigError(message)
 
 
 def _lim(path, x):
@@ -1017,6 +1079,27 @@ class DeviceFaults:
                 or self.period_jitter > 0)
 
 
+def _check_sensing_faults(device: DeviceConfig, faults: DeviceFaults) -> None:
+    """Encoder-only sensing and the sensing faults say the same thing twice, or contradict."""
+    if not isinstance(device.sensing, EncoderSensing):
+        return
+    bad = []
+    if faults.encoder_counts:
+        bad.append(f"faults.encoder_counts={faults.encoder_counts!r} with device.sensing: "
+                   "!EncoderSensing: set the counts once, as device.sensing.counts")
+    if faults.velocity_noise:
+        bad.append(f"faults.velocity_noise={faults.velocity_noise!r} with device.sensing: "
+                   "!EncoderSensing: the servo reads no velocity to add noise to")
+    if faults.period_jitter:
+        bad.append(f"faults.period_jitter={faults.period_jitter!r} with device.sensing: "
+                   "!EncoderSensing: the velocity estimator runs at a constant rate")
+    if faults.dropped_ticks:
+        bad.append(f"faults.dropped_ticks={faults.dropped_ticks!r} with device.sensing: "
+                   "!EncoderSensing: not supported (the estimator would run on a missed tick)")
+    if bad:
+        raise ConfigError("\n".join(bad))
+
+
 # ---------------------------------------------------------------------------------------------
 # the scenario
 
@@ -1096,7 +1179,8 @@ class Scenario:
                 f"proxy.arm has {n2} joints but device.arm has {n}: the coupling needs "
                 "kinematically similar device and proxy (same joint count)"
             )
-        check(self.device.validate, "device", n)
+        check(self.device.validate, "device", n, self.period if isinstance(
+            self.period, float) else None)
         if self.device.estimate_arm is not None and self.device.estimate_arm.num_joints != n:
             errors.append(
                 f"device.estimate_arm has {self.device.estimate_arm.num_joints} joints, "
@@ -1147,6 +1231,8 @@ class Scenario:
             check(self.human.validate, "human", n)
         check(_validate_simulator, "simulator", self.simulator, self.period)
         check(self.faults.validate, "faults")
+        if not errors:
+            check(_check_sensing_faults, self.device, self.faults)
         if errors:
             raise ConfigError("\n".join(errors))
         return self
