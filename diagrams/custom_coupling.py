@@ -94,8 +94,9 @@ def ForceScaledCoupling_(ScalarT):
             xp = self.get_input_port(1).Eval(context)
             eq = kernels.impl(xd, q1, xp)
             none = np.zeros(n), np.zeros((n, n)), np.zeros((n, n, n))
-            return eq.coupling_work(False, False, self.period, self.B, self.K, self.bv, 1.0,
-                                    q1, xd[self.layout.q1], xp[self._proxy.q],
+            y_dot = (q1 - xd[self.layout.q1]) / self.period
+            return eq.coupling_work(False, False, self.B, self.K, self.bv, 1.0,
+                                    q1, y_dot, xp[self._proxy.q],
                                     xp[self._proxy.v_rep], none[0], xp[self._proxy.f_wall],
                                     none[1], none[2], none[1], none[2])
 

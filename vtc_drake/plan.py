@@ -123,6 +123,9 @@ class CouplingParams:
     q1_0: np.ndarray
     num_walls: int
     passivity: object
+    #: the device velocity is the sampled one (a velocity estimator's, encoder-only sensing),
+    #: not the coupling's own backward difference
+    velocity_input: bool = False
 
     @property
     def n(self) -> int:
@@ -130,7 +133,8 @@ class CouplingParams:
 
     @classmethod
     def make(cls, kind, n: int, period, B_vc, K_vc, b_v, *, eta=1.0, coupling_terms=False,
-             q1_0=None, num_walls=0, passivity=None) -> "CouplingParams":
+             q1_0=None, num_walls=0, passivity=None,
+             velocity_input=False) -> "CouplingParams":
         """The parameters, checked (:class:`~vtc_drake.errors.ConfigError` naming the bad
         one): ``kind`` ``"vc"`` or ``"transparent"``, ``period`` and ``eta`` > 0, the gains a
         scalar, a per-joint vector (the diagonal) or an n x n matrix, ``q1_0`` (n,)."""
@@ -151,7 +155,7 @@ class CouplingParams:
             q1_0=_frozen(np.zeros(n) if q1_0 is None else as_vector("device.q0", q1_0, n)),
             num_walls=int(num_walls),
             passivity=NoPassivity() if passivity is None or kind != "transparent"
-            else passivity)
+            else passivity, velocity_input=bool(velocity_input))
 
 
 @dc.dataclass(frozen=True)
@@ -219,7 +223,8 @@ def coupling_params(s: Scenario, n: int, num_walls: int) -> CouplingParams | Non
     B_vc, K_vc, b_v = cc.matrices(n)
     return CouplingParams.make(cc.kind, n, s.period, B_vc, K_vc, b_v, eta=cc.eta,
                                coupling_terms=cc.coupling_terms, q1_0=s.device.q0,
-                               num_walls=num_walls, passivity=cc.passivity)
+                               num_walls=num_walls, passivity=cc.passivity,
+                               velocity_input=s.device.sensing.kind == "encoder")
 
 
 def servo_params(s: Scenario, coupling: CouplingParams, walls, *, observer_gain=None,
@@ -382,7 +387,28 @@ def _servo_choice(scenario: Scenario, backend: str, servo, variable_rate: bool) 
                           f"is {servo!r}" + (" (a CustomCoupling)" if custom else ""))
     if servo not in SERVOS:
         raise ConfigError(f"servo={servo!r} must be one of {SERVOS}")
+    _check_as_built(scenario, variable_rate)
     return servo
+
+
+def _check_as_built(scenario: Scenario, variable_rate: bool) -> None:
+    """The device as built's parts that need a constant rate or the sampled observer."""
+    dev = scenario.device
+    if dev.sensing.kind == "encoder":
+        if scenario.observer.sampling != "discrete" and scenario.coupling.kind == \
+                "transparent" and scenario.coupling.human_force == "estimated":
+            raise ConfigError(
+                "device.sensing: !EncoderSensing with observer.sampling='continuous': a "
+                "continuous observer reads the device's true velocity, which an encoder-only "
+                "servo does not have; use observer.sampling: discrete")
+        if variable_rate:
+            raise ConfigError("device.sensing: !EncoderSensing with a variable servo rate "
+                              "(tick_times) is not supported: the estimator runs at the "
+                              "constant period")
+    if dev.actuator.any and variable_rate:
+        raise ConfigError("device.actuator with a variable servo rate (tick_times) is not "
+                          "supported: the compute delay and the DAC sample at the constant "
+                          "period")
 
 
 def fault_draws(faults, n: int, ticks: int):

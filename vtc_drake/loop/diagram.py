@@ -68,6 +68,7 @@ class _Loop:
     servo_as: str | None = None  # the device diagram's own choice of how the human is built
     passivity: object = None  # the passivity mechanism's columns (a port), when there is one
     fault: object = None  # the fused servo's fault code (a port)
+    measured_state: object = None  # encoder-only sensing: [q̃_k, v̂_k] as the servo read them
     servo_system: object = None  # the fused HapticServo
     exported: dict = dc.field(default_factory=dict)  # LOOP_PORTS name -> the port exported
     estimate_lag: int = 0  # ticks the exported estimate trails the modular observer's
@@ -345,9 +346,14 @@ def add_fused_servo(loop: _Loop) -> None:
 def add_sensors(loop: _Loop) -> None:
     """What the discrete half samples: the device state, or with encoder quantisation or
     velocity noise (:class:`~vtc_drake.config.DeviceFaults`) a ``sensors`` system
-    (:class:`~vtc_drake.systems.device_faults.DeviceSensors`)."""
+    (:class:`~vtc_drake.systems.device_faults.DeviceSensors`), or with encoder-only sensing
+    (:class:`~vtc_drake.config.EncoderSensing`) the encoder's positions and the velocity
+    estimator's velocity (:func:`add_encoder`)."""
     f = loop.scenario.faults
     loop.device_state_measured = loop.device_state
+    if loop.scenario.device.sensing.kind == "encoder":
+        add_encoder(loop)
+        return
     if not f.sensing:
         return
     from vtc_drake.systems.device_faults import DeviceSensors
@@ -358,22 +364,85 @@ def add_sensors(loop: _Loop) -> None:
     loop.device_state_measured = sensors.GetOutputPort("measured_state")
 
 
-def add_torque_delay(loop: _Loop) -> None:
-    """The commanded torque to the motors, ``faults.torque_delay`` ticks late (a Drake
-    ``ZeroOrderHold`` or ``DiscreteTimeDelay`` named ``torque_delay``) when set; zero torque
-    until the first command arrives."""
-    d = loop.scenario.faults.torque_delay
-    if not d:
-        loop.connect(loop.device_torque, loop.torque_in)
-        return
-    from pydrake.systems.primitives import DiscreteTimeDelay, ZeroOrderHold
+def add_encoder(loop: _Loop) -> None:
+    """Encoder-only sensing: the servo reads ``[q̃_k, v̂_k]``, the positions rounded to the
+    encoder's step (a ``sensors`` system; none for ``counts = 0``) and a ``velocity_estimator``
+    (:class:`~vtc_drake.systems.device_as_built.VelocityEstimator`) on them; the
+    ``measured_state`` port exports what it read at each tick."""
+    from analysis.lti.estimators import estimator_coefficients
+    from vtc_drake.systems.device_as_built import VelocityEstimator
+    from vtc_drake.systems.device_faults import DeviceSensors
 
-    # a periodic sample at t_k reads the servo's output before its tick-k update, which is
-    # already one tick: a hold for one tick, a delay line of d − 1 samples for more
-    delay = loop.add("torque_delay", ZeroOrderHold(loop.period, loop.n) if d == 1 else
-                     DiscreteTimeDelay(loop.period, int(d) - 1, loop.n))
-    loop.connect(loop.device_torque, delay.get_input_port())
-    loop.connect(delay.get_output_port(), loop.torque_in)
+    sensing, n, T = loop.scenario.device.sensing, loop.n, loop.period
+    state = loop.device_state
+    if sensing.counts:
+        sensors = loop.add("sensors", DeviceSensors(n, T, sensing.counts))
+        loop.connect(state, sensors.GetInputPort("device_state"))
+        state = sensors.GetOutputPort("measured_state")
+    split = loop.add("encoder", Demultiplexer([n, n]))
+    loop.connect(state, split.get_input_port(0))
+    q = split.get_output_port(0)
+    q0 = np.asarray(loop.scenario.device.q0, float)
+    if sensing.step:
+        q0 = sensing.step * np.round(q0 / sensing.step)
+    b, a = estimator_coefficients(sensing.estimator, T)
+    est = loop.add("velocity_estimator", VelocityEstimator(n, T, b, a, q0))
+    loop.connect(q, est.GetInputPort("position"))
+    read = loop.add("servo_reading", Multiplexer([n, n]))
+    loop.connect(q, read.get_input_port(0))
+    loop.connect(est.GetOutputPort("velocity"), read.get_input_port(1))
+    loop.device_state_measured = read.get_output_port()
+    logged = loop.add("measured_log", Multiplexer([n, n]))
+    loop.connect(q, logged.get_input_port(0))
+    loop.connect(est.GetOutputPort("last_velocity"), logged.get_input_port(1))
+    loop.measured_state = logged.get_output_port()
+
+
+def add_torque_delay(loop: _Loop) -> None:
+    """The commanded torque to the motors: ``faults.torque_delay`` ticks late (a Drake
+    ``ZeroOrderHold`` or ``DiscreteTimeDelay`` named ``torque_delay``) when set, zero torque
+    until the first command arrives; then the actuator as built (:func:`add_actuator`)."""
+    d = loop.scenario.faults.torque_delay
+    command = loop.device_torque
+    if d:
+        from pydrake.systems.primitives import DiscreteTimeDelay, ZeroOrderHold
+
+        # a periodic sample at t_k reads the servo's output before its tick-k update, which
+        # is already one tick: a hold for one tick, a delay line of d − 1 samples for more
+        delay = loop.add("torque_delay", ZeroOrderHold(loop.period, loop.n) if d == 1 else
+                         DiscreteTimeDelay(loop.period, int(d) - 1, loop.n))
+        loop.connect(command, delay.get_input_port())
+        command = delay.get_output_port()
+    loop.connect(add_actuator(loop, command), loop.torque_in)
+
+
+def add_actuator(loop: _Loop, command):
+    """The actuator between the (delayed) command and the motor (``device.actuator``): the
+    compute delay (a ``ZeroOrderHold`` ``compute_delay`` sampling at ``t_k + δT``), the DAC
+    (``dac``, :class:`~vtc_drake.systems.device_as_built.TorqueDac`) and the amplifier's lag
+    (a ``FirstOrderLowPassFilter`` ``amplifier``, time constant ``1/(2π f_a)``). Returns the
+    torque port the motor reads."""
+    act, n, T = loop.scenario.device.actuator, loop.n, loop.period
+    if act.compute_delay > 0:
+        from pydrake.systems.primitives import ZeroOrderHold
+
+        hold = loop.add("compute_delay", ZeroOrderHold(T, n, offset_sec=act.compute_delay * T))
+        loop.connect(command, hold.get_input_port())
+        command = hold.get_output_port()
+    if act.dac_bits:
+        from vtc_drake.systems.device_as_built import TorqueDac
+
+        dac = loop.add("dac", TorqueDac(act.dac_step(loop.scenario.device.torque_limit)))
+        loop.connect(command, dac.GetInputPort("command"))
+        command = dac.GetOutputPort("torque")
+    if act.lag:
+        from pydrake.systems.primitives import FirstOrderLowPassFilter
+
+        amp = loop.add("amplifier", FirstOrderLowPassFilter(
+            1.0 / (2.0 * np.pi * act.bandwidth), n))
+        loop.connect(command, amp.get_input_port())
+        command = amp.get_output_port()
+    return command
 
 
 def add_modular_servo(loop: _Loop) -> None:
@@ -477,6 +546,8 @@ LOOP_PORTS = {
     "energy": "the device's energy integrals (haptic_device.ENERGY_STATES)",
     "passivity": "the passivity mechanism's columns (servo.layouts.PASSIVITY_COLUMNS)",
     "fault": "the fused servo's fault code (1); the modular servo checks nothing: 0",
+    "measured_state": "with encoder-only sensing: what the servo read at t_k, [q̃_k, v̂_k] "
+                      "(2n)",
 }
 
 
@@ -517,7 +588,8 @@ def add_exports(loop: _Loop) -> None:
     ports = {"device_state": loop.device_state, "proxy_state": proxy_state,
              "device_torque": loop.device_torque, "applied_torque": loop.applied_torque,
              "human_torque": loop.human_torque, "human_torque_estimate": estimate,
-             "energy": loop.energy, "passivity": passivity, "fault": fault}
+             "energy": loop.energy, "passivity": passivity, "fault": fault,
+             "measured_state": loop.measured_state}
     for name in LOOP_PORTS:
         if ports[name] is not None:
             b.ExportOutput(ports[name], name)

@@ -106,6 +106,9 @@ class SimulationResult:
     #: columns of :data:`~vtc_drake.servo.layouts.PASSIVITY_COLUMNS` after tick k's settlement (the
     #: level and the ledger through t_k, the scale and PC damping of tick k)
     passivity: dict = dc.field(default_factory=dict)
+    #: with encoder-only sensing: per tick k what the servo read, ``q_measured`` (N+1, n) the
+    #: encoder's positions and ``v_estimate`` (N+1, n) the velocity estimator's velocity
+    measured: dict = dc.field(default_factory=dict)
     #: the environment's columns, computed from ``q_proxy`` and ``contact_force`` when first
     #: read (:attr:`objects`, :attr:`env_energy`)
     _environment: dict | None = dc.field(default=None, repr=False, compare=False)
@@ -149,6 +152,8 @@ class SimulationResult:
         ints = {"contact"}
         cols.update({f"device_{k}": v for k, v in self.energy.items()})  # energy integrals
         cols.update(self.passivity)
+        for key, a in self.measured.items():
+            cols.update({f"{key}_{i}": a[:, i] for i in range(self.n)})
         if self.objects:  # the environment's columns (with objects)
             cols["env_energy"] = self.env_energy
             for label, o in self.objects.items():
@@ -193,6 +198,7 @@ class SimulationResult:
                if isinstance(getattr(self, f.name), np.ndarray)}
         cut["energy"] = {key: v[:k] for key, v in self.energy.items()}
         cut["passivity"] = {key: v[:k] for key, v in self.passivity.items()}
+        cut["measured"] = {key: v[:k] for key, v in self.measured.items()}
         cut["_environment"] = None
         return dc.replace(self, **cut)
 
@@ -333,6 +339,10 @@ def collect_result(built, context, N, wall, stopped=None) -> SimulationResult:
 
         for name, i in PASSIVITY_COLUMNS.items():
             passivity[name] = logs["passivity"][1 : N + 2, i]
+    measured = {}
+    if "measured_state" in logs:  # the positions at t_k; the estimate of tick k at t_k+1
+        measured = {"q_measured": logs["measured_state"][: N + 1, :n],
+                    "v_estimate": logs["measured_state"][1 : N + 2, n : 2 * n]}
     T = scenario.period
     times = built.plan.tick_times
     return SimulationResult(
@@ -358,6 +368,7 @@ def collect_result(built, context, N, wall, stopped=None) -> SimulationResult:
         final=final,
         contact_force=lam,
         passivity=passivity,
+        measured=measured,
     )
 
 

@@ -794,13 +794,23 @@ def proxy_momentum(M, v):
 
 
 # ---------------------------------------------------------------- the coupling
-def coupling_work(transparent, coupling_terms, T, B, K, bv, eta, q1, q1_prev, q2, v2_prev,
+def device_velocity(velocity_input, T, q1, q1_prev, v1):
+    """The coupling's device velocity ``ẏ_k``: the backward difference ``(q1,k − q1,k−1)/T``
+    (paper eq 1), or with ``velocity_input`` the sampled ``v1`` (a velocity estimator's output:
+    encoder-only sensing, :class:`~vtc_drake.config.EncoderSensing`)."""
+    if velocity_input:
+        return v1.copy()
+    return (q1 - q1_prev) / T
+
+
+def coupling_work(transparent, coupling_terms, B, K, bv, eta, q1, y_dot, q2, v2_prev,
                   F1, F2, M1, dM1, M2, dM2):
     """The coupling's work at t_k: ``(f0, D, a)``, the proxy impedance (the proxy's coupling
     force is ``f0 − D v2,k − K q̄2,k``) and the part ``a`` of the device torque fixed at t_k
     (the torque held over the tick is ``a + K q̄2,k``).
 
-    The standard virtual coupling (paper eq 1), with ``ẏ_k = (q1,k − q1,k−1)/T``::
+    The standard virtual coupling (paper eq 1), with ``ẏ_k`` the device velocity
+    (:func:`device_velocity`: ``(q1,k − q1,k−1)/T``, or an estimator's)::
 
         τ1 = −B (ẏ_k − v2,k−1) − K (q1,k − q̄2,k),   T2 = −b_v v2,k − B (v2,k − ẏ_k) − K (q̄2,k − q1,k)
 
@@ -816,7 +826,6 @@ def coupling_work(transparent, coupling_terms, T, B, K, bv, eta, q1, q1_prev, q2
     read only when ``transparent``.
     """
     n = q1.shape[0]
-    y_dot = (q1 - q1_prev) / T
     f0 = mv(B, y_dot) + mv(K, q1)
     D = bv + B
     a = -mv(B, y_dot - v2_prev) - mv(K, q1)
@@ -842,7 +851,7 @@ def coupling_work(transparent, coupling_terms, T, B, K, bv, eta, q1, q1_prev, q2
     return f0, D, a
 
 
-def coupling_parts(transparent, coupling_terms, T, B, K, bv, eta, q1, q1_prev, q2, v2_prev,
+def coupling_parts(transparent, coupling_terms, B, K, bv, eta, q1, y_dot, q2, v2_prev,
                    F1, F2, M1, dM1, M2, dM2):
     """:func:`coupling_work` split in two: ``(f0_vc, D_vc, a_vc, f0_ff, D_ff, a_ff)``, the
     standard coupling's part (eq 1) and the transparent coupling's feedforward (zero for the
@@ -850,11 +859,11 @@ def coupling_parts(transparent, coupling_terms, T, B, K, bv, eta, q1, q1_prev, q
     feedforward's device torque is ``a_ff`` and its proxy force ``f0_ff − D_ff v2,k``."""
     n = q1.shape[0]
     z = 0.0 * q1[0]
-    f0, D, a = coupling_work(False, False, T, B, K, bv, eta, q1, q1_prev, q2, v2_prev, F1, F2,
+    f0, D, a = coupling_work(False, False, B, K, bv, eta, q1, y_dot, q2, v2_prev, F1, F2,
                              M1, dM1, M2, dM2)
     if not transparent:
         return f0, D, a, zeros1(n, z), zeros2(n, n, z), zeros1(n, z)
-    f0t, Dt, at = coupling_work(True, coupling_terms, T, B, K, bv, eta, q1, q1_prev, q2,
+    f0t, Dt, at = coupling_work(True, coupling_terms, B, K, bv, eta, q1, y_dot, q2,
                                 v2_prev, F1, F2, M1, dM1, M2, dM2)
     return f0, D, a, f0t - f0, Dt - D, at - a
 
@@ -1338,6 +1347,7 @@ def servo_tick(opts, mats, b_obs, walls, at, x, q1, v1, F_in, tau_applied, M1, d
     q2 = x[at[S_Q] : at[S_Q] + n].copy()
     v2_prev = x[at[S_V_REP] : at[S_V_REP] + n].copy()
     q1_last = x[at[S_Q1] : at[S_Q1] + n].copy()
+    y_dot = device_velocity(o["velocity_input"], Tp, q1, q1_last, v1)
     F2 = x[at[S_F_WALL] : at[S_F_WALL] + n].copy()
     m = walls.shape[0]
     J, engaged, onset, vin = walls_engage(walls, n, T, q2, v2_prev,
@@ -1348,14 +1358,14 @@ def servo_tick(opts, mats, b_obs, walls, at, x, q1, v1, F_in, tau_applied, M1, d
     Bw = walls[:, W_B].copy()
     mode = o["passivity"]
     if mode == PASSIVITY_NONE:
-        f0, D, a = coupling_work(o["transparent"], o["coupling_terms"], Tp, B, K, mats[2],
-                                 o["eta"], q1, q1_last, q2, v2_prev, F1, F2, M1, dM1, M2, dM2)
+        f0, D, a = coupling_work(o["transparent"], o["coupling_terms"], B, K, mats[2],
+                                 o["eta"], q1, y_dot, q2, v2_prev, F1, F2, M1, dM1, M2, dM2)
         q_next, nu_next, w, tau2, f_env, f_wall, lam = npmi(
             M2, dM2, T, q2, nu, f0, D, K, J, g0, Kw, Bw, engaged, onset)
     else:
         ps = passivity_size(n, mode)
         f0v, Dv, av, f0f, Df, af = coupling_parts(
-            o["transparent"], o["coupling_terms"], Tp, B, K, mats[2], o["eta"], q1, q1_last,
+            o["transparent"], o["coupling_terms"], B, K, mats[2], o["eta"], q1, y_dot,
             q2, v2_prev, F1, F2, M1, dM1, M2, dM2)
         f0, D, a, P_new, step = passivity_step(
             mode, o["p_harvest"], o["p_capacity"], o["p_reserve"], o["p_ramp"],

@@ -150,7 +150,8 @@ SERVO_OPTIONS = np.dtype([("transparent", np.bool_), ("coupling_terms", np.bool_
                           ("passivity", np.int64), ("p_harvest", np.float64),
                           ("p_capacity", np.float64), ("p_reserve", np.float64),
                           ("p_ramp", np.float64), ("p_max_damping", np.float64),
-                          ("p_max_device_damping", np.float64)])
+                          ("p_max_device_damping", np.float64),
+                          ("velocity_input", np.bool_)])
 
 #: the options of no passivity mechanism
 NO_PASSIVITY = dict(passivity=0, p_harvest=0.0, p_capacity=np.inf, p_reserve=0.0,
@@ -164,6 +165,7 @@ def servo_options(**fields) -> np.ndarray:
         fields.setdefault("period_prev", fields["period"])
     for k, v in NO_PASSIVITY.items():
         fields.setdefault(k, v)
+    fields.setdefault("velocity_input", False)
     missing = set(SERVO_OPTIONS.names) - set(fields)
     extra = set(fields) - set(SERVO_OPTIONS.names)
     if missing or extra:

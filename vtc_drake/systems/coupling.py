@@ -79,8 +79,11 @@ class _CouplingCalcs:
             F1, M1, dM1 = self._none
             M2, dM2 = M1, dM1
         eq = kernels.impl(xd, q1, xp, F1, M1, M2)
-        args = (transparent, self.coupling_terms, self.period, self.B_vc, self.K_vc,
-                self.b_v, self.eta, q1, xd[self._own.q1], q2, xp[lay.v_rep], F1,
+        v1 = self.device_state_input.Eval(context)[n : 2 * n]
+        y_dot = eq.device_velocity(self.params.velocity_input, self.period, q1,
+                                   xd[self._own.q1], v1)
+        args = (transparent, self.coupling_terms, self.B_vc, self.K_vc,
+                self.b_v, self.eta, q1, y_dot, q2, xp[lay.v_rep], F1,
                 xp[lay.f_wall], M1, dM1, M2, dM2)
         P = xd[self._own.passivity]
         if self.passivity.mode:  # the proxy's step is part of it: solved here too
@@ -91,7 +94,7 @@ class _CouplingCalcs:
             f0, D, a, P, _ = eq.passivity_step(
                 p.mode, p.harvest, p.capacity, p.reserve, p.ramp, p.max_damping,
                 p.max_device_damping, self.period, self.period, self.b_v, self.K_vc, q1,
-                xd[self._own.q1], self.device_state_input.Eval(context)[n : 2 * n], M1, P,
+                xd[self._own.q1], v1, M1, P,
                 *parts, M2, dM2, q2, xp[lay.nu], xp[lay.v_rep], J, g0, Kw, Bw, engaged,
                 onset)
         else:

@@ -130,6 +130,7 @@ class HapticServo(LeafSystem):
                                    coupling_terms=c.coupling_terms, period=T,
                                    eta=c.eta, own_observer=self._own_observer,
                                    input_force=self._use_input_force,
+                                   velocity_input=c.velocity_input,
                                    **passivity_options(self.passivity))
         self._mats = np.ascontiguousarray(np.stack([c.B_vc, c.K_vc, c.b_v, Y]))
         # a writable copy: a read-only array is another numba type (another compiled kernel)
