@@ -151,11 +151,41 @@ def installed(tmp_path_factory) -> Installed:
     return Installed(wheel, venv, site, env, where)
 
 
+def _prefill_numba_cache(src: Path, site: Path) -> int:
+    """Copy the checkout's numba cache of the compiled equations (``vtc_drake/servo/
+    __pycache__``: ``*.nbc`` data, then the ``*.nbi`` indexes, in the order numba writes them)
+    beside the installed copy of the same source, so that the installed run loads the kernels
+    instead of compiling them again (about a minute of the run). An index holds the stamp of
+    the source it was compiled from, and numba uses an entry only when the installed file has
+    that stamp, else it compiles the kernel itself: numba 0.68 stamps the file's contents (a
+    SHA-256), older versions its time and size, so the installed ``equations.py`` is given the
+    time of the copy the wheel was built from (``src``, whose time is the checkout's). An entry
+    compiled from an edited checkout is not used. Returns the number of files copied."""
+    cache = ROOT / "vtc_drake" / "servo" / "__pycache__"
+    dst = site / "vtc_drake" / "servo" / "__pycache__"
+    st = (src / "vtc_drake" / "servo" / "equations.py").stat()
+    os.utime(site / "vtc_drake" / "servo" / "equations.py", ns=(st.st_atime_ns, st.st_mtime_ns))
+    if not cache.is_dir():
+        return 0
+    dst.mkdir(exist_ok=True)
+    n = 0
+    for pattern in ("*.nbc", "*.nbi"):
+        for f in sorted(cache.glob(pattern)):
+            try:
+                shutil.copyfile(f, dst / f.name)
+                n += 1
+            except FileNotFoundError:  # replaced meanwhile by another process of the checkout
+                pass
+    return n
+
+
 @_once_per_session
 def installed_run(tmp_path_factory) -> Run:
     """``vtc reproduce --quick --full --out rep`` by :func:`installed`'s ``vtc``, run in an empty
-    folder outside the checkout; once per session."""
+    folder outside the checkout, with the checkout's numba cache copied in first
+    (:func:`_prefill_numba_cache`); once per session."""
     inst = installed(tmp_path_factory)
+    _prefill_numba_cache(built(tmp_path_factory).src, inst.site)
     work = tmp_path_factory.mktemp("elsewhere")
     out = work / "rep"
     res = _run([inst.venv / "bin" / "vtc", "reproduce", "--quick", "--full", "--out", out],
