@@ -37,6 +37,9 @@ __all__ = [
     "constant_human_scenario",
     "find_equilibrium",
     "equilibrium_residual",
+    "group_offsets",
+    "periodic_update",
+    "smooth_loop",
 ]
 
 
@@ -159,20 +162,91 @@ def constant_human_scenario(
                               f"{type(s.human).__name__}")
         human = make_human("impedance", stiffness=list(s.human.stiffness),
                            damping=list(s.human.damping), waypoints=[[0.0, *qh]])
+    # the smooth loop: quantisation, noise, dropped ticks and Coulomb friction have no smooth
+    # equilibrium (smooth_loop says what it leaves out)
+    s, _ = smooth_loop(s)
+    s = dc.replace(s, human=human, name=f"{scenario.name}[constant human]")
+    return s.validate()
+
+
+def smooth_loop(scenario: Scenario) -> tuple[Scenario, list[str]]:
+    """The loop as the linear analysis takes it: the scenario with its non-smooth parts set
+    aside, and what was set aside, in words. Kept: the velocity estimator, the integer torque
+    delay, the compute delay, the amplifier's lag, gravity and its compensation, the viscous
+    damping. Set aside: encoder and DAC quantisation, velocity noise, dropped ticks, period
+    jitter (Lee's condition covers it), Coulomb friction (a nonlinearity with no
+    derivative at rest; it only dissipates)."""
     from vtc_drake.config import DeviceFaults
 
-    # the ideal loop: quantisation, noise and dropped ticks have no smooth equilibrium
-    s = dc.replace(s, human=human, name=f"{scenario.name}[constant human]",
-                   faults=DeviceFaults())
-    return s.validate()
+    s = copy.deepcopy(scenario)
+    f, dev = s.faults, s.device
+    out = []
+    if f.encoder_counts:
+        out.append(f"encoder quantisation (faults.encoder_counts = {f.encoder_counts})")
+    if getattr(dev.sensing, "counts", 0):
+        out.append(f"encoder quantisation (device.sensing.counts = {dev.sensing.counts})")
+        dev.sensing.counts = 0
+    if f.velocity_noise:
+        out.append(f"velocity noise ({f.velocity_noise:g} rad/s)")
+    if f.dropped_ticks:
+        out.append(f"dropped ticks (probability {f.dropped_ticks:g})")
+    if f.period_jitter:
+        out.append(f"period jitter (±{f.period_jitter:g} T; see Lee's condition)")
+    if dev.actuator.dac_bits:
+        out.append(f"DAC quantisation ({dev.actuator.dac_bits} bits)")
+        dev.actuator.dac_bits = 0
+    if dev.friction.any:
+        out.append("Coulomb friction (coulomb = "
+                   f"{list(dev.friction.coulomb)} N m; it only dissipates)")
+        dev.friction.coulomb, dev.friction.stribeck = [], []
+    s.faults = DeviceFaults(torque_delay=f.torque_delay)
+    return s, out
 
 
 # ---------------------------------------------------------------------------------------------
 # residual
 
 
+def group_offsets(diagram, smap: LoopStateMap, period: float) -> np.ndarray:
+    """Per discrete group of ``smap``, when in the period it updates, as a fraction of it:
+    0 at the tick ``t_k``; a compute delay's hold updates at ``t_k + δT``."""
+    out = np.zeros(len(smap.groups))
+    systems = {sys.get_name(): sys for sys in diagram.GetSystems()}
+    for g, (name, _) in enumerate(smap.groups):
+        attr = systems[name].GetUniquePeriodicDiscreteUpdateAttribute()
+        if attr is not None:
+            out[g] = attr.offset_sec() / period
+            if abs(attr.period_sec() - period) > 1e-12 * period:
+                raise ValueError(f"{name} updates every {attr.period_sec()!r} s, not every "
+                                 f"period T={period!r}: not one sampled-data loop")
+    return out
+
+
+def periodic_update(diagram, ctx, smap: LoopStateMap, groups=None) -> np.ndarray:
+    """The discrete state after the periodic updates of ``groups`` (indices into
+    ``smap.groups``; None: all), every update reading ``ctx`` (Drake's timing at one instant);
+    the other groups kept. Float or AutoDiff diagrams (each leaf's own unique periodic update,
+    so leaves at different offsets may be mixed)."""
+    values = [ctx.get_discrete_state(g).CopyToVector() for g in range(len(smap.groups))]
+    want = set(range(len(smap.groups))) if groups is None else set(groups)
+    by_leaf: dict[str, list[int]] = {}
+    for g, (name, _) in enumerate(smap.groups):
+        by_leaf.setdefault(name, []).append(g)
+    for sys in diagram.GetSystems():
+        gs = by_leaf.get(sys.get_name(), [])
+        if not any(g in want for g in gs):
+            continue
+        up = sys.EvalUniquePeriodicDiscreteUpdate(sys.GetMyContextFromRoot(ctx))
+        for j, g in enumerate(gs):
+            if g in want:
+                values[g] = up.get_vector(j).CopyToVector()
+    return np.concatenate(values) if values else np.zeros(0)
+
+
 class _Residual:
-    """``r(x) = [ẋ_c(x_c, x_d⁺), x_d⁺ − x_d]`` of a built diagram, float and AutoDiff."""
+    """``r(x) = [ẋ_c(x_c, x_d⁺), x_d⁺ − x_d]`` of a built diagram, float and AutoDiff (every
+    periodic update read from the same state: at a fixed point, the updates of a later offset
+    in the period read the same values)."""
 
     def __init__(self, diagram, smap: LoopStateMap):
         self.diagram = diagram
@@ -184,7 +258,7 @@ class _Residual:
     def value(self, x) -> np.ndarray:
         d, ctx, sm = self.diagram, self.ctx, self.smap
         sm.set(ctx, x)
-        xd_new = sm.discrete_of(d.EvalUniquePeriodicDiscreteUpdate(ctx))
+        xd_new = periodic_update(d, ctx, sm)
         sm.set_discrete(ctx, xd_new)
         xc_dot = d.EvalTimeDerivatives(ctx).CopyToVector()
         return np.concatenate([xc_dot, xd_new - x[sm.nc :]])
@@ -193,7 +267,7 @@ class _Residual:
         ad, ctx, sm = self.ad, self.actx, self.smap
         xa = InitializeAutoDiff(np.asarray(x, float)).reshape(-1)
         sm.set(ctx, xa)
-        xd_new = sm.discrete_of(ad.EvalUniquePeriodicDiscreteUpdate(ctx))
+        xd_new = periodic_update(ad, ctx, sm)
         sm.set_discrete(ctx, xd_new)
         xc_dot = ad.EvalTimeDerivatives(ctx).CopyToVector()
         r = np.concatenate([xc_dot, xd_new - xa[sm.nc :]])
@@ -382,6 +456,7 @@ def find_equilibrium(
     tol: float = 1e-10,
     start: Sequence[float] | None = None,
     deadline: float | None = None,
+    guess: np.ndarray | None = None,
 ) -> Equilibrium:
     """The contact (or free) equilibrium of ``scenario`` under a constant human.
 
@@ -400,6 +475,9 @@ def find_equilibrium(
         Convergence: both residuals ``max |ẋ_c|`` and ``max |x_d⁺ − x_d|`` below ``tol``.
     deadline : float, optional
         A ``time.perf_counter()`` value the settling simulation may not run past.
+    guess : array, optional
+        A full loop state of the same structure (a nearby equilibrium's ``x``) to start the
+        Newton iteration from, instead of a settling simulation.
 
     The settling simulation is guarded (:mod:`vtc_drake.loop.guard`): when the loop runs away (an
     unstable equilibrium), Newton starts from the initial state instead, and ``info`` says
@@ -413,7 +491,10 @@ def find_equilibrium(
     """
     s = constant_human_scenario(scenario, push=push, hand_setpoint=hand_setpoint)
     q0 = np.asarray(start, float) if start is not None else _initial_guess(s, push, hand_setpoint)
-    x_start, stopped = _settled_state(s, q0, settle, deadline)
+    if guess is not None:
+        x_start, stopped = np.asarray(guess, float), False
+    else:
+        x_start, stopped = _settled_state(s, q0, settle, deadline)
     # the equilibrium belongs to s (same structure; q0 only sets the initial state)
     d = build_diagram(s, track_energy=False, log=False)
     sm = LoopStateMap(d, s)

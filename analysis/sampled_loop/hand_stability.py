@@ -47,6 +47,7 @@ __all__ = [
     "stability_intervals",
     "stability_map",
     "hand_loops",
+    "intervals_1d",
 ]
 
 
@@ -319,7 +320,7 @@ def _grid(lo: float, hi: float, n: int) -> np.ndarray:
     return np.unique(np.concatenate([lin, log]))
 
 
-def _intervals_1d(f, xs: np.ndarray, lo: float, hi: float, tol: float):
+def intervals_1d(f, xs: np.ndarray, lo: float, hi: float, tol: float):
     """Every crossing of ``f = ρ − 1`` on ``[lo, hi]``, and the stable intervals between.
 
     ``f`` on the grid ``xs``; each sign change refined by Brent's method to ``tol``; each local
@@ -418,7 +419,7 @@ def stiffness_intervals(
                                   **base)
     Ks = _grid(lo, hi, n_grid)
     f = lambda k: loop.spectral_radius(k, B) - 1.0  # noqa: E731
-    g, cross, merged, marginal = _intervals_1d(f, Ks, lo, hi, xtol * hi)
+    g, cross, merged, marginal = intervals_1d(f, Ks, lo, hi, xtol * hi)
     rho = g + 1.0
     for c in cross:  # the critical mode just on the unstable side
         k_uns = (min(hi, c["x"] + xtol * hi) if c["becomes"] == "unstable"
@@ -544,9 +545,9 @@ def hand_region(loop: HandLoop, *, hold: str = "", K_range: tuple[float, float] 
     K_search = (max(K_range[0], 1e-3 * K_range[1]), float(K_range[1]))
     Bs = _grid(lo, hi, n_grid)
     tol = xtol * hi
-    _, cx, at_k, _ = _intervals_1d(lambda b: loop.spectral_radius(K0, b) - 1.0, Bs, lo, hi, tol)
+    _, cx, at_k, _ = intervals_1d(lambda b: loop.spectral_radius(K0, b) - 1.0, Bs, lo, hi, tol)
     Bc = np.unique(np.concatenate([np.linspace(lo, hi, 5), np.geomspace(max(lo, 1e-3 * hi), hi, 6)]))
-    _, cm, some, _ = _intervals_1d(lambda b: min_over_K(loop, b, K_search), Bc, lo, hi, tol)
+    _, cm, some, _ = intervals_1d(lambda b: min_over_K(loop, b, K_search), Bc, lo, hi, tol)
     for c in cx + cm:
         c["B"] = c.pop("x")
     if slices is None:  # no damping, the scenario's, and a decade either side of it

@@ -27,6 +27,7 @@ compare the model's prediction with a nonlinear Drake simulation.
 from __future__ import annotations
 
 import dataclasses as dc
+import math
 from typing import Sequence
 
 import control as ct
@@ -34,7 +35,12 @@ import numpy as np
 from pydrake.autodiffutils import AutoDiffXd, InitializeAutoDiff
 from scipy.linalg import expm
 
-from analysis.sampled_loop.equilibrium import Equilibrium, LoopStateMap
+from analysis.sampled_loop.equilibrium import (
+    Equilibrium,
+    LoopStateMap,
+    group_offsets,
+    periodic_update,
+)
 from vtc_drake.loop.diagram import build_diagram
 from vtc_drake.plan import num_contact_rows
 from vtc_drake.servo.layouts import proxy_layout
@@ -46,6 +52,7 @@ __all__ = [
     "SampledDataModel",
     "linearize_loop",
     "lifted_port_model",
+    "lifted_sub_steps",
     "period_map_jacobian",
     "inert_states",
     "reduce_inert",
@@ -110,6 +117,9 @@ class LoopJacobians:
         d = build_diagram(s, track_energy=False, log=False)
         self.diagram = d
         sm = self.smap = LoopStateMap(d, s)
+        #: per discrete group, the fraction δ of the period at which it updates (0: the tick;
+        #: a compute delay's hold: δ)
+        self.offsets = group_offsets(d, sm, self.T)
         ctx = d.CreateDefaultContext()
         sm.set(ctx, equilibrium.x)
         nX = sm.size
@@ -383,22 +393,87 @@ def linearize_loop(
     return sys
 
 
-def _period_abcd(J: LoopJacobians, inputs, outputs, cuts):
-    Tx, Tu, Ac, Acd, Au, Yx, Yu = J.pieces(inputs, cuts)
+def _update_rows(J: LoopJacobians, delta: float | None) -> np.ndarray:
+    """The discrete rows (0-based in ``x_d``) of the groups updating at ``δ`` (None: at the
+    tick, δ = 0)."""
+    rows = []
+    for g, (_, sl) in enumerate(J.smap.groups):
+        at = J.offsets[g]
+        if (delta is None and at == 0.0) or (delta is not None and at == delta):
+            rows += list(range(sl.start - J.smap.nc, sl.stop - J.smap.nc))
+    return np.array(rows, dtype=int)
+
+
+def update_maps(J: LoopJacobians, Tx, Tu, delta: float | None):
+    """``X → X⁺`` at one update instant: ``(S, R)`` with ``X⁺ = S X + R w``, the groups updating
+    then (at the tick, ``delta`` None, or at ``t_k + δT``) set by the tick maps ``Tx, Tu``,
+    every other state held."""
     nc, nd = J.smap.nc, J.smap.nd
     nX = nc + nd
-    Phi, Gd, Gu = J.zoh(Ac, Acd, Au, J.T)
-    S = np.vstack([np.hstack([np.eye(nc), np.zeros((nc, nd))]), Tx])  # x -> (x_c, x_d⁺)
-    R = np.vstack([np.zeros((nc, Tu.shape[1])), Tu])
+    rows = _update_rows(J, delta)
+    S = np.eye(nX)
+    R = np.zeros((nX, Tu.shape[1]))
+    S[nc + rows] = Tx[rows]
+    R[nc + rows] = Tu[rows]
+    return S, R
+
+
+def _flow(J: LoopJacobians, Ac, Acd, Au, h: float, m: int):
+    """The flow over ``h`` with the discrete state and ``w`` held: ``X → Fl X + Flu w``."""
+    nc, nd = J.smap.nc, J.smap.nd
+    Phi, Gd, Gu = J.zoh(Ac, Acd, Au, h)
     Fl = np.block([[Phi, Gd], [np.zeros((nd, nc)), np.eye(nd)]])
-    Flu = np.vstack([Gu, np.zeros((nd, Tu.shape[1]))])
-    A = Fl @ S
-    B = Fl @ R + Flu
+    Flu = np.vstack([Gu, np.zeros((nd, m))])
+    return Fl, Flu
+
+
+def period_pieces(J: LoopJacobians, Tx, Tu, Ac, Acd, Au, h_total: float | None = None):
+    """The period as its instants: ``[(kind, M, Mu)]`` with ``kind`` "update" or "flow", each
+    ``X → M X + Mu w``: the tick, then the flow to each later update instant (a compute delay's
+    ``t_k + δT``), that update, and the flow to the period's end."""
+    T = J.T if h_total is None else h_total
+    m = Tu.shape[1]
+    out = [("update", *update_maps(J, Tx, Tu, None))]
+    t = 0.0
+    for delta in sorted(set(float(d) for d in J.offsets if d > 0.0)):
+        out.append(("flow", *_flow(J, Ac, Acd, Au, delta * J.T - t, m)))
+        out.append(("update", *update_maps(J, Tx, Tu, delta)))
+        t = delta * J.T
+    out.append(("flow", *_flow(J, Ac, Acd, Au, T - t, m)))
+    return out
+
+
+def _period_abcd(J: LoopJacobians, inputs, outputs, cuts):
+    Tx, Tu, Ac, Acd, Au, Yx, Yu = J.pieces(inputs, cuts)
+    nX = J.smap.nc + J.smap.nd
+    steps = period_pieces(J, Tx, Tu, Ac, Acd, Au)
+    S, R = steps[0][1], steps[0][2]  # just after the tick: where the outputs are sampled
+    A, B = np.eye(nX), np.zeros((nX, Tu.shape[1]))
+    for _, M, Mu in steps:
+        A, B = M @ A, M @ B + Mu
     Sel, _ = J._select(outputs)
     C = Sel @ Yx @ S
     D = Sel @ (Yx @ R + Yu)
     assert A.shape == (nX, nX)
     return A, B, C, D
+
+
+def lifted_sub_steps(scenario, N: int) -> int:
+    """The smallest number of sub-steps ``>= N`` whose ends include the compute delay's
+    ``t_k + δT`` (``device.actuator.compute_delay``; ``N`` itself without one), for
+    :func:`lifted_port_model`. Raises ``ValueError`` when δ is not a fraction with a
+    denominator up to 64."""
+    from fractions import Fraction
+
+    delta = float(scenario.device.actuator.compute_delay)
+    if delta == 0.0:
+        return int(N)
+    f = Fraction(delta).limit_denominator(64)
+    if abs(float(f) - delta) > 1e-12:
+        raise ValueError(f"device.actuator.compute_delay={delta!r} is not a fraction p/q with "
+                         "q <= 64: the lifted model's sub-steps cannot end at t_k + δT")
+    q = f.denominator
+    return int(q * math.ceil(N / q))
 
 
 def lifted_port_model(
@@ -426,22 +501,32 @@ def lifted_port_model(
     Tx, Tu, Ac, Acd, Au, Yx, Yu = J.pieces(["human_torque"], cuts)
     nc, nd = J.smap.nc, J.smap.nd
     h = J.T / N
-    Phi, Gd, Gu = J.zoh(Ac, Acd, Au, h)
-    Fl = np.block([[Phi, Gd], [np.zeros((nd, nc)), np.eye(nd)]])
-    Flu = np.vstack([Gu, np.zeros((nd, n))])
+    Fl, Flu = _flow(J, Ac, Acd, Au, h, n)
+    # a later update instant (a compute delay's t_k + δT) must fall on a sub-step's end
+    later = {}
+    for delta in sorted(set(float(d) for d in J.offsets if d > 0.0)):
+        i = delta * N
+        if abs(i - round(i)) > 1e-9:
+            raise ValueError(f"the lifted model's N={N} sub-steps do not end at the compute "
+                             f"delay's t_k + {delta!r} T: choose N with δN whole")
+        later[int(round(i))] = update_maps(J, Tx, Tu, delta)
     Sq = np.zeros((n, nc + nd))
     for i in range(n):
         Sq[i, J.smap.index(f"device.q{i}")] = 1.0
     nX = nc + nd
     # z0 = S x + R w0
-    S = np.vstack([np.hstack([np.eye(nc), np.zeros((nc, nd))]), Tx])
-    R = np.vstack([np.zeros((nc, n)), Tu])
+    S, R = update_maps(J, Tx, Tu, None)
     zx = S.copy()
     zw = np.zeros((nX, N * n))
     zw[:, :n] = R
     C = np.zeros((N * n, nX))
     D = np.zeros((N * n, N * n))
     for i in range(N):
+        if i in later:  # the update at the start of sub-step i (held input w_i)
+            Su, Ru = later[i]
+            zx = Su @ zx
+            zw = Su @ zw
+            zw[:, i * n : (i + 1) * n] += Ru
         nx_ = Fl @ zx
         nw_ = Fl @ zw
         nw_[:, i * n : (i + 1) * n] += Flu
@@ -458,36 +543,47 @@ def lifted_port_model(
 def period_map_jacobian(equilibrium: Equilibrium, *, substeps: int = 40) -> np.ndarray:
     """``∂x_{k+1}/∂x_k`` of the whole diagram's one-period map by AutoDiff (states only).
 
-    One period: all discrete updates from the pre-tick context
-    (``EvalUniquePeriodicDiscreteUpdate``), then the continuous state integrated over ``T``
-    with fixed-step RK4 (``substeps`` steps) on ``EvalTimeDerivatives`` with the discrete
-    state held at its new value. Independent of :class:`LoopJacobians` (no per-system pieces,
+    One period: the tick's discrete updates from the pre-tick context (each leaf's unique
+    periodic update), then the continuous state integrated with fixed-step RK4 (``substeps``
+    steps a period) on ``EvalTimeDerivatives`` with the discrete state held at its new value,
+    to each later update instant (a compute delay's ``t_k + δT``: its update, then on) and
+    the period's end. Independent of :class:`LoopJacobians` (no per-system pieces,
     no connection algebra, no expm).
     """
     s = equilibrium.scenario
     d = build_diagram(s, track_energy=False, log=False)
     sm = LoopStateMap(d, s)
+    offsets = group_offsets(d, sm, s.period)
     ad = d.ToAutoDiffXd()
     ctx = ad.CreateDefaultContext()
     x = InitializeAutoDiff(np.asarray(equilibrium.x, float)).reshape(-1)
     sm.set(ctx, x)
-    xd = sm.discrete_of(ad.EvalUniquePeriodicDiscreteUpdate(ctx))
-    sm.set_discrete(ctx, xd)
+    instants = [0.0] + sorted(set(float(o) for o in offsets if o > 0.0)) + [1.0]
     xc = x[: sm.nc]
-    h = s.period / substeps
+    for a, b in zip(instants[:-1], instants[1:]):
+        ctx.SetContinuousState(xc)
+        groups = [g for g, o in enumerate(offsets) if o == a]
+        sm.set_discrete(ctx, periodic_update(ad, ctx, sm, groups))
+        xc = _rk4(ad, ctx, xc, (b - a) * s.period, max(1, int(round(substeps * (b - a)))))
+    xn = np.concatenate([xc, sm.get(ctx)[sm.nc :]])
+    return _grad_rows(xn, sm.size)
+
+
+def _rk4(ad, ctx, xc, span: float, steps: int):
+    """Fixed-step RK4 of the continuous state over ``span`` with the discrete state held."""
+    h = span / steps
 
     def f(z):
         ctx.SetContinuousState(z)
         return ad.EvalTimeDerivatives(ctx).CopyToVector()
 
-    for _ in range(substeps):
+    for _ in range(steps):
         k1 = f(xc)
         k2 = f(xc + 0.5 * h * k1)
         k3 = f(xc + 0.5 * h * k2)
         k4 = f(xc + h * k3)
         xc = xc + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
-    xn = np.concatenate([xc, xd])
-    return _grad_rows(xn, sm.size)
+    return xc
 
 
 # ---------------------------------------------------------------------------------------------

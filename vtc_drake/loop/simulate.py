@@ -225,7 +225,7 @@ def make_simulator(diagram, scenario: Scenario) -> Simulator:
 def simulate(scenario: Scenario | LoopPlan, *, duration: float | None = None, meshcat=None,
              realtime_rate: float = 0.0, scene=None, backend: str = "auto",
              continuous: str | None = None, servo: str | None = None,
-             log: bool = True, tick_times=None) -> SimulationResult:
+             log: bool = True, tick_times=None, start_state=None) -> SimulationResult:
     """Simulate ``scenario`` (or its :class:`~vtc_drake.plan.LoopPlan`, resolved once) for
     ``duration`` (default ``scenario.duration``) seconds.
 
@@ -244,7 +244,9 @@ def simulate(scenario: Scenario | LoopPlan, *, duration: float | None = None, me
     per-tick log (the result has no rows; ``final`` holds the last state): for runs longer
     than :data:`MAX_LOG_TICKS`. ``tick_times`` runs the servo at those times (a variable
     rate: a hardware log's, say; ``faults.period_jitter`` draws them), the rows then at the
-    ticks (``t``).
+    ticks (``t``). ``start_state`` maps a subsystem's name to the state it starts in (its
+    continuous state, or its one discrete group), e.g. ``{"torque_delay": ...}`` from an
+    analysed equilibrium (:attr:`analysis.sampled_loop.equilibrium.Equilibrium.x` by name).
     """
     if isinstance(scenario, LoopPlan) and duration is not None:
         scenario = scenario.scenario  # resolved again below, with the duration
@@ -265,6 +267,8 @@ def simulate(scenario: Scenario | LoopPlan, *, duration: float | None = None, me
     scheduled = built.servo if built.plan.tick_times is not None else None
     sim = make_simulator(diagram, scenario)
     initialize_context(diagram, sim.get_mutable_context(), scenario)
+    if start_state:
+        set_subsystem_states(diagram, sim.get_mutable_context(), start_state)
     if realtime_rate > 0:
         sim.set_target_realtime_rate(realtime_rate)
     T = scenario.period
@@ -284,6 +288,38 @@ def simulate(scenario: Scenario | LoopPlan, *, duration: float | None = None, me
         raise
     wall = time.perf_counter() - t0
     return collect_result(built, sim.get_context(), N, wall)
+
+
+def set_subsystem_states(diagram, context, states: dict) -> None:
+    """Set each named subsystem's state: an array (its continuous state, or its one discrete
+    group), or a dict of discrete group index to array. A
+    :class:`~vtc_drake.errors.ConfigError` names a subsystem that is not in the diagram or a
+    state of the wrong size."""
+    for name, x in states.items():
+        if not diagram.HasSubsystemNamed(name):
+            raise ConfigError(f"start_state: the loop has no subsystem {name!r}")
+        sc = diagram.GetSubsystemByName(name).GetMyMutableContextFromRoot(context)
+        if isinstance(x, dict):
+            groups = x
+        elif sc.num_continuous_states():
+            groups = {"continuous": x}
+        elif sc.num_discrete_state_groups() == 1:
+            groups = {0: x}
+        else:
+            raise ConfigError(f"start_state[{name!r}]: it has no continuous state and "
+                              f"{sc.num_discrete_state_groups()} discrete groups (give a dict "
+                              "of group index to state)")
+        for g, v in groups.items():
+            v = np.asarray(v, float)
+            size = (sc.num_continuous_states() if g == "continuous"
+                    else sc.get_discrete_state(int(g)).size())
+            if v.size != size:
+                raise ConfigError(f"start_state[{name!r}][{g!r}] has {v.size} entries, not "
+                                  f"{size}")
+            if g == "continuous":
+                sc.SetContinuousState(v)
+            else:
+                sc.SetDiscreteState(int(g), v)
 
 
 def _final_state(diagram, context, scenario) -> dict:

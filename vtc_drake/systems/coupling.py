@@ -56,6 +56,12 @@ class _CouplingCalcs:
             else int(device_state_size)
         return n, P0
 
+    def _a0(self) -> np.ndarray:
+        """The torque's fixed part before the first tick, ``a = −K_vc q1,0``: the command held
+        then (read only through a torque delay) is the spring at the start,
+        ``K_vc (q̄2,0 − q1,0)``."""
+        return -self.K_vc @ self._q1_0
+
     @property
     def device_model(self):
         """The device model the coupling believes in (an estimate)."""
@@ -186,7 +192,7 @@ def Coupling_(ScalarT):
             n, P0 = self._set_parameters(params, device_model, proxy_model, device_state_size)
             kind = params.kind
             self._xd = self.DeclareDiscreteState(
-                BasicVector_[ScalarT](np.concatenate([self._q1_0, self._q1_0, np.zeros(n), P0])))
+                BasicVector_[ScalarT](np.concatenate([self._q1_0, self._q1_0, self._a0(), P0])))
             self.device_state_input = self.DeclareVectorInputPort("device_state",
                                                                   self._device_state_size)
             self.proxy_state_input = self.DeclareVectorInputPort("proxy_state", self._lay.size)

@@ -148,6 +148,7 @@ class HapticServo(LeafSystem):
         x0 = np.zeros(lay.size)
         x0[lay.coupling.q1] = q1_0
         x0[lay.coupling.q1_prev] = q1_0
+        x0[lay.coupling.a] = -c.K_vc @ q1_0  # the spring at the start (Coupling._a0)
         px = lay.proxy
         x0[px.q] = pq0
         x0[px.q_prev] = pq0
@@ -157,8 +158,9 @@ class HapticServo(LeafSystem):
         if self.passivity.mode:
             x0[lay.coupling.start("passivity") + kernels.P_LEVEL] = self.passivity.initial
             x0[lay.coupling.start("passivity") + kernels.P_SCALE] = 1.0
-        # the torque before the first tick: what the modular coupling outputs (a = 0, q̄ = q0)
-        tau0 = c.K_vc @ pq0
+        # the torque before the first tick: what the modular coupling outputs
+        # (a = −K_vc q1,0, q̄ = q2,0): the spring at the start
+        tau0 = c.K_vc @ (pq0 - q1_0)
         self._xs = self.DeclareDiscreteState(BasicVector(x0))
         self._xt = self.DeclareDiscreteState(BasicVector(tau0))
         self.device_state_input = self.DeclareVectorInputPort("device_state", self._device_state_size)
