@@ -1,6 +1,11 @@
 """Manipulator dynamics (pure numpy + a MultibodyPlant-backed model) and passive decomposition."""
 
-from .base import ManipulatorModel, coriolis_from_partials, mass_matrix_rate_from_partials
+from .base import (
+    ManipulatorModel,
+    coriolis_from_partials,
+    gravity_vector,
+    mass_matrix_rate_from_partials,
+)
 from .decomposition import (
     PassiveDecomposition,
     decode_controls,
@@ -27,6 +32,7 @@ __all__ = [
     "arm7_urdf",
     "coriolis_from_partials",
     "decode_controls",
+    "gravity_vector",
     "mass_matrix_rate_from_partials",
     "passive_decomposition",
     "planar_chain_urdf",

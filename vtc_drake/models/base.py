@@ -1,8 +1,12 @@
-"""Abstract manipulator model: ``M(q) q̈ + C(q, q̇) q̇ = τ`` (no gravity).
+"""Abstract manipulator model: ``M(q) q̈ + C(q, q̇) q̇ = τ`` (gravity apart).
 
 Every model gives the mass matrix ``M(q)`` and its partial derivatives ``∂M/∂q_k``; from those
 the base class derives ``Ṁ(q, v)``, the Christoffel-form Coriolis matrix ``C(q, v)`` (with
-``Ṁ − 2C`` skew-symmetric) and the bias ``C(q, v) v``. See docs/model.md, Device.
+``Ṁ − 2C`` skew-symmetric) and the bias ``C(q, v) v``. Gravity is not in ``C v``: every model
+gives its potential ``V(q) = −Σ_i m_i gᵀ p_i(q)`` and generalized gravity force
+``τ_g(q) = −∂V/∂q`` for a gravity vector ``g`` (m/s², the base frame) on request
+(:meth:`ManipulatorModel.gravity_torque`), which the device adds to its equation.
+See docs/model.md, Device and Gravity.
 """
 
 from __future__ import annotations
@@ -11,7 +15,8 @@ import abc
 
 import numpy as np
 
-__all__ = ["ManipulatorModel", "coriolis_from_partials", "mass_matrix_rate_from_partials"]
+__all__ = ["ManipulatorModel", "coriolis_from_partials", "gravity_vector",
+           "mass_matrix_rate_from_partials"]
 
 
 def is_symbolic(a) -> bool:
@@ -21,6 +26,14 @@ def is_symbolic(a) -> bool:
     if a.dtype != object or a.size == 0:
         return False
     return type(a.flat[0]).__module__.startswith("pydrake.symbolic")
+
+
+def gravity_vector(g) -> np.ndarray:
+    """``g`` as a float 3-vector (m/s², the arm's base frame), checked."""
+    arr = np.asarray(g, dtype=float)
+    if arr.shape != (3,) or not np.isfinite(arr).all():
+        raise ValueError(f"gravity={g!r} must be a finite 3-vector (m/s²)")
+    return arr
 
 
 def _rate_and_coriolis(dM, v):
@@ -48,8 +61,9 @@ def coriolis_from_partials(dM: np.ndarray, v: np.ndarray) -> np.ndarray:
 class ManipulatorModel(abc.ABC):
     """A fully actuated manipulator ``M(q) q̈ + C(q, q̇) q̇ = τ`` with ``n`` joints.
 
-    Subclasses implement :meth:`mass_matrix`, :meth:`mass_matrix_partials` and :meth:`scaled`;
-    the rest has default implementations from the partials.
+    Subclasses implement :meth:`mass_matrix`, :meth:`mass_matrix_partials`, :meth:`scaled`,
+    :meth:`potential_energy` and :meth:`gravity_torque`; the rest has default implementations
+    from the partials.
     """
 
     n: int
@@ -65,6 +79,18 @@ class ManipulatorModel(abc.ABC):
     @abc.abstractmethod
     def scaled(self, factor: float) -> ManipulatorModel:
         """Same kinematics, every mass and inertia multiplied by ``factor`` (> 0)."""
+
+    @abc.abstractmethod
+    def potential_energy(self, q: np.ndarray, g) -> object:
+        """The gravitational potential ``V(q) = −Σ_i m_i gᵀ p_i(q)`` (J) of the links' centres
+        of mass ``p_i`` (base frame) in the uniform field ``g`` (m/s², a 3-vector in the base
+        frame, e.g. ``(0, 0, −9.81)`` for z up). A scalar of ``q``'s type."""
+
+    @abc.abstractmethod
+    def gravity_torque(self, q: np.ndarray, g) -> np.ndarray:
+        """The generalized gravity force ``τ_g(q) = −∂V/∂q = Σ_i m_i J_iᵀ g``, shape (n,):
+        what gravity does to the joints, so that ``M q̈ + C q̇ = τ + τ_g(q)``. A controller
+        compensates it by commanding ``−τ_g`` of its *estimated* model."""
 
     def mass_matrix_rate(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         """``Ṁ(q, v) = Σ_k ∂M/∂q_k v_k``, shape (n, n)."""

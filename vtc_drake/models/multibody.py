@@ -1,4 +1,7 @@
-"""Manipulator model backed by a Drake ``MultibodyPlant`` (URDF / SDFormat), gravity off.
+"""Manipulator model backed by a Drake ``MultibodyPlant`` (URDF / SDFormat), gravity off in
+its ``M`` and ``C``; gravity's potential and generalized force on request
+(:meth:`MultibodyManipulator.gravity_torque`: Drake's ``CalcGravityGeneralizedForces`` on a
+plant of the same model with that gravity vector).
 
 ``M(q)`` comes from ``CalcMassMatrix``; ``∂M/∂q`` from the AutoDiffXd-converted plant with ``q``
 seeded as the AutoDiff variables (the reference). :meth:`MultibodyManipulator.terms` gives both
@@ -19,12 +22,12 @@ import numpy as np
 from pydrake.autodiffutils import AutoDiffXd, ExtractGradient, InitializeAutoDiff
 from pydrake.math import RigidTransform
 from pydrake.multibody.parsing import Parser
-from pydrake.multibody.plant import MultibodyPlant
+from pydrake.multibody.plant import MultibodyPlant, MultibodyPlant_
 from pydrake.multibody.tree import BodyIndex, JointIndex
 
 from vtc_drake.servo import kernels
 
-from .base import ManipulatorModel
+from .base import ManipulatorModel, gravity_vector
 from .planar_chain import validate_chain_parameters
 
 __all__ = [
@@ -266,7 +269,8 @@ def _as_float_vector(name: str, x: np.ndarray, n: int) -> np.ndarray:
 
 
 class MultibodyManipulator(ManipulatorModel):
-    """Fixed-base serial arm in a continuous ``MultibodyPlant`` with gravity set to zero.
+    """Fixed-base serial arm in a continuous ``MultibodyPlant`` with gravity set to zero (gravity
+    on request: :meth:`gravity_torque`, :meth:`potential_energy`, :meth:`new_plant`).
 
     Construct with :meth:`from_file` or :meth:`from_planar_chain`.
 
@@ -333,8 +337,9 @@ class MultibodyManipulator(ManipulatorModel):
         self._context_ad = self._plant_ad.CreateDefaultContext()
         self.apply_scale(plant, self.context)
         self.apply_scale(self._plant_ad, self._context_ad)
+        self._gravity_cache = {}  # gravity vector -> plants and contexts (_gravity_plants)
 
-    def _parse(self, zero_damping: bool = False) -> MultibodyPlant:
+    def _parse(self, zero_damping: bool = False, gravity=None) -> MultibodyPlant:
         plant = MultibodyPlant(time_step=0.0)
         parser = Parser(plant)
         try:
@@ -348,7 +353,8 @@ class MultibodyManipulator(ManipulatorModel):
             where = str(self.source_path) if self.source_path is not None else "the model text"
             msg = " ".join(str(e).split())
             raise ConfigError(msg if where in msg else f"{where}: {msg}") from None
-        plant.mutable_gravity_field().set_gravity_vector(np.zeros(3))
+        plant.mutable_gravity_field().set_gravity_vector(
+            np.zeros(3) if gravity is None else gravity_vector(gravity))
         self._weld_base(plant, models, self._base_link)
         if zero_damping:
             for j in range(plant.num_joints()):
@@ -358,13 +364,15 @@ class MultibodyManipulator(ManipulatorModel):
         plant.Finalize()
         return plant
 
-    def new_plant(self) -> MultibodyPlant:
-        """A fresh finalized continuous plant of the same model (gravity off, base welded) for
-        a diagram, its joints' damping set to zero: the device's damping ``b_d`` is applied as
-        a generalized force, as :class:`~vtc_drake.systems.haptic_device.HapticDevice` does (the model's
-        ``M`` and ``C`` never include a file's joint damping). Its default parameters are
-        unscaled: call :meth:`apply_scale` on its context."""
-        return self._parse(zero_damping=True)
+    def new_plant(self, gravity=None) -> MultibodyPlant:
+        """A fresh finalized continuous plant of the same model (base welded) for a diagram,
+        its joints' damping set to zero: the device's damping ``b_d`` is applied as a
+        generalized force, as :class:`~vtc_drake.systems.haptic_device.HapticDevice` does
+        (the model's ``M`` and ``C`` never include a file's joint damping). Gravity is off unless
+        ``gravity`` (a 3-vector, m/s², the world frame, where the base is welded) is given;
+        then the plant's own dynamics include it (``τ_g`` of :meth:`gravity_torque`). Its
+        default parameters are unscaled: call :meth:`apply_scale` on its context."""
+        return self._parse(zero_damping=True, gravity=gravity)
 
     def apply_scale(self, plant, context) -> None:
         """Set every body's mass (hence its rotational inertia) in ``context`` of ``plant``
@@ -378,7 +386,8 @@ class MultibodyManipulator(ManipulatorModel):
             if m0 == 0.0 or math.isnan(m0):
                 continue
             m = self.scale * m0
-            body.SetMass(context, AutoDiffXd(m) if plant is self._plant_ad else m)
+            body.SetMass(context, AutoDiffXd(m) if isinstance(
+                plant, MultibodyPlant_[AutoDiffXd]) else m)
 
     @staticmethod
     def _weld_base(plant: MultibodyPlant, models, base_link: str | None) -> None:
@@ -600,6 +609,50 @@ class MultibodyManipulator(ManipulatorModel):
         ``CalcMassMatrix`` and the AutoDiff partials to rounding, in a few microseconds."""
         ti, anc, tf = self.kernel_tables()
         return kernels.tree_terms(ti, anc, tf, _as_float_vector("q", q, self.n))
+
+    def _gravity_plants(self, g) -> tuple:
+        """``(plant, context, AutoDiff plant, its context)`` of this model with gravity ``g``
+        (scaled as this model), built once per gravity vector."""
+        g = gravity_vector(g)
+        cache = self._gravity_cache
+        key = tuple(g.tolist())
+        if key not in cache:
+            if len(cache) >= 8:  # a model sees one or two gravity vectors; bound the cache
+                cache.pop(next(iter(cache)))
+            plant = self._parse(gravity=g)
+            plant_ad = plant.ToAutoDiffXd()
+            entry = (plant, plant.CreateDefaultContext(), plant_ad,
+                     plant_ad.CreateDefaultContext())
+            self.apply_scale(entry[0], entry[1])
+            self.apply_scale(entry[2], entry[3])
+            cache[key] = entry
+        return cache[key]
+
+    def _gravity_context(self, q, g):
+        """The gravity plant and its context at ``q`` (float, or AutoDiffXd entries)."""
+        plant, ctx, plant_ad, ctx_ad = self._gravity_plants(g)
+        q = np.asarray(q)
+        if q.dtype != object:
+            plant.SetPositions(ctx, _as_float_vector("q", q, self.n))
+            return plant, ctx
+        if q.shape != (self.n,) or not all(isinstance(x, AutoDiffXd) for x in q):
+            raise TypeError(f"q={q!r}: MultibodyManipulator's gravity takes float or "
+                            f"AutoDiffXd entries of shape ({self.n},) (a symbolic gravity: "
+                            "the closed-form planar chain)")
+        plant_ad.SetPositions(ctx_ad, q)
+        return plant_ad, ctx_ad
+
+    def potential_energy(self, q: np.ndarray, g) -> object:
+        """Drake's ``CalcPotentialEnergy`` of the model under gravity ``g`` (float or
+        AutoDiffXd ``q``)."""
+        plant, ctx = self._gravity_context(q, g)
+        return plant.CalcPotentialEnergy(ctx)
+
+    def gravity_torque(self, q: np.ndarray, g) -> np.ndarray:
+        """Drake's ``CalcGravityGeneralizedForces`` of the model under gravity ``g``: ``τ_g``
+        with ``M q̈ + C q̇ = τ + τ_g`` (float or AutoDiffXd ``q``)."""
+        plant, ctx = self._gravity_context(q, g)
+        return plant.CalcGravityGeneralizedForces(ctx)
 
     def calc_bias_term(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         """Drake's ``CalcBiasTerm`` (gravity is off, so ``= C(q, v) v``), for cross-checks."""

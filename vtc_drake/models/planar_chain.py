@@ -1,4 +1,4 @@
-"""Closed-form planar n-link revolute serial chain in a horizontal plane (no gravity).
+"""Closed-form planar n-link revolute serial chain (in the base frame's x-y plane).
 
 Absolute angles ``θ_i = Σ_{j≤i} q_j``; link ``i``'s centre of mass is at
 ``p_i = Σ_{j<i} l_j e(θ_j) + r_i e(θ_i)`` with ``e(θ) = (cos θ, sin θ)``, and
@@ -14,6 +14,11 @@ and since ``∂θ_j/∂q_k = T[j, k]``,
 
     ∂M/∂q_k = −Tᵀ (W ∘ sin(θ_j − θ_j') ∘ (T[j, k] − T[j', k])) T.
 
+Gravity ``g`` (base frame): with ``μ = Aᵀ m`` (``μ_j = m_j r_j + l_j Σ_{i>j} m_i``, the mass
+moment carried by absolute angle j), ``V(q) = −Σ_j μ_j (g_x cos θ_j + g_y sin θ_j)`` and
+``τ_g = −∂V/∂q = Tᵀ w``, ``w_j = μ_j (g_y cos θ_j − g_x sin θ_j)`` (``g_z`` lies along the
+joint axes and does nothing).
+
 All methods accept float arrays and numpy object arrays of ``AutoDiffXd`` or ``Expression``.
 ``M`` and ``∂M/∂q`` come from :func:`vtc_drake.servo.equations.chain_terms` (compiled for floats);
 for two links the derived terms (``Ṁ``, ``C``, ``M⁻¹ w``, ``C q̇``) are the scalar closed forms
@@ -27,7 +32,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from .base import ManipulatorModel
+from .base import ManipulatorModel, gravity_vector
 
 __all__ = ["ClosedFormPlanarChain", "validate_chain_parameters"]
 
@@ -146,6 +151,7 @@ class ClosedFormPlanarChain(ManipulatorModel):
         self._Tt = np.ascontiguousarray(T.T)
         self._M_I = M_I
         self._WD = -W[None, :, :] * D  # ∂G/∂q_k = _WD[k] ∘ sin(θ_j − θ_j')
+        self._mu = A.T @ m  # μ_j: the mass moment about joint j carried along θ_j
         if n == 2:
             X = W[0, 1]
             Y3 = W[1, 1] + M_I[1, 1]
@@ -269,6 +275,28 @@ class ClosedFormPlanarChain(ManipulatorModel):
         if self._Y is None:
             return super().dynamics_terms(q, v)
         return self.mass_matrix(q), self.mass_matrix_rate(q, v), self.coriolis_matrix(q, v)
+
+    def _gravity_terms(self, q, g):
+        q = np.asarray(q)
+        self._check_shape("q", q)
+        g = gravity_vector(g)
+        if not _is_float_array(q):
+            q = np.asarray(q, dtype=object)
+        c, s = self._trig(q)
+        return self._mu, g, c, s
+
+    def potential_energy(self, q: np.ndarray, g) -> object:
+        """``V(q) = −Σ_j μ_j (g_x cos θ_j + g_y sin θ_j)`` (module docstring); any scalar type."""
+        mu, g, c, s = self._gravity_terms(q, g)
+        v = -(mu * (g[0] * c + g[1] * s)).sum()
+        return float(v) if isinstance(v, (float, np.floating)) else v
+
+    def gravity_torque(self, q: np.ndarray, g) -> np.ndarray:
+        """``τ_g = Tᵀ w``, ``w_j = μ_j (g_y cos θ_j − g_x sin θ_j)``: joint k carries the
+        links beyond it (a reversed cumulative sum); any scalar type."""
+        mu, g, c, s = self._gravity_terms(q, g)
+        w = mu * (g[1] * c - g[0] * s)
+        return np.cumsum(w[::-1])[::-1]
 
     def forward_kinematics(self, q: np.ndarray) -> np.ndarray:
         """Joint positions, shape (n + 1, 2): the base (origin), then each link's distal end."""
