@@ -207,14 +207,17 @@ def build_device_diagram(scenario: Scenario):
 
 
 def add_device(loop: _Loop) -> None:
-    """The device (continuous), its torque saturation and its state ``[q, v]``."""
+    """The device (continuous), its torque saturation and its state ``[q, v]``, with the
+    scenario's ``device.friction`` and ``device.gravity`` (docs/model.md, Friction, Gravity)."""
     from vtc_drake.systems import symbolic_backend as sb
+    from vtc_drake.systems.haptic_device import energy_states
 
     dev = loop.scenario.device
     true_model = loop.models[0]
+    physics = {"friction": dev.friction, "gravity": dev.gravity}
     if loop.continuous == "reference":
         device = loop.add("device", HapticDevice(true_model, dev.damping, dev.torque_limit,
-                                                 dev.q0, dev.v0))
+                                                 dev.q0, dev.v0, **physics))
         loop.device_state = device.GetOutputPort("state")
         loop.applied_torque = device.GetOutputPort("applied_torque")
         loop.torque_in = device.GetInputPort("torque")
@@ -226,7 +229,7 @@ def add_device(loop: _Loop) -> None:
     if loop.continuous == "plant":  # its forward dynamics in C++
         plant_model = plant_device(true_model, False)
         loop.device_state, tau_in, human_in = sb.add_multibody_device(
-            loop.builder, plant_model, dev.damping)
+            loop.builder, plant_model, dev.damping, **physics)
         loop.connect(sat.get_output_port(), tau_in)
         loop.human_ins = (human_in,)
         return
@@ -236,12 +239,13 @@ def add_device(loop: _Loop) -> None:
     device = loop.add("device", sb.integrator(2 * n))
     dev_in = loop.add("device_input", sb.multiplexer([2 * n, n, n]))
     dynamics = loop.add("device_dynamics", sb.device_dynamics_system(
-        true_model, dev.damping, track_energy=loop.track_energy))
+        true_model, dev.damping, track_energy=loop.track_energy, **physics))
     loop.connect(device.get_output_port(), dev_in.get_input_port(0))
     loop.connect(dev_in.get_output_port(), dynamics.get_input_port())
     if loop.track_energy:
-        split = loop.add("device_rates", Demultiplexer([2 * n, len(ENERGY_STATES)]))
-        energy = loop.add("energy", sb.integrator(len(ENERGY_STATES)))
+        energies = len(energy_states(dev.friction))
+        split = loop.add("device_rates", Demultiplexer([2 * n, energies]))
+        energy = loop.add("energy", sb.integrator(energies))
         loop.connect(dynamics.get_output_port(), split.get_input_port(0))
         loop.connect(split.get_output_port(0), device.get_input_port())
         loop.connect(split.get_output_port(1), energy.get_input_port())
@@ -286,8 +290,10 @@ def add_energy_meter(loop: _Loop) -> None:
         return
     from vtc_drake.systems import symbolic_backend as sb
 
+    dev = loop.scenario.device
     loop.energy = sb.add_energy_meter(loop.builder, loop.device_state, loop.applied_torque,
-                                      loop.human_torque, loop.scenario.device.damping, loop.n)
+                                      loop.human_torque, dev.damping, loop.n,
+                                      friction=dev.friction)
 
 
 def add_continuous_observer(loop: _Loop) -> None:

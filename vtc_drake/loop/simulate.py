@@ -72,7 +72,8 @@ class SimulationResult:
     T2,k; ``f_env`` every environment force on the proxy over step k→k+1 (onset impulse as its
     equivalent force); ``proxy_energy`` (N+1,) the kinetic energy κ_k; ``contact`` (N+1,) 1
     while any wall is touched over step k→k+1. ``energy`` holds the device's energy integrals
-    (``human_work``, ``motor_work``, ``dissipated``) at t_k when tracked. ``status`` is
+    (``human_work``, ``motor_work``, ``dissipated``, and ``friction`` with device friction) at
+    t_k when tracked. ``status`` is
     ``"complete"`` or, for the partial result of a stopped run, why it stopped
     (``stop_reason`` the message).
     """
@@ -303,7 +304,7 @@ def collect_result(built, context, N, wall, stopped=None) -> SimulationResult:
             scenario, z1, *([z] * 10), z1, np.zeros(0, int), z,
             {}, wall, "complete" if stopped is None else stopped.status,
             "" if stopped is None else str(stopped), final)
-    from vtc_drake.systems.haptic_device import ENERGY_STATES
+    from vtc_drake.systems.haptic_device import energy_states
 
     data = built.logger.FindLog(context).data().T
     logs = {name: data[:, sl] for name, sl in built.log_layout.items()}
@@ -325,7 +326,11 @@ def collect_result(built, context, N, wall, stopped=None) -> SimulationResult:
     lam = prx[1 : N + 2, lay.lam]
     energy = {}
     if "energy" in logs:
-        for i, name in enumerate(ENERGY_STATES):
+        names = energy_states(scenario.device.friction)
+        if logs["energy"].shape[1] != len(names):
+            raise RuntimeError(f"the energy port has {logs['energy'].shape[1]} entries, "
+                               f"expected {len(names)} ({names})")
+        for i, name in enumerate(names):
             energy[name] = logs["energy"][: N + 1, i]
     passivity = {}
     if "passivity" in logs:  # the state after tick k, logged at t_k+1
