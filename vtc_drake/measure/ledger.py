@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["energy_ledger", "log_columns", "read_log"]
+__all__ = ["device_terms", "energy_ledger", "log_columns", "read_log"]
 
 
 def log_columns(result) -> dict:
@@ -37,16 +37,44 @@ def _joints(cols: dict, name: str, n: int) -> np.ndarray:
     return np.stack([cols[f"{name}_{i}"] for i in range(n)], axis=1)
 
 
+def device_terms(scenario, dev, q1, v1, cols: dict) -> dict:
+    """The device's own columns of the ledger: ``device_kinetic`` ½ q̇ᵀM(q)q̇, its potential
+    in gravity ``device_potential`` V(q_k) − V(q_0) (zeros without ``device.gravity``), the
+    friction's dissipation ``device_friction`` (the log's ``device_friction``, zeros without
+    friction) and ``device_balance``, the device's energy balance from the log,
+    ``Δ(kinetic + potential) − (human_work + motor_work − damping − friction)``: zero to the
+    integrator's accuracy (a force left out of either side would be its work)."""
+    kin = np.array([0.5 * v @ np.asarray(dev.mass_matrix(q), float) @ v
+                    for q, v in zip(q1, v1)])
+    zero = np.zeros(len(q1))
+    pot = zero
+    if scenario.device.has_gravity:
+        g = np.asarray(scenario.device.gravity, float)
+        V = np.array([float(dev.potential_energy(q, g)) for q in q1])
+        pot = V - V[0] if len(V) else V
+    friction = np.asarray(cols.get("device_friction", zero), float)
+    work = (np.asarray(cols["device_human_work"], float)
+            + np.asarray(cols.get("device_motor_work", zero), float)
+            - np.asarray(cols.get("device_dissipated", zero), float) - friction)
+    mech = kin + pot
+    balance = (mech - mech[0]) - work if len(mech) else mech
+    return {"device_kinetic": kin, "device_potential": pot, "device_friction": friction,
+            "device_balance": balance}
+
+
 def energy_ledger(scenario, cols: dict) -> dict:
     """Per tick (arrays of the log's length): ``device_kinetic`` ½ q̇ᵀM(q)q̇ (the true device
-    model), ``proxy_kinetic`` κ_k, ``coupling_spring`` ½ eᵀK_vc e (e = q1 − q2),
+    model), ``device_potential`` its potential in gravity relative to the start (zeros
+    without gravity), ``proxy_kinetic`` κ_k, ``coupling_spring`` ½ eᵀK_vc e (e = q1 − q2),
     ``environment`` the walls' and objects' springs, ``level`` a passivity mechanism's level
     (zero without one), ``stored`` their sum, ``human_work`` the hand's work on the device,
     ``delivered`` the net energy delivered to the hand (−human_work), ``dissipated`` =
     human_work − (stored − stored₀) and where it went: ``device_damping`` (b_d's),
-    ``proxy_damping`` (b_v's less the ``harvested`` share, which went into the level),
-    ``capacity_spill`` (what the level's capacity let go) and ``coupling_and_contacts`` (the
-    rest); ``pc_recycled`` is what a PO/PC's dampers took, into the level. With a ledger in
+    ``device_friction`` (the joints' friction's; zeros without), ``proxy_damping`` (b_v's
+    less the ``harvested`` share, which went into the level), ``capacity_spill`` (what the
+    level's capacity let go) and ``coupling_and_contacts`` (the rest); ``pc_recycled`` is
+    what a PO/PC's dampers took, into the level. ``device_balance`` is the device's own
+    energy balance (:func:`device_terms`), zero to integration accuracy. With a ledger in
     the log (a mechanism, or ``NoPassivity(ledger=True)``, whose level is only a record, not
     stored), ``feedforward``, its settled work (device + proxy). Needs
     the device's energy integrals in the log (``device_human_work``: logged when tracked, the
@@ -59,9 +87,8 @@ def energy_ledger(scenario, cols: dict) -> dict:
                          "device's energy (build_diagram(track_energy=True), the default)")
     q1, v1 = _joints(cols, "q_device", n), _joints(cols, "qd_device", n)
     q2 = _joints(cols, "q_proxy", n)
-    dev = arm_models(scenario).device
-    kin = np.array([0.5 * v @ np.asarray(dev.mass_matrix(q), float) @ v
-                    for q, v in zip(q1, v1)])
+    device = device_terms(scenario, arm_models(scenario).device, q1, v1, cols)
+    kin = device["device_kinetic"]
     K = scenario.coupling.matrices(n)[1]
     e = q1 - q2
     spring = 0.5 * np.einsum("ki,ij,kj->k", e, K, e)
@@ -77,7 +104,7 @@ def energy_ledger(scenario, cols: dict) -> dict:
     # is minus the feedforward's net work, a record, not a store
     level = np.asarray(cols["tank_level"], float) if "tank_level" in cols and \
         mech.kind != "none" else np.zeros(len(q1))
-    stored = kin + cols["proxy_energy"] + spring + env + level
+    stored = kin + device["device_potential"] + cols["proxy_energy"] + spring + env + level
     work = np.asarray(cols["device_human_work"], float)
     dissipated = work - (stored - stored[0])
     # where it went: b_d's (the device's integral), b_v's (T wᵀ b_v w, from the log's
@@ -102,12 +129,14 @@ def energy_ledger(scenario, cols: dict) -> dict:
         out["feedforward"] = ff
         if mech.kind != "none":  # the level's own balance: what the capacity let go
             spill = mech.initial + harvest * proxy_damping + pc - ff - level
+    friction = device["device_friction"]
+    out.update(device)
     out.update({
-        "device_kinetic": kin, "proxy_kinetic": np.asarray(cols["proxy_energy"], float),
+        "proxy_kinetic": np.asarray(cols["proxy_energy"], float),
         "coupling_spring": spring, "environment": env, "level": level, "stored": stored,
         "human_work": work, "delivered": -work, "dissipated": dissipated,
         "device_damping": device_damping, "proxy_damping": (1.0 - harvest) * proxy_damping,
         "harvested": harvest * proxy_damping, "pc_recycled": pc, "capacity_spill": spill,
-        "coupling_and_contacts": dissipated - device_damping - (1.0 - harvest) * proxy_damping
-        - spill})
+        "coupling_and_contacts": dissipated - device_damping - friction
+        - (1.0 - harvest) * proxy_damping - spill})
     return out
