@@ -90,10 +90,16 @@ def energy_states(friction=None) -> tuple[str, ...]:
 def friction_torque(v, friction: JointFriction) -> np.ndarray:
     """``τ_f = −(F_c + (F_s − F_c) exp(−(v/v_s)²)) tanh(v/v_r)`` per joint (zero on a joint
     without friction). Float, AutoDiffXd or symbolic ``Expression`` (``np.tanh``/``np.exp``
-    on a one-entry array dispatch to the entry's own ``tanh``/``exp``)."""
+    on a one-entry array dispatch to the entry's own ``tanh``/``exp``; numpy's spurious
+    floating-point flags on object arrays are silenced)."""
     v = np.asarray(v)
-    tau = np.zeros(v.shape) if v.dtype != object else v * 0.0
-    f = friction
+    if v.dtype == object:
+        with np.errstate(all="ignore"):
+            return _friction_torque(v, friction, v * 0.0)
+    return _friction_torque(v, friction, np.zeros(v.shape))
+
+
+def _friction_torque(v, f: JointFriction, tau):
     for i in f.joints:
         fc, fs = float(f.coulomb[i]), float(f.breakaway[i])
         x = v[i : i + 1]
