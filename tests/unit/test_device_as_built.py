@@ -235,3 +235,52 @@ def test_encoder_sensing_and_sensing_faults_do_not_both_speak():
     s.faults.encoder_counts = 1000
     with pytest.raises(ConfigError, match="set the counts once"):
         s.validate()
+
+
+# ------------------------------------------------------------------ gravity compensation
+def test_exact_gravity_compensation_keeps_the_horizontal_equilibrium():
+    """At rest the tick's compensation −τ̂_g(q̃_k) is exact: with the true model as the
+    estimate, the contact hold in a vertical plane is the horizontal one, to rounding."""
+    from analysis.report.compute import contact_setpoint
+    from analysis.sampled_loop.equilibrium import find_equilibrium
+
+    s0 = _task()
+    qh = contact_setpoint(s0)
+    e0 = find_equilibrium(s0, hand_setpoint=qh)
+    s = _task()
+    s.device.gravity = [0.0, -9.81, 0.0]
+    e1 = find_equilibrium(s.validate(), hand_setpoint=qh)
+    assert e1.converged
+    np.testing.assert_allclose(e1.q_device, e0.q_device, atol=1e-12)
+    np.testing.assert_allclose(e1.q_proxy, e0.q_proxy, atol=1e-12)
+
+
+def test_a_wrong_gravity_estimate_moves_the_equilibrium_by_the_residual_torque():
+    """With the estimate's masses 20 % heavy, the device's balance at the hold carries the
+    residual τ_g(q1) − τ̂_g(q1): the equilibrium moves, and the analysis linearises there
+    (its model predicts the nonlinear loop)."""
+    from analysis.report.compute import contact_setpoint, linear_vs_nonlinear
+    from analysis.sampled_loop.equilibrium import find_equilibrium
+    from analysis.sampled_loop.linearize import LoopJacobians
+    from vtc_drake.config import ArmConfig
+    from vtc_drake.plan import arm_models
+
+    s = _task()
+    g = [0.0, -9.81, 0.0]
+    s.device.gravity = g
+    a = s.device.arm
+    s.device.estimate_arm = ArmConfig(masses=[1.2 * m for m in a.masses],
+                                      inertias=list(a.inertias), lengths=list(a.lengths))
+    s.validate()
+    qh = contact_setpoint(s)
+    eq = find_equilibrium(s, hand_setpoint=qh)
+    true, est, _ = arm_models(s)
+    q1, q2 = eq.q_device, eq.q_proxy
+    K = np.diag(s.coupling.K_vc)
+    hand = np.diag(s.human.stiffness) @ (np.asarray(qh) - q1)
+    residual = np.asarray(true.gravity_torque(q1, g)) - np.asarray(est.gravity_torque(q1, g))
+    assert np.abs(residual).max() > 1e-4
+    # the device at rest: spring + hand + gravity's residual = 0 (damping and inertia idle)
+    np.testing.assert_allclose(-K @ (q1 - q2) + hand + residual, 0.0, atol=1e-9)
+    check = linear_vs_nonlinear(eq, LoopJacobians(eq))
+    assert check["agrees"] and check["worst_relative"] < 1e-5

@@ -69,6 +69,7 @@ class _Loop:
     passivity: object = None  # the passivity mechanism's columns (a port), when there is one
     fault: object = None  # the fused servo's fault code (a port)
     measured_state: object = None  # encoder-only sensing: [q̃_k, v̂_k] as the servo read them
+    compensation: object = None  # the GravityCompensation system, when there is one
     servo_system: object = None  # the fused HapticServo
     exported: dict = dc.field(default_factory=dict)  # LOOP_PORTS name -> the port exported
     estimate_lag: int = 0  # ticks the exported estimate trails the modular observer's
@@ -143,6 +144,7 @@ def build_loop(scenario: Scenario | LoopPlan, *, meshcat=None, track_energy: boo
         add_energy_meter(loop)
     add_continuous_observer(loop)
     add_sensors(loop)
+    add_gravity_compensation(loop)
     if servo == "fused":
         add_fused_servo(loop)
     else:
@@ -326,8 +328,12 @@ def add_continuous_observer(loop: _Loop) -> None:
 
 def _observer_torque(loop: _Loop):
     """What the observer reads as the motor torque: the applied (saturated) one for the
-    anti-wind-up, else the commanded one."""
-    return loop.applied_torque if loop.scenario.observer.antiwindup else loop.device_torque
+    anti-wind-up, else the commanded one (without the gravity compensation: the observer
+    knows no gravity)."""
+    if loop.scenario.observer.antiwindup:
+        return loop.applied_torque if loop.compensation is None else \
+            loop.compensation.GetOutputPort("observer_torque")
+    return loop.device_torque
 
 
 def add_fused_servo(loop: _Loop) -> None:
@@ -338,7 +344,9 @@ def add_fused_servo(loop: _Loop) -> None:
     loop.fault = servo.GetOutputPort("fault")
     loop.device_torque = servo.GetOutputPort("device_torque")
     loop.connect(loop.device_state_measured, servo.GetInputPort("device_state"))
-    loop.connect(loop.applied_torque, servo.GetInputPort("applied_torque"))
+    loop.connect(loop.applied_torque if loop.compensation is None else
+                 loop.compensation.GetOutputPort("observer_torque"),
+                 servo.GetInputPort("applied_torque"))
     if cc.human_force == "true":
         loop.connect(loop.human_torque, servo.GetInputPort("human_force"))
     elif not loop.discrete_observer:
@@ -368,6 +376,26 @@ def add_sensors(loop: _Loop) -> None:
                                                 loop.plan.velocity_noise))
     loop.connect(loop.device_state, sensors.GetInputPort("device_state"))
     loop.device_state_measured = sensors.GetOutputPort("measured_state")
+
+
+def add_gravity_compensation(loop: _Loop) -> None:
+    """With gravity and ``device.gravity_compensation``: a ``gravity_compensation`` system
+    (:class:`~vtc_drake.systems.device_as_built.GravityCompensation`) on the *estimated*
+    model at the servo's sampled position; its command input is wired by
+    :func:`add_torque_delay`, its applied-torque input here."""
+    dev = loop.scenario.device
+    if not (dev.has_gravity and dev.gravity_compensation):
+        return
+    from vtc_drake.systems.device_as_built import GravityCompensation
+
+    n = loop.n
+    comp = loop.add("gravity_compensation", GravityCompensation(
+        loop.models[1], dev.gravity, loop.period, dev.q0))
+    split = loop.add("compensation_position", Demultiplexer([n, n]))
+    loop.connect(loop.device_state_measured, split.get_input_port(0))
+    loop.connect(split.get_output_port(0), comp.GetInputPort("position"))
+    loop.connect(loop.applied_torque, comp.GetInputPort("applied_torque"))
+    loop.compensation = comp
 
 
 def add_encoder(loop: _Loop) -> None:
@@ -410,6 +438,9 @@ def add_torque_delay(loop: _Loop) -> None:
     until the first command arrives; then the actuator as built (:func:`add_actuator`)."""
     d = loop.scenario.faults.torque_delay
     command = loop.device_torque
+    if loop.compensation is not None:  # the tick's command with the gravity compensation
+        loop.connect(command, loop.compensation.GetInputPort("command"))
+        command = loop.compensation.GetOutputPort("torque")
     if d:
         from pydrake.systems.primitives import DiscreteTimeDelay, ZeroOrderHold
 

@@ -14,7 +14,8 @@ from analysis.lti.estimators import estimator_state_space, steady_state
 from vtc_drake.servo.layouts import Layout
 from vtc_drake.systems.common import NO_TIME_DERIVATIVES
 
-__all__ = ["VelocityEstimator", "VelocityEstimator_", "TorqueDac", "estimator_layout"]
+__all__ = ["VelocityEstimator", "VelocityEstimator_", "TorqueDac", "estimator_layout",
+           "GravityCompensation", "GravityCompensation_"]
 
 
 def estimator_layout(n: int, order: int) -> Layout:
@@ -109,6 +110,74 @@ def VelocityEstimator_(ScalarT):
 
 
 VelocityEstimator = VelocityEstimator_[None]
+
+
+@TemplateSystem.define("GravityCompensation_")
+def GravityCompensation_(ScalarT):
+    class Impl(LeafSystem_[ScalarT]):
+        """The servo's gravity compensation from its *estimated* model: at each tick t_k it
+        computes ``−τ̂_g(q̃_k)`` from the sampled position and adds it to the coupling's
+        command, held over the period like it (``torque = command + compensation``).
+
+        .. pydrake_system::
+
+            name: GravityCompensation
+            input_ports:
+            - position
+            - command
+            - applied_torque
+            output_ports:
+            - torque
+            - compensation
+            - observer_torque
+
+        ``observer_torque`` is the applied torque without the compensation (what the
+        human-force observer, which knows no gravity, reads: its estimate then carries only
+        the compensation's error ``τ_g − τ̂_g``). ``model.gravity_torque(q, g)``
+        (:class:`~vtc_drake.models.base.ManipulatorModel`) gives τ̂_g.
+        """
+
+        def _construct(self, model, gravity, period, q0, converter=None):
+            LeafSystem_[ScalarT].__init__(self, converter)
+            self._model, self.period = model, float(period)
+            self.gravity = np.asarray(gravity, float)
+            self._q0 = np.asarray(q0, float)
+            n = self.n = model.n
+            self.layout = Layout("GravityCompensationState", [("tau", n, True)])
+            x0 = -np.asarray(model.gravity_torque(self._q0, self.gravity), float)
+            self._xd = self.DeclareDiscreteState(BasicVector_[ScalarT](x0))
+            self.position_input = self.DeclareVectorInputPort("position", n)
+            self.command_input = self.DeclareVectorInputPort("command", n)
+            self.applied_input = self.DeclareVectorInputPort("applied_torque", n)
+            state = {self.discrete_state_ticket(self._xd)}
+            self.DeclareVectorOutputPort(
+                "torque", n, lambda c, o: o.SetFromVector(
+                    self.command_input.Eval(c) + c.get_discrete_state(self._xd).CopyToVector()),
+                prerequisites_of_calc=state | {self.command_input.ticket()})
+            self.DeclareStateOutputPort("compensation", self._xd)
+            self.DeclareVectorOutputPort(
+                "observer_torque", n, lambda c, o: o.SetFromVector(
+                    self.applied_input.Eval(c) - c.get_discrete_state(self._xd).CopyToVector()),
+                prerequisites_of_calc=state | {self.applied_input.ticket()})
+            self.DeclarePeriodicDiscreteUpdateEvent(period_sec=self.period, offset_sec=0.0,
+                                                    update=self._update)
+
+        def _construct_copy(self, other, converter=None):
+            Impl._construct(self, other._model, other.gravity, other.period, other._q0,
+                            converter=converter)
+
+        if NO_TIME_DERIVATIVES is not None:  # see systems.common
+            DoCalcTimeDerivatives = NO_TIME_DERIVATIVES
+
+        def _update(self, context, discrete_state):
+            q = self.position_input.Eval(context)
+            tau = -np.asarray(self._model.gravity_torque(q, self.gravity))
+            discrete_state.get_mutable_vector(self._xd).SetFromVector(tau)
+
+    return Impl
+
+
+GravityCompensation = GravityCompensation_[None]
 
 
 class TorqueDac(LeafSystem):
