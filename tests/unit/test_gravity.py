@@ -159,14 +159,14 @@ def test_the_device_equation_takes_gravity_in_autodiff(model):
 
 
 def free_device(arm: dict, q0, *, gravity=G, duration=1.0, accuracy=1e-10) -> Scenario:
-    """No motor torque (a virtual coupling of zero gains), no hand, no damping: only gravity
-    acts."""
+    """No motor torque (a virtual coupling of zero gains, no gravity compensation), no hand,
+    no damping: only gravity acts."""
     n = len(q0)
     s = Scenario(
         name="free-swing", duration=duration,
         device=DeviceConfig(arm=ArmConfig(**arm), damping=[0.0] * n,
                             torque_limit=[math.inf] * n, q0=list(q0), v0=[0.0] * n,
-                            gravity=list(gravity)),
+                            gravity=list(gravity), gravity_compensation=False),
         proxy=ProxyConfig(arm=ArmConfig(**arm), q0=list(q0), v0=[0.0] * n),
         coupling=VirtualCoupling(K_vc=[0.0] * n, B_vc=[0.0] * n, b_v=[0.0013] * n),
         human=ForceProfile(waypoints=[[0.0] * (n + 1)]), walls=[])
@@ -222,7 +222,7 @@ def test_the_arm7_file_swings_under_gravity_keeping_its_energy(continuous):
     n = s.num_joints
     s.device.damping, s.device.v0 = [0.0] * n, [0.0] * n
     s.device.q0 = [0.0, 0.6, 0.0, -0.5, 0.0, 0.4, 0.0]
-    s.device.gravity = [0.0, 0.0, -9.81]
+    s.device.gravity, s.device.gravity_compensation = [0.0, 0.0, -9.81], False
     s.coupling = VirtualCoupling(K_vc=[0.0] * n, B_vc=[0.0] * n, b_v=[0.05] * n)
     s.human = ForceProfile(waypoints=[[0.0] * (n + 1)])
     s.walls = []
