@@ -8,7 +8,9 @@ cleared. The dependencies (Drake, NumPy, ...) come from this project's venv by a
 the new venv (``deps.pth``, written after the wheel is installed, so pip sees only the new
 venv): a path line only adds the folder, it runs none of that folder's ``.pth`` files, so the
 editable install of the checkout there is not loaded. So a data file missing from the package
-data (a scenario, a URDF, a template) fails here.
+data (a scenario, a URDF, a template) fails here. Only numba's cache of the compiled kernels is
+copied from the checkout into the install (:func:`_prefill_numba_cache`): kernels compiled there
+from the same source are loaded, not compiled again.
 
 The paper is reproduced once per session, by this install: :func:`installed_run` (``vtc
 reproduce --quick --full``), whose folder ``tests/io/test_reproduce.py`` checks too (its
@@ -17,6 +19,8 @@ a function of this module (:func:`built`, :func:`installed`, :func:`installed_ru
 fixtures, so that both test modules share them: a fixture is seen only by the module defining
 it (and below), and a conftest module in ``tests/io`` would take the module name ``conftest`` from
 ``tests/conftest.py``, whose helpers the io tests import (``from conftest import ...``).
+Under ``pytest -n 2`` "once per session" is once per worker, and the modules that use these
+runs are one unit of work, on one worker (``SHARED_RUNS`` in ``tests/conftest.py``).
 """
 
 from __future__ import annotations
@@ -153,14 +157,17 @@ def installed(tmp_path_factory) -> Installed:
 
 def _prefill_numba_cache(src: Path, site: Path) -> int:
     """Copy the checkout's numba cache of the compiled equations (``vtc_drake/servo/
-    __pycache__``: ``*.nbc`` data, then the ``*.nbi`` indexes, in the order numba writes them)
-    beside the installed copy of the same source, so that the installed run loads the kernels
-    instead of compiling them again (about a minute of the run). An index holds the stamp of
-    the source it was compiled from, and numba uses an entry only when the installed file has
-    that stamp, else it compiles the kernel itself: numba 0.68 stamps the file's contents (a
-    SHA-256), older versions its time and size, so the installed ``equations.py`` is given the
-    time of the copy the wheel was built from (``src``, whose time is the checkout's). An entry
-    compiled from an edited checkout is not used. Returns the number of files copied."""
+    __pycache__``) beside the installed copy of the same source, so that the installed run
+    loads the kernels instead of compiling them again (about a minute of the run).
+
+    An index (``*.nbi``) holds the stamp of the source it was compiled from, and numba uses its
+    entries only when the installed file has that stamp, else it compiles the kernel itself:
+    numba 0.68 stamps the file's contents (a SHA-256), older versions its time and size, so the
+    installed ``equations.py`` is given the time of the copy the wheel was built from (``src``,
+    whose time is the checkout's). An entry compiled from an edited checkout is not used. The
+    data files (``*.nbc``) are copied before the indexes: numba writes an entry's index before
+    its data, so an entry copied before its data was written finds no data file, and numba
+    compiles it. Returns the number of files copied."""
     cache = ROOT / "vtc_drake" / "servo" / "__pycache__"
     dst = site / "vtc_drake" / "servo" / "__pycache__"
     st = (src / "vtc_drake" / "servo" / "equations.py").stat()
