@@ -9,6 +9,7 @@ methods), ``equivalence`` (every way of building the loop against the reference)
 from __future__ import annotations
 
 import functools
+from pathlib import Path
 
 import pytest
 
@@ -19,8 +20,6 @@ TIERS = ("unit", "equivalence", "claims", "io")
 
 
 def pytest_collection_modifyitems(config, items):
-    from pathlib import Path
-
     here = Path(__file__).parent
     for item in items:
         try:
@@ -29,6 +28,136 @@ def pytest_collection_modifyitems(config, items):
             continue
         if tier in TIERS:
             item.add_marker(getattr(pytest.mark, tier))
+    if hasattr(config, "workerinput"):  # a worker of ``pytest -n 2``: every worker alike
+        items.sort(key=lambda item: _UNIT_ORDER.get(_unit(item.nodeid), 1))
+
+
+# ---------------------------------------------------------------- pytest -n 2 (pytest-xdist)
+#
+# The README's command runs the suite on two workers (``-n 2``). The work is handed out a
+# unit at a time (:func:`pytest_xdist_make_scheduler`), a unit being a test file, whose tests
+# then run in order on one worker with its module fixtures made once, but for two units:
+#
+# * SHARED_RUNS, the files that read the session's two most expensive runs (``outputs``, the
+#   experiments in this process, and the installed wheel's ``vtc reproduce``,
+#   ``tests/io/test_install.py``), one unit, on one worker, handed out first (the longest);
+# * TIMED, the tests that measure the wall clock (real-time loops, a browser on a live run),
+#   one unit, handed out last, and each runs while the other worker runs no test
+#   (:class:`_TestSlots`), as in a serial run.
+
+SHARED_RUNS = ("tests/claims/test_paper_claims.py", "tests/io/test_install.py",
+               "tests/io/test_reproduce.py")
+
+TIMED = (
+    "tests/io/test_device_io.py::test_in_real_time_the_timing_is_measured_and_a_silent_servo_"
+    "trips_the_watchdog",
+    "tests/io/test_device_io.py::test_the_serve_and_device_commands_talk_across_processes",
+    "tests/io/test_play.py",  # a file: each of its tests
+)
+
+_UNIT_ORDER = {"shared runs": 0, "timed": 2}  # every other unit: 1, in the files' order
+
+
+def _unit(nodeid: str) -> str:
+    """The unit of work of a test under ``-n 2``: its file, "shared runs" or "timed"."""
+    path = nodeid.split("::", 1)[0]
+    if path in SHARED_RUNS:
+        return "shared runs"
+    if path in TIMED or nodeid.split("[", 1)[0] in TIMED:
+        return "timed"
+    return path
+
+
+@pytest.hookimpl(optionalhook=True)
+def pytest_xdist_make_scheduler(config, log):
+    """``-n 2`` (xdist's default ``--dist load``): the units of :func:`_unit`, in the order of
+    the workers' collection (:func:`pytest_collection_modifyitems`), each given whole to the
+    next worker with at most two tests left. Another ``--dist`` is xdist's own."""
+    if config.getvalue("dist") != "load":
+        return None
+    from xdist.scheduler import LoadScopeScheduling
+
+    class Units(LoadScopeScheduling):
+        def _split_scope(self, nodeid: str) -> str:
+            return _unit(nodeid)
+
+    config.option.loadscopereorder = False  # the collection's order, not by size
+    return Units(config, log)
+
+
+class _TestSlots:
+    """Which worker of ``pytest -n N`` may run a test, by two ``flock`` files in the folder the
+    workers' temporary folders are in: an ordinary test holds the room shared; a timed one
+    (:data:`TIMED`) holds it alone, so it starts once the test running on each other worker
+    has ended and no other worker starts one before it has ended. It waits at the gate in
+    front of the room, which an ordinary test passes only to enter, so none starts while a
+    timed one waits. Consecutive timed tests keep the room between them."""
+
+    def __init__(self, folder: Path):
+        self.gate = open(folder / "vtc-tests-gate.lock", "a+")  # noqa: SIM115
+        self.room = open(folder / "vtc-tests-room.lock", "a+")  # noqa: SIM115
+        self.held: str | None = None
+
+    def enter(self, timed: bool) -> None:
+        import fcntl
+
+        if self.held == "alone" and timed:
+            return
+        fcntl.flock(self.gate, fcntl.LOCK_EX)
+        if timed:
+            fcntl.flock(self.room, fcntl.LOCK_EX)
+            self.held = "alone"  # the gate kept until it leaves
+            return
+        try:
+            fcntl.flock(self.room, fcntl.LOCK_SH)
+        finally:
+            fcntl.flock(self.gate, fcntl.LOCK_UN)
+        self.held = "shared"
+
+    def leave(self) -> None:
+        import fcntl
+
+        fcntl.flock(self.room, fcntl.LOCK_UN)
+        if self.held == "alone":
+            fcntl.flock(self.gate, fcntl.LOCK_UN)
+        self.held = None
+
+    def close(self) -> None:
+        self.gate.close()
+        self.room.close()
+
+
+_SLOTS = pytest.StashKey[_TestSlots]()
+
+
+def pytest_configure(config):
+    basetemp = getattr(config.option, "basetemp", None)
+    if hasattr(config, "workerinput") and basetemp:  # xdist gives each worker BASE/popen-gwN
+        try:
+            import fcntl  # noqa: F401
+        except ImportError:  # not POSIX: no slots
+            return
+        config.stash[_SLOTS] = _TestSlots(Path(basetemp).parent)
+
+
+def pytest_unconfigure(config):
+    slots = config.stash.get(_SLOTS, None)
+    if slots is not None:
+        slots.close()
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_protocol(item, nextitem):
+    slots = item.config.stash.get(_SLOTS, None)
+    if slots is None:  # not a worker of ``pytest -n N``
+        return (yield)
+    timed = _unit(item.nodeid) == "timed"
+    slots.enter(timed)
+    try:
+        return (yield)
+    finally:
+        if not (timed and nextitem is not None and _unit(nextitem.nodeid) == "timed"):
+            slots.leave()
 
 
 @functools.lru_cache(maxsize=None)
