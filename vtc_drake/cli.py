@@ -318,7 +318,8 @@ def cmd_analyze(args) -> int:
     if not (args.budget > 0 and np.isfinite(args.budget)):
         raise ConfigError(f"--budget={args.budget!r} must be a number of seconds > 0")
     given = {"command": _command_line(), "overrides": list(args.set or []),
-             "flags": (" --quick" if args.quick else ""), "out": str(args.out),
+             "flags": (" --quick" if args.quick else "")
+             + (" --stiffness-budget" if args.stiffness_budget else ""), "out": str(args.out),
              "source": args.scenario}
     with OutputFolder(args.out) as folder, progress_bar(f"analysing {s.name}") as bar:
         def said(msg):
@@ -327,10 +328,13 @@ def cmd_analyze(args) -> int:
             bar.write(f"analysing: {msg}", file=sys.stdout)
 
         result = analyze(s, folder.tmp, budget_s=args.budget, robust=not args.quick,
-                         boundary=not args.quick, progress=said, provenance=given)
+                         boundary=not args.quick, progress=said, provenance=given,
+                         stiffness_budget=True if args.stiffness_budget else "auto")
         status = "complete" if "error" not in result else "not verified"
         folder.commit(status=status, command="analyze", scenario=s.name,
                       coupling=s.coupling.kind, provenance=result.get("provenance", given))
+    if result.get("headline"):
+        print(f"stiffness budget: {result['headline']}")
     cond = result.get("conditions", {}).get("loop")
     if cond:
         print(f"conditions: {cond}")
@@ -668,8 +672,12 @@ def _parser_analyze(sub, fmt) -> None:
                     help="wall-clock seconds the analysis may take; past it, what is left "
                     "is reported as not verified")
     pa.add_argument("--quick", action="store_true",
-                    help="a first look: skip the sampled robust grid and the hand-stiffness "
-                    "intervals")
+                    help="a first look: skip the sampled robust grid, the hand-stiffness "
+                    "intervals and the stiffness budget")
+    pa.add_argument("--stiffness-budget", dest="stiffness_budget", action="store_true",
+                    help="compute the stiffness budget (how far K_vc and B_vc scale, stable "
+                    "and passive) also for more than 3 joints or with objects, where it is "
+                    "not computed by default (each scale is a new equilibrium and model)")
     pa.set_defaults(func=cmd_analyze)
 
 

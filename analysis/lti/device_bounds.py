@@ -49,6 +49,7 @@ import scipy.signal
 from numpy.polynomial import chebyshev as cheb
 from scipy.optimize import brentq, minimize_scalar
 
+from analysis.lti.estimators import lowpass
 from analysis.lti.lmi import check_discrete, freqresp, ss_data
 from analysis.lti.passivity import colgate_function, min_device_damping
 from analysis.lti.stability import spectral_radius
@@ -177,6 +178,10 @@ def lowpass_tf(
         den = np.real(np.poly(np.exp(wc * unit * T)))
         num = np.zeros(order + 1)
         num[0] = np.sum(den)
+    elif zeta == BUTTERWORTH_ZETA:  # the project's estimator filter: from its one place
+        if not cutoff_hz < 0.5 / T:
+            raise ValueError(f"cutoff_hz={cutoff_hz!r} must be below 1/(2T) = {0.5 / T!r}")
+        num, den = lowpass(order, cutoff_hz, T)
     else:
         if not cutoff_hz < 0.5 / T:
             raise ValueError(f"cutoff_hz={cutoff_hz!r} must be below 1/(2T) = {0.5 / T!r}")

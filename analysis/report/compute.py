@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 
 from analysis.lti.passivity import colgate_function, min_device_damping
-from analysis.sampled_loop.equilibrium import find_equilibrium
+from analysis.sampled_loop.equilibrium import find_equilibrium, smooth_loop
 from analysis.sampled_loop.linearize import LoopJacobians
 from analysis.sampled_loop.loop_passivity import (
     colgate_index,
@@ -102,7 +102,7 @@ def _vec(v, p=4) -> str:
     return "[" + ", ".join(f"{float(x):.{p}g}" for x in np.asarray(v, float).ravel()) + "]"
 
 
-def inputs_table(s: Scenario, qh, mechanism, faults_ignored: bool) -> list[tuple[str, str]]:
+def inputs_table(s: Scenario, qh, mechanism, left_out: list[str]) -> list[tuple[str, str]]:
     """What was analysed, as (row, value) text: the gains, periods, device, hand, environment."""
     n = s.num_joints
     B, K, bv = s.coupling.matrices(n)
@@ -139,8 +139,11 @@ def inputs_table(s: Scenario, qh, mechanism, faults_ignored: bool) -> list[tuple
                      f"{o.hunt_crossley_dissipation:g} s/m"))
     if not s.walls and not s.objects:
         rows.append(("environment", "free space (no wall, no object)"))
-    rows.append(("device faults", "in the scenario, NOT in this analysis (it is of the ideal "
-                 "loop)" if faults_ignored else "none"))
+    parts = device_parts(s)
+    rows.append(("device as analysed", "; ".join(parts) if parts else
+                 "ideal: the servo samples the exact state, the command is applied at the tick"))
+    rows.append(("set aside (NOT in this analysis)", "; ".join(left_out) if left_out else
+                 "nothing"))
     return rows
 
 
@@ -152,10 +155,14 @@ def conditions(s: Scenario, hold: dict) -> dict:
              f"{_vec(np.diag(B))} N m s/rad, b_v = {_vec(np.diag(bv))} N m s/rad"
              + (f", η = {s.coupling.eta:g}" if s.coupling.kind == "transparent" else "")
              + f"; T = {s.period:g} s; b_d = {_vec(s.device.damping)} N m s/rad")
+    parts = device_parts(s)
+    device = "device: " + ("; ".join(parts) if parts else "ideal")
+    gains = f"{gains}; {device}"
     hand = (f"hand K_h = {_vec(s.human.stiffness)} N m/rad, B_h = {_vec(s.human.damping)} "
             f"N m s/rad" if s.human.kind == "impedance" else f"hand: {s.human.kind}")
     loop = f"at the {hold['label']}; {hand}; {gains}"
-    return {"hold": hold["label"], "hand": hand, "gains": gains, "loop": loop}
+    return {"hold": hold["label"], "hand": hand, "gains": gains, "device": device,
+            "loop": loop}
 
 
 def hold_of(eq, qh) -> dict:
@@ -251,15 +258,18 @@ def step_colgate(eq, J, s) -> tuple[dict, dict, Any]:
 def step_port(eq, J) -> tuple[dict, dict]:
     """The human port: its system's stability first; the lifted index only when it can
     certify something (a stable port system)."""
-    from analysis.sampled_loop.linearize import lifted_port_model
+    from analysis.sampled_loop.linearize import lifted_port_model, lifted_sub_steps
 
+    # the sub-steps: with a compute delay, ends at t_k + δT among them
+    Ns = sorted({lifted_sub_steps(eq.scenario, N) for N in (4, 8, 16)})
     # the model the index is computed from (its one-period map is the port system's)
-    ps = system_stability(lifted_port_model(eq, 4, jacobians=J))
+    ps = system_stability(lifted_port_model(eq, Ns[0], jacobians=J))
     if not ps["stable"]:
         return ps, {"not_applicable": "the loop seen from the hand is unstable"}
-    study = port_passivity_study(eq, (4, 8, 16), jacobians=J)
-    lmi = port_passivity_index(eq, 2, jacobians=J, method="both", solvers=("CLARABEL",))
-    study["lmi_N2"] = {"index": lmi.index, "index_sweep": lmi.index_sweep,
+    study = port_passivity_study(eq, tuple(Ns), jacobians=J)
+    N2 = lifted_sub_steps(eq.scenario, 2)
+    lmi = port_passivity_index(eq, N2, jacobians=J, method="both", solvers=("CLARABEL",))
+    study["lmi_N2"] = {"N": N2, "index": lmi.index, "index_sweep": lmi.index_sweep,
                        "status": lmi.status, "verified": bool(lmi.verified),
                        "method": None if lmi.lmi is None else lmi.lmi.info.get(
                            "method", lmi.lmi.solver),
@@ -478,19 +488,43 @@ def switched(scenario: Scenario, coupling: str | None) -> Scenario:
     return s
 
 
-def faults_off(scenario: Scenario, coupling: str | None):
-    """The scenario as analysed: faults off (quantisation, noise and drops are not smooth),
-    the coupling switched if asked, a passivity mechanism set aside (the linear analysis is
-    of the un-passivated loop). Returns ``(s, mechanism, faults_ignored)``."""
-    from vtc_drake.config import DeviceFaults, NoPassivity
+def as_analysed(scenario: Scenario, coupling: str | None):
+    """The scenario as analysed: the coupling switched if asked, its non-smooth parts set
+    aside (:func:`~analysis.sampled_loop.equilibrium.smooth_loop`: quantisation, noise,
+    drops, jitter, Coulomb friction), a passivity mechanism set aside (the linear analysis
+    is of the un-passivated loop). Returns ``(s, mechanism, left_out)``, ``left_out`` what
+    was set aside, in words."""
+    from vtc_drake.config import NoPassivity
 
-    s = switched(scenario, coupling)
-    faults_ignored = s.faults.any
-    s.faults = DeviceFaults()
+    s, left_out = smooth_loop(switched(scenario, coupling))
     mechanism = getattr(s.coupling, "passivity", NoPassivity())
     if mechanism.mode:
         s.coupling.passivity = NoPassivity()
-    return s, mechanism, faults_ignored
+    return s, mechanism, left_out
+
+
+def device_parts(s: Scenario) -> list[str]:
+    """The device as analysed beyond the ideal one (sampled exact state, the command applied
+    at the tick), in words; empty for the ideal device."""
+    dev, out = s.device, []
+    if dev.sensing.kind == "encoder":
+        e = dev.sensing.estimator
+        est = {"backward_difference": "the backward difference",
+               "filtered_difference": f"the backward difference through an order-"
+               f"{getattr(e, 'order', 0)} Butterworth low-pass at {getattr(e, 'cutoff', 0):g} Hz",
+               "discrete_tf": "a discrete estimator of its own"}[e.kind]
+        out.append(f"encoder-only sensing, the velocity from {est}")
+    d, frac = s.faults.torque_delay, dev.actuator.compute_delay
+    if d or frac:
+        out.append(f"the command applied {d} tick(s)" + (f" + {frac:g} T" if frac else "")
+                   + " late")
+    if dev.actuator.lag:
+        out.append(f"an amplifier lag at {dev.actuator.bandwidth:g} Hz")
+    if dev.has_gravity:
+        out.append(f"gravity {_vec(dev.gravity)} m/s², " + (
+            "compensated from the estimated model" if dev.gravity_compensation
+            else "not compensated"))
+    return out
 
 
 def equilibrium(s, qh, deadline):

@@ -202,6 +202,28 @@ def _extra(c: str, loop: str) -> str:
     return c
 
 
+def _budget(rep: dict, figs: dict) -> dict | None:
+    b = rep.get("stiffness_budget")
+    if b is None:
+        return None
+    if "rows" not in b:
+        return {"sentence": b["not_computed"], "rows": [], "note": "", "closed": [],
+                "fig": None}
+    rows = []
+    for r in b["rows"]:
+        cert = r.get("certificate")
+        rows.append([r["gain"], r["criterion"], r["route"],
+                     " and ".join(f"[{a:.4g}, {c:.4g}]" for a, c in r["intervals"]) or "none",
+                     fmt(r["largest"], none="none in range" if r["nominal_holds"] else "—"),
+                     fmt(r["per_joint"], none="—"),
+                     "—" if cert is None else
+                     f"{'verified' if cert['verified'] else 'NOT verified'} at x{cert['scale']:.4g}"
+                     f" (index {cert.get('index', float('nan')):.3g})",
+                     str(r["evaluations"])])
+    return {"sentence": b["sentence"], "rows": rows, "note": b["parametrisation"],
+            "closed": b.get("closed_forms", []), "fig": figs.get("stiffness_budget")}
+
+
 def render_report(rep: dict, figs: dict, *, title: str) -> str:
     T = rep["period_s"]
     V = rep["verdicts"]
@@ -274,6 +296,8 @@ def render_report(rep: dict, figs: dict, *, title: str) -> str:
                       fmt(v["spectral_radius"], 8), fmt(v["stable"], none="not verified"),
                       fmt(v["equilibrium_converged"])] for v in rep["robust"]["vertices"]]},
         "hands": _hands(rep, figs),
+        "headline": rep.get("headline"),
+        "budget": _budget(rep, figs),
         "model_text": rep["loop_model"]["text"],
         "times": [(k, f"{v:.3g}") for k, v in rep["times_s"].items()],
         "figs": figs,

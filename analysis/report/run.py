@@ -66,7 +66,7 @@ def analyze(scenario: Scenario, out_dir, *, coupling: str | None = None,
             robust: bool = True, boundary: bool = True, progress=None,
             K_range: tuple[float, float] = (0.0, 20.0),
             budget_s: float | None = None, provenance: dict | None = None,
-            zwidth_n: int | None = None) -> dict:
+            zwidth_n: int | None = None, stiffness_budget: bool | str = "auto") -> dict:
     """Analyse ``scenario`` at its contact equilibrium; write ``report.html``,
     ``report.json``, ``scenario.yaml`` (the scenario as analysed: ``vtc analyze
     OUT/scenario.yaml`` reruns it) and the linear models (``loop.npz`` + ``loop.json``).
@@ -77,7 +77,10 @@ def analyze(scenario: Scenario, out_dir, *, coupling: str | None = None,
     multi-loop disk margin); Colgate's ``b_min`` through the coupling (for a stable
     environment); the human port's passivity index (for a stable port system); eq (2); the
     loop's Z-width at a joint-wall contact; a sampled robust grid (``robust``); with
-    ``boundary``, every stable ``K_h`` interval at every hold and the ``(K_h, B_h)`` region.
+    ``boundary``, every stable ``K_h`` interval at every hold and the ``(K_h, B_h)`` region,
+    and the stiffness budget (:mod:`analysis.report.stiffness_budget`; its sentence opens
+    the report; ``stiffness_budget`` "auto": for up to 3 joints without objects, True:
+    always, False: never).
     Then the verdicts (:mod:`analysis.report.verdicts`), checked for consistency. Within
     ``budget_s`` wall-clock seconds: past it the report says which steps ran and that the
     rest is not verified. ``progress`` (a callable taking a string) hears each step.
@@ -101,7 +104,8 @@ def analyze(scenario: Scenario, out_dir, *, coupling: str | None = None,
         return _analyze(scenario, out, coupling=coupling, robust=robust, boundary=boundary,
                         say=say, K_range=K_range, prov=prov,
                         deadline=None if budget_s is None else t0 + budget_s,
-                        zwidth_n=zwidth_n if zwidth_n is not None else (10 if robust else 6))
+                        zwidth_n=zwidth_n if zwidth_n is not None else (10 if robust else 6),
+                        stiffness_budget=stiffness_budget)
     except _OverBudget as e:
         return _not_verified(out, {"format": FORMAT, "scenario": scenario.name,
                                    "coupling": scenario.coupling.kind, "provenance": prov,
@@ -111,7 +115,7 @@ def analyze(scenario: Scenario, out_dir, *, coupling: str | None = None,
 
 
 def _prepare(scenario, coupling, prov):
-    s, mechanism, faults_ignored = compute.faults_off(scenario, coupling)
+    s, mechanism, left_out = compute.as_analysed(scenario, coupling)
     rep: dict[str, Any] = {"format": FORMAT, "scenario": s.name, "coupling": s.coupling.kind,
                            "period_s": s.period, "device_damping_N_m_s_rad": list(s.device.damping),
                            "provenance": prov, "thresholds": compute.THRESHOLDS,
@@ -119,10 +123,12 @@ def _prepare(scenario, coupling, prov):
                            "shoulder) in every table, figure, CSV column and YAML field"}
     if mechanism.kind != "none":
         rep["passivity_mechanism"] = compute.passivity_mechanism(s, mechanism)
-    if faults_ignored:
-        rep["faults_note"] = ("the scenario's device faults (quantisation, noise, delay, dropped "
-                              "ticks) are not in this analysis: it is of the ideal loop")
-    return s, mechanism, faults_ignored, rep
+    parts = compute.device_parts(s)
+    rep["device_as_analysed"] = {"ideal": not parts, "parts": parts, "set_aside": left_out}
+    if left_out:
+        rep["faults_note"] = ("set aside, NOT in this analysis (not smooth): "
+                              + "; ".join(left_out))
+    return s, mechanism, left_out, rep
 
 
 def _geometry_gate(s, eq) -> str | None:
@@ -158,7 +164,8 @@ class NotVerified(Exception):
 def compute_report(scenario: Scenario, *, coupling: str | None = None, robust: bool = True,
                    boundary: bool = True, K_range: tuple[float, float] = (0.0, 20.0),
                    say=None, deadline=None, zwidth_n: int = 6, prov: dict | None = None,
-                   export_to: Path | None = None) -> tuple[dict, dict]:
+                   export_to: Path | None = None,
+                   stiffness_budget: bool | str = "auto") -> tuple[dict, dict]:
     """Every number and verdict of the report, without writing the page: ``(rep, extra)``,
     ``rep`` as report.json holds it and ``extra`` what the figures need (``stability``,
     ``scenario``, ``maps``). Raises :class:`NotVerified` when the analysis cannot go on (no
@@ -166,9 +173,9 @@ def compute_report(scenario: Scenario, *, coupling: str | None = None, robust: b
     With ``export_to`` the linear models are written there."""
     say = say or (lambda msg: None)
     t_start = time.perf_counter()
-    s, mechanism, faults_ignored, rep = _prepare(scenario, coupling, prov or {})
+    s, mechanism, left_out, rep = _prepare(scenario, coupling, prov or {})
     qh = compute.contact_setpoint(s)
-    rep["inputs"] = compute.inputs_table(s, qh, mechanism, faults_ignored)
+    rep["inputs"] = compute.inputs_table(s, qh, mechanism, left_out)
     if s.human.kind == "task_space":
         raise NotVerified(rep, (
             "the task-space hand (human: !TaskSpaceHand) is not in the linear analysis yet: "
@@ -186,6 +193,8 @@ def compute_report(scenario: Scenario, *, coupling: str | None = None, robust: b
         _robust_step(rep, s, qh, say, times)
     holds = {"analysed": (rep["hold"]["label"], eq, J, rep["hold"]["in_contact"])}
     maps = _hands_step(rep, s, qh, eq, J, K_range, say, times, holds) if boundary else []
+    if stiffness_budget and boundary:  # with the boundaries (not --quick)
+        _budget_step(rep, s, qh, say, times, stiffness_budget)
     rep["verdicts"] = build_verdicts(rep)
     rep["verdict_sentences"] = verdict_sentences(rep["verdicts"], rep["conditions"]["loop"])
     rep["consistency"] = consistency(rep)
@@ -199,12 +208,13 @@ def compute_report(scenario: Scenario, *, coupling: str | None = None, robust: b
 
 
 def _analyze(scenario, out: Path, *, coupling, robust, boundary, say, K_range, prov,
-             deadline, zwidth_n) -> dict:
+             deadline, zwidth_n, stiffness_budget="auto") -> dict:
     try:
         rep, extra = compute_report(scenario, coupling=coupling, robust=robust,
                                     boundary=boundary, K_range=K_range, say=say,
                                     deadline=deadline, zwidth_n=zwidth_n, prov=prov,
-                                    export_to=out)
+                                    export_to=out,
+                                    stiffness_budget=stiffness_budget if boundary else False)
     except NotVerified as e:
         return _not_verified(out, e.rep, e.error)
     t0 = time.perf_counter()
@@ -301,6 +311,24 @@ def _hands_step(rep, s, qh, eq, J, K_range, say, times, holds) -> list:
     return maps
 
 
+def _budget_step(rep, s, qh, say, times, stiffness_budget):
+    """The stiffness budget (:mod:`analysis.report.stiffness_budget`) and its sentence, which
+    the report opens with."""
+    from analysis.report.stiffness_budget import step_stiffness_budget
+
+    t0 = time.perf_counter()
+    if stiffness_budget == "auto" and (s.num_joints > 3 or s.objects):
+        rep["stiffness_budget"] = {"not_computed": (
+            f"not computed by default for {s.num_joints} joints"
+            + (" with objects" if s.objects else "") + ": each scale is a new equilibrium "
+            "and model; vtc analyze --stiffness-budget computes it")}
+        rep["headline"] = "stiffness budget " + rep["stiffness_budget"]["not_computed"]
+        return
+    rep["stiffness_budget"] = step_stiffness_budget(s, qh, say)
+    rep["headline"] = rep["stiffness_budget"]["sentence"]
+    times["stiffness_budget"] = time.perf_counter() - t0
+
+
 def _export(rep, holds, out: Path, s) -> None:
     """The linear models at each hold analysed (``holds``: name -> (label, eq, J, in
     contact)), for python-control (``analysis.load_loop``)."""
@@ -346,6 +374,10 @@ def _figures(rep, st, s, maps) -> dict[str, str]:
         figs["bode"], figs["nyquist"] = charts.loop_charts(
             [(f"joint {j}", L) for j, L in enumerate(st.loops)], T,
             margins=[m["loop"] for m in st.margins])
+    if "rows" in rep.get("stiffness_budget", {}):
+        from analysis.report.stiffness_budget import budget_chart
+
+        figs["stiffness_budget"] = budget_chart(rep["stiffness_budget"])
     zw = rep["zwidth"]
     if "regions" in zw:
         figs["zwidth"] = charts.zwidth_chart(

@@ -121,6 +121,11 @@ def _colgate(rep: dict, cond: str, stable: bool, kind: str) -> dict:
     cond_c = cond + ("; the human-force estimate frozen (the observer cut out): Colgate's "
                      "model is not the loop that runs, so it says nothing of its stability"
                      if frozen else "")
+    why = _not_ideal(rep)
+    if why:  # the environment model is the coupling's law, fed by the exact sampled state
+        return _v(q, "not applicable", why, cond_c + "; Colgate's model is the ideal "
+                  "device's (its velocity the backward difference, its torque held at the "
+                  "tick)")
     if es is not None and not es["stable"]:
         return _v(q, "not applicable", "the environment seen through the coupling is "
                   f"unstable, {_modes(es['unstable'])}: Colgate's condition certifies nothing",
@@ -148,9 +153,22 @@ def _colgate(rep: dict, cond: str, stable: bool, kind: str) -> dict:
     return _v(q, "yes" if ok else "no", because, cond_c)
 
 
+def _not_ideal(rep: dict) -> str:
+    """Why a closed form of the ideal device does not speak for this one ("" when it does)."""
+    d = rep.get("device_as_analysed", {})
+    if d.get("ideal", True):
+        return ""
+    return ("this device has " + "; ".join(d["parts"]) + ", which the condition does not "
+            "model: the stiffness budget and the port's index are its verdicts")
+
+
 def _eq2(rep: dict, cond: str) -> dict:
     e = rep["eq2"]
-    return _v("paper eq (2): the coupling's spring and damper passive (constant rate)",
+    q = "paper eq (2): the coupling's spring and damper passive (constant rate)"
+    why = _not_ideal(rep)
+    if why:
+        return _v(q, "not applicable", why, cond + "; eq (2) is of the ideal device")
+    return _v(q,
               "yes" if e["holds"] else "no",
               "device side b_d − (2 B_vc + K_vc T) = "
               + ", ".join(f"{x:.3g}" for x in e["device_margin"]) + "; proxy side b_v − "

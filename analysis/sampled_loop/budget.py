@@ -106,6 +106,8 @@ class GainScale:
         self.nominal = find_equilibrium(self.scenario, hand_setpoint=self.hold)
         self.evaluations = 0
         self._cache: dict[float, tuple] = {}
+        #: per criterion, the scales where it could not be told (counted as not holding)
+        self.unverified: dict[str, list[float]] = {}
 
     def loop(self, scale: float):
         """``(equilibrium, jacobians)`` of the loop at ``scale``."""
@@ -137,12 +139,23 @@ class GainScale:
         return port_passivity_index(eq, self.N, jacobians=J, method="sweep").index
 
     def criterion(self, name: str):
-        """``f(scale)``, negative where ``name`` holds: ``ρ − 1`` or ``ν*``."""
-        if name == "stable":
-            return lambda s: self.rho(s) - 1.0
-        if name == "passive":
-            return self.passivity_index
-        raise ValueError(f"criterion={name!r} must be one of {CRITERIA}")
+        """``f(scale)``, negative where ``name`` holds: ``ρ − 1`` or ``ν*``. A scale where it
+        cannot be told (no equilibrium; for passivity an unstable port system, which is not
+        passive) counts as not holding (+1) and is listed in ``unverified[name]``."""
+        if name not in CRITERIA:
+            raise ValueError(f"criterion={name!r} must be one of {CRITERIA}")
+        raw = (lambda s: self.rho(s) - 1.0) if name == "stable" else self.passivity_index
+        bad = self.unverified.setdefault(name, [])
+
+        def f(s):
+            v = raw(s)
+            if not math.isfinite(v):
+                if float(s) not in bad:
+                    bad.append(float(s))
+                return 1.0
+            return v
+
+        return f
 
 
 @dc.dataclass
@@ -197,9 +210,10 @@ def scale_intervals(gs: GainScale, criterion: str, *, lo: float = 0.01, hi: floa
     n_j = gs.scenario.num_joints
     B, K, _ = gs.scenario.coupling.matrices(n_j)
     diag = np.diag(K if gs.gain == "K_vc" else B)
-    note = "" if not any(math.isnan(v) for v in vals) else (
-        "NaN on the grid: a scale whose equilibrium did not converge, or (passive) whose port "
-        "system is unstable")
+    bad = sorted(gs.unverified.get(criterion, []))
+    note = "" if not bad else (
+        f"not told at {len(bad)} scale(s) from x{bad[0]:.4g} (no equilibrium, or an unstable "
+        "port system, which is not passive): counted as not holding")
     return ScaleIntervals(
         gain=gs.gain, criterion=criterion, lo=lo, hi=hi,
         intervals=[(float(a), float(b)) for a, b in stable], crossings=cross,

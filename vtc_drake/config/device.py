@@ -59,7 +59,7 @@ class BackwardDifference:
 class FilteredDifference:
     """The backward difference through a digital Butterworth low-pass of ``order`` 1 or 2 and
     cut-off ``cutoff`` Hz (the bilinear transform with the cut-off prewarped, unit DC gain;
-    :func:`analysis.lti.estimators.lowpass_tf`). The cut-off must be below the Nyquist rate
+    :func:`analysis.lti.estimators.lowpass`). The cut-off must be below the Nyquist rate
     ``1/(2T)``."""
 
     kind: ClassVar[str] = "filtered_difference"
