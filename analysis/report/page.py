@@ -208,7 +208,7 @@ def _budget(rep: dict, figs: dict) -> dict | None:
         return None
     if "rows" not in b:
         return {"sentence": b["not_computed"], "rows": [], "note": "", "closed": [],
-                "fig": None}
+                "fig": None, "truth": []}
     rows = []
     for r in b["rows"]:
         cert = r.get("certificate")
@@ -220,8 +220,12 @@ def _budget(rep: dict, figs: dict) -> dict | None:
                      f"{'verified' if cert['verified'] else 'NOT verified'} at x{cert['scale']:.4g}"
                      f" (index {cert.get('index', float('nan')):.3g})",
                      str(r["evaluations"])])
+    truth = [[f"{r['gain']} x{t['at']:g} of the limit", t["loop"], fmt(t["rate"]),
+              fmt(t["amplitude"]), fmt(t["frequency"]), fmt(t["diverged"])]
+             for r in b["rows"] for t in r.get("ground_truth", [])]
     return {"sentence": b["sentence"], "rows": rows, "note": b["parametrisation"],
-            "closed": b.get("closed_forms", []), "fig": figs.get("stiffness_budget")}
+            "closed": b.get("closed_forms", []), "fig": figs.get("stiffness_budget"),
+            "truth": truth}
 
 
 def render_report(rep: dict, figs: dict, *, title: str) -> str:

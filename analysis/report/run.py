@@ -194,7 +194,10 @@ def compute_report(scenario: Scenario, *, coupling: str | None = None, robust: b
     holds = {"analysed": (rep["hold"]["label"], eq, J, rep["hold"]["in_contact"])}
     maps = _hands_step(rep, s, qh, eq, J, K_range, say, times, holds) if boundary else []
     if stiffness_budget and boundary:  # with the boundaries (not --quick)
-        _budget_step(rep, s, qh, say, times, stiffness_budget)
+        full = compute.switched(scenario, coupling)
+        if mechanism.mode:
+            full.coupling.passivity = s.coupling.passivity  # the un-passivated loop, as built
+        _budget_step(rep, s, qh, say, times, stiffness_budget, full)
     rep["verdicts"] = build_verdicts(rep)
     rep["verdict_sentences"] = verdict_sentences(rep["verdicts"], rep["conditions"]["loop"])
     rep["consistency"] = consistency(rep)
@@ -311,7 +314,7 @@ def _hands_step(rep, s, qh, eq, J, K_range, say, times, holds) -> list:
     return maps
 
 
-def _budget_step(rep, s, qh, say, times, stiffness_budget):
+def _budget_step(rep, s, qh, say, times, stiffness_budget, full):
     """The stiffness budget (:mod:`analysis.report.stiffness_budget`) and its sentence, which
     the report opens with."""
     from analysis.report.stiffness_budget import step_stiffness_budget
@@ -324,7 +327,7 @@ def _budget_step(rep, s, qh, say, times, stiffness_budget):
             "and model; vtc analyze --stiffness-budget computes it")}
         rep["headline"] = "stiffness budget " + rep["stiffness_budget"]["not_computed"]
         return
-    rep["stiffness_budget"] = step_stiffness_budget(s, qh, say)
+    rep["stiffness_budget"] = step_stiffness_budget(s, qh, say, full=full)
     rep["headline"] = rep["stiffness_budget"]["sentence"]
     times["stiffness_budget"] = time.perf_counter() - t0
 

@@ -9,7 +9,14 @@ import time
 import altair as alt
 
 from analysis.report.charts import svg
-from analysis.sampled_loop.budget import CRITERIA, GAINS, GainScale, scale_intervals
+from analysis.sampled_loop.budget import (
+    CRITERIA,
+    GAINS,
+    GainScale,
+    measured_growth,
+    scale_intervals,
+    start_states,
+)
 from analysis.sampled_loop.loop_passivity import port_passivity_index
 
 __all__ = ["step_stiffness_budget", "budget_sentence", "budget_chart", "closed_forms"]
@@ -31,10 +38,57 @@ def _certify(gs: GainScale, row: dict) -> dict:
             "passive": bool(p.passive), "status": p.status, "N": gs.N}
 
 
-def step_stiffness_budget(s, qh, say=None, *, n_grid: int = 11) -> dict:
+def ground_truth(gs: GainScale, full, limit: float, *, duration: float = 2.0) -> list[dict]:
+    """The nonlinear simulation at 0.99 and 1.01 of the exact stable limit of ``gs.gain``: the
+    smooth loop (what the analysis linearises: its oscillation must decay below, grow above)
+    and the ``full`` one (every fault, quantisation and friction on: a steady oscillation is
+    a limit cycle, its amplitude and frequency measured), each started at the equilibrium
+    with a kick (:func:`~analysis.sampled_loop.budget.measured_growth`; the full loop at
+    accuracy 1e-6, its friction's regularisation stalls a tighter one)."""
+    from analysis.sampled_loop.equilibrium import smooth_loop
+
+    set_aside = smooth_loop(full)[1]
+    out = []
+    for f in (0.99, 1.01):
+        eq, _ = gs.loop(limit * f)
+        start = (eq.q_device, eq.q_proxy)
+        for name, scenario, acc in (("smooth", gs.scenario, 1e-9), ("as built", full, 1e-6)):
+            if name == "as built" and not set_aside:
+                continue  # nothing set aside: the same loop
+            m = measured_growth(scenario, gs.hold, gs.gain, limit * f, duration=duration,
+                                start=start, start_state=start_states(eq), kick=1e-4,
+                                accuracy=acc)
+            m.update(loop=name, at=f)
+            out.append(m)
+    return out
+
+
+def _truth_text(rows: list[dict]) -> str:
+    """The ground truth in words: does the smooth loop confirm the limit to 1 %, and does the
+    device as built buzz there."""
+    sm = {r["at"]: r for r in rows if r["loop"] == "smooth"}
+    ok = (sm[0.99]["rate"] < 0 and not sm[0.99]["diverged"]) and (
+        sm[1.01]["rate"] > 0 or sm[1.01]["diverged"])
+    text = ("simulation: the smooth loop decays at x0.99 of it and grows at x1.01 (the limit "
+            "confirmed to 1 %)" if ok else "simulation DISAGREES with the limit: the smooth "
+            f"loop's rate is {sm[0.99]['rate']:.3g}/s at x0.99, {sm[1.01]['rate']:.3g}/s at "
+            "x1.01")
+    for r in rows:
+        if r["loop"] == "as built":
+            text += (f"; as built at x{r['at']:g} of it: " + (
+                "diverged" if r["diverged"] else
+                f"a steady oscillation of {r['amplitude']:.3g} rad/s at {r['frequency']:.3g} Hz"
+                f" (envelope rate {r['rate']:.3g}/s)" if r["rate"] > -0.1 else
+                f"decays ({r['rate']:.3g}/s)"))
+    return text
+
+
+def step_stiffness_budget(s, qh, say=None, *, n_grid: int = 11, full=None) -> dict:
     """Every gain's (``K_vc``, ``B_vc``) stable and passive scale intervals at the hold ``qh``
     of the scenario as analysed ``s``, by the exact sampled-data analysis; a passive limit
-    with its KYP certificate just inside it."""
+    with its KYP certificate just inside it; with ``full`` (the scenario with everything the
+    analysis set aside), the ground truth at the stable limit of K_vc
+    (:func:`ground_truth`)."""
     say = say or (lambda msg: None)
     t0 = time.perf_counter()
     rows = []
@@ -49,6 +103,11 @@ def step_stiffness_budget(s, qh, say=None, *, n_grid: int = 11) -> dict:
                 f" (the human port's lifted index, N = {gs.N}, by frequency sweep)")
             if crit == "passive" and r["nominal_holds"]:
                 r["certificate"] = _certify(gs, r)
+            if crit == "stable" and gain == "K_vc" and full is not None and \
+                    r["largest"] is not None:
+                say("stiffness budget: the ground truth at K_vc's stable limit (simulation)")
+                r["ground_truth"] = ground_truth(gs, full, r["largest"])
+                r["ground_truth_text"] = _truth_text(r["ground_truth"])
             rows.append(r)
     out = {"rows": rows, "closed_forms": closed_forms(s, rows), "scale_range": SCALE_RANGE,
            "seconds": time.perf_counter() - t0,
@@ -154,6 +213,8 @@ def budget_sentence(b: dict) -> str:
         texts = []
         for r in rows:
             t = _limit(r)
+            if r.get("ground_truth_text"):
+                t += f" ({r['ground_truth_text']})"
             cert = r.get("certificate")
             if cert is not None and not cert["verified"]:
                 t += " (its KYP certificate did not verify: a sweep value only)"
