@@ -48,9 +48,9 @@ def pytest_collection_modifyitems(config, items):
 SHARED_RUNS = ("tests/claims/test_paper_claims.py", "tests/io/test_install.py",
                "tests/io/test_reproduce.py")
 
+#: test ids whole, so that tests/unit/test_references.py finds a renamed one
 TIMED = (
-    "tests/io/test_device_io.py::test_in_real_time_the_timing_is_measured_and_a_silent_servo_"
-    "trips_the_watchdog",
+    "tests/io/test_device_io.py::test_in_real_time_the_timing_is_measured_and_a_silent_servo_trips_the_watchdog",  # noqa: E501
     "tests/io/test_device_io.py::test_the_serve_and_device_commands_talk_across_processes",
     "tests/io/test_play.py",  # a file: each of its tests
 )
