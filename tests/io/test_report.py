@@ -60,11 +60,29 @@ def test_analyze_contact_task_writes_the_report_its_scenario_and_its_models(tmp_
     assert wall["stable"] and abs(wall["spectral_radius"] - d["stability"]["spectral_radius"]) < 1e-9
     assert "textbook" in html and "reference" in html
     assert not list(tmp_path.glob("*.tmp"))
+    # the stiffness budget opens the page; each limit is refined inside the search, each
+    # passive one certified, and the simulation confirms the stable limit of K_vc to 1 %
+    b = d["stiffness_budget"]
+    assert d["headline"] == b["sentence"]
+    assert html.index("Stiffness budget.") < html.index("What was analysed")
+    got = {(r["gain"], r["criterion"]): r for r in b["rows"]}
+    assert set(got) == {(g, c) for g in ("K_vc", "B_vc") for c in ("stable", "passive")}
+    for r in got.values():
+        assert r["nominal_holds"] and r["largest"] is not None and 1.0 < r["largest"] < r["hi"]
+    for g in ("K_vc", "B_vc"):  # passivity is the stricter: its limit inside the stable one
+        assert got[(g, "passive")]["largest"] < got[(g, "stable")]["largest"]
+        assert got[(g, "passive")]["certificate"]["verified"]
+    truth = got[("K_vc", "stable")]["ground_truth"]
+    assert [t["loop"] for t in truth] == ["smooth", "smooth"]  # nothing set aside
+    assert truth[0]["rate"] < 0 < truth[1]["rate"] or truth[1]["diverged"]
+    assert "limit confirmed to 1 %" in b["sentence"]
+    assert "Colgate" in " ".join(c["name"] for c in b["closed_forms"])
 
 
 @pytest.mark.slow
 def test_transparent_reports_non_passive_every_stable_interval_and_the_damping_boundary(tmp_path):
-    d = analyze(contact_task("vc"), tmp_path, coupling="transparent", robust=False)
+    d = analyze(contact_task("vc"), tmp_path, coupling="transparent", robust=False,
+                stiffness_budget=False)
     assert d["coupling"] == "transparent"
     V = d["verdicts"]
     assert V["port_passive"]["status"] == "no" and d["consistency"] == []
