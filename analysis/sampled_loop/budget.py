@@ -19,7 +19,7 @@ from typing import Sequence
 
 import numpy as np
 
-from analysis.lti.stability import critical_mode, spectral_radius
+from analysis.lti.stability import spectral_radius
 from analysis.sampled_loop.equilibrium import find_equilibrium, smooth_loop
 from analysis.sampled_loop.hand_stability import intervals_1d
 from analysis.sampled_loop.linearize import LoopJacobians, lifted_sub_steps
@@ -124,10 +124,6 @@ class GainScale:
     def rho(self, scale: float) -> float:
         eq, J = self.loop(scale)
         return spectral_radius(closed_loop(eq, J)) if J is not None else math.nan
-
-    def critical(self, scale: float) -> dict:
-        eq, J = self.loop(scale)
-        return critical_mode(closed_loop(eq, J).A, self.scenario.period)
 
     def passivity_index(self, scale: float) -> float:
         """The human port's index ν* (the extra damping it needs, N m s/rad; ≤ 0: passive) by

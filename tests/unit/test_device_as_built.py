@@ -149,22 +149,26 @@ def test_dac_applies_only_its_levels():
     assert np.unique(np.round(levels[:, 0])).size > 20  # it does move
 
 
-def test_compute_delay_applies_each_command_late_by_its_fraction():
-    """The applied torque over [t_k, t_k + δT) is the last command, over [t_k + δT, t_k+1) the
-    new one: the motor's work over one period is what the two pieces give."""
+def _actuated_loop(actuator: ActuatorConfig):
+    """The contact task's modular loop with ``actuator``, in a simulator: ``(simulator,
+    context, applied torque port, command port)``."""
     from pydrake.systems.analysis import Simulator
 
     from vtc_drake.loop.diagram import build_loop
 
     s = _task(0.6)
-    delta = 0.4
-    s.device.actuator = ActuatorConfig(compute_delay=delta)
-    built = build_loop(s, backend="python", servo="modular")
-    d = built.diagram
+    s.device.actuator = actuator
+    d = build_loop(s, backend="python", servo="modular").diagram
     sim = Simulator(d)
-    ctx = sim.get_context()
-    torque = d.GetOutputPort("applied_torque")
-    command = d.GetOutputPort("device_torque")
+    return sim, sim.get_context(), d.GetOutputPort("applied_torque"), \
+        d.GetOutputPort("device_torque")
+
+
+def test_compute_delay_applies_each_command_late_by_its_fraction():
+    """The applied torque over [t_k, t_k + δT) is the last command, over [t_k + δT, t_k+1) the
+    new one."""
+    delta = 0.4
+    sim, ctx, torque, command = _actuated_loop(ActuatorConfig(compute_delay=delta))
     k = 450
     sim.AdvanceTo(k * T + 0.5 * delta * T)  # inside the first piece
     before = torque.Eval(ctx).copy()
@@ -179,19 +183,9 @@ def test_compute_delay_applies_each_command_late_by_its_fraction():
 def test_amplifier_lag_is_first_order_with_its_bandwidth():
     """Within a period the command is held, so the amplifier's torque closes on it as
     ``τ(t) = u + (τ(t_k) − u) e^{−(t − t_k)/τ_a}``, ``τ_a = 1/(2π f_a)``."""
-    from pydrake.systems.analysis import Simulator
-
-    from vtc_drake.loop.diagram import build_loop
-
-    s = _task(0.6)
     f_a = 150.0
-    s.device.actuator = ActuatorConfig(bandwidth=f_a)
-    built = build_loop(s, backend="python", servo="modular")
-    d = built.diagram
-    sim = Simulator(d)
+    sim, ctx, torque, command = _actuated_loop(ActuatorConfig(bandwidth=f_a))
     sim.get_mutable_integrator().set_target_accuracy(1e-10)
-    ctx = sim.get_context()
-    torque, command = d.GetOutputPort("applied_torque"), d.GetOutputPort("device_torque")
     k = 450
     sim.AdvanceTo(k * T + 1e-9)  # just after tick k
     tau_k, u = torque.Eval(ctx).copy(), command.Eval(ctx).copy()
