@@ -330,10 +330,14 @@ def _observer_torque(loop: _Loop):
     """What the observer reads as the motor torque: the applied (saturated) one for the
     anti-wind-up, else the commanded one (without the gravity compensation: the observer
     knows no gravity)."""
-    if loop.scenario.observer.antiwindup:
-        return loop.applied_torque if loop.compensation is None else \
-            loop.compensation.GetOutputPort("observer_torque")
-    return loop.device_torque
+    return _applied_without_compensation(loop) if loop.scenario.observer.antiwindup else \
+        loop.device_torque
+
+
+def _applied_without_compensation(loop: _Loop):
+    """The applied torque, less the servo's gravity compensation when it has one."""
+    return loop.applied_torque if loop.compensation is None else \
+        loop.compensation.GetOutputPort("observer_torque")
 
 
 def add_fused_servo(loop: _Loop) -> None:
@@ -344,9 +348,7 @@ def add_fused_servo(loop: _Loop) -> None:
     loop.fault = servo.GetOutputPort("fault")
     loop.device_torque = servo.GetOutputPort("device_torque")
     loop.connect(loop.device_state_measured, servo.GetInputPort("device_state"))
-    loop.connect(loop.applied_torque if loop.compensation is None else
-                 loop.compensation.GetOutputPort("observer_torque"),
-                 servo.GetInputPort("applied_torque"))
+    loop.connect(_applied_without_compensation(loop), servo.GetInputPort("applied_torque"))
     if cc.human_force == "true":
         loop.connect(loop.human_torque, servo.GetInputPort("human_force"))
     elif not loop.discrete_observer:
